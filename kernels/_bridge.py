@@ -1,0 +1,139 @@
+"""Plumbing shared by every Warp ↔ torch bridge in this package.
+
+Conventions (every op in ``monocloth_warp.kernels`` follows them):
+
+* The device comes from the input tensors; nothing is hard-coded to ``cuda``.
+* On CUDA, kernels are launched on torch's *current* stream, so Warp work is ordered with the
+  surrounding torch work without any host synchronisation.
+* Tensors are wrapped, never copied, except that non-contiguous inputs are made contiguous first.
+* Kernels are generated per scalar type (float32, float64) from one Python definition.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import functools
+from collections.abc import Callable, Iterator, Sequence
+from typing import Any
+
+import torch
+import warp as wp
+
+from . import _checks
+
+_WARP_SCALAR = {torch.float32: wp.float32, torch.float64: wp.float64}
+
+
+@functools.cache
+def _init_warp() -> None:
+    wp.init()
+
+
+def warp_device(device: torch.device) -> wp.context.Device:
+    """The Warp device that aliases a torch device (``cpu`` or ``cuda:i``)."""
+    _init_warp()
+    return wp.device_from_torch(device)
+
+
+def warp_scalar(dtype: torch.dtype) -> type:
+    """The Warp scalar type of a floating torch dtype (float32 or float64)."""
+    return _WARP_SCALAR[dtype]
+
+
+@contextlib.contextmanager
+def warp_scope(device: torch.device) -> Iterator[wp.context.Device]:
+    """Make ``device`` Warp's current device and, on CUDA, torch's current stream its stream."""
+    wp_device = warp_device(device)
+    if wp_device.is_cuda:
+        stream = wp.stream_from_torch(device)
+        with wp.ScopedDevice(wp_device), wp.ScopedStream(stream, sync_enter=False):
+            yield wp_device
+    else:
+        with wp.ScopedDevice(wp_device):
+            yield wp_device
+
+
+def to_warp(t: torch.Tensor, dtype: type | None = None) -> Any:
+    """A Warp array descriptor that aliases ``t`` (made contiguous first when it is not)."""
+    if not t.is_contiguous():
+        t = t.contiguous()
+    return wp.from_torch(t, dtype=dtype, requires_grad=False, return_ctype=True)
+
+
+def launch(
+    kernel: wp.Kernel, dim: int | Sequence[int], inputs: list, device: wp.context.Device
+) -> None:
+    """Launch ``kernel`` unless the launch grid is empty (Warp rejects zero-sized grids on some paths)."""
+    dims = (dim,) if isinstance(dim, int) else tuple(dim)
+    if any(d == 0 for d in dims):
+        return
+    wp.launch(kernel, dim=dims, inputs=inputs, device=device, record_tape=False)
+
+
+def per_scalar(factory: Callable[[type], Any]) -> Callable[[torch.dtype], Any]:
+    """Turn ``factory(wp_scalar) -> kernels`` into a cached ``get(torch_dtype) -> kernels``.
+
+    Each scalar type compiles its own Warp module once per process.
+    """
+    cached = functools.cache(factory)
+
+    def get(dtype: torch.dtype) -> Any:
+        return cached(warp_scalar(dtype))
+
+    return get
+
+
+class IndexPlanCache:
+    """Memo of structures derived from integer index tensors (sort orders, CSR offsets).
+
+    Index tensors such as skinning indices or mesh edges are fixed over a training run, while the
+    ops that read them run every step. The cache keys on the tensor object and its version counter
+    and holds a strong reference to it, so a key can never be recycled by another tensor, and an
+    in-place change to the indices invalidates the entry.
+    """
+
+    def __init__(self, capacity: int = 16) -> None:
+        self._capacity = capacity
+        self._entries: dict[tuple, tuple[torch.Tensor, Any]] = {}
+
+    def get(self, tag: str, index: torch.Tensor, extra: tuple, build: Callable[[], Any]) -> Any:
+        key = (tag, id(index), index._version, extra)
+        entry = self._entries.get(key)
+        if entry is not None and entry[0] is index:
+            self._entries[key] = self._entries.pop(key)  # most recently used last
+            return entry[1]
+        value = build()
+        self._entries[key] = (index, value)
+        while len(self._entries) > self._capacity:
+            self._entries.pop(next(iter(self._entries)))
+        return value
+
+
+PLANS = IndexPlanCache()
+
+
+def checked_index_range(name: str, index: torch.Tensor, upper: int, what: str) -> None:
+    """Check ``0 <= index < upper`` once per index tensor (a device sync the first time only).
+
+    Out-of-range indices would read or write outside an array inside a kernel, so index tensors are
+    always checked; the memo keeps that off the hot path.
+    """
+    PLANS.get("range", index, (upper,), lambda: _checks.index_range(name, index, upper, what) or True)
+
+
+def segment_plan(index: torch.Tensor, num_segments: int) -> tuple[torch.Tensor, torch.Tensor]:
+    """Group the entries of a 1-D index tensor by value, on the index's device, without host sync.
+
+    Returns ``order [M] int32`` (entries sorted by segment, stable) and ``offsets [S+1] int32`` so that
+    the entries of segment ``s`` are ``order[offsets[s]:offsets[s+1]]``. The caller guarantees
+    ``0 <= index < num_segments``.
+    """
+
+    def build() -> tuple[torch.Tensor, torch.Tensor]:
+        flat = index.reshape(-1)
+        sorted_values, order = torch.sort(flat, stable=True)
+        bounds = torch.arange(num_segments + 1, device=flat.device, dtype=sorted_values.dtype)
+        offsets = torch.searchsorted(sorted_values, bounds)
+        return order.to(torch.int32), offsets.to(torch.int32)
+
+    return PLANS.get("segment", index, (num_segments,), build)

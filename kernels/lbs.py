@@ -1,0 +1,331 @@
+"""Linear blend skinning: Warp kernels, their torch autograd bridge and the public op ``skin_points``.
+
+Math (per batch element ``b`` and point ``n``, over the point's bone influences ``k``)::
+
+    blended[b, n] = Σ_k w[n, k] · A[b, j(n, k)]                        (3×3)
+    posed[b, n]   = blended[b, n] · p[b, n] + Σ_k w[n, k] · t[b, j(n, k)]
+
+with ``A`` and ``t`` the linear part and translation of the affine bone transforms; their bottom
+rows are ignored. ``blended`` is what rotates Gaussian orientations and covariances.
+
+The backward pass is written by hand so that no gradient is a contended scatter:
+
+* points and weights: one thread per point (or per point-influence pair), gathering what it needs;
+* bone transforms: every (point, influence) entry adds to one of only J bones, so the entries are
+  sorted by bone once (cached per index tensor) and each thread reduces a short run of consecutive
+  entries in registers, issuing one atomic add per bone it saw instead of one per entry.
+"""
+
+
+import torch
+import warp as wp
+from torch.autograd.function import once_differentiable
+
+from . import _checks
+from ._bridge import PLANS, checked_index_range, launch, per_scalar, segment_plan, to_warp, warp_scope
+
+# Entries reduced by one thread in the bone-gradient kernel: long enough to cut atomics ~32×,
+# short enough to keep tens of thousands of threads in flight on a GPU.
+_BONE_CHUNK = 32
+
+
+def _make_kernels(s: type):
+    vec3 = wp.types.vector(3, s)
+    mat33 = wp.types.matrix((3, 3), s)
+    zero = s(0.0)
+
+    @wp.kernel(enable_backward=False, module="unique")
+    def forward(
+        points: wp.array2d(dtype=vec3),  # [B or 1, N]
+        points_batched: int,
+        lin: wp.array2d(dtype=mat33),  # [B, J]
+        trans: wp.array2d(dtype=vec3),  # [B, J]
+        indices: wp.array2d(dtype=wp.int32),  # [N, K] (unused when dense)
+        weights: wp.array2d(dtype=s),  # [N, K] or [N, J] when dense
+        dense: int,
+        posed: wp.array2d(dtype=vec3),  # [B, N]
+        blended: wp.array2d(dtype=mat33),  # [B, N]
+    ):
+        b, n = wp.tid()
+        a = mat33()
+        t = vec3()
+        for k in range(weights.shape[1]):
+            w = weights[n, k]
+            if w != zero:
+                j = k
+                if dense == 0:
+                    j = indices[n, k]
+                a += w * lin[b, j]
+                t += w * trans[b, j]
+        posed[b, n] = a @ points[b * points_batched, n] + t
+        blended[b, n] = a
+
+    @wp.kernel(enable_backward=False, module="unique")
+    def backward_points(
+        blended: wp.array2d(dtype=mat33),  # [B, N]
+        v_posed: wp.array2d(dtype=vec3),  # [B, N]
+        points_batched: int,
+        v_points: wp.array2d(dtype=vec3),  # [B or 1, N]
+    ):
+        n = wp.tid()
+        acc = vec3()
+        for b in range(v_posed.shape[0]):
+            g = wp.transpose(blended[b, n]) @ v_posed[b, n]
+            if points_batched != 0:
+                v_points[b, n] = g
+            else:
+                acc += g
+        if points_batched == 0:
+            v_points[0, n] = acc
+
+    @wp.kernel(enable_backward=False, module="unique")
+    def backward_weights(
+        points: wp.array2d(dtype=vec3),
+        points_batched: int,
+        lin: wp.array2d(dtype=mat33),
+        trans: wp.array2d(dtype=vec3),
+        indices: wp.array2d(dtype=wp.int32),
+        dense: int,
+        v_posed: wp.array2d(dtype=vec3),  # [B, N]
+        v_blended: wp.array2d(dtype=mat33),  # [B, N]
+        v_weights: wp.array2d(dtype=s),  # [N, K]
+    ):
+        n, k = wp.tid()
+        j = k
+        if dense == 0:
+            j = indices[n, k]
+        acc = zero
+        for b in range(v_posed.shape[0]):
+            moved = lin[b, j] @ points[b * points_batched, n] + trans[b, j]
+            acc += wp.dot(v_posed[b, n], moved) + wp.ddot(v_blended[b, n], lin[b, j])
+        v_weights[n, k] = acc
+
+    @wp.kernel(enable_backward=False, module="unique")
+    def backward_bones(
+        points: wp.array2d(dtype=vec3),
+        points_batched: int,
+        indices: wp.array2d(dtype=wp.int32),
+        weights: wp.array2d(dtype=s),
+        dense: int,
+        order: wp.array(dtype=wp.int32),  # [N*K] entries sorted by bone (unused when dense)
+        chunk: int,
+        v_posed: wp.array2d(dtype=vec3),
+        v_blended: wp.array2d(dtype=mat33),
+        v_lin: wp.array2d(dtype=mat33),  # [B, J], accumulated
+        v_trans: wp.array2d(dtype=vec3),  # [B, J], accumulated
+    ):
+        b, c = wp.tid()
+        num_points = weights.shape[0]
+        per_point = weights.shape[1]
+        start = c * chunk
+        end = wp.min(start + chunk, num_points * per_point)
+        current = int(-1)
+        acc_a = mat33()
+        acc_t = vec3()
+        for e in range(start, end):
+            # Dense weights are visited bone-major (e = j·N + n); sparse ones through the sort order.
+            n = int(0)
+            k = int(0)
+            j = int(0)
+            if dense != 0:
+                j = e // num_points
+                n = e - j * num_points
+                k = j
+            else:
+                h = order[e]
+                n = h // per_point
+                k = h - n * per_point
+                j = indices[n, k]
+            if j != current:
+                if current >= 0:
+                    wp.atomic_add(v_lin, b, current, acc_a)
+                    wp.atomic_add(v_trans, b, current, acc_t)
+                current = j
+                acc_a = mat33()
+                acc_t = vec3()
+            w = weights[n, k]
+            if w != zero:
+                g = v_posed[b, n]
+                acc_a += w * (wp.outer(g, points[b * points_batched, n]) + v_blended[b, n])
+                acc_t += w * g
+        if current >= 0:
+            wp.atomic_add(v_lin, b, current, acc_a)
+            wp.atomic_add(v_trans, b, current, acc_t)
+
+    return {
+        "vec3": vec3,
+        "mat33": mat33,
+        "forward": forward,
+        "backward_points": backward_points,
+        "backward_weights": backward_weights,
+        "backward_bones": backward_bones,
+    }
+
+
+_kernels = per_scalar(_make_kernels)
+
+
+class _SkinPoints(torch.autograd.Function):
+    """Autograd bridge; inputs are validated, contiguous-or-not tensors of one dtype and device."""
+
+    @staticmethod
+    def forward(ctx, points, lin, trans, weights, indices):
+        # points [Bp, N, 3] (Bp = 1 or B), lin [B, J, 3, 3], trans [B, J, 3], weights [N, K],
+        # indices [N, K] int32 or None (dense).
+        kern = _kernels(points.dtype)
+        batch, num_points = lin.shape[0], points.shape[1]
+        dense = indices is None
+        dummy = torch.zeros((1, 1), dtype=torch.int32, device=points.device)
+        idx = dummy if dense else indices
+        posed = torch.empty((batch, num_points, 3), dtype=points.dtype, device=points.device)
+        blended = torch.empty((batch, num_points, 3, 3), dtype=points.dtype, device=points.device)
+        with warp_scope(points.device) as device:
+            launch(
+                kern["forward"],
+                (batch, num_points),
+                [
+                    to_warp(points, kern["vec3"]),
+                    int(points.shape[0] == batch),
+                    to_warp(lin, kern["mat33"]),
+                    to_warp(trans, kern["vec3"]),
+                    to_warp(idx),
+                    to_warp(weights),
+                    int(dense),
+                    to_warp(posed, kern["vec3"]),
+                    to_warp(blended, kern["mat33"]),
+                ],
+                device,
+            )
+        ctx.save_for_backward(points, lin, trans, weights, idx, blended)
+        ctx.dense = dense
+        ctx.indices = indices
+        return posed, blended
+
+    @staticmethod
+    @once_differentiable
+    def backward(ctx, v_posed, v_blended):
+        points, lin, trans, weights, idx, blended = ctx.saved_tensors
+        kern = _kernels(points.dtype)
+        vec3, mat33 = kern["vec3"], kern["mat33"]
+        batch, num_bones = lin.shape[:2]
+        num_points, per_point = weights.shape
+        points_batched = int(points.shape[0] == batch)
+        v_posed = v_posed.contiguous()
+        v_blended = v_blended.contiguous()
+        want_points, want_lin, want_trans, want_weights = ctx.needs_input_grad[:4]
+        v_points = v_lin = v_trans = v_weights = None
+        with warp_scope(points.device) as device:
+            common = dict(posed=to_warp(v_posed, vec3), blended=to_warp(v_blended, mat33))
+            if want_points:
+                v_points = torch.empty_like(points)
+                launch(
+                    kern["backward_points"],
+                    num_points,
+                    [to_warp(blended, mat33), common["posed"], points_batched, to_warp(v_points, vec3)],
+                    device,
+                )
+            if want_weights:
+                v_weights = torch.empty_like(weights)
+                launch(
+                    kern["backward_weights"],
+                    (num_points, per_point),
+                    [
+                        to_warp(points, vec3),
+                        points_batched,
+                        to_warp(lin, mat33),
+                        to_warp(trans, vec3),
+                        to_warp(idx),
+                        int(ctx.dense),
+                        common["posed"],
+                        common["blended"],
+                        to_warp(v_weights),
+                    ],
+                    device,
+                )
+            if want_lin or want_trans:
+                v_lin = torch.zeros_like(lin)
+                v_trans = torch.zeros_like(trans)
+                if ctx.dense:
+                    order = idx.reshape(-1)  # unused by the dense path
+                else:
+                    order, _ = segment_plan(ctx.indices, num_bones)
+                chunks = -(-num_points * per_point // _BONE_CHUNK)
+                launch(
+                    kern["backward_bones"],
+                    (batch, chunks),
+                    [
+                        to_warp(points, vec3),
+                        points_batched,
+                        to_warp(idx),
+                        to_warp(weights),
+                        int(ctx.dense),
+                        to_warp(order),
+                        _BONE_CHUNK,
+                        common["posed"],
+                        common["blended"],
+                        to_warp(v_lin, mat33),
+                        to_warp(v_trans, vec3),
+                    ],
+                    device,
+                )
+        return v_points, v_lin, v_trans, v_weights, None
+
+
+def skin_points(
+    points: torch.Tensor,
+    bone_transforms: torch.Tensor,
+    skin_weights: torch.Tensor,
+    skin_indices: torch.Tensor | None = None,
+    *,
+    check_values: bool = True,
+) -> tuple[torch.Tensor, torch.Tensor]:
+    """Skin points with linear blend skinning (differentiable, float32 or float64, CPU or CUDA).
+
+    Args:
+        points: ``[N, 3]`` shared by the batch, or ``[B, N, 3]`` one set per batch element.
+        bone_transforms: ``[B, J, 4, 4]`` affine bone transforms (canonical → posed, column-vector
+            convention ``x' = T x``); the bottom row is ignored.
+        skin_weights: dense ``[N, J]`` when ``skin_indices`` is None, else sparse ``[N, K]``.
+        skin_indices: ``[N, K]`` int32/int64 bone index of each sparse weight, or None. Its range
+            ``[0, J)`` is checked once per index tensor.
+        check_values: check that the weights are finite; this reads them back (a device sync).
+            Pass False in hot loops once the weights are validated.
+
+    Returns:
+        ``posed [B, N, 3]`` and ``blended [B, N, 3, 3]``, the weight-blended linear part that maps
+        canonical directions (and covariance factors) to posed ones. Same dtype and device as
+        ``points``; gradients flow to points, bone transforms and weights.
+    """
+    _checks.tensor("points", points, _checks.FLOATS)
+    _checks.tensor("bone_transforms", bone_transforms, _checks.FLOATS)
+    _checks.tensor("skin_weights", skin_weights, _checks.FLOATS)
+    _checks.same_dtype("points", points, bone_transforms=bone_transforms, skin_weights=skin_weights)
+    _checks.same_device("points", points, bone_transforms=bone_transforms, skin_weights=skin_weights,
+                        skin_indices=skin_indices)
+    shapes = _checks.Shapes()
+    shapes.check("bone_transforms", bone_transforms, ("B", "J", 4, 4))
+    if points.dim() == 2:
+        shapes.check("points", points, ("N", 3))
+    else:
+        shapes.check("points", points, ("B", "N", 3))
+    if skin_indices is None:
+        shapes.check("skin_weights", skin_weights, ("N", "J"))
+    else:
+        _checks.tensor("skin_indices", skin_indices, _checks.INTS)
+        shapes.check("skin_weights", skin_weights, ("N", "K"))
+        shapes.check("skin_indices", skin_indices, ("N", "K"))
+    if check_values:
+        _checks.finite("skin_weights", skin_weights)
+    if skin_indices is not None:
+        checked_index_range("skin_indices", skin_indices, shapes["J"], "bones in bone_transforms")
+
+    indices32 = None
+    if skin_indices is not None:
+        indices32 = PLANS.get("int32", skin_indices, (), lambda: skin_indices.to(torch.int32).contiguous())
+    pts = points if points.dim() == 3 else points.unsqueeze(0)
+    lin = bone_transforms[..., :3, :3]
+    trans = bone_transforms[..., :3, 3]
+    return _SkinPoints.apply(pts, lin, trans, skin_weights, indices32)
+
+
+__all__ = ["skin_points"]
