@@ -60,9 +60,7 @@ def to_warp(t: torch.Tensor, dtype: type | None = None) -> Any:
     return wp.from_torch(t, dtype=dtype, requires_grad=False, return_ctype=True)
 
 
-def launch(
-    kernel: wp.Kernel, dim: int | Sequence[int], inputs: list, device: wp.context.Device
-) -> None:
+def launch(kernel: wp.Kernel, dim: int | Sequence[int], inputs: list, device: wp.context.Device) -> None:
     """Launch ``kernel`` unless the launch grid is empty (Warp rejects zero-sized grids on some paths)."""
     dims = (dim,) if isinstance(dim, int) else tuple(dim)
     if any(d == 0 for d in dims):

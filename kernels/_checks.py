@@ -40,19 +40,23 @@ class Shapes:
     def check(self, name: str, t: torch.Tensor, spec: Sequence[Dim]) -> None:
         pattern = "[" + ", ".join("*" if s is None else str(s) for s in spec) + "]"
         if t.dim() != len(spec):
-            raise ValueError(f"{name}: expected a {len(spec)}-D tensor of shape {pattern}, got shape "
-                             f"{_fmt_shape(t.shape)}")
+            raise ValueError(
+                f"{name}: expected a {len(spec)}-D tensor of shape {pattern}, got shape {_fmt_shape(t.shape)}"
+            )
         for axis, (want, got) in enumerate(zip(spec, t.shape, strict=True)):
             if want is None:
                 continue
             if isinstance(want, int):
                 if got != want:
-                    raise ValueError(f"{name}: expected shape {pattern}, got {_fmt_shape(t.shape)} "
-                                     f"(dimension {axis} must be {want})")
+                    raise ValueError(
+                        f"{name}: expected shape {pattern}, got {_fmt_shape(t.shape)} (dimension {axis} must be {want})"
+                    )
             elif want in self.dims:
                 if got != self.dims[want]:
-                    raise ValueError(f"{name}: expected shape {pattern} with {want}={self.dims[want]} "
-                                     f"(from {self._origin[want]}), got {_fmt_shape(t.shape)}")
+                    raise ValueError(
+                        f"{name}: expected shape {pattern} with {want}={self.dims[want]} "
+                        f"(from {self._origin[want]}), got {_fmt_shape(t.shape)}"
+                    )
             else:
                 self.dims[want] = int(got)
                 self._origin[want] = name
@@ -73,8 +77,10 @@ def tensor(name: str, t: object, dtypes: Sequence[torch.dtype]) -> torch.Tensor:
 def same_dtype(reference: str, ref: torch.Tensor, **others: torch.Tensor | None) -> None:
     for name, t in others.items():
         if t is not None and t.dtype != ref.dtype:
-            raise TypeError(f"{name}: expected dtype {str(ref.dtype).replace('torch.', '')} like {reference}, "
-                            f"got {str(t.dtype).replace('torch.', '')}")
+            raise TypeError(
+                f"{name}: expected dtype {str(ref.dtype).replace('torch.', '')} like {reference}, "
+                f"got {str(t.dtype).replace('torch.', '')}"
+            )
 
 
 def same_device(reference: str, ref: torch.Tensor, **others: torch.Tensor | None) -> None:

@@ -14,7 +14,6 @@ tensor (``segment_plan``, built on the device once per index tensor and cached):
 Feature tensors are ``[N, *]``: trailing dimensions are flattened into one feature axis.
 """
 
-
 import math
 
 import torch
@@ -138,8 +137,15 @@ def _spmm(x, self_coef, edge_coef, edges32, order, offsets) -> torch.Tensor:
         launch(
             _kernels(x.dtype)["sym_spmm"],
             x.shape,
-            [to_warp(x), to_warp(self_coef), to_warp(edge_coef), to_warp(edges32), to_warp(order),
-             to_warp(offsets), to_warp(out)],
+            [
+                to_warp(x),
+                to_warp(self_coef),
+                to_warp(edge_coef),
+                to_warp(edges32),
+                to_warp(order),
+                to_warp(offsets),
+                to_warp(out),
+            ],
             device,
         )
     return out
@@ -196,8 +202,12 @@ class _SymSpmm(torch.autograd.Function):
                 launch(kern["row_dots"], x.shape[0], [to_warp(x), to_warp(v_out), to_warp(v_self)], device)
             if want_edge:
                 v_edge = torch.empty_like(edge_coef)
-                launch(kern["edge_dots"], edge_coef.shape[0],
-                       [to_warp(x), to_warp(v_out), to_warp(edges32), to_warp(v_edge)], device)
+                launch(
+                    kern["edge_dots"],
+                    edge_coef.shape[0],
+                    [to_warp(x), to_warp(v_out), to_warp(edges32), to_warp(v_edge)],
+                    device,
+                )
         return v_x, v_self, v_edge, None, None, None
 
 
@@ -373,8 +383,9 @@ class GraphConv(torch.nn.Module):
         check_values: bool = True,
     ) -> torch.Tensor:
         if x.dim() not in (2, 3) or x.shape[-1] != self.in_features:
-            raise ValueError(f"x: expected shape [N, {self.in_features}] or [B, N, {self.in_features}], "
-                             f"got {list(x.shape)}")
+            raise ValueError(
+                f"x: expected shape [N, {self.in_features}] or [B, N, {self.in_features}], got {list(x.shape)}"
+            )
         batched = x.dim() == 3
         nodes_first = x.transpose(0, 1) if batched else x  # [N, B, in] or [N, in]
 

@@ -16,7 +16,6 @@ The backward pass is written by hand so that no gradient is a contended scatter:
   entries in registers, issuing one atomic add per bone it saw instead of one per entry.
 """
 
-
 import torch
 import warp as wp
 from torch.autograd.function import once_differentiable
@@ -300,8 +299,9 @@ def skin_points(
     _checks.tensor("bone_transforms", bone_transforms, _checks.FLOATS)
     _checks.tensor("skin_weights", skin_weights, _checks.FLOATS)
     _checks.same_dtype("points", points, bone_transforms=bone_transforms, skin_weights=skin_weights)
-    _checks.same_device("points", points, bone_transforms=bone_transforms, skin_weights=skin_weights,
-                        skin_indices=skin_indices)
+    _checks.same_device(
+        "points", points, bone_transforms=bone_transforms, skin_weights=skin_weights, skin_indices=skin_indices
+    )
     shapes = _checks.Shapes()
     shapes.check("bone_transforms", bone_transforms, ("B", "J", 4, 4))
     if points.dim() == 2:
