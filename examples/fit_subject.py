@@ -55,7 +55,7 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--device", default="cpu", help="torch device: cpu or cuda[:i]")
     parser.add_argument("--steps", type=int, default=50)
     args = parser.parse_args(argv)
-    wp.config.quiet = True  # no per-module compile messages in the demo's output
+    wp.config.log_level = wp.LOG_WARNING  # no greeting or per-module compile messages in the output
     device = torch.device(args.device)
     if device.type == "cuda" and not torch.cuda.is_available():
         print("error: --device cuda given, but torch sees no CUDA device", file=sys.stderr)
