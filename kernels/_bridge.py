@@ -55,7 +55,10 @@ def warp_scope(device: torch.device) -> Iterator[wp.context.Device]:
 
 def to_warp(t: torch.Tensor, dtype: type | None = None) -> Any:
     """A Warp array descriptor that aliases ``t`` (made contiguous first when it is not)."""
-    if not t.is_contiguous():
+    if t.numel() == 0:
+        # torch calls any empty tensor contiguous, whatever its strides; Warp checks them.
+        t = torch.empty(t.shape, dtype=t.dtype, device=t.device)
+    elif not t.is_contiguous():
         t = t.contiguous()
     return wp.from_torch(t, dtype=dtype, requires_grad=False, return_ctype=True)
 

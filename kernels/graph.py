@@ -215,7 +215,7 @@ def _rows(name: str, x: torch.Tensor) -> torch.Tensor:
     _checks.tensor(name, x, _checks.FLOATS)
     if x.dim() == 0:
         raise ValueError(f"{name}: expected a tensor of shape [N, *], got a scalar")
-    return x.reshape(x.shape[0], -1)
+    return x.reshape(x.shape[0], math.prod(x.shape[1:]))
 
 
 def _index(name: str, index: torch.Tensor, upper: int, what: str) -> torch.Tensor:
