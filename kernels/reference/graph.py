@@ -23,14 +23,15 @@ def gcn_aggregate(
 ) -> torch.Tensor:
     del check_values
     n = x.shape[0]
+    rows = x.reshape(n, -1)
     src, dst = edges[:, 0].long(), edges[:, 1].long()
     w = edge_weight if edge_weight is not None else torch.ones(edges.shape[0], dtype=x.dtype, device=x.device)
-    adjacency = torch.zeros((n, n), dtype=x.dtype, device=x.device)
-    adjacency = adjacency.index_put((src, dst), w, accumulate=True).index_put((dst, src), w, accumulate=True)
-    adjacency = adjacency + torch.eye(n, dtype=x.dtype, device=x.device)
-    inv_sqrt = adjacency.sum(dim=1).rsqrt()
-    normalised = inv_sqrt[:, None] * adjacency * inv_sqrt[None, :]
-    return (normalised @ x.reshape(n, -1)).reshape(x.shape)
+    degree = torch.ones(n, dtype=x.dtype, device=x.device).index_add(0, src, w).index_add(0, dst, w)
+    inv_sqrt = degree.rsqrt()
+    coef = (w * inv_sqrt[src] * inv_sqrt[dst])[:, None]
+    out = rows / degree[:, None]
+    out = out.index_add(0, src, coef * rows[dst]).index_add(0, dst, coef * rows[src])
+    return out.reshape(x.shape)
 
 
 def edges_from_faces(faces: torch.Tensor) -> torch.Tensor:

@@ -82,6 +82,18 @@ def test_gcn_aggregate(weighted, dtype, device, gen):
     grads_match(ours, theirs, tuple(inputs), randn(gen, out.shape, dtype, device), dtype)
 
 
+def test_gcn_aggregate_equals_dense_normalised_adjacency(device, gen):
+    edges = random_edges(gen, 7, 9, device)
+    w = torch.rand(edges.shape[0], generator=gen, dtype=torch.float64).to(device)
+    adjacency = torch.eye(7, dtype=torch.float64, device=device)
+    for (i, j), wij in zip(edges.tolist(), w.tolist(), strict=True):
+        adjacency[i, j] += wij
+        adjacency[j, i] += wij
+    d = adjacency.sum(1).rsqrt()
+    x = randn(gen, (7, 3), torch.float64, device)
+    torch.testing.assert_close(gcn_aggregate(x, edges, w), (d[:, None] * adjacency * d[None]) @ x)
+
+
 def test_gcn_aggregate_duplicate_edges_add_up(device):
     edges = torch.tensor([[0, 1], [1, 0], [0, 1]], device=device)
     x = torch.tensor([[1.0], [0.0]], device=device)
