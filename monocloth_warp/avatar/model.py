@@ -1,0 +1,164 @@
+"""The decomposed Gaussian avatar: one Gaussian per template vertex, split into face, hands, body, cloth.
+
+Per-Gaussian learnable attributes live in canonical space: position offset, colour (RGB through a
+sigmoid), log-scale, rotation (wxyz quaternion) and opacity (through a sigmoid). Canonical features
+come from a triplane; a light classifier on them predicts which Gaussians are cloth; CloSim predicts
+per-frame offsets of the cloth Gaussians; a small pose-conditioned MLP predicts the minor offsets of
+exposed body parts. Posing is ``LBS(v_cano + Δx_t)`` (the paper's Eq. for ``v_t``).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import torch
+from torch import nn
+
+from monocloth_warp.cloth.closim import CloSim, CloSimConfig, pose_features, split_offsets
+
+from .template import PARTS, AvatarTemplate
+from .triplane import Triplane
+
+
+@dataclass(frozen=True)
+class AvatarConfig:
+    """How the avatar is parameterised (see the paper's Method section for the defaults)."""
+
+    triplane_channels: int = 32  # 3 planes × 32 = the paper's 96-d canonical feature
+    triplane_resolution: int = 128
+    isotropic: bool = False  # the paper fixes isotropic Gaussians for monocular input
+    learn_opacity: bool = True  # the paper fixes opacity to 1
+    init_opacity: float = 0.95
+    scale_factor: float = 0.6  # initial scale as a fraction of the mean incident edge length
+    body_offsets: bool = True  # pose-dependent offsets of non-cloth Gaussians
+    cloth_threshold: float = 0.5
+    closim: CloSimConfig = field(default_factory=CloSimConfig)
+
+
+def _positional_encoding(x: torch.Tensor, bands: int = 4) -> torch.Tensor:
+    freqs = 2.0 ** torch.arange(bands, dtype=x.dtype, device=x.device) * torch.pi
+    angles = x[..., None] * freqs  # [N, 3, bands]
+    return torch.cat([x, angles.sin().flatten(1), angles.cos().flatten(1)], dim=1)
+
+
+class GaussianAvatar(nn.Module):
+    """Canonical Gaussians + triplane + cloth classifier + CloSim, for one subject.
+
+    Args:
+        template: the canonical mesh, skinning, parts and graph (see :class:`AvatarTemplate`).
+        config: parameterisation options.
+    """
+
+    def __init__(self, template: AvatarTemplate, config: AvatarConfig = AvatarConfig()) -> None:
+        super().__init__()
+        self.config = config
+        self.template = template
+        n = template.num_verts
+        for name, value in template.state().items():
+            self.register_buffer(f"t_{name}", value)
+        self.offset = nn.Parameter(torch.zeros(n, 3))
+        self.color = nn.Parameter(torch.zeros(n, 3))  # sigmoid(0) = mid grey
+        self.log_scale = nn.Parameter(self._initial_log_scale().expand(n, 1 if config.isotropic else 3).clone())
+        self.rotation = nn.Parameter(torch.tensor([1.0, 0.0, 0.0, 0.0]).repeat(n, 1))
+        logit = torch.logit(torch.tensor(config.init_opacity))
+        self.opacity = nn.Parameter(torch.full((n,), float(logit)), requires_grad=config.learn_opacity)
+
+        lo, hi = template.verts.min(0).values, template.verts.max(0).values
+        pad = 0.05 * (hi - lo).max()
+        self.triplane = Triplane(lo - pad, hi + pad, config.triplane_channels, config.triplane_resolution)
+        feat = self.triplane.out_features
+        self.classifier = nn.Sequential(nn.Linear(feat + 27, 64), nn.ReLU(), nn.Linear(64, 1))
+        self.closim = CloSim(config.closim)
+        pose_width = template.feature_influence.shape[1] * 6
+        self.body_mlp = nn.Sequential(nn.Linear(feat + pose_width, 64), nn.ReLU(), nn.Linear(64, 3))
+        with torch.no_grad():
+            self.body_mlp[-1].weight.mul_(1e-3)
+            self.body_mlp[-1].bias.zero_()
+        self.register_buffer("cloth", torch.zeros(n, dtype=torch.bool))
+        self.register_buffer("cloth_edges", torch.zeros((0, 2), dtype=torch.int64))
+
+    def _initial_log_scale(self) -> torch.Tensor:
+        verts, edges = self.template.verts, self.template.edges
+        length = (verts[edges[:, 0]] - verts[edges[:, 1]]).norm(dim=1)
+        total = torch.zeros(verts.shape[0]).index_add(0, edges[:, 0], length).index_add(0, edges[:, 1], length)
+        count = torch.zeros(verts.shape[0]).index_add(0, edges[:, 0], torch.ones_like(length))
+        count = count.index_add(0, edges[:, 1], torch.ones_like(length)).clamp_min(1)
+        return torch.log(self.config.scale_factor * (total / count).clamp_min(1e-4))[:, None]
+
+    # ----- canonical attributes ---------------------------------------------------------------------
+
+    @property
+    def num_gaussians(self) -> int:
+        return self.offset.shape[0]
+
+    def part_mask(self, part: str) -> torch.Tensor:
+        if part == "cloth":
+            return self.cloth
+        if part not in PARTS:
+            raise ValueError(f"part: expected one of {(*PARTS, 'cloth')}, got {part!r}")
+        return (self.t_parts == PARTS.index(part)) & ~self.cloth
+
+    def canonical_positions(self) -> torch.Tensor:
+        return self.t_verts + self.offset
+
+    def canonical_features(self) -> torch.Tensor:
+        return self.triplane(self.t_verts)
+
+    def cloth_logits(self, features: torch.Tensor | None = None) -> torch.Tensor:
+        """``[N]`` logits of the cloth classifier on canonical features and position."""
+        features = self.canonical_features() if features is None else features
+        return self.classifier(torch.cat([features, _positional_encoding(self.t_verts)], dim=1))[:, 0]
+
+    def scales(self) -> torch.Tensor:
+        return self.log_scale.exp().expand(-1, 3)
+
+    def opacities(self) -> torch.Tensor:
+        return torch.sigmoid(self.opacity) if self.config.learn_opacity else torch.ones_like(self.opacity)
+
+    # ----- cloth set ---------------------------------------------------------------------------------
+
+    def set_cloth(self, mask: torch.Tensor) -> None:
+        """Fix the cloth set (``[N]`` bool) and rebuild the garment graph CloSim runs on."""
+        mask = mask.to(self.cloth.device, torch.bool)
+        self.cloth.copy_(mask)
+        index = torch.full((self.num_gaussians,), -1, dtype=torch.int64, device=mask.device)
+        index[mask] = torch.arange(int(mask.sum()), device=mask.device)
+        e = self.t_edges
+        keep = mask[e[:, 0]] & mask[e[:, 1]]
+        self.cloth_edges = index[e[keep]]
+
+    # ----- per-frame offsets -------------------------------------------------------------------------
+
+    def cloth_offsets(self, joint_rotations: torch.Tensor, features: torch.Tensor | None = None,
+                      hidden: torch.Tensor | None = None) -> tuple[torch.Tensor, torch.Tensor]:
+        """CloSim on a pose window: ``joint_rotations [T, P, 3, 3]`` → offsets ``[T, Nc, 7]``, hidden."""
+        features = self.canonical_features() if features is None else features
+        cloth = self.cloth
+        feat_pose = pose_features(joint_rotations, self.t_feature_influence[cloth])
+        return self.closim(features[cloth], feat_pose, self.cloth_edges, hidden)
+
+    def body_offsets(self, joint_rotations: torch.Tensor, features: torch.Tensor) -> torch.Tensor:
+        """Pose-dependent offsets of the non-cloth Gaussians for one frame ``[P, 3, 3]`` → ``[N, 3]``."""
+        if not self.config.body_offsets:
+            return features.new_zeros((self.num_gaussians, 3))
+        feat_pose = pose_features(joint_rotations[None], self.t_feature_influence)[0]
+        delta = self.body_mlp(torch.cat([features, feat_pose], dim=1))
+        return delta * (~self.cloth)[:, None]
+
+    def canonical_frame(self, cloth_offsets: torch.Tensor | None, body_offsets: torch.Tensor | None):
+        """Canonical means, colours ``[N,3]`` in [0,1] and scales of one frame, given its offsets.
+
+        ``cloth_offsets`` is ``[Nc, 7]`` (Δx, Δc, Δs of the cloth Gaussians) or None.
+        """
+        means = self.canonical_positions()
+        color = self.color
+        log_scale = self.log_scale.expand(-1, 3)
+        if body_offsets is not None:
+            means = means + body_offsets
+        if cloth_offsets is not None and cloth_offsets.shape[0]:
+            dx, dc, ds = split_offsets(cloth_offsets)
+            cloth = self.cloth
+            means = means.index_put((cloth,), means[cloth] + dx)
+            color = color.index_put((cloth,), color[cloth] + dc)
+            log_scale = log_scale.index_put((cloth,), log_scale[cloth] + ds)
+        return means, torch.sigmoid(color), log_scale.exp()
