@@ -1,0 +1,233 @@
+"""The generator core of synthetic subjects: render moving meshes into a complete subject on disk.
+
+:func:`synthesize_subject` takes per-frame meshes (e.g. a posed body and a simulated garment, each
+with faces, UVs, texture and label) and a camera path, ray-casts every frame with the independent
+renderer (``raycast``), and writes a subject in the monocloth format with full ground truth: RGB,
+person mask, cloth labels, depth, normals, GT meshes, cameras, the poses passed through, a
+train/test split by frame (held-out poses) and novel-view cameras around every test frame. It is
+deterministic: the same inputs write the same files.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Mapping, Sequence
+from dataclasses import dataclass, field, replace
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+
+from .cameras import CameraPath, camera_path, novel_view_cameras
+from .files import depth_scale_for
+from .monocloth_writer import SubjectWriter
+from .raycast import RayCaster, RenderMesh, RenderOutput, Shading
+from .subject import DEFAULT_CLOTH_CLASSES, DEFAULT_LABEL_MAP, Body
+
+
+@dataclass(frozen=True)
+class SynthMesh:
+    """One mesh of a synthetic scene over N frames.
+
+    Attributes:
+        name: file-safe name (``"body"``, ``"garment"``); GT meshes go to ``meshes/<name>/``.
+        label: the label-map class it is (``"body"``, ``"full_garment"``, …).
+        verts: [N, V, 3] float world positions per frame (metres, y up).
+        faces: [F, 3] int triangles.
+        texture, uvs, uv_faces, vertex_colors: appearance, as in :class:`~.raycast.RenderMesh`.
+        save: write the per-frame GT mesh.
+    """
+
+    name: str
+    label: str
+    verts: torch.Tensor
+    faces: torch.Tensor
+    texture: torch.Tensor | np.ndarray | None = None
+    uvs: torch.Tensor | None = None
+    uv_faces: torch.Tensor | None = None
+    vertex_colors: torch.Tensor | None = None
+    save: bool = True
+
+
+@dataclass(frozen=True)
+class SynthConfig:
+    """Image size, timing, cameras, light, split and novel views of a synthetic subject.
+
+    ``split``: ``"tail"`` holds out the last ``test_fraction`` of the frames (poses never seen in
+    training), ``"interleaved"`` every k-th frame; ``test_frames`` overrides both. ``novel_views``
+    cameras per test frame sit around the subject at the training camera's distance.
+    """
+
+    width: int = 256
+    height: int = 256
+    fps: float = 30.0
+    camera: CameraPath = field(default_factory=CameraPath)
+    shading: Shading = field(default_factory=Shading)
+    split: str = "tail"
+    test_fraction: float = 0.2
+    test_frames: tuple[int, ...] | None = None
+    novel_views: int = 4
+    novel_elevations_deg: tuple[float, ...] = (0.0, 20.0)
+    label_map: Mapping[str, int] = field(default_factory=lambda: dict(DEFAULT_LABEL_MAP))
+    cloth_classes: tuple[str, ...] = DEFAULT_CLOTH_CLASSES
+
+    def __post_init__(self) -> None:
+        if self.split not in ("tail", "interleaved"):
+            raise ValueError(f"SynthConfig.split: expected 'tail' or 'interleaved', got {self.split!r}")
+        if not 0 <= self.test_fraction < 1:
+            raise ValueError(f"SynthConfig.test_fraction: expected [0, 1), got {self.test_fraction}")
+        if self.novel_views < 0:
+            raise ValueError("SynthConfig.novel_views: expected >= 0")
+
+
+def held_out_frames(n: int, fraction: float, mode: str = "tail") -> list[int]:
+    """Test frame indices: the last ``round(fraction·n)`` frames, or as many spread evenly (interleaved)."""
+    k = round(fraction * n)
+    if k == 0:
+        return []
+    if mode == "tail":
+        return list(range(n - k, n))
+    step = n / k
+    return sorted({min(n - 1, int(step * (i + 0.5))) for i in range(k)})
+
+
+def _to_uint8(rgb: torch.Tensor) -> np.ndarray:
+    return (rgb.clamp(0, 1) * 255.0 + 0.5).to(torch.uint8).cpu().numpy()
+
+
+def _view(out: RenderOutput) -> dict[str, Any]:
+    return {
+        "image": _to_uint8(out.rgb),
+        "mask": out.mask.cpu().numpy(),
+        "labels": out.labels.cpu().numpy(),
+        "normals": out.normals.cpu().numpy(),
+        "depth": out.depth.cpu().numpy(),
+    }
+
+
+def _max_depth(verts: Sequence[torch.Tensor], viewmats: torch.Tensor) -> float:
+    pts = torch.cat([v.to(torch.float64).cpu() for v in verts])
+    z = pts @ viewmats[:, 2, :3].T + viewmats[:, 2, 3]
+    return float(z.max())
+
+
+def synthesize_subject(
+    path: str | Path,
+    meshes: Sequence[SynthMesh],
+    config: SynthConfig = SynthConfig(),
+    *,
+    poses: Mapping[str, Any],
+    body: Body,
+    cameras: tuple[torch.Tensor, torch.Tensor] | None = None,
+    targets: torch.Tensor | None = None,
+    metadata: Mapping[str, Any] | None = None,
+    overwrite: bool = False,
+    device: torch.device | str = "cpu",
+    progress: Callable[[int, int], None] | None = None,
+) -> Path:
+    """Render a synthetic subject and write it (monocloth format) to ``path``; returns the folder.
+
+    Args:
+        meshes: the scene's meshes over N frames (all with the same N).
+        config: image size, camera path, light, split and novel views.
+        poses: body pose arrays [N, ...] to pass through to ``poses.npz`` (the body model's keys).
+        body: body model id and shape parameters, written to ``subject.json``.
+        cameras: (Ks [N, 3, 3], viewmats [N, 4, 4]) to use instead of ``config.camera``.
+        targets: [N, 3] points the camera path aims at (default: centre of the meshes' bounds).
+        metadata: extra JSON-serialisable fields for ``subject.json``.
+        device: where to ray-cast (``cpu`` or ``cuda``).
+        progress: called with (frames done, N) after each frame.
+    """
+    if not meshes:
+        raise ValueError("meshes: expected at least one mesh")
+    n = int(meshes[0].verts.shape[0])
+    for m in meshes:
+        if m.verts.dim() != 3 or m.verts.shape[0] != n or m.verts.shape[2] != 3:
+            raise ValueError(f"meshes[{m.name!r}].verts: expected [{n}, V, 3], got {list(m.verts.shape)}")
+        if m.label not in config.label_map:
+            raise ValueError(f"meshes[{m.name!r}].label: {m.label!r} is not in the label map {dict(config.label_map)}")
+    w, h = config.width, config.height
+    if targets is None:
+        lo = torch.stack([m.verts.amin(dim=1) for m in meshes]).amin(0)
+        hi = torch.stack([m.verts.amax(dim=1) for m in meshes]).amax(0)
+        targets = (0.5 * (lo + hi)).to(torch.float64)
+    Ks, viewmats = cameras if cameras is not None else camera_path(config.camera, targets, w, h)
+    Ks, viewmats = torch.as_tensor(Ks, dtype=torch.float64), torch.as_tensor(viewmats, dtype=torch.float64)
+    if Ks.shape != (n, 3, 3) or viewmats.shape != (n, 4, 4):
+        raise ValueError(f"cameras: expected Ks [{n}, 3, 3] and viewmats [{n}, 4, 4]")
+
+    names = [f"{i:06d}" for i in range(n)]
+    test = (
+        sorted(config.test_frames)
+        if config.test_frames is not None
+        else held_out_frames(n, config.test_fraction, config.split)
+    )
+    if any(not 0 <= t < n for t in test):
+        raise ValueError(f"test_frames: expected indices in [0, {n}), got {test}")
+    test_set = set(test)
+    novel = {
+        t: novel_view_cameras(targets[t], viewmats[t], config.novel_views, elevation_deg=config.novel_elevations_deg)
+        for t in test
+        if config.novel_views > 0
+    }
+    all_views = torch.cat([viewmats, *novel.values()]) if novel else viewmats
+    depth_scale = depth_scale_for(1.05 * _max_depth([m.verts.reshape(-1, 3) for m in meshes], all_views))
+
+    caster = RayCaster(
+        [
+            RenderMesh(
+                faces=m.faces,
+                label=config.label_map[m.label],
+                texture=None if m.texture is None else torch.as_tensor(m.texture),
+                uvs=m.uvs,
+                uv_faces=m.uv_faces,
+                vertex_colors=m.vertex_colors,
+            )
+            for m in meshes
+        ],
+        device=device,
+    )
+    with SubjectWriter(
+        path,
+        width=w,
+        height=h,
+        fps=config.fps,
+        body=body,
+        label_map=config.label_map,
+        cloth_classes=config.cloth_classes,
+        depth_scale=depth_scale,
+        overwrite=overwrite,
+    ) as writer:
+        for i, name in enumerate(names):
+            caster.set_vertices([m.verts[i] for m in meshes])
+            shading = replace(config.shading, seed=config.shading.seed + i)
+            v = _view(caster.render(Ks[i], viewmats[i], w, h, shading))
+            saved = {m.name: (m.verts[i], m.faces, m.label) for m in meshes if m.save}
+            writer.add_frame(
+                name, v["image"], v["mask"], Ks[i], viewmats[i], labels=v["labels"], normals=v["normals"],
+                depth=v["depth"], meshes=saved,
+            )  # fmt: skip
+            for k, vm in enumerate(novel.get(i, ())):
+                shading_k = replace(shading, seed=shading.seed * 64 + k + 1)
+                nv = _view(caster.render(Ks[i], vm, w, h, shading_k))
+                writer.add_novel_view(
+                    name,
+                    nv["image"],
+                    nv["mask"],
+                    Ks[i],
+                    vm,
+                    labels=nv["labels"],
+                    normals=nv["normals"],
+                    depth=nv["depth"],
+                )
+            if progress is not None:
+                progress(i + 1, n)
+        splits = {"train": [names[i] for i in range(n) if i not in test_set], "test": [names[i] for i in test]}
+        doc = {
+            "generator": "monocloth_warp.data.synth",
+            "camera": {"kind": config.camera.kind, "fov_y_deg": config.camera.fov_y_deg},
+            "shading": {"light_dir": list(config.shading.light_dir), "ambient": config.shading.ambient,
+                        "supersample": config.shading.supersample, "shadow_samples": config.shading.shadow_samples},
+            **dict(metadata or {}),
+        }  # fmt: skip
+        return writer.finish(poses, splits, doc)
