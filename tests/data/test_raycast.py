@@ -1,0 +1,146 @@
+"""The independent ray caster against analytic scenes: coverage, depth, normals, textures, shading."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import torch
+
+from monocloth_warp.data import RayCaster, RenderMesh, Shading, intrinsics_from_fov, look_at
+
+S = 48
+QUAD_FACES = torch.tensor([[0, 1, 2], [0, 2, 3]])
+QUAD_UVS = torch.tensor([[0.0, 0.0], [1.0, 0.0], [1.0, 1.0], [0.0, 1.0]])
+FLAT = Shading(ambient=1.0, light=0.0, shadow_samples=0)
+
+
+def quad(half: float = 1.0, z: float = 0.0, offset=(0.0, 0.0)) -> torch.Tensor:
+    """[4, 3] a square in the plane z, facing +z (counter-clockwise seen from +z)."""
+    x0, y0 = offset
+    return torch.tensor(
+        [[x0 - half, y0 - half, z], [x0 + half, y0 - half, z], [x0 + half, y0 + half, z], [x0 - half, y0 + half, z]]
+    )
+
+
+def camera(eye=(0.0, 0.0, 3.0), target=(0.0, 0.0, 0.0)):
+    return intrinsics_from_fov(45.0, S, S), look_at(eye, target)
+
+
+def _pixel_world(K, viewmat, depth_plane):
+    """World (x, y) where each pixel-centre ray of a camera on +z meets the plane z = 0."""
+    v, u = np.mgrid[0:S, 0:S] + 0.5
+    xc = (u - K[0, 2].item()) / K[0, 0].item()
+    yc = (v - K[1, 2].item()) / K[1, 1].item()
+    return xc * depth_plane, -yc * depth_plane
+
+
+def test_coverage_depth_normals(device):
+    K, vm = camera()
+    caster = RayCaster([RenderMesh(QUAD_FACES, label=3)], device)
+    caster.set_vertices([quad(0.77)])
+    out = caster.render(K, vm, S, S, FLAT)
+    x, y = _pixel_world(K, vm, 3.0)
+    inside = (np.abs(x) < 0.77) & (np.abs(y) < 0.77)
+    edge = (np.abs(np.abs(x) - 0.77) < 0.02) | (np.abs(np.abs(y) - 0.77) < 0.02)
+    mask = out.mask.cpu().numpy()
+    assert (mask == inside)[~edge].all() and inside.sum() > 100
+    assert out.labels.dtype == torch.uint8 and set(out.labels.unique().tolist()) == {0, 3}
+    hit = out.mask
+    assert torch.allclose(out.depth[hit], torch.tensor(3.0, device=device), atol=1e-5)
+    assert (out.depth[~hit] == 0).all() and (out.normals[~hit] == 0).all()
+    assert torch.allclose(out.normals[hit], torch.tensor([0.0, 0.0, -1.0], device=device), atol=1e-5)
+    assert set(out.face[hit].unique().tolist()) == {0, 1} and (out.mesh[hit] == 0).all()
+    assert (out.face[~hit] == -1).all() and (out.mesh[~hit] == -1).all()
+    background = torch.tensor(FLAT.background, device=device)
+    assert torch.allclose(out.rgb[~hit], background, atol=1e-5)
+
+
+def test_back_faces_face_the_camera_and_refit(device):
+    K, vm = camera()
+    caster = RayCaster([RenderMesh(QUAD_FACES.flip(1), label=1)], device)  # seen from behind
+    caster.set_vertices([quad(0.5)])
+    out = caster.render(K, vm, S, S, FLAT)
+    assert torch.allclose(out.normals[out.mask], torch.tensor([0.0, 0.0, -1.0], device=device), atol=1e-5)
+    caster.set_vertices([quad(0.5, z=-1.0)])
+    out = caster.render(K, vm, S, S, FLAT)
+    assert torch.allclose(out.depth[out.mask], torch.tensor(4.0, device=device), atol=1e-5)
+
+
+def test_texture_bilinear_and_vertex_colors(device):
+    texture = torch.tensor([[[1.0, 0, 0], [0, 1.0, 0]], [[0, 0, 1.0], [1.0, 1.0, 1.0]]])  # row 0 is v = 1 (top)
+    colors = torch.tensor([[0.5, 0.5, 0.5]] * 4)
+    K, vm = camera()
+    caster = RayCaster([RenderMesh(QUAD_FACES, 2, texture=texture, uvs=QUAD_UVS, vertex_colors=colors)], device)
+    caster.set_vertices([quad(1.0)])
+    out = caster.render(K, vm, S, S, FLAT)
+    x, y = _pixel_world(K, vm, 3.0)
+    expected_srgb = {(-0.5, 0.5): (1, 0, 0), (0.5, 0.5): (0, 1, 0), (-0.5, -0.5): (0, 0, 1), (0.5, -0.5): (1, 1, 1)}
+    for (cx, cy), rgb in expected_srgb.items():
+        r, c = np.unravel_index(np.argmin((x - cx) ** 2 + (y - cy) ** 2), x.shape)
+        u, v = (x[r, c] + 1) / 2, (y[r, c] + 1) / 2  # bilinear weights at this pixel, from the texel centres
+        tx, ty = np.clip(u * 2 - 0.5, 0, 1), np.clip((1 - v) * 2 - 0.5, 0, 1)
+        lin = texture.numpy() ** 2.2
+        want = (1 - ty) * ((1 - tx) * lin[0, 0] + tx * lin[0, 1]) + ty * ((1 - tx) * lin[1, 0] + tx * lin[1, 1])
+        want = (want * 0.5**2.2) ** (1 / 2.2)
+        assert np.allclose(out.rgb[r, c].cpu().numpy(), want, atol=2e-3), (cx, cy, rgb)
+
+
+def test_lambert_and_soft_shadows(device):
+    ground = torch.tensor([[-2.0, 0, 2.0], [2.0, 0, 2.0], [2.0, 0, -2.0], [-2.0, 0, -2.0]])  # faces +y
+    blocker = torch.tensor([[-0.3, 0.5, 0.3], [0.3, 0.5, 0.3], [0.3, 0.5, -0.3], [-0.3, 0.5, -0.3]])
+    meshes = [RenderMesh(QUAD_FACES, 1, vertex_colors=torch.full((4, 3), 0.8)), RenderMesh(QUAD_FACES, 2)]
+    caster = RayCaster(meshes, device)
+    caster.set_vertices([ground, blocker])
+    K, vm = intrinsics_from_fov(60.0, S, S), look_at((0.0, 3.0, 3.0), (0.0, 0.0, 0.0))
+    light = Shading(light_dir=(0.0, 1.0, 0.0), light=0.7, ambient=0.3, shadow_samples=8, light_radius_deg=2.0)
+    out = caster.render(K, vm, S, S, light)
+
+    def pixel(p):
+        q = vm[:3, :3] @ torch.tensor(p, dtype=torch.float64) + vm[:3, 3]
+        uv = K @ (q / q[2])
+        return int(uv[1]), int(uv[0])
+
+    shadowed, lit = pixel((0.0, 0.0, 0.0)), pixel((1.2, 0.0, 0.0))
+    assert out.labels[shadowed] == 1 and out.labels[lit] == 1
+    albedo = 0.8**2.2
+    assert np.isclose(out.rgb[shadowed].mean().item(), (albedo * 0.3) ** (1 / 2.2), atol=2e-3)
+    assert np.isclose(out.rgb[lit].mean().item(), (albedo * 1.0) ** (1 / 2.2), atol=2e-3)
+    no_shadow = caster.render(K, vm, S, S, Shading(light_dir=(0.0, 1.0, 0.0), light=0.7, ambient=0.3, shadow_samples=0))
+    assert np.isclose(no_shadow.rgb[shadowed].mean().item(), (albedo * 1.0) ** (1 / 2.2), atol=2e-3)
+
+
+def test_occlusion_labels_and_supersampling(device):
+    K, vm = camera()
+    caster = RayCaster([RenderMesh(QUAD_FACES, 1), RenderMesh(QUAD_FACES, 4)], device)
+    caster.set_vertices([quad(1.0), quad(0.4, z=0.5, offset=(0.3, 0.0))])
+    one = caster.render(K, vm, S, S, FLAT)
+    front = one.mesh == 1
+    assert front.any() and (one.labels[front] == 4).all()
+    assert torch.allclose(one.depth[front], torch.tensor(2.5, device=device))
+    assert ((one.mesh == 0) == (one.labels == 1)).all()
+    many = caster.render(K, vm, S, S, Shading(ambient=1.0, light=0.0, shadow_samples=0, supersample=3))
+    for name in ("mask", "labels", "depth", "normals", "mesh", "face"):
+        assert torch.equal(getattr(one, name), getattr(many, name)), name
+    assert torch.allclose(one.rgb[front], many.rgb[front], atol=1e-4)
+
+
+def test_deterministic(device):
+    K, vm = camera()
+    caster = RayCaster([RenderMesh(QUAD_FACES, 1)], device)
+    caster.set_vertices([quad(0.6)])
+    shading = Shading(shadow_samples=4, supersample=2, seed=7)
+    assert torch.equal(caster.render(K, vm, S, S, shading).rgb, caster.render(K, vm, S, S, shading).rgb)
+
+
+def test_bad_inputs():
+    with pytest.raises(ValueError, match="at least one"):
+        RayCaster([])
+    with pytest.raises(ValueError, match=r"meshes\[0\]: a texture must be"):
+        RayCaster([RenderMesh(QUAD_FACES, 1, texture=torch.zeros(2, 2, 3))])
+    caster = RayCaster([RenderMesh(QUAD_FACES, 1)])
+    with pytest.raises(RuntimeError, match="set_vertices first"):
+        caster.render(*camera(), S, S)
+    with pytest.raises(ValueError, match=r"verts\[0\]: expected \[4, 3\]"):
+        caster.set_vertices([torch.zeros(5, 3)])
+    with pytest.raises(ValueError, match="NaN"):
+        caster.set_vertices([torch.full((4, 3), float("nan"))])
