@@ -20,7 +20,7 @@ import numpy as np
 import torch
 import warp as wp
 
-from monocloth_warp.kernels._bridge import to_warp, warp_scope
+from monocloth_warp.kernels._bridge import launch, to_warp, warp_scope
 
 _GAMMA = 2.2
 _SHADOW_EPS = 1e-3  # metres: start shadow rays off the surface
@@ -241,14 +241,44 @@ def _render(
     out_rgb[row, col] = total / float(count)
 
 
+@wp.kernel(enable_backward=False)
+def _accumulate_normals(
+    points: wp.array(dtype=wp.vec3), faces: wp.array(dtype=wp.int32), normals: wp.array(dtype=wp.vec3)
+):
+    f = wp.tid()
+    i = faces[3 * f]
+    j = faces[3 * f + 1]
+    k = faces[3 * f + 2]
+    n = wp.cross(points[j] - points[i], points[k] - points[i])  # length = twice the area: area weighting
+    wp.atomic_add(normals, i, n)
+    wp.atomic_add(normals, j, n)
+    wp.atomic_add(normals, k, n)
+
+
+@wp.kernel(enable_backward=False)
+def _normalize(normals: wp.array(dtype=wp.vec3)):
+    v = wp.tid()
+    n = normals[v]
+    length = wp.length(n)
+    if length > 1.0e-20:
+        normals[v] = n / length
+
+
 def vertex_normals(verts: torch.Tensor, faces: torch.Tensor) -> torch.Tensor:
-    """[V, 3] area-weighted unit vertex normals of a triangle mesh (verts [V, 3], faces [F, 3] int64)."""
-    v0, v1, v2 = verts[faces[:, 0]], verts[faces[:, 1]], verts[faces[:, 2]]
-    face_n = torch.linalg.cross(v1 - v0, v2 - v0)
-    n = torch.zeros_like(verts)
-    for k in range(3):
-        n.index_add_(0, faces[:, k], face_n)
-    return n / n.norm(dim=1, keepdim=True).clamp_min(1e-12)
+    """[V, 3] float32 area-weighted unit vertex normals (verts [V, 3] float32, faces [F, 3] int), on
+    the device of ``verts``; vertices in no triangle get zero."""
+    points = verts.to(torch.float32).contiguous()
+    flat = faces.to(device=points.device, dtype=torch.int32).reshape(-1).contiguous()
+    normals = torch.zeros_like(points)
+    with warp_scope(points.device) as wd:
+        launch(
+            _accumulate_normals,
+            flat.numel() // 3,
+            [to_warp(points, wp.vec3), to_warp(flat), to_warp(normals, wp.vec3)],
+            wd,
+        )
+        launch(_normalize, points.shape[0], [to_warp(normals, wp.vec3)], wd)
+    return normals
 
 
 def _srgb_to_linear(c: torch.Tensor) -> torch.Tensor:
@@ -343,7 +373,7 @@ class RayCaster:
         if not bool(torch.isfinite(points).all()):
             raise ValueError("verts: NaN or infinite positions")
         self._points.copy_(points)
-        self._normals = vertex_normals(self._points, self.faces).contiguous()
+        self._normals = vertex_normals(self._points, self._faces32)
         with warp_scope(self.device) as wd:
             if self._mesh is None:
                 self._mesh = wp.Mesh(
