@@ -11,6 +11,7 @@ from .monocloth_reader import read_monocloth
 from .neuman import read_neuman
 from .peoplesnapshot import read_peoplesnapshot
 from .priors import Priors
+from .resize import downscale_subject
 from .subject import Subject
 from .xhumans import read_xhumans
 
@@ -38,7 +39,9 @@ def detect_format(path: str | Path) -> str:
     raise AssertionError("unreachable")
 
 
-def load_subject(path: str | Path, format: str = "auto", *, priors: Priors | None = None, **options: Any) -> Subject:
+def load_subject(
+    path: str | Path, format: str = "auto", *, priors: Priors | None = None, downscale: float = 1, **options: Any
+) -> Subject:
     """Load and validate a subject from disk into one in-memory :class:`Subject`.
 
     Args:
@@ -47,6 +50,8 @@ def load_subject(path: str | Path, format: str = "auto", *, priors: Priors | Non
             ``"peoplesnapshot"``, ``"xhumans"`` or ``"frames"``.
         priors: where to read external depth/normal/parsing priors (not for ``"monocloth"``, whose
             subjects carry their own); by default the ``priors/`` folders under ``path``.
+        downscale: shrink every view by this factor after loading (e.g. 2 for full-HD datasets);
+            intrinsics are scaled to match (see ``resize``).
         options: format options — ``fps`` for all but monocloth; ``fov_deg`` for ``"frames"``;
             ``splits`` (name → frame indices) for ``"peoplesnapshot"``.
 
@@ -79,11 +84,13 @@ def load_subject(path: str | Path, format: str = "auto", *, priors: Priors | Non
     if format == "monocloth":
         if priors is not None:
             raise ValueError("priors: monocloth subjects carry their own channels; priors apply to the other formats")
-        return read_monocloth(root)
-    reader = {
-        "neuman": read_neuman,
-        "peoplesnapshot": read_peoplesnapshot,
-        "xhumans": read_xhumans,
-        "frames": read_frames,
-    }
-    return reader[format](root, priors=priors, **options)
+        subject = read_monocloth(root)
+    else:
+        reader = {
+            "neuman": read_neuman,
+            "peoplesnapshot": read_peoplesnapshot,
+            "xhumans": read_xhumans,
+            "frames": read_frames,
+        }
+        subject = reader[format](root, priors=priors, **options)
+    return subject if downscale == 1 else downscale_subject(subject, downscale)

@@ -264,6 +264,12 @@ class Subject:
             depth=at(v.depths),
         )
 
+    def split(self, name: str) -> Views:
+        """The frames of split ``name`` (e.g. ``"train"``), as views selected from :attr:`frames`."""
+        if name not in self.splits:
+            raise KeyError(f"split {name!r}: this subject has the splits {sorted(self.splits)}")
+        return self.frames.select(self.splits[name])
+
     def cloth_mask(self, labels: torch.Tensor) -> torch.Tensor:
         """[..., H, W] bool: True where ``labels`` (uint8, this subject's label map) is a cloth class."""
         lut = torch.zeros(256, dtype=torch.bool)

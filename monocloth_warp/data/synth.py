@@ -223,11 +223,16 @@ def synthesize_subject(
             if progress is not None:
                 progress(i + 1, n)
         splits = {"train": [names[i] for i in range(n) if i not in test_set], "test": [names[i] for i in test]}
-        doc = {
+        doc: dict[str, Any] = {
             "generator": "monocloth_warp.data.synth",
-            "camera": {"kind": config.camera.kind, "fov_y_deg": config.camera.fov_y_deg},
-            "shading": {"light_dir": list(config.shading.light_dir), "ambient": config.shading.ambient,
-                        "supersample": config.shading.supersample, "shadow_samples": config.shading.shadow_samples},
-            **dict(metadata or {}),
-        }  # fmt: skip
+            "shading": {
+                "light_dir": list(config.shading.light_dir),
+                "ambient": config.shading.ambient,
+                "supersample": config.shading.supersample,
+                "shadow_samples": config.shading.shadow_samples,
+            },
+        }
+        if cameras is None:
+            doc["camera"] = {"kind": config.camera.kind, "fov_y_deg": config.camera.fov_y_deg}
+        doc.update(metadata or {})
         return writer.finish(poses, splits, doc)

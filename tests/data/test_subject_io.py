@@ -47,6 +47,7 @@ def test_round_trip_every_field(tmp_path, encoding):
     assert r.metadata == {"note": "fixture"}
     f = r.frame(2)
     assert f.name == "0002" and f.pose["body_pose"].shape == (5, 3) and f.image.shape == (H, W, 3)
+    assert r.split("test").names == ("0003",) and len(r.split("train")) == 3
     assert r.cloth_mask(r.frames.labels).sum() == ((s.frames.labels >= 2) & (s.frames.labels <= 4)).sum()
 
 
@@ -226,3 +227,22 @@ def test_load_subject_arguments(tmp_path, written):
         load_subject(written, fps=30)
     with pytest.raises(SubjectError, match="no known layout"):
         load_subject(tmp_path / "missing")
+
+
+def test_downscale_on_load(written):
+    full = load_subject(written)
+    half = load_subject(written, downscale=2)
+    assert half.frames.images.shape == (4, H // 2, W // 2, 3) and half.novel_views.images.shape[1:3] == (H // 2, W // 2)
+    assert torch.allclose(half.frames.Ks[:, :2], full.frames.Ks[:, :2] / 2)
+    # A point projects to the same place relative to the image size.
+    p = torch.tensor([0.3, -0.2, 2.5], dtype=torch.float64)
+    uv_full = full.frames.Ks[0] @ p / p[2]
+    uv_half = half.frames.Ks[0] @ p / p[2]
+    assert torch.allclose(uv_half[:2], uv_full[:2] / 2)
+    labels = set(half.frames.labels.unique().tolist())
+    assert labels <= set(full.frames.labels.unique().tolist())  # no label invented between classes
+    valid = half.frames.normals.norm(dim=-1) > 0
+    assert torch.allclose(half.frames.normals[valid].norm(dim=-1), torch.ones(()), atol=1e-4)
+    assert half.metadata["downscale"] == 2
+    with pytest.raises(ValueError, match="positive factor"):
+        load_subject(written, downscale=0)
