@@ -23,6 +23,7 @@ import warp as wp
 from monocloth_warp.kernels._bridge import launch, to_warp, warp_scope
 
 _GAMMA = 2.2
+_INV_GAMMA = wp.constant(1.0 / _GAMMA)
 _SHADOW_EPS = 1e-3  # metres: start shadow rays off the surface
 
 
@@ -238,7 +239,12 @@ def _render(
             out_face[row, col] = -1
         if s >= 0:
             total += color
-    out_rgb[row, col] = total / float(count)
+    mean = total / float(count)
+    out_rgb[row, col] = wp.vec3(
+        wp.pow(wp.clamp(mean[0], 0.0, 1.0), _INV_GAMMA),
+        wp.pow(wp.clamp(mean[1], 0.0, 1.0), _INV_GAMMA),
+        wp.pow(wp.clamp(mean[2], 0.0, 1.0), _INV_GAMMA),
+    )
 
 
 @wp.kernel(enable_backward=False)
@@ -363,16 +369,15 @@ class RayCaster:
         """Move the meshes: ``verts[i]`` is [V_i, 3] world positions of mesh ``i`` (metres)."""
         if len(verts) != len(self.num_verts):
             raise ValueError(f"verts: expected {len(self.num_verts)} vertex arrays (one per mesh), got {len(verts)}")
-        parts = []
+        start = 0
         for i, (v, nv) in enumerate(zip(verts, self.num_verts, strict=True)):
             v = torch.as_tensor(v)
             if v.shape != (nv, 3):
                 raise ValueError(f"verts[{i}]: expected [{nv}, 3], got {list(v.shape)}")
-            parts.append(v.to(self.device, torch.float32))
-        points = torch.cat(parts)
-        if not bool(torch.isfinite(points).all()):
+            self._points[start : start + nv].copy_(v)
+            start += nv
+        if not bool(torch.isfinite(self._points.sum())):  # one reduction: NaN and inf propagate
             raise ValueError("verts: NaN or infinite positions")
-        self._points.copy_(points)
         self._normals = vertex_normals(self._points, self._faces32)
         with warp_scope(self.device) as wd:
             if self._mesh is None:
@@ -448,7 +453,6 @@ class RayCaster:
                 ],
                 device=wd,
             )
-        rgb = rgb.clamp(0.0, 1.0) ** (1.0 / _GAMMA)
         return RenderOutput(
             rgb=rgb,
             mask=mesh >= 0,

@@ -92,7 +92,7 @@ def held_out_frames(n: int, fraction: float, mode: str = "tail") -> list[int]:
 
 
 def _to_uint8(rgb: torch.Tensor) -> np.ndarray:
-    return (rgb.clamp(0, 1) * 255.0 + 0.5).to(torch.uint8).cpu().numpy()
+    return (np.clip(rgb.cpu().numpy(), 0.0, 1.0) * 255.0 + 0.5).astype(np.uint8)
 
 
 def _view(out: RenderOutput) -> dict[str, Any]:
