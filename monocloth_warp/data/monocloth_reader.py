@@ -19,7 +19,7 @@ import trimesh
 
 from .errors import Problems
 from .files import decode_depth, decode_normals, read_image, read_npy
-from .monocloth_writer import CHANNEL_DIRS, FORMAT_NAME, FORMAT_VERSION, OPTIONAL_CHANNELS
+from .monocloth_writer import CHANNEL_DIRS, FORMAT_NAME, FORMAT_VERSION, OPTIONAL_CHANNELS, valid_name
 from .subject import Body, MeshSequence, Subject, Views
 from .validate import check_cameras, check_labels, check_poses, split_indices
 
@@ -140,6 +140,9 @@ def _read_meshes(
 ) -> dict[str, MeshSequence]:
     out: dict[str, MeshSequence] = {}
     for mesh_name, spec in declared.items():
+        if not valid_name(mesh_name):
+            problems.add(file, f"meshes.{mesh_name}", "expected a mesh name of letters, digits and -_.")
+            continue
         label = spec.get("label") if isinstance(spec, dict) else None
         if label not in label_map:
             problems.add(file, f"meshes.{mesh_name}.label", f"expected a class of the label map, got {label!r}")
@@ -205,8 +208,16 @@ def read_monocloth(root: str | Path) -> Subject:
     size = (size_doc.get("width"), size_doc.get("height"))
     if not all(isinstance(s, int) and s > 0 for s in size):
         problems.add(file, "image_size", f"expected positive integer width and height, got {size_doc}")
-    if not names or not all(isinstance(n, str) for n in names) or len(set(names)) != len(names):
-        problems.add(file, "frames", "expected a non-empty list of unique frame names")
+    if not names or not all(isinstance(n, str) and valid_name(n) for n in names) or len(set(names)) != len(names):
+        problems.add(file, "frames", "expected a non-empty list of unique frame names (letters, digits, -_.)")
+    for split, members in splits_doc.items():
+        if not isinstance(members, list) or not all(isinstance(m, str) for m in members):
+            problems.add(file, f"splits.{split}", "expected a list of frame names")
+    shape_doc = body_doc.get("shape", {})
+    try:
+        shape = {str(k): torch.tensor(v, dtype=torch.float64) for k, v in dict(shape_doc).items()}
+    except (TypeError, ValueError, RuntimeError):
+        problems.add(file, "body.shape", "expected an object of parameter name → number or nested list of numbers")
     unknown_ch = [c for c in channels if c not in OPTIONAL_CHANNELS]
     if unknown_ch:
         problems.add(file, "channels", f"unknown channels {unknown_ch}, expected a subset of {list(OPTIONAL_CHANNELS)}")
@@ -255,7 +266,6 @@ def read_monocloth(root: str | Path) -> Subject:
     meshes = _read_meshes(root, doc.get("meshes", {}), names, label_map, problems, file)
     problems.raise_if_any()
 
-    shape = body_doc.get("shape", {})
     return Subject(
         name=str(doc.get("name", root.name)),
         source="monocloth",
@@ -265,7 +275,7 @@ def read_monocloth(root: str | Path) -> Subject:
         poses={k: torch.from_numpy(v) for k, v in poses.items()},
         body=Body(
             model=str(body_doc.get("model", "unknown")),
-            shape={k: torch.tensor(v, dtype=torch.float64) for k, v in shape.items()},
+            shape=shape,
             gender=str(body_doc.get("gender") or "neutral"),
         ),
         splits={k: torch.from_numpy(v) for k, v in splits.items()},
@@ -286,6 +296,9 @@ def _read_novel(root, novel_doc, names, channels, size, allowed, depth_scale, en
         return None
     position = {name: i for i, name in enumerate(names)}
     view_names = [str(e["name"]) for e in novel_doc]
+    if not all(valid_name(v) for v in view_names) or len(set(view_names)) != len(view_names):
+        problems.add(file, "novel_views", "expected unique view names of letters, digits and -_.")
+        return None
     unknown = [e["frame"] for e in novel_doc if e["frame"] not in position]
     if unknown:
         problems.add(file, "novel_views", f"views of unknown frames {unknown[:10]}")

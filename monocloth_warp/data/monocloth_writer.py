@@ -43,7 +43,8 @@ def _np(a: Any, dtype: Any = None) -> np.ndarray:
     return np.asarray(a, dtype=dtype)
 
 
-def _valid_name(name: str) -> bool:
+def valid_name(name: str) -> bool:
+    """A frame, view or mesh name: letters, digits and ``-_.``, usable as a file stem."""
     return bool(name) and name not in (".", "..") and all(c.isalnum() or c in "-_." for c in name)
 
 
@@ -192,7 +193,7 @@ class SubjectWriter:
             meshes: mesh name → (verts [V, 3], faces [F, 3], label name); the same names, labels and
                 faces every frame.
         """
-        if not _valid_name(name) or name in self.frames:
+        if not valid_name(name) or name in self.frames:
             raise ValueError(f"frame name {name!r}: expected a new, non-empty name of letters, digits and -_.")
         K, viewmat = self._write_view(self.tmp, name, image, mask, K, viewmat, labels, normals, depth)
         meshes = dict(meshes or {})
@@ -201,7 +202,7 @@ class SubjectWriter:
                 f"frame {name}: meshes {sorted(meshes)} differ from the first frame's {sorted(self.mesh_labels)}"
             )
         for mesh_name, (verts, faces, label) in meshes.items():
-            if not _valid_name(mesh_name):
+            if not valid_name(mesh_name):
                 raise ValueError(f"mesh name {mesh_name!r}: expected letters, digits and -_.")
             if label not in self.label_map:
                 raise ValueError(f"mesh {mesh_name}: label {label!r} is not in the label map {self.label_map}")

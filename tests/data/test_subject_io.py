@@ -246,3 +246,15 @@ def test_downscale_on_load(written):
     assert half.metadata["downscale"] == 2
     with pytest.raises(ValueError, match="positive factor"):
         load_subject(written, downscale=0)
+
+
+def test_names_and_shapes_in_json_are_checked(written):
+    doc = json.loads((written / "subject.json").read_text())
+    doc["frames"][1] = "../escape"
+    doc["body"]["shape"] = {"betas": ["a", "b"]}
+    doc["splits"]["train"] = "0000"
+    (written / "subject.json").write_text(json.dumps(doc))
+    found = _problems(written)
+    assert "subject.json [frames]: expected a non-empty list of unique frame names (letters, digits, -_.)" in found
+    assert any(p.startswith("subject.json [body.shape]: expected an object") for p in found)
+    assert "subject.json [splits.train]: expected a list of frame names" in found
