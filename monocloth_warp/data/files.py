@@ -149,13 +149,20 @@ def encode_normals(normals: np.ndarray) -> np.ndarray:
     return code
 
 
-def decode_normals(code: np.ndarray) -> np.ndarray:
-    """[H, W, 3] uint16 codes → [H, W, 3] float32 unit normals, zero where the code is (0, 0, 0)."""
+def decode_normals(code: np.ndarray, with_error: bool = False):
+    """[H, W, 3] uint16 codes → [H, W, 3] float32 unit normals, zero where the code is (0, 0, 0).
+
+    With ``with_error``, also returns the largest deviation of a coded vector's length from 1
+    (0 for a true normal map, up to rounding).
+    """
     normals = code.astype(np.float32) * np.float32(2.0 / _U16) - np.float32(1.0)
     valid = code.any(-1)
-    length = np.linalg.norm(normals, axis=-1, keepdims=True)
-    normals = np.where(valid[..., None], normals / np.maximum(length, 1e-12), 0.0)
-    return normals.astype(np.float32)
+    length = np.sqrt(np.einsum("hwc,hwc->hw", normals, normals))
+    normals *= np.where(valid, 1.0 / np.maximum(length, 1e-12), 0.0).astype(np.float32)[..., None]
+    if not with_error:
+        return normals
+    error = float(np.abs(length[valid] - 1.0).max()) if valid.any() else 0.0
+    return normals, error
 
 
 def depth_scale_for(max_depth: float) -> float:

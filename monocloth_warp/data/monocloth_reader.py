@@ -8,8 +8,10 @@ together in one :class:`~monocloth_warp.data.errors.SubjectError`; nothing is re
 from __future__ import annotations
 
 import json
+import os
 import zipfile
 from collections.abc import Sequence
+from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 from typing import Any
 
@@ -24,6 +26,7 @@ from .subject import Body, MeshSequence, Subject, Views
 from .validate import check_cameras, check_labels, check_poses, split_indices
 
 _NORMAL_TOL = 1e-2
+_READERS = min(4, os.cpu_count() or 1)
 
 
 def read_npz(path: Path, problems: Problems, keys: Sequence[str] | None = None) -> dict[str, np.ndarray] | None:
@@ -77,45 +80,53 @@ def _read_views(
     normals = np.zeros((m, h, w, 3), np.float32) if "normals" in channels else None
     depths = np.zeros((m, h, w), np.float32) if "depths" in channels else None
     ext = ".png" if encoding == "png16" else ".npy"
-    for i, name in enumerate(names):
-        image = read_image(folder / "images" / f"{name}.png", problems, "image", channels=3, size=size)
+
+    def read(i: int) -> Problems:
+        # Each view reads into its own slots and problem list, so views decode in parallel threads
+        # (OpenCV and NumPy release the GIL) and problems still come out in view order.
+        name, found = names[i], Problems(problems.root)
+        image = read_image(folder / "images" / f"{name}.png", found, "image", channels=3, size=size)
         if image is not None:
             images[i] = image
-        mask = read_image(folder / "masks" / f"{name}.png", problems, "mask", channels=1, size=size)
+        mask = read_image(folder / "masks" / f"{name}.png", found, "mask", channels=1, size=size)
         if mask is not None:
             masks[i] = mask >= 128
         if labels is not None:
             path = folder / "labels" / f"{name}.png"
-            lab = read_image(path, problems, "labels", channels=1, size=size)
-            if lab is not None and check_labels(lab, allowed, problems, path, "labels"):
+            lab = read_image(path, found, "labels", channels=1, size=size)
+            if lab is not None and check_labels(lab, allowed, found, path, "labels"):
                 labels[i] = lab
         if normals is not None:
             path = folder / CHANNEL_DIRS["normals"] / f"{name}{ext}"
             if encoding == "png16":
-                code = read_image(path, problems, "normals", channels=3, dtype=np.uint16, size=size)
-                n = None if code is None else decode_normals(code)
+                code = read_image(path, found, "normals", channels=3, dtype=np.uint16, size=size)
+                n = None
                 if code is not None:
-                    raw = code.astype(np.float64) * (2.0 / 65535) - 1.0
-                    length = np.linalg.norm(raw, axis=-1)[code.any(-1)]
-                    if length.size and np.abs(length - 1).max() > _NORMAL_TOL:
-                        problems.add(path, "normals", "encoded vectors are not unit length (is this a normal map?)")
+                    n, error = decode_normals(code, with_error=True)
+                    if error > _NORMAL_TOL:
+                        found.add(path, "normals", "encoded vectors are not unit length (is this a normal map?)")
                         n = None
             else:
-                n = read_npy(path, problems, "normals", shape=(h, w, 3))
+                n = read_npy(path, found, "normals", shape=(h, w, 3))
             if n is not None:
                 normals[i] = n
         if depths is not None:
             path = folder / CHANNEL_DIRS["depths"] / f"{name}{ext}"
             if encoding == "png16":
-                code = read_image(path, problems, "depth", channels=1, dtype=np.uint16, size=size)
+                code = read_image(path, found, "depth", channels=1, dtype=np.uint16, size=size)
                 d = None if code is None else decode_depth(code, depth_scale)
             else:
-                d = read_npy(path, problems, "depth", shape=(h, w))
+                d = read_npy(path, found, "depth", shape=(h, w))
                 if d is not None and (d < 0).any():
-                    problems.add(path, "depth", "negative depth values")
+                    found.add(path, "depth", "negative depth values")
                     d = None
             if d is not None:
                 depths[i] = d
+        return found
+
+    with ThreadPoolExecutor(max_workers=_READERS) as pool:
+        for found in pool.map(read, range(m)):
+            problems.items.extend(found.items)
     if problems:
         return None
 
