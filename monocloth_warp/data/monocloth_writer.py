@@ -9,9 +9,11 @@ caching a generated subject safe). :func:`write_subject` writes an in-memory :cl
 from __future__ import annotations
 
 import io
+import os
 import shutil
 import tempfile
-from collections.abc import Mapping, Sequence
+from collections.abc import Callable, Mapping, Sequence
+from concurrent.futures import Future, ThreadPoolExecutor
 from pathlib import Path
 from typing import Any
 
@@ -30,6 +32,10 @@ from .files import (
 )
 from .subject import DEFAULT_CLOTH_CLASSES, DEFAULT_LABEL_MAP, Body, Subject
 
+# Views are encoded by worker threads (OpenCV releases the GIL) while the caller renders the next
+# one; at most _MAX_PENDING views wait in memory.
+_WRITERS = min(2, os.cpu_count() or 1)
+_MAX_PENDING = 8
 FORMAT_NAME = "monocloth-subject"
 FORMAT_VERSION = 1
 OPTIONAL_CHANNELS = ("labels", "normals", "depths")
@@ -114,24 +120,38 @@ class SubjectWriter:
         self.novel_viewmats: list[np.ndarray] = []
         self.mesh_labels: dict[str, str] = {}
         self.mesh_faces: dict[str, np.ndarray] = {}
+        self._pool = ThreadPoolExecutor(max_workers=_WRITERS)
+        self._pending: list[Future] = []
         self.done = False
 
     def __enter__(self) -> SubjectWriter:
         return self
 
     def __exit__(self, exc_type, exc, tb) -> None:
+        self._pool.shutdown(wait=True, cancel_futures=True)
         if not self.done:
             shutil.rmtree(self.tmp, ignore_errors=True)
 
-    def _write_view(self, folder: Path, name: str, image, mask, K, viewmat, labels, normals, depth) -> None:
-        image = _np(image)
-        if image.dtype != np.uint8 or image.shape != (self.height, self.width, 3):
-            raise ValueError(
-                f"{name}: image must be uint8 [{self.height}, {self.width}, 3], got {image.dtype} {list(image.shape)}"
-            )
+    def _submit(self, job: Callable[[], None]) -> None:
+        self._pending.append(self._pool.submit(job))
+        if len(self._pending) > _MAX_PENDING:
+            self._drain(_MAX_PENDING // 2)
+
+    def _drain(self, keep: int = 0) -> None:
+        """Wait for queued writes until at most ``keep`` remain; re-raises a failed write's error."""
+        while len(self._pending) > keep:
+            self._pending.pop(0).result()
+
+    def _write_view(self, folder: Path, name: str, image, mask, K, viewmat, labels, normals, depth):
+        """Validate one view now and queue its files for writing (PNG encoding runs in worker threads)."""
+        h, w = self.height, self.width
+        image = np.array(_np(image), copy=True)
+        if image.dtype != np.uint8 or image.shape != (h, w, 3):
+            raise ValueError(f"{name}: image must be uint8 [{h}, {w}, 3], got {image.dtype} {list(image.shape)}")
         mask = _np(mask)
-        if mask.shape != (self.height, self.width):
-            raise ValueError(f"{name}: mask must be [{self.height}, {self.width}], got {list(mask.shape)}")
+        if mask.shape != (h, w):
+            raise ValueError(f"{name}: mask must be [{h}, {w}], got {list(mask.shape)}")
+        mask = np.where(mask.astype(bool), 255, 0).astype(np.uint8)
         given = {"labels": labels, "normals": normals, "depths": depth}
         for channel, value in given.items():
             if (value is not None) != (channel in self.channels):
@@ -140,33 +160,46 @@ class SubjectWriter:
         K, viewmat = _np(K, np.float64), _np(viewmat, np.float64)
         if K.shape != (3, 3) or viewmat.shape != (4, 4):
             raise ValueError(f"{name}: K must be [3, 3] and viewmat [4, 4], got {list(K.shape)}, {list(viewmat.shape)}")
-        write_png(folder / "images" / f"{name}.png", image)
-        write_png(folder / "masks" / f"{name}.png", np.where(mask.astype(bool), 255, 0).astype(np.uint8))
+        files: list[tuple[Path, Callable[[], np.ndarray], bool]] = [
+            (folder / "images" / f"{name}.png", lambda: image, True),
+            (folder / "masks" / f"{name}.png", lambda: mask, True),
+        ]
         if labels is not None:
-            labels = _np(labels)
-            if labels.shape != (self.height, self.width):
-                raise ValueError(f"{name}: labels must be [{self.height}, {self.width}], got {list(labels.shape)}")
-            allowed = set(self.label_map.values())
-            unknown = sorted(set(np.unique(labels).tolist()) - allowed)
+            labels = np.array(_np(labels), dtype=np.uint8, copy=True)
+            if labels.shape != (h, w):
+                raise ValueError(f"{name}: labels must be [{h}, {w}], got {list(labels.shape)}")
+            unknown = sorted(set(np.unique(labels).tolist()) - set(self.label_map.values()))
             if unknown:
                 raise ValueError(f"{name}: labels {unknown} are not in the label map {self.label_map}")
-            write_png(folder / "labels" / f"{name}.png", labels.astype(np.uint8))
+            files.append((folder / "labels" / f"{name}.png", lambda: labels, True))
+        png = self.encoding == "png16"
+        ext = ".png" if png else ".npy"
         if normals is not None:
-            normals = _np(normals, np.float32)
-            if normals.shape != (self.height, self.width, 3):
-                raise ValueError(f"{name}: normals must be [{self.height}, {self.width}, 3], got {list(normals.shape)}")
-            if self.encoding == "png16":
-                write_png(folder / "normals" / f"{name}.png", encode_normals(normals))
-            else:
-                _write_npy(folder / "normals" / f"{name}.npy", normals)
+            normals = np.array(_np(normals), dtype=np.float32, copy=True)
+            if normals.shape != (h, w, 3):
+                raise ValueError(f"{name}: normals must be [{h}, {w}, 3], got {list(normals.shape)}")
+            files.append(
+                (
+                    folder / "normals" / f"{name}{ext}",
+                    (lambda: encode_normals(normals)) if png else (lambda: normals),
+                    png,
+                )
+            )
         if depth is not None:
-            depth = _np(depth, np.float32)
-            if depth.shape != (self.height, self.width):
-                raise ValueError(f"{name}: depth must be [{self.height}, {self.width}], got {list(depth.shape)}")
-            if self.encoding == "png16":
-                write_png(folder / "depth" / f"{name}.png", encode_depth(depth, self.depth_scale))
+            depth = np.array(_np(depth), dtype=np.float32, copy=True)
+            if depth.shape != (h, w):
+                raise ValueError(f"{name}: depth must be [{h}, {w}], got {list(depth.shape)}")
+            if png:
+                code = encode_depth(depth, self.depth_scale)  # raises now if the depth does not fit 16 bits
+                files.append((folder / "depth" / f"{name}.png", lambda: code, True))
             else:
-                _write_npy(folder / "depth" / f"{name}.npy", depth)
+                files.append((folder / "depth" / f"{name}.npy", lambda: depth, False))
+
+        def job() -> None:
+            for path, make, as_png in files:
+                (write_png if as_png else _write_npy)(path, make())
+
+        self._submit(job)
         return K, viewmat
 
     def add_frame(
@@ -245,6 +278,7 @@ class SubjectWriter:
         n = len(self.frames)
         if n == 0:
             raise ValueError("finish: no frame was added")
+        self._drain()
         arrays = {k: _np(v) for k, v in poses.items()}
         for key, value in arrays.items():
             if not np.issubdtype(value.dtype, np.floating) or value.ndim == 0 or value.shape[0] != n:

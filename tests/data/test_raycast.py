@@ -144,3 +144,22 @@ def test_bad_inputs():
         caster.set_vertices([torch.zeros(5, 3)])
     with pytest.raises(ValueError, match="NaN"):
         caster.set_vertices([torch.full((4, 3), float("nan"))])
+
+
+@pytest.mark.skipif(not torch.cuda.is_available(), reason="needs CUDA")
+def test_cuda_matches_cpu():
+    texture = torch.rand(8, 8, 3, generator=torch.Generator().manual_seed(0))
+    meshes = [RenderMesh(QUAD_FACES, 1, texture=texture, uvs=QUAD_UVS), RenderMesh(QUAD_FACES, 4)]
+    K, vm = camera(eye=(0.4, 0.3, 3.0))
+    shading = Shading(shadow_samples=0, supersample=2)
+    outs = []
+    for device in ("cpu", "cuda"):
+        caster = RayCaster(meshes, device)
+        caster.set_vertices([quad(1.0), quad(0.4, z=0.5, offset=(0.3, 0.0))])
+        outs.append(caster.render(K, vm, S, S, shading))
+    cpu, gpu = outs
+    for name in ("mask", "labels", "mesh", "face"):
+        assert (getattr(cpu, name) != getattr(gpu, name).cpu()).float().mean() < 0.005, name
+    same = cpu.mesh == gpu.mesh.cpu()
+    assert torch.allclose(cpu.depth[same], gpu.depth.cpu()[same], atol=1e-5)
+    assert torch.allclose(cpu.rgb[same], gpu.rgb.cpu()[same], atol=2e-3)
