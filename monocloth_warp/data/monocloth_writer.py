@@ -21,6 +21,7 @@ import numpy as np
 import torch
 import trimesh
 
+from .errors import Problems
 from .files import (
     atomic_write_bytes,
     depth_scale_for,
@@ -31,6 +32,7 @@ from .files import (
     write_png,
 )
 from .subject import DEFAULT_CLOTH_CLASSES, DEFAULT_LABEL_MAP, Body, Subject
+from .validate import check_cameras
 
 # Views are encoded by worker threads (OpenCV releases the GIL) while the caller renders the next
 # one; at most _MAX_PENDING views wait in memory.
@@ -228,22 +230,29 @@ class SubjectWriter:
         """
         if not valid_name(name) or name in self.frames:
             raise ValueError(f"frame name {name!r}: expected a new, non-empty name of letters, digits and -_.")
-        K, viewmat = self._write_view(self.tmp, name, image, mask, K, viewmat, labels, normals, depth)
         meshes = dict(meshes or {})
         if self.frames and set(meshes) != set(self.mesh_labels):
             raise ValueError(
                 f"frame {name}: meshes {sorted(meshes)} differ from the first frame's {sorted(self.mesh_labels)}"
             )
+        checked = {}
         for mesh_name, (verts, faces, label) in meshes.items():
             if not valid_name(mesh_name):
                 raise ValueError(f"mesh name {mesh_name!r}: expected letters, digits and -_.")
             if label not in self.label_map:
                 raise ValueError(f"mesh {mesh_name}: label {label!r} is not in the label map {self.label_map}")
             verts, faces = _np(verts, np.float32), _np(faces, np.int64)
+            if verts.ndim != 2 or verts.shape[1] != 3 or not np.isfinite(verts).all():
+                raise ValueError(f"mesh {mesh_name}: expected finite verts [V, 3], got {list(verts.shape)}")
+            if self.frames and (
+                label != self.mesh_labels[mesh_name] or not np.array_equal(faces, self.mesh_faces[mesh_name])
+            ):
+                raise ValueError(f"frame {name}: mesh {mesh_name} changed its label or faces")
+            checked[mesh_name] = (verts, faces, label)
+        K, viewmat = self._write_view(self.tmp, name, image, mask, K, viewmat, labels, normals, depth)
+        for mesh_name, (verts, faces, label) in checked.items():
             if not self.frames:
                 self.mesh_labels[mesh_name], self.mesh_faces[mesh_name] = label, faces
-            elif label != self.mesh_labels[mesh_name] or not np.array_equal(faces, self.mesh_faces[mesh_name]):
-                raise ValueError(f"frame {name}: mesh {mesh_name} changed its label or faces")
             mesh = trimesh.Trimesh(vertices=verts, faces=faces, process=False)
             atomic_write_bytes(self.tmp / "meshes" / mesh_name / f"{name}.ply", mesh.export(file_type="ply"))
         self.frames.append(name)
@@ -293,6 +302,13 @@ class SubjectWriter:
                 raise ValueError(f"splits[{split!r}]: unknown frames {sorted(set(members) - known)[:10]}")
         if set(splits.get("train", ())) & set(splits.get("test", ())):
             raise ValueError("splits: train and test share frames")
+        problems = Problems(self.path)
+        check_cameras(np.stack(self.Ks), np.stack(self.viewmats), n, problems, "cameras.npz")
+        if self.novel:
+            check_cameras(
+                np.stack(self.novel_Ks), np.stack(self.novel_viewmats), len(self.novel), problems, "novel/cameras.npz"
+            )
+        problems.raise_if_any()
         write_npz(self.tmp / "cameras.npz", {"K": np.stack(self.Ks), "viewmats": np.stack(self.viewmats)})
         write_npz(self.tmp / "poses.npz", arrays)
         doc: dict[str, Any] = {

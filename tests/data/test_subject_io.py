@@ -258,3 +258,14 @@ def test_names_and_shapes_in_json_are_checked(written):
     assert "subject.json [frames]: expected a non-empty list of unique frame names (letters, digits, -_.)" in found
     assert any(p.startswith("subject.json [body.shape]: expected an object") for p in found)
     assert "subject.json [splits.train]: expected a list of frame names" in found
+
+
+def test_writer_refuses_bad_cameras(tmp_path):
+    s = memory_subject()
+    with SubjectWriter(tmp_path / "s", width=W, height=H, fps=30, body=Body("smpl"), channels=()) as w:
+        bad = s.frames.viewmats[0].clone()
+        bad[:3, :3] *= 3.0
+        w.add_frame("0000", s.frames.images[0], s.frames.masks[0], s.frames.Ks[0], bad)
+        with pytest.raises(SubjectError, match=r"cameras.npz \[viewmats\]: entries \[0\] are not rigid"):
+            w.finish({}, {"train": ["0000"]})
+    assert not (tmp_path / "s").exists()
