@@ -62,6 +62,7 @@ class RenderMesh:
         uvs: [T, 2] texture coordinates, with ``uv_faces`` [F, 3] indexing them per triangle corner
             (default: ``faces``, i.e. one UV per vertex). Needed with a texture.
         vertex_colors: [V, 3] float sRGB in [0, 1], multiplied with the texture (default white).
+        num_verts: V, the number of vertices (default: one more than the largest face index).
     """
 
     faces: torch.Tensor
@@ -70,6 +71,7 @@ class RenderMesh:
     uvs: torch.Tensor | None = None
     uv_faces: torch.Tensor | None = None
     vertex_colors: torch.Tensor | None = None
+    num_verts: int | None = None
 
 
 @dataclass(frozen=True)
@@ -312,17 +314,18 @@ class RayCaster:
             f = torch.as_tensor(m.faces, dtype=torch.int64)
             if f.dim() != 2 or f.shape[1] != 3 or f.shape[0] == 0:
                 raise ValueError(f"meshes[{i}].faces: expected [F, 3] with F > 0, got {list(f.shape)}")
-            nv = int(f.max()) + 1
+            nv = int(f.max()) + 1 if m.num_verts is None else int(m.num_verts)
+            if int(f.min()) < 0 or int(f.max()) >= nv:
+                raise ValueError(f"meshes[{i}].faces: expected vertex indices in [0, {nv})")
             if m.vertex_colors is not None:
                 vc = torch.as_tensor(m.vertex_colors, dtype=torch.float32)
-                if vc.dim() != 2 or vc.shape[1] != 3:
-                    raise ValueError(f"meshes[{i}].vertex_colors: expected [V, 3], got {list(vc.shape)}")
-                nv = max(nv, vc.shape[0])
-                colors.append(_srgb_to_linear(vc[:nv]))
+                if vc.shape != (nv, 3):
+                    raise ValueError(
+                        f"meshes[{i}].vertex_colors: expected [{nv}, 3] (one per vertex), got {list(vc.shape)}"
+                    )
+                colors.append(_srgb_to_linear(vc))
             else:
                 colors.append(torch.ones(nv, 3))
-            if colors[-1].shape[0] != nv:
-                raise ValueError(f"meshes[{i}].vertex_colors: expected {nv} rows (one per vertex)")
             if not 0 <= int(m.label) < 256:
                 raise ValueError(f"meshes[{i}].label: expected a value in [0, 255], got {m.label}")
             self.num_verts.append(nv)
@@ -379,14 +382,13 @@ class RayCaster:
         if not bool(torch.isfinite(self._points.sum())):  # one reduction: NaN and inf propagate
             raise ValueError("verts: NaN or infinite positions")
         self._normals = vertex_normals(self._points, self._faces32)
-        with warp_scope(self.device) as wd:
+        with warp_scope(self.device):
             if self._mesh is None:
                 self._mesh = wp.Mesh(
                     points=wp.from_torch(self._points, dtype=wp.vec3), indices=wp.from_torch(self._faces32)
                 )
             else:
                 self._mesh.refit()
-            del wd
 
     def render(
         self, K: torch.Tensor, viewmat: torch.Tensor, width: int, height: int, shading: Shading = Shading()

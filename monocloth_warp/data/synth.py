@@ -182,6 +182,7 @@ def synthesize_subject(
                 uvs=m.uvs,
                 uv_faces=m.uv_faces,
                 vertex_colors=m.vertex_colors,
+                num_verts=int(m.verts.shape[1]),
             )
             for m in meshes
         ],
