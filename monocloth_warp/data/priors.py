@@ -3,7 +3,7 @@
 No depth, normal or parsing model runs here; their outputs are read from folders, one file per
 frame named after the frame's image stem:
 
-* depth: ``<stem>.npy`` (float [H, W]) or a 16-bit ``<stem>.png`` times ``depth_scale``; 0 = unknown.
+* depth: ``<stem>.npy`` (float [H, W]) or an 8/16-bit ``<stem>.png`` times ``depth_scale``; 0 = unknown.
   ``depth_kind`` says whether it is metric (metres) or relative (any affine scale, as monocular
   estimators give).
 * normals: ``<stem>.npy`` (float [H, W, 3] in [-1, 1]) or an 8/16-bit RGB ``<stem>.png`` encoding
@@ -139,7 +139,7 @@ def read_priors(
             if path.suffix == ".npy":
                 d = read_npy(path, problems, "depth", shape=(h, w))
             else:
-                code = read_image(path, problems, "depth", channels=1, dtype=np.uint16, size=size)
+                code = read_image(path, problems, "depth", channels=1, dtype=(np.uint8, np.uint16), size=size)
                 d = None if code is None else code.astype(np.float32) * np.float32(priors.depth_scale)
             if d is not None:
                 depths[i] = np.maximum(d, 0.0) if priors.depth_kind == "relative" else d

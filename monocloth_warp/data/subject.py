@@ -92,6 +92,10 @@ class Views:
     def __len__(self) -> int:
         return len(self.names)
 
+    def __repr__(self) -> str:
+        extra = [c for c in ("labels", "normals", "depths") if getattr(self, c) is not None]
+        return f"Views({len(self)} of {self.width}×{self.height}, channels={['images', 'masks', *extra]})"
+
     @property
     def height(self) -> int:
         return int(self.images.shape[1])
@@ -239,6 +243,20 @@ class Subject:
 
     def __len__(self) -> int:
         return len(self.frames)
+
+    def __repr__(self) -> str:
+        splits = {k: int(v.numel()) for k, v in self.splits.items()}
+        novel = 0 if self.novel_views is None else len(self.novel_views)
+        channels = {
+            c: self.channel_sources.get(c, "?")
+            for c in ("labels", "normals", "depths")
+            if getattr(self.frames, c) is not None
+        }
+        return (
+            f"Subject({self.name!r}, source={self.source!r}, {len(self)} frames of {self.frames.width}×"
+            f"{self.frames.height} at {self.fps:g} fps, body={self.body.model!r}, poses={sorted(self.poses)}, "
+            f"splits={splits}, channels={channels}, novel_views={novel}, meshes={sorted(self.meshes)})"
+        )
 
     @property
     def frame_names(self) -> tuple[str, ...]:

@@ -69,17 +69,14 @@ def stripes(
     size: tuple[int, int] = (512, 512),
     colors: Sequence[Color] = ((0.1, 0.2, 0.45), (0.92, 0.9, 0.85)),
     period: int = 32,
-    duty: float = 0.5,
     vertical: bool = False,
     seed: int = 0,
 ) -> np.ndarray:
-    """Stripes of ``colors`` with ``period`` texels (horizontal bands unless ``vertical``), on cloth grain."""
+    """Stripes cycling through ``colors``, equal widths, repeating every ``period`` texels (horizontal
+    bands unless ``vertical``), on cloth grain."""
     w, h = size
     coord = np.arange(w if vertical else h, dtype=np.float32)
-    phase = (coord % period) / period
-    band = (
-        np.minimum((phase * len(colors)).astype(int), len(colors) - 1) if duty == 0.5 else (phase >= duty).astype(int)
-    )
+    band = np.minimum(((coord % period) / period * len(colors)).astype(int), len(colors) - 1)
     row = np.asarray(colors, np.float32)[band]
     img = np.broadcast_to(row[None, :, :] if vertical else row[:, None, :], (h, w, 3)).copy()
     img = cv2.GaussianBlur(img, (0, 0), 0.6)

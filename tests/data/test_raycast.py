@@ -163,3 +163,48 @@ def test_cuda_matches_cpu():
     same = cpu.mesh == gpu.mesh.cpu()
     assert torch.allclose(cpu.depth[same], gpu.depth.cpu()[same], atol=1e-5)
     assert torch.allclose(cpu.rgb[same], gpu.rgb.cpu()[same], atol=2e-3)
+
+
+def _first_hits(origin: np.ndarray, dirs: np.ndarray, tri: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Reference ray casting (Möller–Trumbore, NumPy, all rays × all triangles): first face and t, -1/0 on a miss."""
+    a, b, c = tri[:, 0], tri[:, 1], tri[:, 2]
+    e1, e2 = b - a, c - a
+    p = np.cross(dirs[:, None], e2[None])
+    det = np.einsum("rfk,fk->rf", p, e1)
+    ok = np.abs(det) > 1e-12
+    inv = np.where(ok, 1.0 / np.where(ok, det, 1.0), 0.0)
+    s = origin - a
+    u = np.einsum("rfk,fk->rf", p, s) * inv
+    q = np.cross(s, e1)
+    v = np.einsum("rk,fk->rf", dirs, q) * inv
+    t = np.einsum("fk,fk->f", e2, q)[None] * inv
+    hit = ok & (u >= 0) & (v >= 0) & (u + v <= 1) & (t > 0)
+    t = np.where(hit, t, np.inf)
+    face = np.argmin(t, axis=1)
+    best = t[np.arange(len(dirs)), face]
+    return np.where(np.isfinite(best), face, -1), np.where(np.isfinite(best), best, 0.0)
+
+
+def test_against_a_numpy_reference(device):
+    """Hits, faces and depths of a lumpy closed mesh agree with a NumPy ray–triangle reference."""
+    trimesh = pytest.importorskip("trimesh")
+    sphere = trimesh.creation.icosphere(subdivisions=3)
+    rng = np.random.default_rng(0)
+    verts = sphere.vertices * (1.0 + 0.15 * rng.standard_normal((len(sphere.vertices), 1)))
+    K, vm = camera(eye=(0.5, 0.8, 3.2))
+    caster = RayCaster([RenderMesh(torch.tensor(sphere.faces), 1)], device)
+    caster.set_vertices([torch.tensor(verts, dtype=torch.float32)])
+    out = caster.render(K, vm, S, S, FLAT)
+    v, u = np.mgrid[0:S, 0:S] + 0.5
+    fx, fy, cx, cy = (K[0, 0].item(), K[1, 1].item(), K[0, 2].item(), K[1, 2].item())
+    dirs_cam = np.stack([(u - cx) / fx, (v - cy) / fy, np.ones_like(u)], -1).reshape(-1, 3)
+    rot, t = vm[:3, :3].numpy(), vm[:3, 3].numpy()
+    dirs = dirs_cam @ rot  # R^T d, one ray per pixel centre
+    face_ref, t_ref = _first_hits(-rot.T @ t, dirs, verts[sphere.faces])
+    depth_ref = t_ref  # dirs have camera z = 1, so t is the depth
+    face = out.face.cpu().numpy().reshape(-1)
+    assert ((face >= 0) != (face_ref >= 0)).mean() < 0.01  # silhouette pixels may round either way
+    both = (face >= 0) & (face_ref >= 0)
+    assert both.sum() > 500 and (face[both] == face_ref[both]).mean() > 0.98
+    same = both & (face == face_ref)
+    assert np.allclose(out.depth.cpu().numpy().reshape(-1)[same], depth_ref[same], atol=1e-4)
