@@ -59,7 +59,9 @@ def figure():
     hv, hf, huv, huvf = part(radii, heights + HEAD_Y, 64, cap=False)
     pos, covered = uv_positions(hv, hf, huv, huvf, (512, 256))
     head_tex = textures.skin((512, 256), "medium", seed=1)
-    textures.paint_face(head_tex, pos, covered, textures.HeadFrame(centre=(0.0, HEAD_Y, 0.0), radius=HEAD_R))
+    head = textures.HeadFrame(centre=(0.0, HEAD_Y, 0.0), radius=HEAD_R)
+    textures.paint_face(head_tex, pos, covered, head)
+    textures.paint_hair(head_tex, pos, covered, head)
     parts.append(("head", hv, hf, huv, huvf, dilate(head_tex, covered, 2)))
     for side in (-1.0, 1.0):
         v, f, uv, uvf = part([0.02, 0.028, 0.03], [0.58, 0.66, 0.73], 24, (0.3 * side, 0, 0))

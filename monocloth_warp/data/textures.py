@@ -165,6 +165,19 @@ class HeadFrame:
     radius: float = 0.09
 
 
+def _head_coords(positions: np.ndarray, head: HeadFrame) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Texel positions in the head frame (x toward image right seen from the front, y up, z out of the
+    face), scaled to a 0.09 m head."""
+    fwd = np.asarray(head.forward, np.float32)
+    fwd = fwd / np.linalg.norm(fwd)
+    up = np.asarray(head.up, np.float32)
+    up = up - fwd * (up @ fwd)
+    up = up / np.linalg.norm(up)
+    right = np.cross(up, fwd)
+    rel = (positions - np.asarray(head.centre, np.float32)) / (head.radius / 0.09)
+    return rel @ right, rel @ up, rel @ fwd
+
+
 def _ellipse(x: np.ndarray, y: np.ndarray, cx: float, cy: float, rx: float, ry: float, soft: float) -> np.ndarray:
     d = np.sqrt(((x - cx) / rx) ** 2 + ((y - cy) / ry) ** 2)
     return _smoothstep(1.0 + soft, 1.0 - soft, d)
@@ -185,15 +198,7 @@ def paint_face(
     ``positions``/``covered`` are the baked texel positions of the mesh (``uv_positions``); texels
     are painted by their place in the head frame (front hemisphere only). Returns ``texture``.
     """
-    c = np.asarray(head.centre, np.float32)
-    fwd = np.asarray(head.forward, np.float32)
-    fwd = fwd / np.linalg.norm(fwd)
-    up = np.asarray(head.up, np.float32)
-    up = up - fwd * (up @ fwd)
-    up = up / np.linalg.norm(up)
-    right = np.cross(up, fwd)  # the subject's left as seen from the front is image right; x is symmetric
-    rel = (positions - c) / (head.radius / 0.09)
-    x, y, z = rel @ right, rel @ up, rel @ fwd
+    x, y, z = _head_coords(positions, head)
     front = covered & (z > 0.02)
     if not front.any():
         return texture
@@ -226,6 +231,30 @@ def paint_face(
     col = _mix(col, lips, _ellipse(px, py, 0.0, mouth_y, 0.022, 0.0075, 0.2))
     col = _mix(col, (0.25, 0.08, 0.08), _smoothstep(0.0014, 0.0006, np.abs(py - mouth_y)) * (np.abs(px) < 0.02))
     flat[sel] = col
+    return texture
+
+
+def paint_hair(
+    texture: np.ndarray,
+    positions: np.ndarray,
+    covered: np.ndarray,
+    head: HeadFrame,
+    *,
+    color: Color = (0.16, 0.1, 0.06),
+    hairline: float = 0.045,
+    seed: int = 0,
+) -> np.ndarray:
+    """Paint a short haircut in place: the scalp above ``hairline`` metres (in front, falling to the
+    ears at the sides) and the back of the head down to the nape, with strand texture."""
+    x, y, z = _head_coords(positions, head)
+    near = covered & (np.sqrt(x**2 + y**2 + z**2) < 0.13)
+    # The hairline drops from the forehead to ear level toward the sides and back of the head.
+    side = np.clip(1.0 - z / 0.09, 0.0, 2.0) / 2.0
+    line = hairline - side * (hairline + 0.03)
+    amount = _smoothstep(line - 0.004, line + 0.004, y) * near
+    strands = hair((texture.shape[1], texture.shape[0]), color, seed)
+    pick = amount > 0
+    texture[pick] = _mix(texture[pick], strands[pick], amount[pick])
     return texture
 
 

@@ -62,6 +62,11 @@ def test_face_and_hand_detail_land_by_position():
     assert face[eye][2] > face[eye][0] + 0.2 or face[eye].max() < 0.15  # blue iris or the pupil
     assert face[mouth][0] > face[mouth][2] + 0.15  # lips
     assert np.allclose(face[back], 0.8)  # nothing painted on the back of the head
+    dark = (0.1, 0.05, 0.02)
+    haired = textures.paint_hair(face.copy(), pos, covered, textures.HeadFrame(centre=(0, 0, 0)), color=dark)
+    top = np.unravel_index(np.argmin(dist((0.0, 0.085, 0.02))), covered.shape)
+    assert haired[back].max() < 0.3 and haired[top].max() < 0.3  # hair on the crown and the back
+    assert np.allclose(haired[eye], face[eye]) and np.allclose(haired[mouth], face[mouth])  # the face stays
     # A finger along +y with its nail on +z.
     verts, faces, uvs, uv_faces = tube([0.008, 0.008], [0.0, 0.06], segments=48, cap=True)
     pos, covered = uv_positions(verts, faces, uvs, uv_faces, (256, 256))
