@@ -32,7 +32,7 @@ from monocloth_warp.data import (
     textures,
 )
 from monocloth_warp.data.shapes import tube
-from monocloth_warp.data.uvbake import dilate, uv_positions
+from monocloth_warp.data.uvbake import uv_positions
 
 HEAD_Y, HEAD_R = 1.58, 0.1
 
@@ -57,12 +57,9 @@ def figure():
     heights = np.linspace(-HEAD_R, HEAD_R, 40)
     radii = np.sqrt(np.maximum(HEAD_R**2 - heights**2, 1e-6)) * (1 - 0.12 * np.clip(-heights / HEAD_R, 0, 1))
     hv, hf, huv, huvf = part(radii, heights + HEAD_Y, 64, cap=False)
-    pos, covered = uv_positions(hv, hf, huv, huvf, (512, 256))
-    head_tex = textures.skin((512, 256), "medium", seed=1)
     head = textures.HeadFrame(centre=(0.0, HEAD_Y, 0.0), radius=HEAD_R)
-    textures.paint_face(head_tex, pos, covered, head)
-    textures.paint_hair(head_tex, pos, covered, head)
-    parts.append(("head", hv, hf, huv, huvf, dilate(head_tex, covered, 2)))
+    head_tex = textures.body_texture(hv, hf, huv, huvf, head=head, size=(512, 256), seed=1)
+    parts.append(("head", hv, hf, huv, huvf, head_tex))
     for side in (-1.0, 1.0):
         v, f, uv, uvf = part([0.02, 0.028, 0.03], [0.58, 0.66, 0.73], 24, (0.3 * side, 0, 0))
         pos, covered = uv_positions(v, f, uv, uvf, (256, 256))

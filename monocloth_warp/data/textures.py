@@ -15,6 +15,8 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 
+from .uvbake import dilate, uv_positions
+
 Color = Sequence[float]
 
 SKIN_TONES: dict[str, tuple[float, float, float]] = {
@@ -301,3 +303,39 @@ def paint_hands(
             pick = line > 0
             flat[pick] = _mix(flat[pick], crease, 0.6 * line[pick])
     return texture
+
+
+def body_texture(
+    verts,
+    faces,
+    uvs,
+    uv_faces,
+    *,
+    head: HeadFrame | None = None,
+    fingertips: np.ndarray | None = None,
+    finger_dirs: np.ndarray | None = None,
+    nail_normals: np.ndarray | None = None,
+    size: tuple[int, int] = (1024, 1024),
+    tone: str | Color = "medium",
+    hair_color: Color | None = (0.16, 0.1, 0.06),
+    seed: int = 0,
+) -> np.ndarray:
+    """A complete skin texture for a body mesh's UV layout: skin, then face and hair on the head and
+    nails on the fingertips (placed by 3D position on ``verts``, e.g. the canonical body), dilated
+    past the UV islands' borders.
+
+    Args:
+        verts [V, 3], faces [F, 3], uvs [T, 2], uv_faces [F, 3] (or None): the body and its UV layout.
+        head: where the face is (None: no face or hair). fingertips, finger_dirs, nail_normals:
+            [K, 3] each (None: no nails); see :func:`paint_hands`.
+        size: texture (width, height). hair_color: None for no hair.
+    """
+    positions, covered = uv_positions(verts, faces, uvs, uv_faces, size)
+    tex = skin(size, tone, seed)
+    if head is not None:
+        paint_face(tex, positions, covered, head)
+        if hair_color is not None:
+            paint_hair(tex, positions, covered, head, color=hair_color, seed=seed + 1)
+    if fingertips is not None:
+        paint_hands(tex, positions, covered, fingertips, finger_dirs, nail_normals)
+    return dilate(tex, covered, 4)

@@ -86,3 +86,13 @@ def test_tube_shapes():
     side = n[:32]
     centre = verts[faces[:32]].mean(1)
     assert ((side[:, [0, 2]] * centre[:, [0, 2]]).sum(1) > 0).all()  # outward
+
+
+def test_body_texture_composes_skin_face_and_nails():
+    heights = np.linspace(-0.09, 0.09, 24)
+    radii = np.sqrt(np.maximum(0.09**2 - heights**2, 1e-6))
+    verts, faces, uvs, uv_faces = tube(radii, heights, segments=48)
+    tex = textures.body_texture(verts, faces, uvs, uv_faces, head=textures.HeadFrame(centre=(0, 0, 0)), size=(128, 64))
+    plain = textures.body_texture(verts, faces, uvs, uv_faces, size=(128, 64))
+    assert tex.shape == (64, 128, 3) and np.array_equal(plain, textures.skin((128, 64)))
+    assert np.abs(tex - plain).max() > 0.3  # face and hair were painted
