@@ -105,10 +105,15 @@ def _view(out: RenderOutput) -> dict[str, Any]:
     }
 
 
-def _max_depth(verts: Sequence[torch.Tensor], viewmats: torch.Tensor) -> float:
-    pts = torch.cat([v.to(torch.float64).cpu() for v in verts])
-    z = pts @ viewmats[:, 2, :3].T + viewmats[:, 2, 3]
-    return float(z.max())
+def _max_depth(meshes: Sequence[SynthMesh], viewmats: torch.Tensor, novel: Mapping[int, torch.Tensor]) -> float:
+    """The largest camera-space z of any vertex in any view of its own frame (bounds the depth maps)."""
+    deepest = 0.0
+    for i in range(viewmats.shape[0]):
+        views = torch.cat([viewmats[i : i + 1], novel[i]]) if i in novel else viewmats[i : i + 1]
+        pts = torch.cat([m.verts[i].to(torch.float64).cpu() for m in meshes])
+        z = pts @ views[:, 2, :3].T + views[:, 2, 3]
+        deepest = max(deepest, float(z.max()))
+    return deepest
 
 
 def synthesize_subject(
@@ -170,8 +175,7 @@ def synthesize_subject(
         for t in test
         if config.novel_views > 0
     }
-    all_views = torch.cat([viewmats, *novel.values()]) if novel else viewmats
-    depth_scale = depth_scale_for(1.05 * _max_depth([m.verts.reshape(-1, 3) for m in meshes], all_views))
+    depth_scale = depth_scale_for(1.05 * _max_depth(meshes, viewmats, novel))
 
     caster = RayCaster(
         [
