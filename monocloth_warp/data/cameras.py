@@ -55,10 +55,12 @@ def camera_center(viewmat: torch.Tensor) -> torch.Tensor:
 class CameraPath:
     """A camera path around a subject.
 
-    ``kind``: ``"static"`` (fixed camera; make the subject turn), ``"orbit"`` (the camera circles the
-    target by ``sweep_deg`` over the sequence) or ``"handheld"`` (static or orbiting, plus smooth
-    seeded shake of position and aim, like a hand-held phone).
-    Distances in metres, angles in degrees; azimuth 0 looks at the subject's front (+z side).
+    ``kind``: ``"static"`` (a fixed camera aimed at the subject; make the subject turn),
+    ``"orbit"`` (the camera circles the subject by ``sweep_deg`` over the sequence, following it)
+    or ``"handheld"`` (a roughly static operator: the static camera plus smooth, seeded shake of
+    ``shake`` metres in position and ``shake_deg`` degrees in aim, like a hand-held phone).
+    Distances in metres, angles in degrees; azimuth 0 looks at the subject's front (+z side);
+    ``height`` is the camera's world y.
     """
 
     kind: str = "static"
@@ -99,16 +101,15 @@ def camera_path(path: CameraPath, targets: torch.Tensor, width: int, height: int
     targets = torch.as_tensor(targets, dtype=torch.float64)
     n = targets.shape[0]
     K = intrinsics_from_fov(path.fov_y_deg, width, height)
-    sweep = 0.0 if path.kind == "static" else path.sweep_deg
-    if path.kind == "handheld" and path.sweep_deg == CameraPath.sweep_deg:
-        sweep = 0.0  # hand-held means a roughly static operator unless a sweep is asked for
+    sweep = path.sweep_deg if path.kind == "orbit" else 0.0
     azimuth = np.radians(path.azimuth_deg + sweep * np.arange(n) / max(n, 1))
     rng = np.random.default_rng(path.seed)
     shake = _smooth_noise(n, 6, rng) if path.kind == "handheld" else np.zeros((n, 6))
-    anchor = targets[0].numpy()
     viewmats = []
     for i in range(n):
-        eye = anchor + np.array([path.distance * np.sin(azimuth[i]), 0.0, path.distance * np.cos(azimuth[i])])
+        # A static or hand-held camera stays where it started; an orbiting one follows the subject.
+        centre = targets[i if path.kind == "orbit" else 0].numpy()
+        eye = centre + np.array([path.distance * np.sin(azimuth[i]), 0.0, path.distance * np.cos(azimuth[i])])
         eye[1] = path.height
         eye = eye + path.shake * shake[i, :3]
         aim = targets[i].numpy() + path.distance * np.tan(np.radians(path.shake_deg)) * shake[i, 3:]

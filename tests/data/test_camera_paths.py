@@ -50,6 +50,9 @@ def test_camera_paths():
     c = camera_center(orbit)
     az = torch.atan2(c[:, 0], c[:, 2])
     assert torch.allclose(torch.diff(az), torch.full((7,), math.pi / 8, dtype=torch.float64), atol=1e-9)
+    _, follow = camera_path(CameraPath("orbit", distance=3.0, sweep_deg=90.0), targets, 32, 32)
+    horizontal = (camera_center(follow) - targets.double())[:, [0, 2]].norm(dim=1)
+    assert torch.allclose(horizontal, torch.full((8,), 3.0, dtype=torch.float64))  # it follows the subject
     path = CameraPath("handheld", distance=3.0, height=1.2, seed=3)
     _, a = camera_path(path, targets, 32, 32)
     _, b = camera_path(path, targets, 32, 32)
