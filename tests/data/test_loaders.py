@@ -196,3 +196,36 @@ def test_frames_with_cameras_file(tmp_path):
     np.savez(root / "cameras.npz", K=K, viewmats=viewmats)
     s = load_subject(root, format="frames", fps=24)
     assert s.fps == 24 and torch.equal(s.frames.viewmats[:, 2, 3], torch.tensor([1.0, 2.0, 3.0], dtype=torch.float64))
+
+
+def test_priors_from_npy_and_png16(tmp_path):
+    root = tmp_path / "mine"
+    truth = frames_folder(root)
+    stems = truth["stems"]
+    sapiens = np.zeros((H, W), np.int64)
+    sapiens[:4], sapiens[4:8], sapiens[8:12], sapiens[12:] = 22, 12, 3, 2  # upper, lower clothing, hair, face
+    normal = np.zeros((H, W, 3), np.float32)
+    normal[..., 1] = 2.0  # not unit: renormalised
+    for i, stem in enumerate(stems):
+        (root / "elsewhere" / "seg").mkdir(parents=True, exist_ok=True)
+        np.save(root / "elsewhere" / "seg" / f"{stem}.npy", sapiens)
+        (root / "elsewhere" / "normal").mkdir(parents=True, exist_ok=True)
+        np.save(root / "elsewhere" / "normal" / f"{stem}.npy", normal)
+        png(root / "elsewhere" / "depth" / f"{stem}.png", np.full((H, W), 1000 * (i + 1), np.uint16))
+    priors = Priors(
+        depth=root / "elsewhere" / "depth",
+        depth_scale=1e-3,
+        normals=root / "elsewhere" / "normal",
+        normal_convention="+-+",
+        parsing=root / "elsewhere" / "seg",
+        parsing_map="sapiens",
+    )
+    s = load_subject(root, fov_deg=40, priors=priors)
+    lm = s.label_map
+    assert s.frames.labels[1, 0, 0] == lm["upper_garment"] and s.frames.labels[1, 5, 0] == lm["lower_garment"]
+    assert s.frames.labels[1, 9, 0] == lm["hair"] and s.frames.labels[1, 13, 0] == lm["body"]
+    assert torch.allclose(s.frames.normals[0, 0, 0], torch.tensor([0.0, -1.0, 0.0]))
+    assert torch.allclose(s.frames.depths[:, 0, 0], torch.tensor([1.0, 2.0, 3.0]))
+    assert s.cloth_mask(s.frames.labels)[0, :8].all() and not s.cloth_mask(s.frames.labels)[0, 8:].any()
+    with pytest.raises(ValueError, match="unknown preset"):
+        load_subject(root, fov_deg=40, priors=Priors(parsing=root / "elsewhere" / "seg", parsing_map="coco"))
