@@ -1,0 +1,332 @@
+"""Differentiable 3D Gaussian splatting: the public op ``rasterize_gaussians`` and its autograd bridges.
+
+The pipeline, each stage in its own module:
+
+1. ``splat_project`` — EWA projection of every Gaussian into every camera (hand-written backward);
+2. ``splat_bin`` — tile intersections sorted by (camera, tile, depth) (not differentiable);
+3. ``splat_raster`` — tile-based front-to-back compositing and its hand-written backward.
+
+Two ``torch.autograd.Function`` objects connect them, so the projected means of ``meta["means2d"]``
+are a node of the graph (call ``retain_grad()`` on them for densification statistics).
+"""
+
+import torch
+import warp as wp
+from torch.autograd.function import once_differentiable
+
+from . import _checks
+from ._bridge import launch, to_warp, warp_scope
+from .splat_bin import Intersections, intersect_tiles, tile_grid
+from .splat_project import kernels as project_kernels
+from .splat_raster import GRAD_RECORD, channel_width
+from .splat_raster import kernels as raster_kernels
+
+
+class _Project(torch.autograd.Function):
+    @staticmethod
+    def forward(ctx, means, quats, scales, opacities, viewmats, ks, width, height, near, far):
+        kern = project_kernels(means.dtype)
+        num_cams, num_gauss = viewmats.shape[0], means.shape[0]
+        tiles_x, tiles_y = tile_grid(width, height)
+        opts = dict(dtype=means.dtype, device=means.device)
+        means2d = torch.empty((num_cams, num_gauss, 2), **opts)
+        conics = torch.empty((num_cams, num_gauss, 3), **opts)
+        depths = torch.empty((num_cams, num_gauss), **opts)
+        radii = torch.empty((num_cams, num_gauss, 2), dtype=torch.int32, device=means.device)
+        tile_counts = torch.empty((num_cams, num_gauss), dtype=torch.int32, device=means.device)
+        with warp_scope(means.device) as device:
+            launch(
+                kern["forward"],
+                (num_cams, num_gauss),
+                [
+                    to_warp(means, kern["vec3"]),
+                    to_warp(quats, kern["vec4"]),
+                    to_warp(scales, kern["vec3"]),
+                    to_warp(opacities),
+                    to_warp(viewmats, kern["mat44"]),
+                    to_warp(ks, kern["mat33"]),
+                    width,
+                    height,
+                    near,
+                    far,
+                    tiles_x,
+                    tiles_y,
+                    to_warp(means2d, kern["vec2"]),
+                    to_warp(conics, kern["vec3"]),
+                    to_warp(depths),
+                    to_warp(radii, wp.vec2i),
+                    to_warp(tile_counts),
+                ],
+                device,
+            )
+        ctx.save_for_backward(means, quats, scales, viewmats, ks, radii, conics)
+        ctx.size = (width, height)
+        ctx.mark_non_differentiable(radii, tile_counts)
+        return means2d, conics, depths, radii, tile_counts
+
+    @staticmethod
+    @once_differentiable
+    def backward(ctx, v_means2d, v_conics, v_depths, _v_radii, _v_counts):
+        means, quats, scales, viewmats, ks, radii, conics = ctx.saved_tensors
+        kern = project_kernels(means.dtype)
+        v_means = torch.empty_like(means)
+        v_quats = torch.empty_like(quats)
+        v_scales = torch.empty_like(scales)
+        with warp_scope(means.device) as device:
+            launch(
+                kern["backward"],
+                means.shape[0],
+                [
+                    to_warp(means, kern["vec3"]),
+                    to_warp(quats, kern["vec4"]),
+                    to_warp(scales, kern["vec3"]),
+                    to_warp(viewmats, kern["mat44"]),
+                    to_warp(ks, kern["mat33"]),
+                    *ctx.size,
+                    to_warp(radii, wp.vec2i),
+                    to_warp(conics, kern["vec3"]),
+                    to_warp(v_means2d, kern["vec2"]),
+                    to_warp(v_conics, kern["vec3"]),
+                    to_warp(v_depths),
+                    to_warp(v_means, kern["vec3"]),
+                    to_warp(v_quats, kern["vec4"]),
+                    to_warp(v_scales, kern["vec3"]),
+                ],
+                device,
+            )
+        return v_means, v_quats, v_scales, None, None, None, None, None, None, None
+
+
+def _padded(t: torch.Tensor, width: int) -> torch.Tensor:
+    """``t [..., D]`` zero-padded to ``[..., width]`` (``t`` itself when already that wide)."""
+    if t.shape[-1] == width:
+        return t.contiguous()
+    out = t.new_zeros((*t.shape[:-1], width))
+    out[..., : t.shape[-1]] = t
+    return out
+
+
+def _launch_tiled(kernel, blocks: int, block_dim: int, inputs: list, device) -> None:
+    if blocks:
+        wp.launch_tiled(kernel, dim=(blocks,), inputs=inputs, block_dim=block_dim, device=device, record_tape=False)
+
+
+class _Rasterize(torch.autograd.Function):
+    @staticmethod
+    def forward(ctx, means2d, conics, depths, opacities, features, backgrounds, radii, isect, width, height):
+        num_cams, num_gauss = means2d.shape[:2]
+        num_channels = features.shape[1]
+        k = channel_width(num_channels)
+        chunks = -(-num_channels // k)
+        is_cuda = means2d.device.type == "cuda"
+        kern = raster_kernels(means2d.dtype, k, is_cuda)
+        records = torch.cat(
+            [
+                means2d,
+                conics,
+                opacities.expand(num_cams, num_gauss).unsqueeze(-1),
+                depths.unsqueeze(-1),
+                radii.to(means2d.dtype),
+                means2d.new_zeros((num_cams, num_gauss, 1)),
+            ],
+            dim=-1,
+        ).reshape(num_cams * num_gauss, -1)
+        feats = _padded(features, k * chunks)
+        bgs = _padded(backgrounds, k * chunks) if backgrounds is not None else feats.new_zeros((num_cams, k * chunks))
+        pixels = num_cams * height * width
+        opts = dict(dtype=means2d.dtype, device=means2d.device)
+        out = torch.empty((pixels, chunks, k), **opts)
+        depth_acc = torch.empty(pixels, **opts)
+        trans = torch.empty(pixels, **opts)
+        last = torch.empty(pixels, dtype=torch.int32, device=means2d.device)
+        vec_k = kern["vec_k"]
+        common = [
+            to_warp(records, kern["record"]),
+            to_warp(feats.reshape(num_gauss, chunks, k), vec_k),
+            to_warp(bgs.reshape(num_cams, chunks, k), vec_k),
+            to_warp(isect.flat_ids),
+            to_warp(isect.tile_offsets),
+            width,
+            height,
+            isect.tiles_x,
+            isect.tiles_x * isect.tiles_y,
+        ]
+        tiles = num_cams * isect.tiles_x * isect.tiles_y
+        with warp_scope(means2d.device) as device:
+            _launch_tiled(
+                kern["forward"],
+                tiles * kern["forward_bands"] * chunks,
+                kern["fwd_shape"].block_dim(is_cuda),
+                [*common, to_warp(out, vec_k), to_warp(depth_acc), to_warp(trans), to_warp(last)],
+                device,
+            )
+        ctx.save_for_backward(records, feats, bgs, isect.flat_ids, isect.tile_offsets, trans, last)
+        ctx.meta = (num_cams, num_gauss, num_channels, k, chunks, width, height, isect.tiles_x, isect.tiles_y)
+        ctx.has_background = backgrounds is not None
+        shape = (num_cams, height, width)
+        render = out.reshape(*shape, k * chunks)[..., :num_channels]
+        if k * chunks != num_channels:
+            render = render.contiguous()
+        return render, (1 - trans).reshape(*shape, 1), depth_acc.reshape(*shape, 1)
+
+    @staticmethod
+    @once_differentiable
+    def backward(ctx, v_render, v_alpha, v_depth):
+        records, feats, bgs, flat_ids, tile_offsets, trans, last = ctx.saved_tensors
+        num_cams, num_gauss, num_channels, k, chunks, width, height, tiles_x, tiles_y = ctx.meta
+        is_cuda = records.device.type == "cuda"
+        kern = raster_kernels(records.dtype, k, is_cuda)
+        vec_k = kern["vec_k"]
+        pixels = num_cams * height * width
+        # autograd materialises missing cotangents as zeros
+        v_render = v_render.reshape(pixels, num_channels)
+        v_alpha = v_alpha.reshape(pixels)
+        v_depth = v_depth.reshape(pixels)
+        v_out = _padded(v_render, k * chunks).reshape(pixels, chunks, k)
+        v_records = records.new_zeros((num_cams * num_gauss, GRAD_RECORD))
+        v_feats = records.new_zeros((num_gauss * chunks, k))
+        tiles = num_cams * tiles_x * tiles_y
+        with warp_scope(records.device) as device:
+            _launch_tiled(
+                kern["backward"],
+                tiles * kern["backward_bands"] * chunks,
+                kern["bwd_shape"].block_dim(is_cuda),
+                [
+                    to_warp(records, kern["record"]),
+                    to_warp(feats.reshape(num_gauss, chunks, k), vec_k),
+                    to_warp(bgs.reshape(num_cams, chunks, k), vec_k),
+                    to_warp(flat_ids),
+                    to_warp(tile_offsets),
+                    width,
+                    height,
+                    tiles_x,
+                    tiles_x * tiles_y,
+                    to_warp(trans),
+                    to_warp(last),
+                    to_warp(v_out, vec_k),
+                    to_warp(v_alpha.contiguous()),
+                    to_warp(v_depth.contiguous()),
+                    to_warp(v_records, kern["grad_record"]),
+                    to_warp(v_feats, vec_k),
+                ],
+                device,
+            )
+        v_records = v_records.reshape(num_cams, num_gauss, GRAD_RECORD)
+        v_features = v_feats.reshape(num_gauss, chunks * k)[:, :num_channels]
+        v_bg = None
+        if ctx.has_background and ctx.needs_input_grad[5]:
+            v_bg = (trans.reshape(num_cams, -1, 1) * v_render.reshape(num_cams, -1, num_channels)).sum(1)
+        return (
+            v_records[..., 0:2],
+            v_records[..., 2:5],
+            v_records[..., 6],
+            v_records[..., 5].sum(0),
+            v_features,
+            v_bg,
+            None,
+            None,
+            None,
+            None,
+        )
+
+
+def _validate(means, quats, scales, opacities, features, viewmats, ks, width, height, backgrounds, near, far):
+    for name, t in dict(means=means, quats=quats, scales=scales, opacities=opacities, features=features).items():
+        _checks.tensor(name, t, _checks.FLOATS)
+    _checks.tensor("viewmats", viewmats, _checks.FLOATS)
+    _checks.tensor("Ks", ks, _checks.FLOATS)
+    if backgrounds is not None:
+        _checks.tensor("backgrounds", backgrounds, _checks.FLOATS)
+    others = dict(quats=quats, scales=scales, opacities=opacities, features=features, viewmats=viewmats, Ks=ks)
+    _checks.same_dtype("means", means, **others, backgrounds=backgrounds)
+    _checks.same_device("means", means, **others, backgrounds=backgrounds)
+    shapes = _checks.Shapes()
+    shapes.check("means", means, ("N", 3))
+    shapes.check("quats", quats, ("N", 4))
+    shapes.check("scales", scales, ("N", 3))
+    shapes.check("opacities", opacities, ("N",))
+    shapes.check("features", features, ("N", "D"))
+    shapes.check("viewmats", viewmats, ("C", 4, 4))
+    shapes.check("Ks", ks, ("C", 3, 3))
+    if backgrounds is not None:
+        shapes.check("backgrounds", backgrounds, ("C", "D"))
+    if shapes["D"] < 1:
+        raise ValueError(f"features: expected at least one channel, got shape {list(features.shape)}")
+    if shapes["C"] < 1:
+        raise ValueError("viewmats: expected at least one camera, got shape [0, 4, 4]")
+    for name, value in (("width", width), ("height", height)):
+        if isinstance(value, bool) or not isinstance(value, int) or value < 1:
+            raise ValueError(f"{name}: expected a positive int, got {value!r}")
+    if not (0 < near < far):
+        raise ValueError(f"near, far: expected 0 < near < far, got near={near!r}, far={far!r}")
+    for name, t in (("viewmats", viewmats), ("Ks", ks)):
+        if t.requires_grad:
+            raise ValueError(f"{name}: gradients w.r.t. cameras are not supported; pass {name}.detach()")
+
+
+def rasterize_gaussians(
+    means: torch.Tensor,
+    quats: torch.Tensor,
+    scales: torch.Tensor,
+    opacities: torch.Tensor,
+    features: torch.Tensor,
+    viewmats: torch.Tensor,
+    Ks: torch.Tensor,
+    width: int,
+    height: int,
+    backgrounds: torch.Tensor | None = None,
+    near: float = 0.01,
+    far: float = 1e4,
+) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, dict]:
+    """Render 3D Gaussians into C pinhole cameras (differentiable, float32 or float64, CPU or CUDA).
+
+    Args:
+        means: ``[N, 3]`` world-space centres (metres).
+        quats: ``[N, 4]`` orientations, wxyz; any nonzero norm (normalised inside, differentiably).
+        scales: ``[N, 3]`` standard deviations along the Gaussian's axes (linear, not log).
+        opacities: ``[N]`` in [0, 1].
+        features: ``[N, D]`` any D ≥ 1 channels composited per pixel (RGB, normals, part labels, …).
+        viewmats: ``[C, 4, 4]`` world→camera transforms, OpenCV (x right, y down, z forward). No gradient.
+        Ks: ``[C, 3, 3]`` pinhole intrinsics in pixels. No gradient.
+        width, height: image size in pixels; pixel ``(i, j)`` has its centre at ``(i + 0.5, j + 0.5)``.
+        backgrounds: ``[C, D]`` colour behind the Gaussians, or None for zeros.
+        near, far: Gaussians whose camera z lies outside ``[near, far]`` are culled.
+
+    All tensors share one dtype and device; the work runs there, on torch's current CUDA stream.
+
+    Returns:
+        ``render [C, H, W, D]`` = ``Σ wᵢ fᵢ + T · background`` with ``wᵢ = αᵢ Πⱼ<ᵢ (1 − αⱼ)`` front to back;
+        ``alpha [C, H, W, 1]`` = ``1 − T`` (T the final transmittance);
+        ``depth [C, H, W, 1]`` = ``Σ wᵢ zᵢ / alpha``, the alpha-normalised expected camera z (0 where
+        alpha is 0). ``Σ wᵢ zᵢ`` is composited in the kernel and divided here, so its gradient flows
+        through both the weights and the Gaussians' depths;
+        ``meta``: ``radii [C, N, 2] int32`` pixel half-widths of each Gaussian's box (x, y; 0 = culled),
+        ``means2d [C, N, 2]`` projected centres (in the autograd graph), ``depths [C, N]`` camera z,
+        ``conics [C, N, 3]`` inverse 2D covariances (a, b, c), ``num_intersections`` (int) tile–Gaussian pairs.
+
+    Gradients flow to means, quats, scales, opacities, features and backgrounds. Sizing the tile
+    intersection buffer reads one integer back from the device (a synchronisation); memory grows with
+    the number of intersections, never with N × H × W. Constants and rules are in ``splat_project``
+    and ``splat_raster`` (EWA with a guard band, +0.3 px² blur, opacity-aware boxes, 16×16 tiles,
+    α ≤ 0.99, skip α < 1/255, stop before T would drop below 1e-4).
+    """
+    _validate(means, quats, scales, opacities, features, viewmats, Ks, width, height, backgrounds, near, far)
+    means2d, conics, depths, radii, tile_counts = _Project.apply(
+        means, quats, scales, opacities, viewmats, Ks, width, height, float(near), float(far)
+    )
+    isect: Intersections = intersect_tiles(means2d, radii, depths, tile_counts, width, height)
+    render, alpha, depth_acc = _Rasterize.apply(
+        means2d, conics, depths, opacities, features, backgrounds, radii, isect, width, height
+    )
+    depth = depth_acc / alpha.clamp_min(1e-10)
+    meta = {
+        "radii": radii,
+        "means2d": means2d,
+        "depths": depths,
+        "conics": conics,
+        "num_intersections": isect.count,
+    }
+    return render, alpha, depth, meta
+
+
+__all__ = ["rasterize_gaussians"]
