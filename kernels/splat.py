@@ -18,7 +18,7 @@ from . import _checks
 from ._bridge import launch, to_warp, warp_scope
 from .splat_bin import Intersections, intersect_tiles, tile_grid
 from .splat_project import kernels as project_kernels
-from .splat_raster import GRAD_RECORD, channel_width
+from .splat_raster import GRAD_RECORD, RECORD, channel_width
 from .splat_raster import kernels as raster_kernels
 
 
@@ -130,7 +130,7 @@ class _Rasterize(torch.autograd.Function):
                 means2d.new_zeros((num_cams, num_gauss, 1)),
             ],
             dim=-1,
-        ).reshape(num_cams * num_gauss, -1)
+        ).reshape(num_cams * num_gauss, RECORD)
         feats = _padded(features, k * chunks)
         bgs = _padded(backgrounds, k * chunks) if backgrounds is not None else feats.new_zeros((num_cams, k * chunks))
         pixels = num_cams * height * width
@@ -246,12 +246,12 @@ def _validate(means, quats, scales, opacities, features, viewmats, ks, width, he
     shapes.check("scales", scales, ("N", 3))
     shapes.check("opacities", opacities, ("N",))
     shapes.check("features", features, ("N", "D"))
+    if shapes["D"] < 1:
+        raise ValueError(f"features: expected at least one channel, got shape {list(features.shape)}")
     shapes.check("viewmats", viewmats, ("C", 4, 4))
     shapes.check("Ks", ks, ("C", 3, 3))
     if backgrounds is not None:
         shapes.check("backgrounds", backgrounds, ("C", "D"))
-    if shapes["D"] < 1:
-        raise ValueError(f"features: expected at least one channel, got shape {list(features.shape)}")
     if shapes["C"] < 1:
         raise ValueError("viewmats: expected at least one camera, got shape [0, 4, 4]")
     for name, value in (("width", width), ("height", height)):

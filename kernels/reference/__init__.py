@@ -5,5 +5,8 @@ They exist for tests and benchmarks: they are written for clarity, not speed or 
 
 from .graph import edges_from_faces, gather_rows, gcn_aggregate, scatter_add_rows
 from .lbs import skin_points
+from .sh import sh_to_color
+from .splat import rasterize_gaussians
 
 __all__ = ["edges_from_faces", "gather_rows", "gcn_aggregate", "scatter_add_rows", "skin_points"]
+__all__ += ["rasterize_gaussians", "sh_to_color"]

@@ -143,3 +143,61 @@ def rasterize_gaussians(
         "num_intersections": _tile_count(means2d, radii, width, height),
     }
     return render, alpha, depth, meta
+
+
+def look_at(eye: torch.Tensor, target: torch.Tensor, up: torch.Tensor) -> torch.Tensor:
+    """World→camera ``[4, 4]`` OpenCV view matrix (x right, y down, z toward ``target``)."""
+    forward = torch.nn.functional.normalize(target - eye, dim=0)
+    right = torch.nn.functional.normalize(torch.linalg.cross(forward, up), dim=0)
+    down = torch.linalg.cross(forward, right)
+    view = torch.eye(4, dtype=eye.dtype)
+    view[:3, :3] = torch.stack([right, down, forward])
+    view[:3, 3] = -view[:3, :3] @ eye
+    return view
+
+
+def random_scene(
+    num_gaussians: int,
+    num_cameras: int,
+    width: int,
+    height: int,
+    num_channels: int = 3,
+    *,
+    seed: int = 0,
+    dtype: torch.dtype = torch.float64,
+    device: torch.device | str = "cpu",
+    scale: float = 1.0,
+) -> dict:
+    """A reproducible scene of Gaussians in the cube [-1, 1]³ seen by cameras on a circle of radius 4.
+
+    Scales are log-uniform around ``scale · 0.5 / N^(1/3)`` (so the screen coverage stays similar as N
+    grows), opacities uniform in [0.05, 0.95] (below both 3DGS's and gsplat's α clamps), features
+    uniform in [0, 1], focal length equal to the image width (a 53° horizontal field of view).
+
+    Returns the keyword arguments of ``rasterize_gaussians`` (tensors drawn on the CPU with a seeded
+    generator, then moved, so a scene is the same on every device).
+    """
+    gen = torch.Generator().manual_seed(seed)
+    n = num_gaussians
+    size = scale * 0.5 / max(n, 1) ** (1 / 3)
+    log_scales = torch.empty(n, 3, dtype=torch.float64).uniform_(-0.7, 0.7, generator=gen)
+    eyes = []
+    for c in range(num_cameras):
+        angle = 2 * math.pi * c / num_cameras + 0.3
+        eyes.append(torch.tensor([4 * math.sin(angle), 0.4 + 0.1 * c, 4 * math.cos(angle)], dtype=torch.float64))
+    up = torch.tensor([0.0, 1.0, 0.0], dtype=torch.float64)
+    target = torch.zeros(3, dtype=torch.float64)
+    k = torch.tensor([[width, 0.0, width / 2], [0.0, width, height / 2], [0.0, 0.0, 1.0]], dtype=torch.float64)
+    scene = {
+        "means": torch.rand(n, 3, generator=gen, dtype=torch.float64) * 2 - 1,
+        "quats": torch.randn(n, 4, generator=gen, dtype=torch.float64),
+        "scales": size * torch.exp(log_scales),
+        "opacities": 0.05 + 0.9 * torch.rand(n, generator=gen, dtype=torch.float64),
+        "features": torch.rand(n, num_channels, generator=gen, dtype=torch.float64),
+        "viewmats": torch.stack([look_at(e, target, up) for e in eyes]),
+        "Ks": k.expand(num_cameras, 3, 3).clone(),
+        "backgrounds": torch.rand(num_cameras, num_channels, generator=gen, dtype=torch.float64),
+    }
+    scene = {key: v.to(dtype=dtype, device=device) for key, v in scene.items()}
+    scene.update(width=width, height=height)
+    return scene

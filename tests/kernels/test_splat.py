@@ -1,0 +1,239 @@
+"""rasterize_gaussians against its dense float64 torch reference and finite differences; edge cases; bad inputs."""
+
+from __future__ import annotations
+
+import pytest
+import torch
+
+from monocloth_warp.kernels import rasterize_gaussians
+from monocloth_warp.kernels import reference as ref
+from monocloth_warp.kernels.reference.splat import random_scene
+
+GRAD_INPUTS = ("means", "quats", "scales", "opacities", "features", "backgrounds")
+
+
+def run(op, scene: dict, dtype: torch.dtype, device, cotangents=None):
+    """Render ``scene`` with ``op``; with cotangents, also return the gradients of the GRAD_INPUTS."""
+    args = {k: (v.to(dtype=dtype, device=device) if isinstance(v, torch.Tensor) else v) for k, v in scene.items()}
+    leaves = {}
+    if cotangents is not None:
+        for name in GRAD_INPUTS:
+            if args.get(name) is not None:
+                leaves[name] = args[name] = args[name].detach().requires_grad_()
+    render, alpha, depth, meta = op(**args)
+    outs = (render, alpha, depth)
+    grads = {}
+    if cotangents is not None:
+        loss = sum((o * c.to(dtype=dtype, device=device)).sum() for o, c in zip(outs, cotangents, strict=True))
+        loss.backward()
+        grads = {k: v.grad.double().cpu() for k, v in leaves.items()}
+    return [o.detach().double().cpu() for o in outs], meta, grads
+
+
+def random_cotangents(scene: dict, seed: int = 7):
+    gen = torch.Generator().manual_seed(seed)
+    c, h, w = scene["viewmats"].shape[0], scene["height"], scene["width"]
+    d = scene["features"].shape[1]
+    return [
+        torch.randn(shape, generator=gen, dtype=torch.float64) for shape in ((c, h, w, d), (c, h, w, 1), (c, h, w, 1))
+    ]
+
+
+def assert_close_outputs(got, want, atol):
+    for name, g, w in zip(("render", "alpha", "depth"), got, want, strict=True):
+        torch.testing.assert_close(g, w, atol=atol, rtol=0, msg=lambda m, name=name: f"{name}: {m}")
+
+
+def assert_close_grads(got: dict, want: dict, rtol: float):
+    assert got.keys() == want.keys()
+    for name in want:
+        scale = want[name].abs().max().clamp_min(1e-12)
+        err = (got[name] - want[name]).abs().max() / scale
+        assert err <= rtol, f"grad {name}: max error {float(err):.3g} relative to max |grad| {float(scale):.3g}"
+
+
+@pytest.mark.parametrize(
+    ("num", "cams", "width", "height", "channels"),
+    [(60, 1, 32, 32, 3), (80, 3, 37, 23, 3), (50, 2, 20, 41, 1), (40, 1, 24, 17, 32)],
+    ids=["square", "3cams-odd-size", "tall-D1", "D32"],
+)
+def test_matches_reference_float64(device, num, cams, width, height, channels):
+    scene = random_scene(num, cams, width, height, channels, seed=num, scale=2.0)
+    cot = random_cotangents(scene)
+    got, meta, g_got = run(rasterize_gaussians, scene, torch.float64, device, cot)
+    want, meta_ref, g_want = run(ref.rasterize_gaussians, scene, torch.float64, "cpu", cot)
+    assert meta["num_intersections"] > 0
+    assert meta["num_intersections"] == meta_ref["num_intersections"]
+    torch.testing.assert_close(meta["radii"].cpu(), meta_ref["radii"])
+    torch.testing.assert_close(meta["means2d"].detach().cpu(), meta_ref["means2d"].detach(), atol=1e-9, rtol=0)
+    assert_close_outputs(got, want, atol=1e-10)
+    assert_close_grads(g_got, g_want, rtol=1e-9)
+
+
+def test_float32_matches_float64_reference(device):
+    scene = random_scene(120, 2, 40, 28, 3, seed=3, scale=2.0)
+    cot = random_cotangents(scene)
+    got, _, g_got = run(rasterize_gaussians, scene, torch.float32, device, cot)
+    want, _, g_want = run(ref.rasterize_gaussians, scene, torch.float64, "cpu", cot)
+    assert_close_outputs(got, want, atol=2e-4)
+    assert_close_grads(g_got, g_want, rtol=2e-3)
+
+
+def test_gradcheck_float64(device):
+    # Three soft, semi-transparent Gaussians: no α crosses 1/255 or 0.99 within the finite-difference
+    # step and the transmittance never reaches its cut-off, so the image is smooth in every input.
+    scene = random_scene(3, 2, 12, 10, 2, seed=11, scale=6.0)
+    scene["opacities"] = torch.tensor([0.5, 0.6, 0.7], dtype=torch.float64)
+    names = list(GRAD_INPUTS)
+    fixed = {k: v for k, v in scene.items() if k not in names}
+    inputs = tuple(scene[k].to(device).requires_grad_() for k in names)
+
+    def f(*xs):
+        render, alpha, depth, _ = rasterize_gaussians(
+            **dict(zip(names, xs, strict=True)),
+            **{k: v.to(device) if torch.is_tensor(v) else v for k, v in fixed.items()},
+        )
+        return render, alpha, depth
+
+    assert torch.autograd.gradcheck(f, inputs, eps=1e-6, atol=1e-5, rtol=1e-4, fast_mode=True)
+
+
+def test_unnormalised_quaternions_render_the_same(device):
+    scene = random_scene(30, 1, 24, 24, seed=5, scale=2.0)
+    a, _, _ = run(rasterize_gaussians, scene, torch.float64, device)
+    scene["quats"] = scene["quats"] * torch.linspace(0.2, 5.0, 30, dtype=torch.float64)[:, None]
+    b, _, _ = run(rasterize_gaussians, scene, torch.float64, device)
+    assert_close_outputs(b, a, atol=1e-12)
+
+
+def test_means2d_is_a_graph_node(device):
+    scene = random_scene(20, 2, 24, 20, seed=2, scale=2.0)
+    args = {k: (v.to(device) if torch.is_tensor(v) else v) for k, v in scene.items()}
+    args["means"].requires_grad_()
+    render, _, _, meta = rasterize_gaussians(**args)
+    meta["means2d"].retain_grad()
+    render.sum().backward()
+    grad = meta["means2d"].grad
+    assert grad.shape == (2, 20, 2)
+    visible = (meta["radii"] > 0).any(-1)
+    assert grad[visible].abs().sum() > 0
+    assert grad[~visible].abs().sum() == 0
+
+
+# --- degenerate scenes ---
+def assert_background_only(scene, device):
+    cot = random_cotangents(scene)
+    (render, alpha, depth), meta, grads = run(rasterize_gaussians, scene, torch.float64, device, cot)
+    c, h, w = render.shape[:3]
+    assert meta["num_intersections"] == 0
+    torch.testing.assert_close(render, scene["backgrounds"][:, None, None, :].expand(c, h, w, -1))
+    assert alpha.abs().max() == 0 and depth.abs().max() == 0
+    for name, g in grads.items():
+        if name == "backgrounds":
+            torch.testing.assert_close(g, cot[0].sum((1, 2)))
+        else:
+            assert not g.any(), name
+
+
+def test_no_gaussians(device):
+    assert_background_only(random_scene(0, 2, 20, 12), device)
+
+
+def test_all_behind_the_camera(device):
+    scene = random_scene(30, 1, 20, 12)
+    scene["means"] = scene["means"] * 0.1 + torch.tensor([0.0, 0.0, 8.0], dtype=torch.float64)  # behind the eye
+    assert_background_only(scene, device)
+
+
+def test_all_outside_the_image(device):
+    scene = random_scene(30, 1, 20, 12)
+    # in front of the camera (z = 5) but far to its right, beyond the guard band and every box
+    in_camera = scene["means"] * 0.1 + torch.tensor([30.0, 0.0, 5.0], dtype=torch.float64)
+    view = scene["viewmats"][0]
+    scene["means"] = (in_camera - view[:3, 3]) @ view[:3, :3]
+    assert_background_only(scene, device)
+
+
+def test_beyond_far_plane(device):
+    scene = random_scene(30, 1, 20, 12)
+    scene["far"] = 1.0
+    assert_background_only(scene, device)
+
+
+def compare(scene, device, atol=1e-10, rtol=1e-9):
+    cot = random_cotangents(scene)
+    got, meta, g_got = run(rasterize_gaussians, scene, torch.float64, device, cot)
+    want, _, g_want = run(ref.rasterize_gaussians, scene, torch.float64, "cpu", cot)
+    assert_close_outputs(got, want, atol=atol)
+    assert_close_grads(g_got, g_want, rtol=rtol)
+    return got, meta, g_got
+
+
+def test_one_gaussian_covering_the_image(device):
+    scene = random_scene(1, 1, 45, 35, seed=4)
+    scene["means"] = torch.tensor([[0.0, 0.0, 0.0]], dtype=torch.float64)
+    scene["scales"] = torch.tensor([[3.0, 2.5, 2.0]], dtype=torch.float64)
+    scene["opacities"] = torch.tensor([0.9], dtype=torch.float64)
+    (_, alpha, depth), meta, _ = compare(scene, device)
+    tiles = 3 * 3
+    assert meta["num_intersections"] == tiles
+    assert alpha.min() > 0.4
+    # one Gaussian: the expected depth is its own camera z everywhere it shows
+    torch.testing.assert_close(depth, torch.full_like(depth, float(meta["depths"][0, 0].detach())))
+
+
+def test_near_zero_scales(device):
+    scene = random_scene(25, 2, 24, 18, seed=6)
+    scene["scales"] = torch.full_like(scene["scales"], 1e-9)
+    (_, alpha, _), _, grads = compare(scene, device)
+    assert alpha.max() > 0  # the 0.3 px² filter keeps points visible
+    assert all(torch.isfinite(g).all() for g in grads.values())
+
+
+def test_opaque_gaussians_hit_the_cut_offs(device):
+    # Dense opaque scene: α clamps at 0.99 and pixels terminate early; still identical to the reference.
+    scene = random_scene(150, 1, 32, 24, seed=8, scale=3.0)
+    scene["opacities"] = torch.full_like(scene["opacities"], 1.0)
+    (_, alpha, _), _, _ = compare(scene, device)
+    assert alpha.max() > 1 - 1e-3
+
+
+def test_without_background(device):
+    scene = random_scene(40, 2, 20, 20, seed=9, scale=2.0)
+    scene["backgrounds"] = None
+    compare(scene, device)
+
+
+def good_args():
+    return random_scene(4, 2, 8, 8)
+
+
+@pytest.mark.parametrize(
+    ("change", "error", "message"),
+    [
+        (dict(means=torch.zeros(4, 2, dtype=torch.float64)), ValueError, "means: expected shape"),
+        (dict(quats=torch.zeros(3, 4, dtype=torch.float64)), ValueError, "quats: expected shape"),
+        (dict(scales=torch.zeros(4, 3, dtype=torch.float32)), TypeError, "scales: expected dtype float64"),
+        (dict(opacities=torch.zeros(4, 1, dtype=torch.float64)), ValueError, "opacities: expected a 1-D tensor"),
+        (dict(features=torch.zeros(4, 0, dtype=torch.float64)), ValueError, "features: expected at least one"),
+        (dict(features=[[0.0]] * 4), TypeError, "features: expected a torch.Tensor"),
+        (dict(viewmats=torch.zeros(2, 3, 4, dtype=torch.float64)), ValueError, "viewmats: expected shape"),
+        (dict(Ks=torch.zeros(3, 3, 3, dtype=torch.float64)), ValueError, "Ks: expected shape"),
+        (dict(backgrounds=torch.zeros(2, 4, dtype=torch.float64)), ValueError, "backgrounds: expected shape"),
+        (dict(means=torch.zeros(4, 3, dtype=torch.int64)), TypeError, "means: expected dtype"),
+        (dict(width=0), ValueError, "width: expected a positive int"),
+        (dict(height=12.5), ValueError, "height: expected a positive int"),
+        (dict(near=2.0, far=1.0), ValueError, "near, far"),
+    ],
+)
+def test_bad_inputs(change, error, message):
+    args = good_args() | change
+    with pytest.raises(error, match=message):
+        rasterize_gaussians(**args)
+
+
+def test_camera_gradients_are_refused():
+    args = good_args()
+    args["viewmats"].requires_grad_()
+    with pytest.raises(ValueError, match=r"viewmats: gradients w\.r\.t\. cameras are not supported"):
+        rasterize_gaussians(**args)
