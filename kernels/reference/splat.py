@@ -2,8 +2,9 @@
 
 Every pixel is composited against *all* visible Gaussians of its camera, sorted by depth, with the
 same cut-offs and termination rule as the tiled kernels; gradients come from torch's autograd. Pixels
-are processed in chunks so that memory stays bounded (about ``_PAIRS_PER_CHUNK`` pixel–Gaussian pairs
-at a time). For tests and benchmarks only: it is slow.
+are processed in chunks of about ``_PAIRS_PER_CHUNK`` pixel–Gaussian pairs, each recomputed in the
+backward pass (activation checkpointing), so memory stays bounded in both passes. For tests and
+benchmarks only: it is slow.
 """
 
 from __future__ import annotations
@@ -11,6 +12,7 @@ from __future__ import annotations
 import math
 
 import torch
+from torch.utils.checkpoint import checkpoint
 
 from ..splat_project import ALPHA_THRESHOLD, EPS2D, TILE_SIZE
 from ..splat_raster import ALPHA_MAX, TRANSMITTANCE_MIN
@@ -94,6 +96,13 @@ def _composite(means2d, conics, opacities, depths, features, pixels):
     return weights @ features, weights @ depths, trans[:, -1] if trans.shape[1] else torch.ones_like(pixels[:, 0])
 
 
+def _chunk(*args):
+    # With autograd on, recompute each chunk in the backward pass so memory stays one chunk's worth.
+    if torch.is_grad_enabled() and any(a.requires_grad for a in args):
+        return checkpoint(_composite, *args, use_reentrant=False)
+    return _composite(*args)
+
+
 def rasterize_gaussians(
     means: torch.Tensor,
     quats: torch.Tensor,
@@ -125,7 +134,7 @@ def rasterize_gaussians(
         idx = idx[torch.argsort(depths[cam, idx].detach(), stable=True)]
         args = (means2d[cam, idx], conics[cam, idx], opacities[idx], depths[cam, idx], features[idx])
         chunk = max(1, _PAIRS_PER_CHUNK // max(1, idx.numel()))
-        parts = [_composite(*args, pixels[i : i + chunk]) for i in range(0, pixels.shape[0], chunk)]
+        parts = [_chunk(*args, pixels[i : i + chunk]) for i in range(0, pixels.shape[0], chunk)]
         feat = torch.cat([p[0] for p in parts])
         trans = torch.cat([p[2] for p in parts])
         if backgrounds is not None:

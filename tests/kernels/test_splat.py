@@ -5,9 +5,10 @@ from __future__ import annotations
 import pytest
 import torch
 
-from monocloth_warp.kernels import rasterize_gaussians
+from monocloth_warp.kernels import rasterize_gaussians, splat_raster
 from monocloth_warp.kernels import reference as ref
 from monocloth_warp.kernels.reference.splat import random_scene
+from monocloth_warp.kernels.splat_raster import LaunchShape
 
 GRAD_INPUTS = ("means", "quats", "scales", "opacities", "features", "backgrounds")
 
@@ -237,3 +238,18 @@ def test_camera_gradients_are_refused():
     args["viewmats"].requires_grad_()
     with pytest.raises(ValueError, match=r"viewmats: gradients w\.r\.t\. cameras are not supported"):
         rasterize_gaussians(**args)
+
+
+@pytest.mark.parametrize(
+    ("forward", "backward"),
+    [(splat_raster.FORWARD_CUDA, splat_raster.BACKWARD_CUDA), (LaunchShape(4, 8), LaunchShape(8, 16))],
+    ids=["cuda-shapes", "small-batches"],
+)
+def test_launch_shapes_do_not_change_the_result(monkeypatch, forward, backward):
+    # The CPU runs the CUDA code path one thread per block; here with the CUDA launch shapes (and with
+    # small batches and several bands per tile), on a scene whose tiles hold hundreds of Gaussians.
+    scene = random_scene(2000, 1, 40, 20, seed=12, scale=3.0)
+    monkeypatch.setattr(splat_raster, "FORWARD_CPU", forward)
+    monkeypatch.setattr(splat_raster, "BACKWARD_CPU", backward)
+    _, meta, _ = compare(scene, "cpu")
+    assert meta["num_intersections"] / (3 * 2) > 1.5 * forward.batch  # several batches per tile
