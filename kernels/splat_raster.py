@@ -14,7 +14,8 @@ It stores the final transmittance ``T_final`` and the sorted-list index of the l
 contributor, rebuilding ``T_i = T_{i+1} / (1 − α_i)`` and the suffix sums ``S_i = Σ_{j>i} w_j f_j +
 T_final · bg``, so that ``∂out/∂α_i = T_i f_i − S_i / (1 − α_i)``. The gradients of one Gaussian are
 summed over the pixels of a block with a tile reduction (``wp.tile_sum``, a warp shuffle when the block
-is one warp) and added to global memory once per block, not once per pixel.
+is one warp) and added to global memory once per block by one thread, not once per pixel; Gaussians
+whose box misses the block, or that reach none of its pixels, cost no reduction or no global add.
 
 Layout of the work, identical in both passes and on both devices: a launch block covers ``rows`` rows
 of one 16×16 tile, for one camera and one chunk of ``K`` feature channels; the block's threads load
@@ -41,7 +42,7 @@ ALPHA_MAX = 0.99
 TRANSMITTANCE_MIN = 1e-4
 #: Record of one projected Gaussian in one camera: mean2d (2), conic (3), opacity, depth, radii (2), pad.
 RECORD = 10
-#: Gradient record: mean2d (2), conic (3), opacity, depth, pad.
+#: Gradient record: mean2d (2), conic (3), opacity, depth, and the number of pixels reached.
 GRAD_RECORD = 8
 #: Channel widths compiled; wider features are split into chunks of the widest.
 CHANNEL_WIDTHS = (4, 8)
@@ -273,14 +274,17 @@ def _make_kernels(s: type, width: int, fwd: LaunchShape, bwd: LaunchShape):
                                     half * dy * dy * v_sig,
                                     v_op,
                                     w * v_z,
-                                    zero,
+                                    one,  # counts the pixels this Gaussian reached
                                 )
-                        # one global add per Gaussian and block, after a block-wide sum
-                        sum_rec = wp.tile_sum(wp.tile(g_rec, preserve_type=True))
-                        sum_feat = wp.tile_sum(wp.tile(g_feat, preserve_type=True))
-                        gid = ids[j]
-                        wp.tile_atomic_add(v_records, sum_rec, offset=(gid,))
-                        wp.tile_atomic_add(v_features, sum_feat, offset=((gid % num_gauss) * chunks + chunk,))
+                        # Sum over the block's pixels, then one global add per Gaussian and block; skip
+                        # Gaussians that reached no pixel here (the sum is broadcast, so this is uniform).
+                        sum_rec = wp.tile_sum(wp.tile(g_rec, preserve_type=True))[0]
+                        if sum_rec[GRAD_RECORD - 1] > zero:
+                            sum_feat = wp.tile_sum(wp.tile(g_feat, preserve_type=True))[0]
+                            if lane == 0:
+                                gid = ids[j]
+                                wp.atomic_add(v_records, gid, sum_rec)
+                                wp.atomic_add(v_features, (gid % num_gauss) * chunks + chunk, sum_feat)
 
     return {
         "vec_k": vec_k,

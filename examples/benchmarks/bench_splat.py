@@ -9,11 +9,11 @@ CPU (default)::
     python examples/benchmarks/bench_splat.py --quick    # 128² and 256² × 2k, 10k (a few minutes)
 
 The dense reference costs pixels × visible Gaussians pair evaluations, far too many to run whole at
-these sizes on a CPU, so it is timed (median of 3) on two bands of middle image rows holding about
-``--ref-pairs``/2 and ``--ref-pairs`` pairs, and the line through (pairs, time), which separates its
-fixed per-call cost from its per-pair cost, is extended to the full image's pair count; the table
-marks these times as extrapolated. The larger band is also rendered by Warp and compared with the
-reference (max |Δ| of render and alpha, smallest gradient cosine).
+these sizes on a CPU, so it is timed (median of 3) on a band of middle image rows holding at least
+``--ref-pairs`` pairs and scaled by the ratio of pair counts: its cost is linear in them, and at that
+size its fixed per-call cost (projecting all Gaussians) is a few percent, which the scaling slightly
+overstates. The table marks these times as extrapolated. The band is also rendered by Warp and
+compared with the reference (max |Δ| of render and alpha, smallest gradient cosine).
 
 CUDA::
 
@@ -223,37 +223,26 @@ def cpu_row(scene: dict, timer: Timer, ref_pairs: int, seed: int) -> dict:
     cot = cotangents(scene, seed)
     warp = measure(warp_render, scene, cot, timer)
     full = visible_pairs(scene)
-    # The reference on two bands (about ref_pairs/2 and ref_pairs pairs): the line through
-    # (pairs, time) separates its fixed per-call cost from its per-pair cost.
     rows = band_rows(scene, ref_pairs)
-    points = []
-    for r in sorted({max(1, rows // 2), rows}):
-        crop = band(scene, r)
-        crop_cot = (cot[0][:, :r].contiguous(), cot[1][:, :r].contiguous())
-        reference = measure(reference_render, crop, crop_cot, Timer(scene["means"].device, 1, 3))
-        points.append((visible_pairs(crop), reference))
+    crop = band(scene, rows)
+    crop_cot = (cot[0][:, :rows].contiguous(), cot[1][:, :rows].contiguous())
+    reference = measure(reference_render, crop, crop_cot, Timer(scene["means"].device, 1, 3))
     warp_crop = measure(warp_render, crop, crop_cot, Timer(scene["means"].device, 0, 1))
-
-    def extrapolate(key: str) -> float:
-        (p2, r2), (p1, r1) = points[-1], points[0]
-        per_pair = r2[key] / p2
-        if p2 > p1 and r2[key] > r1[key]:
-            per_pair = (r2[key] - r1[key]) / (p2 - p1)
-        return r2[key] + per_pair * (full - p2)
-
-    exact = rows == scene["height"]
+    pairs = visible_pairs(crop)
     return {
         "warp_forward_ms": 1e3 * warp["forward_s"],
         "warp_backward_ms": 1e3 * warp["backward_s"],
-        "other": "torch reference" if exact else "torch reference (extrapolated)",
-        "other_forward_ms": 1e3 * extrapolate("forward_s"),
-        "other_backward_ms": 1e3 * extrapolate("backward_s"),
-        "reference_bands": [
-            {"pairs": p, "forward_ms": 1e3 * r["forward_s"], "backward_ms": 1e3 * r["backward_s"]} for p, r in points
-        ],
+        "other": "torch reference" if rows == scene["height"] else "torch reference (extrapolated)",
+        "other_forward_ms": 1e3 * reference["forward_s"] * full / pairs,
+        "other_backward_ms": 1e3 * reference["backward_s"] * full / pairs,
+        "reference_band": {
+            "rows": rows,
+            "pairs": pairs,
+            "forward_ms": 1e3 * reference["forward_s"],
+            "backward_ms": 1e3 * reference["backward_s"],
+        },
         "reference_pairs_full": full,
         "check": {
-            "band_rows": crop["height"],
             "max_abs_render": float((warp_crop["image"] - reference["image"]).abs().max()),
             "max_abs_alpha": float((warp_crop["alpha"] - reference["alpha"]).abs().max()),
             "grad_cosine_min": min(cosine(warp_crop["grads"][k], reference["grads"][k]) for k in GRAD_INPUTS),
