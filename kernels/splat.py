@@ -111,6 +111,22 @@ def _launch_tiled(kernel, blocks: int, block_dim: int, inputs: list, device) -> 
         wp.launch_tiled(kernel, dim=(blocks,), inputs=inputs, block_dim=block_dim, device=device, record_tape=False)
 
 
+def _scene_inputs(kern, records, feats, bgs, flat_ids, tile_offsets, meta) -> list:
+    """The leading arguments shared by the forward and backward rasterisation kernels."""
+    num_cams, num_gauss, _, k, chunks, width, height, tiles_x, tiles_y = meta
+    return [
+        to_warp(records, kern["record"]),
+        to_warp(feats.reshape(num_gauss, chunks, k), kern["vec_k"]),
+        to_warp(bgs.reshape(num_cams, chunks, k), kern["vec_k"]),
+        to_warp(flat_ids),
+        to_warp(tile_offsets),
+        width,
+        height,
+        tiles_x,
+        tiles_x * tiles_y,
+    ]
+
+
 class _Rasterize(torch.autograd.Function):
     @staticmethod
     def forward(ctx, means2d, conics, depths, opacities, features, backgrounds, radii, isect, width, height):
@@ -139,29 +155,23 @@ class _Rasterize(torch.autograd.Function):
         depth_acc = torch.empty(pixels, **opts)
         trans = torch.empty(pixels, **opts)
         last = torch.empty(pixels, dtype=torch.int32, device=means2d.device)
-        vec_k = kern["vec_k"]
-        common = [
-            to_warp(records, kern["record"]),
-            to_warp(feats.reshape(num_gauss, chunks, k), vec_k),
-            to_warp(bgs.reshape(num_cams, chunks, k), vec_k),
-            to_warp(isect.flat_ids),
-            to_warp(isect.tile_offsets),
-            width,
-            height,
-            isect.tiles_x,
-            isect.tiles_x * isect.tiles_y,
-        ]
-        tiles = num_cams * isect.tiles_x * isect.tiles_y
+        ctx.meta = (num_cams, num_gauss, num_channels, k, chunks, width, height, isect.tiles_x, isect.tiles_y)
+        scene = (records, feats, bgs, isect.flat_ids, isect.tile_offsets)
         with warp_scope(means2d.device) as device:
             _launch_tiled(
                 kern["forward"],
-                tiles * kern["forward_bands"] * chunks,
+                num_cams * isect.tiles_x * isect.tiles_y * kern["forward_bands"] * chunks,
                 kern["fwd_shape"].block_dim(is_cuda),
-                [*common, to_warp(out, vec_k), to_warp(depth_acc), to_warp(trans), to_warp(last)],
+                [
+                    *_scene_inputs(kern, *scene, ctx.meta),
+                    to_warp(out, kern["vec_k"]),
+                    to_warp(depth_acc),
+                    to_warp(trans),
+                    to_warp(last),
+                ],
                 device,
             )
-        ctx.save_for_backward(records, feats, bgs, isect.flat_ids, isect.tile_offsets, trans, last)
-        ctx.meta = (num_cams, num_gauss, num_channels, k, chunks, width, height, isect.tiles_x, isect.tiles_y)
+        ctx.save_for_backward(*scene, trans, last)
         ctx.has_background = backgrounds is not None
         shape = (num_cams, height, width)
         render = out.reshape(*shape, k * chunks)[..., :num_channels]
@@ -185,22 +195,13 @@ class _Rasterize(torch.autograd.Function):
         v_out = _padded(v_render, k * chunks).reshape(pixels, chunks, k)
         v_records = records.new_zeros((num_cams * num_gauss, GRAD_RECORD))
         v_feats = records.new_zeros((num_gauss * chunks, k))
-        tiles = num_cams * tiles_x * tiles_y
         with warp_scope(records.device) as device:
             _launch_tiled(
                 kern["backward"],
-                tiles * kern["backward_bands"] * chunks,
+                num_cams * tiles_x * tiles_y * kern["backward_bands"] * chunks,
                 kern["bwd_shape"].block_dim(is_cuda),
                 [
-                    to_warp(records, kern["record"]),
-                    to_warp(feats.reshape(num_gauss, chunks, k), vec_k),
-                    to_warp(bgs.reshape(num_cams, chunks, k), vec_k),
-                    to_warp(flat_ids),
-                    to_warp(tile_offsets),
-                    width,
-                    height,
-                    tiles_x,
-                    tiles_x * tiles_y,
+                    *_scene_inputs(kern, records, feats, bgs, flat_ids, tile_offsets, ctx.meta),
                     to_warp(trans),
                     to_warp(last),
                     to_warp(v_out, vec_k),

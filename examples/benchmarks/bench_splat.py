@@ -9,7 +9,7 @@ CPU (default)::
     python examples/benchmarks/bench_splat.py --quick    # 128² and 256² × 2k, 10k (a few minutes)
 
 The dense reference costs pixels × visible Gaussians pair evaluations, far too many to run whole at
-these sizes on a CPU, so it is timed (median of 3) on a band of middle image rows holding at least
+these sizes on a CPU, so it is timed (best of 3) on a band of middle image rows holding at least
 ``--ref-pairs`` pairs and scaled by the ratio of pair counts: its cost is linear in them, and at that
 size its fixed per-call cost (projecting all Gaussians) is a few percent, which the scaling slightly
 overstates. The table marks these times as extrapolated. The band is also rendered by Warp and
@@ -77,11 +77,11 @@ def defaults(args: argparse.Namespace) -> tuple[list[tuple[int, int]], list[int]
 
 
 class Timer:
-    """Median wall time of a callable: CUDA events on the GPU, perf_counter on the CPU."""
+    """Median (or best) wall time of a callable: CUDA events on the GPU, perf_counter on the CPU."""
 
-    def __init__(self, device: torch.device, warmup: int, repeats: int) -> None:
+    def __init__(self, device: torch.device, warmup: int, repeats: int, reduce=statistics.median) -> None:
         self.cuda = device.type == "cuda"
-        self.warmup, self.repeats = warmup, repeats
+        self.warmup, self.repeats, self.reduce = warmup, repeats, reduce
 
     def __call__(self, setup: Callable[[], object], fn: Callable[[object], None]) -> float:
         """Seconds for ``fn(setup())``, setup excluded."""
@@ -102,7 +102,7 @@ class Timer:
                 elapsed = time.perf_counter() - t0
             if i >= self.warmup:
                 times.append(elapsed)
-        return statistics.median(times)
+        return self.reduce(times)
 
 
 def leaves(scene: dict) -> dict:
@@ -226,7 +226,8 @@ def cpu_row(scene: dict, timer: Timer, ref_pairs: int, seed: int) -> dict:
     rows = band_rows(scene, ref_pairs)
     crop = band(scene, rows)
     crop_cot = (cot[0][:, :rows].contiguous(), cot[1][:, :rows].contiguous())
-    reference = measure(reference_render, crop, crop_cot, Timer(scene["means"].device, 1, 3))
+    # best of 3 for the reference: on a shared machine this favours it, so the speed-up is a lower bound
+    reference = measure(reference_render, crop, crop_cot, Timer(scene["means"].device, 1, 3, min))
     warp_crop = measure(warp_render, crop, crop_cot, Timer(scene["means"].device, 0, 1))
     pairs = visible_pairs(crop)
     return {
