@@ -25,6 +25,11 @@ and medians, and checks agreement: image PSNR between the two > 50 dB and gradie
 Without gsplat it times Warp alone and says so. Both sides render without a background, in float32.
 gsplat clamps α at 0.999 where 3DGS and this package use 0.99; the scene's opacities stay below 0.95,
 so the clamp never binds and the two renderers compute the same image.
+
+Columns: ``isect`` tile–Gaussian intersections; ``gauss/px`` tile-list entries per pixel
+(intersections × 256 / pixels), the number of Gaussians each pixel at most evaluates; times are
+medians in ms (forward: one ``rasterize_gaussians`` call, projection and binning included; backward:
+``loss.backward()`` alone); ``fwd ×``/``bwd ×`` the other side's time over Warp's (above 1: Warp faster).
 """
 
 from __future__ import annotations
@@ -185,7 +190,7 @@ def gsplat_render(args: dict) -> tuple[torch.Tensor, torch.Tensor]:
 
 def psnr(a: torch.Tensor, b: torch.Tensor) -> float:
     mse = float(((a.double() - b.double()) ** 2).mean())
-    return math.inf if mse == 0 else 10 * math.log10(1.0 / mse)
+    return 999.0 if mse == 0 else 10 * math.log10(1.0 / mse)  # 999: identical images
 
 
 def cosine(a: torch.Tensor, b: torch.Tensor) -> float:
@@ -257,7 +262,10 @@ def cuda_row(scene: dict, timer: Timer, seed: int, have_gsplat: bool) -> dict:
     row = {"warp_forward_ms": 1e3 * warp["forward_s"], "warp_backward_ms": 1e3 * warp["backward_s"]}
     if not have_gsplat:
         return row | {"other": "gsplat not installed"}
-    other = measure(gsplat_render, scene, cot, timer)
+    try:
+        other = measure(gsplat_render, scene, cot, timer)
+    except Exception as error:  # gsplat's JIT build needs nvcc and a matching toolkit; report, go on
+        return row | {"other": f"gsplat failed: {type(error).__name__}: {error}"[:300]}
     cosines = {k: cosine(warp["grads"][k], other["grads"][k]) for k in GRAD_INPUTS}
     check = {
         "psnr_render_db": psnr(warp["image"], other["image"]),
