@@ -258,6 +258,10 @@ def _validate(means, quats, scales, opacities, features, viewmats, ks, width, he
     for name, value in (("width", width), ("height", height)):
         if isinstance(value, bool) or not isinstance(value, int) or value < 1:
             raise ValueError(f"{name}: expected a positive int, got {value!r}")
+    if shapes["C"] * max(shapes["N"], height * width) >= 2**31:
+        raise ValueError(
+            f"viewmats: {shapes['C']} cameras × max(N={shapes['N']}, H×W={height * width}) exceed the int32 index range"
+        )
     if not (0 < near < far):
         raise ValueError(f"near, far: expected 0 < near < far, got near={near!r}, far={far!r}")
     for name, t in (("viewmats", viewmats), ("Ks", ks)):
