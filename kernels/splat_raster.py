@@ -38,7 +38,7 @@ from .splat_project import ALPHA_THRESHOLD, TILE_SIZE
 
 #: Largest α one Gaussian may reach (3DGS; gsplat uses 0.999).
 ALPHA_MAX = 0.99
-#: Compositing stops before a Gaussian that would bring the transmittance below this.
+#: Compositing stops before a Gaussian that would bring the transmittance below this (3DGS; gsplat: ≤).
 TRANSMITTANCE_MIN = 1e-4
 #: Record of one projected Gaussian in one camera: mean2d (2), conic (3), opacity, depth, radii (2), pad.
 RECORD = 10
