@@ -156,7 +156,7 @@ def _make_kernels(s: type, width: int, fwd: LaunchShape, bwd: LaunchShape):
                             done = 1
                             break
                         w = alpha * trans
-                        acc += w * features[ids[j] % num_gauss, chunk]
+                        acc += w * features[ids[j] - cam * num_gauss, chunk]
                         depth += w * r[6]
                         last = base + j
                         trans = next_trans
@@ -255,7 +255,7 @@ def _make_kernels(s: type, width: int, fwd: LaunchShape, bwd: LaunchShape):
                                 ra = one / (one - alpha)
                                 trans = trans * ra
                                 w = alpha * trans
-                                f = features[ids[j] % num_gauss, chunk]
+                                f = features[ids[j] - cam * num_gauss, chunk]
                                 g_feat = w * v_c
                                 v_al = wp.dot(v_c, trans * f - ra * suffix)
                                 v_al += v_z * (trans * r[6] - ra * suffix_z) + v_a * trans_final * ra
@@ -284,7 +284,7 @@ def _make_kernels(s: type, width: int, fwd: LaunchShape, bwd: LaunchShape):
                             if lane == 0:
                                 gid = ids[j]
                                 wp.atomic_add(v_records, gid, sum_rec)
-                                wp.atomic_add(v_features, (gid % num_gauss) * chunks + chunk, sum_feat)
+                                wp.atomic_add(v_features, (gid - cam * num_gauss) * chunks + chunk, sum_feat)
 
     return {
         "vec_k": vec_k,
