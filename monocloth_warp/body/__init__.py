@@ -1,0 +1,44 @@
+"""Body models for the avatar: Anny (default, embedded) and SMPL-X (from the user's files).
+
+    from monocloth_warp.body import load_body_model
+    body = load_body_model("anny")                       # or load_body_model("smplx", model_path=...)
+    bone_transforms, verts = body.forward(pose, shape, transl)
+    body.upsampled.verts, body.upsampled.edges           # ~50k-vertex template for the Gaussians + GCN
+
+Conventions (every loader and backend):
+
+* World frame: y up, the canonical body facing +z, x toward the body's left; metres.
+* Pose: ``[B, J, 3, 3]`` per-joint rotations relative to the backend's rest pose, in the parent's
+  rest-aligned frame (SMPL's convention), ``pose[:, 0]`` the root orientation; plus ``transl [B, 3]``
+  (:mod:`~monocloth_warp.body.kinematics`).
+* Templates are in the canonical pose (a "star" by default, :mod:`~monocloth_warp.body.template`);
+  ``bone_transforms`` map canonical → posed.
+* Part labels: :data:`~monocloth_warp.body.parts.PART_NAMES` (body, face, left hand, right hand).
+* Motions: :mod:`~monocloth_warp.body.motion`.
+"""
+
+from .base import BodyModel, BodyOutput, ShapeSpace, Template
+from .kinematics import rotation_6d, slerp
+from .loader import TemplateOptions, load_body_model
+from .parts import BODY, FACE, LEFT_HAND, PART_NAMES, RIGHT_HAND
+from .rig import BODY_JOINTS, BodyData
+from .template import CanonicalPose
+
+__all__ = [
+    "BODY",
+    "BODY_JOINTS",
+    "FACE",
+    "LEFT_HAND",
+    "PART_NAMES",
+    "RIGHT_HAND",
+    "BodyData",
+    "BodyModel",
+    "BodyOutput",
+    "CanonicalPose",
+    "ShapeSpace",
+    "Template",
+    "TemplateOptions",
+    "load_body_model",
+    "rotation_6d",
+    "slerp",
+]

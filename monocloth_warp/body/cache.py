@@ -1,0 +1,94 @@
+"""The project's own compact cache of body-model data (NumPy ``.npz`` files, written atomically).
+
+Location: ``$MONOCLOTH_CACHE_DIR`` if set, else ``~/.cache/monocloth_warp``; body models live in
+its ``body/`` folder. Each entry is keyed by a hash of everything it depends on (model, package
+version, model-file hash, options and this module's format version), so a change to any of them
+builds a new entry instead of reading a stale one. Entries are derived data: delete the folder at
+any time.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import os
+import tempfile
+import warnings
+from collections.abc import Callable, Mapping
+from pathlib import Path
+
+import numpy as np
+
+# Bump when the content or layout of an entry changes.
+FORMAT_VERSION = 1
+_META_KEY = "__meta__"
+
+
+def cache_root() -> Path:
+    """``$MONOCLOTH_CACHE_DIR`` or ``~/.cache/monocloth_warp``."""
+    env = os.environ.get("MONOCLOTH_CACHE_DIR")
+    return Path(env).expanduser() if env else Path.home() / ".cache" / "monocloth_warp"
+
+
+def cache_key(**parts: object) -> str:
+    """A 20-hex-digit hash of the JSON of ``parts`` (sorted keys) and :data:`FORMAT_VERSION`."""
+    text = json.dumps({"format": FORMAT_VERSION, **parts}, sort_keys=True, default=str)
+    return hashlib.sha256(text.encode()).hexdigest()[:20]
+
+
+def file_digest(path: Path) -> str:
+    """SHA-256 of a file's bytes (hex), to key entries built from user files."""
+    digest = hashlib.sha256()
+    with open(path, "rb") as f:
+        for block in iter(lambda: f.read(1 << 20), b""):
+            digest.update(block)
+    return digest.hexdigest()
+
+
+def _narrow(a: np.ndarray) -> np.ndarray:
+    if a.dtype == np.int64 and a.size and np.iinfo(np.int32).min <= a.min() and a.max() <= np.iinfo(np.int32).max:
+        return a.astype(np.int32)
+    return a
+
+
+def save(path: Path, arrays: Mapping[str, np.ndarray], meta: Mapping) -> None:
+    """Write ``arrays`` and JSON ``meta`` to ``path`` atomically (temporary file + ``os.replace``).
+
+    Integer arrays are stored as int32 when they fit and the file is zip-compressed (mesh indices
+    compress about fourfold); :func:`load` gives them back as int64.
+    """
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=path.name + ".", suffix=".tmp")
+    try:
+        with os.fdopen(fd, "wb") as f:
+            stored = {k: _narrow(np.asarray(v)) for k, v in arrays.items()}
+            np.savez_compressed(f, **stored, **{_META_KEY: np.array(json.dumps(meta))})
+        os.replace(tmp, path)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise
+
+
+def load(path: Path) -> tuple[dict[str, np.ndarray], dict]:
+    """Read an entry written by :func:`save`: ``(arrays, meta)``."""
+    with np.load(path, allow_pickle=False) as data:
+        arrays = {k: data[k] for k in data.files if k != _META_KEY}
+        arrays = {k: a.astype(np.int64) if a.dtype == np.int32 else a for k, a in arrays.items()}
+        meta = json.loads(str(data[_META_KEY]))
+    return arrays, meta
+
+
+def cached(path: Path, build: Callable[[], tuple[dict[str, np.ndarray], dict]]) -> tuple[dict[str, np.ndarray], dict]:
+    """Load ``path`` if it is a readable entry, else ``build()`` it and save it there.
+
+    An unreadable entry (truncated by a full disk, written by another version) is rebuilt with a
+    warning rather than trusted.
+    """
+    if path.exists():
+        try:
+            return load(path)
+        except (OSError, ValueError, KeyError) as err:
+            warnings.warn(f"body-model cache entry {path} is unreadable ({err}); rebuilding it", stacklevel=2)
+    arrays, meta = build()
+    save(path, arrays, meta)
+    return arrays, meta
