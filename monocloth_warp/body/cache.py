@@ -2,7 +2,7 @@
 
 Location: ``$MONOCLOTH_CACHE_DIR`` if set, else ``~/.cache/monocloth_warp``; body models live in
 its ``body/`` folder. Each entry is keyed by a hash of everything it depends on (model, package
-version, model-file hash, options and this module's format version), so a change to any of them
+version, model file, options and this module's format version), so a change to any of them
 builds a new entry instead of reading a stale one. Entries are derived data: delete the folder at
 any time.
 """
@@ -14,6 +14,7 @@ import json
 import os
 import tempfile
 import warnings
+import zipfile
 from collections.abc import Callable, Mapping
 from pathlib import Path
 
@@ -36,37 +37,34 @@ def cache_key(**parts: object) -> str:
     return hashlib.sha256(text.encode()).hexdigest()[:20]
 
 
-def file_digest(path: Path) -> str:
-    """SHA-256 of a file's bytes (hex), to key entries built from user files."""
-    digest = hashlib.sha256()
-    with open(path, "rb") as f:
-        for block in iter(lambda: f.read(1 << 20), b""):
-            digest.update(block)
-    return digest.hexdigest()
-
-
 def _narrow(a: np.ndarray) -> np.ndarray:
     if a.dtype == np.int64 and a.size and np.iinfo(np.int32).min <= a.min() and a.max() <= np.iinfo(np.int32).max:
         return a.astype(np.int32)
     return a
 
 
-def save(path: Path, arrays: Mapping[str, np.ndarray], meta: Mapping) -> None:
-    """Write ``arrays`` and JSON ``meta`` to ``path`` atomically (temporary file + ``os.replace``).
-
-    Integer arrays are stored as int32 when they fit and the file is zip-compressed (mesh indices
-    compress about fourfold); :func:`load` gives them back as int64.
-    """
+def write_npz(path: Path, arrays: Mapping[str, np.ndarray], *, compress: bool = True) -> None:
+    """Write arrays to an ``.npz`` atomically (temporary file in the same folder + ``os.replace``)."""
+    path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=path.name + ".", suffix=".tmp")
     try:
         with os.fdopen(fd, "wb") as f:
-            stored = {k: _narrow(np.asarray(v)) for k, v in arrays.items()}
-            np.savez_compressed(f, **stored, **{_META_KEY: np.array(json.dumps(meta))})
+            (np.savez_compressed if compress else np.savez)(f, **arrays)
         os.replace(tmp, path)
     except BaseException:
         Path(tmp).unlink(missing_ok=True)
         raise
+
+
+def save(path: Path, arrays: Mapping[str, np.ndarray], meta: Mapping) -> None:
+    """Write a cache entry: ``arrays`` and JSON ``meta``, atomically.
+
+    Integer arrays are stored as int32 when they fit and the file is zip-compressed (mesh indices
+    compress about fourfold); :func:`load` gives them back as int64.
+    """
+    stored = {k: _narrow(np.asarray(v)) for k, v in arrays.items()}
+    write_npz(path, {**stored, _META_KEY: np.array(json.dumps(meta))})
 
 
 def load(path: Path) -> tuple[dict[str, np.ndarray], dict]:
@@ -87,7 +85,7 @@ def cached(path: Path, build: Callable[[], tuple[dict[str, np.ndarray], dict]]) 
     if path.exists():
         try:
             return load(path)
-        except (OSError, ValueError, KeyError) as err:
+        except (OSError, ValueError, KeyError, EOFError, zipfile.BadZipFile) as err:
             warnings.warn(f"body-model cache entry {path} is unreadable ({err}); rebuilding it", stacklevel=2)
     arrays, meta = build()
     save(path, arrays, meta)

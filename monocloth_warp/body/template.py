@@ -60,6 +60,12 @@ def _about_z(angle: float) -> np.ndarray:
     return np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
 
 
+def arm_elevation(data: BodyData, side: str) -> float:
+    """Rest elevation (radians above horizontal, frontal plane) of the ``side`` ("left"/"right") upper arm."""
+    arm = data.rest_joints[data.bone(f"{side}_elbow")] - data.rest_joints[data.bone(f"{side}_shoulder")]
+    return math.atan2(arm[1], abs(arm[0]))
+
+
 def canonical_pose(data: BodyData, spec: CanonicalPose) -> np.ndarray:
     """``[J, 3, 3]`` pose (in the project's parameterisation) of the canonical template.
 
@@ -70,9 +76,7 @@ def canonical_pose(data: BodyData, spec: CanonicalPose) -> np.ndarray:
     for side, sign in (("left", 1.0), ("right", -1.0)):
         pose[data.bone(f"{side}_hip")] = _about_z(sign * math.radians(spec.leg_abduction_deg))
         if spec.arm_elevation_deg is not None:
-            arm = data.rest_joints[data.bone(f"{side}_elbow")] - data.rest_joints[data.bone(f"{side}_shoulder")]
-            elevation = math.atan2(arm[1], abs(arm[0]))
-            turn = math.radians(spec.arm_elevation_deg) - elevation
+            turn = math.radians(spec.arm_elevation_deg) - arm_elevation(data, side)
             pose[data.bone(f"{side}_shoulder")] = _about_z(sign * turn)
     return pose
 
