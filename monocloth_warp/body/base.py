@@ -276,7 +276,8 @@ class BodyModel:
 
     def canonical_verts(self, shape: torch.Tensor | None = None, *, upsampled: bool = False) -> torch.Tensor:
         """The canonical template of a shape, ``[B, V, 3]`` (``[1, V, 3]`` for the default)."""
-        _, shape, _ = self._check(self.identity_pose(), shape, None, True)
+        batch = 1 if shape is None else _checks.tensor("shape", shape, _checks.FLOATS).shape[0]
+        _, shape, _ = self._check(self.identity_pose(batch), shape, None, True)
         verts = self._shaped(shape, upsampled)[2]
         return verts[None] if verts.dim() == 2 else verts
 

@@ -187,7 +187,6 @@ def load_motion(path: str | Path, *, fps: float | None = None, dtype: torch.dtyp
         raise FileNotFoundError(f"motion file not found: {path}")
     with np.load(path, allow_pickle=False) as npz:
         keys = set(npz.files)
-        rate = _frame_rate(npz, path, fps)
         if "joint_names" in keys:
             names = tuple(str(n) for n in npz["joint_names"])
             frames = len(npz["transl"]) if "transl" in keys else len(npz["poses"])
@@ -226,6 +225,7 @@ def load_motion(path: str | Path, *, fps: float | None = None, dtype: torch.dtyp
                 f"{path}: unrecognised motion layout (keys {sorted(keys)}); expected poses + joint_names, "
                 "SMPL-X keys (global_orient, body_pose, ...) or AMASS poses [T, 165 | 156]"
             )
+        rate = _frame_rate(npz, path, fps)
     transl = np.asarray(transl, dtype=np.float64)
     if transl.shape != (frames, 3):
         raise ValueError(f"{path}: translation has shape {list(transl.shape)}, expected [{frames}, 3]")

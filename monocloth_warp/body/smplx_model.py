@@ -96,7 +96,8 @@ def find_model_file(model_path: str | os.PathLike | None, gender: str) -> Path:
 def validate_model_file(path: Path) -> None:
     """Check that ``path`` is an SMPL-X ``.npz`` with the arrays ``smplx`` reads, of consistent shapes."""
     try:
-        with np.load(path, allow_pickle=True) as npz:
+        # Only the numeric arrays are read, so no pickled object in the file is ever unpickled here.
+        with np.load(path, allow_pickle=False) as npz:
             arrays = {k: npz[k] for k in npz.files if k in _REQUIRED}
     except (OSError, ValueError) as err:
         message = f"{path} is not a readable .npz file ({err}); expected an SMPL-X model"

@@ -1,0 +1,137 @@
+"""Motion files (all layouts), interpolation, joint mapping and bad input."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+import roma
+import torch
+
+from monocloth_warp.body.motion import Motion, load_motion
+from monocloth_warp.body.smplx_model import SMPLX_JOINTS
+
+
+def _motion(frames: int = 5, joints: tuple[str, ...] = ("a", "b", "c"), fps: float = 10.0, seed: int = 0) -> Motion:
+    g = torch.Generator().manual_seed(seed)
+    poses = roma.rotvec_to_rotmat(0.5 * torch.randn(frames, len(joints), 3, generator=g, dtype=torch.float64))
+    transl = torch.randn(frames, 3, generator=g, dtype=torch.float64)
+    return Motion(poses, transl, fps, joints, "test")
+
+
+def test_save_load_round_trip(tmp_path):
+    motion = _motion()
+    motion.save(tmp_path / "m.npz")
+    loaded = load_motion(tmp_path / "m.npz", dtype=torch.float64)
+    torch.testing.assert_close(loaded.poses, motion.poses)
+    torch.testing.assert_close(loaded.transl, motion.transl)
+    assert loaded.fps == 10.0 and loaded.joint_names == motion.joint_names and loaded.name == "m"
+    assert list(tmp_path.iterdir()) == [tmp_path / "m.npz"]  # written atomically, no temporary left
+
+
+def test_project_layout_axis_angle(tmp_path):
+    rotvec = np.array([[[0.1, 0.2, 0.3], [0.0, 0.0, 0.0]]] * 3)
+    np.savez(tmp_path / "aa.npz", poses=rotvec, transl=np.zeros((3, 3)), fps=30.0, joint_names=np.array(["x", "y"]))
+    motion = load_motion(tmp_path / "aa.npz", dtype=torch.float64)
+    torch.testing.assert_close(motion.poses, roma.rotvec_to_rotmat(torch.from_numpy(rotvec)))
+
+
+def test_smplx_keys(tmp_path):
+    frames = 4
+    rng = np.random.default_rng(0)
+    arrays = {
+        "global_orient": rng.normal(size=(frames, 3)),
+        "body_pose": rng.normal(size=(frames, 63)),
+        "left_hand_pose": rng.normal(size=(frames, 45)),
+        "transl": rng.normal(size=(frames, 3)),
+        "mocap_framerate": 60.0,
+    }
+    np.savez(tmp_path / "smplx.npz", **arrays)
+    motion = load_motion(tmp_path / "smplx.npz", dtype=torch.float64)
+    assert motion.joint_names == SMPLX_JOINTS and motion.fps == 60.0
+    expect = roma.rotvec_to_rotmat(torch.from_numpy(arrays["body_pose"].reshape(frames, 21, 3)))
+    torch.testing.assert_close(motion.poses[:, 1:22], expect)
+    torch.testing.assert_close(motion.poses[:, 22:25], torch.eye(3, dtype=torch.float64).expand(frames, 3, 3, 3))
+    expect = roma.rotvec_to_rotmat(torch.from_numpy(arrays["left_hand_pose"].reshape(frames, 15, 3)))
+    torch.testing.assert_close(motion.poses[:, 25:40], expect)
+
+
+@pytest.mark.parametrize("width", [165, 156])
+def test_amass_layout(tmp_path, width):
+    frames = 3
+    poses = np.random.default_rng(1).normal(size=(frames, width))
+    np.savez(tmp_path / "amass.npz", poses=poses, trans=np.ones((frames, 3)), mocap_framerate=120.0)
+    motion = load_motion(tmp_path / "amass.npz", dtype=torch.float64)
+    assert motion.num_frames == frames and motion.fps == 120.0
+    hands = poses[:, -90:].reshape(frames, 30, 3)
+    torch.testing.assert_close(motion.poses[:, 25:], roma.rotvec_to_rotmat(torch.from_numpy(hands)))
+    torch.testing.assert_close(motion.transl, torch.ones(frames, 3, dtype=torch.float64))
+
+
+def test_sample_and_resample():
+    axis = torch.tensor([0.0, 1.0, 0.0], dtype=torch.float64)
+    angles = torch.tensor([0.0, 1.0, 2.0], dtype=torch.float64)
+    poses = roma.rotvec_to_rotmat(angles[:, None, None] * axis).expand(3, 2, 3, 3).contiguous()
+    transl = torch.stack([angles, 2 * angles, torch.zeros(3, dtype=torch.float64)], 1)
+    motion = Motion(poses, transl, 2.0, ("a", "b"))
+    sampled, moved = motion.sample(torch.tensor([0.25, 0.75, 1.0], dtype=torch.float64))
+    torch.testing.assert_close(
+        sampled[:, 0], roma.rotvec_to_rotmat(torch.tensor([0.5, 1.5, 2.0])[:, None].double() * axis)
+    )
+    torch.testing.assert_close(moved[:, 1], torch.tensor([1.0, 3.0, 4.0], dtype=torch.float64))
+    fine = motion.resample(8.0)
+    assert fine.num_frames == 9 and fine.fps == 8.0 and math.isclose(fine.duration, motion.duration)
+    torch.testing.assert_close(fine.poses[::4], motion.poses)
+    with pytest.raises(ValueError, match=r"times: expected values in \[0, 1\] s"):
+        motion.sample(torch.tensor([1.5]))
+    with pytest.raises(ValueError, match="fps"):
+        motion.resample(0.0)
+
+
+def test_for_body_unknown_joints(anny_star, smplx_dir, smplx_cache):
+    from monocloth_warp.body import load_body_model
+
+    smplx_body = load_body_model("smplx", model_path=smplx_dir, upsample_vertices=0)
+    motion = Motion(torch.eye(3).expand(2, 55, 3, 3).clone(), torch.zeros(2, 3), 30.0, SMPLX_JOINTS)
+    mapped = motion.for_body(smplx_body)
+    assert mapped.poses.shape == (2, 55, 3, 3)
+    with pytest.raises(ValueError, match=r"names joints that body model 'anny' lacks: \['pelvis'"):
+        motion.for_body(anny_star)
+    partial = Motion(roma.rotvec_to_rotmat(torch.tensor([[[0.0, 0.3, 0.0]]])), torch.zeros(1, 3), 30.0, ("head",))
+    posed = partial.for_body(anny_star)
+    assert posed.joint_names == anny_star.joint_names
+    torch.testing.assert_close(posed.poses[0, anny_star.joint_index("head")], partial.poses[0, 0])
+    assert int((posed.poses[0] != torch.eye(3)).any(-1).any(-1).sum()) == 1
+
+
+def test_bad_motion_input(tmp_path):
+    good = _motion()
+    with pytest.raises(ValueError, match=r"poses: expected shape \[T, J, 3, 3\] with J=3"):
+        Motion(good.poses[:, :2], good.transl, 10.0, good.joint_names)
+    with pytest.raises(ValueError, match="poses: expected finite values"):
+        Motion(torch.full_like(good.poses, float("nan")), good.transl, 10.0, good.joint_names)
+    with pytest.raises(ValueError, match="not rotations"):
+        Motion(2 * good.poses, good.transl, 10.0, good.joint_names)
+    with pytest.raises(ValueError, match="fps"):
+        Motion(good.poses, good.transl, -1.0, good.joint_names)
+    with pytest.raises(ValueError, match="duplicate"):
+        Motion(good.poses, good.transl, 10.0, ("a", "a", "b"))
+    np.savez(tmp_path / "nofps.npz", global_orient=np.zeros((2, 3)), body_pose=np.zeros((2, 63)))
+    with pytest.raises(ValueError, match="no frame rate stored"):
+        load_motion(tmp_path / "nofps.npz")
+    assert load_motion(tmp_path / "nofps.npz", fps=25.0).fps == 25.0
+    np.savez(tmp_path / "short.npz", global_orient=np.zeros((2, 3)), body_pose=np.zeros((2, 60)), fps=30.0)
+    with pytest.raises(ValueError, match=r"body_pose has shape \[2, 60\]"):
+        load_motion(tmp_path / "short.npz")
+    np.savez(tmp_path / "transl.npz", global_orient=np.zeros((2, 3)), transl=np.zeros((2, 2)), fps=30.0)
+    with pytest.raises(ValueError, match=r"translation has shape \[2, 2\]"):
+        load_motion(tmp_path / "transl.npz")
+    np.savez(tmp_path / "nan.npz", global_orient=np.full((2, 3), np.nan), fps=30.0)
+    with pytest.raises(ValueError, match="expected finite values"):
+        load_motion(tmp_path / "nan.npz")
+    np.savez(tmp_path / "other.npz", foo=np.zeros(3))
+    with pytest.raises(ValueError, match="unrecognised motion layout"):
+        load_motion(tmp_path / "other.npz")
+    with pytest.raises(FileNotFoundError, match="motion file not found"):
+        load_motion(tmp_path / "missing.npz")
