@@ -49,27 +49,36 @@ HEAD_PARTS = (
     "tongue",
 )
 
-# Semantic joint → (drive bone, segment bone); see monocloth_warp.body.rig. Anny splits thighs,
-# shins and upper arms into two bones (the second one twists), the spine into five, the neck into three.
-SEMANTIC_BONES: dict[str, tuple[str, str]] = {
-    "pelvis": ("root", "root"),
-    "spine1": ("spine05", "spine04"),
-    "spine2": ("spine03", "spine03"),
-    "spine3": ("spine02", "spine01"),
-    "neck": ("neck01", "neck03"),
-    "head": ("head", "head"),
-}
-for _side, _s in (("left", "L"), ("right", "R")):
-    SEMANTIC_BONES |= {
-        f"{_side}_hip": (f"upperleg01.{_s}", f"upperleg02.{_s}"),
-        f"{_side}_knee": (f"lowerleg01.{_s}", f"lowerleg02.{_s}"),
-        f"{_side}_ankle": (f"foot.{_s}", f"foot.{_s}"),
-        f"{_side}_foot": (f"toe3-1.{_s}", f"toe3-1.{_s}"),
-        f"{_side}_collar": (f"clavicle.{_s}", f"shoulder01.{_s}"),
-        f"{_side}_shoulder": (f"upperarm01.{_s}", f"upperarm02.{_s}"),
-        f"{_side}_elbow": (f"lowerarm01.{_s}", f"lowerarm02.{_s}"),
-        f"{_side}_wrist": (f"wrist.{_s}", f"wrist.{_s}"),
+
+def _semantic_bones() -> dict[str, tuple[str, str]]:
+    """Semantic joint → (drive bone, segment bone); see :mod:`monocloth_warp.body.rig`.
+
+    Anny splits thighs, shins and upper arms into two bones (the second one twists), the spine into
+    five and the neck into three; a segment bone is the last bone of its limb segment.
+    """
+    bones = {
+        "pelvis": ("root", "root"),
+        "spine1": ("spine05", "spine04"),
+        "spine2": ("spine03", "spine03"),
+        "spine3": ("spine02", "spine01"),
+        "neck": ("neck01", "neck03"),
+        "head": ("head", "head"),
     }
+    for side, s in (("left", "L"), ("right", "R")):
+        bones |= {
+            f"{side}_hip": (f"upperleg01.{s}", f"upperleg02.{s}"),
+            f"{side}_knee": (f"lowerleg01.{s}", f"lowerleg02.{s}"),
+            f"{side}_ankle": (f"foot.{s}", f"foot.{s}"),
+            f"{side}_foot": (f"toe3-1.{s}", f"toe3-1.{s}"),
+            f"{side}_collar": (f"clavicle.{s}", f"shoulder01.{s}"),
+            f"{side}_shoulder": (f"upperarm01.{s}", f"upperarm02.{s}"),
+            f"{side}_elbow": (f"lowerarm01.{s}", f"lowerarm02.{s}"),
+            f"{side}_wrist": (f"wrist.{s}", f"wrist.{s}"),
+        }
+    return bones
+
+
+SEMANTIC_BONES = _semantic_bones()
 
 
 def anny_version() -> str:

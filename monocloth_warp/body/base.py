@@ -109,7 +109,8 @@ class BodyModel:
 
     * ``name``; ``joint_names`` (``J``) and ``parents`` (root first, -1);
     * ``template`` and ``upsampled``: :class:`Template` in the canonical pose;
-    * ``canonical_pose [J, 3, 3]``: the pose of the templates; ``canonical_joints [J, 3]``;
+    * ``canonical_pose [J, 3, 3]``: the pose of the templates; ``canonical_rotations [J, 3, 3]`` (its
+      world rotations) and ``canonical_joints [J, 3]``;
     * ``rest_joints [J, 3]``: joints of the rest pose (identity pose);
     * ``pose_feature_joints``: the 21 SMPL-X body-joint names of :meth:`pose_feature`;
     * ``shape_names`` / ``default_shape [S]``: the shape parameters (Anny: phenotypes in [0, 1];
@@ -128,7 +129,8 @@ class BodyModel:
         if dtype not in _checks.FLOATS:
             raise TypeError(f"dtype: expected torch.float32 or torch.float64, got {dtype}")
         self._data, self._assets, self._shape_space = data, assets, shape_space
-        self.device, self.dtype = torch.device(device), dtype
+        # A concrete device ("cuda" → "cuda:0"), so it compares equal to the device of tensors made on it.
+        self.device, self.dtype = torch.empty(0, device=device).device, dtype
         self.name = data.name
         self.source = data.source
         self.joint_names = data.joint_names
@@ -149,7 +151,7 @@ class BodyModel:
         self.canonical_pose = f(assets["canonical_pose"])
         with torch.no_grad():
             rot, pos = self.skeleton.forward_kinematics(self.canonical_pose[None], self.rest_joints)
-        self._canonical_rot, self.canonical_joints = rot[0], pos[0]
+        self.canonical_rotations, self.canonical_joints = rot[0], pos[0]
         self.template = Template(
             f(assets["canonical_verts"]),
             i(data.faces),
@@ -251,7 +253,7 @@ class BodyModel:
         pose, shape, transl = self._check(pose, shape, transl, check_values)
         rest_joints, canonical_joints, canonical_verts = self._shaped(shape, upsampled)
         rot, pos = self.skeleton.forward_kinematics(pose, rest_joints, transl)
-        bone_transforms = relative_bone_transforms(rot, pos, self._canonical_rot, canonical_joints)
+        bone_transforms = relative_bone_transforms(rot, pos, self.canonical_rotations, canonical_joints)
         tpl = self.upsampled if upsampled else self.template
         verts, _ = skin_points(canonical_verts, bone_transforms, tpl.skin_weights, tpl.skin_indices, check_values=False)
         return BodyOutput(bone_transforms, verts)
