@@ -14,12 +14,15 @@ Conventions (every loader and backend):
 * Templates are in the canonical pose (a "star" by default, :mod:`~monocloth_warp.body.template`);
   ``bone_transforms`` map canonical → posed.
 * Part labels: :data:`~monocloth_warp.body.parts.PART_NAMES` (body, face, left hand, right hand).
-* Motions: :mod:`~monocloth_warp.body.motion`.
+* Motions: :mod:`~monocloth_warp.body.motion` (files, slerp resampling) and
+  :mod:`~monocloth_warp.body.builtin_motions` (walk, turn_and_swing; held out: jumping_jacks).
 """
 
 from .base import BodyModel, BodyOutput, ShapeSpace, Template
+from .builtin_motions import builtin_motion, list_motions
 from .kinematics import rotation_6d, slerp
 from .loader import TemplateOptions, load_body_model
+from .motion import Motion, load_motion
 from .parts import BODY, FACE, LEFT_HAND, PART_NAMES, RIGHT_HAND
 from .rig import BODY_JOINTS, BodyData
 from .template import CanonicalPose
@@ -35,10 +38,14 @@ __all__ = [
     "BodyModel",
     "BodyOutput",
     "CanonicalPose",
+    "Motion",
     "ShapeSpace",
     "Template",
     "TemplateOptions",
+    "builtin_motion",
+    "list_motions",
     "load_body_model",
+    "load_motion",
     "rotation_6d",
     "slerp",
 ]

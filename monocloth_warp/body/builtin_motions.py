@@ -21,12 +21,16 @@ from __future__ import annotations
 import dataclasses
 import math
 from collections.abc import Callable
+from typing import TYPE_CHECKING
 
 import torch
 
 from .kinematics import axis_rotation
 from .motion import Motion
 from .template import arm_elevation
+
+if TYPE_CHECKING:
+    from .base import BodyModel
 
 Rotations = dict[str, torch.Tensor]
 
@@ -151,7 +155,7 @@ def list_motions(include_held_out: bool = False) -> tuple[str, ...]:
     return tuple(name for name, m in BUILTIN_MOTIONS.items() if include_held_out or not m.held_out)
 
 
-def builtin_motion(name: str, body, *, fps: float = 30.0, duration: float | None = None) -> Motion:
+def builtin_motion(name: str, body: BodyModel, *, fps: float = 30.0, duration: float | None = None) -> Motion:
     """A built-in motion for ``body`` (a :class:`~monocloth_warp.body.BodyModel`), on its device and dtype.
 
     Args:

@@ -57,14 +57,15 @@ def write_npz(path: Path, arrays: Mapping[str, np.ndarray], *, compress: bool = 
         raise
 
 
-def save(path: Path, arrays: Mapping[str, np.ndarray], meta: Mapping) -> None:
+def save(path: Path, arrays: Mapping[str, np.ndarray], meta: Mapping, *, compress: bool = True) -> None:
     """Write a cache entry: ``arrays`` and JSON ``meta``, atomically.
 
-    Integer arrays are stored as int32 when they fit and the file is zip-compressed (mesh indices
-    compress about fourfold); :func:`load` gives them back as int64.
+    Integer arrays are stored as int32 when they fit; :func:`load` gives them back as int64.
+    ``compress`` zips the file: worth it for mesh indices (about fourfold smaller), not for large
+    float arrays (a tenth smaller, at ~70 ms per MB).
     """
     stored = {k: _narrow(np.asarray(v)) for k, v in arrays.items()}
-    write_npz(path, {**stored, _META_KEY: np.array(json.dumps(meta))})
+    write_npz(path, {**stored, _META_KEY: np.array(json.dumps(meta))}, compress=compress)
 
 
 def load(path: Path) -> tuple[dict[str, np.ndarray], dict]:
@@ -76,8 +77,10 @@ def load(path: Path) -> tuple[dict[str, np.ndarray], dict]:
     return arrays, meta
 
 
-def cached(path: Path, build: Callable[[], tuple[dict[str, np.ndarray], dict]]) -> tuple[dict[str, np.ndarray], dict]:
-    """Load ``path`` if it is a readable entry, else ``build()`` it and save it there.
+def cached(
+    path: Path, build: Callable[[], tuple[dict[str, np.ndarray], dict]], *, compress: bool = True
+) -> tuple[dict[str, np.ndarray], dict]:
+    """Load ``path`` if it is a readable entry, else ``build()`` it and save it there (see :func:`save`).
 
     An unreadable entry (truncated by a full disk, written by another version) is rebuilt with a
     warning rather than trusted.
@@ -88,5 +91,5 @@ def cached(path: Path, build: Callable[[], tuple[dict[str, np.ndarray], dict]]) 
         except (OSError, ValueError, KeyError, EOFError, zipfile.BadZipFile) as err:
             warnings.warn(f"body-model cache entry {path} is unreadable ({err}); rebuilding it", stacklevel=2)
     arrays, meta = build()
-    save(path, arrays, meta)
+    save(path, arrays, meta, compress=compress)
     return arrays, meta

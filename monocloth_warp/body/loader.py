@@ -131,14 +131,14 @@ def _cached_model(
     def build() -> tuple[dict[str, np.ndarray], dict]:
         data, basis = build_backend()
         if not shape_path.exists():
-            cache.save(shape_path, *_pack_basis(basis))
+            cache.save(shape_path, *_pack_basis(basis), compress=False)
         assets = build_assets(data, options.canonical, options.upsample_vertices, options.max_influences)
         return _pack(data, assets)
 
     data, assets = _unpack(*cache.cached(path, build))
 
     def load_basis() -> ShapeBasis:
-        return _unpack_basis(*cache.cached(shape_path, lambda: _pack_basis(build_backend()[1])))
+        return _unpack_basis(*cache.cached(shape_path, lambda: _pack_basis(build_backend()[1]), compress=False))
 
     return data, assets, load_basis
 

@@ -22,6 +22,7 @@ from __future__ import annotations
 
 import dataclasses
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 import roma
@@ -31,6 +32,9 @@ from monocloth_warp.kernels import _checks
 
 from . import cache
 from .kinematics import slerp
+
+if TYPE_CHECKING:
+    from .base import BodyModel
 
 _ROTATION_TOLERANCE = 1e-3
 
@@ -117,7 +121,7 @@ class Motion:
         poses, transl = self.sample(times)
         return dataclasses.replace(self, poses=poses, transl=transl, fps=float(fps))
 
-    def for_body(self, body) -> Motion:
+    def for_body(self, body: BodyModel) -> Motion:
         """This motion on a body model's joints (its order; joints the motion lacks stay at rest).
 
         Raises ``ValueError`` for joints the body does not have, naming them.
