@@ -67,12 +67,6 @@ class Skeleton:
         order = torch.tensor([j for g in groups for j in g])
         self._inverse = torch.argsort(order).to(self.device)
 
-    def __len__(self) -> int:
-        return len(self.parents)
-
-    def to(self, device: torch.device | str) -> Skeleton:
-        return self if torch.device(device) == self.device else Skeleton(self.parents, self.names, device)
-
     def forward_kinematics(
         self, pose: torch.Tensor, rest_joints: torch.Tensor, transl: torch.Tensor | None = None
     ) -> tuple[torch.Tensor, torch.Tensor]:

@@ -8,10 +8,11 @@ keeps learned offsets, the triplane features sampled at canonical positions, and
 carried to garment points (a skirt between the legs) from mixing limbs.
 
 Its price: the canonical template is itself a linear-blend-skinned pose, so skinning *from* it
-(what the avatar's Gaussians do) is not bit-for-bit the backend's own skinning from its rest pose;
-near hips and shoulders the two differ by millimetres for strong poses. ``canonical="rest"`` makes
-the canonical template the rest mesh, and then both agree to round-off (the tests check this
-against Anny's own forward pass).
+(what the avatar's Gaussians do) is not bit-for-bit the backend's own skinning from its rest pose.
+For random poses of 0.3–0.5 rad on all of Anny's bones, 99% of the vertices agree within 3–4 mm and
+the worst, at hips and shoulders, differ by 1–1.6 cm. ``canonical="rest"`` makes the canonical
+template the rest mesh, and then both agree to round-off (the tests check this against Anny's own
+forward pass).
 """
 
 from __future__ import annotations
