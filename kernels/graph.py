@@ -345,7 +345,10 @@ def edges_from_faces(faces: torch.Tensor) -> torch.Tensor:
     pairs = torch.cat([f[:, [0, 1]], f[:, [1, 2]], f[:, [2, 0]]])
     pairs = torch.sort(pairs, dim=1).values
     pairs = pairs[pairs[:, 0] != pairs[:, 1]]
-    return torch.unique(pairs, dim=0)
+    # unique over one int64 key per pair is several times faster than torch.unique(dim=0).
+    stride = int(f.max()) + 1 if f.numel() else 1
+    keys = torch.unique(pairs[:, 0] * stride + pairs[:, 1])
+    return torch.stack([keys // stride, keys % stride], dim=1)
 
 
 class GraphConv(torch.nn.Module):
