@@ -16,6 +16,8 @@ from torch import nn
 
 from monocloth_warp.cloth.closim import CloSim, CloSimConfig, pose_features, split_offsets
 
+from .posing import pose_gaussians, vertex_normals
+from .render import PosedGaussians
 from .template import PARTS, AvatarTemplate
 from .triplane import Triplane
 
@@ -41,6 +43,15 @@ def _positional_encoding(x: torch.Tensor, bands: int = 4) -> torch.Tensor:
     return torch.cat([x, angles.sin().flatten(1), angles.cos().flatten(1)], dim=1)
 
 
+def _initial_log_scale(verts: torch.Tensor, edges: torch.Tensor, factor: float) -> torch.Tensor:
+    """``[N, 1]`` log of ``factor`` × the mean length of each vertex's edges."""
+    length = (verts[edges[:, 0]] - verts[edges[:, 1]]).norm(dim=1)
+    ones = torch.ones_like(length)
+    total = torch.zeros(verts.shape[0]).index_add(0, edges[:, 0], length).index_add(0, edges[:, 1], length)
+    count = torch.zeros(verts.shape[0]).index_add(0, edges[:, 0], ones).index_add(0, edges[:, 1], ones)
+    return torch.log(factor * (total / count.clamp_min(1)).clamp_min(1e-4))[:, None]
+
+
 class GaussianAvatar(nn.Module):
     """Canonical Gaussians + triplane + cloth classifier + CloSim, for one subject.
 
@@ -52,13 +63,13 @@ class GaussianAvatar(nn.Module):
     def __init__(self, template: AvatarTemplate, config: AvatarConfig = AvatarConfig()) -> None:
         super().__init__()
         self.config = config
-        self.template = template
         n = template.num_verts
         for name, value in template.state().items():
             self.register_buffer(f"t_{name}", value)
         self.offset = nn.Parameter(torch.zeros(n, 3))
         self.color = nn.Parameter(torch.zeros(n, 3))  # sigmoid(0) = mid grey
-        self.log_scale = nn.Parameter(self._initial_log_scale().expand(n, 1 if config.isotropic else 3).clone())
+        init = _initial_log_scale(template.verts, template.edges, config.scale_factor)
+        self.log_scale = nn.Parameter(init.expand(n, 1 if config.isotropic else 3).clone())
         self.rotation = nn.Parameter(torch.tensor([1.0, 0.0, 0.0, 0.0]).repeat(n, 1))
         logit = torch.logit(torch.tensor(config.init_opacity))
         self.opacity = nn.Parameter(torch.full((n,), float(logit)), requires_grad=config.learn_opacity)
@@ -76,14 +87,6 @@ class GaussianAvatar(nn.Module):
             self.body_mlp[-1].bias.zero_()
         self.register_buffer("cloth", torch.zeros(n, dtype=torch.bool))
         self.register_buffer("cloth_edges", torch.zeros((0, 2), dtype=torch.int64))
-
-    def _initial_log_scale(self) -> torch.Tensor:
-        verts, edges = self.template.verts, self.template.edges
-        length = (verts[edges[:, 0]] - verts[edges[:, 1]]).norm(dim=1)
-        total = torch.zeros(verts.shape[0]).index_add(0, edges[:, 0], length).index_add(0, edges[:, 1], length)
-        count = torch.zeros(verts.shape[0]).index_add(0, edges[:, 0], torch.ones_like(length))
-        count = count.index_add(0, edges[:, 1], torch.ones_like(length)).clamp_min(1)
-        return torch.log(self.config.scale_factor * (total / count).clamp_min(1e-4))[:, None]
 
     # ----- canonical attributes ---------------------------------------------------------------------
 
@@ -129,19 +132,20 @@ class GaussianAvatar(nn.Module):
 
     # ----- per-frame offsets -------------------------------------------------------------------------
 
-    def cloth_offsets(self, joint_rotations: torch.Tensor, features: torch.Tensor | None = None,
-                      hidden: torch.Tensor | None = None) -> tuple[torch.Tensor, torch.Tensor]:
-        """CloSim on a pose window: ``joint_rotations [T, P, 3, 3]`` → offsets ``[T, Nc, 7]``, hidden."""
+    def cloth_offsets(
+        self, joint_6d: torch.Tensor, features: torch.Tensor | None = None, hidden: torch.Tensor | None = None
+    ) -> tuple[torch.Tensor, torch.Tensor]:
+        """CloSim on a pose window: ``joint_6d [T, P, 6]`` → offsets ``[T, Nc, 7]`` and the hidden state."""
         features = self.canonical_features() if features is None else features
         cloth = self.cloth
-        feat_pose = pose_features(joint_rotations, self.t_feature_influence[cloth])
+        feat_pose = pose_features(joint_6d, self.t_feature_influence[cloth])
         return self.closim(features[cloth], feat_pose, self.cloth_edges, hidden)
 
-    def body_offsets(self, joint_rotations: torch.Tensor, features: torch.Tensor) -> torch.Tensor:
-        """Pose-dependent offsets of the non-cloth Gaussians for one frame ``[P, 3, 3]`` → ``[N, 3]``."""
+    def body_offsets(self, joint_6d: torch.Tensor, features: torch.Tensor) -> torch.Tensor:
+        """Pose-dependent offsets of the non-cloth Gaussians for one frame ``[P, 6]`` → ``[N, 3]``."""
         if not self.config.body_offsets:
             return features.new_zeros((self.num_gaussians, 3))
-        feat_pose = pose_features(joint_rotations[None], self.t_feature_influence)[0]
+        feat_pose = pose_features(joint_6d[None], self.t_feature_influence)[0]
         delta = self.body_mlp(torch.cat([features, feat_pose], dim=1))
         return delta * (~self.cloth)[:, None]
 
@@ -162,3 +166,28 @@ class GaussianAvatar(nn.Module):
             color = color.index_put((cloth,), color[cloth] + dc)
             log_scale = log_scale.index_put((cloth,), log_scale[cloth] + ds)
         return means, torch.sigmoid(color), log_scale.exp()
+
+    # ----- posing ------------------------------------------------------------------------------------
+
+    @property
+    def template(self) -> AvatarTemplate:
+        return AvatarTemplate(**{name: getattr(self, f"t_{name}") for name in AvatarTemplate.__dataclass_fields__})
+
+    def posed(
+        self,
+        bone_transforms: torch.Tensor,
+        cloth_offsets: torch.Tensor | None = None,
+        body_offsets: torch.Tensor | None = None,
+        cloth_prob: torch.Tensor | None = None,
+    ) -> PosedGaussians:
+        """The avatar in one pose: ``bone_transforms [1, J, 4, 4]`` canonical → posed (world frame).
+
+        ``cloth_prob [N]`` is composited as the cloth channel (default: the cloth set as 0/1).
+        """
+        means_c, colors, scales = self.canonical_frame(cloth_offsets, body_offsets)
+        means, quats, _ = pose_gaussians(means_c, self.rotation, bone_transforms, self.t_skin_weights,
+                                         self.t_skin_indices)
+        means, quats = means[0], quats[0]
+        normals = vertex_normals(means, self.t_faces)
+        prob = self.cloth.to(means.dtype) if cloth_prob is None else cloth_prob
+        return PosedGaussians(means, quats, scales, self.opacities(), colors, normals, prob)

@@ -77,3 +77,39 @@ class AvatarTemplate:
         if missing:
             raise ValueError(f"avatar template: missing fields {missing}")
         return cls(**{f.name: state[f.name] for f in fields(cls)})
+
+
+def feature_influence(body, skin_indices: torch.Tensor, skin_weights: torch.Tensor) -> torch.Tensor:
+    """``[N, 21]`` influence of each pose-feature joint on each vertex, from its skinning weights.
+
+    Every bone is assigned to the nearest pose-feature joint at or above it in the hierarchy (by drive
+    bone); a vertex's influence of a joint is the summed weight of its bones assigned to it. Bones above
+    every feature joint (the pelvis) count for none.
+    """
+    names = body.pose_feature_joints
+    drive = {body.data.bone(name, "drive"): p for p, name in enumerate(names)}
+    owner = []
+    for bone in range(body.num_joints):
+        b = bone
+        while b >= 0 and b not in drive:
+            b = body.parents[b]
+        owner.append(drive.get(b, -1))
+    owner = torch.tensor(owner, dtype=torch.int64)
+    assigned = owner[skin_indices.cpu()]  # [N, K]
+    influence = torch.zeros(skin_indices.shape[0], len(names) + 1)
+    influence.scatter_add_(1, torch.where(assigned >= 0, assigned, len(names)), skin_weights.cpu().float())
+    return influence[:, : len(names)]
+
+
+def template_from_body(body, *, upsampled: bool = True) -> AvatarTemplate:
+    """The avatar template of a :class:`~monocloth_warp.body.BodyModel` (its upsampled mesh by default)."""
+    tpl = body.upsampled if upsampled else body.template
+    return AvatarTemplate(
+        verts=tpl.verts.detach().float().cpu(),
+        faces=tpl.faces.cpu(),
+        skin_indices=tpl.skin_indices.cpu(),
+        skin_weights=tpl.skin_weights.detach().float().cpu(),
+        parts=tpl.part_labels.cpu(),
+        edges=tpl.edges.cpu(),
+        feature_influence=feature_influence(body, tpl.skin_indices, tpl.skin_weights),
+    )

@@ -22,6 +22,7 @@ from dataclasses import dataclass
 import torch
 from torch import nn
 
+from monocloth_warp.body.kinematics import rotation_6d
 from monocloth_warp.kernels import GraphConv
 
 CANONICAL_FEATURES = 96
@@ -40,25 +41,17 @@ class CloSimConfig:
     init_scale: float = 1e-3
 
 
-def rotation_6d(rotations: torch.Tensor) -> torch.Tensor:
-    """The continuous 6D representation (Zhou et al. 2019): the first two columns of each rotation.
-
-    ``[..., 3, 3]`` → ``[..., 6]`` (column 0 then column 1).
-    """
-    return rotations[..., :, :2].transpose(-1, -2).reshape(*rotations.shape[:-2], 6)
-
-
-def pose_features(joint_rotations: torch.Tensor, influence: torch.Tensor) -> torch.Tensor:
-    """Per-Gaussian pose features ``[T, N, 6·J]`` from joint rotations and per-Gaussian joint influence.
+def pose_features(joint_6d: torch.Tensor, influence: torch.Tensor) -> torch.Tensor:
+    """Per-Gaussian pose features ``[T, N, 6·P]`` from joint rotations and per-Gaussian joint influence.
 
     Args:
-        joint_rotations: ``[T, J, 3, 3]`` local rotations of the pose-feature joints (J = 21 for 126-d).
-        influence: ``[N, J]`` non-negative influence of each joint on each Gaussian (rows sum to ≤ 1).
+        joint_6d: ``[T, P, 6]`` 6D rotations of the pose-feature joints (P = 21 for 126-d), as
+            :meth:`monocloth_warp.body.BodyModel.pose_feature` returns them (reshaped).
+        influence: ``[N, P]`` non-negative influence of each joint on each Gaussian (rows sum to ≤ 1).
     """
-    six = rotation_6d(joint_rotations)  # [T, J, 6]
-    # Identity rotations give a constant 6D vector; subtract it so a rest pose has zero features.
-    rest = six.new_tensor([1.0, 0.0, 0.0, 0.0, 1.0, 0.0])
-    six = six - rest
+    # The rest pose has identity rotations; subtract their 6D vector so it gives zero features.
+    rest = rotation_6d(torch.eye(3, dtype=joint_6d.dtype, device=joint_6d.device))
+    six = joint_6d - rest
     return (influence[None, :, :, None] * six[:, None]).reshape(six.shape[0], influence.shape[0], -1)
 
 

@@ -1,0 +1,1 @@
+"""Cloth: CloSim (the learned cloth module)."""

@@ -1,0 +1,170 @@
+"""Configuration of a fit: one frozen dataclass per concern, composed into :class:`FitConfig`.
+
+Presets (:func:`preset`): ``fast`` (a smoke run in seconds, CI), ``default`` (the CPU target: the
+default subject in ≤ 10 minutes on a 2-core machine) and ``paper`` (the paper's settings: upsampled
+template, isotropic Gaussians of opacity 1, full schedule; meant for a GPU). The resolved config is
+saved as JSON with every run (:func:`to_json` / :func:`from_json`).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import typing
+from dataclasses import dataclass, field
+
+from monocloth_warp.avatar.model import AvatarConfig
+from monocloth_warp.cloth.closim import CloSimConfig
+
+
+@dataclass(frozen=True)
+class DataConfig:
+    """Where the frames come from and how they are sampled."""
+
+    subject: str | None = None  # a subject folder (any supported layout); None: the default subject
+    format: str = "auto"
+    downscale: int = 1  # integer factor applied on load (intrinsics scaled)
+    background: str = "white"  # white | black | random: colour the avatar and the targets are composited on
+    window_seconds: float = 0.2  # Δt of CloSim's pose window {T−Δt, T, T+Δt} (the paper's 0.2 s)
+
+
+@dataclass(frozen=True)
+class ModelConfig:
+    upsampled: bool = True  # one Gaussian per vertex of the upsampled template (else the base mesh)
+    avatar: AvatarConfig = field(default_factory=AvatarConfig)
+
+
+@dataclass(frozen=True)
+class LossConfig:
+    """Weights of every term (0 disables a term and skips its computation)."""
+
+    l1: float = 0.8
+    ssim: float = 0.2
+    lpips: float = 0.0  # needs local LPIPS weights (see monocloth_warp.metrics); skipped with a notice
+    cloth: float = 0.5  # L_cloth: cloth Gaussians rendered alone vs the masked garment pixels
+    classifier: float = 1.0  # BCE of the rendered cloth probability vs the cloth mask (decomposition)
+    normal: float = 5.0  # λ_N, λ_D, λ_S of L_geo
+    depth: float = 1.0
+    silhouette: float = 2.0
+    temporal: float = 0.1  # λ_temp
+    offset: float = 1.0  # L2 of CloSim offsets and pose-dependent body offsets
+    canonical_offset: float = 0.1  # L2 of the static canonical offsets
+    face_hands: float = 10.0  # vertex-level supervision: face and hand Gaussians stay on the body surface
+    stretch: float = 1.0  # physics terms on the cloth Gaussians' mesh
+    bending: float = 0.1
+    collision: float = 100.0
+    collision_margin: float = 0.003  # metres
+    inertia: float = 0.01
+    pose: float = 1.0  # regulariser of the per-frame pose corrections
+
+
+@dataclass(frozen=True)
+class OptimConfig:
+    steps: int = 2000
+    decomposition_steps: int = 400  # steps before the cloth set is fixed and CloSim starts
+    lr: float = 1e-3  # the paper's base rate; groups scale it
+    lr_scale: dict[str, float] = field(
+        default_factory=lambda: {
+            "offset": 0.5,
+            "color": 10.0,
+            "log_scale": 5.0,
+            "rotation": 1.0,
+            "opacity": 10.0,
+            "triplane": 10.0,
+            "classifier": 1.0,
+            "closim": 1.0,
+            "body_mlp": 1.0,
+            "pose": 0.5,
+        }
+    )
+    final_lr_fraction: float = 0.1  # exponential decay to this fraction of each rate at the last step
+    checkpoint_every: int = 500
+    log_every: int = 25
+    eval_every: int = 0  # 0: evaluate only at the end
+
+
+@dataclass(frozen=True)
+class AblationConfig:
+    """The paper's Table 3 ablations, plus ours."""
+
+    no_closim: bool = False  # w/o Δ*: LBS only, no CloSim offsets
+    no_temporal: bool = False  # single-frame input and supervision at T (no window, no L_temp)
+    no_geometry: bool = False  # w/o L_geo
+    no_physics: bool = False  # without the physics-informed cloth terms
+    no_pose_refinement: bool = False
+
+
+@dataclass(frozen=True)
+class FitConfig:
+    data: DataConfig = field(default_factory=DataConfig)
+    model: ModelConfig = field(default_factory=ModelConfig)
+    loss: LossConfig = field(default_factory=LossConfig)
+    optim: OptimConfig = field(default_factory=OptimConfig)
+    ablation: AblationConfig = field(default_factory=AblationConfig)
+    seed: int = 0
+    device: str = "cpu"
+
+
+def preset(name: str) -> FitConfig:
+    """``fast`` | ``default`` | ``paper`` (see the module docstring)."""
+    if name == "fast":
+        return FitConfig(
+            model=ModelConfig(upsampled=False, avatar=AvatarConfig(triplane_resolution=32,
+                                                                   closim=CloSimConfig(hidden=32, mlp_hidden=32))),
+            optim=OptimConfig(steps=12, decomposition_steps=4, checkpoint_every=6, log_every=4),
+        )
+    if name == "default":
+        return FitConfig(model=ModelConfig(upsampled=False), optim=OptimConfig(steps=1500, decomposition_steps=300))
+    if name == "paper":
+        return FitConfig(
+            model=ModelConfig(upsampled=True, avatar=AvatarConfig(isotropic=True, learn_opacity=False)),
+            loss=LossConfig(lpips=0.1),
+            optim=OptimConfig(steps=30000, decomposition_steps=3000, checkpoint_every=2000),
+        )
+    raise ValueError(f"preset: expected 'fast', 'default' or 'paper', got {name!r}")
+
+
+PRESETS = ("fast", "default", "paper")
+
+
+def to_json(config: FitConfig) -> str:
+    return json.dumps(dataclasses.asdict(config), indent=2, sort_keys=True)
+
+
+def _build(cls, values: dict, where: str):
+    hints = typing.get_type_hints(cls)
+    known = {f.name for f in dataclasses.fields(cls)}
+    unknown = set(values) - known
+    if unknown:
+        raise ValueError(f"{where}: unknown fields {sorted(unknown)}; expected some of {sorted(known)}")
+    kwargs = {}
+    for name, value in values.items():
+        hint = hints[name]
+        if dataclasses.is_dataclass(hint):
+            kwargs[name] = _build(hint, value, f"{where}.{name}")
+        else:
+            kwargs[name] = value
+    return cls(**kwargs)
+
+
+def from_json(text: str) -> FitConfig:
+    """Inverse of :func:`to_json`; unknown fields are an error naming them."""
+    return _build(FitConfig, json.loads(text), "config")
+
+
+def with_overrides(config: FitConfig, overrides: dict[str, object]) -> FitConfig:
+    """Replace nested fields by dotted name, e.g. ``{"optim.steps": 100, "loss.lpips": 0.0}``."""
+    for dotted, value in overrides.items():
+        path = dotted.split(".")
+        chain = [config]
+        for part in path[:-1]:
+            if not hasattr(chain[-1], part):
+                raise ValueError(f"override {dotted!r}: no field {part!r}")
+            chain.append(getattr(chain[-1], part))
+        if not dataclasses.is_dataclass(chain[-1]) or path[-1] not in {f.name for f in dataclasses.fields(chain[-1])}:
+            raise ValueError(f"override {dotted!r}: no field {path[-1]!r}")
+        new = dataclasses.replace(chain[-1], **{path[-1]: value})
+        for parent, part in zip(reversed(chain[:-1]), reversed(path[:-1]), strict=True):
+            new = dataclasses.replace(parent, **{part: new})
+        config = new
+    return config
