@@ -8,18 +8,32 @@ Families:
     lbs    — :func:`skin_points` (linear blend skinning of points and their local frames)
     graph  — :func:`gather_rows`, :func:`scatter_add_rows`, :func:`gcn_aggregate`,
              :func:`edges_from_faces`, :class:`GraphConv`
+    cloth  — :func:`stretch_energy`, :func:`dihedral_bending_energy`, :func:`cotangent_bending_energy`,
+             :func:`inertia_energy`, :func:`body_collision_energy`, :func:`body_signed_distance`,
+             :func:`bending_stencils`, :func:`lumped_masses`
 
 This package imports nothing from the rest of monocloth_warp.
 """
 
+from .cloth import cotangent_bending_energy, dihedral_bending_energy, inertia_energy, stretch_energy
+from .cloth_collision import body_collision_energy, body_signed_distance
+from .cloth_rest import bending_stencils, lumped_masses
 from .graph import GraphConv, edges_from_faces, gather_rows, gcn_aggregate, scatter_add_rows
 from .lbs import skin_points
 
 __all__ = [
     "GraphConv",
+    "bending_stencils",
+    "body_collision_energy",
+    "body_signed_distance",
+    "cotangent_bending_energy",
+    "dihedral_bending_energy",
     "edges_from_faces",
     "gather_rows",
     "gcn_aggregate",
+    "inertia_energy",
+    "lumped_masses",
     "scatter_add_rows",
     "skin_points",
+    "stretch_energy",
 ]

@@ -3,7 +3,31 @@
 They exist for tests and benchmarks: they are written for clarity, not speed or memory.
 """
 
+from .cloth import (
+    bending_stencils,
+    body_collision_energy,
+    body_signed_distance,
+    cotangent_bending_energy,
+    dihedral_bending_energy,
+    inertia_energy,
+    lumped_masses,
+    stretch_energy,
+)
 from .graph import edges_from_faces, gather_rows, gcn_aggregate, scatter_add_rows
 from .lbs import skin_points
 
-__all__ = ["edges_from_faces", "gather_rows", "gcn_aggregate", "scatter_add_rows", "skin_points"]
+__all__ = [
+    "bending_stencils",
+    "body_collision_energy",
+    "body_signed_distance",
+    "cotangent_bending_energy",
+    "dihedral_bending_energy",
+    "edges_from_faces",
+    "gather_rows",
+    "gcn_aggregate",
+    "inertia_energy",
+    "lumped_masses",
+    "scatter_add_rows",
+    "skin_points",
+    "stretch_energy",
+]
