@@ -68,7 +68,7 @@ class ClothSolverConfig:
     damping: float = 0.5
     thickness: float = 0.005
     friction: float = 0.4
-    query_radius: float = 0.05
+    query_radius: float = 0.1
     max_speed: float = 20.0
 
     def __post_init__(self) -> None:
