@@ -9,7 +9,9 @@ steps in physics simulation"); in each one the solver
    their per-frame targets, interpolated the same way (they have zero inverse mass);
 3. runs ``iterations`` Gauss–Seidel sweeps of XPBD constraints (Macklin et al. 2016): one distance
    constraint per mesh edge (stretch and shear) and one dihedral-angle constraint per interior edge
-   (bending, against the rest angles, with the discrete-shell weights of ``dihedral_bending_energy``);
+   (bending, against the rest angles, with the discrete-shell weights of ``dihedral_bending_energy``).
+   Each iteration is a symmetric Gauss–Seidel pass (forward, then backward), which keeps unconverged
+   sweeps from pumping energy into a consistent direction (without it a hanging tube starts to twist);
 4. projects cloth vertices out of the body to ``thickness`` and applies Coulomb friction against the
    body's own motion at the contact point (position-based friction, Macklin et al. 2014);
 5. sets velocities from the position change.
@@ -44,7 +46,7 @@ class ClothSolverConfig:
     Attributes:
         fps: frames per second of the body motion the solver is stepped with.
         substeps: XPBD substeps per frame; more makes contact and stiffness better, cost is linear.
-        iterations: constraint sweeps per substep.
+        iterations: symmetric Gauss–Seidel passes (a forward and a backward sweep) per substep.
         gravity: m/s² in the project frame (y up).
         density: areal mass density of the fabric, kg/m².
         stretch_compliance: XPBD compliance of each edge's length constraint, m/N (0: inextensible).
@@ -60,7 +62,7 @@ class ClothSolverConfig:
 
     fps: float = 30.0
     substeps: int = 10
-    iterations: int = 2
+    iterations: int = 1
     gravity: tuple[float, float, float] = (0.0, -9.81, 0.0)
     density: float = 0.15
     stretch_compliance: float = 1.0e-7
@@ -505,8 +507,11 @@ class ClothSolver:
                     self._body_points.shape[0],
                     [body["points"], body["prev"], body["start"], body["end"], 0.0],
                 ),
-                "stretch": stretch,
-                "bend": bend,
+                # One symmetric Gauss–Seidel pass: forward, then backward. A one-way order biases
+                # unconverged sweeps the same way every time (a hanging tube starts to twist), and a
+                # direction that alternated between substeps would leave each substep in a different
+                # half-solved state, which turns into jitter.
+                "sweep": stretch + bend + bend[::-1] + stretch[::-1],
                 "collide": rec(
                     _collide,
                     self._x.shape[0],
@@ -554,9 +559,7 @@ class ClothSolver:
                 self._lam_stretch.zero_()
                 self._lam_bend.zero_()
                 for _ in range(self.config.iterations):
-                    for cmd in launches["stretch"]:
-                        cmd.launch()
-                    for cmd in launches["bend"]:
+                    for cmd in launches["sweep"]:
                         cmd.launch()
                 launches["collide"].launch()
                 launches["velocity"].launch()
