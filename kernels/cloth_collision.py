@@ -149,17 +149,22 @@ _kernels = per_scalar(_make_kernels)
 
 
 class _BodyMeshes:
-    """One ``wp.Mesh`` per batch element over a float32 copy of the body positions, refit on update."""
+    """One ``wp.Mesh`` per batch element over a float32 copy of the body positions, refit on update.
 
-    def __init__(self, faces32: torch.Tensor, batch: int, num_verts: int, device: torch.device) -> None:
-        self.points = torch.zeros((batch, num_verts, 3), dtype=torch.float32, device=device)
+    The BVHs are built over the first body they are given: a tree built over placeholder points and
+    refit afterwards keeps a meaningless topology, and its queries ran about 10× slower.
+    """
+
+    def __init__(self, faces32: torch.Tensor, body: torch.Tensor) -> None:
+        device = body.device
+        self.points = body.detach().to(torch.float32, copy=True).contiguous()
         self.indices = faces32.reshape(-1).contiguous()
         self.faces32 = faces32
         with warp_scope(device) as wp_device:
             indices = wp.from_torch(self.indices, dtype=wp.int32)
             self.meshes = [
                 wp.Mesh(wp.from_torch(self.points[b], dtype=wp.vec3), indices, support_winding_number=True)
-                for b in range(batch)
+                for b in range(body.shape[0])
             ]
             self.ids = wp.array([m.id for m in self.meshes], dtype=wp.uint64, device=wp_device)
 
@@ -174,7 +179,7 @@ def _body_meshes(body_faces: torch.Tensor, body: torch.Tensor) -> _BodyMeshes:
     batch, num_verts = body.shape[:2]
 
     def build() -> _BodyMeshes:
-        return _BodyMeshes(body_faces.to(torch.int32).contiguous(), batch, num_verts, body.device)
+        return _BodyMeshes(body_faces.to(torch.int32).contiguous(), body)
 
     meshes = PLANS.get("body_meshes", body_faces, (str(body.device), batch, num_verts), build)
     meshes.update(body)
