@@ -1,4 +1,11 @@
-"""Shared fixtures: every kernel test runs on every available device (CPU always, CUDA when present)."""
+"""Shared fixtures: every kernel test runs on every available device (CPU always, CUDA when present);
+one Anny body model per session for every test that needs one.
+
+Anny's first instantiation on a machine builds ~790 MB under ``~/.cache/anny`` (about three
+minutes); every Anny test shares the single instance made here. Body models are loaded through
+``load_body_model`` with the project's cache in a session temporary folder and Anny's
+instantiation redirected to that instance, so the loader's real code path runs.
+"""
 
 from __future__ import annotations
 
@@ -36,6 +43,67 @@ def dtype(request) -> torch.dtype:
 def gen() -> torch.Generator:
     """A seeded CPU generator: draw on the CPU, then move, so values match across devices."""
     return torch.Generator().manual_seed(1234)
+
+
+# ---------------------------------------------------------------------------------------- Anny
+
+
+class AnnyCounter:
+    """Hands out the session's Anny instance and counts how often the loader asked for one."""
+
+    def __init__(self) -> None:
+        self.calls = 0
+        self._model = None
+
+    def __call__(self):
+        self.calls += 1
+        if self._model is None:
+            import anny
+
+            self._model = anny.Anny()
+        return self._model
+
+
+@pytest.fixture(scope="session")
+def anny_counter(tmp_path_factory):
+    counter = AnnyCounter()
+    with pytest.MonkeyPatch.context() as mp:
+        mp.setenv("MONOCLOTH_CACHE_DIR", str(tmp_path_factory.mktemp("monocloth-cache")))
+        from monocloth_warp.body import anny_model
+
+        mp.setattr(anny_model, "instantiate_anny", counter)
+        yield counter
+
+
+@pytest.fixture(scope="session")
+def anny_instance(anny_counter):
+    """The session's ``anny.Anny()``."""
+    model = anny_counter()
+    anny_counter.calls -= 1  # handing it to a test is not a loader request
+    return model
+
+
+@pytest.fixture(scope="session")
+def load_anny(anny_counter):
+    """``load_body_model('anny', **options)`` with the session's cache and Anny instance."""
+    from monocloth_warp.body import load_body_model
+
+    def load(**options):
+        return load_body_model("anny", **options)
+
+    return load
+
+
+@pytest.fixture(scope="session")
+def anny_star(load_anny):
+    """The default model: star canonical pose, ~50k-vertex upsampled template, float32."""
+    return load_anny()
+
+
+@pytest.fixture(scope="session")
+def anny_rest64(load_anny):
+    """Canonical = rest pose, float64, no upsampling: the model that must match Anny's own forward."""
+    return load_anny(canonical="rest", upsample_vertices=0, dtype=torch.float64)
 
 
 def pytest_sessionfinish(session, exitstatus):
