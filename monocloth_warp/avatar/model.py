@@ -87,6 +87,7 @@ class GaussianAvatar(nn.Module):
             self.body_mlp[-1].bias.zero_()
         self.register_buffer("cloth", torch.zeros(n, dtype=torch.bool))
         self.register_buffer("cloth_edges", torch.zeros((0, 2), dtype=torch.int64))
+        self.register_buffer("cloth_faces", torch.zeros((0, 3), dtype=torch.int64))
 
     # ----- canonical attributes ---------------------------------------------------------------------
 
@@ -121,14 +122,14 @@ class GaussianAvatar(nn.Module):
     # ----- cloth set ---------------------------------------------------------------------------------
 
     def set_cloth(self, mask: torch.Tensor) -> None:
-        """Fix the cloth set (``[N]`` bool) and rebuild the garment graph CloSim runs on."""
+        """Fix the cloth set (``[N]`` bool) and rebuild the garment's graph and triangles (indices into it)."""
         mask = mask.to(self.cloth.device, torch.bool)
         self.cloth.copy_(mask)
         index = torch.full((self.num_gaussians,), -1, dtype=torch.int64, device=mask.device)
         index[mask] = torch.arange(int(mask.sum()), device=mask.device)
-        e = self.t_edges
-        keep = mask[e[:, 0]] & mask[e[:, 1]]
-        self.cloth_edges = index[e[keep]]
+        e, f = self.t_edges, self.t_faces
+        self.cloth_edges = index[e[mask[e[:, 0]] & mask[e[:, 1]]]]
+        self.cloth_faces = index[f[mask[f].all(dim=1)]]
 
     # ----- per-frame offsets -------------------------------------------------------------------------
 
