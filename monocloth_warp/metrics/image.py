@@ -1,0 +1,117 @@
+"""Image metrics: PSNR (optionally masked), SSIM (pytorch-msssim) and white-background compositing.
+
+Images are float tensors in [0, 1], ``[B, 3, H, W]`` or ``[B, H, W, 3]`` (channels-last is detected
+when dimension 1 is not 3 and the last one is), or a single ``[3, H, W]`` / ``[H, W, 3]`` image,
+on any device. Metrics return one value per image, ``[B]``, in the images' dtype and device.
+
+The evaluation protocol of the paper (and of the avatar papers it compares with) composites the
+ground truth on a white canvas with its mask before comparing; :func:`on_background` does that.
+"""
+
+from __future__ import annotations
+
+import torch
+from pytorch_msssim import ssim as _ssim
+
+from monocloth_warp.kernels import _checks
+
+PSNR_CAP_DB = 120.0  # PSNR of identical images (MSE clamped to 1e-12), so averages stay finite
+SSIM_WINDOW = 11  # Gaussian window of SSIM (σ = 1.5), as in Wang et al. 2004 and every 3DGS paper
+
+
+def channels_first(name: str, img: torch.Tensor) -> torch.Tensor:
+    """``img`` as ``[B, 3, H, W]``: adds a batch dimension to a single image, moves channels-last."""
+    _checks.tensor(name, img, _checks.FLOATS)
+    if img.dim() == 3:
+        img = img[None]
+    if img.dim() != 4:
+        raise ValueError(f"{name}: expected [B, 3, H, W] or [B, H, W, 3], got shape {list(img.shape)}")
+    if img.shape[1] != 3 and img.shape[-1] == 3:
+        img = img.permute(0, 3, 1, 2)
+    if img.shape[1] != 3:
+        raise ValueError(f"{name}: expected 3 colour channels ([B, 3, H, W] or [B, H, W, 3]), got {list(img.shape)}")
+    return img
+
+
+def _pair(pred: torch.Tensor, target: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    pred, target = channels_first("pred", pred), channels_first("target", target)
+    if pred.shape != target.shape:
+        raise ValueError(f"pred, target: expected the same shape, got {list(pred.shape)} and {list(target.shape)}")
+    _checks.same_dtype("pred", pred, target=target)
+    _checks.same_device("pred", pred, target=target)
+    return pred, target
+
+
+def _masks(mask: torch.Tensor, batch: int, height: int, width: int, device: torch.device) -> torch.Tensor:
+    """``mask`` ([B, H, W], [H, W] or [B, 1, H, W], bool or float) as a float ``[B, H, W]``."""
+    if not isinstance(mask, torch.Tensor):
+        raise TypeError(f"mask: expected a torch.Tensor, got {type(mask).__name__}")
+    if mask.device != device:
+        raise ValueError(f"mask: expected a tensor on {device} like pred, got one on {mask.device}")
+    m = mask[:, 0] if mask.dim() == 4 and mask.shape[1] == 1 else mask
+    if m.dim() == 2:
+        m = m[None].expand(batch, -1, -1)
+    if tuple(m.shape) != (batch, height, width):
+        raise ValueError(f"mask: expected [{batch}, {height}, {width}] or [{height}, {width}], got {list(mask.shape)}")
+    return m
+
+
+def psnr(pred: torch.Tensor, target: torch.Tensor, mask: torch.Tensor | None = None) -> torch.Tensor:
+    """Peak signal-to-noise ratio in dB of images in [0, 1], ``[B]``.
+
+    Args:
+        pred, target: images (see the module docstring), same shape, dtype and device.
+        mask: optional ``[B, H, W]`` or ``[H, W]`` weights (bool or float in [0, 1]); the mean squared
+            error is then the weighted mean over the masked pixels (all channels).
+
+    Returns:
+        ``[B]`` PSNR; identical images give :data:`PSNR_CAP_DB`; an image whose mask is empty gives NaN.
+    """
+    pred, target = _pair(pred, target)
+    err = (pred - target).square().mean(dim=1)  # [B, H, W]
+    if mask is None:
+        mse = err.flatten(1).mean(1)
+    else:
+        m = _masks(mask, *err.shape, err.device).to(err.dtype)
+        count = m.flatten(1).sum(1)
+        mse = (err * m).flatten(1).sum(1) / count
+        mse = torch.where(count > 0, mse, torch.full_like(mse, float("nan")))
+    return -10.0 * torch.log10(mse.clamp_min(1e-12))
+
+
+def ssim(pred: torch.Tensor, target: torch.Tensor) -> torch.Tensor:
+    """Structural similarity of images in [0, 1], ``[B]`` (1 for identical images).
+
+    Gaussian window of 11 pixels, σ = 1.5, K = (0.01, 0.03), over the valid region (no padding), mean
+    over channels — the same as ``skimage.metrics.structural_similarity(gaussian_weights=True,
+    sigma=1.5, use_sample_covariance=False, data_range=1)``. Differentiable; images must be at least
+    11×11 pixels.
+    """
+    pred, target = _pair(pred, target)
+    if min(pred.shape[-2:]) < SSIM_WINDOW:
+        raise ValueError(
+            f"pred: SSIM needs images of at least {SSIM_WINDOW}×{SSIM_WINDOW} pixels, got {list(pred.shape[-2:])}"
+        )
+    return _ssim(pred, target, data_range=1.0, size_average=False)
+
+
+def on_background(image: torch.Tensor, mask: torch.Tensor, background: float = 1.0) -> torch.Tensor:
+    """Composite ``image`` over a uniform background: ``mask · image + (1 − mask) · background``.
+
+    Args:
+        image: ``[..., H, W, 3]`` float in [0, 1] (channels-last, as frames are stored).
+        mask: ``[..., H, W]`` bool or float alpha in [0, 1], same leading dimensions and device.
+        background: grey level of the canvas; 1.0 is the white canvas of the evaluation protocol.
+
+    Returns:
+        ``[..., H, W, 3]`` in ``image``'s dtype and device.
+    """
+    _checks.tensor("image", image, _checks.FLOATS)
+    if image.dim() < 3 or image.shape[-1] != 3:
+        raise ValueError(f"image: expected [..., H, W, 3], got shape {list(image.shape)}")
+    if not isinstance(mask, torch.Tensor) or tuple(mask.shape) != tuple(image.shape[:-1]):
+        got = list(mask.shape) if isinstance(mask, torch.Tensor) else type(mask).__name__
+        raise ValueError(f"mask: expected shape {list(image.shape[:-1])} (image without channels), got {got}")
+    _checks.same_device("image", image, mask=mask)
+    alpha = mask.to(image.dtype)[..., None]
+    return alpha * image + (1.0 - alpha) * background

@@ -1,0 +1,95 @@
+"""PSNR and SSIM against scikit-image and hand-computed values; compositing; bad inputs."""
+
+from __future__ import annotations
+
+import math
+
+import pytest
+import torch
+from skimage.metrics import peak_signal_noise_ratio, structural_similarity
+
+from monocloth_warp.metrics import PSNR_CAP_DB, on_background, psnr, ssim
+
+
+def _pair(gen, b=2, h=24, w=30, noise=0.1, dtype=torch.float64):
+    target = torch.rand(b, h, w, 3, generator=gen, dtype=dtype)
+    pred = (target + noise * torch.randn(b, h, w, 3, generator=gen, dtype=dtype)).clamp(0, 1)
+    return pred, target
+
+
+def test_psnr_matches_skimage_in_both_layouts(device, dtype, gen):
+    pred, target = _pair(gen, dtype=dtype)
+    ref = torch.tensor([peak_signal_noise_ratio(t.double().numpy(), p.double().numpy(), data_range=1.0)
+                        for p, t in zip(pred, target, strict=True)])  # fmt: skip
+    pred, target = pred.to(device), target.to(device)
+    ours = psnr(pred, target)
+    assert ours.shape == (2,) and ours.dtype == dtype and ours.device == device
+    tol = 1e-9 if dtype == torch.float64 else 1e-4
+    assert torch.allclose(ours.cpu().double(), ref, atol=tol)
+    first = psnr(pred.permute(0, 3, 1, 2), target.permute(0, 3, 1, 2))
+    assert torch.allclose(first, ours)
+    assert torch.allclose(psnr(pred[0], target[0]), ours[:1])  # a single [H, W, 3] image
+
+
+def test_psnr_by_hand_and_masked(device):
+    target = torch.zeros(1, 4, 4, 3, dtype=torch.float64, device=device)
+    pred = target.clone()
+    pred[0, :2] = 0.1  # error 0.1 on the top half only
+    assert torch.isclose(psnr(pred, target)[0], torch.tensor(10 * math.log10(1 / 0.005), dtype=torch.float64))
+    mask = torch.zeros(4, 4, dtype=torch.bool, device=device)
+    mask[:2] = True  # exactly the wrong pixels: MSE 0.01 → 20 dB
+    assert torch.isclose(psnr(pred, target, mask)[0], torch.tensor(20.0, dtype=torch.float64))
+    assert psnr(pred, target, ~mask)[0] == PSNR_CAP_DB  # only correct pixels
+    soft = torch.full((1, 1, 4, 4), 0.5, dtype=torch.float64, device=device)  # [B, 1, H, W] weights
+    assert torch.isclose(psnr(pred, target, soft), psnr(pred, target)).all()
+    empty = torch.zeros(1, 4, 4, dtype=torch.bool, device=device)
+    assert torch.isnan(psnr(pred, target, empty)).all()
+
+
+def test_ssim_matches_skimage(device, dtype, gen):
+    pred, target = _pair(gen, dtype=dtype)
+    ref = torch.tensor([
+        structural_similarity(t.double().numpy(), p.double().numpy(), gaussian_weights=True, sigma=1.5,
+                              use_sample_covariance=False, data_range=1.0, channel_axis=-1)
+        for p, t in zip(pred, target, strict=True)
+    ])  # fmt: skip
+    ours = ssim(pred.to(device), target.to(device))
+    assert ours.shape == (2,) and ours.device == device
+    assert torch.allclose(ours.cpu().double(), ref, atol=1e-6)
+    assert torch.allclose(ssim(target, target), torch.ones(2, dtype=dtype))
+    assert (ours < 0.99).all()
+
+
+def test_ssim_is_differentiable(gen):
+    pred, target = _pair(gen, b=1, h=16, w=16)
+    pred.requires_grad_(True)
+    (1 - ssim(pred, target)).sum().backward()
+    assert pred.grad is not None and torch.isfinite(pred.grad).all() and pred.grad.abs().sum() > 0
+
+
+def test_on_background(device):
+    image = torch.full((2, 3, 4, 3), 0.2, device=device)
+    mask = torch.zeros(2, 3, 4, dtype=torch.bool, device=device)
+    mask[:, 1] = True
+    out = on_background(image, mask)
+    assert torch.equal(out[:, 1], image[:, 1]) and (out[:, 0] == 1.0).all() and (out[:, 2] == 1.0).all()
+    half = on_background(image, torch.full((2, 3, 4), 0.5, device=device), background=0.0)
+    assert torch.allclose(half, torch.full_like(image, 0.1))
+
+
+def test_bad_inputs():
+    a = torch.rand(1, 16, 16, 3)
+    with pytest.raises(ValueError, match="same shape"):
+        psnr(a, torch.rand(1, 16, 15, 3))
+    with pytest.raises(ValueError, match="3 colour channels"):
+        psnr(torch.rand(1, 16, 16, 4), torch.rand(1, 16, 16, 4))
+    with pytest.raises(TypeError, match="pred: expected dtype"):
+        psnr((a * 255).to(torch.uint8), a)
+    with pytest.raises(TypeError, match="target: expected dtype float32"):
+        psnr(a, a.double())
+    with pytest.raises(ValueError, match=r"mask: expected \[1, 16, 16\]"):
+        psnr(a, a, torch.ones(8, 8))
+    with pytest.raises(ValueError, match="at least 11"):
+        ssim(torch.rand(1, 8, 8, 3), torch.rand(1, 8, 8, 3))
+    with pytest.raises(ValueError, match="mask: expected shape"):
+        on_background(a, torch.ones(1, 16, 16, 1))
