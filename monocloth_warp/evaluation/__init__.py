@@ -1,0 +1,23 @@
+"""Evaluation figures: contact sheets of renders against ground truth and training curves.
+
+* figures — :func:`comparison_sheet` (GT | ours | error heat map per frame), :func:`training_curves`
+  (loss on a log axis and PSNR against step), :func:`colorize_error`
+* plot — :func:`line_plot`, a small OpenCV line-chart renderer (axes, ticks, labels, legend, log scale)
+
+Independent of the training code: it draws what it is given. The metrics themselves live in
+:mod:`monocloth_warp.metrics`.
+"""
+
+from .figures import COLORBAR_HEIGHT, colorize_error, comparison_sheet, training_curves
+from .plot import PALETTE, line_plot, log_ticks, nice_ticks
+
+__all__ = [
+    "COLORBAR_HEIGHT",
+    "PALETTE",
+    "colorize_error",
+    "comparison_sheet",
+    "line_plot",
+    "log_ticks",
+    "nice_ticks",
+    "training_curves",
+]
