@@ -197,6 +197,9 @@ def read_gaussian_ply(path: str | Path, device: torch.device | str = "cpu") -> G
         return torch.from_numpy(np.stack([np.asarray(element[key], dtype=np.float32) for key in keys], axis=1))
 
     n = element.count
+    for name in names:
+        if not np.isfinite(element[name]).all():
+            raise ValueError(f"{path}: vertex property {name!r} holds NaN or infinite values")
     sh_rest = cols(*rest).reshape(n, 3, k - 1).transpose(1, 2) if k > 1 else torch.zeros(n, 0, 3)
     sh = torch.cat([cols("f_dc_0", "f_dc_1", "f_dc_2")[:, None], sh_rest], dim=1)
     quats = cols("rot_0", "rot_1", "rot_2", "rot_3")

@@ -80,6 +80,8 @@ class LPIPS(nn.Module):
             raise ValueError(
                 f"pred: LPIPS needs images of at least {MIN_SIZE}×{MIN_SIZE} pixels, got {list(pred.shape[-2:])}"
             )
+        if pred.device != self.shift.device:
+            raise ValueError(f"pred: expected images on {self.shift.device} like the LPIPS network, got {pred.device}")
         dtype = self.shift.dtype
         a = (2 * pred.to(dtype) - 1 - self.shift) / self.scale
         b = (2 * target.to(dtype) - 1 - self.shift) / self.scale

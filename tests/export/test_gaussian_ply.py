@@ -125,6 +125,11 @@ def test_bad_files_are_named(tmp_path):
     PlyData([PlyElement.describe(odd, "vertex")]).write(str(tmp_path / "odd.ply"))
     with pytest.raises(ValueError, match="got 2 f_rest properties"):
         read_gaussian_ply(tmp_path / "odd.ply")
+    nan = np.zeros(3, dtype=[(n, "<f4") for n in property_names(0)])
+    nan["scale_1"][2] = np.nan
+    PlyData([PlyElement.describe(nan, "vertex")]).write(str(tmp_path / "nan.ply"))
+    with pytest.raises(ValueError, match="'scale_1' holds NaN"):
+        read_gaussian_ply(tmp_path / "nan.ply")
     PlyData([PlyElement.describe(cloud, "face")]).write(str(tmp_path / "faces.ply"))
     with pytest.raises(ValueError, match="'vertex' element"):
         read_gaussian_ply(tmp_path / "faces.ply")
