@@ -77,7 +77,7 @@ class Trainer:
         self.data = FitData.from_subject(subject, self.body, self.device)
         template = template_from_body(body, upsampled=config.model.upsampled)
         self.avatar = GaussianAvatar(template, config.model.avatar).to(self.device)
-        self.corrections = PoseCorrections(len(subject), self.body).to(self.device)
+        self.corrections = PoseCorrections.for_body(self.body, self.data.pose, self.data.transl)
         self.window = max(1, round(config.data.window_seconds * self.data.fps))
         self.optimizer, self.scheduler = self._optimizer()
         self.lpips = None
@@ -165,8 +165,11 @@ class Trainer:
         return [lo, centre, hi], t, alpha
 
     def frame_poses(self, frames: list[int]) -> tuple[torch.Tensor, torch.Tensor]:
-        index = torch.tensor(frames, device=self.device)
-        return self.corrections(index, self.data.pose[index], self.data.transl[index])
+        """Corrected poses of frames (CPU indices keep the range check off the device)."""
+        if self.config.ablation.no_pose_refinement:
+            index = torch.tensor(frames, device=self.device)
+            return self.data.pose[index], self.data.transl[index]
+        return self.corrections(torch.tensor(frames))
 
     def losses(self) -> tuple[torch.Tensor, dict[str, float]]:
         cfg, ab, data, av = self.config.loss, self.config.ablation, self.data, self.avatar
@@ -217,7 +220,7 @@ class Trainer:
             if not ab.no_physics:
                 terms.update(self.physics(offsets, pose_w[:3], transl_w[:3], g.means[av.cloth], body_verts[0]))
         if not ab.no_pose_refinement:
-            terms["pose"] = cfg.pose * self.corrections.regularizer()
+            terms["pose"] = cfg.pose * self.corrections.regularizer(torch.tensor(window))
         total = sum(terms.values())
         logged = {k: float(v) for k, v in terms.items()}
         logged["total"] = float(total)
