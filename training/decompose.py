@@ -34,6 +34,7 @@ def _components(mask: np.ndarray, edges: np.ndarray) -> tuple[np.ndarray, np.nda
 def refine_cloth_set(
     prob: torch.Tensor,
     edges: torch.Tensor,
+    faces: torch.Tensor,
     protected: torch.Tensor,
     *,
     threshold: float = 0.5,
@@ -42,6 +43,9 @@ def refine_cloth_set(
     max_hole: float = 0.02,
 ) -> torch.Tensor:
     """``[N]`` bool cloth set from probabilities ``prob [N]`` on the mesh graph ``edges [E, 2]``.
+
+    Every vertex of the result lies in a triangle of ``faces [F, 3]`` whose corners are all cloth, so
+    the garment is a proper triangle mesh for the cloth energies.
 
     Args:
         protected: ``[N]`` bool vertices that are never cloth (face, hands).
@@ -65,4 +69,11 @@ def refine_cloth_set(
     fill = np.flatnonzero(hole_sizes < max_hole * mask.shape[0])
     fill = np.setdiff1d(fill, guarded)
     mask |= np.isin(holes, fill)
+    f = faces.cpu().numpy()
+    while True:  # drop cloth vertices that no all-cloth triangle uses (dangling strips)
+        covered = np.zeros_like(mask)
+        covered[f[mask[f].all(axis=1)].ravel()] = True
+        if not (mask & ~covered).any():
+            break
+        mask &= covered
     return torch.from_numpy(mask).to(prob.device)

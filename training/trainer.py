@@ -44,6 +44,7 @@ from .data import FitData
 from .decompose import refine_cloth_set
 
 BACKGROUNDS = {"white": (1.0, 1.0, 1.0), "black": (0.0, 0.0, 0.0)}
+REST_REFRESH = 100
 
 
 class Trainer:
@@ -89,6 +90,7 @@ class Trainer:
         self.history: list[dict[str, float]] = []
         self.fit_seconds = 0.0
         self.body_faces = self.body.template.faces
+        self._rest: tuple[int, torch.Tensor] | None = None
 
     # ----- set-up -----------------------------------------------------------------------------------
 
@@ -172,6 +174,15 @@ class Trainer:
         return self.corrections(torch.tensor(frames))
 
     def losses(self) -> tuple[torch.Tensor, dict[str, float]]:
+        """The weighted objective of one sampled frame, and every term (and PSNR) as floats for the log."""
+        terms, psnr_value = self.terms()
+        total = sum(terms.values())
+        logged = {k: float(v.detach()) for k, v in terms.items()}
+        logged["total"], logged["psnr"] = float(total.detach()), psnr_value
+        return total, logged
+
+    def terms(self) -> tuple[dict[str, torch.Tensor], float]:
+        """Every weighted loss term of one sampled frame (tensors), and the frame's masked PSNR."""
         cfg, ab, data, av = self.config.loss, self.config.ablation, self.data, self.avatar
         window, t, alpha = self.sample_window()
         pose_w, transl_w = self.frame_poses([*window, t])
@@ -221,17 +232,14 @@ class Trainer:
                 terms.update(self.physics(offsets, pose_w[:3], transl_w[:3], g.means[av.cloth], body_verts[0]))
         if not ab.no_pose_refinement:
             terms["pose"] = cfg.pose * self.corrections.regularizer(torch.tensor(window))
-        total = sum(terms.values())
-        logged = {k: float(v) for k, v in terms.items()}
-        logged["total"] = float(total)
         with torch.no_grad():
-            logged["psnr"] = float(psnr(out.rgb, target, mask[..., 0]).mean())
-        return total, logged
+            frame_psnr = float(psnr(out.rgb, target, mask[..., 0]).mean())
+        return terms, frame_psnr
 
     def physics(self, offsets, pose_w, transl_w, posed_cloth, body_verts) -> dict[str, torch.Tensor]:
         """Stretch, bending, collision and inertia of the cloth Gaussians' mesh (see the cloth kernels)."""
         cfg, av = self.config.loss, self.avatar
-        rest = av.canonical_positions()[av.cloth].detach()
+        rest = self.cloth_rest()
         faces = av.cloth_faces
         terms = {}
         if faces.shape[0] == 0:
@@ -254,13 +262,21 @@ class Trainer:
             terms["inertia"] = cfg.inertia * inertia_energy(window, faces, rest, dt=dt).sum()
         return terms
 
+    def cloth_rest(self) -> torch.Tensor:
+        """The garment's rest shape for the physics terms: the canonical cloth Gaussians, refreshed every
+        ``REST_REFRESH`` steps so the energies' rest-state precomputations are reused in between."""
+        if self._rest is None or self.step - self._rest[0] >= REST_REFRESH:
+            self._rest = (self.step, self.avatar.canonical_positions()[self.avatar.cloth].detach().clone())
+        return self._rest[1]
+
     def decompose(self) -> None:
         av = self.avatar
         with torch.no_grad():
             prob = torch.sigmoid(av.cloth_logits())
         protected = (av.t_parts != 0)  # face and hands
-        cloth = refine_cloth_set(prob, av.t_edges, protected, threshold=self.config.model.avatar.cloth_threshold)
+        cloth = refine_cloth_set(prob, av.t_edges, av.t_faces, protected, threshold=self.config.model.avatar.cloth_threshold)
         av.set_cloth(cloth)
+        self._rest = None
         self.log(f"cloth set fixed at step {self.step}: {int(cloth.sum())} of {av.num_gaussians} Gaussians")
 
     # ----- loop -------------------------------------------------------------------------------------
