@@ -9,8 +9,10 @@ distance). Very close to the surface, where the direction to the closest point i
 the distance is measured along the face normal instead.
 
 The BVHs are cached per body-faces tensor and device: one ``wp.Mesh`` per batch element, built on
-first use and refit to the new body positions on every call (a refit is linear in the face count;
-a rebuild happens only when the faces, vertex count, batch size or device change).
+first use from that call's body and refit to the new body positions on every later call (a refit is
+linear in the face count; a rebuild happens only when the faces, vertex count, batch size or device
+change). A refit keeps the tree's spatial split, so queries slow down if the body later moves far
+from the pose it was built in; that is mild for a body animated about its first pose.
 
 Faces must be oriented outward (counter-clockwise seen from outside), as body models are.
 """
@@ -151,8 +153,12 @@ _kernels = per_scalar(_make_kernels)
 class _BodyMeshes:
     """One ``wp.Mesh`` per batch element over a float32 copy of the body positions, refit on update."""
 
-    def __init__(self, faces32: torch.Tensor, batch: int, num_verts: int, device: torch.device) -> None:
-        self.points = torch.zeros((batch, num_verts, 3), dtype=torch.float32, device=device)
+    def __init__(self, faces32: torch.Tensor, body: torch.Tensor) -> None:
+        device = body.device
+        batch = body.shape[0]
+        # Build the BVHs on real positions: a tree built on placeholder points and refit later would
+        # keep the placeholder's (meaningless) spatial split and make every query slow.
+        self.points = body.detach().to(torch.float32).contiguous()
         self.indices = faces32.reshape(-1).contiguous()
         self.faces32 = faces32
         with warp_scope(device) as wp_device:
@@ -174,7 +180,7 @@ def _body_meshes(body_faces: torch.Tensor, body: torch.Tensor) -> _BodyMeshes:
     batch, num_verts = body.shape[:2]
 
     def build() -> _BodyMeshes:
-        return _BodyMeshes(body_faces.to(torch.int32).contiguous(), batch, num_verts, body.device)
+        return _BodyMeshes(body_faces.to(torch.int32).contiguous(), body)
 
     meshes = PLANS.get("body_meshes", body_faces, (str(body.device), batch, num_verts), build)
     meshes.update(body)

@@ -211,12 +211,46 @@ def _smooth_circular(values: np.ndarray, passes: int = 2) -> np.ndarray:
     return values
 
 
-def _angles_about(points: np.ndarray, centre: np.ndarray, axis: np.ndarray) -> np.ndarray:
-    """Unwrapped angles of points about an axis, made increasing (the loop's own direction)."""
+def _loop_angles(points: np.ndarray, centre: np.ndarray, axis: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Unwrapped angles of a loop's points about an axis, and as many evenly spaced angles turning the same way."""
     u, w = _frame(axis)
     rel = points - centre
-    ang = np.unwrap(np.arctan2(rel @ w, rel @ u))
-    return ang if ang[-1] >= ang[0] else None
+    angles = np.unwrap(np.arctan2(rel @ w, rel @ u))
+    turn = 1.0 if angles[-1] >= angles[0] else -1.0
+    return angles, angles[0] + turn * 2 * np.pi * np.arange(len(points)) / len(points)
+
+
+def _grow_tube(
+    builder: _Builder,
+    loop: np.ndarray,
+    centres: np.ndarray,
+    axis: np.ndarray,
+    points: np.ndarray,
+    *,
+    ease: float,
+    slab: float,
+    chart: int,
+    settle: int = 3,
+    fallback: float = 0.06,
+) -> None:
+    """Continue a tube from an existing loop through rings centred at ``centres`` (⊥ ``axis``).
+
+    The first rings keep the loop's own angular spacing (a seam makes it uneven) and relax to even
+    spacing over ``settle`` rings; each ring follows the body section of ``points`` plus ``ease``.
+    """
+    base, uniform = _loop_angles(builder.positions()[loop], centres[0], axis)
+    rings, previous = [loop], None
+    for j, c in enumerate(centres[1:]):
+        blend = min(1.0, (j + 1) / settle)
+        angles = (1 - blend) * base + blend * uniform
+        r = _support_radii(points, c, axis, angles, slab)
+        if r is None:
+            r = previous if previous is not None else np.full(len(loop), fallback)
+        else:
+            r = _smooth_circular(r + ease)
+        previous = r
+        rings.append(builder.add(_ring(c, axis, angles, r)))
+    builder.tube(rings, chart=chart)
 
 
 def _distance_to_segment(points: np.ndarray, a: np.ndarray, b: np.ndarray) -> np.ndarray:
@@ -559,25 +593,9 @@ def make_trousers(
             s = (knee[1] - y) / (knee[1] - ankle[1])
             return knee + np.clip(s, 0, 1) * (ankle - knee)
 
-        loop_pts = builder.positions()[loop]
-        base = _angles_about(loop_pts, axis_point(crotch), up)
-        if base is None:
-            loop = loop[::-1][np.r_[-1, : len(loop) - 1]][::-1]
-            base = _angles_about(builder.positions()[loop][::-1], axis_point(crotch), up)
-        m = len(loop)
-        uniform = base[0] + 2 * np.pi * np.arange(m) / m
-        leg_heights = np.linspace(crotch, hem, _count(crotch - hem, spacing))[1:]
-        points = b.leg_points(side)
-        rings = [loop]
-        previous = None
-        for j, y in enumerate(leg_heights):
-            blend = min(1.0, (j + 1) / 4)
-            ang = (1 - blend) * base + blend * uniform
-            r = _support_radii(points, axis_point(y), up, ang, max(spacing, 0.015))
-            r = previous if r is None else _smooth_circular(r + ease)
-            previous = r
-            rings.append(builder.add(_ring(axis_point(y), up, ang, r)))
-        builder.tube(rings, chart=chart)
+        leg_heights = np.linspace(crotch, hem, _count(crotch - hem, spacing))
+        centres = np.stack([axis_point(y) for y in leg_heights])
+        _grow_tube(builder, loop, centres, up, b.leg_points(side), ease=ease, slab=max(spacing, 0.015), chart=chart)
     pinned = np.concatenate(hip_rings[:2])
     return _finish(
         name,
@@ -646,28 +664,14 @@ def make_tshirt(body: BodyDescription, *, ease: float = 0.02, sleeve: float = 0.
         s, e = lm[f"shoulder_{side}"], lm[f"elbow_{side}"]
         axis = (e - s) / np.linalg.norm(e - s)
         loop = loops[side]
-        loop_pts = builder.positions()[loop]
-        start = s + axis * max(0.02, float(((loop_pts - s) @ axis).mean()))
-        base = _angles_about(loop_pts, start, axis)
-        if base is None:
-            base = -_angles_about(loop_pts, start, -axis)
-        m = len(loop)
-        uniform = base[0] + (base[-1] - base[0]) / abs(base[-1] - base[0]) * 2 * np.pi * np.arange(m) / m
+        depth = float(((builder.positions()[loop] - s) @ axis).mean())
         length = sleeve * np.linalg.norm(e - s)
-        offsets = np.linspace((loop_pts - s).dot(axis).mean(), length, _count(length, spacing, 3))[1:]
-        rings = [loop]
-        points = b.arm_points(side)
-        for j, d in enumerate(offsets):
-            blend = min(1.0, (j + 1) / 3)
-            ang = (1 - blend) * base + blend * uniform
-            c = s + axis * d
-            r = _support_radii(points, c, axis, ang, max(spacing, 0.015))
-            r = np.full(m, 0.06) if r is None else _smooth_circular(r + ease)
-            rings.append(builder.add(_ring(c, axis, ang, r)))
-        builder.tube(rings, chart=chart)
+        offsets = np.linspace(max(depth, 0.02), length, _count(length, spacing, 3))
+        centres = s + offsets[:, None] * axis
+        _grow_tube(builder, loop, centres, axis, b.arm_points(side), ease=ease, slab=max(spacing, 0.015), chart=chart)
     neck = lm["neck"]
     neck_pts = builder.positions()[rest]
-    base = _angles_about(neck_pts, neck, up)
+    base, _ = _loop_angles(neck_pts, neck, up)
     neck_r = _support_radii(b.verts, neck + up * 0.02, up, base, 0.02)
     neck_r = np.full(len(rest), 0.07) if neck_r is None else _smooth_circular(neck_r + ease, 4)
     neck_ring = _ring(neck + up * 0.02, up, base, neck_r)
