@@ -7,25 +7,27 @@ and a yoke. Ring shapes come from the body: each ring is the support curve of th
 section (its extent in every direction, so concavities are bridged as fabric does) plus an ease.
 Loose garments hang from their widest section outward with a flare; fitted ones are then
 shrink-wrapped to the ease distance with smoothing. Every garment ends with a push-out pass against
-the body's signed distance, so no vertex starts closer to the skin than the clearance.
+the body's signed distance, so no vertex starts closer to the skin than the clearance. The geometry
+(rings, seams, sections, fitting) lives in ``_garment_geometry.py``.
 
 The body is described by :class:`BodyDescription`, in the project frame (y up, facing +z, x toward
-the body's left, metres), canonical pose (A- or T-pose). Garment vertices borrow skinning weights
+the body's left, metres), canonical pose with the arms clear of the torso (checked with an A-pose
+with the arms 40° below horizontal). Garment vertices borrow skinning weights
 from their nearest body vertices, which drive the attachment (pinned) vertices and can initialise a
 posed garment.
 """
 
 from __future__ import annotations
 
-import itertools
 from collections.abc import Callable
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
 import numpy as np
 import torch
-from scipy.spatial import cKDTree
 
-from monocloth_warp.kernels import bending_stencils, body_signed_distance, edges_from_faces, skin_points
+from monocloth_warp.kernels import bending_stencils, skin_points
+
+from . import _garment_geometry as geo
 
 Vec3 = tuple[float, float, float]
 
@@ -111,263 +113,10 @@ class Garment:
         return self.skinned(bone_transforms, self.pinned.to(bone_transforms.device))
 
 
-# ---------------------------------------------------------------------------------------------
-# Mesh assembly: rings of vertex indices, strips between rings, splits along seams.
-
-
-@dataclass
-class _Builder:
-    verts: list[np.ndarray] = field(default_factory=list)
-    faces: list[np.ndarray] = field(default_factory=list)
-    uvs: list[np.ndarray] = field(default_factory=list)
-    uv_faces: list[np.ndarray] = field(default_factory=list)
-    count: int = 0
-    uv_count: int = 0
-
-    def add(self, points: np.ndarray) -> np.ndarray:
-        points = np.asarray(points, dtype=np.float64).reshape(-1, 3)
-        self.verts.append(points)
-        idx = np.arange(self.count, self.count + len(points))
-        self.count += len(points)
-        return idx
-
-    def positions(self) -> np.ndarray:
-        return np.concatenate(self.verts)
-
-    def tube(self, rings: list[np.ndarray], chart: int) -> None:
-        """Quad strips between consecutive rings (closed loops of equal length), with one UV chart.
-
-        Chart ``c`` spans ``u ∈ [c, c+1]`` around the rings (the seam column is duplicated) and
-        ``v ∈ [0, 1]`` along the tube by mean ring spacing; ``_finish`` rescales u to [0, 1].
-        """
-        pos = self.positions()
-        steps = [np.linalg.norm(pos[b] - pos[a], axis=1).mean() for a, b in itertools.pairwise(rings)]
-        v = np.concatenate([[0.0], np.cumsum(steps)]) / max(float(np.sum(steps)), 1e-9)
-        m = len(rings[0])
-        u = chart + np.arange(m + 1) / m
-        rows = []
-        for v_ring in v:
-            self.uvs.append(np.stack([u, np.full(m + 1, v_ring)], axis=1))
-            rows.append(np.arange(self.uv_count, self.uv_count + m + 1))
-            self.uv_count += m + 1
-        k = np.arange(m)
-        k1 = (k + 1) % m
-        for i in range(len(rings) - 1):
-            a, b, ua, ub = rings[i], rings[i + 1], rows[i], rows[i + 1]
-            self.faces.append(np.concatenate([np.stack([a[k], a[k1], b[k]], 1), np.stack([a[k1], b[k1], b[k]], 1)]))
-            self.uv_faces.append(
-                np.concatenate([np.stack([ua[k], ua[k + 1], ub[k]], 1), np.stack([ua[k + 1], ub[k + 1], ub[k]], 1)])
-            )
-
-
-def _split(ring: np.ndarray, i_a: int, i_b: int, seam: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Split a loop along a seam from ``ring[i_a]`` to ``ring[i_b]`` (``i_a < i_b``) into two loops.
-
-    The first loop is ``ring[i_a..i_b]`` closed by the seam backwards, the second the rest of the ring
-    closed by the seam forwards; both keep the ring's direction, so orientation stays consistent.
-    """
-    first = np.concatenate([ring[i_a : i_b + 1], seam[::-1]])
-    second = np.concatenate([ring[i_b:], ring[: i_a + 1], seam])
-    return first, second
-
-
-# ---------------------------------------------------------------------------------------------
-# Body cross sections.
-
-
-def _frame(axis: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Two unit vectors ``(u, w)`` spanning the plane ⊥ ``axis``; for a vertical axis u = +z (front), w = +x."""
-    axis = axis / np.linalg.norm(axis)
-    ref = np.array([0.0, 0.0, 1.0]) if abs(axis[2]) < 0.9 else np.array([0.0, 1.0, 0.0])
-    u = ref - axis * (ref @ axis)
-    u /= np.linalg.norm(u)
-    return u, np.cross(axis, u)
-
-
-def _support_radii(points: np.ndarray, centre: np.ndarray, axis: np.ndarray, angles: np.ndarray, slab: float):
-    """Extent of the body points within ``slab`` of the plane through ``centre`` ⊥ ``axis``, per direction.
-
-    The support function ``h(φ) = max_p (p − c)·d(φ)`` of the section: rings at ``c + h(φ) d(φ)`` enclose
-    the section's convex hull. Returns None when the slab holds too few points.
-    """
-    u, w = _frame(axis)
-    rel = points - centre
-    near = np.abs(rel @ (axis / np.linalg.norm(axis))) < slab
-    if near.sum() < 3:
-        return None
-    q = rel[near]
-    dirs = np.cos(angles)[:, None] * u + np.sin(angles)[:, None] * w
-    return np.maximum((dirs @ q.T).max(axis=1), 0.01)
-
-
-def _ring(centre: np.ndarray, axis: np.ndarray, angles: np.ndarray, radii: np.ndarray) -> np.ndarray:
-    u, w = _frame(axis)
-    return centre + radii[:, None] * (np.cos(angles)[:, None] * u + np.sin(angles)[:, None] * w)
-
-
-def _smooth_circular(values: np.ndarray, passes: int = 2) -> np.ndarray:
-    for _ in range(passes):
-        values = 0.25 * np.roll(values, 1) + 0.5 * values + 0.25 * np.roll(values, -1)
-    return values
-
-
-def _loop_angles(points: np.ndarray, centre: np.ndarray, axis: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Unwrapped angles of a loop's points about an axis, and as many evenly spaced angles turning the same way."""
-    u, w = _frame(axis)
-    rel = points - centre
-    angles = np.unwrap(np.arctan2(rel @ w, rel @ u))
-    turn = 1.0 if angles[-1] >= angles[0] else -1.0
-    return angles, angles[0] + turn * 2 * np.pi * np.arange(len(points)) / len(points)
-
-
-def _grow_tube(
-    builder: _Builder,
-    loop: np.ndarray,
-    centres: np.ndarray,
-    axis: np.ndarray,
-    points: np.ndarray,
-    *,
-    ease: float,
-    slab: float,
-    chart: int,
-    settle: int = 3,
-    fallback: float = 0.06,
-) -> None:
-    """Continue a tube from an existing loop through rings centred at ``centres`` (⊥ ``axis``).
-
-    The first rings keep the loop's own angular spacing (a seam makes it uneven) and relax to even
-    spacing over ``settle`` rings; each ring follows the body section of ``points`` plus ``ease``.
-    """
-    base, uniform = _loop_angles(builder.positions()[loop], centres[0], axis)
-    rings, previous = [loop], None
-    for j, c in enumerate(centres[1:]):
-        blend = min(1.0, (j + 1) / settle)
-        angles = (1 - blend) * base + blend * uniform
-        r = _support_radii(points, c, axis, angles, slab)
-        if r is None:
-            r = previous if previous is not None else np.full(len(loop), fallback)
-        else:
-            r = _smooth_circular(r + ease)
-        previous = r
-        rings.append(builder.add(_ring(c, axis, angles, r)))
-    builder.tube(rings, chart=chart)
-
-
-def _distance_to_segment(points: np.ndarray, a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    ab = b - a
-    t = np.clip((points - a) @ ab / (ab @ ab), 0.0, 1.0)
-    return np.linalg.norm(points - (a + t[:, None] * ab), axis=1)
-
-
-class _Body:
-    """Numpy view of a :class:`BodyDescription` with region masks for cross sections."""
-
-    def __init__(self, body: BodyDescription) -> None:
-        self.desc = body
-        self.verts = body.verts.detach().cpu().double().numpy()
-        self.lm = body.landmarks
-        arm = np.zeros(len(self.verts), dtype=bool)
-        for side in ("left", "right"):
-            s, e, w = self.lm[f"shoulder_{side}"], self.lm[f"elbow_{side}"], self.lm[f"wrist_{side}"]
-            hand = w + 0.2 * (w - e) / np.linalg.norm(w - e)
-            radius = 0.35 * np.linalg.norm(e - s)
-            for a, b in ((s + 0.25 * (e - s), e), (e, w), (w, hand)):
-                arm |= _distance_to_segment(self.verts, a, b) < radius
-        self.arm = arm
-        self.hip_centre = 0.5 * (self.lm["hip_left"] + self.lm["hip_right"])
-
-    def arm_points(self, side: str) -> np.ndarray:
-        s, e = self.lm[f"shoulder_{side}"], self.lm[f"elbow_{side}"]
-        near = _distance_to_segment(self.verts, s, e) < 0.4 * np.linalg.norm(e - s)
-        return self.verts[near]
-
-    def torso_and_legs(self) -> np.ndarray:
-        return self.verts[~self.arm]
-
-    def leg_points(self, side: str) -> np.ndarray:
-        pts = self.verts[~self.arm]
-        sign = 1.0 if side == "left" else -1.0
-        return pts[sign * (pts[:, 0] - self.hip_centre[0]) > 0]
-
-
-# ---------------------------------------------------------------------------------------------
-# Fitting against the body.
-
-
-def _fit(
-    body: BodyDescription,
-    verts: np.ndarray,
-    faces: np.ndarray,
-    *,
-    clearance: float,
-    target: float | None,
-    iterations: int,
-    fixed: np.ndarray | None = None,
-) -> np.ndarray:
-    """Smooth the garment while keeping it at least ``clearance`` (or exactly ``target``) from the body.
-
-    Loose garments (``target=None``) use Taubin smoothing (no shrinkage) and only push out; fitted ones
-    use Laplacian smoothing and move every vertex toward the distance ``target``. Boundary vertices are
-    smoothed along their boundary only, so hems stay level. The last step is a push-out.
-    """
-    x = torch.tensor(verts, dtype=torch.float64)
-    bverts = body.verts.detach().cpu().double()
-    bfaces = body.faces.detach().cpu()
-    f = torch.as_tensor(faces)
-    edges = edges_from_faces(f)
-    boundary = _boundary_edges(faces)
-    on_boundary = np.zeros(len(verts), dtype=bool)
-    on_boundary[boundary.reshape(-1)] = True
-    inner = edges[~(torch.as_tensor(on_boundary)[edges[:, 0]] ^ torch.as_tensor(on_boundary)[edges[:, 1]])]
-    inner = inner[~(torch.as_tensor(on_boundary)[inner[:, 0]] & torch.as_tensor(on_boundary)[inner[:, 1]])]
-    links = torch.cat([inner, torch.as_tensor(boundary)])
-    degree = torch.zeros(len(verts), dtype=torch.float64).index_add(
-        0, links.reshape(-1), torch.ones(links.numel(), dtype=torch.float64)
-    )
-    frozen = torch.zeros(len(verts), dtype=torch.bool)
-    if fixed is not None:
-        frozen[torch.as_tensor(fixed)] = True
-
-    def laplacian(p: torch.Tensor) -> torch.Tensor:
-        acc = torch.zeros_like(p)
-        acc.index_add_(0, links[:, 0], p[links[:, 1]]).index_add_(0, links[:, 1], p[links[:, 0]])
-        return torch.where(degree[:, None] > 0, acc / degree.clamp_min(1)[:, None] - p, 0.0)
-
-    def distance_and_normal(p: torch.Tensor):
-        p = p.detach().requires_grad_(True)
-        d = body_signed_distance(p, bverts, bfaces, check_values=False)
-        (n,) = torch.autograd.grad(d.sum(), p)
-        return d.detach(), torch.nn.functional.normalize(n, dim=1)
-
-    def step(p: torch.Tensor, amount: torch.Tensor) -> torch.Tensor:
-        return torch.where(frozen[:, None], p, p + amount)
-
-    for _ in range(iterations):
-        if target is None:
-            x = step(x, 0.5 * laplacian(x))
-            x = step(x, -0.53 * laplacian(x))
-            d, n = distance_and_normal(x)
-            x = step(x, (clearance - d).clamp_min(0)[:, None] * n)
-        else:
-            x = step(x, 0.5 * laplacian(x))
-            d, n = distance_and_normal(x)
-            x = step(x, 0.5 * (max(target, clearance) - d)[:, None] * n)
-    for _ in range(3):
-        d, n = distance_and_normal(x)
-        x = step(x, (clearance - d).clamp_min(0)[:, None] * n * 1.05)
-    return x.numpy()
-
-
-def _boundary_edges(faces: np.ndarray) -> np.ndarray:
-    e = np.sort(np.concatenate([faces[:, [0, 1]], faces[:, [1, 2]], faces[:, [2, 0]]]), axis=1)
-    uniq, counts = np.unique(e, axis=0, return_counts=True)
-    return uniq[counts == 1]
-
-
 def _finish(
     name: str,
     body: BodyDescription,
-    builder: _Builder,
+    builder: geo.Builder,
     pinned: np.ndarray,
     attachment: str,
     *,
@@ -391,10 +140,10 @@ def _finish(
         faces = faces[:, [0, 2, 1]]
         uv_faces = uv_faces[:, [0, 2, 1]]
     bending_stencils(torch.as_tensor(faces))  # raises unless manifold and consistently oriented
-    verts = _fit(body, verts, faces, clearance=clearance, target=target, iterations=iterations)
+    verts = geo.fit(body, verts, faces, clearance=clearance, target=target, iterations=iterations)
     uvs = np.concatenate(builder.uvs)
     uvs[:, 0] /= max(uvs[:, 0].max(), 1e-9)
-    weights = _borrow_weights(body, verts, neighbours)
+    weights = geo.borrow_weights(body, verts, neighbours)
     return Garment(
         name=name,
         verts=torch.tensor(verts, dtype=torch.float32),
@@ -405,46 +154,6 @@ def _finish(
         pinned=torch.tensor(np.unique(pinned), dtype=torch.int64),
         attachment=attachment,
     )
-
-
-def _borrow_weights(body: BodyDescription, verts: np.ndarray, k: int) -> torch.Tensor:
-    """Inverse-distance blend of the skinning weights of the ``k`` nearest body vertices."""
-    bverts = body.verts.detach().cpu().double().numpy()
-    dist, idx = cKDTree(bverts).query(verts, k=k)
-    w = 1.0 / np.maximum(dist, 1e-6)
-    w /= w.sum(axis=1, keepdims=True)
-    sw = body.skin_weights.detach().cpu().double().numpy()
-    out = np.einsum("vk,vkj->vj", w, sw[idx])
-    return torch.tensor(out / out.sum(axis=1, keepdims=True), dtype=torch.float32)
-
-
-def _count(length: float, spacing: float, minimum: int = 2) -> int:
-    return max(minimum, int(np.ceil(length / spacing)) + 1)
-
-
-def _vertical_sections(
-    points: np.ndarray, centre_at: Callable[[float], np.ndarray], heights: np.ndarray, angles: np.ndarray, slab: float
-) -> list[np.ndarray | None]:
-    up = np.array([0.0, 1.0, 0.0])
-    return [_support_radii(points, centre_at(y), up, angles, slab) for y in heights]
-
-
-def _hanging_radii(
-    sections: list, heights: np.ndarray, *, ease: float, fitted_above: float, flare: float, flare_below: float
-) -> list[np.ndarray]:
-    """Ring radii from body sections (top to bottom) for fabric hanging from its widest section.
-
-    Above ``fitted_above`` the rings follow the body (plus ``ease``); below it they never move inward
-    going down, and below ``flare_below`` they also widen by ``flare`` per metre of drop.
-    """
-    out: list[np.ndarray] = []
-    for i, (y, r) in enumerate(zip(heights, _fill(sections), strict=True)):
-        r = r + ease
-        if out and y < fitted_above:
-            drop = heights[i - 1] - y
-            r = np.maximum(r, out[-1] + (flare * drop if y < flare_below else 0.0))
-        out.append(_smooth_circular(r))
-    return out
 
 
 # ---------------------------------------------------------------------------------------------
@@ -464,20 +173,20 @@ def _skirt_like(
     pin_above: float,
     attachment: str,
 ) -> Garment:
-    b = _Body(body)
+    b = geo.Body(body)
     lm = b.lm
     up = np.array([0.0, 1.0, 0.0])
-    heights = np.linspace(top, hem, _count(top - hem, spacing))
+    heights = np.linspace(top, hem, geo.count(top - hem, spacing))
     hem_radius = 0.3 + flare * (b.hip_centre[1] - hem)
     segments = max(16, int(round(2 * np.pi * hem_radius / spacing / 4)) * 4)
     angles = 2 * np.pi * np.arange(segments) / segments
     centre = lambda y: np.array([lm.waist[0], y, lm.waist[2]])  # noqa: E731
-    sections = _vertical_sections(b.torso_and_legs(), centre, heights, angles, slab=max(spacing, 0.015))
-    radii = _hanging_radii(
+    sections = geo.vertical_sections(b.torso_and_legs(), centre, heights, angles, slab=max(spacing, 0.015))
+    radii = geo.hanging_radii(
         sections, heights, ease=ease, fitted_above=fitted_above, flare=flare, flare_below=b.hip_centre[1]
     )
-    builder = _Builder()
-    rings = [builder.add(_ring(centre(y), up, angles, r)) for y, r in zip(heights, radii, strict=True)]
+    builder = geo.Builder()
+    rings = [builder.add(geo.ring(centre(y), up, angles, r)) for y, r in zip(heights, radii, strict=True)]
     builder.tube(rings, chart=0)
     pinned = np.concatenate([ring for ring, y in zip(rings, heights, strict=True) if y >= pin_above - 1e-9])
     return _finish(name, body, builder, pinned, attachment, clearance=ease * 0.5, target=None, iterations=10)
@@ -495,7 +204,7 @@ def make_skirt(
         ease: clearance from the body at the waist and hips, metres.
         spacing: target edge length, metres.
     """
-    lm = _Body(body).lm
+    lm = geo.Body(body).lm
     ankle = 0.5 * (lm["ankle_left"][1] + lm["ankle_right"][1])
     top = lm.waist[1]
     hem = top - length * (top - ankle)
@@ -528,7 +237,7 @@ def make_dress(
         ease: clearance from the body along the bodice, metres.
         spacing: target edge length, metres (0.01 gives about 10k vertices on an adult body).
     """
-    lm = _Body(body).lm
+    lm = geo.Body(body).lm
     ankle = 0.5 * (lm["ankle_left"][1] + lm["ankle_right"][1])
     waist = lm.waist[1]
     shoulder = 0.5 * (lm["shoulder_left"][1] + lm["shoulder_right"][1])
@@ -559,19 +268,19 @@ def make_trousers(
         ease: clearance from the body, metres.
         spacing: target edge length, metres.
     """
-    b = _Body(body)
+    b = geo.Body(body)
     lm = b.lm
     up = np.array([0.0, 1.0, 0.0])
     top = lm.waist[1]
     crotch = b.hip_centre[1] - 0.35 * np.linalg.norm(lm["hip_left"] - lm["hip_right"])
     segments = max(16, int(round(2 * np.pi * 0.2 / spacing / 4)) * 4)
     angles = 2 * np.pi * np.arange(segments) / segments  # 0: front centre, N/4: left side, N/2: back
-    heights = np.linspace(top, crotch, _count(top - crotch, spacing))
+    heights = np.linspace(top, crotch, geo.count(top - crotch, spacing))
     centre = lambda y: np.array([lm.waist[0], y, lm.waist[2]])  # noqa: E731
-    sections = _vertical_sections(b.torso_and_legs(), centre, heights, angles, slab=max(spacing, 0.015))
-    radii = _hanging_radii(sections, heights, ease=ease, fitted_above=top, flare=0.0, flare_below=crotch)
-    builder = _Builder()
-    hip_rings = [builder.add(_ring(centre(y), up, angles, r)) for y, r in zip(heights, radii, strict=True)]
+    sections = geo.vertical_sections(b.torso_and_legs(), centre, heights, angles, slab=max(spacing, 0.015))
+    radii = geo.hanging_radii(sections, heights, ease=ease, fitted_above=top, flare=0.0, flare_below=crotch)
+    builder = geo.Builder()
+    hip_rings = [builder.add(geo.ring(centre(y), up, angles, r)) for y, r in zip(heights, radii, strict=True)]
     builder.tube(hip_rings, chart=0)
     last = hip_rings[-1]
     pos = builder.positions()
@@ -580,7 +289,7 @@ def make_trousers(
     t = np.linspace(0, 1, max(3, int(np.ceil(np.linalg.norm(front - back) / spacing))) + 1)[1:-1]
     seam_pts = front + t[:, None] * (back - front) - np.sin(np.pi * t)[:, None] * up * 0.4 * gap
     seam = builder.add(seam_pts)
-    left_loop, right_loop = _split(last, 0, segments // 2, seam)
+    left_loop, right_loop = geo.split(last, 0, segments // 2, seam)
     ankle_y = 0.5 * (lm["ankle_left"][1] + lm["ankle_right"][1])
     hem = crotch - length * (crotch - ankle_y)
     for chart, (side, loop) in enumerate((("left", left_loop), ("right", right_loop)), start=1):
@@ -593,9 +302,9 @@ def make_trousers(
             s = (knee[1] - y) / (knee[1] - ankle[1])
             return knee + np.clip(s, 0, 1) * (ankle - knee)
 
-        leg_heights = np.linspace(crotch, hem, _count(crotch - hem, spacing))
+        leg_heights = np.linspace(crotch, hem, geo.count(crotch - hem, spacing))
         centres = np.stack([axis_point(y) for y in leg_heights])
-        _grow_tube(builder, loop, centres, up, b.leg_points(side), ease=ease, slab=max(spacing, 0.015), chart=chart)
+        geo.grow_tube(builder, loop, centres, up, b.leg_points(side), ease=ease, slab=max(spacing, 0.015), chart=chart)
     pinned = np.concatenate(hip_rings[:2])
     return _finish(
         name,
@@ -625,7 +334,7 @@ def make_tshirt(body: BodyDescription, *, ease: float = 0.02, sleeve: float = 0.
         sleeve: sleeve length as a fraction of the shoulder-to-elbow length.
         spacing: target edge length, metres.
     """
-    b = _Body(body)
+    b = geo.Body(body)
     lm = b.lm
     up = np.array([0.0, 1.0, 0.0])
     shoulder_y = 0.5 * (lm["shoulder_left"][1] + lm["shoulder_right"][1])
@@ -634,13 +343,13 @@ def make_tshirt(body: BodyDescription, *, ease: float = 0.02, sleeve: float = 0.
     hem = b.hip_centre[1]
     segments = max(24, int(round(2 * np.pi * 0.2 / spacing / 8)) * 8)
     angles = 2 * np.pi * np.arange(segments) / segments  # 0 front, N/4 left side, N/2 back, 3N/4 right
-    heights = np.linspace(hem, armpit, _count(armpit - hem, spacing))
+    heights = np.linspace(hem, armpit, geo.count(armpit - hem, spacing))
     centre = lambda y: np.array([lm.waist[0], y, lm.waist[2]])  # noqa: E731
     torso_pts = b.verts[~b.arm]
-    sections = _vertical_sections(torso_pts, centre, heights, angles, slab=max(spacing, 0.015))
-    radii = [_smooth_circular(r + ease) for r in _fill(sections)]
-    builder = _Builder()
-    torso = [builder.add(_ring(centre(y), up, angles, r)) for y, r in zip(heights, radii, strict=True)]
+    sections = geo.vertical_sections(torso_pts, centre, heights, angles, slab=max(spacing, 0.015))
+    radii = [geo.smooth_circular(r + ease) for r in geo.fill(sections)]
+    builder = geo.Builder()
+    torso = [builder.add(geo.ring(centre(y), up, angles, r)) for y, r in zip(heights, radii, strict=True)]
     builder.tube(torso, chart=0)
     ring = torso[-1]
     quarter, eighth = segments // 4, segments // 8
@@ -658,7 +367,7 @@ def make_tshirt(body: BodyDescription, *, ease: float = 0.02, sleeve: float = 0.
         line = p_a + t[:, None] * (p_b - p_a)
         seam_pts = line + bump * (np.array([s[0], top, line[:, 2].mean()]) - line) * np.array([0.6, 1.0, 0.0])
         seam = builder.add(seam_pts)
-        loops[side], rest = _split(rest, i_a, i_b, seam)
+        loops[side], rest = geo.split(rest, i_a, i_b, seam)
         loops[f"{side}_seam"] = seam
     for chart, side in enumerate(("left", "right"), start=1):
         s, e = lm[f"shoulder_{side}"], lm[f"elbow_{side}"]
@@ -666,16 +375,18 @@ def make_tshirt(body: BodyDescription, *, ease: float = 0.02, sleeve: float = 0.
         loop = loops[side]
         depth = float(((builder.positions()[loop] - s) @ axis).mean())
         length = sleeve * np.linalg.norm(e - s)
-        offsets = np.linspace(max(depth, 0.02), length, _count(length, spacing, 3))
+        offsets = np.linspace(max(depth, 0.02), length, geo.count(length, spacing, 3))
         centres = s + offsets[:, None] * axis
-        _grow_tube(builder, loop, centres, axis, b.arm_points(side), ease=ease, slab=max(spacing, 0.015), chart=chart)
+        geo.grow_tube(
+            builder, loop, centres, axis, b.arm_points(side), ease=ease, slab=max(spacing, 0.015), chart=chart
+        )
     neck = lm["neck"]
     neck_pts = builder.positions()[rest]
-    base, _ = _loop_angles(neck_pts, neck, up)
-    neck_r = _support_radii(b.verts, neck + up * 0.02, up, base, 0.02)
-    neck_r = np.full(len(rest), 0.07) if neck_r is None else _smooth_circular(neck_r + ease, 4)
-    neck_ring = _ring(neck + up * 0.02, up, base, neck_r)
-    count = _count(float(np.linalg.norm(neck_pts - neck_ring, axis=1).mean()), spacing, 3)
+    base, _ = geo.loop_angles(neck_pts, neck, up)
+    neck_r = geo.support_radii(b.verts, neck + up * 0.02, up, base, 0.02)
+    neck_r = np.full(len(rest), 0.07) if neck_r is None else geo.smooth_circular(neck_r + ease, 4)
+    neck_ring = geo.ring(neck + up * 0.02, up, base, neck_r)
+    count = geo.count(float(np.linalg.norm(neck_pts - neck_ring, axis=1).mean()), spacing, 3)
     rings = [rest] + [builder.add(neck_pts + (neck_ring - neck_pts) * t) for t in np.linspace(0, 1, count)[1:]]
     builder.tube(rings, chart=3)
     pinned = np.concatenate([rings[-1], loops["left_seam"], loops["right_seam"]])
@@ -689,14 +400,6 @@ def make_tshirt(body: BodyDescription, *, ease: float = 0.02, sleeve: float = 0.
         target=ease,
         iterations=30,
     )
-
-
-def _fill(sections: list) -> list[np.ndarray]:
-    """Replace missing sections (too few body points) with the nearest one above or below."""
-    known = [i for i, r in enumerate(sections) if r is not None]
-    if not known:
-        raise ValueError("body: no body vertices found around the garment's rings; check the landmarks")
-    return [sections[min(known, key=lambda k: abs(k - i))] for i in range(len(sections))]
 
 
 GARMENTS: dict[str, Callable[..., Garment]] = {

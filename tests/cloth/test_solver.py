@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import itertools
+
 import numpy as np
 import pytest
 import torch
@@ -44,7 +46,7 @@ def test_draped_skirt_settles_outside_the_body(body, garments, device):
         energies.append(_mechanical_energy(solver, masses))
     # Kinetic + gravitational energy only goes down (damping, friction, XPBD's own dissipation), up to
     # the small elastic energy the near-inextensible edges store and give back (well under a millijoule).
-    assert all(b <= a + 1e-3 for a, b in zip(energies, energies[1:], strict=False)), energies
+    assert all(b <= a + 1e-3 for a, b in itertools.pairwise(energies)), energies
     assert energies[-1] < energies[0] - 5e-3, "the flared skirt should fall into folds, releasing energy"
     speeds = solver.velocities.norm(dim=1)
     assert float(speeds.max()) < 0.1, "not settled after 3 s"
@@ -120,7 +122,14 @@ def test_greedy_colouring_separates_constraints():
 
 @pytest.mark.parametrize(
     ("field", "value"),
-    [("fps", 0.0), ("substeps", 0), ("iterations", 1.5), ("friction", -0.1), ("gravity", (0.0, 1.0)), ("damping", float("nan"))],
+    [
+        ("fps", 0.0),
+        ("substeps", 0),
+        ("iterations", 1.5),
+        ("friction", -0.1),
+        ("gravity", (0.0, 1.0)),
+        ("damping", float("nan")),
+    ],
 )
 def test_config_rejects_bad_values(field, value):
     with pytest.raises(ValueError, match=field):
@@ -140,7 +149,14 @@ def test_solver_rejects_bad_inputs(body, garments):
     cases = [
         (dict(pin_targets=skirt.verts[skirt.pinned][:-1]), ValueError, "pin_targets"),
         (dict(pinned=skirt.pinned.float()), TypeError, "pinned"),
-        (dict(pinned=torch.cat([skirt.pinned, skirt.pinned[:1]]), pin_targets=skirt.verts[:1].expand(len(skirt.pinned) + 1, 3)), ValueError, "distinct"),
+        (
+            dict(
+                pinned=torch.cat([skirt.pinned, skirt.pinned[:1]]),
+                pin_targets=skirt.verts[:1].expand(len(skirt.pinned) + 1, 3),
+            ),
+            ValueError,
+            "distinct",
+        ),
         (dict(faces=skirt.faces + skirt.verts.shape[0]), ValueError, "faces"),
         (dict(rest_positions=skirt.verts[:, :2]), ValueError, "rest_positions"),
         (dict(body_verts=torch.full_like(body.verts, float("nan"))), ValueError, "body_verts"),
@@ -153,4 +169,6 @@ def test_solver_rejects_bad_inputs(body, garments):
         solver.step(body.verts[:-1], skirt.verts[skirt.pinned])
     identity = torch.eye(4).expand(3, NUM_BONES, 4, 4)
     with pytest.raises(ValueError, match="same T"):
-        simulate(skirt.verts, skirt.faces, pose(body, identity), body.faces, skirt.pinned, skirt.pin_targets(identity)[:2])
+        simulate(
+            skirt.verts, skirt.faces, pose(body, identity), body.faces, skirt.pinned, skirt.pin_targets(identity)[:2]
+        )
