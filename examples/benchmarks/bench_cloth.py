@@ -4,10 +4,11 @@
 
 Part 1 simulates a dress on the walking proxy body (tests/cloth/proxy_body.py) at 30 fps and reports
 frames/s and milliseconds per frame and per substep. Part 2 times each differentiable energy (forward
-and backward, float32) on the same garment against plain torch, side by side in this run: the
-pure-torch reference of the same name, except for the cotangent energy (its reference is a dense
-Python-loop oracle; the baseline is the same math with a prebuilt sparse Laplacian) and collision
-(the reference is a brute-force oracle over every body face, so it runs on 400 points only).
+and backward, float32, median of interleaved calls) on the same garment against plain torch, side by
+side in this run: the pure-torch reference of the same name, except for the cotangent energy (its
+reference is a dense Python-loop oracle; the baseline is the same math with a prebuilt sparse
+Laplacian) and collision (the reference is a brute-force oracle over every body face, so it runs on
+400 points only).
 Prints a table and writes JSON (atomically) to ``--out``.
 """
 
@@ -18,6 +19,7 @@ import importlib.util
 import json
 import os
 import platform
+import statistics
 import sys
 import tempfile
 import time
@@ -90,14 +92,19 @@ def bench_solver(garment, body, proxy, device: torch.device, frames: int, config
     }
 
 
-def time_call(fn, device: torch.device, repeats: int) -> float:
-    fn()
-    sync(device)
-    start = time.perf_counter()
-    for _ in range(repeats):
+def time_pair(fns: dict, device: torch.device, repeats: int) -> dict[str, float]:
+    """Median seconds per call of each function, calls interleaved so that load on a shared machine hits both."""
+    for fn in fns.values():
         fn()
-    sync(device)
-    return (time.perf_counter() - start) / repeats
+    samples: dict[str, list[float]] = {k: [] for k in fns}
+    for _ in range(repeats):
+        for name, fn in fns.items():
+            sync(device)
+            start = time.perf_counter()
+            fn()
+            sync(device)
+            samples[name].append(time.perf_counter() - start)
+    return {k: statistics.median(v) for k, v in samples.items()}
 
 
 def bench_energies(garment, body, device: torch.device, repeats: int) -> list[dict]:
@@ -128,13 +135,11 @@ def bench_energies(garment, body, device: torch.device, repeats: int) -> list[di
     }
     rows = []
     for name, make in cases.items():
-        timings = {}
-        for label, module in (("warp", K), ("torch", R)):
-
-            def run(module=module, make=make):
-                make(module).sum().backward()
-
-            timings[label] = time_call(run, device, repeats if label == "warp" else max(1, repeats // 4))
+        timings = time_pair(
+            {"warp": lambda make=make: make(K).sum().backward(), "torch": lambda make=make: make(R).sum().backward()},
+            device,
+            repeats,
+        )
         rows.append(
             {
                 "op": name,
@@ -177,7 +182,7 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--device", default="cpu", help="cpu or cuda[:i]")
     parser.add_argument("--frames", type=int, default=30, help="timed frames")
     parser.add_argument("--verts", type=int, default=10000, help="target garment vertex count")
-    parser.add_argument("--repeats", type=int, default=10, help="repetitions per energy timing")
+    parser.add_argument("--repeats", type=int, default=7, help="timed calls per energy (the median is reported)")
     parser.add_argument("--out", type=Path, default=None, help="JSON path (default runs/bench_cloth_<device>.json)")
     args = parser.parse_args(argv)
     wp.config.log_level = wp.LOG_WARNING
