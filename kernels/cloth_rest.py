@@ -30,10 +30,7 @@ def rest_plan(tag: str, faces: torch.Tensor, rest: torch.Tensor, build: Callable
         with torch.no_grad():
             return faces, build()
 
-    held, value = PLANS.get(tag, rest, (id(faces), faces._version), build_with_faces)
-    if held is not faces:  # unreachable while the entry holds faces; kept as a guard against misuse
-        held, value = build_with_faces()
-    return value
+    return PLANS.get(tag, rest, (id(faces), faces._version), build_with_faces)[1]
 
 
 def check_mesh(
