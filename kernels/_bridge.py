@@ -63,6 +63,21 @@ def to_warp(t: torch.Tensor, dtype: type | None = None) -> Any:
     return wp.from_torch(t, dtype=dtype, requires_grad=False, return_ctype=True)
 
 
+def fresh_empty(like: torch.Tensor) -> torch.Tensor:
+    """An uninitialised *contiguous* tensor of ``like``'s shape, dtype and device.
+
+    Kernel outputs must be allocated with this (or :func:`fresh_zeros`), never ``torch.empty_like``:
+    ``empty_like`` keeps a dense but permuted input's strides, and :func:`to_warp` would then hand the
+    kernel a contiguous copy to write into, leaving the returned tensor unwritten.
+    """
+    return torch.empty(like.shape, dtype=like.dtype, device=like.device)
+
+
+def fresh_zeros(like: torch.Tensor) -> torch.Tensor:
+    """A zero-filled contiguous tensor of ``like``'s shape, dtype and device (see :func:`fresh_empty`)."""
+    return torch.zeros(like.shape, dtype=like.dtype, device=like.device)
+
+
 def launch(kernel: wp.Kernel, dim: int | Sequence[int], inputs: list, device: wp.context.Device) -> None:
     """Launch ``kernel`` unless the launch grid is empty (Warp rejects zero-sized grids on some paths)."""
     dims = (dim,) if isinstance(dim, int) else tuple(dim)

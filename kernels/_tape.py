@@ -35,7 +35,7 @@ import torch
 import warp as wp
 from torch.autograd.function import once_differentiable
 
-from ._bridge import launch, to_warp, warp_scope
+from ._bridge import fresh_zeros, launch, to_warp, warp_scope
 
 
 class Arr(NamedTuple):
@@ -98,8 +98,7 @@ class _Launch(torch.autograd.Function):
         device = tensors[0].device
         wants = ctx.needs_input_grad[1:]
         grads = [
-            torch.zeros_like(t) if want and t.is_floating_point() else None
-            for t, want in zip(tensors, wants, strict=True)
+            fresh_zeros(t) if want and t.is_floating_point() else None for t, want in zip(tensors, wants, strict=True)
         ]
         if all(g is None for g in grads) or any(d == 0 for d in plan.dim):
             return (None, *grads)

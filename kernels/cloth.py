@@ -32,7 +32,7 @@ import warp as wp
 from torch.autograd.function import once_differentiable
 
 from . import _checks
-from ._bridge import launch, per_scalar, to_warp, warp_scope
+from ._bridge import fresh_empty, launch, per_scalar, to_warp, warp_scope
 from ._tape import Arr, Out, launch_autodiff
 from .cloth_rest import (
     bending_stencils,
@@ -273,7 +273,7 @@ class _Laplacian(torch.autograd.Function):
 def _apply_laplacian(x: torch.Tensor, csr: tuple) -> torch.Tensor:
     offsets, neighbours, weights, diag = csr
     kern = _kernels(x.dtype)
-    out = torch.empty_like(x)
+    out = fresh_empty(x)
     with warp_scope(x.device) as device:
         launch(
             kern["laplacian"],

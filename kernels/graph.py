@@ -21,7 +21,7 @@ import warp as wp
 from torch.autograd.function import once_differentiable
 
 from . import _checks
-from ._bridge import PLANS, checked_index_range, launch, per_scalar, segment_plan, to_warp, warp_scope
+from ._bridge import PLANS, checked_index_range, fresh_empty, launch, per_scalar, segment_plan, to_warp, warp_scope
 
 
 def _make_kernels(s: type):
@@ -132,7 +132,7 @@ def _segment_sum(src: torch.Tensor, order: torch.Tensor, offsets: torch.Tensor, 
 
 
 def _spmm(x, self_coef, edge_coef, edges32, order, offsets) -> torch.Tensor:
-    out = torch.empty_like(x)
+    out = fresh_empty(x)
     with warp_scope(x.device) as device:
         launch(
             _kernels(x.dtype)["sym_spmm"],
@@ -198,10 +198,10 @@ class _SymSpmm(torch.autograd.Function):
             v_x = _spmm(v_out, self_coef, edge_coef, edges32, order, offsets)
         with warp_scope(x.device) as device:
             if want_self:
-                v_self = torch.empty_like(self_coef)
+                v_self = fresh_empty(self_coef)
                 launch(kern["row_dots"], x.shape[0], [to_warp(x), to_warp(v_out), to_warp(v_self)], device)
             if want_edge:
-                v_edge = torch.empty_like(edge_coef)
+                v_edge = fresh_empty(edge_coef)
                 launch(
                     kern["edge_dots"],
                     edge_coef.shape[0],

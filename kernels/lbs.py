@@ -21,7 +21,17 @@ import warp as wp
 from torch.autograd.function import once_differentiable
 
 from . import _checks
-from ._bridge import PLANS, checked_index_range, launch, per_scalar, segment_plan, to_warp, warp_scope
+from ._bridge import (
+    PLANS,
+    checked_index_range,
+    fresh_empty,
+    fresh_zeros,
+    launch,
+    per_scalar,
+    segment_plan,
+    to_warp,
+    warp_scope,
+)
 
 # Entries reduced by one thread in the bone-gradient kernel: long enough to cut atomics ~32×,
 # short enough to keep tens of thousands of threads in flight on a GPU.
@@ -171,6 +181,8 @@ class _SkinPoints(torch.autograd.Function):
     def forward(ctx, points, lin, trans, weights, indices):
         # points [Bp, N, 3] (Bp = 1 or B), lin [B, J, 3, 3], trans [B, J, 3], weights [N, K],
         # indices [N, K] int32 or None (dense).
+        # Contiguous once here, so the saved tensors need no copies in backward.
+        points, lin, trans, weights = (t.contiguous() for t in (points, lin, trans, weights))
         kern = _kernels(points.dtype)
         batch, num_points = lin.shape[0], points.shape[1]
         dense = indices is None
@@ -216,7 +228,7 @@ class _SkinPoints(torch.autograd.Function):
         with warp_scope(points.device) as device:
             common = dict(posed=to_warp(v_posed, vec3), blended=to_warp(v_blended, mat33))
             if want_points:
-                v_points = torch.empty_like(points)
+                v_points = fresh_empty(points)
                 launch(
                     kern["backward_points"],
                     num_points,
@@ -224,7 +236,7 @@ class _SkinPoints(torch.autograd.Function):
                     device,
                 )
             if want_weights:
-                v_weights = torch.empty_like(weights)
+                v_weights = fresh_empty(weights)
                 launch(
                     kern["backward_weights"],
                     (num_points, per_point),
@@ -242,8 +254,8 @@ class _SkinPoints(torch.autograd.Function):
                     device,
                 )
             if want_lin or want_trans:
-                v_lin = torch.zeros_like(lin)
-                v_trans = torch.zeros_like(trans)
+                v_lin = fresh_zeros(lin)
+                v_trans = fresh_zeros(trans)
                 if ctx.dense:
                     order = idx.reshape(-1)  # unused by the dense path
                 else:

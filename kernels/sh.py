@@ -15,7 +15,7 @@ import warp as wp
 from torch.autograd.function import once_differentiable
 
 from . import _checks
-from ._bridge import launch, per_scalar, to_warp, warp_scope
+from ._bridge import fresh_empty, fresh_zeros, launch, per_scalar, to_warp, warp_scope
 
 C0 = 0.28209479177387814
 C1 = 0.4886025119029199
@@ -192,8 +192,8 @@ class _ShToColor(torch.autograd.Function):
     def backward(ctx, v_colors):
         sh, means, viewmats, colors = ctx.saved_tensors
         kern = _kernels(sh.dtype)
-        v_sh = torch.zeros_like(sh)
-        v_means = torch.empty_like(means)
+        v_sh = fresh_zeros(sh)
+        v_means = fresh_empty(means)
         with warp_scope(sh.device) as device:
             launch(
                 kern["backward"],

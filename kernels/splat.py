@@ -15,7 +15,7 @@ import warp as wp
 from torch.autograd.function import once_differentiable
 
 from . import _checks
-from ._bridge import launch, to_warp, warp_scope
+from ._bridge import fresh_empty, launch, to_warp, warp_scope
 from .splat_bin import Intersections, intersect_tiles, tile_grid
 from .splat_project import kernels as project_kernels
 from .splat_raster import GRAD_RECORD, RECORD, channel_width
@@ -69,9 +69,9 @@ class _Project(torch.autograd.Function):
     def backward(ctx, v_means2d, v_conics, v_depths, _v_radii, _v_counts):
         means, quats, scales, viewmats, ks, radii, conics = ctx.saved_tensors
         kern = project_kernels(means.dtype)
-        v_means = torch.empty_like(means)
-        v_quats = torch.empty_like(quats)
-        v_scales = torch.empty_like(scales)
+        v_means = fresh_empty(means)
+        v_quats = fresh_empty(quats)
+        v_scales = fresh_empty(scales)
         with warp_scope(means.device) as device:
             launch(
                 kern["backward"],
