@@ -16,6 +16,7 @@ Faces must be oriented outward (counter-clockwise seen from outside), as body mo
 """
 
 import functools
+import weakref
 
 import torch
 import warp as wp
@@ -167,22 +168,33 @@ class _BodyMeshes:
                 for b in range(body.shape[0])
             ]
             self.ids = wp.array([m.id for m in self.meshes], dtype=wp.uint64, device=wp_device)
+        self._source: weakref.ref | None = None
+        self._key: tuple[int, int] | None = None
 
-    def update(self, body: torch.Tensor) -> None:
+    def update(self, body: torch.Tensor, source: torch.Tensor) -> None:
+        """Refit to ``body [B, Vb, 3]``, a view of the caller's ``source`` tensor.
+
+        The same ``source`` passed again unchanged (same object, version and storage) keeps the BVHs:
+        on the CPU a refit of Anny's 27k faces costs more than querying a few thousand points.
+        """
+        key = (source.data_ptr(), source._version)
+        if self._source is not None and self._source() is source and self._key == key:
+            return
         self.points.copy_(body.detach())
         with warp_scope(body.device):
             for mesh in self.meshes:
                 mesh.refit()
+        self._source, self._key = weakref.ref(source), key
 
 
-def _body_meshes(body_faces: torch.Tensor, body: torch.Tensor) -> _BodyMeshes:
+def _body_meshes(body_faces: torch.Tensor, body: torch.Tensor, source: torch.Tensor) -> _BodyMeshes:
     batch, num_verts = body.shape[:2]
 
     def build() -> _BodyMeshes:
         return _BodyMeshes(body_faces.to(torch.int32).contiguous(), body)
 
     meshes = PLANS.get("body_meshes", body_faces, (str(body.device), batch, num_verts), build)
-    meshes.update(body)
+    meshes.update(body, source)
     return meshes
 
 
@@ -220,7 +232,7 @@ def _collide(positions, body_verts, body_faces, margin, stiffness, check_values)
     kern = _kernels(x.dtype)
     vec3 = kern["vec3"]
     batch, num_verts = x.shape[:2]
-    meshes = _body_meshes(body_faces, body)
+    meshes = _body_meshes(body_faces, body, body_verts)
     face = torch.empty((batch, num_verts), dtype=torch.int32, device=x.device)
     sign = torch.empty((batch, num_verts), dtype=x.dtype, device=x.device)
     xc = x.detach().contiguous()

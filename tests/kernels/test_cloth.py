@@ -186,6 +186,19 @@ def test_collision_cache_refits_to_new_body_positions(device, gen):
         torch.testing.assert_close(d.cpu(), R.body_signed_distance(cloth, body * scale, body_faces.cpu()))
 
 
+def test_collision_cache_sees_in_place_changes_of_the_same_body(device, gen):
+    """The BVHs skip the refit only for the same, unchanged body tensor: an in-place edit is seen."""
+    body, body_faces = _body(gen)
+    body_faces = body_faces.to(device)
+    cloth = 1.2 * torch.nn.functional.normalize(torch.randn(40, 3, generator=gen, dtype=torch.float64), dim=-1)
+    moving = body.to(device, copy=True)
+    for scale in (1.0, 1.0, 1.6, 0.8):
+        with torch.no_grad():
+            moving.copy_(body.to(device) * scale)
+        d = K.body_signed_distance(cloth.to(device), moving, body_faces)
+        torch.testing.assert_close(d.cpu(), R.body_signed_distance(cloth, body * scale, body_faces.cpu()))
+
+
 def test_collision_gradients(device, gen):
     body, body_faces = _body(gen)
     cloth = 0.95 * torch.nn.functional.normalize(torch.randn(1, 12, 3, generator=gen, dtype=torch.float64), dim=-1)
