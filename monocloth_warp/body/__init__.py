@@ -16,6 +16,8 @@ Conventions (every loader and backend):
 * Part labels: :data:`~monocloth_warp.body.parts.PART_NAMES` (body, face, left hand, right hand).
 * Motions: :mod:`~monocloth_warp.body.motion` (files, slerp resampling) and
   :mod:`~monocloth_warp.body.builtin_motions` (walk, turn_and_swing; held out: jumping_jacks).
+* Pose refinement: :mod:`~monocloth_warp.body.refine` (per-frame corrections of noisy estimates,
+  test-time pose fitting of held-out frames).
 """
 
 from .base import BodyModel, BodyOutput, ShapeSpace, Template
@@ -24,6 +26,7 @@ from .kinematics import rotation_6d, slerp
 from .loader import TemplateOptions, load_body_model
 from .motion import Motion, load_motion
 from .parts import BODY, FACE, LEFT_HAND, PART_NAMES, RIGHT_HAND
+from .refine import FittedPoses, PoseCorrections, PoseFitConfig, fit_poses
 from .rig import BODY_JOINTS, BodyData
 from .template import CanonicalPose
 
@@ -38,11 +41,15 @@ __all__ = [
     "BodyModel",
     "BodyOutput",
     "CanonicalPose",
+    "FittedPoses",
     "Motion",
+    "PoseCorrections",
+    "PoseFitConfig",
     "ShapeSpace",
     "Template",
     "TemplateOptions",
     "builtin_motion",
+    "fit_poses",
     "list_motions",
     "load_body_model",
     "load_motion",

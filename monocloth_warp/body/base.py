@@ -18,7 +18,7 @@ from __future__ import annotations
 
 import dataclasses
 import difflib
-from collections.abc import Callable, Mapping
+from collections.abc import Callable, Mapping, Sequence
 from typing import NamedTuple
 
 import numpy as np
@@ -64,6 +64,12 @@ class Template:
         if part not in parts.PART_NAMES:
             raise ValueError(f"part: expected one of {parts.PART_NAMES}, got {part!r}")
         return self.part_labels == parts.PART_NAMES.index(part)
+
+    def bone_region(self, bones: Sequence[int]) -> torch.Tensor:
+        """``[V]`` bool mask of the vertices whose largest skinning weight is on one of ``bones``
+        (joint indices, e.g. from :meth:`BodyModel.joint_index`): a body region such as the torso."""
+        dominant = self.skin_indices.gather(1, self.skin_weights.argmax(1, keepdim=True))[:, 0]
+        return torch.isin(dominant, torch.as_tensor(list(bones), dtype=torch.int64, device=dominant.device))
 
 
 class BodyOutput(NamedTuple):

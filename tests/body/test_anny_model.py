@@ -124,15 +124,27 @@ def test_part_labels(anny_star):
     face = tpl.part_labels == FACE
     head_joint = joints["head"]
     assert bool((rest[face][:, 2] > head_joint[2]).all())  # all in front of the head joint
-    dominant = tpl.skin_indices[torch.arange(tpl.num_verts), tpl.skin_weights.argmax(1)]
     neck = [anny_star.joint_index(n) for n in ("neck01", "neck02", "neck03")]
-    assert not bool(torch.isin(dominant[face], torch.tensor(neck)).any())  # none on the neck
+    assert not bool(tpl.bone_region(neck)[face].any())  # none on the neck
     head_region = (rest[:, 1] > head_joint[1]) & (torch.linalg.norm(rest[:, [0, 2]] - head_joint[[0, 2]], dim=1) < 0.15)
     nose = torch.argmax(torch.where(head_region, rest[:, 2], -torch.inf))
     assert bool(face[nose])
     back = torch.argmin(torch.where(head_region, rest[:, 2], torch.inf))
     top = torch.argmax(torch.where(head_region, rest[:, 1], -torch.inf))
     assert not bool(face[back]) and not bool(face[top])  # scalp and back of the head are body
+
+
+def test_bone_regions_partition_the_template(anny_star):
+    tpl = anny_star.upsampled
+    regions = torch.stack([tpl.bone_region([j]) for j in range(anny_star.num_joints)])
+    assert bool((regions.sum(0) == 1).all())
+    hand_bones = [
+        j
+        for j, n in enumerate(anny_star.joint_names)
+        if n.endswith(".L") and n.startswith(("finger", "metacarpal", "wrist"))
+    ]
+    hand = tpl.part_mask("left_hand")
+    assert float(tpl.bone_region(hand_bones)[hand].double().mean()) > 0.95
 
 
 def test_upsampled_template(anny_star):
