@@ -15,9 +15,14 @@ Both avatars carry one Gaussian per template vertex, so cloth Gaussian ``n`` of 
    ``½ max(0, margin − d)²`` (``d`` the signed distance to B's body from
    :func:`monocloth_warp.kernels.body_signed_distance`, the distance that
    :func:`~monocloth_warp.kernels.body_collision_energy` penalises) plus the StVK stretch and
-   dihedral bending energies of the garment (:mod:`monocloth_warp.kernels`) against its bound
+   cotangent bending energies of the garment (:mod:`monocloth_warp.kernels`) against its bound
    shape, so that the garment moves as a piece rather than point by point. Points still closer
    than the margin afterwards are projected onto it along the distance gradient.
+
+Why the cotangent bending energy rather than the dihedral one: it measures how uneven the
+displacement from the bound shape is, which is exactly what the resolution should keep small in
+canonical space (the rest frame it is meant for). With the dihedral energy, isolated pushed points
+left sharper kinks: on the test's fitted top the largest edge strain was 0.4–0.6, against 0.1–0.2.
 
 Only points that may be within the margin are queried against the body: the signed distance is
 1-Lipschitz, so a point whose last measured distance minus how far it has moved since still
@@ -278,12 +283,14 @@ def resolve_penetrations(
 
     Minimises, by ``config.steps`` Adam steps from ``positions`` (its rest shape ``x̄``),
 
-        w_c Σ_i ½ max(0, margin − d(x_i))² / ℓ²  +  w_s Σ_f StVK_f(x; x̄) / ℓ²  +  w_b Σ_e dihedral_e(x; x̄)
+        w_c Σ_i ½ max(0, margin − d(x_i))² / ℓ²  +  w_s Σ_f StVK_f(x; x̄) / ℓ²  +  w_b Σ_i cot_i(x; x̄)
 
     with ``ℓ`` the garment's mean rest edge length (each term then scales like the squared relative
-    displacement, so the weights compare), StVK with ``μ = 1, λ = 0`` and unit bending stiffness.
-    Nothing runs when no point is within the margin. Then, with ``config.project``, points still
-    within the margin move along the distance gradient to just beyond it.
+    displacement, so the weights compare), StVK with ``μ = 1, λ = 0`` and the cotangent energy with
+    unit stiffness (over the points that lie in a face). Adam keeps one second-moment scale per
+    point (:class:`_PointAdam`). Nothing runs when no point is within the margin. Then, with
+    ``config.project``, points still within the margin move along the distance gradient to just
+    beyond it (points in a crease narrower than twice the margin may stay a little within it).
 
     Args:
         positions: ``[M, 3]`` cloth points (float32/float64), the rest shape of the garment.
@@ -301,6 +308,8 @@ def resolve_penetrations(
     shapes.check("positions", positions, ("M", 3))
     shapes.check("faces", faces, ("Fc", 3))
     _checks.same_device("positions", positions, faces=faces)
+    if shapes["M"] == 0:
+        raise ValueError("positions: expected at least one cloth point, got M=0")
     _checks.index_range("faces", faces, shapes["M"], "cloth points in positions")
     rest = positions.detach()
     faces = _usable_faces(faces.long(), rest)
