@@ -135,7 +135,7 @@ def test_part_labels(anny_star):
 
 
 def test_bone_regions_partition_the_template(anny_star):
-    tpl = anny_star.upsampled
+    tpl = anny_star.template
     regions = torch.stack([tpl.bone_region([j]) for j in range(anny_star.num_joints)])
     assert bool((regions.sum(0) == 1).all())
     hand_bones = [
