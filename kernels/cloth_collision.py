@@ -9,8 +9,10 @@ distance). Very close to the surface, where the direction to the closest point i
 the distance is measured along the face normal instead.
 
 The BVHs are cached per body-faces tensor and device: one ``wp.Mesh`` per batch element, built on
-first use and refit to the new body positions on every call (a refit is linear in the face count;
-a rebuild happens only when the faces, vertex count, batch size or device change).
+first use from that call's body and refit to the new body positions on every later call (a refit is
+linear in the face count; a rebuild happens only when the faces, vertex count, batch size or device
+change). A refit keeps the tree's spatial split, so queries slow down if the body later moves far
+from the pose it was built in; that is mild for a body animated about its first pose.
 
 Faces must be oriented outward (counter-clockwise seen from outside), as body models are.
 """
@@ -153,7 +155,8 @@ class _BodyMeshes:
     """One ``wp.Mesh`` per batch element over a float32 copy of the body positions, refit on update.
 
     The BVHs are built over the first body they are given: a tree built over placeholder points and
-    refit afterwards keeps a meaningless topology, and its queries ran about 10× slower.
+    refit afterwards keeps a meaningless topology, and its queries ran about 10× slower. The points
+    are a copy (never a view of the caller's tensor, which later refits would overwrite).
     """
 
     def __init__(self, faces32: torch.Tensor, body: torch.Tensor) -> None:
