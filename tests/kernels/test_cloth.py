@@ -199,6 +199,17 @@ def test_collision_cache_sees_in_place_changes_of_the_same_body(device, gen):
         torch.testing.assert_close(d.cpu(), R.body_signed_distance(cloth, body * scale, body_faces.cpu()))
 
 
+def test_collision_cache_never_writes_into_the_callers_body(device, gen):
+    body, body_faces = _body(gen)
+    body_faces = body_faces.to(device)
+    cloth = torch.randn(10, 3, generator=gen).to(device)
+    first = body.float().to(device)
+    kept = first.clone()
+    K.body_signed_distance(cloth, first, body_faces)
+    K.body_signed_distance(cloth, 2.0 * first, body_faces)
+    assert torch.equal(first, kept)
+
+
 def test_collision_gradients(device, gen):
     body, body_faces = _body(gen)
     cloth = 0.95 * torch.nn.functional.normalize(torch.randn(1, 12, 3, generator=gen, dtype=torch.float64), dim=-1)
