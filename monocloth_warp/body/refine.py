@@ -124,14 +124,14 @@ class PoseCorrections(nn.Module):
     def num_frames(self) -> int:
         return self.rotations.shape[0]
 
-    def frame_indices(self, frames: FrameIndices) -> torch.Tensor:
+    def check_frames(self, frame_indices: FrameIndices) -> torch.Tensor:
         """``[B]`` int64 frame indices on this module's device, validated (None: all frames).
 
         The range check reads the indices back: pass CPU indices (a sampler's) to keep it off the device.
         """
-        if frames is None:
+        if frame_indices is None:
             return torch.arange(self.num_frames, device=self.rotations.device)
-        index = frames if isinstance(frames, torch.Tensor) else torch.as_tensor(frames)
+        index = frame_indices if isinstance(frame_indices, torch.Tensor) else torch.as_tensor(frame_indices)
         if index.dtype not in _checks.INTS:
             raise TypeError(f"frame_indices: expected integer frame indices, got dtype {index.dtype}")
         if index.dim() == 0:
@@ -141,23 +141,23 @@ class PoseCorrections(nn.Module):
         _checks.index_range("frame_indices", index, self.num_frames, "frames in these corrections")
         return index.to(device=self.rotations.device, dtype=torch.int64)
 
-    def forward(self, frames: FrameIndices = None) -> tuple[torch.Tensor, torch.Tensor]:
+    def forward(self, frame_indices: FrameIndices = None) -> tuple[torch.Tensor, torch.Tensor]:
         """Corrected ``pose [B, J, 3, 3]`` and ``transl [B, 3]`` of frames (None: all ``F``), differentiable."""
-        index = self.frame_indices(frames)
+        index = self.check_frames(frame_indices)
         return self.compose(index, self.rotations[index], self.translations[index])
 
     def compose(
         self, index: torch.Tensor, rotations: torch.Tensor, translations: torch.Tensor
     ) -> tuple[torch.Tensor, torch.Tensor]:
         """Apply given corrections (``rotations [B, K, 3]``, ``translations [B, 3]``) to the estimates of
-        validated frames ``index [B]`` (from :meth:`frame_indices`); what :meth:`forward` and
+        validated frames ``index [B]`` (from :meth:`check_frames`); what :meth:`forward` and
         :func:`fit_poses` share."""
         pose = self.base_pose[index]
         corrected = roma.rotvec_to_rotmat(rotations) @ pose[:, self.joint_indices]
         pose = pose.index_copy(1, self.joint_indices, corrected)
         return pose, self.base_transl[index] + translations
 
-    def regularizer(self, frames: FrameIndices = None, *, smoothness: float = 0.0) -> torch.Tensor:
+    def regularizer(self, frame_indices: FrameIndices = None, *, smoothness: float = 0.0) -> torch.Tensor:
         """Scalar penalty pulling the corrections of frames (None: all) toward zero and toward each other.
 
         ``mean_f (Σ_j |δ[f, j]|² + |τ[f] / s|²)`` with ``s`` = ``translation_scale``, plus ``smoothness``
@@ -166,7 +166,7 @@ class PoseCorrections(nn.Module):
         frames; over all ``F`` frames the gradient of the temporal term is that of
         ``Σ_f |c[f + 1] − c[f]|² / F``, the squared differences of consecutive frames.
         """
-        index = self.frame_indices(frames)
+        index = self.check_frames(frame_indices)
         return _penalty(self.rotations, self.translations, index, self.translation_scale, 1.0, smoothness)
 
     def extra_repr(self) -> str:
@@ -252,12 +252,12 @@ LossFn = Callable[[torch.Tensor, torch.Tensor, torch.Tensor], torch.Tensor]
 def fit_poses(
     corrections: PoseCorrections,
     loss_fn: LossFn,
-    frames: FrameIndices = None,
+    frame_indices: FrameIndices = None,
     config: PoseFitConfig = PoseFitConfig(),
 ) -> FittedPoses:
     """Fit the corrections of some frames to a loss, everything else frozen (test-time pose fitting).
 
-    Only the rows of ``frames`` in ``corrections.rotations`` / ``.translations`` are optimised (from
+    Only the rows of ``frame_indices`` in ``corrections.rotations`` / ``.translations`` are optimised (from
     their current values) and written back in place; other frames, and any parameter the closure
     uses, are left alone (the closure should run under the avatar's eval mode, its parameters need
     no gradient).
@@ -268,13 +268,13 @@ def fit_poses(
         loss_fn: ``loss_fn(pose [B, J, 3, 3], transl [B, 3], frame_indices [B] int64) -> scalar``,
             differentiable in ``pose`` and ``transl``: e.g. render the frozen avatar in these poses
             and compare with the frames' images.
-        frames: the frames to fit (unique indices; None: all).
+        frame_indices: the frames to fit (unique indices; None: all).
         config: steps, learning rates, regularisation, chunking.
 
     Returns:
         :class:`FittedPoses` ``(pose, transl, losses)``.
     """
-    index = corrections.frame_indices(frames)
+    index = corrections.check_frames(frame_indices)
     if index.numel() == 0:
         raise ValueError("frame_indices: expected at least one frame to fit")
     if index.unique().numel() != index.numel():

@@ -67,7 +67,7 @@ def test_corrections_compose_on_the_left_of_the_chosen_joints(device, gen):
 def test_gradcheck_of_corrected_pose(gen):
     pose, transl = random_poses(3, 4, gen, dtype=torch.float64)
     corrections = PoseCorrections(pose, transl, [0, 2])
-    index = corrections.frame_indices([2, 0])
+    index = corrections.check_frames([2, 0])
     rot = 0.3 * torch.randn(2, 2, 3, generator=gen, dtype=torch.float64)
     tra = torch.randn(2, 3, generator=gen, dtype=torch.float64)
     rot.requires_grad_(True)
