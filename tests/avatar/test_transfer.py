@@ -169,14 +169,15 @@ def torso_garment(body, gen: torch.Generator):
     bones = ["root", "pelvis.L", "pelvis.R", "neck01", *(f"spine0{k}" for k in range(1, 6))]
     bones += [f"{b}.{s}" for b in ("clavicle", "shoulder01", "upperarm01", "upperarm02") for s in "LR"]
     mask = tpl.bone_region([body.joint_index(b) for b in bones]) & tpl.part_mask("body")
-    centres = tpl.verts[mask][torch.randperm(int(mask.sum()), generator=gen)[:12]]
-    heights = 0.016 * (torch.rand(12, generator=gen) - 0.5)
+    centres = tpl.verts[mask][torch.randperm(int(mask.sum()), generator=gen)[:12].to(tpl.verts.device)]
+    heights = (0.016 * (torch.rand(12, generator=gen) - 0.5)).to(tpl.verts.device)
     bumps = torch.exp(-(tpl.verts[:, None] - centres[None]).square().sum(-1) / (2 * 0.06**2))
     offset = 0.006 + (heights * bumps).sum(1)
     return tpl.verts + offset[:, None] * vertex_normals(tpl.verts, tpl.faces), mask
 
 
-def test_transfer_onto_a_heavier_taller_body(anny):
+def test_transfer_onto_a_heavier_taller_body(anny, device):
+    anny = anny.to(device)
     gen = torch.Generator().manual_seed(0)
     positions_a, mask = torso_garment(anny, gen)
     verts_a, faces = anny.template.verts, anny.template.faces
@@ -198,6 +199,7 @@ def test_transfer_onto_a_heavier_taller_body(anny):
     assert report.max_displacement < 0.015
     torch.testing.assert_close(result.offsets, result.positions - verts_b[mask])
     assert result.indices.tolist() == torch.nonzero(mask).flatten().tolist()
+    assert result.positions.device == verts_a.device
 
     # Bounded stretch: the garment's edges change about as much as the body's under them.
     garment = cloth_faces(faces, mask)

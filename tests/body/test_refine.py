@@ -23,14 +23,14 @@ def anny(anny_star):
 def perturbed(body, gen: torch.Generator, frames: int = 2, noise: float = 0.08, shift: float = 0.03):
     """True poses of the body joints, and estimates off by ``noise`` rad per body joint and ``shift`` m."""
     joints = [body.data.bone(name) for name in rig.SEMANTIC_JOINTS]
+    device = body.device
     true = body.identity_pose(frames)
-    true[:, joints] = roma.rotvec_to_rotmat(0.3 * torch.randn(frames, len(joints), 3, generator=gen))
-    true_transl = torch.tensor([[0.0, 0.9, 0.0]]).repeat(frames, 1)
+    true[:, joints] = roma.rotvec_to_rotmat(0.3 * torch.randn(frames, len(joints), 3, generator=gen)).to(device)
+    true_transl = torch.tensor([[0.0, 0.9, 0.0]], device=device).repeat(frames, 1)
     estimate = true.clone()
-    estimate[:, joints] = (
-        roma.rotvec_to_rotmat(noise * torch.randn(frames, len(joints), 3, generator=gen)) @ true[:, joints]
-    )
-    estimate_transl = true_transl + shift * torch.randn(frames, 3, generator=gen)
+    noise_rotation = roma.rotvec_to_rotmat(noise * torch.randn(frames, len(joints), 3, generator=gen)).to(device)
+    estimate[:, joints] = noise_rotation @ true[:, joints]
+    estimate_transl = true_transl + shift * torch.randn(frames, 3, generator=gen).to(device)
     return joints, (true, true_transl), (estimate, estimate_transl)
 
 
@@ -168,7 +168,8 @@ def test_regularizer_pulls_toward_zero(device, gen):
 # ----------------------------------------------------------------------------------- fitting
 
 
-def test_fit_recovers_a_pose_perturbation_from_posed_vertices(anny):
+def test_fit_recovers_a_pose_perturbation_from_posed_vertices(anny, device):
+    anny = anny.to(device)
     gen = torch.Generator().manual_seed(0)
     joints, (true, true_transl), (estimate, estimate_transl) = perturbed(anny, gen)
     with torch.no_grad():
