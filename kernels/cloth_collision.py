@@ -18,6 +18,7 @@ Faces must be oriented outward (counter-clockwise seen from outside), as body mo
 """
 
 import functools
+import weakref
 
 import torch
 import warp as wp
@@ -151,39 +152,52 @@ _kernels = per_scalar(_make_kernels)
 
 
 class _BodyMeshes:
-    """One ``wp.Mesh`` per batch element over a float32 copy of the body positions, refit on update."""
+    """One ``wp.Mesh`` per batch element over a float32 copy of the body positions, refit on update.
+
+    The BVHs are built over the first body they are given: a tree built over placeholder points and
+    refit afterwards keeps a meaningless topology, and its queries ran about 10× slower. The points
+    are a copy (never a view of the caller's tensor, which later refits would overwrite).
+    """
 
     def __init__(self, faces32: torch.Tensor, body: torch.Tensor) -> None:
         device = body.device
-        batch = body.shape[0]
-        # Build the BVHs on real positions: a tree built on placeholder points and refit later would
-        # keep the placeholder's (meaningless) spatial split and make every query slow.
-        self.points = body.detach().to(torch.float32).contiguous()
+        self.points = body.detach().to(torch.float32, copy=True).contiguous()
         self.indices = faces32.reshape(-1).contiguous()
         self.faces32 = faces32
         with warp_scope(device) as wp_device:
             indices = wp.from_torch(self.indices, dtype=wp.int32)
             self.meshes = [
                 wp.Mesh(wp.from_torch(self.points[b], dtype=wp.vec3), indices, support_winding_number=True)
-                for b in range(batch)
+                for b in range(body.shape[0])
             ]
             self.ids = wp.array([m.id for m in self.meshes], dtype=wp.uint64, device=wp_device)
+        self._source: weakref.ref | None = None
+        self._key: tuple[int, int] | None = None
 
-    def update(self, body: torch.Tensor) -> None:
+    def update(self, body: torch.Tensor, source: torch.Tensor) -> None:
+        """Refit to ``body [B, Vb, 3]``, a view of the caller's ``source`` tensor.
+
+        The same ``source`` passed again unchanged (same object, version and storage) keeps the BVHs:
+        on the CPU a refit of Anny's 27k faces costs more than querying a few thousand points.
+        """
+        key = (source.data_ptr(), source._version)
+        if self._source is not None and self._source() is source and self._key == key:
+            return
         self.points.copy_(body.detach())
         with warp_scope(body.device):
             for mesh in self.meshes:
                 mesh.refit()
+        self._source, self._key = weakref.ref(source), key
 
 
-def _body_meshes(body_faces: torch.Tensor, body: torch.Tensor) -> _BodyMeshes:
+def _body_meshes(body_faces: torch.Tensor, body: torch.Tensor, source: torch.Tensor) -> _BodyMeshes:
     batch, num_verts = body.shape[:2]
 
     def build() -> _BodyMeshes:
         return _BodyMeshes(body_faces.to(torch.int32).contiguous(), body)
 
     meshes = PLANS.get("body_meshes", body_faces, (str(body.device), batch, num_verts), build)
-    meshes.update(body)
+    meshes.update(body, source)
     return meshes
 
 
@@ -221,7 +235,7 @@ def _collide(positions, body_verts, body_faces, margin, stiffness, check_values)
     kern = _kernels(x.dtype)
     vec3 = kern["vec3"]
     batch, num_verts = x.shape[:2]
-    meshes = _body_meshes(body_faces, body)
+    meshes = _body_meshes(body_faces, body, body_verts)
     face = torch.empty((batch, num_verts), dtype=torch.int32, device=x.device)
     sign = torch.empty((batch, num_verts), dtype=x.dtype, device=x.device)
     xc = x.detach().contiguous()
