@@ -17,7 +17,8 @@ _NAME = re.compile(r"step_(\d+)\.pt$")
 def rng_state(generator: torch.Generator) -> dict[str, Any]:
     return {
         "torch": torch.get_rng_state(),
-        "numpy": np.random.get_state(),
+        # numpy's legacy global generator, which third-party code draws from.
+        "numpy": np.random.get_state(),  # noqa: NPY002
         "python": random.getstate(),
         "sampler": generator.get_state(),
     }
@@ -25,7 +26,7 @@ def rng_state(generator: torch.Generator) -> dict[str, Any]:
 
 def set_rng_state(state: dict[str, Any], generator: torch.Generator) -> None:
     torch.set_rng_state(state["torch"])
-    np.random.set_state(state["numpy"])
+    np.random.set_state(state["numpy"])  # noqa: NPY002
     random.setstate(state["python"])
     generator.set_state(state["sampler"])
 

@@ -109,8 +109,10 @@ def preset(name: str) -> FitConfig:
     """``fast`` | ``default`` | ``paper`` (see the module docstring)."""
     if name == "fast":
         return FitConfig(
-            model=ModelConfig(upsampled=False, avatar=AvatarConfig(triplane_resolution=32,
-                                                                   closim=CloSimConfig(hidden=32, mlp_hidden=32))),
+            model=ModelConfig(
+                upsampled=False,
+                avatar=AvatarConfig(triplane_resolution=32, closim=CloSimConfig(hidden=32, mlp_hidden=32)),
+            ),
             optim=OptimConfig(steps=12, decomposition_steps=4, checkpoint_every=6, log_every=4),
         )
     if name == "default":

@@ -51,8 +51,9 @@ def body_poses(subject: Subject, body, *, ground_truth: bool = False) -> tuple[t
             f"or SMPL-X 'global_orient' + 'body_pose'; found keys {sorted(poses)}"
         )
     if pose.shape[1:] != (body.num_joints, 3, 3):
-        raise ValueError(f"subject poses: expected [N, {body.num_joints}, 3, 3] for {body.name!r}, "
-                         f"got {list(pose.shape)}")
+        raise ValueError(
+            f"subject poses: expected [N, {body.num_joints}, 3, 3] for {body.name!r}, got {list(pose.shape)}"
+        )
     transl = poses.get(f"transl{suffix}", torch.zeros(n, 3)).float().reshape(n, 3)
     return pose, transl
 

@@ -25,7 +25,7 @@ def _components(mask: np.ndarray, edges: np.ndarray) -> tuple[np.ndarray, np.nda
     graph = sp.coo_matrix((np.ones(len(e)), (e[:, 0], e[:, 1])), shape=(n, n))
     _, labels = connected_components(graph, directed=False)
     labels = np.where(mask, labels, -1)
-    ids, inverse, sizes = np.unique(labels[mask], return_inverse=True, return_counts=True)
+    _, inverse, sizes = np.unique(labels[mask], return_inverse=True, return_counts=True)
     out = np.full(n, -1)
     out[mask] = inverse
     return out, sizes

@@ -137,8 +137,10 @@ class Trainer:
             uv = cam @ data.Ks[i].T
             px = (uv[:, :2] / uv[:, 2:].clamp_min(1e-6)).long()
             inside = (px[:, 0] >= 0) & (px[:, 0] < data.width) & (px[:, 1] >= 0) & (px[:, 1] < data.height)
-            px = px.clamp(min=torch.zeros(2, dtype=torch.long, device=self.device),
-                          max=torch.tensor([data.width - 1, data.height - 1], device=self.device))
+            px = px.clamp(
+                min=torch.zeros(2, dtype=torch.long, device=self.device),
+                max=torch.tensor([data.width - 1, data.height - 1], device=self.device),
+            )
             facing = -(g.normals @ data.viewmats[i, :3, :3].T * torch.nn.functional.normalize(cam, dim=1)).sum(1)
             on_person = data.masks[i, px[:, 1], px[:, 0], 0] > 0.5
             w = (facing.clamp_min(0) * inside * on_person)[:, None]
@@ -216,8 +218,15 @@ class Trainer:
         if not self.decomposed:
             terms["classifier"] = cfg.classifier * losses.classifier_loss(out.cloth, cloth_mask, mask)
         elif cfg.cloth > 0 and bool(av.cloth.any()):
-            cloth_only = render(g.subset(av.cloth), data.viewmats[t : t + 1], data.Ks[t : t + 1], data.width,
-                                data.height, torch.zeros(3, device=self.device), channels="rgb")
+            cloth_only = render(
+                g.subset(av.cloth),
+                data.viewmats[t : t + 1],
+                data.Ks[t : t + 1],
+                data.width,
+                data.height,
+                torch.zeros(3, device=self.device),
+                channels="rgb",
+            )
             terms["cloth"] = cfg.cloth * losses.cloth_loss(cloth_only.rgb, data.images[t : t + 1], cloth_mask)
         terms["canonical_offset"] = cfg.canonical_offset * av.offset.square().sum(1).mean()
         tied = av.part_mask("face") | av.part_mask("left_hand") | av.part_mask("right_hand")
@@ -250,14 +259,16 @@ class Trainer:
         if cfg.bending > 0:
             terms["bending"] = cfg.bending * cotangent_bending_energy(rest + dx[1], faces, rest).sum()
         if cfg.collision > 0:
-            energy = body_collision_energy(posed_cloth, body_verts, self.body_faces, margin=cfg.collision_margin,
-                                           check_values=False)
+            energy = body_collision_energy(
+                posed_cloth, body_verts, self.body_faces, margin=cfg.collision_margin, check_values=False
+            )
             terms["collision"] = cfg.collision * energy.sum()
         if cfg.inertia > 0:
             bt, _ = self.body.forward(pose_w, transl=transl_w, check_values=False)
             cloth = av.cloth
-            window, _ = skin_points(rest[None] + dx, bt, av.t_skin_weights[cloth], av.t_skin_indices[cloth],
-                                    check_values=False)
+            window, _ = skin_points(
+                rest[None] + dx, bt, av.t_skin_weights[cloth], av.t_skin_indices[cloth], check_values=False
+            )
             dt = self.window / self.data.fps
             terms["inertia"] = cfg.inertia * inertia_energy(window, faces, rest, dt=dt).sum()
         return terms
@@ -273,8 +284,10 @@ class Trainer:
         av = self.avatar
         with torch.no_grad():
             prob = torch.sigmoid(av.cloth_logits())
-        protected = (av.t_parts != 0)  # face and hands
-        cloth = refine_cloth_set(prob, av.t_edges, av.t_faces, protected, threshold=self.config.model.avatar.cloth_threshold)
+        protected = av.t_parts != 0  # face and hands
+        cloth = refine_cloth_set(
+            prob, av.t_edges, av.t_faces, protected, threshold=self.config.model.avatar.cloth_threshold
+        )
         av.set_cloth(cloth)
         self._rest = None
         self.log(f"cloth set fixed at step {self.step}: {int(cloth.sum())} of {av.num_gaussians} Gaussians")
@@ -330,12 +343,15 @@ class Trainer:
             "rng": rng_state(self.generator),
             "history": self.history,
             "fit_seconds": self.fit_seconds,
+            "cloth_rest": self._rest,
         }
 
     def load_state(self, state: dict) -> None:
         if state["config"] != to_json(self.config):
-            raise ValueError(f"{self.run_dir}: the checkpoint was written with another configuration; "
-                             "resume with the same config (see config.json) or start a new run directory")
+            raise ValueError(
+                f"{self.run_dir}: the checkpoint was written with another configuration; "
+                "resume with the same config (see config.json) or start a new run directory"
+            )
         self.avatar.set_cloth(state["cloth"])
         self.avatar.load_state_dict(state["avatar"])
         self.corrections.load_state_dict(state["corrections"])
@@ -343,6 +359,8 @@ class Trainer:
         self.scheduler.load_state_dict(state["scheduler"])
         set_rng_state(state["rng"], self.generator)
         self.step, self.history, self.fit_seconds = state["step"], state["history"], state["fit_seconds"]
+        rest = state["cloth_rest"]
+        self._rest = None if rest is None else (rest[0], rest[1].to(self.device))
 
     def save_avatar(self, path: Path) -> None:
         info = {"name": self.subject.name, "fps": self.data.fps}

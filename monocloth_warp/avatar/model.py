@@ -186,8 +186,9 @@ class GaussianAvatar(nn.Module):
         ``cloth_prob [N]`` is composited as the cloth channel (default: the cloth set as 0/1).
         """
         means_c, colors, scales = self.canonical_frame(cloth_offsets, body_offsets)
-        means, quats, _ = pose_gaussians(means_c, self.rotation, bone_transforms, self.t_skin_weights,
-                                         self.t_skin_indices)
+        means, quats, _ = pose_gaussians(
+            means_c, self.rotation, bone_transforms, self.t_skin_weights, self.t_skin_indices
+        )
         means, quats = means[0], quats[0]
         normals = vertex_normals(means, self.t_faces)
         prob = self.cloth.to(means.dtype) if cloth_prob is None else cloth_prob

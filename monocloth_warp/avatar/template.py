@@ -48,13 +48,15 @@ class AvatarTemplate:
         }
         for name, shape in expect.items():
             if tuple(getattr(self, name).shape) != shape:
-                raise ValueError(f"AvatarTemplate.{name}: expected shape {list(shape)}, "
-                                 f"got {list(getattr(self, name).shape)}")
+                raise ValueError(
+                    f"AvatarTemplate.{name}: expected shape {list(shape)}, got {list(getattr(self, name).shape)}"
+                )
         for name in ("faces", "edges"):
             t = getattr(self, name)
             if t.dim() != 2 or t.shape[1] != (3 if name == "faces" else 2):
-                raise ValueError(f"AvatarTemplate.{name}: expected [*, {3 if name == 'faces' else 2}], "
-                                 f"got {list(t.shape)}")
+                raise ValueError(
+                    f"AvatarTemplate.{name}: expected [*, {3 if name == 'faces' else 2}], got {list(t.shape)}"
+                )
 
     @property
     def num_verts(self) -> int:

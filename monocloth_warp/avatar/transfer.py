@@ -40,6 +40,8 @@ import torch
 
 from monocloth_warp.kernels import _checks, body_signed_distance, cotangent_bending_energy, stretch_energy
 
+from .posing import vertex_normals
+
 OFFSET_SCALINGS = ("none", "normal", "all")
 
 
@@ -127,17 +129,6 @@ class TransferResult:
 
 
 # ------------------------------------------------------------------------------ surface geometry
-
-
-def vertex_normals(verts: torch.Tensor, faces: torch.Tensor) -> torch.Tensor:
-    """Area-weighted unit vertex normals ``[V, 3]`` of ``verts [V, 3]`` and outward ``faces [F, 3]``
-    (zero for vertices in no face); differentiable."""
-    a, b, c = (verts[faces[:, k]] for k in range(3))
-    face_normals = torch.linalg.cross(b - a, c - a)  # length: twice the area
-    normals = torch.zeros_like(verts)
-    for k in range(3):
-        normals = normals.index_add(0, faces[:, k], face_normals)
-    return torch.nn.functional.normalize(normals, dim=-1, eps=torch.finfo(verts.dtype).tiny)
 
 
 def vertex_areas(verts: torch.Tensor, faces: torch.Tensor) -> torch.Tensor:

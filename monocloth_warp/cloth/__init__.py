@@ -32,9 +32,9 @@ from .solver import ClothSolver, ClothSolverConfig, simulate
 
 __all__ = [
     "BodyDescription",
+    "BodyLandmarks",
     "CloSim",
     "CloSimConfig",
-    "BodyLandmarks",
     "ClothSolver",
     "ClothSolverConfig",
     "Garment",

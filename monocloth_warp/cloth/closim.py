@@ -17,6 +17,7 @@ The GRU's hidden state is returned, so animation can carry it across consecutive
 
 from __future__ import annotations
 
+import itertools
 from dataclasses import dataclass
 
 import torch
@@ -66,7 +67,7 @@ class CloSim(nn.Module):
         super().__init__()
         self.config = config
         widths = [CANONICAL_FEATURES + POSE_FEATURES] + [config.hidden] * config.gcn_layers
-        self.gcn = nn.ModuleList(GraphConv(a, b) for a, b in zip(widths[:-1], widths[1:], strict=True))
+        self.gcn = nn.ModuleList(GraphConv(a, b) for a, b in itertools.pairwise(widths))
         self.gru = nn.GRU(config.hidden, config.hidden, batch_first=True)
         self.mlp = nn.Sequential(
             nn.Linear(config.hidden, config.mlp_hidden),

@@ -1,0 +1,133 @@
+"""The Gaussian avatar: its template, canonical attributes, cloth set, posing, rendering and file."""
+
+from __future__ import annotations
+
+import pytest
+import torch
+
+from monocloth_warp.avatar import AvatarConfig, GaussianAvatar, render, template_from_body
+from monocloth_warp.avatar.io import VERSION, avatar_file, load_avatar
+from monocloth_warp.avatar.posing import rotate_quats, vertex_normals
+from monocloth_warp.cloth.closim import CloSimConfig
+
+SMALL = AvatarConfig(triplane_resolution=16, closim=CloSimConfig(hidden=8, mlp_hidden=8))
+
+
+@pytest.fixture(scope="module")
+def template(anny_star):
+    return template_from_body(anny_star, upsampled=False)
+
+
+@pytest.fixture
+def avatar(template):
+    torch.manual_seed(0)
+    return GaussianAvatar(template, SMALL)
+
+
+def front_camera(size: int):
+    K = torch.tensor([[1.3 * size, 0.0, size / 2], [0.0, 1.3 * size, size / 2], [0.0, 0.0, 1.0]])[None]
+    # Camera at z = +2.6 looking back at the body's front (OpenCV): x = world x, y = −world y, z = −world z.
+    view = torch.eye(4)
+    view[:3, :3] = torch.diag(torch.tensor([1.0, -1.0, -1.0]))
+    view[:3, 3] = torch.tensor([0.0, 0.2, 2.6])
+    return view[None], K
+
+
+def test_template_from_body(anny_star, template):
+    assert template.num_verts == anny_star.template.num_verts
+    assert template.feature_influence.shape == (template.num_verts, 21)
+    total = template.feature_influence.sum(1)
+    assert torch.all(total <= 1 + 1e-5) and (total > 0.5).float().mean() > 0.99
+    # Hands are driven by the wrists: a hand vertex hears its own wrist most.
+    left = template.part_mask("left_hand")
+    wrist = anny_star.pose_feature_joints.index("left_wrist")
+    assert (template.feature_influence[left].argmax(1) == wrist).float().mean() > 0.9
+    up = template_from_body(anny_star)
+    assert up.num_verts == anny_star.upsampled.num_verts and up.edges.shape[0] > 2.9 * up.num_verts
+
+
+def test_canonical_pose_leaves_gaussians_in_place(anny_star, avatar):
+    bt, _ = anny_star.forward(anny_star.canonical_pose[None])
+    torch.testing.assert_close(bt, torch.eye(4).expand_as(bt), atol=1e-5, rtol=0)
+    g = avatar.posed(bt)
+    torch.testing.assert_close(g.means, avatar.canonical_positions(), atol=1e-5, rtol=0)
+    torch.testing.assert_close(
+        torch.nn.functional.normalize(g.quats, dim=-1)[:, 0].abs(), torch.ones(avatar.num_gaussians), atol=1e-5, rtol=0
+    )
+    assert g.scales.shape == (avatar.num_gaussians, 3) and torch.all(g.opacities > 0.9)
+
+
+def test_posed_orientations_follow_the_bones(anny_star, avatar):
+    pose = anny_star.identity_pose(1)
+    elbow = anny_star.data.bone("left_elbow")
+    pose[0, elbow] = torch.tensor([[0.0, -1.0, 0.0], [1.0, 0.0, 0.0], [0.0, 0.0, 1.0]])
+    bt, _ = anny_star.forward(pose)
+    g = avatar.posed(bt)
+    hand = avatar.part_mask("left_hand")
+    # Hand Gaussians' orientations rotate with the forearm (rigidly skinned there): q ⊗ identity = q(R).
+    lin = bt[0, avatar.t_skin_indices[hand, 0], :3, :3]
+    expected = rotate_quats(lin, torch.tensor([1.0, 0.0, 0.0, 0.0]).expand(int(hand.sum()), 4))
+    agree = (g.quats[hand] * expected).sum(-1).abs()
+    assert (agree > 0.999).float().mean() > 0.8
+
+
+def test_cloth_set_builds_the_garment_graph(avatar):
+    y = avatar.t_verts[:, 1]
+    mask = (y > 0.0) & (y < 0.3)
+    avatar.set_cloth(mask)
+    n = int(mask.sum())
+    assert avatar.cloth_edges.max() < n and avatar.cloth_faces.max() < n
+    inside = avatar.t_edges[mask[avatar.t_edges].all(1)]
+    assert avatar.cloth_edges.shape[0] == inside.shape[0]
+    assert not (avatar.part_mask("body") & mask).any()
+
+
+def test_render_channels(anny_star, avatar):
+    bt, _ = anny_star.forward(anny_star.canonical_pose[None])
+    g = avatar.posed(bt)
+    view, K = front_camera(48)
+    out = render(g, view, K, 48, 48, torch.ones(3))
+    assert out.rgb.shape == (1, 48, 48, 3) and out.normal.shape == (1, 48, 48, 3)
+    assert out.alpha.max() > 0.9 and out.alpha.min() < 0.1  # the body covers part of the image
+    centre = out.alpha[0, 20:28, 20:28, 0] > 0.9
+    # Seen from the front, normals point at the camera (camera-frame z < 0).
+    assert (out.normal[0, 20:28, 20:28, 2][centre] < 0).float().mean() > 0.8
+    rgb_only = render(g, view, K, 48, 48, torch.ones(3), channels="rgb")
+    torch.testing.assert_close(rgb_only.rgb, out.rgb, atol=1e-5, rtol=0)
+
+
+def test_vertex_normals_of_a_tetrahedron():
+    verts = torch.tensor([[0.0, 0, 0], [1, 0, 0], [0, 1, 0], [0, 0, 1]])
+    faces = torch.tensor([[0, 2, 1], [0, 1, 3], [0, 3, 2], [1, 2, 3]])
+    n = vertex_normals(verts, faces)
+    torch.testing.assert_close(n[0], -torch.ones(3) / 3**0.5)
+    assert torch.allclose(n.norm(dim=1), torch.ones(4))
+
+
+def test_avatar_file_round_trip(tmp_path, avatar):
+    avatar.set_cloth(avatar.t_verts[:, 1] > 0.2)
+    with torch.no_grad():
+        avatar.color.normal_()
+    path = tmp_path / "a.pt"
+    torch.save(avatar_file(avatar, "anny", {"canonical": "star"}, {"name": "x", "fps": 30.0}), path)
+    loaded, info = load_avatar(path)
+    assert info["body"] == {"model": "anny", "options": {"canonical": "star"}}
+    for (k, a), (_, b) in zip(avatar.state_dict().items(), loaded.state_dict().items(), strict=True):
+        assert torch.equal(a, b), k
+    assert loaded.config == avatar.config
+
+
+def test_avatar_file_errors(tmp_path, avatar):
+    with pytest.raises(FileNotFoundError, match="no such avatar file"):
+        load_avatar(tmp_path / "missing.pt")
+    (tmp_path / "junk.pt").write_bytes(b"not a file")
+    with pytest.raises(ValueError, match="not an avatar file"):
+        load_avatar(tmp_path / "junk.pt")
+    torch.save({"format": "something-else"}, tmp_path / "other.pt")
+    with pytest.raises(ValueError, match="not a monocloth avatar file"):
+        load_avatar(tmp_path / "other.pt")
+    data = avatar_file(avatar, "anny", {}, {})
+    data["version"] = VERSION + 1
+    torch.save(data, tmp_path / "future.pt")
+    with pytest.raises(ValueError, match=rf"version {VERSION + 1}; this monocloth_warp reads versions"):
+        load_avatar(tmp_path / "future.pt")

@@ -1,0 +1,83 @@
+"""CloSim: shapes, its zero-offset start, locality of pose features, gradients, the sampling strategy."""
+
+from __future__ import annotations
+
+import pytest
+import torch
+
+from monocloth_warp.body.kinematics import rotation_6d
+from monocloth_warp.cloth.closim import CloSim, CloSimConfig, interpolate_offsets, pose_features, split_offsets
+
+
+def ring_graph(n: int) -> torch.Tensor:
+    i = torch.arange(n)
+    return torch.stack([i, (i + 1) % n], dim=1)
+
+
+def random_rotations(gen, *shape) -> torch.Tensor:
+    q, _ = torch.linalg.qr(torch.randn(*shape, 3, 3, generator=gen))
+    return q * torch.linalg.det(q)[..., None, None].sign()
+
+
+def test_pose_features_are_zero_at_rest_and_local(gen):
+    influence = torch.zeros(5, 21)
+    influence[0, 3] = 1.0  # Gaussian 0 hears joint 3 only
+    influence[1, 4] = 0.5
+    rest = rotation_6d(torch.eye(3).expand(2, 21, 3, 3))
+    assert torch.all(pose_features(rest, influence) == 0)
+    joints = rotation_6d(random_rotations(gen, 2, 21))
+    feat = pose_features(joints, influence).reshape(2, 5, 21, 6)
+    assert torch.all(feat[:, 2:] == 0)
+    assert torch.all(feat[:, 0, [j for j in range(21) if j != 3]] == 0) and feat[:, 0, 3].abs().sum() > 0
+    torch.testing.assert_close(feat[:, 1, 4], 0.5 * (joints[:, 4] - rest[:, 4]))
+
+
+def test_forward_shapes_small_start_and_gradients(gen):
+    torch.manual_seed(0)
+    model = CloSim(CloSimConfig(hidden=16, mlp_hidden=16))
+    n = 12
+    feat_cano = torch.randn(n, 96, generator=gen, requires_grad=True)
+    feat_pose = torch.randn(3, n, 126, generator=gen)
+    offsets, hidden = model(feat_cano, feat_pose, ring_graph(n))
+    assert offsets.shape == (3, n, 7) and hidden.shape == (n, 16)
+    assert offsets.abs().max() < 0.05  # the last layer starts scaled down: offsets grow from ~0
+    offsets.square().sum().backward()
+    assert feat_cano.grad.abs().sum() > 0
+    assert all(p.grad is not None and torch.isfinite(p.grad).all() for p in model.parameters())
+    # The recurrent state carries across windows: a different h0 changes the output.
+    again, _ = model(feat_cano, feat_pose, ring_graph(n), hidden=hidden)
+    assert not torch.allclose(again, offsets)
+
+
+def test_graph_propagates_information(gen):
+    torch.manual_seed(0)
+    model = CloSim(CloSimConfig(hidden=16, mlp_hidden=16, init_scale=1.0))
+    n = 10
+    feat_cano = torch.randn(n, 96, generator=gen)
+    feat_pose = torch.zeros(1, n, 126)
+    base, _ = model(feat_cano, feat_pose, ring_graph(n))
+    poked = feat_pose.clone()
+    poked[0, 0] = 1.0
+    out, _ = model(feat_cano, poked, ring_graph(n))
+    changed = (out - base).abs().sum(dim=(0, 2)) > 1e-7
+    # Two graph convolutions reach two hops on the ring, no further.
+    assert changed[[9, 0, 1, 8, 2]].all() and not changed[4:7].any()
+
+
+def test_empty_cloth_and_bad_shapes(gen):
+    model = CloSim(CloSimConfig(hidden=8, mlp_hidden=8))
+    out, hidden = model(torch.zeros(0, 96), torch.zeros(3, 0, 126), torch.zeros(0, 2, dtype=torch.int64))
+    assert out.shape == (3, 0, 7) and hidden.shape == (0, 8)
+    with pytest.raises(ValueError, match=r"feat_cano: expected shape \[4, 96\]"):
+        model(torch.zeros(4, 95), torch.zeros(3, 4, 126), ring_graph(4))
+    with pytest.raises(ValueError, match=r"feat_pose: expected shape \[T, N, 126\]"):
+        model(torch.zeros(4, 96), torch.zeros(3, 4, 120), ring_graph(4))
+
+
+def test_sampling_strategy_interpolates_the_window_ends(gen):
+    offsets = torch.randn(3, 5, 7, generator=gen)
+    torch.testing.assert_close(interpolate_offsets(offsets, 0.0), offsets[0])
+    torch.testing.assert_close(interpolate_offsets(offsets, 1.0), offsets[2])
+    torch.testing.assert_close(interpolate_offsets(offsets, 0.25), 0.75 * offsets[0] + 0.25 * offsets[2])
+    dx, dc, ds = split_offsets(offsets)
+    assert dx.shape == (3, 5, 3) and dc.shape == (3, 5, 3) and ds.shape == (3, 5, 1)

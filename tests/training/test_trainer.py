@@ -1,0 +1,115 @@
+"""The fitting loop on a tiny subject: it runs, improves, checkpoints, resumes exactly, saves an avatar."""
+
+from __future__ import annotations
+
+import json
+import math
+
+import pytest
+import torch
+
+from monocloth_warp.avatar.io import load_avatar
+from monocloth_warp.training.config import from_json, preset, to_json, with_overrides
+from monocloth_warp.training.trainer import Trainer
+
+
+def tiny_config(**overrides):
+    config = with_overrides(
+        preset("fast"),
+        {"optim.steps": 10, "optim.decomposition_steps": 4, "optim.checkpoint_every": 5, "optim.log_every": 1},
+    )
+    return with_overrides(config, overrides)
+
+
+def test_fit_runs_and_checkpoints(tiny_subject, anny_star, tmp_path):
+    trainer = Trainer(tiny_config(), tiny_subject, anny_star, {}, tmp_path / "run", log=lambda s: None)
+    trainer.fit()
+    assert trainer.step == 10 and len(trainer.history) == 10
+    assert all(math.isfinite(v) for row in trainer.history for v in row.values())
+    assert trainer.avatar.cloth.any(), "the decomposition stage must have produced a cloth set"
+    assert "cloth" in trainer.history[-1] and "classifier" in trainer.history[0]
+    assert sorted(p.name for p in (tmp_path / "run" / "checkpoints").iterdir()) == [
+        "step_0000005.pt",
+        "step_0000010.pt",
+    ]
+    assert from_json((tmp_path / "run" / "config.json").read_text()) == trainer.config
+    trainer.save_avatar(tmp_path / "avatar.pt")
+    avatar, info = load_avatar(tmp_path / "avatar.pt")
+    assert torch.equal(avatar.cloth, trainer.avatar.cloth)
+    assert info["subject"]["fps"] == tiny_subject.fps
+
+
+@pytest.fixture
+def single_thread():
+    """torch's multi-threaded CPU reductions are not bitwise reproducible; one thread is."""
+    threads = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(threads)
+
+
+def test_resume_continues_exactly(tiny_subject, anny_star, tmp_path, single_thread):
+    straight = Trainer(tiny_config(), tiny_subject, anny_star, {}, tmp_path / "a", log=lambda s: None)
+    straight.fit()
+
+    crashing = Trainer(tiny_config(), tiny_subject, anny_star, {}, tmp_path / "b", log=lambda s: None)
+    real_losses = crashing.losses
+
+    def crash_after_checkpoint():
+        if crashing.step == 7:  # the step-5 checkpoint is on disk, two more steps are lost
+            raise KeyboardInterrupt
+        return real_losses()
+
+    crashing.losses = crash_after_checkpoint
+    with pytest.raises(KeyboardInterrupt):
+        crashing.fit()
+    resumed = Trainer(tiny_config(), tiny_subject, anny_star, {}, tmp_path / "b", log=lambda s: None)
+    resumed.fit(resume=True)
+    assert resumed.step == 10
+    for (k, a), (_, b) in zip(straight.avatar.state_dict().items(), resumed.avatar.state_dict().items(), strict=True):
+        torch.testing.assert_close(a, b, rtol=0, atol=0, msg=lambda m, k=k: f"{k}: {m}")
+    assert [row["total"] for row in resumed.history] == [row["total"] for row in straight.history]
+
+
+def test_resume_refuses_another_config(tiny_subject, anny_star, tmp_path):
+    Trainer(tiny_config(**{"optim.steps": 5}), tiny_subject, anny_star, {}, tmp_path, log=lambda s: None).fit()
+    other = Trainer(tiny_config(**{"loss.l1": 0.5}), tiny_subject, anny_star, {}, tmp_path, log=lambda s: None)
+    with pytest.raises(ValueError, match="another configuration"):
+        other.fit(resume=True)
+
+
+def test_training_improves_the_fit(tiny_subject, anny_star, tmp_path):
+    config = tiny_config(**{"optim.steps": 60, "optim.decomposition_steps": 20})
+    trainer = Trainer(config, tiny_subject, anny_star, {}, tmp_path, log=lambda s: None)
+    trainer.fit()
+    first = sum(row["l1"] for row in trainer.history[:5]) / 5
+    last = sum(row["l1"] for row in trainer.history[-5:]) / 5
+    assert last < 0.8 * first
+
+
+@pytest.mark.parametrize("flag", ["no_closim", "no_temporal", "no_geometry", "no_physics", "no_pose_refinement"])
+def test_ablations_run(flag, tiny_subject, anny_star, tmp_path):
+    config = tiny_config(**{f"ablation.{flag}": True, "optim.steps": 6, "optim.decomposition_steps": 3})
+    trainer = Trainer(config, tiny_subject, anny_star, {}, tmp_path, log=lambda s: None)
+    trainer.fit()
+    last = trainer.history[-1]
+    assert math.isfinite(last["total"])
+    if flag == "no_geometry":
+        assert "normal" not in last and "silhouette" not in last
+    if flag == "no_physics":
+        assert "collision" not in last and "stretch" not in last
+    if flag == "no_closim":
+        assert "temporal" not in last
+
+
+def test_config_json_and_overrides():
+    config = preset("default")
+    assert from_json(to_json(config)) == config
+    changed = with_overrides(config, {"optim.steps": 7, "model.avatar.closim.hidden": 64})
+    assert changed.optim.steps == 7 and changed.model.avatar.closim.hidden == 64
+    with pytest.raises(ValueError, match="no field 'nope'"):
+        with_overrides(config, {"optim.nope": 1})
+    with pytest.raises(ValueError, match=r"unknown fields \['bogus'\]"):
+        from_json(json.dumps({"bogus": 1}))
+    with pytest.raises(ValueError, match="preset: expected"):
+        preset("huge")
