@@ -8,12 +8,16 @@
 * :func:`synthesize_subject` renders moving textured meshes with the independent ray caster
   (:class:`RayCaster`) into a subject with full ground truth; ``cameras`` and ``textures`` help
   build the scene; :func:`contact_sheet` tiles a subject into one picture.
+* :func:`make_default_subject` generates (and caches) the embedded default subject: an Anny body
+  in a dress simulated by the cloth solver, walking a circle and twisting
+  (:class:`DefaultSubjectConfig` for variants; ``monocloth synth`` on the command line).
 
 Importing this package is cheap: Warp kernels compile on first use.
 """
 
 from .cameras import CameraPath, camera_center, camera_path, intrinsics_from_fov, look_at, novel_view_cameras
 from .contact_sheet import contact_sheet
+from .default_subject import DefaultSubjectConfig, default_subject_path, make_default_subject
 from .errors import Problem, SubjectError
 from .load import FORMATS, detect_format, load_subject
 from .monocloth_writer import SubjectWriter, write_subject
@@ -29,6 +33,7 @@ __all__ = [
     "PARSING_PRESETS",
     "Body",
     "CameraPath",
+    "DefaultSubjectConfig",
     "Frame",
     "MeshSequence",
     "Priors",
@@ -46,11 +51,13 @@ __all__ = [
     "camera_center",
     "camera_path",
     "contact_sheet",
+    "default_subject_path",
     "detect_format",
     "held_out_frames",
     "intrinsics_from_fov",
     "load_subject",
     "look_at",
+    "make_default_subject",
     "novel_view_cameras",
     "synthesize_subject",
     "write_subject",

@@ -10,6 +10,8 @@ from __future__ import annotations
 from dataclasses import dataclass
 from pathlib import Path
 
+from monocloth_warp.errors import UserError
+
 # How many problems the error message lists; the exception keeps all of them in ``problems``.
 _SHOWN = 25
 
@@ -27,8 +29,11 @@ class Problem:
         return f"{where}: {self.message}"
 
 
-class SubjectError(ValueError):
-    """A subject could not be read or written; ``problems`` lists every problem found."""
+class SubjectError(UserError):
+    """A subject could not be read or written; ``problems`` lists every problem found.
+
+    A :class:`~monocloth_warp.errors.UserError` (and so a ``ValueError``): the data is at fault.
+    """
 
     def __init__(self, root: str | Path, problems: list[Problem] | tuple[Problem, ...]) -> None:
         self.root = str(root)

@@ -24,7 +24,7 @@ from monocloth_warp.kernels._bridge import launch, to_warp, warp_scope
 
 _GAMMA = 2.2
 _INV_GAMMA = wp.constant(1.0 / _GAMMA)
-_SHADOW_EPS = 1e-3  # metres: start shadow rays off the surface
+_SHADOW_EPS = 2e-3  # metres: start shadow rays off the surface
 
 
 @dataclass(frozen=True)
@@ -207,8 +207,10 @@ def _render(
             n = wp.normalize(
                 q.u * normals[faces[3 * f]] + q.v * normals[faces[3 * f + 1]] + bw * normals[faces[3 * f + 2]]
             )
-            if wp.dot(q.normal, d) > 0.0:  # back face (e.g. the inside of a garment): face the viewer
+            g = wp.normalize(q.normal)  # the triangle's own normal
+            if wp.dot(g, d) > 0.0:  # back face (e.g. the inside of a garment): face the viewer
                 n = -n
+                g = -g
             p = origin + q.t * d
             if s == first:
                 pc = rot @ (p - origin)
@@ -222,9 +224,13 @@ def _render(
                 albedo = _albedo(f, q.u, q.v, faces, colors, uvs, uv_faces, face_mesh, tex_offset, tex_w, tex_h, texels)
                 lambert = wp.max(wp.dot(n, light_dir), 0.0)
                 visible = float(1.0)
-                if shadow_samples > 0 and lambert > 0.0:
+                # Shadow rays leave along the triangle's normal: leaving along the interpolated one,
+                # rays that graze a crumpled surface hit the neighbouring triangles (speckled
+                # shadows). A triangle turned away from the light while its interpolated normal
+                # is not (the shadow terminator) is left to the smooth Lambert fall-off.
+                if shadow_samples > 0 and lambert > 0.0 and wp.dot(g, light_dir) > 0.0:
                     lit = int(0)
-                    start = p + _SHADOW_EPS * n
+                    start = p + _SHADOW_EPS * g
                     for _k in range(shadow_samples):
                         a = 2.0 * wp.pi * wp.randf(rng)
                         r = spread * wp.sqrt(wp.randf(rng))

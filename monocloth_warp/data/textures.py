@@ -159,12 +159,14 @@ def hair(size: tuple[int, int] = (512, 512), color: Color = (0.16, 0.1, 0.06), s
 @dataclass(frozen=True)
 class HeadFrame:
     """Where the face is: head centre (world), unit ``forward`` (out of the face) and ``up``, and the
-    head's radius in metres (features are laid out for 0.09 m and scaled)."""
+    head's radius in metres (features are laid out for 0.09 m and scaled). ``height_scale`` stretches
+    the layout vertically on top of that (eyes 0.057 m above the mouth at 1), to fit a given face."""
 
     centre: Color
     forward: Color = (0.0, 0.0, 1.0)
     up: Color = (0.0, 1.0, 0.0)
     radius: float = 0.09
+    height_scale: float = 1.0
 
 
 def _head_coords(positions: np.ndarray, head: HeadFrame) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -177,7 +179,7 @@ def _head_coords(positions: np.ndarray, head: HeadFrame) -> tuple[np.ndarray, np
     up = up / np.linalg.norm(up)
     right = np.cross(up, fwd)
     rel = (positions - np.asarray(head.centre, np.float32)) / (head.radius / 0.09)
-    return rel @ right, rel @ up, rel @ fwd
+    return rel @ right, (rel @ up) / head.height_scale, rel @ fwd
 
 
 def _ellipse(x: np.ndarray, y: np.ndarray, cx: float, cy: float, rx: float, ry: float, soft: float) -> np.ndarray:
@@ -249,7 +251,8 @@ def paint_hair(
     """Paint a short haircut in place: the scalp above ``hairline`` metres (in front, falling to the
     ears at the sides) and the back of the head down to the nape, with strand texture."""
     x, y, z = _head_coords(positions, head)
-    near = covered & (np.sqrt(x**2 + y**2 + z**2) < 0.13)
+    # The crown is about 0.12 m above and the back of the skull 0.1 m behind the centre.
+    near = covered & (np.sqrt(x**2 + y**2 + z**2) < 0.17)
     # The hairline drops from the forehead to ear level toward the sides and back of the head.
     side = np.clip(1.0 - z / 0.09, 0.0, 2.0) / 2.0
     line = hairline - side * (hairline + 0.03)

@@ -1,0 +1,122 @@
+"""The machinery behind ``monocloth``: subcommand discovery, the shared options, error reporting."""
+
+from __future__ import annotations
+
+import argparse
+import contextlib
+import importlib
+import os
+import pkgutil
+import sys
+from collections.abc import Callable, Iterator
+from dataclasses import dataclass
+
+from monocloth_warp import __version__
+from monocloth_warp.errors import UserError
+
+# Exceptions that mean the user's input is at fault (reported in one line, exit status 2).
+USER_ERRORS = (UserError, FileNotFoundError, FileExistsError, NotADirectoryError, IsADirectoryError, PermissionError)
+USER_ERROR_STATUS = 2
+
+
+@dataclass(frozen=True)
+class Command:
+    """One subcommand: its name, a one-line help, how it adds its options and what it runs.
+
+    ``run(args)`` returns the exit status; ``description`` is the subcommand's ``--help`` text
+    (usually the module docstring); ``order`` places it in ``monocloth --help``.
+    """
+
+    name: str
+    help: str
+    add_arguments: Callable[[argparse.ArgumentParser], None]
+    run: Callable[[argparse.Namespace], int]
+    description: str | None = None
+    order: int = 100
+
+
+def commands() -> list[Command]:
+    """Every subcommand module's ``COMMAND``, in help order."""
+    from monocloth_warp import cli
+
+    found = []
+    for info in pkgutil.iter_modules(cli.__path__):
+        if info.name.startswith("_"):
+            continue
+        module = importlib.import_module(f"{cli.__name__}.{info.name}")
+        command = getattr(module, "COMMAND", None)
+        if not isinstance(command, Command):
+            raise TypeError(f"{module.__name__}: a subcommand module must define COMMAND = Command(...)")
+        found.append(command)
+    return sorted(found, key=lambda c: (c.order, c.name))
+
+
+@contextlib.contextmanager
+def user_input() -> Iterator[None]:
+    """Treat a ``ValueError`` raised inside (validating the user's options) as a :class:`UserError`."""
+    try:
+        yield
+    except UserError:
+        raise
+    except ValueError as err:
+        raise UserError(str(err)) from err
+
+
+def one_line(err: BaseException) -> str:
+    """The error's message on one line (multi-line messages joined with '; ')."""
+    if isinstance(err, OSError) and err.filename is not None and err.strerror:
+        text = f"{err.strerror}: {err.filename}"
+    else:
+        text = str(err) or type(err).__name__
+    lines = (line.strip() for line in text.splitlines())
+    return "; ".join(line.removeprefix("- ") for line in lines if line)
+
+
+def build_parser(found: list[Command]) -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(
+        prog="monocloth",
+        description="Animatable, cloth-decoupled Gaussian avatars from one monocular video.",
+        epilog="Run 'monocloth <command> --help' for a command's options.",
+    )
+    parser.add_argument("--version", action="version", version=f"monocloth {__version__}")
+    sub = parser.add_subparsers(dest="command", metavar="<command>", required=True)
+    for command in found:
+        p = sub.add_parser(
+            command.name,
+            help=command.help,
+            description=command.description or command.help,
+            formatter_class=argparse.RawDescriptionHelpFormatter,
+        )
+        command.add_arguments(p)
+        p.set_defaults(_command=command)
+    return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Entry point of the ``monocloth`` console script; returns the exit status."""
+    args = build_parser(commands()).parse_args(argv)
+    command: Command = args._command
+    try:
+        return int(command.run(args) or 0)
+    except USER_ERRORS as err:
+        if os.environ.get("MONOCLOTH_TRACEBACK"):
+            raise
+        print(f"monocloth {command.name}: error: {one_line(err)}", file=sys.stderr)
+        return USER_ERROR_STATUS
+    except KeyboardInterrupt:
+        print(f"monocloth {command.name}: interrupted", file=sys.stderr)
+        return 130
+
+
+def quiet_warp() -> None:
+    """Keep Warp's start-up and module-load messages out of the output (warnings still show)."""
+    import warp as wp
+
+    wp.config.log_level = wp.LOG_WARNING
+
+
+def log_to_stderr(quiet: bool) -> Callable[[str], None]:
+    """A progress logger for library calls: lines on stderr, or nothing when ``quiet``."""
+    if quiet:
+        return lambda _line: None
+    return lambda line: print(line, file=sys.stderr, flush=True)
