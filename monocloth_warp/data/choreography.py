@@ -1,8 +1,9 @@
 """Motions for synthetic subjects: built-in motions chained with cross-fades, walks bent into curves.
 
 A :class:`Segment` takes ``duration`` seconds of a built-in motion (:mod:`monocloth_warp.body.
-builtin_motions`) and optionally turns the subject's heading by ``turn_deg`` over that time, which
-bends a straight walk into an arc (a 360° turn walks a circle). :func:`compose` chains segments:
+builtin_motions`) and optionally turns the subject's heading by ``turn_deg`` over that time, in
+proportion to the distance walked, which bends a straight walk into an arc (a 360° turn walks a
+circle). :func:`compose` chains segments:
 each one starts where the previous one left the subject (position and heading), and consecutive
 segments cross-fade over ``blend`` seconds around the join (joint rotations by slerp, root
 velocities and heights linearly),
@@ -79,6 +80,17 @@ def _smoothstep(x: torch.Tensor) -> torch.Tensor:
     return x * x * (3.0 - 2.0 * x)
 
 
+def _turn_share(motion: Motion, step: torch.Tensor, duration: float) -> torch.Tensor:
+    """Per second, the share of a segment's turn taken at each sample (``step [T, 3]``: its
+    per-frame displacement): in proportion to the distance walked — so a walk that eases in still
+    walks a true arc — or, for a motion that stays in place, evenly over its duration."""
+    own = torch.arange(int(round(duration * motion.fps)) + 1, dtype=torch.float64) / motion.fps
+    distance = float(motion.sample(own.clamp(max=motion.duration))[1][:, [0, 2]].diff(dim=0).norm(dim=1).sum())
+    if distance < 0.1:
+        return torch.full((step.shape[0],), 1.0 / duration, dtype=torch.float64)
+    return step[:, [0, 2]].norm(dim=1) * motion.fps / distance
+
+
 def compose(
     body: BodyModel, segments: Sequence[Segment], fps: float, blend: float = 0.4, *, duration: float | None = None
 ) -> Motion:
@@ -122,7 +134,7 @@ def compose(
         poses, transl = motion.sample(local.clamp(max=motion.duration))
         step = motion.sample((local + 1.0 / fps).clamp(max=motion.duration))[1] - transl
         pose = poses if pose is None else slerp(pose, poses, rises[k][:, None].expand(-1, poses.shape[1]))
-        heading_rate += weight * math.radians(seg.turn_deg) / seg.duration
+        heading_rate += weight * math.radians(seg.turn_deg) * _turn_share(motion, step, seg.duration)
         velocity += weight[:, None] * step * fps
         height += weight * transl[:, 1]
     heading = torch.cat([torch.zeros(1, dtype=torch.float64), torch.cumsum(heading_rate[:-1], 0) / fps])

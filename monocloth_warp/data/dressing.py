@@ -67,9 +67,9 @@ def garment_body(body: BodyModel, pose: torch.Tensor) -> BodyDescription:
 
 
 def torso_weights(body: BodyModel, garment_verts: torch.Tensor, body_verts: torch.Tensor, k: int = 4) -> torch.Tensor:
-    """``[V, J]`` skinning weights for a garment that leaves the arms bare, borrowed from the nearest
-    body vertices that the arm bones do not move (``garment_verts [V, 3]`` and the base mesh's
-    ``body_verts [Vb, 3]`` in the same pose).
+    """``[V, J]`` skinning weights for a garment that leaves the arms bare: borrowed (inverse-distance,
+    ``k`` nearest) from the body vertices that the arm bones do not mostly move, without their arm
+    bones (``garment_verts [V, 3]`` and the base mesh's ``body_verts [Vb, 3]`` in the same pose).
 
     The garment builders borrow from the nearest body vertices of any limb; under the arms a bodice
     then takes arm weights and is dragged along (stretched into spikes) when the arms move.
@@ -84,6 +84,9 @@ def torso_weights(body: BodyModel, garment_verts: torch.Tensor, body_verts: torc
     w = 1.0 / np.maximum(dist, 1e-6)
     dense = torch.zeros(len(keep), body.num_joints, dtype=torch.float64)
     dense.scatter_add_(1, indices[keep], weights[keep])
+    # The kept vertices move mostly with the torso; what the arm bones still give them (around the
+    # armpits) goes too, or the bodice would follow the arms after all.
+    dense[:, [body.joint_index(n) for n in arm_bones]] = 0.0
     out = torch.einsum("vk,vkj->vj", torch.as_tensor(w / w.sum(1, keepdims=True)), dense[torch.as_tensor(idx)])
     return (out / out.sum(1, keepdim=True)).to(torch.float32)
 
