@@ -77,7 +77,11 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     img.add_argument("--height", type=int, metavar="PX")
     img.add_argument("--frames", type=int, help="frames from the start of the motion")
     img.add_argument("--fps", type=float)
-    img.add_argument("--motion", metavar="NAME", help=f"one of {', '.join(MOTIONS)} (default walk_turn)")
+    img.add_argument(
+        "--motion",
+        metavar="NAME",
+        help=f"one of {', '.join(MOTIONS)} (default walk_turn; a straight walk leaves a static camera: use orbit)",
+    )
     img.add_argument("--camera", metavar="KIND", help="static (default: a tripod), orbit or handheld")
     img.add_argument("--distance", type=float, metavar="M", help="camera distance (grown until the subject fits)")
     img.add_argument("--fov", type=float, metavar="DEG", help="vertical field of view")

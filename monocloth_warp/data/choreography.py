@@ -3,12 +3,10 @@
 A :class:`Segment` takes ``duration`` seconds of a built-in motion (:mod:`monocloth_warp.body.
 builtin_motions`) and optionally turns the subject's heading by ``turn_deg`` over that time, in
 proportion to the distance walked, which bends a straight walk into an arc (a 360° turn walks a
-circle). :func:`compose` chains segments:
-each one starts where the previous one left the subject (position and heading), and consecutive
-segments cross-fade over ``blend`` seconds around the join (joint rotations by slerp, root
-velocities and heights linearly),
-so the sequence has no jumps. The result is a :class:`~monocloth_warp.body.Motion` in the body
-module's pose parameterisation.
+circle). :func:`compose` chains segments: each one starts where the previous one left the subject
+(position and heading), and consecutive segments cross-fade over ``blend`` seconds around the join
+(joint rotations by slerp, root velocities and heights linearly), so the sequence has no jumps. The
+result is a :class:`~monocloth_warp.body.Motion` in the body module's pose parameterisation.
 
 World frame: y up; headings turn about +y (positive turns the subject to its left).
 """

@@ -5,9 +5,10 @@
 1. an Anny body (:mod:`monocloth_warp.body`) at a non-default phenotype;
 2. a motion (:mod:`.choreography`; default: a walk around a full circle, then twists in place with
    swinging arms), posed on the body's base mesh by the body model;
-3. a loose garment (:mod:`monocloth_warp.cloth`) built around the canonical body and simulated by
-   the XPBD solver against the moving body — from the canonical pose, through a pre-roll that
-   eases the body into the first frame and lets the cloth settle, then along the motion;
+3. a loose garment (:mod:`monocloth_warp.cloth`, glued on by :mod:`.dressing`) built around the
+   body and simulated by the XPBD solver against the moving body — from its rest state, through a
+   pre-roll that eases the body into the first frame and lets the cloth settle, then along the
+   motion;
 4. procedural textures (:mod:`.textures`): skin with a face, hair and nails painted by 3D
    position, and a printed fabric;
 5. rendered by the independent ray caster and written by :func:`~.synth.synthesize_subject`: RGB,
