@@ -154,13 +154,13 @@ def simulate(
     for i in range(1, verts.shape[0]):
         x = cloth.step(verts[i], pins[i])
         if i >= first:
-            frames.append(x.cpu())
+            frames.append(x)
     if log is not None:
         log(
             f"cloth: {garment.verts.shape[0]} vertices, {verts.shape[0] - 1} frames ({first} of pre-roll) × "
             f"{solver.substeps} substeps in {time.perf_counter() - clock:.1f} s"
         )
-    return torch.stack(frames)
+    return torch.stack(frames).cpu()
 
 
 def skin_texture(

@@ -158,6 +158,19 @@ def test_pose_noise_statistics(body):
     assert not torch.equal(pose, other)
 
 
+def test_devices_agree(clean, device, tmp_path):
+    """The same subject simulated and ray-cast on another device: the same geometry up to round-off."""
+    if device.type == "cpu":
+        pytest.skip("the CPU subject is the reference")
+    other = load_subject(make_default_subject(tmp_path / "subject", TINY, device=device))
+    reference = load_subject(clean)
+    for name in ("body", "garment"):
+        diff = (other.meshes[name].verts - reference.meshes[name].verts).abs().max()
+        assert float(diff) < 0.01, name
+    agree = (other.frames.masks == reference.frames.masks).double().mean()
+    assert float(agree) > 0.98
+
+
 def test_second_call_is_a_cache_hit(clean):
     stamp = (clean / "subject.json").stat().st_mtime_ns
     start = time.perf_counter()
