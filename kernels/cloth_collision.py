@@ -9,10 +9,8 @@ distance). Very close to the surface, where the direction to the closest point i
 the distance is measured along the face normal instead.
 
 The BVHs are cached per body-faces tensor and device: one ``wp.Mesh`` per batch element, built on
-first use from that call's body and refit to the new body positions on every later call (a refit is
-linear in the face count; a rebuild happens only when the faces, vertex count, batch size or device
-change). A refit keeps the tree's spatial split, so queries slow down if the body later moves far
-from the pose it was built in; that is mild for a body animated about its first pose.
+first use and refit to the new body positions on every call (a refit is linear in the face count;
+a rebuild happens only when the faces, vertex count, batch size or device change).
 
 Faces must be oriented outward (counter-clockwise seen from outside), as body models are.
 """

@@ -1,4 +1,8 @@
-"""Cloth physics: procedural garments, an XPBD cloth solver against a moving body, smoothness checks.
+"""Cloth: the learned cloth module (CloSim) and cloth physics — procedural garments, an XPBD cloth
+solver against a moving body, smoothness checks.
+
+* :mod:`.closim` — :class:`CloSim`: the GCN + GRU + MLP that predicts per-frame offsets of the
+  avatar's cloth Gaussians (the paper's cloth simulation module).
 
 * :mod:`.garments` — garment templates (skirt, dress, shorts, trousers, T-shirt) built around a
   canonical body described by :class:`BodyDescription`, with UVs, borrowed skinning weights and
@@ -11,6 +15,7 @@
 The differentiable cloth energies used as training losses live in :mod:`monocloth_warp.kernels`.
 """
 
+from .closim import CloSim, CloSimConfig
 from .garments import (
     BodyDescription,
     BodyLandmarks,
@@ -28,6 +33,8 @@ from .solver import ClothSolver, ClothSolverConfig, simulate
 __all__ = [
     "BodyDescription",
     "BodyLandmarks",
+    "CloSim",
+    "CloSimConfig",
     "ClothSolver",
     "ClothSolverConfig",
     "Garment",

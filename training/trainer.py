@@ -1,0 +1,367 @@
+"""The fitting loop: two stages over one monocular video.
+
+1. Decomposition (``optim.decomposition_steps``): canonical Gaussians, triplane, pose-dependent body
+   offsets and the cloth classifier are trained together; the classifier's probability is rendered
+   as a splatting channel against the 2D cloth masks. At the end the cloth set is fixed
+   (:func:`~monocloth_warp.training.decompose.refine_cloth_set`).
+2. Full model: CloSim predicts offsets of the cloth Gaussians over the pose window
+   ``{T−Δt, T, T+Δt}``; supervision is at a random time ``t`` of the window with linearly
+   interpolated offsets (the paper's sampling strategy), with all loss terms of :mod:`.losses`
+   and the physics-informed cloth terms.
+
+Per-frame pose corrections are learned throughout (monocular pose estimates are noisy).
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import time
+from collections.abc import Callable
+from pathlib import Path
+
+import torch
+from tqdm.auto import tqdm
+
+from monocloth_warp.avatar import GaussianAvatar, render, template_from_body
+from monocloth_warp.avatar.io import avatar_file
+from monocloth_warp.body.refine import PoseCorrections
+from monocloth_warp.cloth.closim import interpolate_offsets
+from monocloth_warp.data import Subject
+from monocloth_warp.kernels import (
+    body_collision_energy,
+    cotangent_bending_energy,
+    inertia_energy,
+    skin_points,
+    stretch_energy,
+)
+from monocloth_warp.metrics import load_lpips, psnr
+
+from . import losses
+from .checkpoint import latest_checkpoint, load_checkpoint, rng_state, save_atomic, save_checkpoint, set_rng_state
+from .config import FitConfig, to_json
+from .data import FitData
+from .decompose import refine_cloth_set
+
+BACKGROUNDS = {"white": (1.0, 1.0, 1.0), "black": (0.0, 0.0, 0.0)}
+REST_REFRESH = 100
+
+
+class Trainer:
+    """Fits a :class:`~monocloth_warp.avatar.GaussianAvatar` to one subject.
+
+    Args:
+        config: the resolved configuration (saved as ``config.json`` in ``run_dir``).
+        subject: the video (any loader's :class:`~monocloth_warp.data.Subject`).
+        body: the body model the subject's poses are for.
+        body_options: the ``load_body_model`` arguments that rebuild ``body`` (stored in the avatar file).
+        run_dir: where checkpoints, logs and results go.
+        log: a line printer (progress bars go to stderr through tqdm).
+    """
+
+    def __init__(
+        self,
+        config: FitConfig,
+        subject: Subject,
+        body,
+        body_options: dict,
+        run_dir: Path,
+        log: Callable[[str], None] = print,
+    ):
+        self.config, self.run_dir, self.log = config, Path(run_dir), log
+        self.body_options = body_options
+        self.device = torch.device(config.device)
+        torch.manual_seed(config.seed)
+        self.generator = torch.Generator().manual_seed(config.seed)
+        self.body = body.to(self.device)
+        self.subject = subject
+        self.data = FitData.from_subject(subject, self.body, self.device)
+        template = template_from_body(body, upsampled=config.model.upsampled)
+        self.avatar = GaussianAvatar(template, config.model.avatar).to(self.device)
+        self.corrections = PoseCorrections.for_body(self.body, self.data.pose, self.data.transl)
+        self.window = max(1, round(config.data.window_seconds * self.data.fps))
+        self.optimizer, self.scheduler = self._optimizer()
+        self.lpips = None
+        if config.loss.lpips > 0:
+            self.lpips, reason = load_lpips(device=self.device)
+            if self.lpips is None:
+                log(f"LPIPS loss skipped: {reason}")
+        self.step = 0
+        self.history: list[dict[str, float]] = []
+        self.fit_seconds = 0.0
+        self.body_faces = self.body.template.faces
+        self._rest: tuple[int, torch.Tensor] | None = None
+
+    # ----- set-up -----------------------------------------------------------------------------------
+
+    def _optimizer(self):
+        cfg = self.config.optim
+        av = self.avatar
+        groups = {
+            "offset": [av.offset],
+            "color": [av.color],
+            "log_scale": [av.log_scale],
+            "rotation": [av.rotation],
+            "opacity": [av.opacity] if av.opacity.requires_grad else [],
+            "triplane": list(av.triplane.parameters()),
+            "classifier": list(av.classifier.parameters()),
+            "closim": list(av.closim.parameters()),
+            "body_mlp": list(av.body_mlp.parameters()),
+            "pose": [] if self.config.ablation.no_pose_refinement else list(self.corrections.parameters()),
+        }
+        params = [
+            {"params": p, "lr": cfg.lr * cfg.lr_scale.get(name, 1.0), "name": name} for name, p in groups.items() if p
+        ]
+        optimizer = torch.optim.Adam(params, lr=cfg.lr, eps=1e-15)
+        decay = math.log(cfg.final_lr_fraction) / max(1, cfg.steps)
+        scheduler = torch.optim.lr_scheduler.LambdaLR(optimizer, lambda s: math.exp(decay * min(s, cfg.steps)))
+        return optimizer, scheduler
+
+    def background(self) -> torch.Tensor:
+        name = self.config.data.background
+        if name == "random":
+            return torch.rand(3, generator=self.generator).to(self.device)
+        return torch.tensor(BACKGROUNDS[name], device=self.device)
+
+    @torch.no_grad()
+    def initialise_colours(self, frames: int = 8) -> None:
+        """Start each Gaussian at the mean colour it projects onto in a few frames where it faces the camera."""
+        data, av = self.data, self.avatar
+        pick = data.train[torch.linspace(0, len(data.train) - 1, min(frames, len(data.train))).long()]
+        total = torch.zeros(av.num_gaussians, 3, device=self.device)
+        weight = torch.zeros(av.num_gaussians, 1, device=self.device)
+        for i in pick.tolist():
+            bt, _ = self.body.forward(data.pose[i : i + 1], transl=data.transl[i : i + 1], check_values=False)
+            g = av.posed(bt)
+            cam = g.means @ data.viewmats[i, :3, :3].T + data.viewmats[i, :3, 3]
+            uv = cam @ data.Ks[i].T
+            px = (uv[:, :2] / uv[:, 2:].clamp_min(1e-6)).long()
+            inside = (px[:, 0] >= 0) & (px[:, 0] < data.width) & (px[:, 1] >= 0) & (px[:, 1] < data.height)
+            px = px.clamp(
+                min=torch.zeros(2, dtype=torch.long, device=self.device),
+                max=torch.tensor([data.width - 1, data.height - 1], device=self.device),
+            )
+            facing = -(g.normals @ data.viewmats[i, :3, :3].T * torch.nn.functional.normalize(cam, dim=1)).sum(1)
+            on_person = data.masks[i, px[:, 1], px[:, 0], 0] > 0.5
+            w = (facing.clamp_min(0) * inside * on_person)[:, None]
+            total += w * data.images[i, px[:, 1], px[:, 0]]
+            weight += w
+        colour = torch.where(weight > 1e-3, total / weight.clamp_min(1e-6), torch.full_like(total, 0.5))
+        av.color.copy_(torch.logit(colour.clamp(0.02, 0.98)))
+
+    # ----- one step ---------------------------------------------------------------------------------
+
+    @property
+    def decomposed(self) -> bool:
+        return self.step >= self.config.optim.decomposition_steps
+
+    def sample_window(self) -> tuple[list[int], int, float]:
+        """``(window frames [T−Δ, T, T+Δ], supervised frame t, α of t in the window)``."""
+        train = self.data.train
+        centre = int(train[torch.randint(len(train), (1,), generator=self.generator)])
+        if self.config.ablation.no_temporal:
+            return [centre, centre, centre], centre, 0.5
+        last = len(self.subject) - 1
+        lo, hi = max(0, centre - self.window), min(last, centre + self.window)
+        candidates = train[(train >= lo) & (train <= hi)]
+        t = int(candidates[torch.randint(len(candidates), (1,), generator=self.generator)])
+        alpha = (t - lo) / max(1, hi - lo)
+        return [lo, centre, hi], t, alpha
+
+    def frame_poses(self, frames: list[int]) -> tuple[torch.Tensor, torch.Tensor]:
+        """Corrected poses of frames (CPU indices keep the range check off the device)."""
+        if self.config.ablation.no_pose_refinement:
+            index = torch.tensor(frames, device=self.device)
+            return self.data.pose[index], self.data.transl[index]
+        return self.corrections(torch.tensor(frames))
+
+    def losses(self) -> tuple[torch.Tensor, dict[str, float]]:
+        """The weighted objective of one sampled frame, and every term (and PSNR) as floats for the log."""
+        terms, psnr_value = self.terms()
+        total = sum(terms.values())
+        logged = {k: float(v.detach()) for k, v in terms.items()}
+        logged["total"], logged["psnr"] = float(total.detach()), psnr_value
+        return total, logged
+
+    def terms(self) -> tuple[dict[str, torch.Tensor], float]:
+        """Every weighted loss term of one sampled frame (tensors), and the frame's masked PSNR."""
+        cfg, ab, data, av = self.config.loss, self.config.ablation, self.data, self.avatar
+        window, t, alpha = self.sample_window()
+        pose_w, transl_w = self.frame_poses([*window, t])
+        joint6d = self.body.pose_feature(pose_w).reshape(len(window) + 1, -1, 6)
+        features = av.canonical_features()
+        use_closim = self.decomposed and not ab.no_closim and bool(av.cloth.any())
+        offsets = None
+        if use_closim:
+            offsets, _ = av.cloth_offsets(joint6d[:3], features)
+        offset_t = None if offsets is None else interpolate_offsets(offsets, alpha)
+        body_offsets = av.body_offsets(joint6d[3], features)
+        bt, body_verts = self.body.forward(pose_w[3:], transl=transl_w[3:], check_values=False)
+        prob = torch.sigmoid(av.cloth_logits(features)) if not self.decomposed else None
+        g = av.posed(bt, offset_t, body_offsets, prob)
+        bg = self.background()
+        out = render(g, data.viewmats[t : t + 1], data.Ks[t : t + 1], data.width, data.height, bg)
+        target = data.target(t, bg)
+        mask, cloth_mask = data.masks[t : t + 1], data.cloth_masks[t : t + 1]
+
+        terms: dict[str, torch.Tensor] = {}
+        l1, dssim = losses.rgb_loss(out.rgb, target, cfg.ssim)
+        terms["l1"], terms["ssim"] = cfg.l1 * l1, cfg.ssim * dssim
+        if self.lpips is not None:
+            terms["lpips"] = cfg.lpips * self.lpips(out.rgb, target).mean()
+        if not ab.no_geometry:
+            terms["silhouette"] = cfg.silhouette * losses.silhouette_loss(out.alpha, mask)
+            if data.normals is not None and cfg.normal > 0:
+                terms["normal"] = cfg.normal * losses.normal_loss(out.normal, data.normals[t : t + 1], mask)
+            if data.depths is not None and cfg.depth > 0:
+                terms["depth"] = cfg.depth * losses.depth_loss(out.depth, data.depths[t : t + 1], mask)
+        if not self.decomposed:
+            terms["classifier"] = cfg.classifier * losses.classifier_loss(out.cloth, cloth_mask, mask)
+        elif cfg.cloth > 0 and bool(av.cloth.any()):
+            cloth_only = render(
+                g.subset(av.cloth),
+                data.viewmats[t : t + 1],
+                data.Ks[t : t + 1],
+                data.width,
+                data.height,
+                torch.zeros(3, device=self.device),
+                channels="rgb",
+            )
+            terms["cloth"] = cfg.cloth * losses.cloth_loss(cloth_only.rgb, data.images[t : t + 1], cloth_mask)
+        terms["canonical_offset"] = cfg.canonical_offset * av.offset.square().sum(1).mean()
+        tied = av.part_mask("face") | av.part_mask("left_hand") | av.part_mask("right_hand")
+        if bool(tied.any()):
+            terms["face_hands"] = cfg.face_hands * (av.offset[tied] + body_offsets[tied]).square().sum(1).mean()
+        terms["offset"] = cfg.offset * body_offsets.square().sum(1).mean()
+        if offsets is not None:
+            terms["offset"] = terms["offset"] + cfg.offset * offsets.square().sum(-1).mean()
+            if not ab.no_temporal:
+                terms["temporal"] = cfg.temporal * losses.temporal_loss(offsets)
+            if not ab.no_physics:
+                terms.update(self.physics(offsets, pose_w[:3], transl_w[:3], g.means[av.cloth], body_verts[0]))
+        if not ab.no_pose_refinement:
+            terms["pose"] = cfg.pose * self.corrections.regularizer(torch.tensor(window))
+        with torch.no_grad():
+            frame_psnr = float(psnr(out.rgb, target, mask[..., 0]).mean())
+        return terms, frame_psnr
+
+    def physics(self, offsets, pose_w, transl_w, posed_cloth, body_verts) -> dict[str, torch.Tensor]:
+        """Stretch, bending, collision and inertia of the cloth Gaussians' mesh (see the cloth kernels)."""
+        cfg, av = self.config.loss, self.avatar
+        rest = self.cloth_rest()
+        faces = av.cloth_faces
+        terms = {}
+        if faces.shape[0] == 0:
+            return terms
+        dx = offsets[..., :3]
+        if cfg.stretch > 0:
+            terms["stretch"] = cfg.stretch * stretch_energy(posed_cloth, faces, rest).sum()
+        if cfg.bending > 0:
+            terms["bending"] = cfg.bending * cotangent_bending_energy(rest + dx[1], faces, rest).sum()
+        if cfg.collision > 0:
+            energy = body_collision_energy(
+                posed_cloth, body_verts, self.body_faces, margin=cfg.collision_margin, check_values=False
+            )
+            terms["collision"] = cfg.collision * energy.sum()
+        if cfg.inertia > 0:
+            bt, _ = self.body.forward(pose_w, transl=transl_w, check_values=False)
+            cloth = av.cloth
+            window, _ = skin_points(
+                rest[None] + dx, bt, av.t_skin_weights[cloth], av.t_skin_indices[cloth], check_values=False
+            )
+            dt = self.window / self.data.fps
+            terms["inertia"] = cfg.inertia * inertia_energy(window, faces, rest, dt=dt).sum()
+        return terms
+
+    def cloth_rest(self) -> torch.Tensor:
+        """The garment's rest shape for the physics terms: the canonical cloth Gaussians, refreshed every
+        ``REST_REFRESH`` steps so the energies' rest-state precomputations are reused in between."""
+        if self._rest is None or self.step - self._rest[0] >= REST_REFRESH:
+            self._rest = (self.step, self.avatar.canonical_positions()[self.avatar.cloth].detach().clone())
+        return self._rest[1]
+
+    def decompose(self) -> None:
+        av = self.avatar
+        with torch.no_grad():
+            prob = torch.sigmoid(av.cloth_logits())
+        protected = av.t_parts != 0  # face and hands
+        cloth = refine_cloth_set(
+            prob, av.t_edges, av.t_faces, protected, threshold=self.config.model.avatar.cloth_threshold
+        )
+        av.set_cloth(cloth)
+        self._rest = None
+        self.log(f"cloth set fixed at step {self.step}: {int(cloth.sum())} of {av.num_gaussians} Gaussians")
+
+    # ----- loop -------------------------------------------------------------------------------------
+
+    def fit(self, resume: bool = False) -> None:
+        cfg = self.config.optim
+        self.run_dir.mkdir(parents=True, exist_ok=True)
+        (self.run_dir / "config.json").write_text(to_json(self.config))
+        checkpoints = self.run_dir / "checkpoints"
+        if resume and (path := latest_checkpoint(checkpoints)) is not None:
+            self.load_state(load_checkpoint(path))
+            self.log(f"resumed from {path} at step {self.step}")
+        elif self.step == 0:
+            self.initialise_colours()
+        progress = tqdm(total=cfg.steps, initial=self.step, desc="fit", dynamic_ncols=True)
+        start = time.perf_counter() - self.fit_seconds
+        log_path = self.run_dir / "log.jsonl"
+        while self.step < cfg.steps:
+            if self.step == cfg.decomposition_steps and not bool(self.avatar.cloth.any()):
+                self.decompose()
+            total, logged = self.losses()
+            self.optimizer.zero_grad(set_to_none=True)
+            total.backward()
+            self.optimizer.step()
+            self.scheduler.step()
+            self.step += 1
+            self.fit_seconds = time.perf_counter() - start
+            if self.step % cfg.log_every == 0 or self.step == cfg.steps:
+                logged["step"], logged["seconds"] = self.step, self.fit_seconds
+                self.history.append(logged)
+                with log_path.open("a") as f:
+                    f.write(json.dumps(logged) + "\n")
+                progress.set_postfix(loss=f"{logged['total']:.4f}", psnr=f"{logged['psnr']:.2f}")
+            progress.update(1)
+            if self.step % cfg.checkpoint_every == 0 or self.step == cfg.steps:
+                save_checkpoint(checkpoints, self.step, self.state())
+        progress.close()
+        if not bool(self.avatar.cloth.any()) and cfg.decomposition_steps >= cfg.steps:
+            self.decompose()
+
+    # ----- state ------------------------------------------------------------------------------------
+
+    def state(self) -> dict:
+        return {
+            "config": to_json(self.config),
+            "avatar": self.avatar.state_dict(),
+            "cloth": self.avatar.cloth.cpu(),
+            "corrections": self.corrections.state_dict(),
+            "optimizer": self.optimizer.state_dict(),
+            "scheduler": self.scheduler.state_dict(),
+            "rng": rng_state(self.generator),
+            "history": self.history,
+            "fit_seconds": self.fit_seconds,
+            "cloth_rest": self._rest,
+        }
+
+    def load_state(self, state: dict) -> None:
+        if state["config"] != to_json(self.config):
+            raise ValueError(
+                f"{self.run_dir}: the checkpoint was written with another configuration; "
+                "resume with the same config (see config.json) or start a new run directory"
+            )
+        self.avatar.set_cloth(state["cloth"])
+        self.avatar.load_state_dict(state["avatar"])
+        self.corrections.load_state_dict(state["corrections"])
+        self.optimizer.load_state_dict(state["optimizer"])
+        self.scheduler.load_state_dict(state["scheduler"])
+        set_rng_state(state["rng"], self.generator)
+        self.step, self.history, self.fit_seconds = state["step"], state["history"], state["fit_seconds"]
+        rest = state["cloth_rest"]
+        self._rest = None if rest is None else (rest[0], rest[1].to(self.device))
+
+    def save_avatar(self, path: Path) -> None:
+        info = {"name": self.subject.name, "fps": self.data.fps}
+        save_atomic(avatar_file(self.avatar, self.body.name, self.body_options, info), path)
