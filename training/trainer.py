@@ -24,9 +24,9 @@ import torch
 from tqdm.auto import tqdm
 
 from monocloth_warp.avatar import GaussianAvatar, render, template_from_body
+from monocloth_warp.avatar.drive import drive_frame, window_indices
 from monocloth_warp.avatar.io import avatar_file
 from monocloth_warp.body.refine import PoseCorrections
-from monocloth_warp.cloth.closim import interpolate_offsets
 from monocloth_warp.data import Subject
 from monocloth_warp.kernels import (
     body_collision_energy,
@@ -161,12 +161,12 @@ class Trainer:
         centre = int(train[torch.randint(len(train), (1,), generator=self.generator)])
         if self.config.ablation.no_temporal:
             return [centre, centre, centre], centre, 0.5
-        last = len(self.subject) - 1
-        lo, hi = max(0, centre - self.window), min(last, centre + self.window)
+        window = window_indices(centre, self.window, len(self.subject))
+        lo, hi = window[0], window[2]
         candidates = train[(train >= lo) & (train <= hi)]
         t = int(candidates[torch.randint(len(candidates), (1,), generator=self.generator)])
         alpha = (t - lo) / max(1, hi - lo)
-        return [lo, centre, hi], t, alpha
+        return window, t, alpha
 
     def frame_poses(self, frames: list[int]) -> tuple[torch.Tensor, torch.Tensor]:
         """Corrected poses of frames (CPU indices keep the range check off the device)."""
@@ -188,17 +188,21 @@ class Trainer:
         cfg, ab, data, av = self.config.loss, self.config.ablation, self.data, self.avatar
         window, t, alpha = self.sample_window()
         pose_w, transl_w = self.frame_poses([*window, t])
-        joint6d = self.body.pose_feature(pose_w).reshape(len(window) + 1, -1, 6)
         features = av.canonical_features()
-        use_closim = self.decomposed and not ab.no_closim and bool(av.cloth.any())
-        offsets = None
-        if use_closim:
-            offsets, _ = av.cloth_offsets(joint6d[:3], features)
-        offset_t = None if offsets is None else interpolate_offsets(offsets, alpha)
-        body_offsets = av.body_offsets(joint6d[3], features)
-        bt, body_verts = self.body.forward(pose_w[3:], transl=transl_w[3:], check_values=False)
         prob = torch.sigmoid(av.cloth_logits(features)) if not self.decomposed else None
-        g = av.posed(bt, offset_t, body_offsets, prob)
+        use_closim = self.decomposed and not ab.no_closim
+        frame = drive_frame(
+            av,
+            self.body,
+            pose_w[:3],
+            pose_w[3:],
+            transl_w[3:],
+            alpha,
+            use_closim=use_closim,
+            cloth_prob=prob,
+            features=features,
+        )
+        g, offsets, body_offsets = frame.gaussians, frame.offsets, frame.body_offsets
         bg = self.background()
         out = render(g, data.viewmats[t : t + 1], data.Ks[t : t + 1], data.width, data.height, bg)
         target = data.target(t, bg)
@@ -238,7 +242,7 @@ class Trainer:
             if not ab.no_temporal:
                 terms["temporal"] = cfg.temporal * losses.temporal_loss(offsets)
             if not ab.no_physics:
-                terms.update(self.physics(offsets, pose_w[:3], transl_w[:3], g.means[av.cloth], body_verts[0]))
+                terms.update(self.physics(offsets, pose_w[:3], transl_w[:3], g.means[av.cloth], frame.body_verts[0]))
         if not ab.no_pose_refinement:
             terms["pose"] = cfg.pose * self.corrections.regularizer(torch.tensor(window))
         with torch.no_grad():

@@ -131,3 +131,19 @@ def test_avatar_file_errors(tmp_path, avatar):
     torch.save(data, tmp_path / "future.pt")
     with pytest.raises(ValueError, match=rf"version {VERSION + 1}; this monocloth_warp reads versions"):
         load_avatar(tmp_path / "future.pt")
+
+
+def test_drive_frame_with_cloth_and_hidden_state(anny_star, avatar):
+    from monocloth_warp.avatar.drive import drive_frame, window_indices
+
+    assert window_indices(0, 3, 10) == [0, 0, 3] and window_indices(8, 3, 10) == [5, 8, 9]
+    avatar.set_cloth((avatar.t_verts[:, 1] > 0.0) & (avatar.t_verts[:, 1] < 0.3))
+    pose = anny_star.identity_pose(3)
+    frame = drive_frame(avatar, anny_star, pose, pose[:1], torch.zeros(1, 3), 0.5)
+    n_cloth = int(avatar.cloth.sum())
+    assert frame.offsets.shape == (3, n_cloth, 7) and frame.hidden.shape[0] == n_cloth
+    assert frame.gaussians.means.shape == (avatar.num_gaussians, 3)
+    again = drive_frame(avatar, anny_star, pose, pose[:1], torch.zeros(1, 3), 0.5, hidden=frame.hidden)
+    assert not torch.equal(again.offsets, frame.offsets)  # the recurrent state carries over
+    lbs_only = drive_frame(avatar, anny_star, pose, pose[:1], torch.zeros(1, 3), 0.5, use_closim=False)
+    assert lbs_only.offsets is None

@@ -1,0 +1,77 @@
+"""Driving an avatar with body poses: the one forward pass that training, evaluation and animation share.
+
+For a supervised (or rendered) frame ``t`` inside the pose window ``{T−Δt, T, T+Δt}``::
+
+    joint features of the window  ─► CloSim ─► offsets [3, Nc, 7]  ─► lerp at α  ─┐
+    joint features of frame t     ─► pose-dependent body offsets [N, 3]         ├─► canonical frame
+    body.forward(pose_t, transl_t) ─► bone transforms [1, J, 4, 4] ──────────────┴─► LBS ─► PosedGaussians
+
+Animation feeds consecutive windows and carries CloSim's recurrent state (``hidden``) across them.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import torch
+
+from monocloth_warp.cloth.closim import interpolate_offsets
+
+from .model import GaussianAvatar
+from .render import PosedGaussians
+
+
+@dataclass
+class DrivenFrame:
+    gaussians: PosedGaussians
+    offsets: torch.Tensor | None  # [3, Nc, 7] CloSim offsets of the window, or None without CloSim
+    body_offsets: torch.Tensor  # [N, 3]
+    bone_transforms: torch.Tensor  # [1, J, 4, 4]
+    body_verts: torch.Tensor  # [1, V, 3] the posed body mesh (base template)
+    hidden: torch.Tensor | None  # [Nc, hidden] CloSim's state after the window
+
+
+def joint_features(body, pose: torch.Tensor) -> torch.Tensor:
+    """``pose [B, J, 3, 3]`` → the pose-feature joints' 6D rotations ``[B, 21, 6]``."""
+    return body.pose_feature(pose).reshape(pose.shape[0], -1, 6)
+
+
+def drive_frame(
+    avatar: GaussianAvatar,
+    body,
+    window_pose: torch.Tensor,
+    pose: torch.Tensor,
+    transl: torch.Tensor,
+    alpha: float,
+    *,
+    use_closim: bool = True,
+    hidden: torch.Tensor | None = None,
+    cloth_prob: torch.Tensor | None = None,
+    features: torch.Tensor | None = None,
+) -> DrivenFrame:
+    """Pose the avatar for one frame.
+
+    Args:
+        window_pose: ``[3, J, 3, 3]`` poses at ``T−Δt, T, T+Δt`` (CloSim's input).
+        pose, transl: ``[1, J, 3, 3]`` and ``[1, 3]``: the pose of the frame to produce.
+        alpha: the frame's normalised time in the window, in [0, 1] (0: ``T−Δt``, 1: ``T+Δt``).
+        use_closim: predict cloth offsets (False: LBS only, the paper's "w/o Δ*").
+        hidden: CloSim's recurrent state from the previous window (animation), or None.
+        cloth_prob: ``[N]`` composited as the cloth channel (default: the cloth set as 0/1).
+        features: the avatar's canonical features, if the caller already computed them.
+    """
+    features = avatar.canonical_features() if features is None else features
+    six = joint_features(body, torch.cat([window_pose, pose]))
+    offsets, offset_t, new_hidden = None, None, hidden
+    if use_closim and bool(avatar.cloth.any()):
+        offsets, new_hidden = avatar.cloth_offsets(six[:3], features, hidden)
+        offset_t = interpolate_offsets(offsets, alpha)
+    body_offsets = avatar.body_offsets(six[3], features)
+    bone_transforms, body_verts = body.forward(pose, transl=transl, check_values=False)
+    gaussians = avatar.posed(bone_transforms, offset_t, body_offsets, cloth_prob)
+    return DrivenFrame(gaussians, offsets, body_offsets, bone_transforms, body_verts, new_hidden)
+
+
+def window_indices(frame: int, half_width: int, num_frames: int) -> list[int]:
+    """``[T−Δ, T, T+Δ]`` around ``frame``, clamped to the sequence."""
+    return [max(0, frame - half_width), frame, min(num_frames - 1, frame + half_width)]
