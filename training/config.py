@@ -17,15 +17,39 @@ from monocloth_warp.avatar.model import AvatarConfig
 from monocloth_warp.cloth.closim import CloSimConfig
 
 
+def _require(ok: bool, message: str) -> None:
+    if not ok:
+        raise ValueError(message)
+
+
+def _count(name: str, value: object, minimum: int) -> None:
+    _require(
+        isinstance(value, int) and not isinstance(value, bool) and value >= minimum,
+        f"{name}: expected an integer ≥ {minimum}, got {value!r}",
+    )
+
+
+def _positive(name: str, value: object, *, allow_zero: bool = False) -> None:
+    ok = isinstance(value, (int, float)) and not isinstance(value, bool) and (value >= 0 if allow_zero else value > 0)
+    _require(ok, f"{name}: expected a number {'≥' if allow_zero else '>'} 0, got {value!r}")
+
+
 @dataclass(frozen=True)
 class DataConfig:
-    """Where the frames come from and how they are sampled."""
+    """How the frames are loaded and sampled."""
 
-    subject: str | None = None  # a subject folder (any supported layout); None: the default subject
     format: str = "auto"
     downscale: int = 1  # integer factor applied on load (intrinsics scaled)
     background: str = "white"  # white | black | random: colour the avatar and the targets are composited on
     window_seconds: float = 0.2  # Δt of CloSim's pose window {T−Δt, T, T+Δt} (the paper's 0.2 s)
+
+    def __post_init__(self) -> None:
+        _count("data.downscale", self.downscale, 1)
+        _require(
+            self.background in ("white", "black", "random"),
+            f"data.background: expected white, black or random, got {self.background!r}",
+        )
+        _positive("data.window_seconds", self.window_seconds)
 
 
 @dataclass(frozen=True)
@@ -57,6 +81,10 @@ class LossConfig:
     inertia: float = 0.01
     pose: float = 1.0  # regulariser of the per-frame pose corrections
 
+    def __post_init__(self) -> None:
+        for f in dataclasses.fields(self):
+            _positive(f"loss.{f.name}", getattr(self, f.name), allow_zero=True)
+
 
 @dataclass(frozen=True)
 class OptimConfig:
@@ -80,7 +108,19 @@ class OptimConfig:
     final_lr_fraction: float = 0.1  # exponential decay to this fraction of each rate at the last step
     checkpoint_every: int = 500
     log_every: int = 25
-    eval_every: int = 0  # 0: evaluate only at the end
+
+    def __post_init__(self) -> None:
+        _count("optim.steps", self.steps, 1)
+        _count("optim.decomposition_steps", self.decomposition_steps, 0)
+        _count("optim.checkpoint_every", self.checkpoint_every, 1)
+        _count("optim.log_every", self.log_every, 1)
+        _positive("optim.lr", self.lr)
+        _require(
+            0 < self.final_lr_fraction <= 1,
+            f"optim.final_lr_fraction: expected in (0, 1], got {self.final_lr_fraction!r}",
+        )
+        for name, scale in self.lr_scale.items():
+            _positive(f"optim.lr_scale.{name}", scale, allow_zero=True)
 
 
 @dataclass(frozen=True)

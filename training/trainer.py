@@ -28,6 +28,7 @@ from monocloth_warp.avatar.drive import drive_frame, window_indices
 from monocloth_warp.avatar.io import avatar_file
 from monocloth_warp.body.refine import PoseCorrections
 from monocloth_warp.data import Subject
+from monocloth_warp.errors import UserError
 from monocloth_warp.kernels import (
     body_collision_energy,
     cotangent_bending_energy,
@@ -38,7 +39,15 @@ from monocloth_warp.kernels import (
 from monocloth_warp.metrics import load_lpips, psnr
 
 from . import losses
-from .checkpoint import latest_checkpoint, load_checkpoint, rng_state, save_atomic, save_checkpoint, set_rng_state
+from .checkpoint import (
+    latest_checkpoint,
+    load_checkpoint,
+    rng_state,
+    save_atomic,
+    save_checkpoint,
+    set_rng_state,
+    write_json_atomic,
+)
 from .config import FitConfig, to_json
 from .data import FitData
 from .decompose import refine_cloth_set
@@ -190,7 +199,8 @@ class Trainer:
         pose_w, transl_w = self.frame_poses([*window, t])
         features = av.canonical_features()
         prob = torch.sigmoid(av.cloth_logits(features)) if not self.decomposed else None
-        use_closim = self.decomposed and not ab.no_closim
+        # Until the cloth set is fixed the avatar is static (canonical Gaussians + LBS): pose-dependent
+        # offsets learned for Gaussians that then turn out to be cloth would vanish at the hand-over.
         frame = drive_frame(
             av,
             self.body,
@@ -198,7 +208,8 @@ class Trainer:
             pose_w[3:],
             transl_w[3:],
             alpha,
-            use_closim=use_closim,
+            use_closim=self.decomposed and not ab.no_closim,
+            use_body_offsets=self.decomposed,
             cloth_prob=prob,
             features=features,
         )
@@ -298,17 +309,18 @@ class Trainer:
 
     # ----- loop -------------------------------------------------------------------------------------
 
-    def fit(self, resume: bool = False) -> None:
+    def fit(self, resume: bool = False, progress: bool = True) -> None:
+        """Train to ``optim.steps``, checkpointing on the way; ``progress`` shows a bar on stderr."""
         cfg = self.config.optim
         self.run_dir.mkdir(parents=True, exist_ok=True)
-        (self.run_dir / "config.json").write_text(to_json(self.config))
+        write_json_atomic(self.run_dir / "config.json", json.loads(to_json(self.config)))
         checkpoints = self.run_dir / "checkpoints"
         if resume and (path := latest_checkpoint(checkpoints)) is not None:
             self.load_state(load_checkpoint(path))
             self.log(f"resumed from {path} at step {self.step}")
         elif self.step == 0:
             self.initialise_colours()
-        progress = tqdm(total=cfg.steps, initial=self.step, desc="fit", dynamic_ncols=True)
+        bar = tqdm(total=cfg.steps, initial=self.step, desc="fit", dynamic_ncols=True, disable=not progress)
         start = time.perf_counter() - self.fit_seconds
         log_path = self.run_dir / "log.jsonl"
         while self.step < cfg.steps:
@@ -326,11 +338,11 @@ class Trainer:
                 self.history.append(logged)
                 with log_path.open("a") as f:
                     f.write(json.dumps(logged) + "\n")
-                progress.set_postfix(loss=f"{logged['total']:.4f}", psnr=f"{logged['psnr']:.2f}")
-            progress.update(1)
+                bar.set_postfix(loss=f"{logged['total']:.4f}", psnr=f"{logged['psnr']:.2f}")
+            bar.update(1)
             if self.step % cfg.checkpoint_every == 0 or self.step == cfg.steps:
                 save_checkpoint(checkpoints, self.step, self.state())
-        progress.close()
+        bar.close()
         if not bool(self.avatar.cloth.any()) and cfg.decomposition_steps >= cfg.steps:
             self.decompose()
 
@@ -352,7 +364,7 @@ class Trainer:
 
     def load_state(self, state: dict) -> None:
         if state["config"] != to_json(self.config):
-            raise ValueError(
+            raise UserError(
                 f"{self.run_dir}: the checkpoint was written with another configuration; "
                 "resume with the same config (see config.json) or start a new run directory"
             )

@@ -45,6 +45,7 @@ def drive_frame(
     alpha: float,
     *,
     use_closim: bool = True,
+    use_body_offsets: bool = True,
     hidden: torch.Tensor | None = None,
     cloth_prob: torch.Tensor | None = None,
     features: torch.Tensor | None = None,
@@ -56,6 +57,7 @@ def drive_frame(
         pose, transl: ``[1, J, 3, 3]`` and ``[1, 3]``: the pose of the frame to produce.
         alpha: the frame's normalised time in the window, in [0, 1] (0: ``T−Δt``, 1: ``T+Δt``).
         use_closim: predict cloth offsets (False: LBS only, the paper's "w/o Δ*").
+        use_body_offsets: add the pose-dependent offsets of the non-cloth Gaussians.
         hidden: CloSim's recurrent state from the previous window (animation), or None.
         cloth_prob: ``[N]`` composited as the cloth channel (default: the cloth set as 0/1).
         features: the avatar's canonical features, if the caller already computed them.
@@ -66,7 +68,10 @@ def drive_frame(
     if use_closim and bool(avatar.cloth.any()):
         offsets, new_hidden = avatar.cloth_offsets(six[:3], features, hidden)
         offset_t = interpolate_offsets(offsets, alpha)
-    body_offsets = avatar.body_offsets(six[3], features)
+    if use_body_offsets:
+        body_offsets = avatar.body_offsets(six[3], features)
+    else:
+        body_offsets = features.new_zeros((avatar.num_gaussians, 3))
     bone_transforms, body_verts = body.forward(pose, transl=transl, check_values=False)
     gaussians = avatar.posed(bone_transforms, offset_t, body_offsets, cloth_prob)
     return DrivenFrame(gaussians, offsets, body_offsets, bone_transforms, body_verts, new_hidden)

@@ -9,6 +9,7 @@ import pytest
 import torch
 
 from monocloth_warp.avatar.io import load_avatar
+from monocloth_warp.errors import UserError
 from monocloth_warp.training.config import from_json, preset, to_json, with_overrides
 from monocloth_warp.training.trainer import Trainer
 
@@ -74,7 +75,7 @@ def test_resume_continues_exactly(tiny_subject, anny_star, tmp_path, single_thre
 def test_resume_refuses_another_config(tiny_subject, anny_star, tmp_path):
     Trainer(tiny_config(**{"optim.steps": 5}), tiny_subject, anny_star, {}, tmp_path, log=lambda s: None).fit()
     other = Trainer(tiny_config(**{"loss.l1": 0.5}), tiny_subject, anny_star, {}, tmp_path, log=lambda s: None)
-    with pytest.raises(ValueError, match="another configuration"):
+    with pytest.raises(UserError, match="another configuration"):
         other.fit(resume=True)
 
 

@@ -1,0 +1,120 @@
+"""Fit an animatable, cloth-decoupled Gaussian avatar to a subject (default: the embedded synthetic one).
+
+The run directory gets config.json (the resolved configuration), log.jsonl (losses and PSNR),
+checkpoints/ (every --checkpoint-every steps, with optimiser and RNG state) and avatar.pt; --resume
+continues an interrupted run from its newest checkpoint. --device cuda runs the same code on a GPU.
+
+examples:
+  monocloth fit                                     # the default subject, the 'default' preset, CPU
+  monocloth fit --preset fast --out runs/smoke      # a smoke run in seconds
+  monocloth fit path/to/subject --device cuda --preset paper --out runs/paper
+  monocloth fit --out runs/default --resume         # continue where it stopped
+  monocloth fit --set optim.steps=3000 --set loss.lpips=0.1 --no-closim   # overrides and ablations
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+from pathlib import Path
+
+from monocloth_warp.errors import UserError
+
+from ._command import Command, log_to_stderr, quiet_warp, user_input
+
+PRESETS = ("fast", "default", "paper")  # training.config.PRESETS, spelled out to keep --help light
+ABLATIONS = ("no_closim", "no_temporal", "no_geometry", "no_physics", "no_pose_refinement")
+
+
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument(
+        "subject",
+        nargs="?",
+        type=Path,
+        help="subject folder (any supported layout); default: the embedded synthetic subject",
+    )
+    p.add_argument(
+        "--format",
+        default=None,
+        help="subject layout: auto (default), monocloth, neuman, peoplesnapshot, xhumans, frames",
+    )
+    p.add_argument("--preset", default="default", choices=PRESETS, help="configuration preset (default: default)")
+    p.add_argument("--config", type=Path, metavar="JSON", help="a full configuration (a run's config.json)")
+    p.add_argument(
+        "--set",
+        action="append",
+        default=[],
+        metavar="FIELD=VALUE",
+        help="override a configuration field, e.g. optim.steps=500 (JSON values; repeatable)",
+    )
+    p.add_argument("--out", type=Path, default=None, help="run directory (default: runs/<subject>-<preset>)")
+    p.add_argument("--resume", action="store_true", help="continue from the newest checkpoint in --out")
+    p.add_argument("--device", default=None, help="cpu (default) or cuda[:i]")
+    p.add_argument("--steps", type=int, help="training steps (shorthand for --set optim.steps=N)")
+    p.add_argument("--downscale", type=int, help="shrink the subject's images by this integer factor")
+    for name in ABLATIONS:
+        p.add_argument(f"--{name.replace('_', '-')}", action="store_true", help=f"ablation: {name.replace('_', ' ')}")
+    p.add_argument("-q", "--quiet", action="store_true", help="no progress on stderr")
+
+
+def _value(text: str):
+    try:
+        return json.loads(text)
+    except json.JSONDecodeError:
+        return text  # a bare string such as black
+
+
+def resolve(args: argparse.Namespace):
+    """The :class:`~monocloth_warp.training.config.FitConfig` the options describe."""
+    from monocloth_warp.training.config import from_json, preset, with_overrides
+
+    if args.config is not None:
+        try:
+            config = from_json(args.config.read_text())
+        except FileNotFoundError:
+            raise FileNotFoundError(f"--config: no such file: {args.config}") from None
+        except (ValueError, TypeError) as err:
+            raise UserError(f"--config {args.config}: {err}") from None
+    else:
+        config = preset(args.preset)
+    overrides = {}
+    for item in args.set:
+        field, sep, value = item.partition("=")
+        if not sep:
+            raise UserError(f"--set: expected FIELD=VALUE, got {item!r}")
+        overrides[field.strip()] = _value(value)
+    if args.steps is not None:
+        overrides["optim.steps"] = args.steps
+    if args.device is not None:
+        overrides["device"] = args.device
+    if args.downscale is not None:
+        overrides["data.downscale"] = args.downscale
+    if args.format is not None:
+        overrides["data.format"] = args.format
+    for name in ABLATIONS:
+        if getattr(args, name):
+            overrides[f"ablation.{name}"] = True
+    with user_input():
+        return with_overrides(config, overrides)
+
+
+def run(args: argparse.Namespace) -> int:
+    config = resolve(args)
+    if args.resume and args.out is None:
+        raise UserError("--resume: give the run directory to continue with --out")
+    quiet_warp()
+    import torch
+
+    from monocloth_warp.training.run import run_fit
+
+    if config.device.startswith("cuda") and not torch.cuda.is_available():
+        raise UserError(f"--device {config.device}: torch sees no CUDA device on this machine")
+    name = args.subject.name if args.subject is not None else "default"
+    out = args.out or Path("runs") / f"{name}-{args.preset}"
+    log = log_to_stderr(args.quiet)
+    result = run_fit(args.subject, config, out, resume=args.resume, log=log, progress=not args.quiet)
+    print(result.avatar)
+    return 0
+
+
+COMMAND = Command("fit", "fit an animatable avatar to a subject", add_arguments, run, __doc__, order=20)

@@ -1,0 +1,84 @@
+"""``monocloth fit`` / ``examples/fit_subject.py``: options, a tiny run, resume, user errors."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+import torch
+
+from monocloth_warp.cli import main
+from monocloth_warp.errors import UserError
+from monocloth_warp.training.config import from_json
+from monocloth_warp.training.run import body_for_subject
+
+ROOT = Path(__file__).resolve().parents[2]
+
+
+def test_fit_command_runs_and_resumes(tiny_subject, tmp_path, capsys):
+    out = tmp_path / "run"
+    args = ["fit", str(tiny_subject.root), "--preset", "fast", "--out", str(out), "-q", "--set", "optim.steps=6",
+            "--set", "optim.decomposition_steps=3", "--set", "optim.checkpoint_every=3"]
+    assert main(args) == 0
+    assert capsys.readouterr().out.strip() == str(out / "avatar.pt")
+    config = from_json((out / "config.json").read_text())
+    assert config.optim.steps == 6 and config.model.upsampled is False
+    run = json.loads((out / "run.json").read_text())
+    assert run["subject"] == str(Path(tiny_subject.root).resolve()) and "warp" in run
+    # Resume to more steps is a new configuration: refused; the same config resumes (and is done).
+    assert main([*args[:-2], "--set", "optim.checkpoint_every=3", "--resume"]) == 0
+    assert main([*args, "--set", "optim.steps=9", "--resume"]) == 2
+    assert "another configuration" in capsys.readouterr().err
+
+
+@pytest.mark.parametrize(
+    "extra, message",
+    [
+        (["--set", "optim.steps=0"], "optim.steps: expected an integer ≥ 1, got 0"),
+        (["--set", "optim.nope=1"], "override 'optim.nope': no field 'nope'"),
+        (["--set", "data.background=green"], "data.background: expected white, black or random"),
+        (["--set", "steps"], "--set: expected FIELD=VALUE"),
+        (["--resume"], "--resume: give the run directory"),
+    ],
+)
+def test_fit_command_user_errors(extra, message, tiny_subject, capsys):
+    assert main(["fit", str(tiny_subject.root), *extra]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and message in err[0], err
+
+
+def test_fit_command_missing_subject(tmp_path, capsys):
+    assert main(["fit", str(tmp_path / "nowhere"), "--preset", "fast", "--out", str(tmp_path / "r")]) == 2
+    assert "no known layout" in capsys.readouterr().err or "does not exist" in capsys.readouterr().err
+
+
+def test_fit_subject_example_help():
+    out = subprocess.run([sys.executable, str(ROOT / "examples" / "fit_subject.py"), "--help"], capture_output=True,
+                         text=True, check=True)
+    assert "--preset" in out.stdout and "--resume" in out.stdout
+
+
+def test_body_for_subject_uses_the_phenotype(tiny_subject, monkeypatch):
+    import dataclasses
+
+    from monocloth_warp.data.subject import Body
+
+    shaped = dataclasses.replace(tiny_subject, body=Body("anny", {"phenotype": torch.tensor([0.1] * 6)}))
+    calls = {}
+
+    def fake_load(name, **options):
+        calls.update(name=name, **options)
+        return "body"
+
+    monkeypatch.setattr("monocloth_warp.body.load_body_model", fake_load)
+    body, options = body_for_subject(shaped)
+    assert body == "body" and calls["name"] == "anny" and options["phenotype"]["height"] == pytest.approx(0.1)
+    with pytest.raises(UserError, match="unknown body model 'mano'"):
+        body_for_subject(dataclasses.replace(tiny_subject, body=Body("mano", {})))
+    with pytest.raises(UserError, match="phenotype has 2 values"):
+        body_for_subject(dataclasses.replace(tiny_subject, body=Body("anny", {"phenotype": torch.ones(2)})))
+    with pytest.raises(UserError, match="SMPL-X betas are not supported"):
+        body_for_subject(dataclasses.replace(tiny_subject, body=Body("smplx", {"betas": torch.ones(10)})))

@@ -1,0 +1,114 @@
+"""A whole fit, as ``examples/fit_subject.py`` and ``monocloth fit`` run it: subject → body → fit → avatar.
+
+:func:`run_fit` loads (or, with no subject given, generates and caches) the subject, builds the body
+model the subject's poses are for, fits with checkpoints (resumable), and writes the avatar file into
+the run directory.
+"""
+
+from __future__ import annotations
+
+import os
+from collections.abc import Callable
+from dataclasses import dataclass
+from pathlib import Path
+
+import torch
+
+from monocloth_warp.errors import UserError
+
+from .checkpoint import write_json_atomic
+from .config import FitConfig
+from .trainer import Trainer
+
+
+def versions() -> dict[str, str]:
+    """The versions a run was made with (written to run.json)."""
+    import warp
+
+    from monocloth_warp import __version__
+
+    return {"monocloth_warp": __version__, "torch": torch.__version__, "warp": warp.__version__}
+
+
+@dataclass(frozen=True)
+class FitResult:
+    run_dir: Path
+    avatar: Path
+    trainer: Trainer
+
+
+def body_for_subject(subject, device: torch.device | str = "cpu"):
+    """The body model a subject's poses are for, and the ``load_body_model`` options that rebuild it.
+
+    Anny subjects carry their phenotype (``body.shape["phenotype"]``, in Anny's order), which is
+    baked into the canonical template. SMPL-X subjects need the user's model files
+    (``$MONOCLOTH_SMPLX_DIR``); their betas are not applied yet (the canonical template is SMPL-X's
+    mean shape), so a subject with non-zero betas is refused rather than fitted with the wrong skeleton.
+    """
+    from monocloth_warp.body import load_body_model
+    from monocloth_warp.body.anny_model import PHENOTYPES
+
+    model = subject.body.model
+    if model == "anny":
+        options: dict = {}
+        if "phenotype" in subject.body.shape:
+            values = torch.as_tensor(subject.body.shape["phenotype"]).reshape(-1).tolist()
+            if len(values) != len(PHENOTYPES):
+                raise UserError(
+                    f"subject {subject.name!r}: body.shape.phenotype has {len(values)} values, "
+                    f"expected {len(PHENOTYPES)} ({', '.join(PHENOTYPES)})"
+                )
+            options["phenotype"] = dict(zip(PHENOTYPES, values, strict=True))
+    elif model == "smplx":
+        betas = subject.body.shape.get("betas")
+        if betas is not None and bool(torch.as_tensor(betas).abs().max() > 1e-6):
+            raise UserError(
+                f"subject {subject.name!r}: SMPL-X betas are not supported by the fit yet "
+                "(only the mean shape); see the README's limitations"
+            )
+        options = {"gender": subject.body.gender}
+        if os.environ.get("MONOCLOTH_SMPLX_DIR"):
+            options["model_path"] = os.environ["MONOCLOTH_SMPLX_DIR"]
+    else:
+        raise UserError(f"subject {subject.name!r}: unknown body model {model!r}; expected 'anny' or 'smplx'")
+    return load_body_model(model, device=device, **options), options
+
+
+def run_fit(
+    subject_path: str | Path | None,
+    config: FitConfig,
+    run_dir: str | Path,
+    *,
+    resume: bool = False,
+    default_subject=None,
+    log: Callable[[str], None] = print,
+    progress: bool = True,
+) -> FitResult:
+    """Fit an avatar; returns the run directory, the avatar file and the trainer (for evaluation).
+
+    Args:
+        subject_path: a subject folder in any supported layout, or None for the default synthetic
+            subject (generated on first use and cached; ``default_subject`` is its configuration).
+        config: the resolved fit configuration.
+        run_dir: where config.json, log.jsonl, checkpoints/ and avatar.pt go.
+        resume: continue from the newest checkpoint in ``run_dir``.
+    """
+    from monocloth_warp.data import load_subject
+    from monocloth_warp.data.default_subject import DefaultSubjectConfig, make_default_subject
+
+    run_dir = Path(run_dir)
+    if subject_path is None:
+        log("default subject: generating it on first use (cached afterwards) …")
+        subject_path = make_default_subject(config=default_subject or DefaultSubjectConfig(), log=log)
+    subject = load_subject(subject_path, format=config.data.format, downscale=config.data.downscale)
+    log(f"subject: {subject}")
+    run_dir.mkdir(parents=True, exist_ok=True)
+    write_json_atomic(run_dir / "run.json", {"subject": str(Path(subject_path).resolve()), **versions()})
+    body, options = body_for_subject(subject)
+    trainer = Trainer(config, subject, body, options, run_dir, log=log)
+    log(f"avatar: {trainer.avatar.num_gaussians} Gaussians on {config.device}; run directory {run_dir}")
+    trainer.fit(resume=resume, progress=progress)
+    avatar = run_dir / "avatar.pt"
+    trainer.save_avatar(avatar)
+    log(f"avatar written to {avatar} ({trainer.fit_seconds:.0f} s of fitting)")
+    return FitResult(run_dir, avatar, trainer)
