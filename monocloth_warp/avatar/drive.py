@@ -75,3 +75,12 @@ def drive_frame(
 def window_indices(frame: int, half_width: int, num_frames: int) -> list[int]:
     """``[T−Δ, T, T+Δ]`` around ``frame``, clamped to the sequence."""
     return [max(0, frame - half_width), frame, min(num_frames - 1, frame + half_width)]
+
+
+def window_position(window: list[int], frame: int) -> float:
+    """``α`` of ``frame`` in ``window = [lo, T, hi]``: ``(frame − lo) / (hi − lo)``, the weight of
+    :func:`~monocloth_warp.cloth.closim.interpolate_offsets`. 0.5 at the centre of a full window;
+    a window clamped at the sequence's ends puts ``T`` at 0 or 1 (where its own pose is); 0 when
+    ``lo == hi`` (single-frame input, where every ``α`` gives the same offsets)."""
+    lo, hi = window[0], window[-1]
+    return (frame - lo) / max(1, hi - lo)

@@ -1,0 +1,457 @@
+"""Evaluation of a fitted avatar: held-out frames, novel views, temporal stability and cloth geometry.
+
+The protocol (the paper's Experiments section, and that of the avatar papers it compares with):
+
+* **Images.** Every held-out frame (the subject's ``test`` split) and every novel view (same time
+  frames, other cameras) is rendered through :func:`~monocloth_warp.avatar.drive.drive_frame` — the
+  forward pass training and animation use — with the pose window ``{T−Δ, T, T+Δ}`` around the frame
+  (``Δ = round(window_seconds · fps)`` frames, clamped to the sequence) and the frame's position in it
+  as α (0.5 at the centre of a full window). The render is on white; ground truth and prediction are
+  both composited on a white canvas with the ground-truth mask (:func:`~monocloth_warp.metrics.on_background`),
+  then compared over the whole image: PSNR, SSIM and LPIPS (when its weights are found locally;
+  otherwise null, with the reason). Values are means over frames (views) of the per-image values.
+* **Poses.** Held-out frames use the subject's stored poses, possibly noisy estimates: corrections
+  learned for training frames never apply to them (they do apply to training frames inside a window).
+  With ``fit_test_poses`` the held-out frames' poses (root translation and the body joints) are also
+  fitted to their images with everything else frozen (:func:`~monocloth_warp.body.refine.fit_poses`),
+  and every metric is reported again under ``*_fitted_poses`` — both, as peers' protocols do (GART,
+  3DGS-Avatar). The fit's loss is L1 + SSIM between render and image as the metric compares them
+  (both mask-composited); the other frames of a window enter as constants at their current values.
+* **Temporal stability.** :func:`~monocloth_warp.metrics.flicker` over pairs of consecutive held-out
+  frames, on the person (union of the two masks), pixel-weighted over all pairs.
+* **Cloth geometry** (synthetic subjects with ground-truth meshes). Symmetric Chamfer distance in cm
+  between the posed cloth Gaussians' centres and points sampled uniformly (by area) on the ground-truth
+  garment's faces; the share of cloth Gaussians inside the posed body model's mesh (the body that drives
+  the avatar) and, when the subject has one, inside the ground-truth body mesh.
+
+Outputs in ``out_dir``: ``metrics.json`` (written atomically), ``comparison.png`` (GT | ours | error of
+a few held-out frames and novel views) and ``curves.png`` (loss and PSNR against step, from the history).
+"""
+
+from __future__ import annotations
+
+import contextlib
+import dataclasses
+import math
+import time
+from collections.abc import Callable, Iterator, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+import trimesh
+
+from monocloth_warp.avatar import GaussianAvatar, render
+from monocloth_warp.avatar.drive import DrivenFrame, drive_frame, window_indices, window_position
+from monocloth_warp.body.refine import PoseCorrections, PoseFitConfig, fit_poses
+from monocloth_warp.data import Subject, Views
+from monocloth_warp.data.files import write_json
+from monocloth_warp.metrics import chamfer_distance, flicker, inside_fraction, load_lpips, on_background, psnr, ssim
+from monocloth_warp.metrics.lpips import MIN_SIZE as LPIPS_MIN_SIZE
+
+from . import losses
+from .data import body_poses
+from .eval_report import sheet_keys, summary_table, write_figures
+
+__all__ = ["METRICS_FILE", "EvalConfig", "evaluate", "evaluation_poses", "summary_table"]
+
+METRICS_FILE = "metrics.json"
+
+
+@dataclass(frozen=True)
+class EvalConfig:
+    """How a fitted avatar is evaluated (see the module docstring for the protocol).
+
+    Attributes:
+        window_seconds: Δt of the pose window (the paper's 0.2 s); ``evaluate(window=…)`` overrides it.
+        closim: drive the cloth with CloSim's offsets (False for an avatar fitted without them).
+        mask_prediction: composite the prediction with the ground-truth mask too (the protocol); False
+            compares the render on white as it is, so spill outside the person costs.
+        fit_test_poses: also fit the held-out frames' poses and report every metric with them.
+        pose_fit: steps, learning rates and regularisation of that fit.
+        fit_l1, fit_ssim, fit_silhouette: weights of its loss per frame: the training loss's image
+            terms and, optionally, its silhouette term. The silhouette is off by default: splats cover
+            at least about a pixel, so a small render's silhouette is fatter than the person's, and
+            fitting it pulls the body away from the camera (on the 48-pixel test subject a perturbed
+            pose fitted with weight 2 ends further from the truth; without it, it is recovered).
+        cloth_samples: points sampled on the ground-truth garment per frame for the Chamfer distance.
+        sheet_frames, sheet_novel_views: rows of the contact sheet.
+        lpips_backbone, lpips_linear: LPIPS weight files (default: where torch hub and the lpips package
+            keep them; see :func:`~monocloth_warp.metrics.load_lpips`).
+        seed: of the garment surface samples.
+    """
+
+    window_seconds: float = 0.2
+    closim: bool = True
+    mask_prediction: bool = True
+    fit_test_poses: bool = False
+    pose_fit: PoseFitConfig = field(default_factory=PoseFitConfig)
+    fit_l1: float = 0.8
+    fit_ssim: float = 0.2
+    fit_silhouette: float = 0.0
+    cloth_samples: int = 20_000
+    sheet_frames: int = 3
+    sheet_novel_views: int = 1
+    lpips_backbone: str | None = None
+    lpips_linear: str | None = None
+    seed: int = 0
+
+    def __post_init__(self) -> None:
+        if not self.window_seconds >= 0:
+            raise ValueError(f"EvalConfig.window_seconds: expected ≥ 0 seconds, got {self.window_seconds}")
+        for name in ("fit_l1", "fit_ssim", "fit_silhouette"):
+            if not getattr(self, name) >= 0:
+                raise ValueError(f"EvalConfig.{name}: expected a non-negative weight, got {getattr(self, name)}")
+        for name in ("cloth_samples", "sheet_frames", "sheet_novel_views"):
+            if getattr(self, name) < 0:
+                raise ValueError(f"EvalConfig.{name}: expected ≥ 0, got {getattr(self, name)}")
+
+
+def evaluation_poses(
+    subject: Subject, body, device: torch.device | str = "cpu", corrections: PoseCorrections | None = None
+) -> tuple[torch.Tensor, torch.Tensor]:
+    """``(pose [F, J, 3, 3], transl [F, 3])`` of every frame as evaluation drives them, on ``device``.
+
+    The subject's stored poses (:func:`~monocloth_warp.training.data.body_poses`), with ``corrections``
+    (learned in training, one row per frame of the subject) applied to the training frames only.
+    Raises ``ValueError`` when the poses do not fit ``body`` or the corrections do not fit the subject.
+    """
+    # A copy: body_poses may hand out the subject's own tensors, which the corrections must not touch.
+    pose, transl = (t.to(device, copy=True) for t in body_poses(subject, body))
+    if corrections is not None:
+        if corrections.num_frames != len(subject):
+            raise ValueError(
+                f"corrections: expected one row per frame of subject {subject.name!r} ({len(subject)}), "
+                f"got {corrections.num_frames}"
+            )
+        train = subject.splits.get("train", torch.arange(len(subject)))
+        if train.numel():
+            with torch.no_grad():
+                fixed_pose, fixed_transl = corrections(train)
+            pose[train.to(device)], transl[train.to(device)] = fixed_pose.to(pose), fixed_transl.to(transl)
+    return pose, transl
+
+
+def _num(value: float | torch.Tensor | None) -> float | None:
+    """A JSON number: finite floats as they are, anything else (NaN, missing) as null."""
+    if value is None:
+        return None
+    value = float(value)
+    return value if math.isfinite(value) else None
+
+
+def _mean(values: Sequence[float | None]) -> float | None:
+    finite = [v for v in values if v is not None]
+    return _num(np.mean(finite)) if finite else None
+
+
+@contextlib.contextmanager
+def _frozen(module: torch.nn.Module) -> Iterator[None]:
+    """No parameter of ``module`` takes a gradient inside (restored on exit)."""
+    flags = [(p, p.requires_grad) for p in module.parameters()]
+    for p, _ in flags:
+        p.requires_grad_(False)
+    try:
+        yield
+    finally:
+        for p, flag in flags:
+            p.requires_grad_(flag)
+
+
+class _Evaluator:
+    """The avatar, body and subject of one evaluation, and the passes over its frames."""
+
+    def __init__(self, avatar: GaussianAvatar, body, subject: Subject, config: EvalConfig, half_width: int, log):
+        self.avatar, self.subject, self.config, self.half_width, self.log = avatar, subject, config, half_width, log
+        self.device = avatar.offset.device
+        self.body = body.to(self.device)
+        self.body_faces = self.body.template.faces
+        with torch.no_grad():
+            self.features = avatar.canonical_features()
+        self.white = torch.ones(3, device=self.device)
+        self.test = subject.splits.get("test", torch.zeros(0, dtype=torch.int64)).tolist()
+        self.novel = subject.novel_views
+        self.novel_by_frame: dict[int, list[int]] = {}
+        if self.novel is not None:
+            for i, f in enumerate(self.novel.frame_index.tolist()):
+                self.novel_by_frame.setdefault(f, []).append(i)
+        self.lpips, self.lpips_note = load_lpips(config.lpips_backbone, config.lpips_linear, self.device)
+        sizes = [subject.frames] + ([self.novel] if self.novel is not None else [])
+        if self.lpips is not None and min(min(v.width, v.height) for v in sizes) < LPIPS_MIN_SIZE:
+            self.lpips, self.lpips_note = None, f"LPIPS unavailable: images smaller than {LPIPS_MIN_SIZE} pixels"
+        cloth_labels = set(subject.cloth_classes)
+        self.gt_garments = [m for m in subject.meshes.values() if m.label in cloth_labels]
+        self.gt_bodies = [m for m in subject.meshes.values() if m.label == "body"]
+
+    # ----- one frame ---------------------------------------------------------------------------------
+
+    def window(self, frame: int) -> list[int]:
+        return window_indices(frame, self.half_width, len(self.subject))
+
+    def drive(self, frame: int, window_pose: torch.Tensor, pose: torch.Tensor, transl: torch.Tensor) -> DrivenFrame:
+        """``window_pose [3, J, 3, 3]`` around ``frame``; ``pose [1, J, 3, 3]``, ``transl [1, 3]`` its own."""
+        alpha = window_position(self.window(frame), frame)
+        return drive_frame(
+            self.avatar, self.body, window_pose, pose, transl, alpha, use_closim=self.config.closim,
+            features=self.features,
+        )  # fmt: skip
+
+    def ground_truth(self, views: Views, index: list[int]) -> tuple[torch.Tensor, torch.Tensor]:
+        """White-composited images ``[C, H, W, 3]`` and masks ``[C, H, W]`` (bool) of views, on the device."""
+        images = views.images[index].to(self.device).float() / 255.0
+        masks = views.masks[index].to(self.device)
+        return on_background(images, masks), masks
+
+    def render(self, driven: DrivenFrame, views: Views, index: list[int]):
+        vm = views.viewmats[index].to(self.device, torch.float32)
+        Ks = views.Ks[index].to(self.device, torch.float32)
+        return render(driven.gaussians, vm, Ks, views.width, views.height, self.white, channels="rgb")
+
+    def score(self, pred: torch.Tensor, gt: torch.Tensor, masks: torch.Tensor) -> tuple[torch.Tensor, list[dict]]:
+        """The compared prediction ``[C, H, W, 3]`` and ``C`` records of PSNR, SSIM, LPIPS."""
+        if self.config.mask_prediction:
+            pred = on_background(pred, masks)
+        pred = pred.clamp(0.0, 1.0)
+        values = {"psnr": psnr(pred, gt), "ssim": ssim(pred, gt)}
+        if self.lpips is not None:
+            values["lpips"] = self.lpips(pred, gt)
+        records = [
+            {k: _num(values[k][i]) if k in values else None for k in ("psnr", "ssim", "lpips")}
+            for i in range(pred.shape[0])
+        ]
+        return pred, records
+
+    def cloth(self, frame: int, driven: DrivenFrame) -> dict[str, float | None]:
+        means = driven.gaussians.means[self.avatar.cloth]
+        out = {"inside_body": inside_fraction(means, driven.body_verts[0], self.body_faces)}
+        if self.gt_garments:
+            surface = np.concatenate([self.surface_points(m, frame) for m in self.gt_garments])
+            out["chamfer_cm"] = 100.0 * chamfer_distance(means, surface)
+        if self.gt_bodies:
+            gt = self.gt_bodies[0]
+            out["inside_gt_body"] = inside_fraction(means, gt.verts[frame].to(means), gt.faces.to(self.device))
+        return out
+
+    def surface_points(self, mesh, frame: int) -> np.ndarray:
+        tri = trimesh.Trimesh(mesh.verts[frame].numpy(), mesh.faces.numpy(), process=False)
+        points, _ = trimesh.sample.sample_surface(tri, self.config.cloth_samples, seed=self.config.seed + frame)
+        return np.asarray(points)
+
+    # ----- a pass over the held-out frames and novel views -------------------------------------------
+
+    @torch.no_grad()
+    def run(self, pose: torch.Tensor, transl: torch.Tensor, keep: set[tuple[str, int]] | None = None) -> dict:
+        """Every metric with the poses ``pose [F, J, 3, 3]``, ``transl [F, 3]``; ``keep`` names
+        ``("frame", f)`` / ``("novel", i)`` images to return (GT and prediction) for the contact sheet."""
+        heldout, novel, kept = [], [], {}
+        cloth: list[dict] = []
+        pairs = _PairFlicker()
+        test = set(self.test)
+        for frame in sorted(test | set(self.novel_by_frame)):
+            window = self.window(frame)
+            driven = self.drive(frame, pose[window], pose[frame : frame + 1], transl[frame : frame + 1])
+            if frame in test:
+                gt, masks = self.ground_truth(self.subject.frames, [frame])
+                pred, (record,) = self.score(self.render(driven, self.subject.frames, [frame]).rgb, gt, masks)
+                heldout.append({"frame": frame, "name": self.subject.frames.names[frame], **record})
+                pairs.add(frame, pred, gt, masks)
+                if keep and ("frame", frame) in keep:
+                    kept[("frame", frame)] = (gt[0].cpu(), pred[0].cpu())
+                if bool(self.avatar.cloth.any()):
+                    cloth.append(self.cloth(frame, driven))
+            index = self.novel_by_frame.get(frame, [])
+            if index:
+                gt, masks = self.ground_truth(self.novel, index)
+                pred, records = self.score(self.render(driven, self.novel, index).rgb, gt, masks)
+                for j, (i, record) in enumerate(zip(index, records, strict=True)):
+                    novel.append({"view": self.novel.names[i], "frame": frame, **record})
+                    if keep and ("novel", i) in keep:
+                        kept[("novel", i)] = (gt[j].cpu(), pred[j].cpu())
+        result = {
+            "heldout": _section(heldout, "frames"),
+            "novel_view": _section(novel, "views"),
+            "flicker": pairs.value,
+            "flicker_pairs": pairs.count,
+            "cloth": _cloth_section(cloth, int(self.avatar.cloth.sum()), self.config.cloth_samples),
+        }
+        return {"metrics": result, "kept": kept}
+
+    # ----- test-time pose fitting ---------------------------------------------------------------------
+
+    def fit_test_poses(self, pose: torch.Tensor, transl: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, dict]:
+        """Fit the held-out frames' poses (everything else frozen); returns the updated tables and a summary."""
+        cfg = self.config
+        fresh = PoseCorrections.for_body(self.body, pose, transl)
+        gt, masks = self.ground_truth(self.subject.frames, self.test)
+        row = {f: i for i, f in enumerate(self.test)}
+        views = self.subject.frames
+
+        def loss_fn(p: torch.Tensor, t: torch.Tensor, index: torch.Tensor) -> torch.Tensor:
+            frames = index.tolist()
+            slot = {f: b for b, f in enumerate(frames)}
+            total = p.new_zeros(())
+            for b, f in enumerate(frames):
+                # The window's other frames at their current values, as constants: each frame's pose is
+                # fitted to its own image only.
+                window = [p[b] if i == f else p[slot[i]].detach() if i in slot else pose[i] for i in self.window(f)]
+                driven = self.drive(f, torch.stack(window), p[b : b + 1], t[b : b + 1])
+                out = self.render(driven, views, [f])
+                target, mask = gt[row[f] : row[f] + 1], masks[row[f] : row[f] + 1, ..., None].float()
+                pred = on_background(out.rgb, mask[..., 0]) if cfg.mask_prediction else out.rgb
+                l1, dssim = losses.rgb_loss(pred, target, cfg.fit_ssim)
+                sil = losses.silhouette_loss(out.alpha, mask)
+                total = total + cfg.fit_l1 * l1 + cfg.fit_ssim * dssim + cfg.fit_silhouette * sil
+            return total / len(frames)
+
+        start = time.perf_counter()
+        with _frozen(self.avatar):
+            fitted = fit_poses(fresh, loss_fn, torch.tensor(self.test), cfg.pose_fit)
+        seconds = time.perf_counter() - start
+        with torch.no_grad():
+            new_pose, new_transl = fresh()
+        first, last = float(fitted.losses[:, 0].mean()), float(fitted.losses[:, -1].mean())
+        self.log(f"test-time pose fitting of {len(self.test)} held-out frame(s), {cfg.pose_fit.steps} steps: "
+                 f"loss {first:.4f} → {last:.4f} ({seconds:.1f} s)")  # fmt: skip
+        summary = {"frames": len(self.test), "steps": cfg.pose_fit.steps, "seconds": seconds,
+                   "loss_first": _num(first), "loss_last": _num(last)}  # fmt: skip
+        return new_pose.detach(), new_transl.detach(), summary
+
+
+class _PairFlicker:
+    """:func:`~monocloth_warp.metrics.flicker` over the pairs of consecutive frames of a sequence given
+    frame by frame (gaps allowed), pixel-weighted as flicker's own mean over one sequence; only the
+    previous frame is held."""
+
+    def __init__(self) -> None:
+        self.total, self.weight, self.count = 0.0, 0.0, 0
+        self.previous: tuple[int, torch.Tensor, torch.Tensor, torch.Tensor] | None = None
+
+    def add(self, frame: int, pred: torch.Tensor, gt: torch.Tensor, mask: torch.Tensor) -> None:
+        """``pred``, ``gt`` ``[1, H, W, 3]`` and ``mask [1, H, W]`` bool of time frame ``frame``."""
+        if self.previous is not None and self.previous[0] == frame - 1:
+            _, p0, g0, m0 = self.previous
+            weight = float((m0 | mask).sum())
+            if weight > 0:
+                value = flicker(torch.cat([p0, pred]), torch.cat([g0, gt]), torch.cat([m0, mask]), reduction="none")
+                self.total, self.weight, self.count = (
+                    self.total + float(value[0]) * weight,
+                    self.weight + weight,
+                    self.count + 1,
+                )
+        self.previous = (frame, pred, gt, mask)
+
+    @property
+    def value(self) -> float | None:
+        return self.total / self.weight if self.weight > 0 else None
+
+
+def _section(records: list[dict], count: str) -> dict:
+    per = "per_frame" if count == "frames" else "per_view"
+    return {count: len(records), **{k: _mean([r[k] for r in records]) for k in ("psnr", "ssim", "lpips")}, per: records}
+
+
+def _cloth_section(frames: list[dict], gaussians: int, samples: int) -> dict:
+    keys = ("chamfer_cm", "inside_body", "inside_gt_body")
+    out = {"frames": len(frames), "gaussians": gaussians}
+    out.update({k: _mean([f.get(k) for f in frames]) for k in keys})
+    out["chamfer_reference"] = f"{samples} points sampled by area on the ground-truth garment's faces per frame"
+    return out
+
+
+def evaluate(
+    avatar: GaussianAvatar,
+    body,
+    subject: Subject,
+    out_dir: str | Path,
+    config: EvalConfig = EvalConfig(),
+    *,
+    window: int | None = None,
+    corrections: PoseCorrections | None = None,
+    history: Sequence[dict[str, float]] | None = None,
+    fit_seconds: float | None = None,
+    log: Callable[[str], None] = print,
+) -> dict[str, Any]:
+    """Evaluate a fitted avatar on a subject's held-out frames and novel views (module docstring).
+
+    Args:
+        avatar: the fitted avatar (any device; evaluation runs there).
+        body: the body model it was fitted with (moved to the avatar's device).
+        subject: the video; its ``test`` split and ``novel_views`` are evaluated.
+        out_dir: where ``metrics.json``, ``comparison.png`` and ``curves.png`` go (created).
+        config: the protocol's options.
+        window: half-width ``Δ`` of the pose window in frames (0: single-frame input); default
+            ``max(1, round(config.window_seconds · subject.fps))``, as the trainer computes it.
+        corrections: the pose corrections learned for the subject's frames in training (applied to
+            training frames only, e.g. the neighbours inside a held-out frame's window).
+        history: the training log (rows with ``step``, ``total``, ``psnr``, …) for the curves figure;
+            ``fit_seconds`` defaults to its last ``seconds``.
+        log: a line printer.
+
+    Returns:
+        The metrics as written to ``metrics.json`` (floats, ints, strings, lists and None only).
+    """
+    start = time.perf_counter()
+    out_dir = Path(out_dir)
+    if window is None:
+        window = max(1, round(config.window_seconds * subject.fps))
+    if window < 0:
+        raise ValueError(f"window: expected a half-width of ≥ 0 frames, got {window}")
+    device = avatar.offset.device
+    pose, transl = evaluation_poses(subject, body, device, corrections)
+    ev = _Evaluator(avatar, body, subject, config, window, log)
+    notes = []
+    if not ev.test:
+        notes.append(f"subject {subject.name!r} has no held-out (test) frames")
+    if not ev.novel_by_frame:
+        notes.append(f"subject {subject.name!r} has no novel views")
+    if not bool(avatar.cloth.any()):
+        notes.append("the avatar has no cloth Gaussians: no cloth metrics")
+    elif not ev.gt_garments:
+        notes.append("no ground-truth garment mesh: no Chamfer distance")
+    keys = sheet_keys(ev.test, ev.novel, config.sheet_frames, config.sheet_novel_views)
+    stored = ev.run(pose, transl, set(keys))
+    m = stored["metrics"]
+    metrics: dict[str, Any] = {
+        "subject": subject.name,
+        "device": str(device),
+        "protocol": {
+            "background": "white",
+            "masks": "ground-truth mask on ground truth and prediction"
+            if config.mask_prediction
+            else "ground-truth mask on ground truth only",
+            "window_half_width": window,
+            "fps": float(subject.fps),
+            "closim": config.closim,
+            "poses": "stored (training-frame corrections applied to training frames only)",
+        },
+        "fit_seconds": _num(fit_seconds if fit_seconds is not None else _last(history, "seconds")),
+        "heldout": m["heldout"],
+        "novel_view": m["novel_view"],
+        "temporal": {"flicker": _num(m["flicker"]), "pairs": m["flicker_pairs"]},
+        "cloth": m["cloth"],
+        "lpips_note": ev.lpips_note or "LPIPS v0.1 (AlexNet)",
+    }
+    if not m["flicker_pairs"] and ev.test:
+        notes.append("no two consecutive held-out frames: no flicker")
+    if config.fit_test_poses and ev.test:
+        fit_pose, fit_transl, summary = ev.fit_test_poses(pose, transl)
+        fitted = ev.run(fit_pose, fit_transl)["metrics"]
+        metrics["pose_fit"] = {**summary, "config": dataclasses.asdict(config.pose_fit)}
+        metrics["heldout_fitted_poses"] = fitted["heldout"]
+        metrics["novel_view_fitted_poses"] = fitted["novel_view"]
+        metrics["temporal"]["flicker_fitted_poses"] = _num(fitted["flicker"])
+        metrics["cloth_fitted_poses"] = fitted["cloth"]
+    metrics["notes"] = notes
+    metrics["eval_seconds"] = time.perf_counter() - start
+    out_dir.mkdir(parents=True, exist_ok=True)
+    write_figures(out_dir, stored["kept"], keys, subject, history, metrics, log)
+    write_json(out_dir / METRICS_FILE, metrics)
+    log(f"metrics: {out_dir / METRICS_FILE}")
+    return metrics
+
+
+def _last(history: Sequence[dict[str, float]] | None, key: str) -> float | None:
+    rows = [row for row in history or () if key in row]
+    return rows[-1][key] if rows else None
