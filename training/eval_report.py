@@ -33,7 +33,8 @@ def write_figures(
     log: Callable[[str], None],
 ) -> None:
     """The contact sheet of the ``kept`` (ground truth, prediction) ``[H, W, 3]`` images in the order of
-    ``keys`` and, when there is a history, the training curves with the held-out PSNR at the last step.
+    ``keys`` and, when there is a history, the training curves with the held-out PSNR (over the person's
+    pixels, as the trainer logs it) at the last step.
     Records the written files' names under ``metrics["figures"]``."""
     rows = []
     for kind, i in keys:
@@ -52,10 +53,11 @@ def write_figures(
         loss = {
             name: (x, [row.get(name, float("nan")) for row in steps]) for name in ("total", "l1") if name in steps[-1]
         }
-        curves = {"train (sampled frame)": (x, [row.get("psnr", float("nan")) for row in steps])}
+        # The trainer logs PSNR over the person's pixels, so the held-out points are that one too.
+        curves = {"train, sampled frame": (x, [row.get("psnr", float("nan")) for row in steps])}
         for name, key in (("held-out", "heldout"), ("held-out, fitted poses", "heldout_fitted_poses")):
-            if key in metrics and metrics[key]["psnr"] is not None:
-                curves[name] = ([x[-1]], [metrics[key]["psnr"]])
+            if key in metrics and metrics[key]["psnr_masked"] is not None:
+                curves[name] = ([x[-1]], [metrics[key]["psnr_masked"]])
         training_curves(loss, curves, path=out_dir / CURVES_FILE)
         metrics.setdefault("figures", {})["curves"] = CURVES_FILE
     elif history is not None:
@@ -63,7 +65,8 @@ def write_figures(
 
 
 def summary_table(metrics: dict[str, Any]) -> str:
-    """A few lines for the terminal: PSNR / SSIM / LPIPS per section, flicker and cloth metrics."""
+    """A few lines for the terminal: PSNR (whole image, and over the person's pixels), SSIM and LPIPS per
+    section, then flicker and the cloth metrics."""
 
     def cell(value: float | None, spec: str, width: int = 8) -> str:
         return f"{'—' if value is None else format(value, spec):>{width}}"
@@ -74,12 +77,13 @@ def summary_table(metrics: dict[str, Any]) -> str:
         "heldout_fitted_poses": "held-out, fitted poses",
         "novel_view_fitted_poses": "novel views, fitted poses",
     }
-    lines = [f"{'':27s}{'PSNR':>8s}{'SSIM':>8s}{'LPIPS':>8s}{'n':>5s}"]
+    lines = [f"{'':27s}{'PSNR':>8s}{'masked':>8s}{'SSIM':>8s}{'LPIPS':>8s}{'n':>5s}"]
     for key, label in sections.items():
         if key in metrics:
             s = metrics[key]
             count = s.get("frames", s.get("views", 0))
-            values = cell(s["psnr"], ".2f") + cell(s["ssim"], ".4f") + cell(s["lpips"], ".4f")
+            values = cell(s["psnr"], ".2f") + cell(s["psnr_masked"], ".2f") + cell(s["ssim"], ".4f")
+            values += cell(s["lpips"], ".4f")
             lines.append(f"{label:27s}{values}{count:5d}")
     cloth, temporal = metrics["cloth"], metrics["temporal"]
     inside = None if cloth["inside_body"] is None else 100 * cloth["inside_body"]

@@ -9,7 +9,8 @@ The protocol (the paper's Experiments section, and that of the avatar papers it 
   as α (0.5 at the centre of a full window). The render is on white; ground truth and prediction are
   both composited on a white canvas with the ground-truth mask (:func:`~monocloth_warp.metrics.on_background`),
   then compared over the whole image: PSNR, SSIM and LPIPS (when its weights are found locally;
-  otherwise null, with the reason). Values are means over frames (views) of the per-image values.
+  otherwise null, with the reason); ``psnr_masked`` is the PSNR over the mask's pixels only. Values
+  are means over frames (views) of the per-image values.
 * **Poses.** Held-out frames use the subject's stored poses, possibly noisy estimates: corrections
   learned for training frames never apply to them (they do apply to training frames inside a window).
   With ``fit_test_poses`` the held-out frames' poses (root translation and the body joints) are also
@@ -58,6 +59,10 @@ from .eval_report import sheet_keys, summary_table, write_figures
 __all__ = ["METRICS_FILE", "EvalConfig", "evaluate", "evaluation_poses", "summary_table"]
 
 METRICS_FILE = "metrics.json"
+# Per image: PSNR, SSIM, LPIPS of the whole white-composited image (the protocol), and PSNR over the
+# ground-truth mask's pixels only (independent of how much of the frame the person fills; what the
+# trainer logs).
+IMAGE_METRICS = ("psnr", "psnr_masked", "ssim", "lpips")
 
 
 @dataclass(frozen=True)
@@ -210,16 +215,15 @@ class _Evaluator:
         return render(driven.gaussians, vm, Ks, views.width, views.height, self.white, channels="rgb")
 
     def score(self, pred: torch.Tensor, gt: torch.Tensor, masks: torch.Tensor) -> tuple[torch.Tensor, list[dict]]:
-        """The compared prediction ``[C, H, W, 3]`` and ``C`` records of PSNR, SSIM, LPIPS."""
+        """The compared prediction ``[C, H, W, 3]`` and ``C`` records of :data:`IMAGE_METRICS`."""
         if self.config.mask_prediction:
             pred = on_background(pred, masks)
         pred = pred.clamp(0.0, 1.0)
-        values = {"psnr": psnr(pred, gt), "ssim": ssim(pred, gt)}
+        values = {"psnr": psnr(pred, gt), "psnr_masked": psnr(pred, gt, masks), "ssim": ssim(pred, gt)}
         if self.lpips is not None:
             values["lpips"] = self.lpips(pred, gt)
         records = [
-            {k: _num(values[k][i]) if k in values else None for k in ("psnr", "ssim", "lpips")}
-            for i in range(pred.shape[0])
+            {k: _num(values[k][i]) if k in values else None for k in IMAGE_METRICS} for i in range(pred.shape[0])
         ]
         return pred, records
 
@@ -242,9 +246,9 @@ class _Evaluator:
     # ----- a pass over the held-out frames and novel views -------------------------------------------
 
     @torch.no_grad()
-    def run(self, pose: torch.Tensor, transl: torch.Tensor, keep: set[tuple[str, int]] | None = None) -> dict:
-        """Every metric with the poses ``pose [F, J, 3, 3]``, ``transl [F, 3]``; ``keep`` names
-        ``("frame", f)`` / ``("novel", i)`` images to return (GT and prediction) for the contact sheet."""
+    def run(self, pose: torch.Tensor, transl: torch.Tensor, keep: set[tuple[str, int]] | None = None):
+        """Every metric with the poses ``pose [F, J, 3, 3]``, ``transl [F, 3]``, and the images ``keep``
+        names (``("frame", f)`` / ``("novel", i)`` → compared ground truth and prediction, on the CPU)."""
         heldout, novel, kept = [], [], {}
         cloth: list[dict] = []
         pairs = _PairFlicker()
@@ -276,7 +280,7 @@ class _Evaluator:
             "flicker_pairs": pairs.count,
             "cloth": _cloth_section(cloth, int(self.avatar.cloth.sum()), self.config.cloth_samples),
         }
-        return {"metrics": result, "kept": kept}
+        return result, kept
 
     # ----- test-time pose fitting ---------------------------------------------------------------------
 
@@ -349,7 +353,7 @@ class _PairFlicker:
 
 def _section(records: list[dict], count: str) -> dict:
     per = "per_frame" if count == "frames" else "per_view"
-    return {count: len(records), **{k: _mean([r[k] for r in records]) for k in ("psnr", "ssim", "lpips")}, per: records}
+    return {count: len(records), **{k: _mean([r[k] for r in records]) for k in IMAGE_METRICS}, per: records}
 
 
 def _cloth_section(frames: list[dict], gaussians: int, samples: int) -> dict:
@@ -411,16 +415,14 @@ def evaluate(
     elif not ev.gt_garments:
         notes.append("no ground-truth garment mesh: no Chamfer distance")
     keys = sheet_keys(ev.test, ev.novel, config.sheet_frames, config.sheet_novel_views)
-    stored = ev.run(pose, transl, set(keys))
-    m = stored["metrics"]
+    m, kept = ev.run(pose, transl, set(keys))
+    masks = "on ground truth and prediction" if config.mask_prediction else "on ground truth only"
     metrics: dict[str, Any] = {
         "subject": subject.name,
         "device": str(device),
         "protocol": {
             "background": "white",
-            "masks": "ground-truth mask on ground truth and prediction"
-            if config.mask_prediction
-            else "ground-truth mask on ground truth only",
+            "masks": f"ground-truth mask {masks}",
             "window_half_width": window,
             "fps": float(subject.fps),
             "closim": config.closim,
@@ -435,9 +437,11 @@ def evaluate(
     }
     if not m["flicker_pairs"] and ev.test:
         notes.append("no two consecutive held-out frames: no flicker")
-    if config.fit_test_poses and ev.test:
+    if config.fit_test_poses and not ev.test:
+        notes.append("no held-out frames: no test-time pose fitting")
+    elif config.fit_test_poses:
         fit_pose, fit_transl, summary = ev.fit_test_poses(pose, transl)
-        fitted = ev.run(fit_pose, fit_transl)["metrics"]
+        fitted, _ = ev.run(fit_pose, fit_transl)
         metrics["pose_fit"] = {**summary, "config": dataclasses.asdict(config.pose_fit)}
         metrics["heldout_fitted_poses"] = fitted["heldout"]
         metrics["novel_view_fitted_poses"] = fitted["novel_view"]
@@ -446,7 +450,7 @@ def evaluate(
     metrics["notes"] = notes
     metrics["eval_seconds"] = time.perf_counter() - start
     out_dir.mkdir(parents=True, exist_ok=True)
-    write_figures(out_dir, stored["kept"], keys, subject, history, metrics, log)
+    write_figures(out_dir, kept, keys, subject, history, metrics, log)
     write_json(out_dir / METRICS_FILE, metrics)
     log(f"metrics: {out_dir / METRICS_FILE}")
     return metrics

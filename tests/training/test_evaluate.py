@@ -43,7 +43,7 @@ def fitted(tiny_subject, anny_star, tmp_path_factory):
 
 def heldout_only(subject, test: list[int]):
     """The subject with only ``test`` held out and no novel views (keeps a test to a few renders)."""
-    splits = {"train": subject.splits["train"], "test": torch.tensor(test)}
+    splits = {"train": subject.splits["train"], "test": torch.tensor(test, dtype=torch.int64)}
     return dataclasses.replace(subject, splits=splits, novel_views=None)
 
 
@@ -59,7 +59,7 @@ def test_metrics_file(fitted, tiny_subject, tmp_path):
     assert metrics["heldout"]["frames"] == 2 and metrics["novel_view"]["views"] == 8
     for section in ("heldout", "novel_view"):
         s = metrics[section]
-        assert 10 < s["psnr"] < 60 and 0 < s["ssim"] <= 1
+        assert 10 < s["psnr_masked"] < s["psnr"] < 60 and 0 < s["ssim"] <= 1
         assert s["lpips"] is None or s["lpips"] >= 0
         rows = s["per_frame" if section == "heldout" else "per_view"]
         assert s["psnr"] == pytest.approx(sum(r["psnr"] for r in rows) / len(rows))
@@ -89,8 +89,9 @@ def test_heldout_metric_is_the_shared_forward_pass_on_white(fitted, tiny_subject
         out = render(frame.gaussians, views.viewmats[8:9].float(), views.Ks[8:9].float(), 48, 48, torch.ones(3))
     mask = views.masks[8:9]
     gt = on_background(views.images[8:9].float() / 255, mask)
-    expected = psnr(on_background(out.rgb, mask).clamp(0, 1), gt)
-    assert metrics["heldout"]["psnr"] == pytest.approx(float(expected), abs=1e-4)
+    pred = on_background(out.rgb, mask).clamp(0, 1)
+    assert metrics["heldout"]["psnr"] == pytest.approx(float(psnr(pred, gt)), abs=1e-4)
+    assert metrics["heldout"]["psnr_masked"] == pytest.approx(float(psnr(pred, gt, mask)), abs=1e-4)
 
 
 def test_training_corrections_apply_to_training_frames_only(fitted, tiny_subject):
@@ -146,18 +147,28 @@ def test_pose_fitting_recovers_perturbed_test_poses(fitted, tiny_subject, tmp_pa
 
 def test_every_device_gives_the_same_metrics(fitted, tiny_subject, device, tmp_path):
     """The whole protocol (renders, cloth metrics, a short pose fit) on ``device``, against the CPU's numbers."""
+    if device.type == "cpu":
+        pytest.skip("the CPU is the reference; every other test runs there")
     subject = dataclasses.replace(heldout_only(tiny_subject, [8, 9]), novel_views=tiny_subject.novel_views)
     config = EvalConfig(fit_test_poses=True, pose_fit=PoseFitConfig(steps=2))
-    avatar = copy.deepcopy(fitted.avatar).to(device)
-    metrics = evaluate(avatar, fitted.body, subject, tmp_path / "dev", config, **QUIET)
-    assert metrics["device"] == str(device) and metrics["heldout_fitted_poses"]["frames"] == 2
-    if device.type == "cpu":
-        return
+    metrics = evaluate(copy.deepcopy(fitted.avatar).to(device), fitted.body, subject, tmp_path / "dev", config, **QUIET)
     reference = evaluate(fitted.avatar, fitted.body, subject, tmp_path / "cpu", config, **QUIET)
+    assert metrics["device"] == str(device) and metrics["heldout_fitted_poses"]["frames"] == 2
     for section in ("heldout", "novel_view", "heldout_fitted_poses"):
         assert metrics[section]["psnr"] == pytest.approx(reference[section]["psnr"], abs=0.05), section
     for key in ("chamfer_cm", "inside_body", "inside_gt_body"):
         assert metrics["cloth"][key] == pytest.approx(reference["cloth"][key], abs=0.01), key
+
+
+def test_nothing_held_out_gives_nulls_and_notes(fitted, tiny_subject, tmp_path):
+    config = EvalConfig(fit_test_poses=True)
+    metrics = evaluate(fitted.avatar, fitted.body, heldout_only(tiny_subject, []), tmp_path, config, **QUIET)
+    assert metrics["heldout"]["frames"] == 0 and metrics["heldout"]["psnr"] is None
+    assert metrics["novel_view"]["views"] == 0 and metrics["temporal"]["flicker"] is None
+    assert metrics["cloth"]["chamfer_cm"] is None and "heldout_fitted_poses" not in metrics
+    assert any("no held-out" in note for note in metrics["notes"])
+    assert json.loads((tmp_path / "metrics.json").read_text())["heldout"]["lpips"] is None
+    assert "—" in summary_table(metrics)
 
 
 def test_bad_arguments(fitted, tiny_subject, tmp_path):
