@@ -5,7 +5,8 @@ metrics.json (masked white-background PSNR / SSIM / LPIPS, temporal flicker, and
 the cloth's Chamfer distance to the ground-truth garment and its share inside the body), a GT | ours |
 error contact sheet and, when the fit's log.jsonl is found, the training curves. Held-out frames use
 the subject's stored poses; --fit-test-poses also fits them to their images (avatar frozen) and
-reports every metric both ways. LPIPS needs local weights (--lpips-backbone/--lpips-linear, or
+reports every metric both ways. The pose window and whether CloSim drives the cloth are the fit's
+when the avatar file records them (else 0.2 s and CloSim). LPIPS needs local weights (--lpips-backbone/--lpips-linear, or
 torch hub's cache and the lpips package); without them it is reported as unavailable.
 
 examples:
@@ -31,7 +32,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--fit-test-poses", action="store_true", help="also fit the held-out frames' poses to their images")
     p.add_argument("--pose-fit-steps", type=int, metavar="N", help="Adam steps of that fit (default 100)")
     p.add_argument("--window-seconds", type=float, metavar="S",
-                   help="Δt of CloSim's pose window (default: the fit's, else 0.2)")  # fmt: skip
+                   help="Δt of CloSim's pose window (default: the fit's window, else 0.2 s)")  # fmt: skip
     p.add_argument("--no-closim", action="store_true", help="drive the cloth by skinning only (an LBS-only avatar)")
     p.add_argument("--log", type=Path, metavar="JSONL", help="the fit's log.jsonl (default: beside the avatar file)")
     p.add_argument("--device", default="cpu", help="cpu (default) or cuda[:i]")
@@ -86,11 +87,12 @@ def run(args: argparse.Namespace) -> int:
         subject = load_subject(args.subject)
         body = load_body_model(info["body"]["model"], **{**info["body"]["options"], "device": device})
         evaluation_poses(subject, body)  # the subject's poses must be for this body model
-        # What the fit recorded about itself, where it did (older avatar files: the defaults).
+        # What the fit recorded about itself, where it did: its window half-width in frames and
+        # whether CloSim drove the cloth (avatar files without them: 0.2 s and CloSim).
         fitted = info.get("subject", {})
-        window_seconds = args.window_seconds if args.window_seconds is not None else fitted.get("window_seconds", 0.2)
+        window = fitted.get("window") if args.window_seconds is None else None
         config = EvalConfig(
-            window_seconds=window_seconds,
+            window_seconds=0.2 if args.window_seconds is None else args.window_seconds,
             closim=not args.no_closim and fitted.get("closim", True),
             fit_test_poses=args.fit_test_poses,
             lpips_backbone=None if args.lpips_backbone is None else str(args.lpips_backbone),
@@ -103,7 +105,7 @@ def run(args: argparse.Namespace) -> int:
             raise FileNotFoundError(f"--log: no such file: {log_path}")
         history = _history(log_path) if log_path.is_file() else None
     out = args.out if args.out is not None else Path("runs") / "eval" / args.avatar.stem
-    metrics = evaluate(avatar.eval(), body, subject, out, config, history=history, log=log)
+    metrics = evaluate(avatar.eval(), body, subject, out, config, window=window, history=history, log=log)
     print(summary_table(metrics))
     print(out / "metrics.json")
     return 0

@@ -5,6 +5,7 @@ from __future__ import annotations
 import json
 
 import pytest
+import torch
 from test_cli import monocloth
 
 from monocloth_warp.cli import main
@@ -14,12 +15,16 @@ from monocloth_warp.training.trainer import Trainer
 
 @pytest.fixture(scope="module")
 def avatar_file(tiny_subject, anny_star, tmp_path_factory):
-    """An avatar file as a fit writes it (colours from the images, a cloth set), with a log beside it."""
+    """An avatar file as a fit writes it (colours from the images, a cloth set), with a log beside it;
+    its subject info records the fit's window (3 frames) and that CloSim was off."""
     run = tmp_path_factory.mktemp("run")
     trainer = Trainer(preset("fast"), tiny_subject, anny_star, {}, run, log=lambda _line: None)
     trainer.initialise_colours()
     trainer.decompose()
     trainer.save_avatar(run / "avatar.pt")
+    data = torch.load(run / "avatar.pt", weights_only=False)
+    data["subject"].update(window=3, closim=False)
+    torch.save(data, run / "avatar.pt")
     rows = [{"step": s, "total": 1.0 / s, "l1": 0.5 / s, "psnr": 20.0 + s, "seconds": 0.5 * s} for s in (1, 2, 3)]
     (run / "log.jsonl").write_text("".join(json.dumps(r) + "\n" for r in rows))
     return run / "avatar.pt"
@@ -41,7 +46,8 @@ def test_run_writes_metrics_and_prints_a_table(avatar_file, tiny_subject, tmp_pa
     assert any(line.startswith("held-out frames") for line in lines)
     metrics = json.loads((out / "metrics.json").read_text())
     assert metrics["heldout"]["frames"] == 2 and metrics["novel_view"]["views"] == 8
-    assert metrics["heldout"]["psnr"] > 10 and metrics["protocol"]["window_half_width"] == 6
+    assert metrics["heldout"]["psnr"] > 10
+    assert metrics["protocol"]["window_half_width"] == 3 and metrics["protocol"]["closim"] is False
     assert metrics["fit_seconds"] == 1.5, "read from the log.jsonl beside the avatar"
     assert (out / "curves.png").is_file() and (out / "comparison.png").is_file()
 

@@ -14,7 +14,7 @@ import torch
 from monocloth_warp.avatar import render
 from monocloth_warp.avatar.drive import drive_frame, window_position
 from monocloth_warp.body.refine import PoseCorrections, PoseFitConfig
-from monocloth_warp.metrics import on_background, psnr
+from monocloth_warp.metrics import LPIPS, on_background, psnr
 from monocloth_warp.training.config import preset, with_overrides
 from monocloth_warp.training.evaluate import EvalConfig, evaluate, evaluation_poses, summary_table
 from monocloth_warp.training.trainer import Trainer
@@ -158,6 +158,23 @@ def test_every_device_gives_the_same_metrics(fitted, tiny_subject, device, tmp_p
         assert metrics[section]["psnr"] == pytest.approx(reference[section]["psnr"], abs=0.05), section
     for key in ("chamfer_cm", "inside_body", "inside_gt_body"):
         assert metrics["cloth"][key] == pytest.approx(reference["cloth"][key], abs=0.01), key
+
+
+def test_lpips_from_given_weight_files(fitted, tiny_subject, tmp_path):
+    """Weight files in the two published layouts (values made up here: this checks the plumbing, not LPIPS)."""
+    torch.manual_seed(0)
+    network = LPIPS()
+    for lin in network.lins:
+        torch.nn.init.uniform_(lin.weight)  # LPIPS's calibration weights are non-negative
+    backbone, linear = tmp_path / "alexnet.pth", tmp_path / "alex.pth"
+    torch.save(network.net.state_dict(), backbone)
+    torch.save({f"lin{k.replace('.', '.model.1.', 1)}": v for k, v in network.lins.state_dict().items()}, linear)
+    config = EvalConfig(lpips_backbone=str(backbone), lpips_linear=str(linear))
+    metrics = evaluate(
+        fitted.avatar, fitted.body, heldout_only(tiny_subject, [8, 9]), tmp_path / "out", config, **QUIET
+    )
+    assert metrics["lpips_note"] == "LPIPS v0.1 (AlexNet)"
+    assert metrics["heldout"]["lpips"] > 0 and all(r["lpips"] is not None for r in metrics["heldout"]["per_frame"])
 
 
 def test_nothing_held_out_gives_nulls_and_notes(fitted, tiny_subject, tmp_path):
