@@ -6,8 +6,9 @@ the cloth's Chamfer distance to the ground-truth garment and its share inside th
 error contact sheet and, when the fit's log.jsonl is found, the training curves. Held-out frames use
 the subject's stored poses; --fit-test-poses also fits them to their images (avatar frozen) and
 reports every metric both ways. The pose window and whether CloSim drives the cloth are the fit's
-when the avatar file records them (else 0.2 s and CloSim). LPIPS needs local weights (--lpips-backbone/--lpips-linear, or
-torch hub's cache and the lpips package); without them it is reported as unavailable.
+when the avatar file records them (else 0.2 s and CloSim). LPIPS needs local weights
+(--lpips-backbone/--lpips-linear, or torch hub's cache and the lpips package); without them it is
+reported as unavailable.
 
 examples:
   monocloth eval runs/fit/avatar.pt --subject ~/.cache/monocloth_warp/subjects/default
