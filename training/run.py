@@ -7,6 +7,7 @@ the run directory.
 
 from __future__ import annotations
 
+import dataclasses
 import os
 from collections.abc import Callable
 from dataclasses import dataclass
@@ -18,6 +19,8 @@ from monocloth_warp.errors import UserError
 
 from .checkpoint import write_json_atomic
 from .config import FitConfig
+from .eval_report import summary_table
+from .evaluate import EvalConfig, evaluate
 from .trainer import Trainer
 
 
@@ -30,11 +33,15 @@ def versions() -> dict[str, str]:
     return {"monocloth_warp": __version__, "torch": torch.__version__, "warp": warp.__version__}
 
 
+DEFAULT_EVALUATION = EvalConfig()
+
+
 @dataclass(frozen=True)
 class FitResult:
     run_dir: Path
     avatar: Path
     trainer: Trainer
+    metrics: dict | None  # metrics.json's content (None when evaluation was skipped)
 
 
 def body_for_subject(subject, device: torch.device | str = "cpu"):
@@ -80,6 +87,7 @@ def run_fit(
     run_dir: str | Path,
     *,
     resume: bool = False,
+    evaluation: EvalConfig | None = DEFAULT_EVALUATION,
     default_subject=None,
     log: Callable[[str], None] = print,
     progress: bool = True,
@@ -92,6 +100,8 @@ def run_fit(
         config: the resolved fit configuration.
         run_dir: where config.json, log.jsonl, checkpoints/ and avatar.pt go.
         resume: continue from the newest checkpoint in ``run_dir``.
+        evaluation: how to evaluate the fit at the end (held-out frames, novel views, geometry) into
+            ``run_dir/metrics.json``; None skips it.
     """
     from monocloth_warp.data import load_subject
     from monocloth_warp.data.default_subject import DefaultSubjectConfig, make_default_subject
@@ -111,4 +121,23 @@ def run_fit(
     avatar = run_dir / "avatar.pt"
     trainer.save_avatar(avatar)
     log(f"avatar written to {avatar} ({trainer.fit_seconds:.0f} s of fitting)")
-    return FitResult(run_dir, avatar, trainer)
+    metrics = None
+    if evaluation is not None:
+        ab = config.ablation
+        evaluation = dataclasses.replace(
+            evaluation, window_seconds=config.data.window_seconds, closim=evaluation.closim and not ab.no_closim
+        )
+        metrics = evaluate(
+            trainer.avatar,
+            trainer.body,
+            subject,
+            run_dir,
+            evaluation,
+            window=0 if ab.no_temporal else trainer.window,
+            corrections=trainer.corrections,
+            history=trainer.history,
+            fit_seconds=trainer.fit_seconds,
+            log=log,
+        )
+        log(summary_table(metrics))
+    return FitResult(run_dir, avatar, trainer, metrics)

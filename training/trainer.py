@@ -24,7 +24,7 @@ import torch
 from tqdm.auto import tqdm
 
 from monocloth_warp.avatar import GaussianAvatar, render, template_from_body
-from monocloth_warp.avatar.drive import drive_frame, window_indices
+from monocloth_warp.avatar.drive import drive_frame, window_indices, window_position
 from monocloth_warp.avatar.io import avatar_file
 from monocloth_warp.body.refine import PoseCorrections
 from monocloth_warp.data import Subject
@@ -174,8 +174,7 @@ class Trainer:
         lo, hi = window[0], window[2]
         candidates = train[(train >= lo) & (train <= hi)]
         t = int(candidates[torch.randint(len(candidates), (1,), generator=self.generator)])
-        alpha = (t - lo) / max(1, hi - lo)
-        return window, t, alpha
+        return window, t, window_position(window, t)
 
     def frame_poses(self, frames: list[int]) -> tuple[torch.Tensor, torch.Tensor]:
         """Corrected poses of frames (CPU indices keep the range check off the device)."""
@@ -379,5 +378,11 @@ class Trainer:
         self._rest = None if rest is None else (rest[0], rest[1].to(self.device))
 
     def save_avatar(self, path: Path) -> None:
-        info = {"name": self.subject.name, "fps": self.data.fps}
+        ab = self.config.ablation
+        info = {
+            "name": self.subject.name,
+            "fps": self.data.fps,
+            "window": 0 if ab.no_temporal else self.window,  # CloSim's pose window half-width, frames
+            "closim": not ab.no_closim,
+        }
         save_atomic(avatar_file(self.avatar, self.body.name, self.body_options, info), path)

@@ -54,6 +54,12 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--downscale", type=int, help="shrink the subject's images by this integer factor")
     for name in ABLATIONS:
         p.add_argument(f"--{name.replace('_', '-')}", action="store_true", help=f"ablation: {name.replace('_', ' ')}")
+    p.add_argument("--no-eval", action="store_true", help="skip the evaluation at the end")
+    p.add_argument(
+        "--fit-test-poses",
+        action="store_true",
+        help="also evaluate with test-time pose fitting of held-out frames (slow on a CPU)",
+    )
     p.add_argument("-q", "--quiet", action="store_true", help="no progress on stderr")
 
 
@@ -105,6 +111,7 @@ def run(args: argparse.Namespace) -> int:
     quiet_warp()
     import torch
 
+    from monocloth_warp.training.evaluate import EvalConfig
     from monocloth_warp.training.run import run_fit
 
     if config.device.startswith("cuda") and not torch.cuda.is_available():
@@ -112,7 +119,10 @@ def run(args: argparse.Namespace) -> int:
     name = args.subject.name if args.subject is not None else "default"
     out = args.out or Path("runs") / f"{name}-{args.preset}"
     log = log_to_stderr(args.quiet)
-    result = run_fit(args.subject, config, out, resume=args.resume, log=log, progress=not args.quiet)
+    evaluation = None if args.no_eval else EvalConfig(fit_test_poses=args.fit_test_poses)
+    result = run_fit(
+        args.subject, config, out, resume=args.resume, evaluation=evaluation, log=log, progress=not args.quiet
+    )
     print(result.avatar)
     return 0
 
