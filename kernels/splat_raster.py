@@ -13,16 +13,26 @@ It stores the final transmittance ``T_final`` and the sorted-list index of the l
 **Backward** (``rasterize_backward`` below): each pixel walks its list back to front from its last
 contributor, rebuilding ``T_i = T_{i+1} / (1 − α_i)`` and the suffix sums ``S_i = Σ_{j>i} w_j f_j +
 T_final · bg``, so that ``∂out/∂α_i = T_i f_i − S_i / (1 − α_i)``. The gradients of one Gaussian are
-summed over the pixels of a block with a tile reduction (``wp.tile_sum``, a warp shuffle when the block
-is one warp) and added to global memory once per block by one thread, not once per pixel; Gaussians
-whose box misses the block, or that reach none of its pixels, cost no reduction or no global add.
+summed over the pixels of a block and added to global memory once per block, not once per pixel;
+Gaussians that reach none of a block's pixels cost no global add.
 
-Layout of the work, identical in both passes and on both devices: a launch block covers ``rows`` rows
-of one 16×16 tile, for one camera and one chunk of ``K`` feature channels; the block's threads load
-batches of the tile's Gaussians cooperatively into shared memory, then each thread composites its
-pixels against the batch. On CUDA a block has one thread per pixel (forward: the whole tile, 256
-threads; backward: 2 rows, one warp). Warp's CPU backend runs one thread per block, which then loops
-over the block's pixels with the very same code, so the CPU tests exercise the CUDA code path.
+A launch block covers ``rows`` rows of one 16×16 tile, for one camera and one chunk of ``K`` feature
+channels. Both kernels have two loop orders over a block's (pixel, Gaussian) pairs, chosen per device
+by :class:`LaunchShape`; the per-pair arithmetic (``sigma_at``, ``alpha_of``, ``pixel_grads``) is
+shared, and each pixel sees the same Gaussians in the same order, so both orders give the same image
+to the last bit and the same gradients up to the order of the per-block sums:
+
+* **pixel-major** (CUDA): one thread per pixel. The block's threads load batches of the tile's
+  Gaussians cooperatively into shared memory, then each thread composites its pixel against the
+  batch. The backward block is one warp, so the per-Gaussian sum is a warp shuffle (``wp.tile_sum``).
+* **Gaussian-major** (CPU, where Warp runs one thread per block): the thread walks the tile's list
+  once and visits only the pixels of each Gaussian's box (``pixel_span``), keeping the block's pixel
+  state in block scratch (shared-storage tiles). A Gaussian's box is a few pixels wide while a tile
+  has 256, so this skips most pairs before any arithmetic, and per-Gaussian work (loading its record
+  and feature, the σ cut-off) is done once per block instead of once per pixel. The box is
+  projection's opacity-aware one grown by at least half a pixel, so every pixel it leaves out has
+  α < 1/255 by a wide margin: skipping it changes nothing. Likewise a pixel whose σ exceeds
+  ``ln(255 · opacity)`` by ``SIGMA_MARGIN`` is skipped before the exponential, as the α test would.
 
 Feature channels are composited ``K`` at a time (``K`` ∈ {4, 8}, the accumulators stay in registers);
 wider features run as several chunks, each recomputing α.
@@ -46,26 +56,35 @@ RECORD = 10
 GRAD_RECORD = 8
 #: Channel widths compiled; wider features are split into chunks of the widest.
 CHANNEL_WIDTHS = (4, 8)
+#: σ above ``ln(opacity / (1/255))`` by this much gives α < e^-0.001 / 255: skipped without ``exp``
+#: (rounding of σ, the logarithm and the exponential is below 1e-6 relative, far inside the margin).
+SIGMA_MARGIN = 1e-3
 
 
 @dataclass(frozen=True)
 class LaunchShape:
-    """How one pass is cut into blocks: ``rows`` pixel rows of a tile per block, ``batch`` Gaussians per load."""
+    """How one pass is cut into blocks and walked.
+
+    ``rows`` pixel rows of a tile per block. Pixel-major (``gaussian_major=False``): one thread per
+    pixel on CUDA, Gaussians loaded ``batch`` at a time into shared memory. Gaussian-major: one thread
+    per block walking the tile's list once (``batch`` is unused).
+    """
 
     rows: int
     batch: int
+    gaussian_major: bool = False
 
     def block_dim(self, is_cuda: bool) -> int:
-        return TILE_SIZE * self.rows if is_cuda else 1
+        return TILE_SIZE * self.rows if is_cuda and not self.gaussian_major else 1
 
 
 #: One thread per pixel on CUDA; batches as large as the block (gsplat's choice) in the forward pass.
 FORWARD_CUDA = LaunchShape(rows=16, batch=256)
 #: One warp per block on CUDA, so the per-Gaussian reduction is a warp shuffle.
 BACKWARD_CUDA = LaunchShape(rows=2, batch=32)
-#: On the CPU a thread reloads the batches for each of its pixels: small batches waste less.
-FORWARD_CPU = LaunchShape(rows=16, batch=32)
-BACKWARD_CPU = LaunchShape(rows=2, batch=32)
+#: On the CPU one thread walks each whole tile's list once per pass.
+FORWARD_CPU = LaunchShape(rows=16, batch=0, gaussian_major=True)
+BACKWARD_CPU = LaunchShape(rows=16, batch=0, gaussian_major=True)
 
 
 def channel_width(num_channels: int) -> int:
@@ -87,6 +106,7 @@ def _make_kernels(s: type, width: int, fwd: LaunchShape, bwd: LaunchShape):
     alpha_max = s(ALPHA_MAX)
     alpha_min = s(ALPHA_THRESHOLD)
     trans_min = s(TRANSMITTANCE_MIN)
+    sigma_margin = s(SIGMA_MARGIN)
     tile = TILE_SIZE
     f_rows, f_batch, f_pixels, f_bands = fwd.rows, fwd.batch, TILE_SIZE * fwd.rows, TILE_SIZE // fwd.rows
     b_rows, b_batch, b_pixels, b_bands = bwd.rows, bwd.batch, TILE_SIZE * bwd.rows, TILE_SIZE // bwd.rows
@@ -94,6 +114,90 @@ def _make_kernels(s: type, width: int, fwd: LaunchShape, bwd: LaunchShape):
     @wp.func
     def sigma_at(r: record, dx: s, dy: s) -> s:
         return half * (r[2] * dx * dx + r[4] * dy * dy) + r[3] * dx * dy
+
+    @wp.func
+    def alpha_of(opacity: s, sigma: s) -> s:
+        # α of a pair, or 0 where the rules skip it (an accepted α is at least 1/255)
+        alpha = wp.min(alpha_max, opacity * wp.exp(-sigma))
+        if sigma < zero or alpha < alpha_min:
+            return zero
+        return alpha
+
+    @wp.func
+    def sigma_cut(r: record) -> s:
+        return wp.log(r[5] / alpha_min) + sigma_margin
+
+    @wp.func
+    def row_span(r: record, lo: int, hi: int) -> wp.vec2i:
+        # Rows lo..hi whose pixel centres lie within the box's half-height r[8] plus half a pixel;
+        # empty when first > last. Clamped as floats so that far-away boxes cannot overflow.
+        first = wp.max(wp.ceil(r[1] - r[8] - one), s(lo))
+        last = wp.min(wp.floor(r[1] + r[8]), s(hi))
+        return wp.vec2i(int(first), int(last))
+
+    @wp.func
+    def column_span(r: record, dy: s, cut: s, lo: int, hi: int) -> wp.vec2i:
+        # Columns lo..hi of the row at offset dy whose pixel centres may have σ ≤ cut: the chord
+        # mean_x + b dy / a ± sqrt(2 a cut − det dy²) / a of the ellipse, grown by half a pixel plus
+        # 1e-3 of the box's half-width (far beyond the rounding of the chord, whose error grows like
+        # sqrt(ulp) · half-width near the ellipse's top and bottom).
+        disc = wp.max(s(2.0) * r[2] * cut - (r[2] * r[4] - r[3] * r[3]) * dy * dy, zero)
+        centre = r[0] + r[3] * dy / r[2] - half
+        reach = wp.sqrt(disc) / r[2] + half + s(1e-3) * r[7]
+        first = wp.max(wp.ceil(centre - reach), s(lo))
+        last = wp.min(wp.floor(centre + reach), s(hi))
+        return wp.vec2i(int(first), int(last))
+
+    @wp.func
+    def pixel_grads(
+        r: record,
+        features: wp.array2d(dtype=vec_k),
+        feature_row: int,
+        chunk: int,
+        dx: s,
+        dy: s,
+        sigma: s,
+        v_c: vec_k,
+        v_a: s,
+        v_z: s,
+        trans_final: s,
+        trans: s,
+        suffix: vec_k,
+        suffix_z: s,
+    ):
+        # One pixel's step back over one Gaussian: the pixel's new (T, S, S_z) and the Gaussian's
+        # gradient record and feature gradient from this pixel (zero, with a zero count, if skipped).
+        g_rec = grad_record()
+        g_feat = vec_k()
+        vis = wp.exp(-sigma)
+        raw = r[5] * vis
+        alpha = wp.min(alpha_max, raw)
+        if sigma >= zero and alpha >= alpha_min:
+            ra = one / (one - alpha)
+            trans = trans * ra
+            w = alpha * trans
+            f = features[feature_row, chunk]
+            g_feat = w * v_c
+            v_al = wp.dot(v_c, trans * f - ra * suffix)
+            v_al += v_z * (trans * r[6] - ra * suffix_z) + v_a * trans_final * ra
+            suffix += w * f
+            suffix_z += w * r[6]
+            v_sig = zero
+            v_op = zero
+            if raw <= alpha_max:
+                v_sig = -alpha * v_al
+                v_op = vis * v_al
+            g_rec = grad_record(
+                v_sig * (r[2] * dx + r[3] * dy),
+                v_sig * (r[3] * dx + r[4] * dy),
+                half * dx * dx * v_sig,
+                dx * dy * v_sig,
+                half * dy * dy * v_sig,
+                v_op,
+                w * v_z,
+                one,  # counts the pixels this Gaussian reached
+            )
+        return trans, suffix, suffix_z, g_rec, g_feat
 
     @wp.kernel(enable_backward=False, module="unique")
     def rasterize_forward(
@@ -123,53 +227,107 @@ def _make_kernels(s: type, width: int, fwd: LaunchShape, bwd: LaunchShape):
         tx = ct - cam * tiles_per_cam - ty * tiles_x
         start = tile_offsets[ct]
         end = tile_offsets[ct + 1]
-        num_batches = (end - start + f_batch - 1) // f_batch
         bg = backgrounds[cam, chunk]
-        for p in range(lane, f_pixels, threads):
-            px = tx * tile + p % tile
-            py = ty * tile + band * f_rows + p // tile
-            inside = px < width and py < height
-            pxf = s(px) + half
-            pyf = s(py) + half
-            trans = one
-            acc = vec_k()
-            depth = zero
-            last = start - 1
-            done = int(0)
-            if not inside:
-                done = 1
-            for b in range(num_batches):
-                base = start + b * f_batch
-                ids = wp.tile_load(flat_ids, shape=(f_batch,), offset=(base,), storage="shared")
-                batch = wp.tile_load_indexed(records, indices=ids, shape=(f_batch,), axis=0, storage="shared")
-                if done == 0:
-                    for j in range(wp.min(f_batch, end - base)):
-                        r = batch[j]
-                        dx = r[0] - pxf
-                        dy = r[1] - pyf
-                        sigma = sigma_at(r, dx, dy)
-                        alpha = wp.min(alpha_max, r[5] * wp.exp(-sigma))
-                        if sigma < zero or alpha < alpha_min:
+        x0 = tx * tile
+        y0 = ty * tile + band * f_rows
+        if wp.static(fwd.gaussian_major):
+            cols = wp.min(tile, width - x0)
+            rows = wp.min(f_rows, height - y0)
+            live = cols * rows  # pixels still compositing
+            # block-local pixel q = (y − y0) · 16 + (x − x0)
+            trans_t = wp.tile_ones(shape=(f_pixels,), dtype=s, storage="shared")
+            acc_t = wp.tile_zeros(shape=(f_pixels,), dtype=vec_k, storage="shared")
+            depth_t = wp.tile_zeros(shape=(f_pixels,), dtype=s, storage="shared")
+            last_t = wp.tile_full(shape=(f_pixels,), value=start - 1, dtype=int, storage="shared")
+            done_t = wp.tile_zeros(shape=(f_pixels,), dtype=int, storage="shared")
+            for j in range(start, end):
+                if live <= 0:
+                    break
+                gid = flat_ids[j]
+                r = records[gid]
+                ys = row_span(r, y0, y0 + rows - 1)
+                if ys[0] > ys[1]:
+                    continue
+                f = features[gid - cam * num_gauss, chunk]
+                cut = sigma_cut(r)
+                for py in range(ys[0], ys[1] + 1):
+                    dy = r[1] - (s(py) + half)
+                    xs = column_span(r, dy, cut, x0, x0 + cols - 1)
+                    for px in range(xs[0], xs[1] + 1):
+                        q = (py - y0) * tile + px - x0
+                        if done_t[q] != 0:
                             continue
+                        dx = r[0] - (s(px) + half)
+                        sigma = sigma_at(r, dx, dy)
+                        if sigma > cut:
+                            continue
+                        alpha = alpha_of(r[5], sigma)
+                        if alpha == zero:
+                            continue
+                        trans = trans_t[q]
                         next_trans = trans * (one - alpha)
                         if next_trans < trans_min:
-                            done = 1
-                            break
+                            done_t[q] = 1
+                            live -= 1
+                            continue
                         w = alpha * trans
-                        acc += w * features[ids[j] - cam * num_gauss, chunk]
-                        depth += w * r[6]
-                        last = base + j
-                        trans = next_trans
-                # every pixel of the block finished: stop loading (the vote is uniform over the block)
-                if wp.tile_sum(wp.tile(done))[0] == threads:
-                    break
-            if inside:
-                i = (cam * height + py) * width + px
-                out_features[i, chunk] = acc + trans * bg
-                if chunk == 0:
-                    out_depth[i] = depth
-                    out_trans[i] = trans
-                    out_last[i] = wp.int32(last)
+                        acc_t[q] = acc_t[q] + w * f
+                        depth_t[q] = depth_t[q] + w * r[6]
+                        last_t[q] = j
+                        trans_t[q] = next_trans
+            for q in range(rows * tile):
+                if q % tile < cols:
+                    i = (cam * height + y0 + q // tile) * width + x0 + q % tile
+                    trans = trans_t[q]
+                    out_features[i, chunk] = acc_t[q] + trans * bg
+                    if chunk == 0:
+                        out_depth[i] = depth_t[q]
+                        out_trans[i] = trans
+                        out_last[i] = wp.int32(last_t[q])
+        else:
+            num_batches = (end - start + f_batch - 1) // f_batch
+            for p in range(lane, f_pixels, threads):
+                px = x0 + p % tile
+                py = y0 + p // tile
+                inside = px < width and py < height
+                pxf = s(px) + half
+                pyf = s(py) + half
+                trans = one
+                acc = vec_k()
+                depth = zero
+                last = start - 1
+                done = int(0)
+                if not inside:
+                    done = 1
+                for b in range(num_batches):
+                    base = start + b * f_batch
+                    ids = wp.tile_load(flat_ids, shape=(f_batch,), offset=(base,), storage="shared")
+                    batch = wp.tile_load_indexed(records, indices=ids, shape=(f_batch,), axis=0, storage="shared")
+                    if done == 0:
+                        for j in range(wp.min(f_batch, end - base)):
+                            r = batch[j]
+                            alpha = alpha_of(r[5], sigma_at(r, r[0] - pxf, r[1] - pyf))
+                            if alpha == zero:
+                                continue
+                            next_trans = trans * (one - alpha)
+                            if next_trans < trans_min:
+                                done = 1
+                                break
+                            w = alpha * trans
+                            acc += w * features[ids[j] - cam * num_gauss, chunk]
+                            depth += w * r[6]
+                            last = base + j
+                            trans = next_trans
+                    # every pixel of the block finished: stop loading (the vote is uniform over the block)
+                    if wp.tile_sum(wp.tile(done))[0] == threads:
+                        break
+                if inside:
+                    i = (cam * height + py) * width + px
+                    out_features[i, chunk] = acc + trans * bg
+                    if chunk == 0:
+                        out_depth[i] = depth
+                        out_trans[i] = trans
+                        out_last[i] = wp.int32(last)
 
     @wp.kernel(enable_backward=False, module="unique")
     def rasterize_backward(
@@ -202,89 +360,121 @@ def _make_kernels(s: type, width: int, fwd: LaunchShape, bwd: LaunchShape):
         tx = ct - cam * tiles_per_cam - ty * tiles_x
         start = tile_offsets[ct]
         bg = backgrounds[cam, chunk]
-        # pixel centres of this block, for the uniform test that skips Gaussians missing all of them
-        x_lo = s(tx * tile) + half
-        x_hi = x_lo + s(tile - 1)
-        y_lo = s(ty * tile + band * b_rows) + half
-        y_hi = y_lo + s(b_rows - 1)
-        for p in range(lane, b_pixels, threads):
-            px = tx * tile + p % tile
-            py = ty * tile + band * b_rows + p // tile
-            inside = px < width and py < height
-            pxf = s(px) + half
-            pyf = s(py) + half
-            trans_final = one
-            last = start - 1
-            v_c = vec_k()
-            v_a = zero
-            v_z = zero
-            if inside:
-                i = (cam * height + py) * width + px
-                trans_final = out_trans[i]
-                last = int(out_last[i])
-                v_c = v_out[i, chunk]
-                if chunk == 0:
-                    v_a = v_alpha[i]
-                    v_z = v_depth[i]
-            top = wp.tile_max(wp.tile(last))[0]  # the block's furthest last contributor
-            trans = trans_final
-            suffix = trans_final * bg
-            suffix_z = zero
-            num_batches = (top - start + b_batch) // b_batch
-            for bb in range(num_batches):
-                base = start + (num_batches - 1 - bb) * b_batch
-                ids = wp.tile_load(flat_ids, shape=(b_batch,), offset=(base,), storage="shared")
-                batch = wp.tile_load_indexed(records, indices=ids, shape=(b_batch,), axis=0, storage="shared")
-                count = wp.min(b_batch, top - base + 1)
-                for jj in range(count):
-                    j = count - 1 - jj
-                    r = batch[j]
-                    near_x = wp.clamp(r[0], x_lo, x_hi)
-                    near_y = wp.clamp(r[1], y_lo, y_hi)
-                    if wp.abs(r[0] - near_x) <= r[7] and wp.abs(r[1] - near_y) <= r[8]:
-                        g_rec = grad_record()
-                        g_feat = vec_k()
-                        if inside and base + j <= last:
-                            dx = r[0] - pxf
-                            dy = r[1] - pyf
-                            sigma = sigma_at(r, dx, dy)
-                            vis = wp.exp(-sigma)
-                            raw = r[5] * vis
-                            alpha = wp.min(alpha_max, raw)
-                            if sigma >= zero and alpha >= alpha_min:
-                                ra = one / (one - alpha)
-                                trans = trans * ra
-                                w = alpha * trans
-                                f = features[ids[j] - cam * num_gauss, chunk]
-                                g_feat = w * v_c
-                                v_al = wp.dot(v_c, trans * f - ra * suffix)
-                                v_al += v_z * (trans * r[6] - ra * suffix_z) + v_a * trans_final * ra
-                                suffix += w * f
-                                suffix_z += w * r[6]
-                                v_sig = zero
-                                v_op = zero
-                                if raw <= alpha_max:
-                                    v_sig = -alpha * v_al
-                                    v_op = vis * v_al
-                                g_rec = grad_record(
-                                    v_sig * (r[2] * dx + r[3] * dy),
-                                    v_sig * (r[3] * dx + r[4] * dy),
-                                    half * dx * dx * v_sig,
-                                    dx * dy * v_sig,
-                                    half * dy * dy * v_sig,
-                                    v_op,
-                                    w * v_z,
-                                    one,  # counts the pixels this Gaussian reached
-                                )
-                        # Sum over the block's pixels, then one global add per Gaussian and block; skip
-                        # Gaussians that reached no pixel here (the sum is broadcast, so this is uniform).
-                        sum_rec = wp.tile_sum(wp.tile(g_rec, preserve_type=True))[0]
-                        if sum_rec[GRAD_RECORD - 1] > zero:
-                            sum_feat = wp.tile_sum(wp.tile(g_feat, preserve_type=True))[0]
-                            if lane == 0:
-                                gid = ids[j]
-                                wp.atomic_add(v_records, gid, sum_rec)
-                                wp.atomic_add(v_features, (gid - cam * num_gauss) * chunks + chunk, sum_feat)
+        x0 = tx * tile
+        y0 = ty * tile + band * b_rows
+        if wp.static(bwd.gaussian_major):
+            cols = wp.min(tile, width - x0)
+            rows = wp.min(b_rows, height - y0)
+            trans_t = wp.tile_zeros(shape=(b_pixels,), dtype=s, storage="shared")
+            suffix_t = wp.tile_zeros(shape=(b_pixels,), dtype=vec_k, storage="shared")
+            suffix_z_t = wp.tile_zeros(shape=(b_pixels,), dtype=s, storage="shared")
+            top = start - 1  # the block's furthest last contributor
+            for q in range(rows * tile):
+                if q % tile < cols:
+                    i = (cam * height + y0 + q // tile) * width + x0 + q % tile
+                    trans_final = out_trans[i]
+                    trans_t[q] = trans_final
+                    suffix_t[q] = trans_final * bg
+                    top = wp.max(top, int(out_last[i]))
+            for jj in range(top - start + 1):
+                j = top - jj
+                gid = flat_ids[j]
+                r = records[gid]
+                ys = row_span(r, y0, y0 + rows - 1)
+                if ys[0] > ys[1]:
+                    continue
+                row = gid - cam * num_gauss
+                cut = sigma_cut(r)
+                sum_rec = grad_record()
+                sum_feat = vec_k()
+                for py in range(ys[0], ys[1] + 1):
+                    dy = r[1] - (s(py) + half)
+                    xs = column_span(r, dy, cut, x0, x0 + cols - 1)
+                    for px in range(xs[0], xs[1] + 1):
+                        i = (cam * height + py) * width + px
+                        if j > int(out_last[i]):
+                            continue
+                        dx = r[0] - (s(px) + half)
+                        sigma = sigma_at(r, dx, dy)
+                        if sigma > cut:
+                            continue
+                        q = (py - y0) * tile + px - x0
+                        v_a = zero
+                        v_z = zero
+                        if chunk == 0:
+                            v_a = v_alpha[i]
+                            v_z = v_depth[i]
+                        trans, suffix, suffix_z, g_rec, g_feat = pixel_grads(
+                            r, features, row, chunk, dx, dy, sigma, v_out[i, chunk], v_a, v_z,
+                            out_trans[i], trans_t[q], suffix_t[q], suffix_z_t[q],
+                        )  # fmt: skip
+                        trans_t[q] = trans
+                        suffix_t[q] = suffix
+                        suffix_z_t[q] = suffix_z
+                        sum_rec += g_rec
+                        sum_feat += g_feat
+                if sum_rec[GRAD_RECORD - 1] > zero:
+                    wp.atomic_add(v_records, gid, sum_rec)
+                    wp.atomic_add(v_features, row * chunks + chunk, sum_feat)
+        else:
+            # pixel centres of this block, for the uniform test that skips Gaussians missing all of them
+            x_lo = s(x0) + half
+            x_hi = x_lo + s(tile - 1)
+            y_lo = s(y0) + half
+            y_hi = y_lo + s(b_rows - 1)
+            for p in range(lane, b_pixels, threads):
+                px = x0 + p % tile
+                py = y0 + p // tile
+                inside = px < width and py < height
+                pxf = s(px) + half
+                pyf = s(py) + half
+                trans_final = one
+                last = start - 1
+                v_c = vec_k()
+                v_a = zero
+                v_z = zero
+                if inside:
+                    i = (cam * height + py) * width + px
+                    trans_final = out_trans[i]
+                    last = int(out_last[i])
+                    v_c = v_out[i, chunk]
+                    if chunk == 0:
+                        v_a = v_alpha[i]
+                        v_z = v_depth[i]
+                top = wp.tile_max(wp.tile(last))[0]  # the block's furthest last contributor
+                trans = trans_final
+                suffix = trans_final * bg
+                suffix_z = zero
+                num_batches = (top - start + b_batch) // b_batch
+                for bb in range(num_batches):
+                    base = start + (num_batches - 1 - bb) * b_batch
+                    ids = wp.tile_load(flat_ids, shape=(b_batch,), offset=(base,), storage="shared")
+                    batch = wp.tile_load_indexed(records, indices=ids, shape=(b_batch,), axis=0, storage="shared")
+                    count = wp.min(b_batch, top - base + 1)
+                    for jj in range(count):
+                        j = count - 1 - jj
+                        r = batch[j]
+                        near_x = wp.clamp(r[0], x_lo, x_hi)
+                        near_y = wp.clamp(r[1], y_lo, y_hi)
+                        if wp.abs(r[0] - near_x) <= r[7] and wp.abs(r[1] - near_y) <= r[8]:
+                            g_rec = grad_record()
+                            g_feat = vec_k()
+                            row = ids[j] - cam * num_gauss
+                            if inside and base + j <= last:
+                                dx = r[0] - pxf
+                                dy = r[1] - pyf
+                                trans, suffix, suffix_z, g_rec, g_feat = pixel_grads(
+                                    r, features, row, chunk, dx, dy, sigma_at(r, dx, dy), v_c, v_a, v_z,
+                                    trans_final, trans, suffix, suffix_z,
+                                )  # fmt: skip
+                            # Sum over the block's pixels, then one global add per Gaussian and block; skip
+                            # Gaussians that reached no pixel here (the sum is broadcast, so this is uniform).
+                            sum_rec = wp.tile_sum(wp.tile(g_rec, preserve_type=True))[0]
+                            if sum_rec[GRAD_RECORD - 1] > zero:
+                                sum_feat = wp.tile_sum(wp.tile(g_feat, preserve_type=True))[0]
+                                if lane == 0:
+                                    wp.atomic_add(v_records, ids[j], sum_rec)
+                                    wp.atomic_add(v_features, row * chunks + chunk, sum_feat)
 
     return {
         "vec_k": vec_k,
