@@ -97,15 +97,6 @@ class _Project(torch.autograd.Function):
         return v_means, v_quats, v_scales, None, None, None, None, None, None, None
 
 
-def _padded(t: torch.Tensor, width: int) -> torch.Tensor:
-    """``t [..., D]`` zero-padded to ``[..., width]`` (``t`` itself when already that wide)."""
-    if t.shape[-1] == width:
-        return t.contiguous()
-    out = t.new_zeros((*t.shape[:-1], width))
-    out[..., : t.shape[-1]] = t
-    return out
-
-
 def _launch_tiled(kernel, blocks: int, block_dim: int, inputs: list, device) -> None:
     if blocks:
         wp.launch_tiled(kernel, dim=(blocks,), inputs=inputs, block_dim=block_dim, device=device, record_tape=False)
@@ -113,11 +104,11 @@ def _launch_tiled(kernel, blocks: int, block_dim: int, inputs: list, device) -> 
 
 def _scene_inputs(kern, records, feats, bgs, flat_ids, tile_offsets, meta) -> list:
     """The leading arguments shared by the forward and backward rasterisation kernels."""
-    num_cams, num_gauss, _, k, chunks, width, height, tiles_x, tiles_y = meta
+    width, height, tiles_x, tiles_y = meta[-4:]
     return [
         to_warp(records, kern["record"]),
-        to_warp(feats.reshape(num_gauss, chunks, k), kern["vec_k"]),
-        to_warp(bgs.reshape(num_cams, chunks, k), kern["vec_k"]),
+        to_warp(feats),
+        to_warp(bgs),
         to_warp(flat_ids),
         to_warp(tile_offsets),
         width,
@@ -133,7 +124,7 @@ class _Rasterize(torch.autograd.Function):
         num_cams, num_gauss = means2d.shape[:2]
         num_channels = features.shape[1]
         k = channel_width(num_channels)
-        chunks = -(-num_channels // k)
+        blocks_per_tile = -(-num_channels // k)
         is_cuda = means2d.device.type == "cuda"
         kern = raster_kernels(means2d.dtype, k, is_cuda)
         records = torch.cat(
@@ -147,82 +138,76 @@ class _Rasterize(torch.autograd.Function):
             ],
             dim=-1,
         ).reshape(num_cams * num_gauss, RECORD)
-        feats = _padded(features, k * chunks)
-        bgs = _padded(backgrounds, k * chunks) if backgrounds is not None else feats.new_zeros((num_cams, k * chunks))
+        feats = features.contiguous()
+        bgs = backgrounds.contiguous() if backgrounds is not None else feats.new_zeros((num_cams, num_channels))
         pixels = num_cams * height * width
         opts = dict(dtype=means2d.dtype, device=means2d.device)
-        out = torch.empty((pixels, chunks, k), **opts)
-        depth_acc = torch.empty(pixels, **opts)
+        render = torch.empty((pixels, num_channels), **opts)
+        alpha = torch.empty(pixels, **opts)
+        depth = torch.empty(pixels, **opts)
         trans = torch.empty(pixels, **opts)
         last = torch.empty(pixels, dtype=torch.int32, device=means2d.device)
-        ctx.meta = (num_cams, num_gauss, num_channels, k, chunks, width, height, isect.tiles_x, isect.tiles_y)
+        ctx.meta = (num_cams, num_gauss, k, blocks_per_tile, width, height, isect.tiles_x, isect.tiles_y)
         scene = (records, feats, bgs, isect.flat_ids, isect.tile_offsets)
         with warp_scope(means2d.device) as device:
             _launch_tiled(
                 kern["forward"],
-                num_cams * isect.tiles_x * isect.tiles_y * kern["forward_bands"] * chunks,
+                num_cams * isect.tiles_x * isect.tiles_y * kern["forward_bands"] * blocks_per_tile,
                 kern["fwd_shape"].block_dim(is_cuda),
                 [
                     *_scene_inputs(kern, *scene, ctx.meta),
-                    to_warp(out, kern["vec_k"]),
-                    to_warp(depth_acc),
+                    to_warp(render),
+                    to_warp(alpha),
+                    to_warp(depth),
                     to_warp(trans),
                     to_warp(last),
                 ],
                 device,
             )
-        ctx.save_for_backward(*scene, trans, last)
+        ctx.save_for_backward(*scene, depth, trans, last)
         ctx.has_background = backgrounds is not None
         shape = (num_cams, height, width)
-        render = out.reshape(*shape, k * chunks)[..., :num_channels]
-        if k * chunks != num_channels:
-            render = render.contiguous()
-        return render, (1 - trans).reshape(*shape, 1), depth_acc.reshape(*shape, 1)
+        return render.reshape(*shape, num_channels), alpha.reshape(*shape, 1), depth.reshape(*shape, 1)
 
     @staticmethod
     @once_differentiable
     def backward(ctx, v_render, v_alpha, v_depth):
-        records, feats, bgs, flat_ids, tile_offsets, trans, last = ctx.saved_tensors
-        num_cams, num_gauss, num_channels, k, chunks, width, height, tiles_x, tiles_y = ctx.meta
+        records, feats, bgs, flat_ids, tile_offsets, depth, trans, last = ctx.saved_tensors
+        num_cams, num_gauss, k, blocks_per_tile, width, height, tiles_x, tiles_y = ctx.meta
         is_cuda = records.device.type == "cuda"
         kern = raster_kernels(records.dtype, k, is_cuda)
-        vec_k = kern["vec_k"]
         pixels = num_cams * height * width
         # autograd materialises missing cotangents as zeros
-        v_render = v_render.reshape(pixels, num_channels)
-        v_alpha = v_alpha.reshape(pixels)
-        v_depth = v_depth.reshape(pixels)
-        v_out = _padded(v_render, k * chunks).reshape(pixels, chunks, k)
         v_records = records.new_zeros((num_cams * num_gauss, GRAD_RECORD))
-        v_feats = records.new_zeros((num_gauss * chunks, k))
+        v_feats = torch.zeros(feats.shape, dtype=feats.dtype, device=feats.device)
+        v_bgs = torch.zeros(bgs.shape, dtype=bgs.dtype, device=bgs.device)
         with warp_scope(records.device) as device:
             _launch_tiled(
                 kern["backward"],
-                num_cams * tiles_x * tiles_y * kern["backward_bands"] * chunks,
+                num_cams * tiles_x * tiles_y * kern["backward_bands"] * blocks_per_tile,
                 kern["bwd_shape"].block_dim(is_cuda),
                 [
                     *_scene_inputs(kern, records, feats, bgs, flat_ids, tile_offsets, ctx.meta),
+                    to_warp(depth),
                     to_warp(trans),
                     to_warp(last),
-                    to_warp(v_out, vec_k),
-                    to_warp(v_alpha.contiguous()),
-                    to_warp(v_depth.contiguous()),
+                    to_warp(v_render.reshape(pixels, -1)),
+                    to_warp(v_alpha.reshape(pixels)),
+                    to_warp(v_depth.reshape(pixels)),
                     to_warp(v_records, kern["grad_record"]),
-                    to_warp(v_feats, vec_k),
+                    to_warp(v_feats),
+                    to_warp(v_bgs),
                 ],
                 device,
             )
         v_records = v_records.reshape(num_cams, num_gauss, GRAD_RECORD)
-        v_features = v_feats.reshape(num_gauss, chunks * k)[:, :num_channels]
-        v_bg = None
-        if ctx.has_background and ctx.needs_input_grad[5]:
-            v_bg = (trans.reshape(num_cams, -1, 1) * v_render.reshape(num_cams, -1, num_channels)).sum(1)
+        v_bg = v_bgs if ctx.has_background and ctx.needs_input_grad[5] else None
         return (
             v_records[..., 0:2],
             v_records[..., 2:5],
             v_records[..., 6],
             v_records[..., 5].sum(0),
-            v_features,
+            v_feats,
             v_bg,
             None,
             None,
@@ -302,9 +287,8 @@ def rasterize_gaussians(
     Returns:
         ``render [C, H, W, D]`` = ``Σ wᵢ fᵢ + T · background`` with ``wᵢ = αᵢ Πⱼ<ᵢ (1 − αⱼ)`` front to back;
         ``alpha [C, H, W, 1]`` = ``1 − T`` (T the final transmittance);
-        ``depth [C, H, W, 1]`` = ``Σ wᵢ zᵢ / alpha``, the alpha-normalised expected camera z (0 where
-        alpha is 0). ``Σ wᵢ zᵢ`` is composited in the kernel and divided here, so its gradient flows
-        through both the weights and the Gaussians' depths;
+        ``depth [C, H, W, 1]`` = ``Σ wᵢ zᵢ / max(alpha, 1e-10)``, the alpha-normalised expected camera z
+        (0 where alpha is 0); its gradient flows through the weights, the Gaussians' depths and alpha;
         ``meta``: ``radii [C, N, 2] int32`` pixel half-widths of each Gaussian's box (x, y; 0 = culled),
         ``means2d [C, N, 2]`` projected centres (in the autograd graph), ``depths [C, N]`` camera z,
         ``conics [C, N, 3]`` inverse 2D covariances (a, b, c), ``num_intersections`` (int) tile–Gaussian pairs.
@@ -320,10 +304,9 @@ def rasterize_gaussians(
         means, quats, scales, opacities, viewmats, Ks, width, height, float(near), float(far)
     )
     isect: Intersections = intersect_tiles(means2d, radii, depths, tile_counts, width, height)
-    render, alpha, depth_acc = _Rasterize.apply(
+    render, alpha, depth = _Rasterize.apply(
         means2d, conics, depths, opacities, features, backgrounds, radii, isect, width, height
     )
-    depth = depth_acc / alpha.clamp_min(1e-10)
     meta = {
         "radii": radii,
         "means2d": means2d,

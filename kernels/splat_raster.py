@@ -5,20 +5,23 @@ Forward, per pixel, over its tile's Gaussians in depth order (the rules of 3DGS)
     σ = ½(a dx² + c dy²) + b dx dy,   d = mean2d − pixel centre (pixel centres at +0.5)
     α = min(0.99, opacity · exp(−σ));  skip the Gaussian when σ < 0 or α < 1/255
     stop before a Gaussian when T · (1 − α) < 1e-4
-    w = α T;  out += w · feature;  depth += w · z;  T ← T (1 − α)
-    out += T_final · background
+    w = α T;  out += w · feature;  Z += w · z;  T ← T (1 − α)
+    render = out + T · background,  alpha = 1 − T,  depth = Z / max(alpha, 1e-10)
 
-It stores the final transmittance ``T_final`` and the sorted-list index of the last contributor.
+It also stores ``T`` and the sorted-list index of the last contributor for the backward pass.
 
-**Backward** (``rasterize_backward`` below): each pixel walks its list back to front from its last
-contributor, rebuilding ``T_i = T_{i+1} / (1 − α_i)`` and the suffix sums ``S_i = Σ_{j>i} w_j f_j +
-T_final · bg``, so that ``∂out/∂α_i = T_i f_i − S_i / (1 − α_i)``. The gradients of one Gaussian are
-summed over the pixels of a block and added to global memory once per block, not once per pixel;
-Gaussians that reach none of a block's pixels cost no global add.
+**Backward** (``rasterize_backward`` below): the cotangents of alpha and depth are first turned into
+those of ``1 − T`` and ``Z`` (the chain rule of the division and of the clamp, which passes no
+gradient below 1e-10). Then each pixel walks its list back to front from its last contributor,
+rebuilding ``T_i = T_{i+1} / (1 − α_i)`` and the suffix sums ``S_i = Σ_{j>i} w_j f_j + T · bg``, so
+that ``∂out/∂α_i = T_i f_i − S_i / (1 − α_i)``. The gradients of one Gaussian are summed over the
+pixels of a block and added to global memory once per block, not once per pixel; Gaussians that
+reach none of a block's pixels cost no global add. The background's gradient ``Σ T · v_render`` is
+summed the same way, once per block.
 
 A launch block covers ``rows`` rows of one 16×16 tile, for one camera and one chunk of ``K`` feature
 channels. Both kernels have two loop orders over a block's (pixel, Gaussian) pairs, chosen per device
-by :class:`LaunchShape`; the per-pair arithmetic (``sigma_at``, ``alpha_of``, ``pixel_grads``) is
+by :class:`LaunchShape`. The per-pair arithmetic (``sigma_at``, ``alpha_of``, ``pixel_grads``) is
 shared, and each pixel sees the same Gaussians in the same order, so both orders give the same image
 to the last bit and the same gradients up to the order of the per-block sums:
 
@@ -26,16 +29,16 @@ to the last bit and the same gradients up to the order of the per-block sums:
   Gaussians cooperatively into shared memory, then each thread composites its pixel against the
   batch. The backward block is one warp, so the per-Gaussian sum is a warp shuffle (``wp.tile_sum``).
 * **Gaussian-major** (CPU, where Warp runs one thread per block): the thread walks the tile's list
-  once and visits only the pixels of each Gaussian's box (``pixel_span``), keeping the block's pixel
-  state in block scratch (shared-storage tiles). A Gaussian's box is a few pixels wide while a tile
-  has 256, so this skips most pairs before any arithmetic, and per-Gaussian work (loading its record
-  and feature, the σ cut-off) is done once per block instead of once per pixel. The box is
-  projection's opacity-aware one grown by at least half a pixel, so every pixel it leaves out has
-  α < 1/255 by a wide margin: skipping it changes nothing. Likewise a pixel whose σ exceeds
-  ``ln(255 · opacity)`` by ``SIGMA_MARGIN`` is skipped before the exponential, as the α test would.
+  once and visits only the pixels on each Gaussian's ellipse (``row_span``, ``column_span``),
+  keeping the block's pixel state in block scratch (shared-storage tiles). An ellipse covers a few
+  pixels of the tile's 256, so this skips most pairs before any arithmetic, and per-Gaussian work
+  (its record, its features, the σ cut-off) is done once per block instead of once per pixel. The
+  spans cover every pixel with ``σ ≤ ln(255 · opacity) + SIGMA_MARGIN`` with half a pixel to spare,
+  and a pixel above that cut-off has α < 1/255 by a wide margin (it is skipped before the
+  exponential for the same reason): leaving such pixels out changes nothing.
 
-Feature channels are composited ``K`` at a time (``K`` ∈ {4, 8}, the accumulators stay in registers);
-wider features run as several chunks, each recomputing α.
+Features are ``[N, D]`` with any D: channels are composited ``K`` at a time (``K`` ∈ {4, 8}, the
+accumulators stay in registers), wider features as several chunks, each recomputing α.
 """
 
 import functools
@@ -50,6 +53,8 @@ from .splat_project import ALPHA_THRESHOLD, TILE_SIZE
 ALPHA_MAX = 0.99
 #: Compositing stops before a Gaussian that would bring the transmittance below this (3DGS; gsplat: ≤).
 TRANSMITTANCE_MIN = 1e-4
+#: The expected depth divides by ``max(alpha, DEPTH_ALPHA_MIN)``.
+DEPTH_ALPHA_MIN = 1e-10
 #: Record of one projected Gaussian in one camera: mean2d (2), conic (3), opacity, depth, radii (2), pad.
 RECORD = 10
 #: Gradient record: mean2d (2), conic (3), opacity, depth, and the number of pixels reached.
@@ -96,8 +101,8 @@ def channel_width(num_channels: int) -> int:
 
 
 @functools.cache
-def _make_kernels(s: type, width: int, fwd: LaunchShape, bwd: LaunchShape):
-    vec_k = wp.types.vector(width, s)
+def _make_kernels(s: type, k: int, fwd: LaunchShape, bwd: LaunchShape):
+    vec_k = wp.types.vector(k, s)
     record = wp.types.vector(RECORD, s)
     grad_record = wp.types.vector(GRAD_RECORD, s)
     zero = s(0.0)
@@ -106,10 +111,32 @@ def _make_kernels(s: type, width: int, fwd: LaunchShape, bwd: LaunchShape):
     alpha_max = s(ALPHA_MAX)
     alpha_min = s(ALPHA_THRESHOLD)
     trans_min = s(TRANSMITTANCE_MIN)
+    depth_alpha_min = s(DEPTH_ALPHA_MIN)
     sigma_margin = s(SIGMA_MARGIN)
     tile = TILE_SIZE
     f_rows, f_batch, f_pixels, f_bands = fwd.rows, fwd.batch, TILE_SIZE * fwd.rows, TILE_SIZE // fwd.rows
     b_rows, b_batch, b_pixels, b_bands = bwd.rows, bwd.batch, TILE_SIZE * bwd.rows, TILE_SIZE // bwd.rows
+
+    @wp.func
+    def load_k(a: wp.array2d(dtype=s), row: int, chunk: int) -> vec_k:
+        # channels chunk·K … chunk·K + K − 1 of a row, zero past the last channel
+        v = vec_k()
+        for c in range(k):
+            if chunk * k + c < a.shape[1]:
+                v[c] = a[row, chunk * k + c]
+        return v
+
+    @wp.func
+    def store_k(a: wp.array2d(dtype=s), row: int, chunk: int, v: vec_k):
+        for c in range(k):
+            if chunk * k + c < a.shape[1]:
+                a[row, chunk * k + c] = v[c]
+
+    @wp.func
+    def add_k(a: wp.array2d(dtype=s), row: int, chunk: int, v: vec_k):
+        for c in range(k):
+            if chunk * k + c < a.shape[1]:
+                wp.atomic_add(a, row, chunk * k + c, v[c])
 
     @wp.func
     def sigma_at(r: record, dx: s, dy: s) -> s:
@@ -149,14 +176,23 @@ def _make_kernels(s: type, width: int, fwd: LaunchShape, bwd: LaunchShape):
         return wp.vec2i(int(first), int(last))
 
     @wp.func
+    def output_cotangents(trans: s, depth: s, v_alpha: s, v_depth: s):
+        # cotangents of 1 − T and of Z = Σ w z, from those of alpha = 1 − T and depth = Z / max(alpha, ε)
+        alpha = one - trans
+        alpha_c = wp.max(alpha, depth_alpha_min)
+        v_a = v_alpha
+        if alpha >= depth_alpha_min:
+            v_a = v_alpha - v_depth * (depth / alpha_c)
+        return v_a, v_depth / alpha_c
+
+    @wp.func
     def pixel_grads(
         r: record,
-        features: wp.array2d(dtype=vec_k),
-        feature_row: int,
-        chunk: int,
+        f: vec_k,
         dx: s,
         dy: s,
-        sigma: s,
+        vis: s,
+        alpha: s,
         v_c: vec_k,
         v_a: s,
         v_z: s,
@@ -165,59 +201,75 @@ def _make_kernels(s: type, width: int, fwd: LaunchShape, bwd: LaunchShape):
         suffix: vec_k,
         suffix_z: s,
     ):
-        # One pixel's step back over one Gaussian: the pixel's new (T, S, S_z) and the Gaussian's
-        # gradient record and feature gradient from this pixel (zero, with a zero count, if skipped).
-        g_rec = grad_record()
-        g_feat = vec_k()
-        vis = wp.exp(-sigma)
-        raw = r[5] * vis
-        alpha = wp.min(alpha_max, raw)
-        if sigma >= zero and alpha >= alpha_min:
-            ra = one / (one - alpha)
-            trans = trans * ra
-            w = alpha * trans
-            f = features[feature_row, chunk]
-            g_feat = w * v_c
-            v_al = wp.dot(v_c, trans * f - ra * suffix)
-            v_al += v_z * (trans * r[6] - ra * suffix_z) + v_a * trans_final * ra
-            suffix += w * f
-            suffix_z += w * r[6]
-            v_sig = zero
-            v_op = zero
-            if raw <= alpha_max:
-                v_sig = -alpha * v_al
-                v_op = vis * v_al
-            g_rec = grad_record(
-                v_sig * (r[2] * dx + r[3] * dy),
-                v_sig * (r[3] * dx + r[4] * dy),
-                half * dx * dx * v_sig,
-                dx * dy * v_sig,
-                half * dy * dy * v_sig,
-                v_op,
-                w * v_z,
-                one,  # counts the pixels this Gaussian reached
-            )
-        return trans, suffix, suffix_z, g_rec, g_feat
+        # One pixel's step back over a Gaussian it composited (α = min(0.99, opacity · vis)): the
+        # pixel's new (T, S, S_z), the Gaussian's gradient record and its feature gradient.
+        ra = one / (one - alpha)
+        trans = trans * ra
+        w = alpha * trans
+        v_al = wp.dot(v_c, trans * f - ra * suffix)
+        v_al += v_z * (trans * r[6] - ra * suffix_z) + v_a * trans_final * ra
+        suffix += w * f
+        suffix_z += w * r[6]
+        v_sig = zero
+        v_op = zero
+        if r[5] * vis <= alpha_max:
+            v_sig = -alpha * v_al
+            v_op = vis * v_al
+        g_rec = grad_record(
+            v_sig * (r[2] * dx + r[3] * dy),
+            v_sig * (r[3] * dx + r[4] * dy),
+            half * dx * dx * v_sig,
+            dx * dy * v_sig,
+            half * dy * dy * v_sig,
+            v_op,
+            w * v_z,
+            one,  # counts the pixels this Gaussian reached
+        )
+        return trans, suffix, suffix_z, g_rec, w * v_c
+
+    @wp.func
+    def store_pixel(
+        out_render: wp.array2d(dtype=s),
+        out_alpha: wp.array(dtype=s),
+        out_depth: wp.array(dtype=s),
+        out_trans: wp.array(dtype=s),
+        out_last: wp.array(dtype=wp.int32),
+        i: int,
+        chunk: int,
+        acc: vec_k,
+        bg: vec_k,
+        depth: s,
+        trans: s,
+        last: int,
+    ):
+        store_k(out_render, i, chunk, acc + trans * bg)
+        if chunk == 0:
+            alpha = one - trans
+            out_alpha[i] = alpha
+            out_depth[i] = depth / wp.max(alpha, depth_alpha_min)
+            out_trans[i] = trans
+            out_last[i] = wp.int32(last)
 
     @wp.kernel(enable_backward=False, module="unique")
     def rasterize_forward(
         records: wp.array(dtype=record),  # [C·N]
-        features: wp.array2d(dtype=vec_k),  # [N, chunks]
-        backgrounds: wp.array2d(dtype=vec_k),  # [C, chunks]
+        features: wp.array2d(dtype=s),  # [N, D]
+        backgrounds: wp.array2d(dtype=s),  # [C, D]
         flat_ids: wp.array(dtype=wp.int32),  # [M] sorted intersections
         tile_offsets: wp.array(dtype=wp.int32),  # [C·T + 1]
         width: int,
         height: int,
         tiles_x: int,
         tiles_per_cam: int,
-        out_features: wp.array2d(dtype=vec_k),  # [C·H·W, chunks] out
-        out_depth: wp.array(dtype=s),  # [C·H·W] out, Σ w z
-        out_trans: wp.array(dtype=s),  # [C·H·W] out, T_final
+        out_render: wp.array2d(dtype=s),  # [C·H·W, D] out
+        out_alpha: wp.array(dtype=s),  # [C·H·W] out, 1 − T
+        out_depth: wp.array(dtype=s),  # [C·H·W] out, Σ w z / max(alpha, ε)
+        out_trans: wp.array(dtype=s),  # [C·H·W] out, T
         out_last: wp.array(dtype=wp.int32),  # [C·H·W] out, index of the last contributor
     ):
         block, lane = wp.tid()
         threads = wp.block_dim()
-        chunks = features.shape[1]
+        chunks = (features.shape[1] + k - 1) // k
         num_gauss = features.shape[0]
         chunk = block % chunks
         band = (block // chunks) % f_bands
@@ -227,7 +279,7 @@ def _make_kernels(s: type, width: int, fwd: LaunchShape, bwd: LaunchShape):
         tx = ct - cam * tiles_per_cam - ty * tiles_x
         start = tile_offsets[ct]
         end = tile_offsets[ct + 1]
-        bg = backgrounds[cam, chunk]
+        bg = load_k(backgrounds, cam, chunk)
         x0 = tx * tile
         y0 = ty * tile + band * f_rows
         if wp.static(fwd.gaussian_major):
@@ -248,7 +300,7 @@ def _make_kernels(s: type, width: int, fwd: LaunchShape, bwd: LaunchShape):
                 ys = row_span(r, y0, y0 + rows - 1)
                 if ys[0] > ys[1]:
                     continue
-                f = features[gid - cam * num_gauss, chunk]
+                f = load_k(features, gid - cam * num_gauss, chunk)
                 cut = sigma_cut(r)
                 for py in range(ys[0], ys[1] + 1):
                     dy = r[1] - (s(py) + half)
@@ -278,12 +330,10 @@ def _make_kernels(s: type, width: int, fwd: LaunchShape, bwd: LaunchShape):
             for q in range(rows * tile):
                 if q % tile < cols:
                     i = (cam * height + y0 + q // tile) * width + x0 + q % tile
-                    trans = trans_t[q]
-                    out_features[i, chunk] = acc_t[q] + trans * bg
-                    if chunk == 0:
-                        out_depth[i] = depth_t[q]
-                        out_trans[i] = trans
-                        out_last[i] = wp.int32(last_t[q])
+                    store_pixel(
+                        out_render, out_alpha, out_depth, out_trans, out_last,
+                        i, chunk, acc_t[q], bg, depth_t[q], trans_t[q], last_t[q],
+                    )  # fmt: skip
         else:
             num_batches = (end - start + f_batch - 1) // f_batch
             for p in range(lane, f_pixels, threads):
@@ -314,7 +364,7 @@ def _make_kernels(s: type, width: int, fwd: LaunchShape, bwd: LaunchShape):
                                 done = 1
                                 break
                             w = alpha * trans
-                            acc += w * features[ids[j] - cam * num_gauss, chunk]
+                            acc += w * load_k(features, ids[j] - cam * num_gauss, chunk)
                             depth += w * r[6]
                             last = base + j
                             trans = next_trans
@@ -323,34 +373,34 @@ def _make_kernels(s: type, width: int, fwd: LaunchShape, bwd: LaunchShape):
                         break
                 if inside:
                     i = (cam * height + py) * width + px
-                    out_features[i, chunk] = acc + trans * bg
-                    if chunk == 0:
-                        out_depth[i] = depth
-                        out_trans[i] = trans
-                        out_last[i] = wp.int32(last)
+                    store_pixel(
+                        out_render, out_alpha, out_depth, out_trans, out_last, i, chunk, acc, bg, depth, trans, last
+                    )
 
     @wp.kernel(enable_backward=False, module="unique")
     def rasterize_backward(
         records: wp.array(dtype=record),  # [C·N]
-        features: wp.array2d(dtype=vec_k),  # [N, chunks]
-        backgrounds: wp.array2d(dtype=vec_k),  # [C, chunks]
+        features: wp.array2d(dtype=s),  # [N, D]
+        backgrounds: wp.array2d(dtype=s),  # [C, D]
         flat_ids: wp.array(dtype=wp.int32),  # [M]
         tile_offsets: wp.array(dtype=wp.int32),  # [C·T + 1]
         width: int,
         height: int,
         tiles_x: int,
         tiles_per_cam: int,
-        out_trans: wp.array(dtype=s),  # [C·H·W] T_final from the forward pass
+        out_depth: wp.array(dtype=s),  # [C·H·W] depth from the forward pass
+        out_trans: wp.array(dtype=s),  # [C·H·W] T from the forward pass
         out_last: wp.array(dtype=wp.int32),  # [C·H·W] last contributor from the forward pass
-        v_out: wp.array2d(dtype=vec_k),  # [C·H·W, chunks] cotangent of the features image
-        v_alpha: wp.array(dtype=s),  # [C·H·W] cotangent of 1 − T_final
-        v_depth: wp.array(dtype=s),  # [C·H·W] cotangent of Σ w z
+        v_render: wp.array2d(dtype=s),  # [C·H·W, D] cotangent of the render
+        v_alpha: wp.array(dtype=s),  # [C·H·W] cotangent of alpha
+        v_depth: wp.array(dtype=s),  # [C·H·W] cotangent of depth
         v_records: wp.array(dtype=grad_record),  # [C·N] out, accumulated
-        v_features: wp.array(dtype=vec_k),  # [N·chunks] out, accumulated
+        v_features: wp.array2d(dtype=s),  # [N, D] out, accumulated
+        v_backgrounds: wp.array2d(dtype=s),  # [C, D] out, accumulated
     ):
         block, lane = wp.tid()
         threads = wp.block_dim()
-        chunks = features.shape[1]
+        chunks = (features.shape[1] + k - 1) // k
         num_gauss = features.shape[0]
         chunk = block % chunks
         band = (block // chunks) % b_bands
@@ -359,7 +409,7 @@ def _make_kernels(s: type, width: int, fwd: LaunchShape, bwd: LaunchShape):
         ty = (ct - cam * tiles_per_cam) // tiles_x
         tx = ct - cam * tiles_per_cam - ty * tiles_x
         start = tile_offsets[ct]
-        bg = backgrounds[cam, chunk]
+        bg = load_k(backgrounds, cam, chunk)
         x0 = tx * tile
         y0 = ty * tile + band * b_rows
         if wp.static(bwd.gaussian_major):
@@ -368,14 +418,32 @@ def _make_kernels(s: type, width: int, fwd: LaunchShape, bwd: LaunchShape):
             trans_t = wp.tile_zeros(shape=(b_pixels,), dtype=s, storage="shared")
             suffix_t = wp.tile_zeros(shape=(b_pixels,), dtype=vec_k, storage="shared")
             suffix_z_t = wp.tile_zeros(shape=(b_pixels,), dtype=s, storage="shared")
+            # per pixel, from the forward pass and the cotangents: T, last contributor, v_render, v_a, v_z
+            final_t = wp.tile_zeros(shape=(b_pixels,), dtype=s, storage="shared")
+            last_t = wp.tile_zeros(shape=(b_pixels,), dtype=int, storage="shared")
+            v_c_t = wp.tile_zeros(shape=(b_pixels,), dtype=vec_k, storage="shared")
+            v_a_t = wp.tile_zeros(shape=(b_pixels,), dtype=s, storage="shared")
+            v_z_t = wp.tile_zeros(shape=(b_pixels,), dtype=s, storage="shared")
             top = start - 1  # the block's furthest last contributor
+            sum_bg = vec_k()
             for q in range(rows * tile):
                 if q % tile < cols:
                     i = (cam * height + y0 + q // tile) * width + x0 + q % tile
                     trans_final = out_trans[i]
+                    v_c = load_k(v_render, i, chunk)
+                    last = int(out_last[i])
                     trans_t[q] = trans_final
+                    final_t[q] = trans_final
                     suffix_t[q] = trans_final * bg
-                    top = wp.max(top, int(out_last[i]))
+                    last_t[q] = last
+                    v_c_t[q] = v_c
+                    sum_bg += trans_final * v_c
+                    if chunk == 0:
+                        v_a, v_z = output_cotangents(trans_final, out_depth[i], v_alpha[i], v_depth[i])
+                        v_a_t[q] = v_a
+                        v_z_t[q] = v_z
+                    top = wp.max(top, last)
+            add_k(v_backgrounds, cam, chunk, sum_bg)
             for jj in range(top - start + 1):
                 j = top - jj
                 gid = flat_ids[j]
@@ -384,6 +452,7 @@ def _make_kernels(s: type, width: int, fwd: LaunchShape, bwd: LaunchShape):
                 if ys[0] > ys[1]:
                     continue
                 row = gid - cam * num_gauss
+                f = load_k(features, row, chunk)
                 cut = sigma_cut(r)
                 sum_rec = grad_record()
                 sum_feat = vec_k()
@@ -391,22 +460,20 @@ def _make_kernels(s: type, width: int, fwd: LaunchShape, bwd: LaunchShape):
                     dy = r[1] - (s(py) + half)
                     xs = column_span(r, dy, cut, x0, x0 + cols - 1)
                     for px in range(xs[0], xs[1] + 1):
-                        i = (cam * height + py) * width + px
-                        if j > int(out_last[i]):
+                        q = (py - y0) * tile + px - x0
+                        if j > last_t[q]:
                             continue
                         dx = r[0] - (s(px) + half)
                         sigma = sigma_at(r, dx, dy)
                         if sigma > cut:
                             continue
-                        q = (py - y0) * tile + px - x0
-                        v_a = zero
-                        v_z = zero
-                        if chunk == 0:
-                            v_a = v_alpha[i]
-                            v_z = v_depth[i]
+                        vis = wp.exp(-sigma)
+                        alpha = wp.min(alpha_max, r[5] * vis)
+                        if sigma < zero or alpha < alpha_min:
+                            continue
                         trans, suffix, suffix_z, g_rec, g_feat = pixel_grads(
-                            r, features, row, chunk, dx, dy, sigma, v_out[i, chunk], v_a, v_z,
-                            out_trans[i], trans_t[q], suffix_t[q], suffix_z_t[q],
+                            r, f, dx, dy, vis, alpha, v_c_t[q], v_a_t[q], v_z_t[q],
+                            final_t[q], trans_t[q], suffix_t[q], suffix_z_t[q],
                         )  # fmt: skip
                         trans_t[q] = trans
                         suffix_t[q] = suffix
@@ -415,7 +482,7 @@ def _make_kernels(s: type, width: int, fwd: LaunchShape, bwd: LaunchShape):
                         sum_feat += g_feat
                 if sum_rec[GRAD_RECORD - 1] > zero:
                     wp.atomic_add(v_records, gid, sum_rec)
-                    wp.atomic_add(v_features, row * chunks + chunk, sum_feat)
+                    add_k(v_features, row, chunk, sum_feat)
         else:
             # pixel centres of this block, for the uniform test that skips Gaussians missing all of them
             x_lo = s(x0) + half
@@ -437,10 +504,12 @@ def _make_kernels(s: type, width: int, fwd: LaunchShape, bwd: LaunchShape):
                     i = (cam * height + py) * width + px
                     trans_final = out_trans[i]
                     last = int(out_last[i])
-                    v_c = v_out[i, chunk]
+                    v_c = load_k(v_render, i, chunk)
                     if chunk == 0:
-                        v_a = v_alpha[i]
-                        v_z = v_depth[i]
+                        v_a, v_z = output_cotangents(trans_final, out_depth[i], v_alpha[i], v_depth[i])
+                sum_bg = wp.tile_sum(wp.tile(trans_final * v_c, preserve_type=True))[0]
+                if lane == 0:
+                    add_k(v_backgrounds, cam, chunk, sum_bg)
                 top = wp.tile_max(wp.tile(last))[0]  # the block's furthest last contributor
                 trans = trans_final
                 suffix = trans_final * bg
@@ -463,10 +532,14 @@ def _make_kernels(s: type, width: int, fwd: LaunchShape, bwd: LaunchShape):
                             if inside and base + j <= last:
                                 dx = r[0] - pxf
                                 dy = r[1] - pyf
-                                trans, suffix, suffix_z, g_rec, g_feat = pixel_grads(
-                                    r, features, row, chunk, dx, dy, sigma_at(r, dx, dy), v_c, v_a, v_z,
-                                    trans_final, trans, suffix, suffix_z,
-                                )  # fmt: skip
+                                sigma = sigma_at(r, dx, dy)
+                                vis = wp.exp(-sigma)
+                                alpha = wp.min(alpha_max, r[5] * vis)
+                                if sigma >= zero and alpha >= alpha_min:
+                                    trans, suffix, suffix_z, g_rec, g_feat = pixel_grads(
+                                        r, load_k(features, row, chunk), dx, dy, vis, alpha, v_c, v_a, v_z,
+                                        trans_final, trans, suffix, suffix_z,
+                                    )  # fmt: skip
                             # Sum over the block's pixels, then one global add per Gaussian and block; skip
                             # Gaussians that reached no pixel here (the sum is broadcast, so this is uniform).
                             sum_rec = wp.tile_sum(wp.tile(g_rec, preserve_type=True))[0]
@@ -474,10 +547,9 @@ def _make_kernels(s: type, width: int, fwd: LaunchShape, bwd: LaunchShape):
                                 sum_feat = wp.tile_sum(wp.tile(g_feat, preserve_type=True))[0]
                                 if lane == 0:
                                     wp.atomic_add(v_records, ids[j], sum_rec)
-                                    wp.atomic_add(v_features, row * chunks + chunk, sum_feat)
+                                    add_k(v_features, row, chunk, sum_feat)
 
     return {
-        "vec_k": vec_k,
         "record": record,
         "grad_record": grad_record,
         "forward": rasterize_forward,
@@ -487,7 +559,7 @@ def _make_kernels(s: type, width: int, fwd: LaunchShape, bwd: LaunchShape):
     }
 
 
-def kernels(dtype, width: int, is_cuda: bool) -> dict:
+def kernels(dtype, k: int, is_cuda: bool) -> dict:
     """The forward/backward rasterisation kernels for a torch dtype, channel width and device kind."""
     fwd, bwd = (FORWARD_CUDA, BACKWARD_CUDA) if is_cuda else (FORWARD_CPU, BACKWARD_CPU)
-    return _make_kernels(warp_scalar(dtype), width, fwd, bwd) | {"fwd_shape": fwd, "bwd_shape": bwd}
+    return _make_kernels(warp_scalar(dtype), k, fwd, bwd) | {"fwd_shape": fwd, "bwd_shape": bwd}
