@@ -103,6 +103,7 @@ def channel_width(num_channels: int) -> int:
 @functools.cache
 def _make_kernels(s: type, k: int, fwd: LaunchShape, bwd: LaunchShape):
     vec_k = wp.types.vector(k, s)
+    vec4 = wp.types.vector(4, s)
     record = wp.types.vector(RECORD, s)
     grad_record = wp.types.vector(GRAD_RECORD, s)
     zero = s(0.0)
@@ -163,14 +164,19 @@ def _make_kernels(s: type, k: int, fwd: LaunchShape, bwd: LaunchShape):
         return wp.vec2i(int(first), int(last))
 
     @wp.func
-    def column_span(r: record, dy: s, cut: s, lo: int, hi: int) -> wp.vec2i:
+    def chord(r: record, cut: s) -> vec4:
+        # per Gaussian: 2 a cut, det = a c − b², b / a, 1 / a (a, b, c the conic)
+        inv_a = one / r[2]
+        return vec4(s(2.0) * r[2] * cut, r[2] * r[4] - r[3] * r[3], r[3] * inv_a, inv_a)
+
+    @wp.func
+    def column_span(r: record, e: vec4, dy: s, lo: int, hi: int) -> wp.vec2i:
         # Columns lo..hi of the row at offset dy whose pixel centres may have σ ≤ cut: the chord
         # mean_x + b dy / a ± sqrt(2 a cut − det dy²) / a of the ellipse, grown by half a pixel plus
         # 1e-3 of the box's half-width (far beyond the rounding of the chord, whose error grows like
         # sqrt(ulp) · half-width near the ellipse's top and bottom).
-        disc = wp.max(s(2.0) * r[2] * cut - (r[2] * r[4] - r[3] * r[3]) * dy * dy, zero)
-        centre = r[0] + r[3] * dy / r[2] - half
-        reach = wp.sqrt(disc) / r[2] + half + s(1e-3) * r[7]
+        centre = r[0] + e[2] * dy - half
+        reach = wp.sqrt(wp.max(e[0] - e[1] * dy * dy, zero)) * e[3] + half + s(1e-3) * r[7]
         first = wp.max(wp.ceil(centre - reach), s(lo))
         last = wp.min(wp.floor(centre + reach), s(hi))
         return wp.vec2i(int(first), int(last))
@@ -292,19 +298,27 @@ def _make_kernels(s: type, k: int, fwd: LaunchShape, bwd: LaunchShape):
             depth_t = wp.tile_zeros(shape=(f_pixels,), dtype=s, storage="shared")
             last_t = wp.tile_full(shape=(f_pixels,), value=start - 1, dtype=int, storage="shared")
             done_t = wp.tile_zeros(shape=(f_pixels,), dtype=int, storage="shared")
+            row_live = wp.tile_full(shape=(f_rows,), value=cols, dtype=int, storage="shared")
             for j in range(start, end):
                 if live <= 0:
                     break
                 gid = flat_ids[j]
                 r = records[gid]
                 ys = row_span(r, y0, y0 + rows - 1)
+                while ys[0] <= ys[1] and row_live[ys[0] - y0] == 0:
+                    ys[0] += 1
+                while ys[0] <= ys[1] and row_live[ys[1] - y0] == 0:
+                    ys[1] -= 1
                 if ys[0] > ys[1]:
                     continue
                 f = load_k(features, gid - cam * num_gauss, chunk)
                 cut = sigma_cut(r)
+                e = chord(r, cut)
                 for py in range(ys[0], ys[1] + 1):
+                    if row_live[py - y0] == 0:
+                        continue
                     dy = r[1] - (s(py) + half)
-                    xs = column_span(r, dy, cut, x0, x0 + cols - 1)
+                    xs = column_span(r, e, dy, x0, x0 + cols - 1)
                     for px in range(xs[0], xs[1] + 1):
                         q = (py - y0) * tile + px - x0
                         if done_t[q] != 0:
@@ -320,6 +334,7 @@ def _make_kernels(s: type, k: int, fwd: LaunchShape, bwd: LaunchShape):
                         next_trans = trans * (one - alpha)
                         if next_trans < trans_min:
                             done_t[q] = 1
+                            row_live[py - y0] = row_live[py - y0] - 1
                             live -= 1
                             continue
                         w = alpha * trans
@@ -424,6 +439,7 @@ def _make_kernels(s: type, k: int, fwd: LaunchShape, bwd: LaunchShape):
             v_c_t = wp.tile_zeros(shape=(b_pixels,), dtype=vec_k, storage="shared")
             v_a_t = wp.tile_zeros(shape=(b_pixels,), dtype=s, storage="shared")
             v_z_t = wp.tile_zeros(shape=(b_pixels,), dtype=s, storage="shared")
+            row_top = wp.tile_full(shape=(b_rows,), value=start - 1, dtype=int, storage="shared")
             top = start - 1  # the block's furthest last contributor
             sum_bg = vec_k()
             for q in range(rows * tile):
@@ -442,6 +458,7 @@ def _make_kernels(s: type, k: int, fwd: LaunchShape, bwd: LaunchShape):
                         v_a, v_z = output_cotangents(trans_final, out_depth[i], v_alpha[i], v_depth[i])
                         v_a_t[q] = v_a
                         v_z_t[q] = v_z
+                    row_top[q // tile] = wp.max(row_top[q // tile], last)
                     top = wp.max(top, last)
             add_k(v_backgrounds, cam, chunk, sum_bg)
             for jj in range(top - start + 1):
@@ -449,16 +466,23 @@ def _make_kernels(s: type, k: int, fwd: LaunchShape, bwd: LaunchShape):
                 gid = flat_ids[j]
                 r = records[gid]
                 ys = row_span(r, y0, y0 + rows - 1)
+                while ys[0] <= ys[1] and j > row_top[ys[0] - y0]:
+                    ys[0] += 1
+                while ys[0] <= ys[1] and j > row_top[ys[1] - y0]:
+                    ys[1] -= 1
                 if ys[0] > ys[1]:
                     continue
                 row = gid - cam * num_gauss
                 f = load_k(features, row, chunk)
                 cut = sigma_cut(r)
+                e = chord(r, cut)
                 sum_rec = grad_record()
                 sum_feat = vec_k()
                 for py in range(ys[0], ys[1] + 1):
+                    if j > row_top[py - y0]:
+                        continue
                     dy = r[1] - (s(py) + half)
-                    xs = column_span(r, dy, cut, x0, x0 + cols - 1)
+                    xs = column_span(r, e, dy, x0, x0 + cols - 1)
                     for px in range(xs[0], xs[1] + 1):
                         q = (py - y0) * tile + px - x0
                         if j > last_t[q]:

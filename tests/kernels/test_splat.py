@@ -253,3 +253,32 @@ def test_launch_shapes_do_not_change_the_result(monkeypatch, forward, backward):
     monkeypatch.setattr(splat_raster, "BACKWARD_CPU", backward)
     _, meta, _ = compare(scene, "cpu")
     assert meta["num_intersections"] / (3 * 2) > 1.5 * forward.batch  # several batches per tile
+
+
+GAUSSIAN_MAJOR = (LaunchShape(16, 0, gaussian_major=True), LaunchShape(4, 0, gaussian_major=True))
+
+
+@pytest.mark.parametrize(
+    ("forward", "backward"),
+    [GAUSSIAN_MAJOR, GAUSSIAN_MAJOR[::-1]],
+    ids=["whole-tiles", "bands"],
+)
+@pytest.mark.parametrize("dtype", [torch.float32, torch.float64])
+def test_loop_orders_agree(monkeypatch, forward, backward, dtype):
+    # The CPU's Gaussian-major order against the CUDA pixel-major order, both run here: the same image
+    # to the last bit (each pixel sees the same Gaussians in the same order) and the same gradients up
+    # to the order of the per-block sums. Dense, partly opaque, two chunks of channels, two cameras,
+    # odd image sizes; the bands case also splits tiles into blocks of 4 rows.
+    scene = random_scene(600, 2, 37, 29, 11, seed=13, scale=3.0)
+    scene["opacities"][::3] = 1.0
+    cot = random_cotangents(scene)
+    results = []
+    for fwd, bwd in ((forward, backward), (splat_raster.FORWARD_CUDA, splat_raster.BACKWARD_CUDA)):
+        monkeypatch.setattr(splat_raster, "FORWARD_CPU", fwd)
+        monkeypatch.setattr(splat_raster, "BACKWARD_CPU", bwd)
+        results.append(run(rasterize_gaussians, scene, dtype, "cpu", cot))
+    (got, meta, g_got), (want, _, g_want) = results
+    assert meta["num_intersections"] > 20 * 6  # tiles of 16×16: 3 × 2 per camera
+    for g, w in zip(got, want, strict=True):
+        assert torch.equal(g, w)
+    assert_close_grads(g_got, g_want, rtol=1e-5 if dtype == torch.float32 else 1e-12)
