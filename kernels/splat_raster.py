@@ -32,10 +32,12 @@ to the last bit and the same gradients up to the order of the per-block sums:
   once and visits only the pixels on each Gaussian's ellipse (``row_span``, ``column_span``),
   keeping the block's pixel state in block scratch (shared-storage tiles). An ellipse covers a few
   pixels of the tile's 256, so this skips most pairs before any arithmetic, and per-Gaussian work
-  (its record, its features, the σ cut-off) is done once per block instead of once per pixel. The
-  spans cover every pixel with ``σ ≤ ln(255 · opacity) + SIGMA_MARGIN`` with half a pixel to spare,
-  and a pixel above that cut-off has α < 1/255 by a wide margin (it is skipped before the
-  exponential for the same reason): leaving such pixels out changes nothing.
+  (its record, its features, the σ cut-off) is done once per block instead of once per pixel; rows
+  whose pixels have all stopped (forward) or not yet started (backward) are skipped whole. The spans
+  cover the projection's box rows and, in each row, every pixel with ``σ ≤ ln(255 · opacity) +
+  SIGMA_MARGIN``, with half a pixel to spare; a pixel outside has α < 1/255 by a wide margin (one
+  above that cut-off is skipped before the exponential for the same reason), so leaving such pixels
+  out changes nothing.
 
 Features are ``[N, D]`` with any D: channels are composited ``K`` at a time (``K`` ∈ {4, 8}, the
 accumulators stay in registers), wider features as several chunks, each recomputing α.
@@ -291,64 +293,73 @@ def _make_kernels(s: type, k: int, fwd: LaunchShape, bwd: LaunchShape):
         if wp.static(fwd.gaussian_major):
             cols = wp.min(tile, width - x0)
             rows = wp.min(f_rows, height - y0)
-            live = cols * rows  # pixels still compositing
-            # block-local pixel q = (y − y0) · 16 + (x − x0)
-            trans_t = wp.tile_ones(shape=(f_pixels,), dtype=s, storage="shared")
-            acc_t = wp.tile_zeros(shape=(f_pixels,), dtype=vec_k, storage="shared")
-            depth_t = wp.tile_zeros(shape=(f_pixels,), dtype=s, storage="shared")
-            last_t = wp.tile_full(shape=(f_pixels,), value=start - 1, dtype=int, storage="shared")
-            done_t = wp.tile_zeros(shape=(f_pixels,), dtype=int, storage="shared")
-            row_live = wp.tile_full(shape=(f_rows,), value=cols, dtype=int, storage="shared")
-            for j in range(start, end):
-                if live <= 0:
-                    break
-                gid = flat_ids[j]
-                r = records[gid]
-                ys = row_span(r, y0, y0 + rows - 1)
-                while ys[0] <= ys[1] and row_live[ys[0] - y0] == 0:
-                    ys[0] += 1
-                while ys[0] <= ys[1] and row_live[ys[1] - y0] == 0:
-                    ys[1] -= 1
-                if ys[0] > ys[1]:
-                    continue
-                f = load_k(features, gid - cam * num_gauss, chunk)
-                cut = sigma_cut(r)
-                e = chord(r, cut)
-                for py in range(ys[0], ys[1] + 1):
-                    if row_live[py - y0] == 0:
+            if end == start:  # no Gaussian: the background, without the scratch
+                for q in range(rows * tile):
+                    if q % tile < cols:
+                        i = (cam * height + y0 + q // tile) * width + x0 + q % tile
+                        store_pixel(
+                            out_render, out_alpha, out_depth, out_trans, out_last,
+                            i, chunk, vec_k(), bg, zero, one, start - 1,
+                        )  # fmt: skip
+            else:
+                live = cols * rows  # pixels still compositing
+                # block-local pixel q = (y − y0) · 16 + (x − x0)
+                trans_t = wp.tile_ones(shape=(f_pixels,), dtype=s, storage="shared")
+                acc_t = wp.tile_zeros(shape=(f_pixels,), dtype=vec_k, storage="shared")
+                depth_t = wp.tile_zeros(shape=(f_pixels,), dtype=s, storage="shared")
+                last_t = wp.tile_full(shape=(f_pixels,), value=start - 1, dtype=int, storage="shared")
+                done_t = wp.tile_zeros(shape=(f_pixels,), dtype=int, storage="shared")
+                row_live = wp.tile_full(shape=(f_rows,), value=cols, dtype=int, storage="shared")
+                for j in range(start, end):
+                    if live <= 0:
+                        break
+                    gid = flat_ids[j]
+                    r = records[gid]
+                    ys = row_span(r, y0, y0 + rows - 1)
+                    while ys[0] <= ys[1] and row_live[ys[0] - y0] == 0:
+                        ys[0] += 1
+                    while ys[0] <= ys[1] and row_live[ys[1] - y0] == 0:
+                        ys[1] -= 1
+                    if ys[0] > ys[1]:
                         continue
-                    dy = r[1] - (s(py) + half)
-                    xs = column_span(r, e, dy, x0, x0 + cols - 1)
-                    for px in range(xs[0], xs[1] + 1):
-                        q = (py - y0) * tile + px - x0
-                        if done_t[q] != 0:
+                    f = load_k(features, gid - cam * num_gauss, chunk)
+                    cut = sigma_cut(r)
+                    e = chord(r, cut)
+                    for py in range(ys[0], ys[1] + 1):
+                        if row_live[py - y0] == 0:
                             continue
-                        dx = r[0] - (s(px) + half)
-                        sigma = sigma_at(r, dx, dy)
-                        if sigma > cut:
-                            continue
-                        alpha = alpha_of(r[5], sigma)
-                        if alpha == zero:
-                            continue
-                        trans = trans_t[q]
-                        next_trans = trans * (one - alpha)
-                        if next_trans < trans_min:
-                            done_t[q] = 1
-                            row_live[py - y0] = row_live[py - y0] - 1
-                            live -= 1
-                            continue
-                        w = alpha * trans
-                        acc_t[q] = acc_t[q] + w * f
-                        depth_t[q] = depth_t[q] + w * r[6]
-                        last_t[q] = j
-                        trans_t[q] = next_trans
-            for q in range(rows * tile):
-                if q % tile < cols:
-                    i = (cam * height + y0 + q // tile) * width + x0 + q % tile
-                    store_pixel(
-                        out_render, out_alpha, out_depth, out_trans, out_last,
-                        i, chunk, acc_t[q], bg, depth_t[q], trans_t[q], last_t[q],
-                    )  # fmt: skip
+                        dy = r[1] - (s(py) + half)
+                        xs = column_span(r, e, dy, x0, x0 + cols - 1)
+                        for px in range(xs[0], xs[1] + 1):
+                            q = (py - y0) * tile + px - x0
+                            if done_t[q] != 0:
+                                continue
+                            dx = r[0] - (s(px) + half)
+                            sigma = sigma_at(r, dx, dy)
+                            if sigma > cut:
+                                continue
+                            alpha = alpha_of(r[5], sigma)
+                            if alpha == zero:
+                                continue
+                            trans = trans_t[q]
+                            next_trans = trans * (one - alpha)
+                            if next_trans < trans_min:
+                                done_t[q] = 1
+                                row_live[py - y0] = row_live[py - y0] - 1
+                                live -= 1
+                                continue
+                            w = alpha * trans
+                            acc_t[q] = acc_t[q] + w * f
+                            depth_t[q] = depth_t[q] + w * r[6]
+                            last_t[q] = j
+                            trans_t[q] = next_trans
+                for q in range(rows * tile):
+                    if q % tile < cols:
+                        i = (cam * height + y0 + q // tile) * width + x0 + q % tile
+                        store_pixel(
+                            out_render, out_alpha, out_depth, out_trans, out_last,
+                            i, chunk, acc_t[q], bg, depth_t[q], trans_t[q], last_t[q],
+                        )  # fmt: skip
         else:
             num_batches = (end - start + f_batch - 1) // f_batch
             for p in range(lane, f_pixels, threads):
@@ -430,15 +441,16 @@ def _make_kernels(s: type, k: int, fwd: LaunchShape, bwd: LaunchShape):
         if wp.static(bwd.gaussian_major):
             cols = wp.min(tile, width - x0)
             rows = wp.min(b_rows, height - y0)
-            trans_t = wp.tile_zeros(shape=(b_pixels,), dtype=s, storage="shared")
-            suffix_t = wp.tile_zeros(shape=(b_pixels,), dtype=vec_k, storage="shared")
-            suffix_z_t = wp.tile_zeros(shape=(b_pixels,), dtype=s, storage="shared")
-            # per pixel, from the forward pass and the cotangents: T, last contributor, v_render, v_a, v_z
-            final_t = wp.tile_zeros(shape=(b_pixels,), dtype=s, storage="shared")
-            last_t = wp.tile_zeros(shape=(b_pixels,), dtype=int, storage="shared")
-            v_c_t = wp.tile_zeros(shape=(b_pixels,), dtype=vec_k, storage="shared")
-            v_a_t = wp.tile_zeros(shape=(b_pixels,), dtype=s, storage="shared")
-            v_z_t = wp.tile_zeros(shape=(b_pixels,), dtype=s, storage="shared")
+            # Block scratch, set for the pixels with a contributor (the only ones read): T, S, S_z as
+            # they walk back; T_final, v_render, v_a, v_z; and, for every pixel, the last contributor.
+            trans_t = wp.tile_empty(shape=(b_pixels,), dtype=s, storage="shared")
+            suffix_t = wp.tile_empty(shape=(b_pixels,), dtype=vec_k, storage="shared")
+            suffix_z_t = wp.tile_empty(shape=(b_pixels,), dtype=s, storage="shared")
+            final_t = wp.tile_empty(shape=(b_pixels,), dtype=s, storage="shared")
+            v_c_t = wp.tile_empty(shape=(b_pixels,), dtype=vec_k, storage="shared")
+            v_a_t = wp.tile_empty(shape=(b_pixels,), dtype=s, storage="shared")
+            v_z_t = wp.tile_empty(shape=(b_pixels,), dtype=s, storage="shared")
+            last_t = wp.tile_empty(shape=(b_pixels,), dtype=int, storage="shared")
             row_top = wp.tile_full(shape=(b_rows,), value=start - 1, dtype=int, storage="shared")
             top = start - 1  # the block's furthest last contributor
             sum_bg = vec_k()
@@ -447,19 +459,23 @@ def _make_kernels(s: type, k: int, fwd: LaunchShape, bwd: LaunchShape):
                     i = (cam * height + y0 + q // tile) * width + x0 + q % tile
                     trans_final = out_trans[i]
                     v_c = load_k(v_render, i, chunk)
-                    last = int(out_last[i])
-                    trans_t[q] = trans_final
-                    final_t[q] = trans_final
-                    suffix_t[q] = trans_final * bg
-                    last_t[q] = last
-                    v_c_t[q] = v_c
                     sum_bg += trans_final * v_c
-                    if chunk == 0:
-                        v_a, v_z = output_cotangents(trans_final, out_depth[i], v_alpha[i], v_depth[i])
+                    last = int(out_last[i])
+                    last_t[q] = last
+                    if last >= start:
+                        trans_t[q] = trans_final
+                        final_t[q] = trans_final
+                        suffix_t[q] = trans_final * bg
+                        suffix_z_t[q] = zero
+                        v_c_t[q] = v_c
+                        v_a = zero
+                        v_z = zero
+                        if chunk == 0:
+                            v_a, v_z = output_cotangents(trans_final, out_depth[i], v_alpha[i], v_depth[i])
                         v_a_t[q] = v_a
                         v_z_t[q] = v_z
-                    row_top[q // tile] = wp.max(row_top[q // tile], last)
-                    top = wp.max(top, last)
+                        row_top[q // tile] = wp.max(row_top[q // tile], last)
+                        top = wp.max(top, last)
             add_k(v_backgrounds, cam, chunk, sum_bg)
             for jj in range(top - start + 1):
                 j = top - jj
