@@ -177,7 +177,6 @@ class _Rasterize(torch.autograd.Function):
         is_cuda = records.device.type == "cuda"
         kern = raster_kernels(records.dtype, k, is_cuda)
         pixels = num_cams * height * width
-        # autograd materialises missing cotangents as zeros
         v_records = records.new_zeros((num_cams * num_gauss, GRAD_RECORD))
         v_feats = torch.zeros(feats.shape, dtype=feats.dtype, device=feats.device)
         v_bgs = torch.zeros(bgs.shape, dtype=bgs.dtype, device=bgs.device)
@@ -191,7 +190,7 @@ class _Rasterize(torch.autograd.Function):
                     to_warp(depth),
                     to_warp(trans),
                     to_warp(last),
-                    to_warp(v_render.reshape(pixels, -1)),
+                    to_warp(v_render.reshape(pixels, -1)),  # autograd materialises missing cotangents as zeros
                     to_warp(v_alpha.reshape(pixels)),
                     to_warp(v_depth.reshape(pixels)),
                     to_warp(v_records, kern["grad_record"]),

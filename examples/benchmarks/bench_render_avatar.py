@@ -6,7 +6,7 @@ or 54,848 with ``--upsampled``) posed in its canonical star pose, seen by a came
 cotangents:
 
 * ``all``: every Gaussian with all 7 channels (rgb, world normals, cloth probability), white background;
-* ``cloth``: the cloth Gaussians only (a shirt-shaped torso set, about a fifth), rgb, black background.
+* ``cloth``: the cloth Gaussians only (a shirt-shaped torso set, 12% of them), rgb, black background.
 
 Each pass is split into the stages of ``rasterize_gaussians``: ``project`` (EWA projection),
 ``bin`` (tile intersections and their sort, with the one host synchronisation), ``raster`` (the
@@ -15,7 +15,9 @@ autograd and everything else in the pass). The same stages of the kernels of an 
 (``--baseline``, by default the rasterizer before its CPU loop order) are timed side by side in the
 same process, repeats alternating between the two, and their outputs and gradients are compared.
 Times are medians over ``--repeats`` in ms, wall clock and process CPU time (on a shared machine the
-CPU time is the steadier of the two; the Warp CPU kernels are single-threaded).
+CPU time is the steadier of the two; the Warp CPU kernels are single-threaded). On a machine whose
+cores are busy with other work pass ``--threads 1``: each of torch's multi-threaded ops otherwise
+waits for a second thread that is not scheduled (about 16 ms an op on the shared 2-core machine).
 
     python examples/benchmarks/bench_render_avatar.py                     # 256² and 384², 13,718 Gaussians
     python examples/benchmarks/bench_render_avatar.py --upsampled --out bench_render_avatar.json
@@ -69,11 +71,11 @@ def parse_args() -> argparse.Namespace:
     return p.parse_args()
 
 
-def load_baseline(rev: str):
-    """The ``kernels/`` package of git revision ``rev``, imported under a name of its own."""
+def load_baseline(rev: str, folder: Path):
+    """The ``kernels/`` package of git revision ``rev``, unpacked in ``folder`` (which must outlive its use:
+    Warp reads the kernels' source when it compiles them) and imported under a name of its own."""
     root = Path(__file__).resolve().parents[2]
     archive = subprocess.run(["git", "-C", str(root), "archive", rev, "kernels"], capture_output=True, check=True)
-    folder = Path(tempfile.mkdtemp(prefix="bench-baseline-"))
     with tarfile.open(fileobj=io.BytesIO(archive.stdout)) as tar:
         tar.extractall(folder, filter="data")
     name = f"baseline_kernels_{rev}"
@@ -247,16 +249,21 @@ def print_table(title: str, row: dict, clocks: tuple[int, ...]) -> None:
 def main() -> None:
     args = parse_args()
     wp.config.log_level = wp.LOG_WARNING
-    device = torch.device(args.device)
-    if device.type == "cuda" and not torch.cuda.is_available():
+    if args.device == "cuda" and not torch.cuda.is_available():
         raise SystemExit("--device cuda: torch sees no CUDA device")
-    cuda = device.type == "cuda"
     if args.threads:
         torch.set_num_threads(args.threads)
+    with tempfile.TemporaryDirectory(prefix="bench-render-avatar-") as scratch:
+        run(args, Path(scratch))
+
+
+def run(args: argparse.Namespace, scratch: Path) -> None:
+    device = torch.device(args.device)
+    cuda = device.type == "cuda"
     sides = {"new": (monocloth_warp.kernels, StageClock(monocloth_warp.kernels, cuda))}
     if args.baseline != "none":
         try:
-            base = load_baseline(args.baseline)
+            base = load_baseline(args.baseline, scratch)
         except (OSError, subprocess.CalledProcessError) as e:
             msg = f"--baseline {args.baseline}: cannot read kernels/ from git ({e}); pass --baseline none"
             raise SystemExit(msg) from e
