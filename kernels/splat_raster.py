@@ -5,27 +5,42 @@ Forward, per pixel, over its tile's Gaussians in depth order (the rules of 3DGS)
     σ = ½(a dx² + c dy²) + b dx dy,   d = mean2d − pixel centre (pixel centres at +0.5)
     α = min(0.99, opacity · exp(−σ));  skip the Gaussian when σ < 0 or α < 1/255
     stop before a Gaussian when T · (1 − α) < 1e-4
-    w = α T;  out += w · feature;  depth += w · z;  T ← T (1 − α)
-    out += T_final · background
+    w = α T;  out += w · feature;  Z += w · z;  T ← T (1 − α)
+    render = out + T · background,  alpha = 1 − T,  depth = Z / max(alpha, 1e-10)
 
-It stores the final transmittance ``T_final`` and the sorted-list index of the last contributor.
+It also stores ``T`` and the sorted-list index of the last contributor for the backward pass.
 
-**Backward** (``rasterize_backward`` below): each pixel walks its list back to front from its last
-contributor, rebuilding ``T_i = T_{i+1} / (1 − α_i)`` and the suffix sums ``S_i = Σ_{j>i} w_j f_j +
-T_final · bg``, so that ``∂out/∂α_i = T_i f_i − S_i / (1 − α_i)``. The gradients of one Gaussian are
-summed over the pixels of a block with a tile reduction (``wp.tile_sum``, a warp shuffle when the block
-is one warp) and added to global memory once per block by one thread, not once per pixel; Gaussians
-whose box misses the block, or that reach none of its pixels, cost no reduction or no global add.
+**Backward** (``rasterize_backward`` below): the cotangents of alpha and depth are first turned into
+those of ``1 − T`` and ``Z`` (the chain rule of the division and of the clamp, which passes no
+gradient below 1e-10). Then each pixel walks its list back to front from its last contributor,
+rebuilding ``T_i = T_{i+1} / (1 − α_i)`` and the suffix sums ``S_i = Σ_{j>i} w_j f_j + T · bg``, so
+that ``∂out/∂α_i = T_i f_i − S_i / (1 − α_i)``. The gradients of one Gaussian are summed over the
+pixels of a block and added to global memory once per block, not once per pixel; Gaussians that
+reach none of a block's pixels cost no global add. The background's gradient ``Σ T · v_render`` is
+summed the same way, once per block.
 
-Layout of the work, identical in both passes and on both devices: a launch block covers ``rows`` rows
-of one 16×16 tile, for one camera and one chunk of ``K`` feature channels; the block's threads load
-batches of the tile's Gaussians cooperatively into shared memory, then each thread composites its
-pixels against the batch. On CUDA a block has one thread per pixel (forward: the whole tile, 256
-threads; backward: 2 rows, one warp). Warp's CPU backend runs one thread per block, which then loops
-over the block's pixels with the very same code, so the CPU tests exercise the CUDA code path.
+A launch block covers ``rows`` rows of one 16×16 tile, for one camera and one chunk of ``K`` feature
+channels. Both kernels have two loop orders over a block's (pixel, Gaussian) pairs, chosen per device
+by :class:`LaunchShape`. The per-pair arithmetic (``sigma_at``, ``alpha_of``, ``pixel_grads``) is
+shared, and each pixel sees the same Gaussians in the same order, so both orders give the same image
+to the last bit and the same gradients up to the order of the per-block sums:
 
-Feature channels are composited ``K`` at a time (``K`` ∈ {4, 8}, the accumulators stay in registers);
-wider features run as several chunks, each recomputing α.
+* **pixel-major** (CUDA): one thread per pixel. The block's threads load batches of the tile's
+  Gaussians cooperatively into shared memory, then each thread composites its pixel against the
+  batch. The backward block is one warp, so the per-Gaussian sum is a warp shuffle (``wp.tile_sum``).
+* **Gaussian-major** (CPU, where Warp runs one thread per block): the thread walks the tile's list
+  once and visits only the pixels on each Gaussian's ellipse (``row_span``, ``column_span``),
+  keeping the block's pixel state in block scratch (shared-storage tiles). An ellipse covers a few
+  pixels of the tile's 256, so this skips most pairs before any arithmetic, and per-Gaussian work
+  (its record, its features, the σ cut-off) is done once per block instead of once per pixel; rows
+  whose pixels have all stopped (forward) or not yet started (backward) are skipped whole. The spans
+  cover the projection's box rows and, in each row, every pixel with ``σ ≤ ln(255 · opacity) +
+  SIGMA_MARGIN``, with half a pixel to spare; a pixel outside has α < 1/255 by a wide margin (one
+  above that cut-off is skipped before the exponential for the same reason), so leaving such pixels
+  out changes nothing.
+
+Features are ``[N, D]`` with any D: channels are composited ``K`` at a time (``K`` ∈ {4, 8}, the
+accumulators stay in registers), wider features as several chunks, each recomputing α.
 """
 
 import functools
@@ -40,32 +55,43 @@ from .splat_project import ALPHA_THRESHOLD, TILE_SIZE
 ALPHA_MAX = 0.99
 #: Compositing stops before a Gaussian that would bring the transmittance below this (3DGS; gsplat: ≤).
 TRANSMITTANCE_MIN = 1e-4
+#: The expected depth divides by ``max(alpha, DEPTH_ALPHA_MIN)``.
+DEPTH_ALPHA_MIN = 1e-10
 #: Record of one projected Gaussian in one camera: mean2d (2), conic (3), opacity, depth, radii (2), pad.
 RECORD = 10
 #: Gradient record: mean2d (2), conic (3), opacity, depth, and the number of pixels reached.
 GRAD_RECORD = 8
 #: Channel widths compiled; wider features are split into chunks of the widest.
 CHANNEL_WIDTHS = (4, 8)
+#: σ above ``ln(opacity / (1/255))`` by this much gives α < e^-0.001 / 255: skipped without ``exp``
+#: (rounding of σ, the logarithm and the exponential is below 1e-6 relative, far inside the margin).
+SIGMA_MARGIN = 1e-3
 
 
 @dataclass(frozen=True)
 class LaunchShape:
-    """How one pass is cut into blocks: ``rows`` pixel rows of a tile per block, ``batch`` Gaussians per load."""
+    """How one pass is cut into blocks and walked.
+
+    ``rows`` pixel rows of a tile per block. Pixel-major (``gaussian_major=False``): one thread per
+    pixel on CUDA, Gaussians loaded ``batch`` at a time into shared memory. Gaussian-major: one thread
+    per block walking the tile's list once (``batch`` is unused).
+    """
 
     rows: int
     batch: int
+    gaussian_major: bool = False
 
     def block_dim(self, is_cuda: bool) -> int:
-        return TILE_SIZE * self.rows if is_cuda else 1
+        return TILE_SIZE * self.rows if is_cuda and not self.gaussian_major else 1
 
 
 #: One thread per pixel on CUDA; batches as large as the block (gsplat's choice) in the forward pass.
 FORWARD_CUDA = LaunchShape(rows=16, batch=256)
 #: One warp per block on CUDA, so the per-Gaussian reduction is a warp shuffle.
 BACKWARD_CUDA = LaunchShape(rows=2, batch=32)
-#: On the CPU a thread reloads the batches for each of its pixels: small batches waste less.
-FORWARD_CPU = LaunchShape(rows=16, batch=32)
-BACKWARD_CPU = LaunchShape(rows=2, batch=32)
+#: On the CPU one thread walks each whole tile's list once per pass.
+FORWARD_CPU = LaunchShape(rows=16, batch=0, gaussian_major=True)
+BACKWARD_CPU = LaunchShape(rows=16, batch=0, gaussian_major=True)
 
 
 def channel_width(num_channels: int) -> int:
@@ -77,8 +103,9 @@ def channel_width(num_channels: int) -> int:
 
 
 @functools.cache
-def _make_kernels(s: type, width: int, fwd: LaunchShape, bwd: LaunchShape):
-    vec_k = wp.types.vector(width, s)
+def _make_kernels(s: type, k: int, fwd: LaunchShape, bwd: LaunchShape):
+    vec_k = wp.types.vector(k, s)
+    vec4 = wp.types.vector(4, s)
     record = wp.types.vector(RECORD, s)
     grad_record = wp.types.vector(GRAD_RECORD, s)
     zero = s(0.0)
@@ -87,33 +114,170 @@ def _make_kernels(s: type, width: int, fwd: LaunchShape, bwd: LaunchShape):
     alpha_max = s(ALPHA_MAX)
     alpha_min = s(ALPHA_THRESHOLD)
     trans_min = s(TRANSMITTANCE_MIN)
+    depth_alpha_min = s(DEPTH_ALPHA_MIN)
+    sigma_margin = s(SIGMA_MARGIN)
     tile = TILE_SIZE
     f_rows, f_batch, f_pixels, f_bands = fwd.rows, fwd.batch, TILE_SIZE * fwd.rows, TILE_SIZE // fwd.rows
     b_rows, b_batch, b_pixels, b_bands = bwd.rows, bwd.batch, TILE_SIZE * bwd.rows, TILE_SIZE // bwd.rows
 
     @wp.func
+    def load_k(a: wp.array2d(dtype=s), row: int, chunk: int) -> vec_k:
+        # channels chunk·K … chunk·K + K − 1 of a row, zero past the last channel
+        v = vec_k()
+        for c in range(k):
+            if chunk * k + c < a.shape[1]:
+                v[c] = a[row, chunk * k + c]
+        return v
+
+    @wp.func
+    def store_k(a: wp.array2d(dtype=s), row: int, chunk: int, v: vec_k):
+        for c in range(k):
+            if chunk * k + c < a.shape[1]:
+                a[row, chunk * k + c] = v[c]
+
+    @wp.func
+    def add_k(a: wp.array2d(dtype=s), row: int, chunk: int, v: vec_k):
+        for c in range(k):
+            if chunk * k + c < a.shape[1]:
+                wp.atomic_add(a, row, chunk * k + c, v[c])
+
+    @wp.func
     def sigma_at(r: record, dx: s, dy: s) -> s:
         return half * (r[2] * dx * dx + r[4] * dy * dy) + r[3] * dx * dy
+
+    @wp.func
+    def alpha_of(opacity: s, sigma: s) -> s:
+        # α of a pair, or 0 where the rules skip it (an accepted α is at least 1/255)
+        alpha = wp.min(alpha_max, opacity * wp.exp(-sigma))
+        if sigma < zero or alpha < alpha_min:
+            return zero
+        return alpha
+
+    @wp.func
+    def sigma_cut(r: record) -> s:
+        return wp.log(r[5] / alpha_min) + sigma_margin
+
+    @wp.func
+    def row_span(r: record, lo: int, hi: int) -> wp.vec2i:
+        # Rows lo..hi whose pixel centres lie within the box's half-height r[8] plus half a pixel;
+        # empty when first > last. Clamped as floats so that far-away boxes cannot overflow.
+        first = wp.max(wp.ceil(r[1] - r[8] - one), s(lo))
+        last = wp.min(wp.floor(r[1] + r[8]), s(hi))
+        return wp.vec2i(int(first), int(last))
+
+    @wp.func
+    def chord(r: record, cut: s) -> vec4:
+        # per Gaussian: 2 a cut, det = a c − b², b / a, 1 / a (a, b, c the conic)
+        inv_a = one / r[2]
+        return vec4(s(2.0) * r[2] * cut, r[2] * r[4] - r[3] * r[3], r[3] * inv_a, inv_a)
+
+    @wp.func
+    def column_span(r: record, e: vec4, dy: s, lo: int, hi: int) -> wp.vec2i:
+        # Columns lo..hi of the row at offset dy whose pixel centres may have σ ≤ cut: the chord
+        # mean_x + b dy / a ± sqrt(2 a cut − det dy²) / a of the ellipse, grown by half a pixel plus
+        # 1e-3 of the box's half-width (far beyond the rounding of the chord, whose error grows like
+        # sqrt(ulp) · half-width near the ellipse's top and bottom).
+        centre = r[0] + e[2] * dy - half
+        reach = wp.sqrt(wp.max(e[0] - e[1] * dy * dy, zero)) * e[3] + half + s(1e-3) * r[7]
+        first = wp.max(wp.ceil(centre - reach), s(lo))
+        last = wp.min(wp.floor(centre + reach), s(hi))
+        return wp.vec2i(int(first), int(last))
+
+    @wp.func
+    def output_cotangents(trans: s, depth: s, v_alpha: s, v_depth: s):
+        # cotangents of 1 − T and of Z = Σ w z, from those of alpha = 1 − T and depth = Z / max(alpha, ε)
+        alpha = one - trans
+        alpha_c = wp.max(alpha, depth_alpha_min)
+        v_a = v_alpha
+        if alpha >= depth_alpha_min:
+            v_a = v_alpha - v_depth * (depth / alpha_c)
+        return v_a, v_depth / alpha_c
+
+    @wp.func
+    def pixel_grads(
+        r: record,
+        f: vec_k,
+        dx: s,
+        dy: s,
+        vis: s,
+        alpha: s,
+        v_c: vec_k,
+        v_a: s,
+        v_z: s,
+        trans_final: s,
+        trans: s,
+        suffix: vec_k,
+        suffix_z: s,
+    ):
+        # One pixel's step back over a Gaussian it composited (α = min(0.99, opacity · vis)): the
+        # pixel's new (T, S, S_z), the Gaussian's gradient record and its feature gradient.
+        ra = one / (one - alpha)
+        trans = trans * ra
+        w = alpha * trans
+        v_al = wp.dot(v_c, trans * f - ra * suffix)
+        v_al += v_z * (trans * r[6] - ra * suffix_z) + v_a * trans_final * ra
+        suffix += w * f
+        suffix_z += w * r[6]
+        v_sig = zero
+        v_op = zero
+        if r[5] * vis <= alpha_max:
+            v_sig = -alpha * v_al
+            v_op = vis * v_al
+        g_rec = grad_record(
+            v_sig * (r[2] * dx + r[3] * dy),
+            v_sig * (r[3] * dx + r[4] * dy),
+            half * dx * dx * v_sig,
+            dx * dy * v_sig,
+            half * dy * dy * v_sig,
+            v_op,
+            w * v_z,
+            one,  # counts the pixels this Gaussian reached
+        )
+        return trans, suffix, suffix_z, g_rec, w * v_c
+
+    @wp.func
+    def store_pixel(
+        out_render: wp.array2d(dtype=s),
+        out_alpha: wp.array(dtype=s),
+        out_depth: wp.array(dtype=s),
+        out_trans: wp.array(dtype=s),
+        out_last: wp.array(dtype=wp.int32),
+        i: int,
+        chunk: int,
+        acc: vec_k,
+        bg: vec_k,
+        depth: s,
+        trans: s,
+        last: int,
+    ):
+        store_k(out_render, i, chunk, acc + trans * bg)
+        if chunk == 0:
+            alpha = one - trans
+            out_alpha[i] = alpha
+            out_depth[i] = depth / wp.max(alpha, depth_alpha_min)
+            out_trans[i] = trans
+            out_last[i] = wp.int32(last)
 
     @wp.kernel(enable_backward=False, module="unique")
     def rasterize_forward(
         records: wp.array(dtype=record),  # [C·N]
-        features: wp.array2d(dtype=vec_k),  # [N, chunks]
-        backgrounds: wp.array2d(dtype=vec_k),  # [C, chunks]
+        features: wp.array2d(dtype=s),  # [N, D]
+        backgrounds: wp.array2d(dtype=s),  # [C, D]
         flat_ids: wp.array(dtype=wp.int32),  # [M] sorted intersections
         tile_offsets: wp.array(dtype=wp.int32),  # [C·T + 1]
         width: int,
         height: int,
         tiles_x: int,
         tiles_per_cam: int,
-        out_features: wp.array2d(dtype=vec_k),  # [C·H·W, chunks] out
-        out_depth: wp.array(dtype=s),  # [C·H·W] out, Σ w z
-        out_trans: wp.array(dtype=s),  # [C·H·W] out, T_final
+        out_render: wp.array2d(dtype=s),  # [C·H·W, D] out
+        out_alpha: wp.array(dtype=s),  # [C·H·W] out, 1 − T
+        out_depth: wp.array(dtype=s),  # [C·H·W] out, Σ w z / max(alpha, ε)
+        out_trans: wp.array(dtype=s),  # [C·H·W] out, T
         out_last: wp.array(dtype=wp.int32),  # [C·H·W] out, index of the last contributor
     ):
         block, lane = wp.tid()
         threads = wp.block_dim()
-        chunks = features.shape[1]
+        chunks = (features.shape[1] + k - 1) // k
         num_gauss = features.shape[0]
         chunk = block % chunks
         band = (block // chunks) % f_bands
@@ -123,76 +287,146 @@ def _make_kernels(s: type, width: int, fwd: LaunchShape, bwd: LaunchShape):
         tx = ct - cam * tiles_per_cam - ty * tiles_x
         start = tile_offsets[ct]
         end = tile_offsets[ct + 1]
-        num_batches = (end - start + f_batch - 1) // f_batch
-        bg = backgrounds[cam, chunk]
-        for p in range(lane, f_pixels, threads):
-            px = tx * tile + p % tile
-            py = ty * tile + band * f_rows + p // tile
-            inside = px < width and py < height
-            pxf = s(px) + half
-            pyf = s(py) + half
-            trans = one
-            acc = vec_k()
-            depth = zero
-            last = start - 1
-            done = int(0)
-            if not inside:
-                done = 1
-            for b in range(num_batches):
-                base = start + b * f_batch
-                ids = wp.tile_load(flat_ids, shape=(f_batch,), offset=(base,), storage="shared")
-                batch = wp.tile_load_indexed(records, indices=ids, shape=(f_batch,), axis=0, storage="shared")
-                if done == 0:
-                    for j in range(wp.min(f_batch, end - base)):
-                        r = batch[j]
-                        dx = r[0] - pxf
-                        dy = r[1] - pyf
-                        sigma = sigma_at(r, dx, dy)
-                        alpha = wp.min(alpha_max, r[5] * wp.exp(-sigma))
-                        if sigma < zero or alpha < alpha_min:
+        bg = load_k(backgrounds, cam, chunk)
+        x0 = tx * tile
+        y0 = ty * tile + band * f_rows
+        if wp.static(fwd.gaussian_major):
+            cols = wp.min(tile, width - x0)
+            rows = wp.min(f_rows, height - y0)
+            if end == start:  # no Gaussian: the background, without the scratch
+                for q in range(rows * tile):
+                    if q % tile < cols:
+                        i = (cam * height + y0 + q // tile) * width + x0 + q % tile
+                        store_pixel(
+                            out_render, out_alpha, out_depth, out_trans, out_last,
+                            i, chunk, vec_k(), bg, zero, one, start - 1,
+                        )  # fmt: skip
+            else:
+                live = cols * rows  # pixels still compositing
+                # block-local pixel q = (y − y0) · 16 + (x − x0)
+                trans_t = wp.tile_ones(shape=(f_pixels,), dtype=s, storage="shared")
+                acc_t = wp.tile_zeros(shape=(f_pixels,), dtype=vec_k, storage="shared")
+                depth_t = wp.tile_zeros(shape=(f_pixels,), dtype=s, storage="shared")
+                last_t = wp.tile_full(shape=(f_pixels,), value=start - 1, dtype=int, storage="shared")
+                done_t = wp.tile_zeros(shape=(f_pixels,), dtype=int, storage="shared")
+                row_live = wp.tile_full(shape=(f_rows,), value=cols, dtype=int, storage="shared")
+                for j in range(start, end):
+                    if live <= 0:
+                        break
+                    gid = flat_ids[j]
+                    r = records[gid]
+                    ys = row_span(r, y0, y0 + rows - 1)
+                    while ys[0] <= ys[1] and row_live[ys[0] - y0] == 0:
+                        ys[0] += 1
+                    while ys[0] <= ys[1] and row_live[ys[1] - y0] == 0:
+                        ys[1] -= 1
+                    if ys[0] > ys[1]:
+                        continue
+                    f = load_k(features, gid - cam * num_gauss, chunk)
+                    cut = sigma_cut(r)
+                    e = chord(r, cut)
+                    for py in range(ys[0], ys[1] + 1):
+                        if row_live[py - y0] == 0:
                             continue
-                        next_trans = trans * (one - alpha)
-                        if next_trans < trans_min:
-                            done = 1
-                            break
-                        w = alpha * trans
-                        acc += w * features[ids[j] - cam * num_gauss, chunk]
-                        depth += w * r[6]
-                        last = base + j
-                        trans = next_trans
-                # every pixel of the block finished: stop loading (the vote is uniform over the block)
-                if wp.tile_sum(wp.tile(done))[0] == threads:
-                    break
-            if inside:
-                i = (cam * height + py) * width + px
-                out_features[i, chunk] = acc + trans * bg
-                if chunk == 0:
-                    out_depth[i] = depth
-                    out_trans[i] = trans
-                    out_last[i] = wp.int32(last)
+                        dy = r[1] - (s(py) + half)
+                        xs = column_span(r, e, dy, x0, x0 + cols - 1)
+                        for px in range(xs[0], xs[1] + 1):
+                            q = (py - y0) * tile + px - x0
+                            if done_t[q] != 0:
+                                continue
+                            dx = r[0] - (s(px) + half)
+                            sigma = sigma_at(r, dx, dy)
+                            if sigma > cut:
+                                continue
+                            alpha = alpha_of(r[5], sigma)
+                            if alpha == zero:
+                                continue
+                            trans = trans_t[q]
+                            next_trans = trans * (one - alpha)
+                            if next_trans < trans_min:
+                                done_t[q] = 1
+                                row_live[py - y0] = row_live[py - y0] - 1
+                                live -= 1
+                                continue
+                            w = alpha * trans
+                            acc_t[q] = acc_t[q] + w * f
+                            depth_t[q] = depth_t[q] + w * r[6]
+                            last_t[q] = j
+                            trans_t[q] = next_trans
+                for q in range(rows * tile):
+                    if q % tile < cols:
+                        i = (cam * height + y0 + q // tile) * width + x0 + q % tile
+                        store_pixel(
+                            out_render, out_alpha, out_depth, out_trans, out_last,
+                            i, chunk, acc_t[q], bg, depth_t[q], trans_t[q], last_t[q],
+                        )  # fmt: skip
+        else:
+            num_batches = (end - start + f_batch - 1) // f_batch
+            for p in range(lane, f_pixels, threads):
+                px = x0 + p % tile
+                py = y0 + p // tile
+                inside = px < width and py < height
+                pxf = s(px) + half
+                pyf = s(py) + half
+                trans = one
+                acc = vec_k()
+                depth = zero
+                last = start - 1
+                done = int(0)
+                if not inside:
+                    done = 1
+                for b in range(num_batches):
+                    base = start + b * f_batch
+                    ids = wp.tile_load(flat_ids, shape=(f_batch,), offset=(base,), storage="shared")
+                    batch = wp.tile_load_indexed(records, indices=ids, shape=(f_batch,), axis=0, storage="shared")
+                    if done == 0:
+                        for j in range(wp.min(f_batch, end - base)):
+                            r = batch[j]
+                            alpha = alpha_of(r[5], sigma_at(r, r[0] - pxf, r[1] - pyf))
+                            if alpha == zero:
+                                continue
+                            next_trans = trans * (one - alpha)
+                            if next_trans < trans_min:
+                                done = 1
+                                break
+                            w = alpha * trans
+                            acc += w * load_k(features, ids[j] - cam * num_gauss, chunk)
+                            depth += w * r[6]
+                            last = base + j
+                            trans = next_trans
+                    # every pixel of the block finished: stop loading (the vote is uniform over the block)
+                    if wp.tile_sum(wp.tile(done))[0] == threads:
+                        break
+                if inside:
+                    i = (cam * height + py) * width + px
+                    store_pixel(
+                        out_render, out_alpha, out_depth, out_trans, out_last, i, chunk, acc, bg, depth, trans, last
+                    )
 
     @wp.kernel(enable_backward=False, module="unique")
     def rasterize_backward(
         records: wp.array(dtype=record),  # [C·N]
-        features: wp.array2d(dtype=vec_k),  # [N, chunks]
-        backgrounds: wp.array2d(dtype=vec_k),  # [C, chunks]
+        features: wp.array2d(dtype=s),  # [N, D]
+        backgrounds: wp.array2d(dtype=s),  # [C, D]
         flat_ids: wp.array(dtype=wp.int32),  # [M]
         tile_offsets: wp.array(dtype=wp.int32),  # [C·T + 1]
         width: int,
         height: int,
         tiles_x: int,
         tiles_per_cam: int,
-        out_trans: wp.array(dtype=s),  # [C·H·W] T_final from the forward pass
+        out_depth: wp.array(dtype=s),  # [C·H·W] depth from the forward pass
+        out_trans: wp.array(dtype=s),  # [C·H·W] T from the forward pass
         out_last: wp.array(dtype=wp.int32),  # [C·H·W] last contributor from the forward pass
-        v_out: wp.array2d(dtype=vec_k),  # [C·H·W, chunks] cotangent of the features image
-        v_alpha: wp.array(dtype=s),  # [C·H·W] cotangent of 1 − T_final
-        v_depth: wp.array(dtype=s),  # [C·H·W] cotangent of Σ w z
+        v_render: wp.array2d(dtype=s),  # [C·H·W, D] cotangent of the render
+        v_alpha: wp.array(dtype=s),  # [C·H·W] cotangent of alpha
+        v_depth: wp.array(dtype=s),  # [C·H·W] cotangent of depth
         v_records: wp.array(dtype=grad_record),  # [C·N] out, accumulated
-        v_features: wp.array(dtype=vec_k),  # [N·chunks] out, accumulated
+        v_features: wp.array2d(dtype=s),  # [N, D] out, accumulated
+        v_backgrounds: wp.array2d(dtype=s),  # [C, D] out, accumulated
     ):
         block, lane = wp.tid()
         threads = wp.block_dim()
-        chunks = features.shape[1]
+        chunks = (features.shape[1] + k - 1) // k
         num_gauss = features.shape[0]
         chunk = block % chunks
         band = (block // chunks) % b_bands
@@ -201,93 +435,161 @@ def _make_kernels(s: type, width: int, fwd: LaunchShape, bwd: LaunchShape):
         ty = (ct - cam * tiles_per_cam) // tiles_x
         tx = ct - cam * tiles_per_cam - ty * tiles_x
         start = tile_offsets[ct]
-        bg = backgrounds[cam, chunk]
-        # pixel centres of this block, for the uniform test that skips Gaussians missing all of them
-        x_lo = s(tx * tile) + half
-        x_hi = x_lo + s(tile - 1)
-        y_lo = s(ty * tile + band * b_rows) + half
-        y_hi = y_lo + s(b_rows - 1)
-        for p in range(lane, b_pixels, threads):
-            px = tx * tile + p % tile
-            py = ty * tile + band * b_rows + p // tile
-            inside = px < width and py < height
-            pxf = s(px) + half
-            pyf = s(py) + half
-            trans_final = one
-            last = start - 1
-            v_c = vec_k()
-            v_a = zero
-            v_z = zero
-            if inside:
-                i = (cam * height + py) * width + px
-                trans_final = out_trans[i]
-                last = int(out_last[i])
-                v_c = v_out[i, chunk]
-                if chunk == 0:
-                    v_a = v_alpha[i]
-                    v_z = v_depth[i]
-            top = wp.tile_max(wp.tile(last))[0]  # the block's furthest last contributor
-            trans = trans_final
-            suffix = trans_final * bg
-            suffix_z = zero
-            num_batches = (top - start + b_batch) // b_batch
-            for bb in range(num_batches):
-                base = start + (num_batches - 1 - bb) * b_batch
-                ids = wp.tile_load(flat_ids, shape=(b_batch,), offset=(base,), storage="shared")
-                batch = wp.tile_load_indexed(records, indices=ids, shape=(b_batch,), axis=0, storage="shared")
-                count = wp.min(b_batch, top - base + 1)
-                for jj in range(count):
-                    j = count - 1 - jj
-                    r = batch[j]
-                    near_x = wp.clamp(r[0], x_lo, x_hi)
-                    near_y = wp.clamp(r[1], y_lo, y_hi)
-                    if wp.abs(r[0] - near_x) <= r[7] and wp.abs(r[1] - near_y) <= r[8]:
-                        g_rec = grad_record()
-                        g_feat = vec_k()
-                        if inside and base + j <= last:
-                            dx = r[0] - pxf
-                            dy = r[1] - pyf
-                            sigma = sigma_at(r, dx, dy)
-                            vis = wp.exp(-sigma)
-                            raw = r[5] * vis
-                            alpha = wp.min(alpha_max, raw)
-                            if sigma >= zero and alpha >= alpha_min:
-                                ra = one / (one - alpha)
-                                trans = trans * ra
-                                w = alpha * trans
-                                f = features[ids[j] - cam * num_gauss, chunk]
-                                g_feat = w * v_c
-                                v_al = wp.dot(v_c, trans * f - ra * suffix)
-                                v_al += v_z * (trans * r[6] - ra * suffix_z) + v_a * trans_final * ra
-                                suffix += w * f
-                                suffix_z += w * r[6]
-                                v_sig = zero
-                                v_op = zero
-                                if raw <= alpha_max:
-                                    v_sig = -alpha * v_al
-                                    v_op = vis * v_al
-                                g_rec = grad_record(
-                                    v_sig * (r[2] * dx + r[3] * dy),
-                                    v_sig * (r[3] * dx + r[4] * dy),
-                                    half * dx * dx * v_sig,
-                                    dx * dy * v_sig,
-                                    half * dy * dy * v_sig,
-                                    v_op,
-                                    w * v_z,
-                                    one,  # counts the pixels this Gaussian reached
-                                )
-                        # Sum over the block's pixels, then one global add per Gaussian and block; skip
-                        # Gaussians that reached no pixel here (the sum is broadcast, so this is uniform).
-                        sum_rec = wp.tile_sum(wp.tile(g_rec, preserve_type=True))[0]
-                        if sum_rec[GRAD_RECORD - 1] > zero:
-                            sum_feat = wp.tile_sum(wp.tile(g_feat, preserve_type=True))[0]
-                            if lane == 0:
-                                gid = ids[j]
-                                wp.atomic_add(v_records, gid, sum_rec)
-                                wp.atomic_add(v_features, (gid - cam * num_gauss) * chunks + chunk, sum_feat)
+        bg = load_k(backgrounds, cam, chunk)
+        x0 = tx * tile
+        y0 = ty * tile + band * b_rows
+        if wp.static(bwd.gaussian_major):
+            cols = wp.min(tile, width - x0)
+            rows = wp.min(b_rows, height - y0)
+            # Block scratch, set for the pixels with a contributor (the only ones read): T, S, S_z as
+            # they walk back; T_final, v_render, v_a, v_z; and, for every pixel, the last contributor.
+            trans_t = wp.tile_empty(shape=(b_pixels,), dtype=s, storage="shared")
+            suffix_t = wp.tile_empty(shape=(b_pixels,), dtype=vec_k, storage="shared")
+            suffix_z_t = wp.tile_empty(shape=(b_pixels,), dtype=s, storage="shared")
+            final_t = wp.tile_empty(shape=(b_pixels,), dtype=s, storage="shared")
+            v_c_t = wp.tile_empty(shape=(b_pixels,), dtype=vec_k, storage="shared")
+            v_a_t = wp.tile_empty(shape=(b_pixels,), dtype=s, storage="shared")
+            v_z_t = wp.tile_empty(shape=(b_pixels,), dtype=s, storage="shared")
+            last_t = wp.tile_empty(shape=(b_pixels,), dtype=int, storage="shared")
+            row_top = wp.tile_full(shape=(b_rows,), value=start - 1, dtype=int, storage="shared")
+            top = start - 1  # the block's furthest last contributor
+            sum_bg = vec_k()
+            for q in range(rows * tile):
+                if q % tile < cols:
+                    i = (cam * height + y0 + q // tile) * width + x0 + q % tile
+                    trans_final = out_trans[i]
+                    v_c = load_k(v_render, i, chunk)
+                    sum_bg += trans_final * v_c
+                    last = int(out_last[i])
+                    last_t[q] = last
+                    if last >= start:
+                        trans_t[q] = trans_final
+                        final_t[q] = trans_final
+                        suffix_t[q] = trans_final * bg
+                        suffix_z_t[q] = zero
+                        v_c_t[q] = v_c
+                        v_a = zero
+                        v_z = zero
+                        if chunk == 0:
+                            v_a, v_z = output_cotangents(trans_final, out_depth[i], v_alpha[i], v_depth[i])
+                        v_a_t[q] = v_a
+                        v_z_t[q] = v_z
+                        row_top[q // tile] = wp.max(row_top[q // tile], last)
+                        top = wp.max(top, last)
+            add_k(v_backgrounds, cam, chunk, sum_bg)
+            for jj in range(top - start + 1):
+                j = top - jj
+                gid = flat_ids[j]
+                r = records[gid]
+                ys = row_span(r, y0, y0 + rows - 1)
+                while ys[0] <= ys[1] and j > row_top[ys[0] - y0]:
+                    ys[0] += 1
+                while ys[0] <= ys[1] and j > row_top[ys[1] - y0]:
+                    ys[1] -= 1
+                if ys[0] > ys[1]:
+                    continue
+                row = gid - cam * num_gauss
+                f = load_k(features, row, chunk)
+                cut = sigma_cut(r)
+                e = chord(r, cut)
+                sum_rec = grad_record()
+                sum_feat = vec_k()
+                for py in range(ys[0], ys[1] + 1):
+                    if j > row_top[py - y0]:
+                        continue
+                    dy = r[1] - (s(py) + half)
+                    xs = column_span(r, e, dy, x0, x0 + cols - 1)
+                    for px in range(xs[0], xs[1] + 1):
+                        q = (py - y0) * tile + px - x0
+                        if j > last_t[q]:
+                            continue
+                        dx = r[0] - (s(px) + half)
+                        sigma = sigma_at(r, dx, dy)
+                        if sigma > cut:
+                            continue
+                        vis = wp.exp(-sigma)
+                        alpha = wp.min(alpha_max, r[5] * vis)
+                        if sigma < zero or alpha < alpha_min:
+                            continue
+                        trans, suffix, suffix_z, g_rec, g_feat = pixel_grads(
+                            r, f, dx, dy, vis, alpha, v_c_t[q], v_a_t[q], v_z_t[q],
+                            final_t[q], trans_t[q], suffix_t[q], suffix_z_t[q],
+                        )  # fmt: skip
+                        trans_t[q] = trans
+                        suffix_t[q] = suffix
+                        suffix_z_t[q] = suffix_z
+                        sum_rec += g_rec
+                        sum_feat += g_feat
+                if sum_rec[GRAD_RECORD - 1] > zero:
+                    wp.atomic_add(v_records, gid, sum_rec)
+                    add_k(v_features, row, chunk, sum_feat)
+        else:
+            # pixel centres of this block, for the uniform test that skips Gaussians missing all of them
+            x_lo = s(x0) + half
+            x_hi = x_lo + s(tile - 1)
+            y_lo = s(y0) + half
+            y_hi = y_lo + s(b_rows - 1)
+            for p in range(lane, b_pixels, threads):
+                px = x0 + p % tile
+                py = y0 + p // tile
+                inside = px < width and py < height
+                pxf = s(px) + half
+                pyf = s(py) + half
+                trans_final = one
+                last = start - 1
+                v_c = vec_k()
+                v_a = zero
+                v_z = zero
+                if inside:
+                    i = (cam * height + py) * width + px
+                    trans_final = out_trans[i]
+                    last = int(out_last[i])
+                    v_c = load_k(v_render, i, chunk)
+                    if chunk == 0:
+                        v_a, v_z = output_cotangents(trans_final, out_depth[i], v_alpha[i], v_depth[i])
+                sum_bg = wp.tile_sum(wp.tile(trans_final * v_c, preserve_type=True))[0]
+                if lane == 0:
+                    add_k(v_backgrounds, cam, chunk, sum_bg)
+                top = wp.tile_max(wp.tile(last))[0]  # the block's furthest last contributor
+                trans = trans_final
+                suffix = trans_final * bg
+                suffix_z = zero
+                num_batches = (top - start + b_batch) // b_batch
+                for bb in range(num_batches):
+                    base = start + (num_batches - 1 - bb) * b_batch
+                    ids = wp.tile_load(flat_ids, shape=(b_batch,), offset=(base,), storage="shared")
+                    batch = wp.tile_load_indexed(records, indices=ids, shape=(b_batch,), axis=0, storage="shared")
+                    count = wp.min(b_batch, top - base + 1)
+                    for jj in range(count):
+                        j = count - 1 - jj
+                        r = batch[j]
+                        near_x = wp.clamp(r[0], x_lo, x_hi)
+                        near_y = wp.clamp(r[1], y_lo, y_hi)
+                        if wp.abs(r[0] - near_x) <= r[7] and wp.abs(r[1] - near_y) <= r[8]:
+                            g_rec = grad_record()
+                            g_feat = vec_k()
+                            row = ids[j] - cam * num_gauss
+                            if inside and base + j <= last:
+                                dx = r[0] - pxf
+                                dy = r[1] - pyf
+                                sigma = sigma_at(r, dx, dy)
+                                vis = wp.exp(-sigma)
+                                alpha = wp.min(alpha_max, r[5] * vis)
+                                if sigma >= zero and alpha >= alpha_min:
+                                    trans, suffix, suffix_z, g_rec, g_feat = pixel_grads(
+                                        r, load_k(features, row, chunk), dx, dy, vis, alpha, v_c, v_a, v_z,
+                                        trans_final, trans, suffix, suffix_z,
+                                    )  # fmt: skip
+                            # Sum over the block's pixels, then one global add per Gaussian and block; skip
+                            # Gaussians that reached no pixel here (the sum is broadcast, so this is uniform).
+                            sum_rec = wp.tile_sum(wp.tile(g_rec, preserve_type=True))[0]
+                            if sum_rec[GRAD_RECORD - 1] > zero:
+                                sum_feat = wp.tile_sum(wp.tile(g_feat, preserve_type=True))[0]
+                                if lane == 0:
+                                    wp.atomic_add(v_records, ids[j], sum_rec)
+                                    add_k(v_features, row, chunk, sum_feat)
 
     return {
-        "vec_k": vec_k,
         "record": record,
         "grad_record": grad_record,
         "forward": rasterize_forward,
@@ -297,7 +599,7 @@ def _make_kernels(s: type, width: int, fwd: LaunchShape, bwd: LaunchShape):
     }
 
 
-def kernels(dtype, width: int, is_cuda: bool) -> dict:
+def kernels(dtype, k: int, is_cuda: bool) -> dict:
     """The forward/backward rasterisation kernels for a torch dtype, channel width and device kind."""
     fwd, bwd = (FORWARD_CUDA, BACKWARD_CUDA) if is_cuda else (FORWARD_CPU, BACKWARD_CPU)
-    return _make_kernels(warp_scalar(dtype), width, fwd, bwd) | {"fwd_shape": fwd, "bwd_shape": bwd}
+    return _make_kernels(warp_scalar(dtype), k, fwd, bwd) | {"fwd_shape": fwd, "bwd_shape": bwd}
