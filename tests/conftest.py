@@ -26,6 +26,10 @@ def _cuda_available() -> bool:
     return wp.is_cuda_available()
 
 
+# One torch thread for the whole suite: results are then bitwise reproducible (multi-threaded CPU
+# reductions are not), and on a 2-core machine the second thread mostly spin-waits.
+torch.set_num_threads(1)
+
 DEVICES = ["cpu"] + (["cuda"] if _cuda_available() else [])
 DTYPES = [torch.float32, torch.float64]
 

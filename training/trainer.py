@@ -233,7 +233,7 @@ class Trainer:
             terms["classifier"] = cfg.classifier * losses.classifier_loss(out.cloth, cloth_mask, mask)
         elif cfg.cloth > 0 and bool(av.cloth.any()):
             cloth_only = render(
-                g.subset(av.cloth),
+                g.subset(av.cloth_index),
                 data.viewmats[t : t + 1],
                 data.Ks[t : t + 1],
                 data.width,
@@ -252,7 +252,9 @@ class Trainer:
             if not ab.no_temporal:
                 terms["temporal"] = cfg.temporal * losses.temporal_loss(offsets)
             if not ab.no_physics:
-                terms.update(self.physics(offsets, pose_w[:3], transl_w[:3], g.means[av.cloth], frame.body_verts[0]))
+                terms.update(
+                    self.physics(offsets, pose_w[:3], transl_w[:3], g.means[av.cloth_index], frame.body_verts[0])
+                )
         if not ab.no_pose_refinement:
             terms["pose"] = cfg.pose * self.corrections.regularizer(torch.tensor(window))
         with torch.no_grad():
@@ -279,9 +281,8 @@ class Trainer:
             terms["collision"] = cfg.collision * energy.sum()
         if cfg.inertia > 0:
             bt, _ = self.body.forward(pose_w, transl=transl_w, check_values=False)
-            cloth = av.cloth
             window, _ = skin_points(
-                rest[None] + dx, bt, av.t_skin_weights[cloth], av.t_skin_indices[cloth], check_values=False
+                rest[None] + dx, bt, av.cloth_skin_weights, av.cloth_skin_indices, check_values=False
             )
             dt = self.window / self.data.fps
             terms["inertia"] = cfg.inertia * inertia_energy(window, faces, rest, dt=dt).sum()

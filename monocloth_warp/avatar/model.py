@@ -88,6 +88,9 @@ class GaussianAvatar(nn.Module):
         self.register_buffer("cloth", torch.zeros(n, dtype=torch.bool))
         self.register_buffer("cloth_edges", torch.zeros((0, 2), dtype=torch.int64))
         self.register_buffer("cloth_faces", torch.zeros((0, 3), dtype=torch.int64))
+        self.register_buffer("cloth_index", torch.zeros(0, dtype=torch.int64))
+        self.register_buffer("cloth_skin_indices", torch.zeros((0, template.skin_indices.shape[1]), dtype=torch.int64))
+        self.register_buffer("cloth_skin_weights", torch.zeros((0, template.skin_weights.shape[1])))
 
     # ----- canonical attributes ---------------------------------------------------------------------
 
@@ -130,6 +133,11 @@ class GaussianAvatar(nn.Module):
         e, f = self.t_edges, self.t_faces
         self.cloth_edges = index[e[mask[e[:, 0]] & mask[e[:, 1]]]]
         self.cloth_faces = index[f[mask[f].all(dim=1)]]
+        # Fixed index tensors of the garment, so per-step ops reuse their cached plans (sort orders,
+        # validated ranges) instead of rebuilding them for a fresh boolean-mask copy every step.
+        self.cloth_index = torch.nonzero(mask)[:, 0]
+        self.cloth_skin_indices = self.t_skin_indices[mask]
+        self.cloth_skin_weights = self.t_skin_weights[mask]
 
     # ----- per-frame offsets -------------------------------------------------------------------------
 
@@ -138,9 +146,9 @@ class GaussianAvatar(nn.Module):
     ) -> tuple[torch.Tensor, torch.Tensor]:
         """CloSim on a pose window: ``joint_6d [T, P, 6]`` → offsets ``[T, Nc, 7]`` and the hidden state."""
         features = self.canonical_features() if features is None else features
-        cloth = self.cloth
-        feat_pose = pose_features(joint_6d, self.t_feature_influence[cloth])
-        return self.closim(features[cloth], feat_pose, self.cloth_edges, hidden)
+        index = self.cloth_index
+        feat_pose = pose_features(joint_6d, self.t_feature_influence[index])
+        return self.closim(features[index], feat_pose, self.cloth_edges, hidden)
 
     def body_offsets(self, joint_6d: torch.Tensor, features: torch.Tensor) -> torch.Tensor:
         """Pose-dependent offsets of the non-cloth Gaussians for one frame ``[P, 6]`` → ``[N, 3]``."""
@@ -162,10 +170,10 @@ class GaussianAvatar(nn.Module):
             means = means + body_offsets
         if cloth_offsets is not None and cloth_offsets.shape[0]:
             dx, dc, ds = split_offsets(cloth_offsets)
-            cloth = self.cloth
-            means = means.index_put((cloth,), means[cloth] + dx)
-            color = color.index_put((cloth,), color[cloth] + dc)
-            log_scale = log_scale.index_put((cloth,), log_scale[cloth] + ds)
+            index = self.cloth_index
+            means = means.index_add(0, index, dx)
+            color = color.index_add(0, index, dc)
+            log_scale = log_scale.index_add(0, index, ds.expand(-1, 3))
         return means, torch.sigmoid(color), log_scale.exp()
 
     # ----- posing ------------------------------------------------------------------------------------

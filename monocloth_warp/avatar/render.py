@@ -26,8 +26,9 @@ class PosedGaussians:
     normals: torch.Tensor  # [N, 3] unit, world frame
     cloth_prob: torch.Tensor  # [N] in [0, 1]
 
-    def subset(self, mask: torch.Tensor) -> PosedGaussians:
-        return PosedGaussians(*(getattr(self, f)[mask] for f in self.__dataclass_fields__))
+    def subset(self, index: torch.Tensor) -> PosedGaussians:
+        """The Gaussians at ``index`` (int64 positions or a bool mask)."""
+        return PosedGaussians(*(getattr(self, f)[index] for f in self.__dataclass_fields__))
 
 
 @dataclass

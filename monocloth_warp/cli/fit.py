@@ -60,6 +60,14 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         action="store_true",
         help="also evaluate with test-time pose fitting of held-out frames (slow on a CPU)",
     )
+    p.add_argument(
+        "--threads",
+        type=int,
+        default=1,
+        metavar="N",
+        help="torch CPU threads (default 1: Warp's CPU kernels are single-threaded and the torch ops of a "
+        "step are small, so more threads mostly add spin-waiting, badly so on a busy machine)",
+    )
     p.add_argument("-q", "--quiet", action="store_true", help="no progress on stderr")
 
 
@@ -116,6 +124,9 @@ def run(args: argparse.Namespace) -> int:
 
     if config.device.startswith("cuda") and not torch.cuda.is_available():
         raise UserError(f"--device {config.device}: torch sees no CUDA device on this machine")
+    if args.threads < 1:
+        raise UserError(f"--threads: expected a positive number of threads, got {args.threads}")
+    torch.set_num_threads(args.threads)
     name = args.subject.name if args.subject is not None else "default"
     out = args.out or Path("runs") / f"{name}-{args.preset}"
     log = log_to_stderr(args.quiet)

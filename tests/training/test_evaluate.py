@@ -22,16 +22,6 @@ from monocloth_warp.training.trainer import Trainer
 QUIET = {"log": lambda _line: None}
 
 
-@pytest.fixture(scope="module", autouse=True)
-def one_thread():
-    """These tensors are tiny: torch's second thread gains nothing and, on a busy two-core machine,
-    its spin-waits make a backward pass several times slower."""
-    threads = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(threads)
-
-
 @pytest.fixture(scope="module")
 def fitted(tiny_subject, anny_star, tmp_path_factory):
     """A few steps of the fast preset: colours initialised from the images, a cloth set, CloSim."""

@@ -20,8 +20,21 @@ ROOT = Path(__file__).resolve().parents[2]
 
 def test_fit_command_runs_and_resumes(tiny_subject, tmp_path, capsys):
     out = tmp_path / "run"
-    args = ["fit", str(tiny_subject.root), "--preset", "fast", "--out", str(out), "-q", "--set", "optim.steps=6",
-            "--set", "optim.decomposition_steps=3", "--set", "optim.checkpoint_every=3"]
+    args = [
+        "fit",
+        str(tiny_subject.root),
+        "--preset",
+        "fast",
+        "--out",
+        str(out),
+        "-q",
+        "--set",
+        "optim.steps=6",
+        "--set",
+        "optim.decomposition_steps=3",
+        "--set",
+        "optim.checkpoint_every=3",
+    ]
     assert main(args) == 0
     assert capsys.readouterr().out.strip() == str(out / "avatar.pt")
     config = from_json((out / "config.json").read_text())
@@ -56,8 +69,12 @@ def test_fit_command_missing_subject(tmp_path, capsys):
 
 
 def test_fit_subject_example_help():
-    out = subprocess.run([sys.executable, str(ROOT / "examples" / "fit_subject.py"), "--help"], capture_output=True,
-                         text=True, check=True)
+    out = subprocess.run(
+        [sys.executable, str(ROOT / "examples" / "fit_subject.py"), "--help"],
+        capture_output=True,
+        text=True,
+        check=True,
+    )
     assert "--preset" in out.stdout and "--resume" in out.stdout
 
 

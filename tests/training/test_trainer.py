@@ -40,16 +40,8 @@ def test_fit_runs_and_checkpoints(tiny_subject, anny_star, tmp_path):
     assert info["subject"]["fps"] == tiny_subject.fps
 
 
-@pytest.fixture
-def single_thread():
-    """torch's multi-threaded CPU reductions are not bitwise reproducible; one thread is."""
-    threads = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(threads)
-
-
-def test_resume_continues_exactly(tiny_subject, anny_star, tmp_path, single_thread):
+def test_resume_continues_exactly(tiny_subject, anny_star, tmp_path):
+    # Bitwise: the suite runs torch on one thread (tests/conftest.py); multi-threaded reductions are not.
     straight = Trainer(tiny_config(), tiny_subject, anny_star, {}, tmp_path / "a", log=lambda s: None)
     straight.fit()
 
