@@ -1,5 +1,6 @@
 """Shared fixtures: every kernel test runs on every available device (CPU always, CUDA when present);
-one Anny body model per session for every test that needs one.
+one Anny body model per session for every test that needs one; a tiny synthetic subject and an
+avatar fitted to it for a few steps, for the trainer and for everything that uses a fitted avatar.
 
 Anny's first instantiation on a machine builds ~790 MB under ``~/.cache/anny`` (about three
 minutes); every Anny test shares the single instance made here. Body models are loaded through
@@ -104,6 +105,63 @@ def anny_star(load_anny):
 def anny_rest64(load_anny):
     """Canonical = rest pose, float64, no upsampling: the model that must match Anny's own forward."""
     return load_anny(canonical="rest", upsample_vertices=0, dtype=torch.float64)
+
+
+# ---------------------------------------------------------------------------------------- fitted avatars
+
+TINY_FRAMES, TINY_SIZE = 10, 48
+
+
+@pytest.fixture(scope="session")
+def tiny_subject(anny_star, tmp_path_factory):
+    """A tiny synthetic subject: Anny turning, a striped 'shirt' that is a shell around the torso."""
+    from monocloth_warp.avatar.posing import vertex_normals
+    from monocloth_warp.body import builtin_motion
+    from monocloth_warp.data import load_subject
+    from monocloth_warp.data.cameras import CameraPath
+    from monocloth_warp.data.subject import Body
+    from monocloth_warp.data.synth import SynthConfig, SynthMesh, synthesize_subject
+
+    body = anny_star
+    motion = builtin_motion("turn_and_swing", body, duration=TINY_FRAMES / 30)
+    pose, transl = motion.poses[:TINY_FRAMES], motion.transl[:TINY_FRAMES]
+    _, verts = body.forward(pose, transl=transl)
+    tpl = body.template
+    y = tpl.verts[:, 1]
+    torso = (y > -0.15) & (y < 0.45) & (tpl.part_labels == 0) & (tpl.verts[:, 0].abs() < 0.2)
+    faces = tpl.faces[torso[tpl.faces].all(1)]
+    used = torch.unique(faces)
+    remap = torch.full((tpl.num_verts,), -1)
+    remap[used] = torch.arange(len(used))
+    shell = (verts + 0.015 * vertex_normals(verts, tpl.faces))[:, used]
+    skin = torch.tensor([0.8, 0.6, 0.5]).expand(tpl.num_verts, 3).clone()
+    stripes = 0.5 + 0.4 * torch.sin(30 * shell[0][:, 1:2] + torch.tensor([0.0, 2.0, 4.0]))
+    meshes = [
+        SynthMesh("body", "body", verts, tpl.faces, vertex_colors=skin),
+        SynthMesh("garment", "upper_garment", shell, remap[faces], vertex_colors=stripes),
+    ]
+    config = SynthConfig(width=TINY_SIZE, height=TINY_SIZE, camera=CameraPath("static", distance=2.6, height=0.1))
+    path = tmp_path_factory.mktemp("tiny") / "subject"
+    synthesize_subject(
+        path, meshes, config, poses={"pose": pose.numpy(), "transl": transl.numpy()}, body=Body("anny", {})
+    )
+    return load_subject(path)
+
+
+@pytest.fixture(scope="session")
+def tiny_avatar_path(tiny_subject, anny_star, tmp_path_factory):
+    """An avatar file fitted to ``tiny_subject`` for a few steps of the ``fast`` preset (a cloth set
+    fixed after two), as ``Trainer.save_avatar`` writes it. Load it per test with ``load_avatar``."""
+    from monocloth_warp.training.config import preset, with_overrides
+    from monocloth_warp.training.trainer import Trainer
+
+    overrides = {"optim.steps": 4, "optim.decomposition_steps": 2, "optim.checkpoint_every": 100}
+    run = tmp_path_factory.mktemp("tiny-fit")
+    trainer = Trainer(with_overrides(preset("fast"), overrides), tiny_subject, anny_star, {}, run, log=lambda s: None)
+    trainer.fit()
+    assert trainer.avatar.cloth.any(), "the tiny fit must fix a cloth set"
+    trainer.save_avatar(run / "avatar.pt")
+    return run / "avatar.pt"
 
 
 def pytest_sessionfinish(session, exitstatus):

@@ -1,17 +1,22 @@
 """The avatar file: one versioned ``.pt`` holding everything needed to animate a fitted avatar.
 
-Layout (``format = "monocloth-avatar"``, ``version = 1``)::
+Layout (``format = "monocloth-avatar"``, ``version = 2``; the full description, with what each
+version changed, is ``docs/avatar_format.md``)::
 
-    config        AvatarConfig as a dict
-    template      AvatarTemplate tensors (the canonical mesh, skinning, parts, graph, feature influence)
-    state         GaussianAvatar.state_dict() (Gaussians, triplane, classifier, CloSim, body MLP)
-    cloth         [N] bool cloth set
-    body          {"model": "anny" | "smplx", "options": load_body_model keyword arguments}
-    subject       {"name", "fps"} of the video it was fitted to (informational)
+    config          AvatarConfig as a dict
+    template        AvatarTemplate tensors (the canonical mesh, skinning, parts, graph, feature influence)
+    state           GaussianAvatar.state_dict() (Gaussians, triplane, classifier, CloSim, body MLP,
+                    the feature override of a transferred garment)
+    cloth           [N] bool cloth set
+    body            {"model": "anny" | "smplx", "options": load_body_model keyword arguments}
+    subject         {"name", "fps", ...} of the video it was fitted to (informational)
+    window_seconds  CloSim's window half-width Δt in seconds (0: single-frame windows), or None
+                    when the writer did not say (readers then use :data:`DEFAULT_WINDOW_SECONDS`)
 
 The body model is stored by reference (its name and the options to load it with), never its assets,
-so an avatar made from user SMPL-X files needs those files again to be animated. Files of a newer
-version than this code reads are refused with a message saying which versions it supports.
+so an avatar made from user SMPL-X files needs those files again to be animated. Older versions are
+upgraded on load (:func:`_upgrade`); files of a newer version than this code reads are refused with a
+message saying which versions it supports.
 """
 
 from __future__ import annotations
@@ -23,17 +28,37 @@ from typing import Any
 import torch
 
 from monocloth_warp.cloth.closim import CloSimConfig
+from monocloth_warp.data.files import atomic_output
+from monocloth_warp.errors import UserError
 
 from .model import AvatarConfig, GaussianAvatar
 from .template import AvatarTemplate
 
 FORMAT = "monocloth-avatar"
-VERSION = 1
-SUPPORTED = (1,)
+VERSION = 2
+SUPPORTED = (1, 2)
+# The paper's Δt = 0.2 s, for files that do not store the window they were fitted with.
+DEFAULT_WINDOW_SECONDS = 0.2
 
 
-def avatar_file(avatar: GaussianAvatar, body_model: str, body_options: dict[str, Any], subject: dict[str, Any]):
-    """The dictionary written to an avatar file (save it with ``torch.save``, atomically)."""
+def avatar_file(
+    avatar: GaussianAvatar,
+    body_model: str,
+    body_options: dict[str, Any],
+    subject: dict[str, Any],
+    window_seconds: float | None = None,
+):
+    """The dictionary written to an avatar file (save it with :func:`save_avatar` or ``torch.save``).
+
+    Args:
+        avatar: the avatar (any device; tensors are stored on the CPU).
+        body_model, body_options: the body model by reference (``load_body_model(body_model, **body_options)``).
+        subject: informational ``{"name", "fps", ...}`` of the video it was fitted to.
+        window_seconds: the half-width Δt of CloSim's pose window during the fit, in seconds (0 when
+            it was fitted on single frames), so that animation queries CloSim as it was trained.
+    """
+    if window_seconds is not None and not window_seconds >= 0:
+        raise ValueError(f"window_seconds: expected seconds >= 0 or None, got {window_seconds}")
     return {
         "format": FORMAT,
         "version": VERSION,
@@ -43,7 +68,14 @@ def avatar_file(avatar: GaussianAvatar, body_model: str, body_options: dict[str,
         "cloth": avatar.cloth.cpu(),
         "body": {"model": body_model, "options": dict(body_options)},
         "subject": dict(subject),
+        "window_seconds": None if window_seconds is None else float(window_seconds),
     }
+
+
+def save_avatar(path: str | Path, data: dict[str, Any]) -> None:
+    """Write an :func:`avatar_file` dictionary to ``path`` atomically (a crash never leaves half a file)."""
+    with atomic_output(path) as tmp:
+        torch.save(data, tmp)
 
 
 def _config(values: dict[str, Any]) -> AvatarConfig:
@@ -52,8 +84,29 @@ def _config(values: dict[str, Any]) -> AvatarConfig:
     return AvatarConfig(**values)
 
 
+def _upgrade(data: dict[str, Any]) -> dict[str, Any]:
+    """An older file's dictionary in the current layout (version 1 → 2: no window stored, no override)."""
+    if data["version"] == 1:
+        state = dict(data["state"])
+        width = state["triplane.planes"].shape[1] * 3
+        state.setdefault("feature_override_index", torch.zeros((0,), dtype=torch.int64))
+        state.setdefault("feature_override", torch.zeros((0, width)))
+        data = {**data, "state": state, "window_seconds": None, "version": 2}
+    return data
+
+
 def load_avatar(path: str | Path, device: torch.device | str = "cpu") -> tuple[GaussianAvatar, dict[str, Any]]:
-    """Read an avatar file; returns the avatar (on ``device``) and the file's ``body``/``subject`` info."""
+    """Read an avatar file (any supported version).
+
+    Returns:
+        The avatar (on ``device``) and the file's information: ``body`` (``{"model", "options"}``),
+        ``subject``, ``window_seconds`` (resolved: :data:`DEFAULT_WINDOW_SECONDS` when the file has
+        none) and ``version`` (the version the file was written in).
+
+    Raises:
+        FileNotFoundError: no such file. ValueError: not an avatar file, a version this code does
+        not read, or a malformed file (the message names the file and what is wrong).
+    """
     path = Path(path)
     if not path.is_file():
         raise FileNotFoundError(f"{path}: no such avatar file")
@@ -67,9 +120,32 @@ def load_avatar(path: str | Path, device: torch.device | str = "cpu") -> tuple[G
     if version not in SUPPORTED:
         raise ValueError(f"{path}: avatar file version {version}; this monocloth_warp reads versions {SUPPORTED}")
     try:
+        data = _upgrade(data)
         avatar = GaussianAvatar(AvatarTemplate.from_state(data["template"]), _config(data["config"]))
         avatar.set_cloth(data["cloth"])
-        avatar.load_state_dict(data["state"])
-    except (KeyError, TypeError, RuntimeError) as err:
+        state = data["state"]
+        avatar.set_feature_override(state["feature_override_index"], state["feature_override"])
+        avatar.load_state_dict(state)
+        window = data["window_seconds"]
+        info = {"body": data["body"], "subject": data["subject"], "version": version}
+    except (KeyError, TypeError, RuntimeError, ValueError) as err:
         raise ValueError(f"{path}: malformed avatar file ({err})") from None
-    return avatar.to(device), {"body": data["body"], "subject": data["subject"]}
+    info["window_seconds"] = DEFAULT_WINDOW_SECONDS if window is None else float(window)
+    return avatar.to(device), info
+
+
+def load_body_of(info: dict[str, Any], device: torch.device | str = "cpu"):
+    """The body model an avatar file refers to (``info`` from :func:`load_avatar`), on ``device``.
+
+    Raises :class:`~monocloth_warp.errors.UserError` when the stored reference cannot be loaded
+    (an unknown model, options this version does not take, SMPL-X files that are not there).
+    """
+    from monocloth_warp.body import load_body_model
+
+    body = info["body"]
+    try:
+        return load_body_model(body["model"], device=device, **body["options"])
+    except (TypeError, ValueError, FileNotFoundError) as err:
+        raise UserError(
+            f"the avatar's body model {body['model']!r} with options {body['options']} cannot be loaded: {err}"
+        ) from None

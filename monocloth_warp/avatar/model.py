@@ -2,9 +2,10 @@
 
 Per-Gaussian learnable attributes live in canonical space: position offset, colour (RGB through a
 sigmoid), log-scale, rotation (wxyz quaternion) and opacity (through a sigmoid). Canonical features
-come from a triplane; a light classifier on them predicts which Gaussians are cloth; CloSim predicts
-per-frame offsets of the cloth Gaussians; a small pose-conditioned MLP predicts the minor offsets of
-exposed body parts. Posing is ``LBS(v_cano + Δx_t)`` (the paper's Eq. for ``v_t``).
+come from a triplane (or, for Gaussians given a feature override, from a fixed per-Gaussian table:
+:meth:`GaussianAvatar.set_feature_override`); a light classifier on them predicts which Gaussians
+are cloth; CloSim predicts per-frame offsets of the cloth Gaussians; a small pose-conditioned MLP
+predicts the minor offsets of exposed body parts. Posing is ``LBS(v_cano + Δx_t)`` (the paper's Eq. for ``v_t``).
 """
 
 from __future__ import annotations
@@ -88,6 +89,10 @@ class GaussianAvatar(nn.Module):
         self.register_buffer("cloth", torch.zeros(n, dtype=torch.bool))
         self.register_buffer("cloth_edges", torch.zeros((0, 2), dtype=torch.int64))
         self.register_buffer("cloth_faces", torch.zeros((0, 3), dtype=torch.int64))
+        # Fixed canonical features of some Gaussians (a transferred garment keeps the features its
+        # CloSim was trained on); empty for a fitted avatar. Sized by set_feature_override.
+        self.register_buffer("feature_override_index", torch.zeros((0,), dtype=torch.int64))
+        self.register_buffer("feature_override", torch.zeros((0, feat)))
 
     # ----- canonical attributes ---------------------------------------------------------------------
 
@@ -106,7 +111,35 @@ class GaussianAvatar(nn.Module):
         return self.t_verts + self.offset
 
     def canonical_features(self) -> torch.Tensor:
-        return self.triplane(self.t_verts)
+        """``[N, F]`` canonical features: the triplane at the template vertices, with the overridden rows
+        (:meth:`set_feature_override`) replaced by their fixed values."""
+        features = self.triplane(self.t_verts)
+        if self.feature_override_index.numel():
+            features = features.index_put((self.feature_override_index,), self.feature_override.to(features.dtype))
+        return features
+
+    def set_feature_override(self, index: torch.Tensor, features: torch.Tensor) -> None:
+        """Fix the canonical features of Gaussians ``index [M]`` (int64, distinct) to ``features [M, F]``.
+
+        Used by clothing transfer: the garment's CloSim was trained on features sampled from the
+        source avatar's triplane at the source's template, so those exact features travel with the
+        garment instead of being resampled from this avatar's triplane. ``M = 0`` clears the override.
+        The values are buffers (saved in the state dict, not trained).
+        """
+        n, width = self.num_gaussians, self.triplane.out_features
+        index = torch.as_tensor(index, dtype=torch.int64, device=self.t_verts.device).reshape(-1)
+        features = torch.as_tensor(features, device=self.t_verts.device)
+        if tuple(features.shape) != (index.numel(), width):
+            raise ValueError(
+                f"features: expected shape [{index.numel()}, {width}] (one row per index), got {list(features.shape)}"
+            )
+        if index.numel() and (int(index.min()) < 0 or int(index.max()) >= n):
+            lo, hi = int(index.min()), int(index.max())
+            raise ValueError(f"index: expected Gaussian indices in [0, {n}), got values in [{lo}, {hi}]")
+        if index.unique().numel() != index.numel():
+            raise ValueError("index: expected distinct Gaussian indices")
+        self.feature_override_index = index.clone()
+        self.feature_override = features.detach().float().clone()
 
     def cloth_logits(self, features: torch.Tensor | None = None) -> torch.Tensor:
         """``[N]`` logits of the cloth classifier on canonical features and position."""

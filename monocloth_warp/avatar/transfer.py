@@ -279,7 +279,7 @@ def resolve_penetrations(
     with ``ℓ`` the garment's mean rest edge length (each term then scales like the squared relative
     displacement, so the weights compare), StVK with ``μ = 1, λ = 0`` and the cotangent energy with
     unit stiffness (over the points that lie in a face). Adam keeps one second-moment scale per
-    point (:class:`_PointAdam`). Nothing runs when no point is within the margin. Then, with
+    point (:class:`PointAdam`). Nothing runs when no point is within the margin. Then, with
     ``config.project``, points still within the margin move along the distance gradient to just
     beyond it (points in a crease narrower than twice the margin may stay a little within it).
 
@@ -353,7 +353,7 @@ def _descend(rest, dist_rest, faces, body_verts, body_faces, config: TransferCon
         length = torch.tensor(margin, dtype=rest.dtype, device=rest.device)
     inv_sq = 1.0 / length.square()
     x = rest.clone().requires_grad_(True)
-    optimizer = _PointAdam(x, config.lr)
+    optimizer = PointAdam(x, config.lr)
     # Each point's last measured distance and where it was measured (the Lipschitz bound's anchor).
     anchor_dist, anchor = dist_rest.clone(), rest.clone()
     for step in range(config.steps):
@@ -378,7 +378,7 @@ def _descend(rest, dist_rest, faces, body_verts, body_faces, config: TransferCon
     return x.detach()
 
 
-class _PointAdam:
+class PointAdam:
     """Adam whose second moment is per point (``|g|²`` of its 3-vector), not per coordinate.
 
     Per-coordinate Adam normalises x, y and z separately, which turns a point's step toward the

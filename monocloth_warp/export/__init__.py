@@ -3,6 +3,9 @@
 * gaussian_ply — :func:`write_gaussian_ply` / :func:`read_gaussian_ply`, the standard (Inria) layout
 * mesh — :func:`write_mesh` (``.ply``/``.obj`` through trimesh, vertex colours optional) and
   :func:`submesh` (the part of a mesh on a vertex subset, e.g. the cloth)
+* avatar — a fitted avatar's frames (canonical, posed): the 3DGS ``.ply`` and its cloth, body and
+  body-model meshes (:func:`monocloth_warp.export.avatar.write_frame`; import it from there: it
+  needs the avatar package)
 * video — :func:`write_video` (H.264 mp4 through imageio-ffmpeg, optional PNG frames, progress bar)
   and :func:`read_video`
 

@@ -1,0 +1,259 @@
+"""Clothing transfer between two fitted avatars: avatar A's garment on avatar B's body, as a new avatar.
+
+:func:`transfer_avatar` builds avatar C from A (``cloth_from``) and B (``body_from``), which must
+share a template (same body model and mesh: Gaussian ``n`` of A ↔ Gaussian ``n`` of B):
+
+* **Template and body**: B's — its canonical mesh, skinning and graph; C is posed with B's body model.
+* **Gaussians**: on A's cloth set, A's Gaussians moved onto B's body by
+  :func:`~.transfer.transfer_cloth` (offsets carried in local vertex frames, then B's body pushed out
+  of the garment), their orientations turned by the same frame change (``F_B F_Aᵀ`` per vertex),
+  colours, scales and opacities copied; everywhere else, B's Gaussians.
+* **Cloth set**: the union of A's and B's. Where B's own garment reaches beyond A's (B's long
+  sleeves under A's dress) its Gaussians stay: C has one Gaussian per template vertex and there is
+  no skin under B's garment to show instead, so they remain cloth and move with it.
+* **Networks**: B's triplane, body-offset MLP and classifier; A's CloSim. CloSim consumes canonical
+  features sampled from A's triplane at A's template; those exact features travel with A's cloth
+  Gaussians as C's per-Gaussian feature override (:meth:`GaussianAvatar.set_feature_override`),
+  so A's CloSim sees the inputs it was trained on. (B's remaining garment Gaussians keep B's own
+  features, from B's triplane.)
+
+:func:`refit_attachment` then refits the garment–body attachment briefly where it needs it: the
+canonical cloth positions are nudged, over a few poses of a built-in motion driven through the
+shared forward pass (:func:`~.drive.drive_frame`, CloSim included), so the posed garment clears B's
+posed body — a short descent on the body-collision penalty plus the StVK stretch energy against
+the transferred garment (so it moves as a piece), with no images. It runs only if some posed cloth
+point comes within the margin.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+import torch
+
+from monocloth_warp.errors import UserError
+from monocloth_warp.kernels import body_collision_energy, body_signed_distance, stretch_energy
+
+from .drive import drive_frame, window_half_width, window_indices
+from .model import GaussianAvatar
+from .posing import rotate_quats
+from .transfer import PointAdam, TransferConfig, TransferResult, reference_neighbours, transfer_cloth, vertex_frames
+
+# Settings that change what a Gaussian's parameters mean: A's and B's must agree.
+_SHARED_SETTINGS = ("isotropic", "learn_opacity", "triplane_channels")
+
+
+@dataclasses.dataclass(frozen=True)
+class RefitConfig:
+    """The posed refit of the garment–body attachment (:func:`refit_attachment`).
+
+    Attributes:
+        steps: descent steps (0: no refit); each visits every sampled pose.
+        motion: the built-in motion the poses come from; poses: how many, evenly spaced over it.
+        margin: clearance (metres) the posed garment should keep from the posed body.
+        lr: the largest move of a point per step (metres), decayed linearly to 0, so no point moves
+            more than about ``lr · steps / 2``.
+        collision_weight / stretch_weight: weights of the two energies, made dimensionless by the
+            garment's mean edge length like :func:`~.transfer.resolve_penetrations`'.
+    """
+
+    steps: int = 20
+    motion: str = "turn_and_swing"
+    poses: int = 4
+    margin: float = 0.003
+    lr: float = 5e-4
+    collision_weight: float = 300.0
+    stretch_weight: float = 1.0
+
+    def __post_init__(self) -> None:
+        if self.steps < 0:
+            raise ValueError(f"steps: expected a non-negative count, got {self.steps}")
+        if self.poses < 1:
+            raise ValueError(f"poses: expected at least one pose, got {self.poses}")
+        if not self.margin > 0:
+            raise ValueError(f"margin: expected a positive distance in metres, got {self.margin}")
+        if not self.lr > 0:
+            raise ValueError(f"lr: expected a positive step in metres, got {self.lr}")
+        for name in ("collision_weight", "stretch_weight"):
+            if not getattr(self, name) >= 0:
+                raise ValueError(f"{name}: expected a non-negative weight, got {getattr(self, name)}")
+
+
+@dataclasses.dataclass(frozen=True)
+class RefitReport:
+    """Posed cloth against the posed body over the refit's poses, before and after (plain numbers).
+
+    ``within_margin_*``: share of (pose, cloth point) pairs closer than the margin; ``inside_*``: share
+    inside the body; ``max_depth_*``: deepest penetration (metres); ``max_displacement``: largest
+    move of a canonical cloth point; ``steps``: steps run (0 when nothing was within the margin).
+    """
+
+    within_margin_before: float
+    within_margin_after: float
+    inside_before: float
+    inside_after: float
+    max_depth_before: float
+    max_depth_after: float
+    max_displacement: float
+    steps: int
+
+
+def check_compatible(cloth_from: GaussianAvatar, body_from: GaussianAvatar) -> None:
+    """Raise :class:`UserError` (one line) unless A's garment can be moved onto B: the same template
+    mesh (vertex count and triangles; the shapes may differ), the same parameterisation settings,
+    and a cloth set in A."""
+    a, b = cloth_from, body_from
+    if a.num_gaussians != b.num_gaussians:
+        raise UserError(
+            f"incompatible avatars: the garment's avatar has {a.num_gaussians} Gaussians, the body's "
+            f"{b.num_gaussians}; clothing transfer needs avatars fitted on the same template "
+            "(same body model and template resolution)"
+        )
+    if a.t_faces.shape != b.t_faces.shape or not torch.equal(a.t_faces.cpu(), b.t_faces.cpu()):
+        raise UserError(
+            "incompatible avatars: their templates have different triangles; clothing transfer needs avatars "
+            "fitted on the same template (same body model and template resolution)"
+        )
+    for name in _SHARED_SETTINGS:
+        if getattr(a.config, name) != getattr(b.config, name):
+            raise UserError(
+                f"incompatible avatars: {name} is {getattr(a.config, name)} for the garment's avatar and "
+                f"{getattr(b.config, name)} for the body's; fit both with the same setting"
+            )
+    if not bool(a.cloth.any()):
+        raise UserError("the garment's avatar has no cloth Gaussians (was its fit stopped before decomposition?)")
+
+
+def transfer_avatar(
+    cloth_from: GaussianAvatar, body_from: GaussianAvatar, config: TransferConfig | None = None
+) -> tuple[GaussianAvatar, TransferResult]:
+    """Avatar C: B's body wearing A's garment (module docstring). Neither input is modified.
+
+    Args:
+        cloth_from: avatar A, whose cloth Gaussians and CloSim move. body_from: avatar B (C's body,
+            template and body model). Same device.
+        config: binding and canonical penetration resolution (:class:`~.transfer.TransferConfig`;
+            default: its defaults).
+
+    Returns:
+        C (on B's device, B's config with A's CloSim sizes) and the :class:`~.transfer.TransferResult`
+        of A's cloth Gaussians (positions on B, penetration report).
+    """
+    check_compatible(cloth_from, body_from)
+    a, b = cloth_from, body_from
+    verts_a, verts_b, faces = a.t_verts, b.t_verts, b.t_faces
+    with torch.no_grad():
+        positions_a, features_a = a.canonical_positions(), a.canonical_features()
+    config = TransferConfig() if config is None else config
+    result = transfer_cloth(verts_a, verts_b, faces, positions_a, a.cloth, verts_b, faces, config)
+    idx = result.indices
+
+    c = GaussianAvatar(b.template, dataclasses.replace(b.config, closim=a.config.closim)).to(verts_b.device)
+    replaced = ("closim.", "feature_override", "cloth_edges", "cloth_faces")  # set below
+    missing, unexpected = c.load_state_dict(
+        {k: v for k, v in b.state_dict().items() if not k.startswith(replaced)}, strict=False
+    )
+    if unexpected or any(not k.startswith(replaced) for k in missing):
+        raise RuntimeError(f"avatar state does not match its own layout: missing {missing}, unexpected {unexpected}")
+    c.closim.load_state_dict(a.closim.state_dict())
+    neighbours = reference_neighbours(faces, b.num_gaussians)
+    turn = vertex_frames(verts_b, faces, neighbours)[idx] @ vertex_frames(verts_a, faces, neighbours)[idx].mT
+    with torch.no_grad():
+        c.offset[idx] = result.offsets.to(c.offset.dtype)
+        c.rotation[idx] = rotate_quats(turn, a.rotation[idx])
+        for name in ("color", "log_scale", "opacity"):
+            getattr(c, name)[idx] = getattr(a, name)[idx]
+    # B's own override (B may itself be a transfer) stays where A's garment does not replace it.
+    keep = ~a.cloth[b.feature_override_index]
+    c.set_feature_override(
+        torch.cat([b.feature_override_index[keep], idx]),
+        torch.cat([b.feature_override[keep], features_a[idx].float()]),
+    )
+    c.set_cloth(a.cloth | b.cloth)
+    return c, result
+
+
+def refit_attachment(
+    avatar: GaussianAvatar, body, window_seconds: float, config: RefitConfig = RefitConfig()
+) -> RefitReport:
+    """Nudge the avatar's canonical cloth positions so the posed garment clears the posed body (in place).
+
+    Args:
+        avatar: the transferred avatar (its ``offset`` rows of the cloth set are updated).
+        body: its body model (B's), same device.
+        window_seconds: CloSim's window half-width Δt in seconds (the avatar file's).
+        config: :class:`RefitConfig`.
+    """
+    from monocloth_warp.body import builtin_motion
+
+    motion = builtin_motion(config.motion, body)
+    half_width = window_half_width(window_seconds, motion.fps)
+    centres = torch.linspace(0, motion.num_frames - 1, config.poses).round().long().tolist()
+    windows = [window_indices(t, half_width, motion.num_frames) for t in centres]
+    cloth, faces = avatar.cloth, avatar.cloth_faces
+    body_faces = body.template.faces
+    trainable = [p for p in avatar.parameters() if p.requires_grad]
+    for p in trainable:
+        p.requires_grad_(False)
+    offset = avatar.offset
+    start = offset.detach().clone()
+    try:
+        with torch.no_grad():
+            features = avatar.canonical_features()
+            rest = avatar.canonical_positions()[cloth].detach()
+
+        def posed(t: int, window: list[int]):
+            frame = drive_frame(
+                avatar,
+                body,
+                motion.poses[window],
+                motion.poses[t : t + 1],
+                motion.transl[t : t + 1],
+                0.5,
+                features=features,
+            )
+            return frame.gaussians.means[cloth], frame.body_verts[0]
+
+        poses = list(zip(centres, windows, strict=True))
+
+        def measure() -> torch.Tensor:
+            with torch.no_grad():
+                return torch.cat([body_signed_distance(*posed(t, w), body_faces, check_values=False) for t, w in poses])
+
+        before = measure()
+        steps = config.steps if bool((before < config.margin).any()) else 0
+        if steps:
+            offset.requires_grad_(True)
+            p = rest[faces]
+            inv_sq = 1.0 / (p - p.roll(1, dims=1)).norm(dim=-1).mean().square() if faces.numel() else 1.0
+            optimizer = PointAdam(offset, config.lr)
+            mask = cloth[:, None].to(offset.dtype)
+            for step in range(steps):
+                total = offset.new_zeros(())
+                for t, w in poses:
+                    points, body_verts = posed(t, w)
+                    energy = body_collision_energy(
+                        points, body_verts, body_faces, margin=config.margin, check_values=False
+                    )
+                    total = total + config.collision_weight * inv_sq * energy.sum()
+                    if faces.numel() and config.stretch_weight > 0:
+                        total = total + config.stretch_weight * inv_sq * stretch_energy(points, faces, rest).sum()
+                (grad,) = torch.autograd.grad(total, offset)
+                offset.grad = grad * mask
+                optimizer.step(1.0 - step / steps)
+            offset.grad = None
+        after = measure() if steps else before
+    finally:
+        offset.requires_grad_(False)
+        for p in trainable:
+            p.requires_grad_(True)
+    return RefitReport(
+        within_margin_before=float((before < config.margin).double().mean()),
+        within_margin_after=float((after < config.margin).double().mean()),
+        inside_before=float((before < 0).double().mean()),
+        inside_after=float((after < 0).double().mean()),
+        max_depth_before=float((-before.min()).clamp_min(0)),
+        max_depth_after=float((-after.min()).clamp_min(0)),
+        max_displacement=float((offset.detach() - start).norm(dim=-1).max()),
+        steps=steps,
+    )
