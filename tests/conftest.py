@@ -107,6 +107,13 @@ def anny_rest64(load_anny):
     return load_anny(canonical="rest", upsample_vertices=0, dtype=torch.float64)
 
 
+@pytest.fixture(scope="session")
+def body_b(load_anny):
+    """A second, heavier Anny body (``phenotype={"weight": 0.9, "muscle": 0.8}``, base mesh only) for
+    clothing transfer between different shapes."""
+    return load_anny(phenotype={"weight": 0.9, "muscle": 0.8}, upsample_vertices=0)
+
+
 # ---------------------------------------------------------------------------------------- fitted avatars
 
 TINY_FRAMES, TINY_SIZE = 10, 48
