@@ -93,6 +93,25 @@ def subject_targets(avatar: GaussianAvatar, body, poses: torch.Tensor, transl: t
 
 
 @torch.no_grad()
+def framing_points(
+    avatar: GaussianAvatar, body, poses: torch.Tensor, transl: torch.Tensor, targets: torch.Tensor, samples: int = 24
+) -> torch.Tensor:
+    """What cameras that follow ``targets`` must keep in view over a motion, relative to the target:
+    the posed body mesh over ``samples`` evenly spaced frames and the avatar's canonical Gaussians
+    (a loose garment reaches beyond the body), ``[M, 3]`` float64 CPU; pass it to
+    :func:`~.views.spec_cameras` as the points to frame.
+
+    ``poses [T, J, 3, 3]``, ``transl [T, 3]``, ``targets [T, 3]`` (from :func:`subject_targets`).
+    """
+    frames = torch.linspace(0, poses.shape[0] - 1, min(samples, poses.shape[0])).round().long()
+    index = frames.to(poses.device)
+    _, verts = body.forward(poses[index], transl=transl[index], check_values=False)
+    posed = (verts.detach().double().cpu() - targets[frames][:, None]).reshape(-1, 3)
+    canonical = avatar.canonical_positions().detach().double().cpu()
+    return torch.cat([posed, canonical - box_centre(canonical)])
+
+
+@torch.no_grad()
 def pose_frame(avatar: GaussianAvatar, body, motion: Motion, frame: int, half_width: int) -> DrivenFrame:
     """Frame ``frame`` of ``motion`` as its animation shows it (driven through frames ``0 … frame``)."""
     *_, last = drive_motion(avatar, body, motion.poses, motion.transl, half_width, stop=frame + 1)

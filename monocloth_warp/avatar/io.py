@@ -13,7 +13,9 @@ version changed, is ``docs/avatar_format.md``)::
     window_seconds  CloSim's window half-width Δt in seconds (0: single-frame windows), or None
                     when the writer did not say (readers then use :data:`DEFAULT_WINDOW_SECONDS`)
 
-The body model is stored by reference (its name and the options to load it with), never its assets,
+The file holds tensors and plain Python values only (no pickled objects), so it is read with
+``torch.load(weights_only=True)``: opening an avatar file never runs code from it. The body model is
+stored by reference (its name and the options to load it with), never its assets,
 so an avatar made from user SMPL-X files needs those files again to be animated. Older versions are
 upgraded on load (:func:`_upgrade`); files of a newer version than this code reads are refused with a
 message saying which versions it supports.
@@ -111,7 +113,8 @@ def load_avatar(path: str | Path, device: torch.device | str = "cpu") -> tuple[G
     if not path.is_file():
         raise FileNotFoundError(f"{path}: no such avatar file")
     try:
-        data = torch.load(path, map_location="cpu", weights_only=False)
+        # Tensors and plain containers only: loading an avatar file never runs code from it.
+        data = torch.load(path, map_location="cpu", weights_only=True)
     except Exception as err:
         raise ValueError(f"{path}: not an avatar file ({err})") from None
     if not isinstance(data, dict) or data.get("format") != FORMAT:

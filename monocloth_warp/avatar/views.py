@@ -10,8 +10,9 @@ Camera specs (what ``monocloth animate/render --camera`` take, :func:`parse_came
   ``width`` and ``height`` (the image size ``K`` is for; without them the principal point is taken
   to be the image centre).
 
-The orbit and front cameras are placed by :func:`frame_subject`: at the distance where the avatar's
-canonical extent fills the view with a margin, at the height of its centre plus a little elevation.
+The orbit and front cameras are placed by :func:`frame_subject`: at the distance where the subject's
+extent (its canonical Gaussians and the posed body's reach, :func:`~.animate.framing_points`) fills
+the view with a margin, at the height of its centre plus a little elevation.
 Cameras are float64 CPU tensors (:mod:`monocloth_warp.data.cameras`).
 """
 
@@ -76,18 +77,17 @@ class Framing:
     elevation: float = 0.08
 
 
-def frame_subject(
-    canonical: torch.Tensor, width: int, height: int, framing: Framing = Framing()
-) -> tuple[float, float]:
-    """``(distance, elevation)`` of cameras that frame a subject of these canonical points.
+def frame_subject(points: torch.Tensor, width: int, height: int, framing: Framing = Framing()) -> tuple[float, float]:
+    """``(distance, elevation)`` of cameras that frame a subject of this extent.
 
     Args:
-        canonical: ``[N, 3]`` canonical positions (the avatar's Gaussians), metres, world frame (y up).
+        points: ``[N, 3]`` positions whose bounding box is the subject's extent (e.g. the avatar's
+            canonical Gaussians), metres, world frame (y up).
     Returns:
         The camera distance from the subject's centre and the camera height above it (metres): the
         subject's height, or its widest horizontal extent, times ``framing.margin`` fills the view.
     """
-    points = canonical.detach().double().cpu()
+    points = points.detach().double().cpu()
     size = points.amax(0) - points.amin(0)
     tan_v = math.tan(math.radians(framing.fov_y_deg) / 2)
     tan_h = tan_v * width / height
@@ -96,9 +96,9 @@ def frame_subject(
     return distance, framing.elevation * float(size[1])
 
 
-def box_centre(canonical: torch.Tensor) -> torch.Tensor:
-    """``[3]`` float64 CPU centre of the bounding box of ``canonical [N, 3]``."""
-    points = canonical.detach().double().cpu()
+def box_centre(points: torch.Tensor) -> torch.Tensor:
+    """``[3]`` float64 CPU centre of the bounding box of ``points [N, 3]``."""
+    points = points.detach().double().cpu()
     return (points.amin(0) + points.amax(0)) / 2
 
 
@@ -163,7 +163,7 @@ def load_cameras(path: str | Path, size: tuple[int, int] | None = None) -> tuple
 
 def spec_cameras(
     spec: CameraSpec,
-    canonical: torch.Tensor,
+    points: torch.Tensor,
     targets: torch.Tensor,
     size: tuple[int, int] | None,
     framing: Framing = Framing(),
@@ -172,13 +172,14 @@ def spec_cameras(
     """The cameras of a spec: ``(Ks [C, 3, 3], viewmats [C, 4, 4], width, height)``, float64 CPU.
 
     Orbit and front cameras are one per target (``targets [C, 3]``, world points to aim at) and frame
-    a subject of canonical points ``canonical [N, 3]``; a file gives its own cameras (any ``C``).
+    a subject whose extent is that of ``points [N, 3]`` (e.g. :func:`~.animate.framing_points`, or
+    the canonical Gaussians); a file gives its own cameras (any ``C``).
     ``size`` (width, height) defaults to the file's, or ``default_size``.
     """
     if spec.kind == "file":
         return load_cameras(spec.path, size)
     width, height = default_size if size is None else size
-    distance, elevation = frame_subject(canonical, width, height, framing)
+    distance, elevation = frame_subject(points, width, height, framing)
     Ks, viewmats = path_cameras(spec.kind, targets, distance, elevation, width, height, framing.fov_y_deg)
     return Ks, viewmats, width, height
 

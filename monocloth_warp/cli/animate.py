@@ -49,7 +49,7 @@ def run(args: argparse.Namespace) -> int:
     start = time.perf_counter()
     avatar, info, body = open_avatar(args.avatar, args.device)
 
-    from monocloth_warp.avatar.animate import motion_from_spec, render_motion, subject_targets, truncate
+    from monocloth_warp.avatar.animate import framing_points, motion_from_spec, render_motion, subject_targets, truncate
     from monocloth_warp.avatar.drive import window_half_width
     from monocloth_warp.avatar.views import parse_camera, spec_cameras
     from monocloth_warp.export import write_video
@@ -63,7 +63,8 @@ def run(args: argparse.Namespace) -> int:
         motion = truncate(motion, min(args.max_frames, motion.num_frames))
     targets = subject_targets(avatar, body, motion.poses, motion.transl)
     with user_input():
-        Ks, viewmats, width, height = spec_cameras(spec, avatar.canonical_positions(), targets, size)
+        reach = framing_points(avatar, body, motion.poses, motion.transl, targets)
+        Ks, viewmats, width, height = spec_cameras(spec, reach, targets, size)
     if len(Ks) == 1:
         Ks, viewmats = Ks.expand(motion.num_frames, 3, 3), viewmats.expand(motion.num_frames, 4, 4)
     elif len(Ks) != motion.num_frames:

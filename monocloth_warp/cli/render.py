@@ -39,7 +39,7 @@ def run(args: argparse.Namespace) -> int:
 
     import numpy as np
 
-    from monocloth_warp.avatar.animate import pose_frame, pose_from_spec, render_views, subject_targets
+    from monocloth_warp.avatar.animate import framing_points, pose_frame, pose_from_spec, render_views, subject_targets
     from monocloth_warp.avatar.drive import window_half_width
     from monocloth_warp.avatar.views import parse_camera, spec_cameras
     from monocloth_warp.data.files import write_npz, write_png
@@ -48,10 +48,12 @@ def run(args: argparse.Namespace) -> int:
     size = view_size(args)
     spec = parse_camera(args.camera)
     motion, frame = pose_from_spec(args.pose, body)
-    target = subject_targets(avatar, body, motion.poses[frame : frame + 1], motion.transl[frame : frame + 1])
+    pose, transl = motion.poses[frame : frame + 1], motion.transl[frame : frame + 1]
+    target = subject_targets(avatar, body, pose, transl)
     count = 1 if spec.kind == "front" else spec.count or DEFAULT_VIEWS
+    reach = framing_points(avatar, body, pose, transl, target)
     with user_input():
-        Ks, viewmats, width, height = spec_cameras(spec, avatar.canonical_positions(), target.expand(count, 3), size)
+        Ks, viewmats, width, height = spec_cameras(spec, reach, target.expand(count, 3), size)
     driven = pose_frame(avatar, body, motion, frame, window_half_width(info["window_seconds"], motion.fps))
     views = render_views(driven.gaussians, Ks, viewmats, width, height, BACKGROUNDS[args.background])
     for i, (rgb, alpha) in enumerate(views):
