@@ -2,11 +2,12 @@
 
 :func:`drive_motion` is the animation loop around :func:`~monocloth_warp.avatar.drive.drive_frame`
 (the forward pass the fit trained): frame ``t`` is driven with CloSim's pose window
-``[t−Δ, t, t+Δ]`` (clamped to the motion; Δ from the avatar file's ``window_seconds`` at the motion's
-frame rate) and queried at the frame's place in it, exactly as a fit supervises a frame at the centre
-of its window; the GRU's final state after frame ``t``'s window is the initial state of frame
-``t+1``'s, so the garment's response carries the motion's history beyond one window. Frames come one
-at a time, so a video of any length is rendered in constant memory.
+``[t−Δ, t, t+Δ]`` (clamped to the motion; Δ from the avatar file's ``window_seconds`` at the
+motion's frame rate), and its offsets are interpolated at the frame's place α in the window (½ away
+from the motion's ends), one of the queries the fit supervises (it samples ``t`` anywhere in a
+window). The GRU's final state after frame ``t``'s window is the initial state of frame ``t+1``'s,
+so the garment's response carries the motion's history beyond one window. Frames come one at a
+time, so a video of any length is rendered in constant memory.
 
 :func:`render_motion` renders the driven frames from one camera per frame. Motions and single poses
 are named by specs (:func:`motion_from_spec`, :func:`pose_from_spec`): a ``.npz`` file in any layout
@@ -55,8 +56,7 @@ def drive_motion(
             starts from zero, as in training).
         stop: drive only frames ``0 … stop − 1`` (their windows still see the frames after them).
 
-    Gradients are not tracked unless the caller enables them; wrap the loop in ``torch.no_grad()``
-    for rendering.
+    Gradients flow as in training (a refit may use them); wrap the loop in ``torch.no_grad()`` to render.
     """
     if poses.dim() != 4 or poses.shape[1:] != (body.num_joints, 3, 3):
         raise ValueError(f"poses: expected [T, {body.num_joints}, 3, 3], got {list(poses.shape)}")

@@ -148,7 +148,9 @@ def transfer_avatar(
     result = transfer_cloth(verts_a, verts_b, faces, positions_a, a.cloth, verts_b, faces, config)
     idx = result.indices
 
-    c = GaussianAvatar(b.template, dataclasses.replace(b.config, closim=a.config.closim)).to(verts_b.device)
+    # Built on the CPU (as load_avatar does), then moved: the module's initialisers allocate there.
+    c = GaussianAvatar(b.template.to("cpu"), dataclasses.replace(b.config, closim=a.config.closim))
+    c = c.to(verts_b.device)
     replaced = ("closim.", "feature_override", "cloth_edges", "cloth_faces")  # set below
     missing, unexpected = c.load_state_dict(
         {k: v for k, v in b.state_dict().items() if not k.startswith(replaced)}, strict=False

@@ -57,7 +57,8 @@ def test_window_half_width_keeps_seconds():
         window_half_width(0.2, 0.0)
 
 
-def test_drive_motion_is_drive_frame_with_the_state_carried(avatar, anny_star, jacks):
+def test_drive_motion_is_drive_frame_with_the_state_carried(avatar, anny_star, jacks, device):
+    avatar, anny_star, jacks = avatar.to(device), anny_star.to(device), jacks.to(device)
     with torch.no_grad():
         frames = list(drive_motion(avatar, anny_star, jacks.poses, jacks.transl, 2))
         hidden = None
@@ -140,11 +141,12 @@ def test_pose_specs(anny_star, tmp_path):
             pose_from_spec(bad, anny_star)
 
 
-def test_render_motion_follows_the_subject_with_an_orbit(avatar, anny_star, jacks):
+def test_render_motion_follows_the_subject_with_an_orbit(avatar, anny_star, jacks, device):
+    avatar, anny_star, jacks = avatar.to(device), anny_star.to(device), jacks.to(device)
     targets = subject_targets(avatar, anny_star, jacks.poses, jacks.transl)
     assert targets.shape == (5, 3)
     centre = box_centre(avatar.canonical_positions())
-    torch.testing.assert_close(targets[0], centre + jacks.transl[0].double(), atol=0.05, rtol=0)
+    torch.testing.assert_close(targets[0], centre + jacks.transl[0].double().cpu(), atol=0.05, rtol=0)
     Ks, viewmats, w, h = spec_cameras(CameraSpec("orbit"), avatar.canonical_positions(), targets, (24, 32))
     distance, _ = frame_subject(avatar.canonical_positions(), 24, 32)
     eyes = camera_center(viewmats)
@@ -155,7 +157,7 @@ def test_render_motion_follows_the_subject_with_an_orbit(avatar, anny_star, jack
     assert len(frames) == 5 and frames[0].rgb.shape == (32, 24, 3) and frames[0].alpha.shape == (32, 24, 1)
     for f in frames:  # the subject is in the middle of every view, and the corners are background
         assert f.alpha[16, 12, 0] > 0.9 and f.alpha[0, 0, 0] < 0.01
-        torch.testing.assert_close(f.rgb[0, 0], torch.ones(3), atol=0.01, rtol=0)
+        torch.testing.assert_close(f.rgb[0, 0], torch.ones(3, device=device), atol=0.01, rtol=0)
     with pytest.raises(ValueError, match="one camera per frame"):
         next(render_motion(avatar, anny_star, jacks, Ks[:2], viewmats[:2], w, h, 2))
 

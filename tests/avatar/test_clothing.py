@@ -36,9 +36,10 @@ def make_b(body_b, config, cloth: bool = True) -> GaussianAvatar:
     return b
 
 
-def test_the_new_avatar_combines_a_garment_and_b_body(a, body_b):
-    b = make_b(body_b, a.config)
+def test_the_new_avatar_combines_a_garment_and_b_body(a, body_b, device):
+    a, b = a.to(device), make_b(body_b, a.config).to(device)
     c, result = transfer_avatar(a, b, TransferConfig(steps=10))
+    assert c.t_verts.device == b.t_verts.device
     idx, rest = result.indices, ~a.cloth
     assert torch.equal(idx, torch.nonzero(a.cloth).flatten())
     assert torch.equal(c.t_verts, b.t_verts) and torch.equal(c.t_skin_weights, b.t_skin_weights)
@@ -51,7 +52,7 @@ def test_the_new_avatar_combines_a_garment_and_b_body(a, body_b):
     assert torch.equal(c.offset[rest], b.offset[rest]) and torch.equal(c.rotation[rest], b.rotation[rest])
     turn = vertex_frames(b.t_verts, b.t_faces)[idx] @ vertex_frames(a.t_verts, a.t_faces)[idx].mT
     torch.testing.assert_close(c.rotation[idx], rotate_quats(turn, a.rotation[idx]))
-    assert not torch.allclose(turn, torch.eye(3).expand_as(turn), atol=1e-3)  # the shapes differ
+    assert not torch.allclose(turn, torch.eye(3, device=device).expand_as(turn), atol=1e-3)  # the shapes differ
     for key, value in a.closim.state_dict().items():
         assert torch.equal(c.closim.state_dict()[key], value), key
     for key, value in b.triplane.state_dict().items():
@@ -105,9 +106,10 @@ def test_incompatible_avatars_are_refused(a, body_b, anny_star):
         check_compatible(make_b(body_b, a.config, cloth=False), b)
 
 
-def test_refit_clears_the_posed_body_and_moves_only_the_garment(a, body_b):
-    b = make_b(body_b, a.config)
-    c, _ = transfer_avatar(a, b, TransferConfig(steps=0))
+def test_refit_clears_the_posed_body_and_moves_only_the_garment(a, body_b, device):
+    body_b = body_b.to(device)
+    b = make_b(body_b, a.config).to(device)
+    c, _ = transfer_avatar(a.to(device), b, TransferConfig(steps=0))
     before = c.offset.detach().clone()
     flags = {name: p.requires_grad for name, p in c.named_parameters()}
     config = RefitConfig(steps=4, poses=2, lr=1e-3)

@@ -89,19 +89,22 @@ def test_meshes_are_the_cloth_and_body_gaussians_on_the_template(avatar, anny_st
             np.testing.assert_allclose(got_colors, colors, atol=1 / 255)
 
 
-def test_posed_export_holds_the_driven_frame(avatar, anny_star, tmp_path):
+def test_posed_export_holds_the_driven_frame(avatar, anny_star, tmp_path, device):
+    avatar, anny_star = avatar.to(device), anny_star.to(device)
     motion, frame = pose_from_spec("builtin:jumping_jacks:20", anny_star)
     driven = pose_frame(avatar, anny_star, motion, frame, 6)
     g = driven.gaussians
     paths = write_frame(tmp_path, "pose", g, avatar, driven.body_verts[0], anny_star.template.faces)
-    np.testing.assert_allclose(columns(paths[0], "x", "y", "z"), g.means.double().numpy(), atol=1e-6)
+    np.testing.assert_allclose(columns(paths[0], "x", "y", "z"), g.means.double().cpu().numpy(), atol=1e-6)
     q = columns(paths[0], "rot_0", "rot_1", "rot_2", "rot_3")
-    expected = torch.nn.functional.normalize(g.quats, dim=-1).double().numpy()
+    expected = torch.nn.functional.normalize(g.quats, dim=-1).double().cpu().numpy()
     np.testing.assert_allclose(np.abs((q * expected).sum(1)), 1.0, atol=1e-5)  # q and −q are one rotation
     np.testing.assert_allclose(
-        np.exp(columns(paths[0], "scale_0", "scale_1", "scale_2")), g.scales.double().numpy(), rtol=1e-5
+        np.exp(columns(paths[0], "scale_0", "scale_1", "scale_2")), g.scales.double().cpu().numpy(), rtol=1e-5
     )
     body = PlyData.read(str(paths[3]))
-    np.testing.assert_allclose(np.stack([body["vertex"][k] for k in "xyz"], 1), driven.body_verts[0].numpy(), atol=1e-5)
+    np.testing.assert_allclose(
+        np.stack([body["vertex"][k] for k in "xyz"], 1), driven.body_verts[0].cpu().numpy(), atol=1e-5
+    )
     with pytest.raises(ValueError, match="mesh_format"):
         write_frame(tmp_path, "x", g, avatar, driven.body_verts[0], anny_star.template.faces, "stl")
