@@ -87,13 +87,10 @@ def _config(values: dict[str, Any]) -> AvatarConfig:
 
 
 def _upgrade(data: dict[str, Any]) -> dict[str, Any]:
-    """An older file's dictionary in the current layout (version 1 → 2: no window stored, no override)."""
+    """An older file's dictionary in the current layout. Version 1 → 2: no window was recorded (and
+    its state has no feature override, which :class:`GaussianAvatar` loads as none)."""
     if data["version"] == 1:
-        state = dict(data["state"])
-        width = state["triplane.planes"].shape[1] * 3
-        state.setdefault("feature_override_index", torch.zeros((0,), dtype=torch.int64))
-        state.setdefault("feature_override", torch.zeros((0, width)))
-        data = {**data, "state": state, "window_seconds": None, "version": 2}
+        data = {**data, "window_seconds": None, "version": 2}
     return data
 
 
@@ -126,9 +123,7 @@ def load_avatar(path: str | Path, device: torch.device | str = "cpu") -> tuple[G
         data = _upgrade(data)
         avatar = GaussianAvatar(AvatarTemplate.from_state(data["template"]), _config(data["config"]))
         avatar.set_cloth(data["cloth"])
-        state = data["state"]
-        avatar.set_feature_override(state["feature_override_index"], state["feature_override"])
-        avatar.load_state_dict(state)
+        avatar.load_state_dict(data["state"])
         window = data["window_seconds"]
         info = {"body": data["body"], "subject": data["subject"], "version": version}
     except (KeyError, TypeError, RuntimeError, ValueError) as err:

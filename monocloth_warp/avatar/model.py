@@ -164,6 +164,18 @@ class GaussianAvatar(nn.Module):
         self.cloth_edges = index[e[mask[e[:, 0]] & mask[e[:, 1]]]]
         self.cloth_faces = index[f[mask[f].all(dim=1)]]
 
+    def _load_from_state_dict(self, state_dict, prefix, *args, **kwargs):
+        # The override is sized by its contents, and state dicts written before it existed (avatar
+        # files of version 1, older checkpoints) lack it: they load with none, like BatchNorm's
+        # num_batches_tracked. (load_state_dict hands this hook its own copy of the state dict.)
+        index_key, values_key = prefix + "feature_override_index", prefix + "feature_override"
+        if index_key not in state_dict and values_key not in state_dict:
+            state_dict[index_key] = torch.zeros((0,), dtype=torch.int64)
+            state_dict[values_key] = torch.zeros((0, self.triplane.out_features))
+        if index_key in state_dict and values_key in state_dict:
+            self.set_feature_override(state_dict[index_key], state_dict[values_key])
+        super()._load_from_state_dict(state_dict, prefix, *args, **kwargs)
+
     # ----- per-frame offsets -------------------------------------------------------------------------
 
     def cloth_offsets(

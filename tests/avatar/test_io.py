@@ -102,3 +102,15 @@ def test_body_reference(anny_star):
         load_body_of({"body": {"model": "nobody", "options": {}}})
     with pytest.raises(UserError, match="cannot be loaded"):
         load_body_of({"body": {"model": "anny", "options": {"colour": "blue"}}})
+
+
+def test_state_dicts_without_an_override_load_with_none(avatar):
+    """Checkpoints and files written before the override existed load, and clear any override."""
+    state = {k: v for k, v in avatar.state_dict().items() if not k.startswith("feature_override")}
+    avatar.set_feature_override(torch.tensor([1, 2]), torch.ones(2, 96))
+    avatar.load_state_dict(state)
+    assert avatar.feature_override_index.numel() == 0 and avatar.feature_override.shape == (0, 96)
+    state = avatar.state_dict()
+    del state["feature_override"]  # half of it is a broken state dict, not an old one
+    with pytest.raises(RuntimeError, match="feature_override"):
+        avatar.load_state_dict(state)
