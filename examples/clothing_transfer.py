@@ -38,9 +38,9 @@ from monocloth_warp.avatar.animate import (
     render_views,
     subject_targets,
     truncate,
+    window_half_width,
 )
 from monocloth_warp.avatar.clothing import RefitConfig, refit_attachment, transfer_avatar
-from monocloth_warp.avatar.drive import window_half_width
 from monocloth_warp.avatar.io import avatar_file, load_avatar, load_body_of, save_avatar
 from monocloth_warp.avatar.views import CameraSpec, spec_cameras
 from monocloth_warp.body import load_body_model

@@ -1,6 +1,6 @@
 """Shared fixtures: every kernel test runs on every available device (CPU always, CUDA when present);
-one Anny body model per session for every test that needs one; a tiny synthetic subject and an
-avatar fitted to it for a few steps, for the trainer and for everything that uses a fitted avatar.
+one Anny body model per session for every test that needs one; a tiny synthetic subject for the
+trainer, evaluation and command-line tests.
 
 Anny's first instantiation on a machine builds ~790 MB under ``~/.cache/anny`` (about three
 minutes); every Anny test shares the single instance made here. Body models are loaded through
@@ -107,21 +107,15 @@ def anny_rest64(load_anny):
     return load_anny(canonical="rest", upsample_vertices=0, dtype=torch.float64)
 
 
-@pytest.fixture(scope="session")
-def body_b(load_anny):
-    """A second, heavier Anny body (``phenotype={"weight": 0.9, "muscle": 0.8}``, base mesh only) for
-    clothing transfer between different shapes."""
-    return load_anny(phenotype={"weight": 0.9, "muscle": 0.8}, upsample_vertices=0)
-
-
-# ---------------------------------------------------------------------------------------- fitted avatars
+# ------------------------------------------------------------------------- a tiny synthetic subject
 
 TINY_FRAMES, TINY_SIZE = 10, 48
 
 
 @pytest.fixture(scope="session")
 def tiny_subject(anny_star, tmp_path_factory):
-    """A tiny synthetic subject: Anny turning, a striped 'shirt' that is a shell around the torso."""
+    """A 10-frame, 48×48 synthetic subject: Anny turning, a striped 'shirt' that is a shell around the
+    torso; 8 training frames, 2 held out at the end, 4 novel views of each, ground-truth meshes."""
     from monocloth_warp.avatar.posing import vertex_normals
     from monocloth_warp.body import builtin_motion
     from monocloth_warp.data import load_subject
@@ -155,10 +149,27 @@ def tiny_subject(anny_star, tmp_path_factory):
     return load_subject(path)
 
 
+def pytest_sessionfinish(session, exitstatus):
+    """Write the outcome counts where .ci/run asks, so CI can fail a run in which no test ran."""
+    path = os.environ.get("MONOCLOTH_TEST_SUMMARY")
+    if not path:
+        return
+    reporter = session.config.pluginmanager.get_plugin("terminalreporter")
+    stats = reporter.stats if reporter is not None else {}
+    counts = {key: len(stats.get(key, [])) for key in ("passed", "failed", "error", "skipped")}
+    counts["exitstatus"] = int(exitstatus)
+    with open(path, "w") as f:
+        json.dump(counts, f)
+
+
+# ------------------------------------------------------------------------- a fitted avatar, two bodies
+
+
 @pytest.fixture(scope="session")
 def tiny_avatar_path(tiny_subject, anny_star, tmp_path_factory):
     """An avatar file fitted to ``tiny_subject`` for a few steps of the ``fast`` preset (a cloth set
-    fixed after two), as ``Trainer.save_avatar`` writes it. Load it per test with ``load_avatar``."""
+    fixed after two), as ``Trainer.save_avatar`` writes it; for the tests of everything that uses a
+    fitted avatar (animation, transfer, export, the command line). Load it per test with ``load_avatar``."""
     from monocloth_warp.training.config import preset, with_overrides
     from monocloth_warp.training.trainer import Trainer
 
@@ -171,14 +182,8 @@ def tiny_avatar_path(tiny_subject, anny_star, tmp_path_factory):
     return run / "avatar.pt"
 
 
-def pytest_sessionfinish(session, exitstatus):
-    """Write the outcome counts where .ci/run asks, so CI can fail a run in which no test ran."""
-    path = os.environ.get("MONOCLOTH_TEST_SUMMARY")
-    if not path:
-        return
-    reporter = session.config.pluginmanager.get_plugin("terminalreporter")
-    stats = reporter.stats if reporter is not None else {}
-    counts = {key: len(stats.get(key, [])) for key in ("passed", "failed", "error", "skipped")}
-    counts["exitstatus"] = int(exitstatus)
-    with open(path, "w") as f:
-        json.dump(counts, f)
+@pytest.fixture(scope="session")
+def body_b(load_anny):
+    """A second, heavier Anny body (``phenotype={"weight": 0.9, "muscle": 0.8}``, base mesh only) for
+    clothing transfer between different shapes."""
+    return load_anny(phenotype={"weight": 0.9, "muscle": 0.8}, upsample_vertices=0)

@@ -25,13 +25,26 @@ import torch
 from monocloth_warp.body import Motion, builtin_motion, list_motions, load_motion
 from monocloth_warp.errors import UserError
 
-from .drive import DrivenFrame, drive_frame, window_alpha, window_indices
+from .drive import DrivenFrame, drive_frame, window_indices, window_position
 from .model import GaussianAvatar
 from .render import PosedGaussians, render
 from .views import box_centre
 
 MOTION_SPECS = "MOTION.npz | BUILTIN (e.g. walk, jumping_jacks)"
 POSE_SPECS = "rest | canonical | MOTION.npz:FRAME | builtin:NAME:FRAME"
+
+
+def window_half_width(seconds: float, fps: float) -> int:
+    """CloSim's window half-width Δ in frames for Δt = ``seconds`` at ``fps`` (0 s: single-frame windows).
+
+    ``max(1, round(Δt · fps))``, as the fit counts it; animating at another frame rate keeps Δt in
+    seconds, so CloSim sees poses as far apart in time as it did in training.
+    """
+    if not seconds >= 0:
+        raise ValueError(f"seconds: expected a window half-width >= 0, got {seconds}")
+    if not fps > 0:
+        raise ValueError(f"fps: expected a positive frame rate, got {fps}")
+    return 0 if seconds == 0 else max(1, round(seconds * fps))
 
 
 def drive_motion(
@@ -50,7 +63,7 @@ def drive_motion(
     Args:
         avatar: the avatar (its device). body: the body model it was fitted with, same device.
         poses: ``[T, J, 3, 3]`` rotations in the body's parameterisation; transl: ``[T, 3]`` metres.
-        half_width: CloSim's window half-width Δ in frames (:func:`~.drive.window_half_width`).
+        half_width: CloSim's window half-width Δ in frames (:func:`window_half_width`).
         use_closim: False poses the garment by LBS only (the paper's "w/o Δ*").
         carry_state: pass each window's final GRU state on to the next frame (False: every window
             starts from zero, as in training).
@@ -73,7 +86,7 @@ def drive_motion(
             poses[window],
             poses[t : t + 1],
             transl[t : t + 1],
-            window_alpha(window, t),
+            window_position(window, t),
             use_closim=use_closim,
             hidden=hidden if carry_state else None,
             features=features,

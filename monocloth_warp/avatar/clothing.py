@@ -34,7 +34,8 @@ import torch
 from monocloth_warp.errors import UserError
 from monocloth_warp.kernels import body_collision_energy, body_signed_distance, stretch_energy
 
-from .drive import drive_frame, window_half_width, window_indices
+from .animate import window_half_width
+from .drive import drive_frame, window_indices
 from .model import GaussianAvatar
 from .posing import rotate_quats
 from .transfer import PointAdam, TransferConfig, TransferResult, reference_neighbours, transfer_cloth, vertex_frames

@@ -77,19 +77,10 @@ def window_indices(frame: int, half_width: int, num_frames: int) -> list[int]:
     return [max(0, frame - half_width), frame, min(num_frames - 1, frame + half_width)]
 
 
-def window_half_width(seconds: float, fps: float) -> int:
-    """CloSim's window half-width Δ in frames for ``seconds`` at ``fps`` (0 seconds: single-frame windows).
-
-    The fit uses ``max(1, round(Δt · fps))`` frames; animating at another frame rate keeps Δt in
-    seconds, so CloSim sees poses as far apart in time as during training.
-    """
-    if not seconds >= 0:
-        raise ValueError(f"seconds: expected a window half-width >= 0, got {seconds}")
-    if not fps > 0:
-        raise ValueError(f"fps: expected a positive frame rate, got {fps}")
-    return 0 if seconds == 0 else max(1, round(seconds * fps))
-
-
-def window_alpha(window: list[int], frame: int) -> float:
-    """The normalised time α ∈ [0, 1] of ``frame`` in ``window`` ``[T−Δ, T, T+Δ]`` (0 for a one-frame window)."""
-    return (frame - window[0]) / max(1, window[2] - window[0])
+def window_position(window: list[int], frame: int) -> float:
+    """``α`` of ``frame`` in ``window = [lo, T, hi]``: ``(frame − lo) / (hi − lo)``, the weight of
+    :func:`~monocloth_warp.cloth.closim.interpolate_offsets`. 0.5 at the centre of a full window;
+    a window clamped at the sequence's ends puts ``T`` at 0 or 1 (where its own pose is); 0 when
+    ``lo == hi`` (single-frame input, where every ``α`` gives the same offsets)."""
+    lo, hi = window[0], window[-1]
+    return (frame - lo) / max(1, hi - lo)

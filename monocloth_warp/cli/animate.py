@@ -49,8 +49,14 @@ def run(args: argparse.Namespace) -> int:
     start = time.perf_counter()
     avatar, info, body = open_avatar(args.avatar, args.device)
 
-    from monocloth_warp.avatar.animate import framing_points, motion_from_spec, render_motion, subject_targets, truncate
-    from monocloth_warp.avatar.drive import window_half_width
+    from monocloth_warp.avatar.animate import (
+        framing_points,
+        motion_from_spec,
+        render_motion,
+        subject_targets,
+        truncate,
+        window_half_width,
+    )
     from monocloth_warp.avatar.views import parse_camera, spec_cameras
     from monocloth_warp.export import write_video
 

@@ -44,8 +44,13 @@ def run(args: argparse.Namespace) -> int:
     import torch
     from tqdm.auto import tqdm
 
-    from monocloth_warp.avatar.animate import drive_motion, motion_from_spec, pose_frame, pose_from_spec
-    from monocloth_warp.avatar.drive import window_half_width
+    from monocloth_warp.avatar.animate import (
+        drive_motion,
+        motion_from_spec,
+        pose_frame,
+        pose_from_spec,
+        window_half_width,
+    )
     from monocloth_warp.data.files import write_json
     from monocloth_warp.export.avatar import canonical_gaussians, write_frame
 

@@ -15,8 +15,9 @@ from monocloth_warp.avatar.animate import (
     render_views,
     subject_targets,
     truncate,
+    window_half_width,
 )
-from monocloth_warp.avatar.drive import drive_frame, window_alpha, window_half_width, window_indices
+from monocloth_warp.avatar.drive import drive_frame, window_indices, window_position
 from monocloth_warp.avatar.io import load_avatar
 from monocloth_warp.avatar.views import (
     CameraSpec,
@@ -50,7 +51,6 @@ def jacks(anny_star):
 def test_window_half_width_keeps_seconds():
     assert window_half_width(0.2, 30.0) == 6 and window_half_width(0.2, 60.0) == 12
     assert window_half_width(0.01, 30.0) == 1 and window_half_width(0.0, 30.0) == 0
-    assert window_alpha([3, 5, 7], 5) == 0.5 and window_alpha([0, 0, 6], 0) == 0.0 and window_alpha([4, 4, 4], 4) == 0
     with pytest.raises(ValueError, match="seconds"):
         window_half_width(-0.1, 30.0)
     with pytest.raises(ValueError, match="fps"):
@@ -66,7 +66,7 @@ def test_drive_motion_is_drive_frame_with_the_state_carried(avatar, anny_star, j
             window = window_indices(t, 2, jacks.num_frames)
             expected = drive_frame(
                 avatar, anny_star, jacks.poses[window], jacks.poses[t : t + 1], jacks.transl[t : t + 1],
-                window_alpha(window, t), hidden=hidden,
+                window_position(window, t), hidden=hidden,
             )  # fmt: skip
             hidden = expected.hidden
             torch.testing.assert_close(frame.gaussians.means, expected.gaussians.means, rtol=0, atol=0)
