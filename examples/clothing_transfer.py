@@ -131,11 +131,12 @@ def main(argv: list[str] | None = None) -> int:
     dressed, result = transfer_avatar(anna, ben)
     times["transfer (bind + resolve)"] = time.perf_counter() - start
     start = time.perf_counter()
-    refit = refit_attachment(dressed, body_b, info_a["window_seconds"], RefitConfig())
+    refit = refit_attachment(dressed, body_b, info_a["window_seconds"], RefitConfig(), use_closim=info_a["closim"])
     times["refit attachment"] = time.perf_counter() - start
     subject = {"name": "ben wearing anna's dress", "fps": info_b["subject"]["fps"]}
     out_avatar = args.out / "ben_in_anna_dress.pt"
-    save_avatar(out_avatar, avatar_file(dressed, "anny", info_b["body"]["options"], subject, info_a["window_seconds"]))
+    options, window = info_b["body"]["options"], info_a["window_seconds"]
+    save_avatar(out_avatar, avatar_file(dressed, "anny", options, subject, window, info_a["closim"]))
 
     start = time.perf_counter()
     size = (args.render_size, args.render_size)
@@ -153,7 +154,8 @@ def main(argv: list[str] | None = None) -> int:
     columns = []
     for avatar, body, info in avatars:
         motion, frame = pose_from_spec("rest", body)
-        driven = pose_frame(avatar, body, motion, frame, window_half_width(info["window_seconds"], motion.fps))
+        half_width = window_half_width(info["window_seconds"], motion.fps)
+        driven = pose_frame(avatar, body, motion, frame, half_width, use_closim=info["closim"])
         target = subject_targets(avatar, body, motion.poses, motion.transl).expand(8, 3)
         Ks, viewmats, w, h = spec_cameras(CameraSpec("orbit", 8), reach, target, size)
         views = list(render_views(driven.gaussians, Ks[[0, 3]], viewmats[[0, 3]], w, h))
@@ -167,7 +169,7 @@ def main(argv: list[str] | None = None) -> int:
     for (avatar, body, info), motion, target in zip(avatars, motions, targets, strict=True):
         Ks, viewmats, w, h = spec_cameras(CameraSpec("front"), reach, target, size)
         half_width = window_half_width(info["window_seconds"], motion.fps)
-        streams.append(render_motion(avatar, body, motion, Ks, viewmats, w, h, half_width))
+        streams.append(render_motion(avatar, body, motion, Ks, viewmats, w, h, half_width, use_closim=info["closim"]))
     frames = (
         np.concatenate([label(to_uint8_frame(f.rgb), text) for f, text in zip(row, LABELS, strict=True)], axis=1)
         for row in zip(*streams, strict=True)

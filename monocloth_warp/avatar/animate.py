@@ -125,9 +125,12 @@ def framing_points(
 
 
 @torch.no_grad()
-def pose_frame(avatar: GaussianAvatar, body, motion: Motion, frame: int, half_width: int) -> DrivenFrame:
+def pose_frame(
+    avatar: GaussianAvatar, body, motion: Motion, frame: int, half_width: int, *, use_closim: bool = True
+) -> DrivenFrame:
     """Frame ``frame`` of ``motion`` as its animation shows it (driven through frames ``0 … frame``)."""
-    *_, last = drive_motion(avatar, body, motion.poses, motion.transl, half_width, stop=frame + 1)
+    poses, transl = motion.poses, motion.transl
+    *_, last = drive_motion(avatar, body, poses, transl, half_width, use_closim=use_closim, stop=frame + 1)
     return last
 
 

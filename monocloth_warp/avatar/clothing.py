@@ -35,7 +35,7 @@ from monocloth_warp.errors import UserError
 from monocloth_warp.kernels import body_collision_energy, body_signed_distance, stretch_energy
 
 from .animate import window_half_width
-from .drive import drive_frame, window_indices
+from .drive import drive_frame, window_indices, window_position
 from .model import GaussianAvatar
 from .posing import rotate_quats
 from .transfer import PointAdam, TransferConfig, TransferResult, reference_neighbours, transfer_cloth, vertex_frames
@@ -177,7 +177,12 @@ def transfer_avatar(
 
 
 def refit_attachment(
-    avatar: GaussianAvatar, body, window_seconds: float, config: RefitConfig = RefitConfig()
+    avatar: GaussianAvatar,
+    body,
+    window_seconds: float,
+    config: RefitConfig = RefitConfig(),
+    *,
+    use_closim: bool = True,
 ) -> RefitReport:
     """Nudge the avatar's canonical cloth positions so the posed garment clears the posed body (in place).
 
@@ -185,6 +190,7 @@ def refit_attachment(
         avatar: the transferred avatar (its ``offset`` rows of the cloth set are updated).
         body: its body model (B's), same device.
         window_seconds: CloSim's window half-width Δt in seconds (the avatar file's).
+        use_closim: pose the garment with CloSim's offsets (False for a garment fitted without it).
         config: :class:`RefitConfig`.
     """
     from monocloth_warp.body import builtin_motion
@@ -212,7 +218,8 @@ def refit_attachment(
                 motion.poses[window],
                 motion.poses[t : t + 1],
                 motion.transl[t : t + 1],
-                0.5,
+                window_position(window, t),
+                use_closim=use_closim,
                 features=features,
             )
             return frame.gaussians.means[cloth], frame.body_verts[0]

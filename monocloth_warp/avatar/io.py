@@ -12,6 +12,8 @@ version changed, is ``docs/avatar_format.md``)::
     subject         {"name", "fps", ...} of the video it was fitted to (informational)
     window_seconds  CloSim's window half-width Δt in seconds (0: single-frame windows), or None
                     when the writer did not say (readers then use :data:`DEFAULT_WINDOW_SECONDS`)
+    closim          whether the fit trained CloSim (False: fitted without it, the cloth follows
+                    skinning only); absent or None reads as True
 
 The file holds tensors and plain Python values only (no pickled objects), so it is read with
 ``torch.load(weights_only=True)``: opening an avatar file never runs code from it. The body model is
@@ -49,6 +51,7 @@ def avatar_file(
     body_options: dict[str, Any],
     subject: dict[str, Any],
     window_seconds: float | None = None,
+    closim: bool = True,
 ):
     """The dictionary written to an avatar file (save it with :func:`save_avatar` or ``torch.save``).
 
@@ -58,6 +61,8 @@ def avatar_file(
         subject: informational ``{"name", "fps", ...}`` of the video it was fitted to.
         window_seconds: the half-width Δt of CloSim's pose window during the fit, in seconds (0 when
             it was fitted on single frames), so that animation queries CloSim as it was trained.
+        closim: whether the fit trained CloSim (False for the "w/o Δ*" ablation: users of the file
+            then pose the cloth by skinning only).
     """
     if window_seconds is not None and not window_seconds >= 0:
         raise ValueError(f"window_seconds: expected seconds >= 0 or None, got {window_seconds}")
@@ -71,6 +76,7 @@ def avatar_file(
         "body": {"model": body_model, "options": dict(body_options)},
         "subject": dict(subject),
         "window_seconds": None if window_seconds is None else float(window_seconds),
+        "closim": bool(closim),
     }
 
 
@@ -87,10 +93,10 @@ def _config(values: dict[str, Any]) -> AvatarConfig:
 
 
 def _upgrade(data: dict[str, Any]) -> dict[str, Any]:
-    """An older file's dictionary in the current layout. Version 1 → 2: no window was recorded (and
-    its state has no feature override, which :class:`GaussianAvatar` loads as none)."""
+    """An older file's dictionary in the current layout. Version 1 → 2: no window or CloSim flag was
+    recorded (and its state has no feature override, which :class:`GaussianAvatar` loads as none)."""
     if data["version"] == 1:
-        data = {**data, "window_seconds": None, "version": 2}
+        data = {**data, "window_seconds": None, "closim": None, "version": 2}
     return data
 
 
@@ -100,7 +106,8 @@ def load_avatar(path: str | Path, device: torch.device | str = "cpu") -> tuple[G
     Returns:
         The avatar (on ``device``) and the file's information: ``body`` (``{"model", "options"}``),
         ``subject``, ``window_seconds`` (resolved: :data:`DEFAULT_WINDOW_SECONDS` when the file has
-        none) and ``version`` (the version the file was written in).
+        none), ``closim`` (resolved: True when the file has none) and ``version`` (the version the
+        file was written in).
 
     Raises:
         FileNotFoundError: no such file. ValueError: not an avatar file, a version this code does
@@ -124,11 +131,12 @@ def load_avatar(path: str | Path, device: torch.device | str = "cpu") -> tuple[G
         avatar = GaussianAvatar(AvatarTemplate.from_state(data["template"]), _config(data["config"]))
         avatar.set_cloth(data["cloth"])
         avatar.load_state_dict(data["state"])
-        window = data["window_seconds"]
+        window, closim = data["window_seconds"], data["closim"]
         info = {"body": data["body"], "subject": data["subject"], "version": version}
     except (KeyError, TypeError, RuntimeError, ValueError) as err:
         raise ValueError(f"{path}: malformed avatar file ({err})") from None
     info["window_seconds"] = DEFAULT_WINDOW_SECONDS if window is None else float(window)
+    info["closim"] = True if closim is None else bool(closim)
     return avatar.to(device), info
 
 

@@ -93,7 +93,7 @@ def run(args: argparse.Namespace) -> int:
         height,
         half_width,
         background=BACKGROUNDS[args.background],
-        use_closim=not args.no_closim,
+        use_closim=info["closim"] and not args.no_closim,
         carry_state=not args.no_carry,
     )
     count = write_video(

@@ -59,7 +59,8 @@ def run(args: argparse.Namespace) -> int:
     manifest = {"avatar": str(args.avatar), "canonical": [p.name for p in files]}
     if args.pose is not None:
         motion, frame = pose_from_spec(args.pose, body)
-        driven = pose_frame(avatar, body, motion, frame, window_half_width(info["window_seconds"], motion.fps))
+        half_width = window_half_width(info["window_seconds"], motion.fps)
+        driven = pose_frame(avatar, body, motion, frame, half_width, use_closim=info["closim"])
         files = write_frame(out, "pose", driven.gaussians, avatar, driven.body_verts[0], faces, fmt)
         manifest["pose"] = {"spec": args.pose, "files": [p.name for p in files]}
     if args.frames is not None:
@@ -67,7 +68,7 @@ def run(args: argparse.Namespace) -> int:
         half_width = window_half_width(info["window_seconds"], motion.fps)
         written = []
         with torch.no_grad():
-            frames = drive_motion(avatar, body, motion.poses, motion.transl, half_width)
+            frames = drive_motion(avatar, body, motion.poses, motion.transl, half_width, use_closim=info["closim"])
             for t, driven in enumerate(tqdm(frames, total=motion.num_frames, desc="export", disable=args.quiet)):
                 if t % args.every == 0:
                     g, posed_body = driven.gaussians, driven.body_verts[0]

@@ -60,7 +60,8 @@ def run(args: argparse.Namespace) -> int:
     reach = framing_points(avatar, body, pose, transl, target)
     with user_input():
         Ks, viewmats, width, height = spec_cameras(spec, reach, target.expand(count, 3), size)
-    driven = pose_frame(avatar, body, motion, frame, window_half_width(info["window_seconds"], motion.fps))
+    half_width = window_half_width(info["window_seconds"], motion.fps)
+    driven = pose_frame(avatar, body, motion, frame, half_width, use_closim=info["closim"])
     views = render_views(driven.gaussians, Ks, viewmats, width, height, BACKGROUNDS[args.background])
     for i, (rgb, alpha) in enumerate(views):
         write_png(args.out / f"view_{i:03d}.png", to_uint8_frame(rgb))

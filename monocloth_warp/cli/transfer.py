@@ -73,7 +73,7 @@ def run(args: argparse.Namespace) -> int:
         f"largest move {r.max_displacement * 1000:.1f} mm"
     )
     window = info_a["window_seconds"]
-    fit = refit_attachment(c, body_b, window, refit)
+    fit = refit_attachment(c, body_b, window, refit, use_closim=info_a["closim"])
     if fit.steps:
         log(
             f"refit ({fit.steps} steps over {refit.poses} poses of {refit.motion}): posed cloth within "
@@ -89,7 +89,8 @@ def run(args: argparse.Namespace) -> int:
         "cloth_from": str(args.cloth_from),
         "body_from": str(args.body_from),
     }
-    save_avatar(args.out, avatar_file(c, info_b["body"]["model"], info_b["body"]["options"], subject, window))
+    body_ref = info_b["body"]
+    save_avatar(args.out, avatar_file(c, body_ref["model"], body_ref["options"], subject, window, info_a["closim"]))
     log(f"wrote {args.out} in {time.perf_counter() - start:.1f} s")
     print(args.out)
     sys.stdout.flush()

@@ -48,7 +48,10 @@ def test_window_and_override_round_trip(tmp_path, avatar):
 
 def test_no_window_stored_reads_as_the_default(tmp_path, avatar):
     save_avatar(tmp_path / "a.pt", avatar_file(avatar, "anny", {}, {}))
-    assert load_avatar(tmp_path / "a.pt")[1]["window_seconds"] == DEFAULT_WINDOW_SECONDS == 0.2
+    info = load_avatar(tmp_path / "a.pt")[1]
+    assert info["window_seconds"] == DEFAULT_WINDOW_SECONDS == 0.2 and info["closim"] is True
+    save_avatar(tmp_path / "lbs.pt", avatar_file(avatar, "anny", {}, {}, closim=False))
+    assert load_avatar(tmp_path / "lbs.pt")[1]["closim"] is False
     save_avatar(tmp_path / "b.pt", avatar_file(avatar, "anny", {}, {}, window_seconds=0.0))
     assert load_avatar(tmp_path / "b.pt")[1]["window_seconds"] == 0.0
     with pytest.raises(ValueError, match="window_seconds"):
@@ -57,13 +60,13 @@ def test_no_window_stored_reads_as_the_default(tmp_path, avatar):
 
 def test_version_1_files_are_upgraded(tmp_path, avatar):
     data = avatar_file(avatar, "anny", {"canonical": "star"}, {"name": "old", "fps": 30.0})
-    del data["window_seconds"]
+    del data["window_seconds"], data["closim"]
     for key in ("feature_override", "feature_override_index"):
         del data["state"][key]
     data["version"] = 1
     torch.save(data, tmp_path / "v1.pt")
     loaded, info = load_avatar(tmp_path / "v1.pt")
-    assert info["version"] == 1 and info["window_seconds"] == DEFAULT_WINDOW_SECONDS
+    assert info["version"] == 1 and info["window_seconds"] == DEFAULT_WINDOW_SECONDS and info["closim"] is True
     assert info["subject"] == {"name": "old", "fps": 30.0}
     assert loaded.feature_override_index.numel() == 0
     for key, value in avatar.state_dict().items():

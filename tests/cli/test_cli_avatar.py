@@ -12,7 +12,7 @@ from plyfile import PlyData
 from test_cli import monocloth
 
 from monocloth_warp.avatar import GaussianAvatar, template_from_body
-from monocloth_warp.avatar.animate import truncate
+from monocloth_warp.avatar.animate import pose_frame, pose_from_spec, truncate
 from monocloth_warp.avatar.io import avatar_file, load_avatar, save_avatar
 from monocloth_warp.body import builtin_motion
 from monocloth_warp.cli import main
@@ -169,6 +169,22 @@ def test_export_writes_ply_meshes_and_a_manifest(tiny_avatar_path, anny_star, tm
     posed = read_gaussian_ply(out / "frames/frame_00006_gaussians.ply")
     canonical = read_gaussian_ply(out / "canonical_gaussians.ply")
     assert (posed.means - canonical.means).norm(dim=1).max() > 0.1  # arms lowered from the star
+
+
+def test_an_avatar_fitted_without_closim_is_posed_by_skinning(tiny_avatar_path, anny_star, tmp_path, capsys):
+    avatar, info = load_avatar(tiny_avatar_path)
+    with torch.no_grad():
+        avatar.closim.mlp[-1].weight.mul_(300.0)  # offsets well above round-off
+    for name, closim in (("with.pt", True), ("without.pt", False)):
+        save_avatar(tmp_path / name, avatar_file(avatar, "anny", {}, info["subject"], 0.2, closim=closim))
+        out = tmp_path / name.removesuffix(".pt")
+        assert main(["export", str(tmp_path / name), "--out", str(out), "--pose", "builtin:walk:5", "-q"]) == 0
+    motion, frame = pose_from_spec("builtin:walk:5", anny_star)
+    skinned = pose_frame(avatar, anny_star, motion, frame, 6, use_closim=False).gaussians.means
+    without = read_gaussian_ply(tmp_path / "without" / "pose_gaussians.ply").means
+    with_closim = read_gaussian_ply(tmp_path / "with" / "pose_gaussians.ply").means
+    torch.testing.assert_close(without, skinned, rtol=0, atol=1e-6)
+    assert (with_closim - skinned).norm(dim=1).max() > 1e-3
 
 
 @pytest.mark.parametrize(
