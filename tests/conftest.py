@@ -160,3 +160,30 @@ def pytest_sessionfinish(session, exitstatus):
     counts["exitstatus"] = int(exitstatus)
     with open(path, "w") as f:
         json.dump(counts, f)
+
+
+# ------------------------------------------------------------------------- a fitted avatar, two bodies
+
+
+@pytest.fixture(scope="session")
+def tiny_avatar_path(tiny_subject, anny_star, tmp_path_factory):
+    """An avatar file fitted to ``tiny_subject`` for a few steps of the ``fast`` preset (a cloth set
+    fixed after two), as ``Trainer.save_avatar`` writes it; for the tests of everything that uses a
+    fitted avatar (animation, transfer, export, the command line). Load it per test with ``load_avatar``."""
+    from monocloth_warp.training.config import preset, with_overrides
+    from monocloth_warp.training.trainer import Trainer
+
+    overrides = {"optim.steps": 4, "optim.decomposition_steps": 2, "optim.checkpoint_every": 100}
+    run = tmp_path_factory.mktemp("tiny-fit")
+    trainer = Trainer(with_overrides(preset("fast"), overrides), tiny_subject, anny_star, {}, run, log=lambda s: None)
+    trainer.fit()
+    assert trainer.avatar.cloth.any(), "the tiny fit must fix a cloth set"
+    trainer.save_avatar(run / "avatar.pt")
+    return run / "avatar.pt"
+
+
+@pytest.fixture(scope="session")
+def body_b(load_anny):
+    """A second, heavier Anny body (``phenotype={"weight": 0.9, "muscle": 0.8}``, base mesh only) for
+    clothing transfer between different shapes."""
+    return load_anny(phenotype={"weight": 0.9, "muscle": 0.8}, upsample_vertices=0)
