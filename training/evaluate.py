@@ -5,9 +5,10 @@ The protocol (the paper's Experiments section, and that of the avatar papers it 
 * **Images.** Every held-out frame (the subject's ``test`` split) and every novel view (same time
   frames, other cameras) is rendered through :func:`~monocloth_warp.avatar.drive.drive_frame` — the
   forward pass training and animation use — with the pose window ``{T−Δ, T, T+Δ}`` around the frame
-  (``Δ = round(window_seconds · fps)`` frames, clamped to the sequence) and the frame's position in it
-  as α (0.5 at the centre of a full window). The render is on white; ground truth and prediction are
-  both composited on a white canvas with the ground-truth mask (:func:`~monocloth_warp.metrics.on_background`),
+  (``Δ`` frames from :func:`~monocloth_warp.avatar.drive.window_half_width`, clamped to the
+  sequence) and the frame's position in it as α (0.5 at the centre of a full window). The render
+  is on white; ground truth and prediction are both composited on a white canvas with the
+  ground-truth mask (:func:`~monocloth_warp.metrics.on_background`),
   then compared over the whole image: PSNR, SSIM and LPIPS (when its weights are found locally;
   otherwise null, with the reason); ``psnr_masked`` is the PSNR over the mask's pixels only. Values
   are means over frames (views) of the per-image values.
@@ -45,7 +46,7 @@ import torch
 import trimesh
 
 from monocloth_warp.avatar import GaussianAvatar, render
-from monocloth_warp.avatar.drive import DrivenFrame, drive_frame, window_indices, window_position
+from monocloth_warp.avatar.drive import DrivenFrame, drive_frame, window_half_width, window_indices, window_position
 from monocloth_warp.body.refine import PoseCorrections, PoseFitConfig, fit_poses
 from monocloth_warp.data import Subject, Views
 from monocloth_warp.data.files import write_json
@@ -399,7 +400,7 @@ def evaluate(
     start = time.perf_counter()
     out_dir = Path(out_dir)
     if window is None:
-        window = max(1, round(config.window_seconds * subject.fps))
+        window = window_half_width(config.window_seconds, subject.fps)
     if window < 0:
         raise ValueError(f"window: expected a half-width of ≥ 0 frames, got {window}")
     device = avatar.offset.device

@@ -24,8 +24,8 @@ import torch
 from tqdm.auto import tqdm
 
 from monocloth_warp.avatar import GaussianAvatar, render, template_from_body
-from monocloth_warp.avatar.drive import drive_frame, window_indices, window_position
-from monocloth_warp.avatar.io import avatar_file
+from monocloth_warp.avatar.drive import drive_frame, window_half_width, window_indices, window_position
+from monocloth_warp.avatar.io import avatar_file, save_avatar
 from monocloth_warp.body.refine import PoseCorrections
 from monocloth_warp.data import Subject
 from monocloth_warp.errors import UserError
@@ -43,7 +43,6 @@ from .checkpoint import (
     latest_checkpoint,
     load_checkpoint,
     rng_state,
-    save_atomic,
     save_checkpoint,
     set_rng_state,
     write_json_atomic,
@@ -88,7 +87,7 @@ class Trainer:
         template = template_from_body(body, upsampled=config.model.upsampled)
         self.avatar = GaussianAvatar(template, config.model.avatar).to(self.device)
         self.corrections = PoseCorrections.for_body(self.body, self.data.pose, self.data.transl)
-        self.window = max(1, round(config.data.window_seconds * self.data.fps))
+        self.window = window_half_width(config.data.window_seconds, self.data.fps)
         self.optimizer, self.scheduler = self._optimizer()
         self.lpips = None
         if config.loss.lpips > 0:
@@ -380,10 +379,8 @@ class Trainer:
 
     def save_avatar(self, path: Path) -> None:
         ab = self.config.ablation
-        info = {
-            "name": self.subject.name,
-            "fps": self.data.fps,
-            "window": 0 if ab.no_temporal else self.window,  # CloSim's pose window half-width, frames
-            "closim": not ab.no_closim,
-        }
-        save_atomic(avatar_file(self.avatar, self.body.name, self.body_options, info), path)
+        window_seconds = 0.0 if ab.no_temporal else self.config.data.window_seconds
+        subject = {"name": self.subject.name, "fps": self.data.fps}
+        data = avatar_file(self.avatar, self.body.name, self.body_options, subject,
+                           window_seconds=window_seconds, closim=not ab.no_closim)  # fmt: skip
+        save_avatar(path, data)

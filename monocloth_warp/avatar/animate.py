@@ -34,19 +34,6 @@ MOTION_SPECS = "MOTION.npz | BUILTIN (e.g. walk, jumping_jacks)"
 POSE_SPECS = "rest | canonical | MOTION.npz:FRAME | builtin:NAME:FRAME"
 
 
-def window_half_width(seconds: float, fps: float) -> int:
-    """CloSim's window half-width Δ in frames for Δt = ``seconds`` at ``fps`` (0 s: single-frame windows).
-
-    ``max(1, round(Δt · fps))``, as the fit counts it; animating at another frame rate keeps Δt in
-    seconds, so CloSim sees poses as far apart in time as it did in training.
-    """
-    if not seconds >= 0:
-        raise ValueError(f"seconds: expected a window half-width >= 0, got {seconds}")
-    if not fps > 0:
-        raise ValueError(f"fps: expected a positive frame rate, got {fps}")
-    return 0 if seconds == 0 else max(1, round(seconds * fps))
-
-
 def drive_motion(
     avatar: GaussianAvatar,
     body,

@@ -34,8 +34,7 @@ import torch
 from monocloth_warp.errors import UserError
 from monocloth_warp.kernels import body_collision_energy, body_signed_distance, stretch_energy
 
-from .animate import window_half_width
-from .drive import drive_frame, window_indices, window_position
+from .drive import drive_frame, window_half_width, window_indices, window_position
 from .model import GaussianAvatar
 from .posing import rotate_quats
 from .transfer import PointAdam, TransferConfig, TransferResult, reference_neighbours, transfer_cloth, vertex_frames

@@ -77,6 +77,19 @@ def drive_frame(
     return DrivenFrame(gaussians, offsets, body_offsets, bone_transforms, body_verts, new_hidden)
 
 
+def window_half_width(seconds: float, fps: float) -> int:
+    """CloSim's window half-width Δ in frames for Δt = ``seconds`` at ``fps`` (0 s: single-frame windows).
+
+    ``max(1, round(Δt · fps))``, as the fit counts it; animating at another frame rate keeps Δt in
+    seconds, so CloSim sees poses as far apart in time as it did in training.
+    """
+    if not seconds >= 0:
+        raise ValueError(f"seconds: expected a window half-width >= 0, got {seconds}")
+    if not fps > 0:
+        raise ValueError(f"fps: expected a positive frame rate, got {fps}")
+    return 0 if seconds == 0 else max(1, round(seconds * fps))
+
+
 def window_indices(frame: int, half_width: int, num_frames: int) -> list[int]:
     """``[T−Δ, T, T+Δ]`` around ``frame``, clamped to the sequence."""
     return [max(0, frame - half_width), frame, min(num_frames - 1, frame + half_width)]

@@ -55,8 +55,8 @@ def run(args: argparse.Namespace) -> int:
         render_motion,
         subject_targets,
         truncate,
-        window_half_width,
     )
+    from monocloth_warp.avatar.drive import window_half_width
     from monocloth_warp.avatar.views import parse_camera, spec_cameras
     from monocloth_warp.export import write_video
 

@@ -88,13 +88,10 @@ def run(args: argparse.Namespace) -> int:
         subject = load_subject(args.subject)
         body = load_body_model(info["body"]["model"], **{**info["body"]["options"], "device": device})
         evaluation_poses(subject, body)  # the subject's poses must be for this body model
-        # What the fit recorded about itself, where it did: its window half-width in frames and
-        # whether CloSim drove the cloth (avatar files without them: 0.2 s and CloSim).
-        fitted = info.get("subject", {})
-        window = fitted.get("window") if args.window_seconds is None else None
+        # What the fit recorded about itself (load_avatar resolves files that predate it: 0.2 s, CloSim).
         config = EvalConfig(
-            window_seconds=0.2 if args.window_seconds is None else args.window_seconds,
-            closim=not args.no_closim and fitted.get("closim", True),
+            window_seconds=info["window_seconds"] if args.window_seconds is None else args.window_seconds,
+            closim=not args.no_closim and info["closim"],
             fit_test_poses=args.fit_test_poses,
             lpips_backbone=None if args.lpips_backbone is None else str(args.lpips_backbone),
             lpips_linear=None if args.lpips_linear is None else str(args.lpips_linear),
@@ -106,7 +103,7 @@ def run(args: argparse.Namespace) -> int:
             raise FileNotFoundError(f"--log: no such file: {log_path}")
         history = _history(log_path) if log_path.is_file() else None
     out = args.out if args.out is not None else Path("runs") / "eval" / args.avatar.stem
-    metrics = evaluate(avatar.eval(), body, subject, out, config, window=window, history=history, log=log)
+    metrics = evaluate(avatar.eval(), body, subject, out, config, history=history, log=log)
     print(summary_table(metrics))
     print(out / "metrics.json")
     return 0

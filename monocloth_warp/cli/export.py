@@ -49,8 +49,8 @@ def run(args: argparse.Namespace) -> int:
         motion_from_spec,
         pose_frame,
         pose_from_spec,
-        window_half_width,
     )
+    from monocloth_warp.avatar.drive import window_half_width
     from monocloth_warp.data.files import write_json
     from monocloth_warp.export.avatar import canonical_gaussians, write_frame
 

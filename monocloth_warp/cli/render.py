@@ -45,8 +45,8 @@ def run(args: argparse.Namespace) -> int:
         pose_from_spec,
         render_views,
         subject_targets,
-        window_half_width,
     )
+    from monocloth_warp.avatar.drive import window_half_width
     from monocloth_warp.avatar.views import parse_camera, spec_cameras
     from monocloth_warp.data.files import write_npz, write_png
     from monocloth_warp.export import to_uint8_frame

@@ -15,9 +15,8 @@ from monocloth_warp.avatar.animate import (
     render_views,
     subject_targets,
     truncate,
-    window_half_width,
 )
-from monocloth_warp.avatar.drive import drive_frame, window_indices, window_position
+from monocloth_warp.avatar.drive import drive_frame, window_half_width, window_indices, window_position
 from monocloth_warp.avatar.io import load_avatar
 from monocloth_warp.avatar.views import (
     CameraSpec,

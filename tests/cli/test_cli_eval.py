@@ -23,7 +23,7 @@ def avatar_file(tiny_subject, anny_star, tmp_path_factory):
     trainer.decompose()
     trainer.save_avatar(run / "avatar.pt")
     data = torch.load(run / "avatar.pt", weights_only=False)
-    data["subject"].update(window=3, closim=False)
+    data.update(window_seconds=0.1, closim=False)  # as a no-CloSim fit with a 0.1 s window writes it
     torch.save(data, run / "avatar.pt")
     rows = [{"step": s, "total": 1.0 / s, "l1": 0.5 / s, "psnr": 20.0 + s, "seconds": 0.5 * s} for s in (1, 2, 3)]
     (run / "log.jsonl").write_text("".join(json.dumps(r) + "\n" for r in rows))
