@@ -24,10 +24,11 @@ import torch
 from tqdm.auto import tqdm
 
 from monocloth_warp.avatar import GaussianAvatar, render, template_from_body
-from monocloth_warp.avatar.drive import drive_frame, window_indices
-from monocloth_warp.avatar.io import avatar_file
+from monocloth_warp.avatar.drive import drive_frame, window_half_width, window_indices, window_position
+from monocloth_warp.avatar.io import avatar_file, save_avatar
 from monocloth_warp.body.refine import PoseCorrections
 from monocloth_warp.data import Subject
+from monocloth_warp.errors import UserError
 from monocloth_warp.kernels import (
     body_collision_energy,
     cotangent_bending_energy,
@@ -38,7 +39,14 @@ from monocloth_warp.kernels import (
 from monocloth_warp.metrics import load_lpips, psnr
 
 from . import losses
-from .checkpoint import latest_checkpoint, load_checkpoint, rng_state, save_atomic, save_checkpoint, set_rng_state
+from .checkpoint import (
+    latest_checkpoint,
+    load_checkpoint,
+    rng_state,
+    save_checkpoint,
+    set_rng_state,
+    write_json_atomic,
+)
 from .config import FitConfig, to_json
 from .data import FitData
 from .decompose import refine_cloth_set
@@ -79,7 +87,7 @@ class Trainer:
         template = template_from_body(body, upsampled=config.model.upsampled)
         self.avatar = GaussianAvatar(template, config.model.avatar).to(self.device)
         self.corrections = PoseCorrections.for_body(self.body, self.data.pose, self.data.transl)
-        self.window = max(1, round(config.data.window_seconds * self.data.fps))
+        self.window = window_half_width(config.data.window_seconds, self.data.fps)
         self.optimizer, self.scheduler = self._optimizer()
         self.lpips = None
         if config.loss.lpips > 0:
@@ -165,8 +173,7 @@ class Trainer:
         lo, hi = window[0], window[2]
         candidates = train[(train >= lo) & (train <= hi)]
         t = int(candidates[torch.randint(len(candidates), (1,), generator=self.generator)])
-        alpha = (t - lo) / max(1, hi - lo)
-        return window, t, alpha
+        return window, t, window_position(window, t)
 
     def frame_poses(self, frames: list[int]) -> tuple[torch.Tensor, torch.Tensor]:
         """Corrected poses of frames (CPU indices keep the range check off the device)."""
@@ -190,7 +197,8 @@ class Trainer:
         pose_w, transl_w = self.frame_poses([*window, t])
         features = av.canonical_features()
         prob = torch.sigmoid(av.cloth_logits(features)) if not self.decomposed else None
-        use_closim = self.decomposed and not ab.no_closim
+        # Until the cloth set is fixed the avatar is static (canonical Gaussians + LBS): pose-dependent
+        # offsets learned for Gaussians that then turn out to be cloth would vanish at the hand-over.
         frame = drive_frame(
             av,
             self.body,
@@ -198,7 +206,8 @@ class Trainer:
             pose_w[3:],
             transl_w[3:],
             alpha,
-            use_closim=use_closim,
+            use_closim=self.decomposed and not ab.no_closim,
+            use_body_offsets=self.decomposed,
             cloth_prob=prob,
             features=features,
         )
@@ -223,7 +232,7 @@ class Trainer:
             terms["classifier"] = cfg.classifier * losses.classifier_loss(out.cloth, cloth_mask, mask)
         elif cfg.cloth > 0 and bool(av.cloth.any()):
             cloth_only = render(
-                g.subset(av.cloth),
+                g.subset(av.cloth_index),
                 data.viewmats[t : t + 1],
                 data.Ks[t : t + 1],
                 data.width,
@@ -242,7 +251,9 @@ class Trainer:
             if not ab.no_temporal:
                 terms["temporal"] = cfg.temporal * losses.temporal_loss(offsets)
             if not ab.no_physics:
-                terms.update(self.physics(offsets, pose_w[:3], transl_w[:3], g.means[av.cloth], frame.body_verts[0]))
+                terms.update(
+                    self.physics(offsets, pose_w[:3], transl_w[:3], g.means[av.cloth_index], frame.body_verts[0])
+                )
         if not ab.no_pose_refinement:
             terms["pose"] = cfg.pose * self.corrections.regularizer(torch.tensor(window))
         with torch.no_grad():
@@ -269,9 +280,8 @@ class Trainer:
             terms["collision"] = cfg.collision * energy.sum()
         if cfg.inertia > 0:
             bt, _ = self.body.forward(pose_w, transl=transl_w, check_values=False)
-            cloth = av.cloth
             window, _ = skin_points(
-                rest[None] + dx, bt, av.t_skin_weights[cloth], av.t_skin_indices[cloth], check_values=False
+                rest[None] + dx, bt, av.cloth_skin_weights, av.cloth_skin_indices, check_values=False
             )
             dt = self.window / self.data.fps
             terms["inertia"] = cfg.inertia * inertia_energy(window, faces, rest, dt=dt).sum()
@@ -298,17 +308,18 @@ class Trainer:
 
     # ----- loop -------------------------------------------------------------------------------------
 
-    def fit(self, resume: bool = False) -> None:
+    def fit(self, resume: bool = False, progress: bool = True) -> None:
+        """Train to ``optim.steps``, checkpointing on the way; ``progress`` shows a bar on stderr."""
         cfg = self.config.optim
         self.run_dir.mkdir(parents=True, exist_ok=True)
-        (self.run_dir / "config.json").write_text(to_json(self.config))
+        write_json_atomic(self.run_dir / "config.json", json.loads(to_json(self.config)))
         checkpoints = self.run_dir / "checkpoints"
         if resume and (path := latest_checkpoint(checkpoints)) is not None:
             self.load_state(load_checkpoint(path))
             self.log(f"resumed from {path} at step {self.step}")
         elif self.step == 0:
             self.initialise_colours()
-        progress = tqdm(total=cfg.steps, initial=self.step, desc="fit", dynamic_ncols=True)
+        bar = tqdm(total=cfg.steps, initial=self.step, desc="fit", dynamic_ncols=True, disable=not progress)
         start = time.perf_counter() - self.fit_seconds
         log_path = self.run_dir / "log.jsonl"
         while self.step < cfg.steps:
@@ -326,11 +337,11 @@ class Trainer:
                 self.history.append(logged)
                 with log_path.open("a") as f:
                     f.write(json.dumps(logged) + "\n")
-                progress.set_postfix(loss=f"{logged['total']:.4f}", psnr=f"{logged['psnr']:.2f}")
-            progress.update(1)
+                bar.set_postfix(loss=f"{logged['total']:.4f}", psnr=f"{logged['psnr']:.2f}")
+            bar.update(1)
             if self.step % cfg.checkpoint_every == 0 or self.step == cfg.steps:
                 save_checkpoint(checkpoints, self.step, self.state())
-        progress.close()
+        bar.close()
         if not bool(self.avatar.cloth.any()) and cfg.decomposition_steps >= cfg.steps:
             self.decompose()
 
@@ -352,7 +363,7 @@ class Trainer:
 
     def load_state(self, state: dict) -> None:
         if state["config"] != to_json(self.config):
-            raise ValueError(
+            raise UserError(
                 f"{self.run_dir}: the checkpoint was written with another configuration; "
                 "resume with the same config (see config.json) or start a new run directory"
             )
@@ -367,5 +378,9 @@ class Trainer:
         self._rest = None if rest is None else (rest[0], rest[1].to(self.device))
 
     def save_avatar(self, path: Path) -> None:
-        info = {"name": self.subject.name, "fps": self.data.fps}
-        save_atomic(avatar_file(self.avatar, self.body.name, self.body_options, info), path)
+        ab = self.config.ablation
+        window_seconds = 0.0 if ab.no_temporal else self.config.data.window_seconds
+        subject = {"name": self.subject.name, "fps": self.data.fps}
+        data = avatar_file(self.avatar, self.body.name, self.body_options, subject,
+                           window_seconds=window_seconds, closim=not ab.no_closim)  # fmt: skip
+        save_avatar(path, data)
