@@ -108,7 +108,7 @@ class IndexPlanCache:
     in-place change to the indices invalidates the entry.
     """
 
-    def __init__(self, capacity: int = 16) -> None:
+    def __init__(self, capacity: int = 128) -> None:
         self._capacity = capacity
         self._entries: dict[tuple, tuple[torch.Tensor, Any]] = {}
 

@@ -74,6 +74,36 @@ def _make_kernels(s: type):
         out[i, d] = acc
 
     @wp.kernel(enable_backward=False, module="unique")
+    def sym_spmm_rows(
+        x: wp.array2d(dtype=s),  # [N, D]
+        self_coef: wp.array(dtype=s),  # [N]
+        edge_coef: wp.array(dtype=s),  # [E]
+        edges: wp.array2d(dtype=wp.int32),  # [E, 2]
+        order: wp.array(dtype=wp.int32),  # [2E] half-edges sorted by source
+        offsets: wp.array(dtype=wp.int32),  # [N + 1]
+        out: wp.array2d(dtype=s),  # [N, D]
+    ):
+        # The same sums as sym_spmm, one thread per row: the CPU backend runs threads one after the
+        # other, so decoding each half-edge once per row (not once per row and feature) and walking
+        # rows contiguously is what makes it fast there. The additions come in the same order.
+        i = wp.tid()
+        num_edges = edges.shape[0]
+        c = self_coef[i]
+        for d in range(x.shape[1]):
+            out[i, d] = c * x[i, d]
+        for o in range(offsets[i], offsets[i + 1]):
+            h = order[o]
+            e = h
+            other = int(1)
+            if h >= num_edges:
+                e = h - num_edges
+                other = 0
+            j = edges[e, other]
+            w = edge_coef[e]
+            for d in range(x.shape[1]):
+                out[i, d] = out[i, d] + w * x[j, d]
+
+    @wp.kernel(enable_backward=False, module="unique")
     def edge_dots(
         x: wp.array2d(dtype=s),
         v_out: wp.array2d(dtype=s),
@@ -104,6 +134,7 @@ def _make_kernels(s: type):
         "gather": gather,
         "segment_sum": segment_sum,
         "sym_spmm": sym_spmm,
+        "sym_spmm_rows": sym_spmm_rows,
         "edge_dots": edge_dots,
         "row_dots": row_dots,
     }
@@ -133,10 +164,12 @@ def _segment_sum(src: torch.Tensor, order: torch.Tensor, offsets: torch.Tensor, 
 
 def _spmm(x, self_coef, edge_coef, edges32, order, offsets) -> torch.Tensor:
     out = fresh_empty(x)
+    # CUDA: one thread per (row, feature), coalesced over features; CPU: one thread per row.
+    rows = x.device.type == "cpu"
     with warp_scope(x.device) as device:
         launch(
-            _kernels(x.dtype)["sym_spmm"],
-            x.shape,
+            _kernels(x.dtype)["sym_spmm_rows" if rows else "sym_spmm"],
+            x.shape[:1] if rows else x.shape,
             [
                 to_warp(x),
                 to_warp(self_coef),

@@ -28,6 +28,7 @@ from monocloth_warp.avatar.drive import drive_frame, window_half_width, window_i
 from monocloth_warp.avatar.io import avatar_file, save_avatar
 from monocloth_warp.body.refine import PoseCorrections
 from monocloth_warp.data import Subject
+from monocloth_warp.data.files import atomic_write_bytes
 from monocloth_warp.errors import UserError
 from monocloth_warp.kernels import (
     body_collision_energy,
@@ -317,11 +318,18 @@ class Trainer:
         if resume and (path := latest_checkpoint(checkpoints)) is not None:
             self.load_state(load_checkpoint(path))
             self.log(f"resumed from {path} at step {self.step}")
+        elif self.step == 0 and latest_checkpoint(checkpoints) is not None:
+            raise UserError(
+                f"{self.run_dir}: holds the checkpoints of an earlier run; continue it with --resume "
+                "or give another run directory (--out)"
+            )
         elif self.step == 0:
             self.initialise_colours()
         bar = tqdm(total=cfg.steps, initial=self.step, desc="fit", dynamic_ncols=True, disable=not progress)
         start = time.perf_counter() - self.fit_seconds
+        # The log holds exactly the history: a resumed run drops the rows logged after its checkpoint.
         log_path = self.run_dir / "log.jsonl"
+        atomic_write_bytes(log_path, "".join(json.dumps(row) + "\n" for row in self.history).encode())
         while self.step < cfg.steps:
             if self.step == cfg.decomposition_steps and not bool(self.avatar.cloth.any()):
                 self.decompose()

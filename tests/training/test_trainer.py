@@ -62,6 +62,19 @@ def test_resume_continues_exactly(tiny_subject, anny_star, tmp_path):
     for (k, a), (_, b) in zip(straight.avatar.state_dict().items(), resumed.avatar.state_dict().items(), strict=True):
         torch.testing.assert_close(a, b, rtol=0, atol=0, msg=lambda m, k=k: f"{k}: {m}")
     assert [row["total"] for row in resumed.history] == [row["total"] for row in straight.history]
+    # The crashed run had logged steps 6 and 7 after its checkpoint; the resumed log holds each step once.
+    logged = [json.loads(line) for line in (tmp_path / "b" / "log.jsonl").read_text().splitlines()]
+    assert [row["step"] for row in logged] == list(range(1, 11))
+    assert [row["total"] for row in logged] == [row["total"] for row in straight.history]
+
+
+def test_fresh_run_refuses_a_directory_with_checkpoints(tiny_subject, anny_star, tmp_path):
+    Trainer(tiny_config(**{"optim.steps": 5}), tiny_subject, anny_star, {}, tmp_path, log=lambda s: None).fit()
+    before = (tmp_path / "checkpoints" / "step_0000005.pt").read_bytes()
+    again = Trainer(tiny_config(**{"optim.steps": 5}), tiny_subject, anny_star, {}, tmp_path, log=lambda s: None)
+    with pytest.raises(UserError, match="checkpoints of an earlier run; continue it with --resume"):
+        again.fit()
+    assert (tmp_path / "checkpoints" / "step_0000005.pt").read_bytes() == before
 
 
 def test_resume_refuses_another_config(tiny_subject, anny_star, tmp_path):
@@ -106,3 +119,22 @@ def test_config_json_and_overrides():
         from_json(json.dumps({"bogus": 1}))
     with pytest.raises(ValueError, match="preset: expected"):
         preset("huge")
+
+
+def test_steady_steps_rebuild_no_index_plans(tiny_subject, anny_star, tmp_path, monkeypatch):
+    """Index plans (sort orders, CSR offsets, the body's BVH, range checks) are built once per run:
+    a plan cache too small for one step's plans would rebuild all of them every step."""
+    from monocloth_warp.kernels import _bridge
+
+    trainer = Trainer(tiny_config(**{"optim.steps": 6}), tiny_subject, anny_star, {}, tmp_path, log=lambda s: None)
+    trainer.fit()  # through the decomposition (step 4) and two steps with the cloth set
+    builds = []
+    real_get = _bridge.IndexPlanCache.get
+
+    def counting_get(self, tag, index, extra, build):
+        return real_get(self, tag, index, extra, lambda: builds.append(tag) or build())
+
+    monkeypatch.setattr(_bridge.IndexPlanCache, "get", counting_get)
+    trainer.config = tiny_config(**{"optim.steps": 9})
+    trainer.fit()
+    assert trainer.step == 9 and builds == []

@@ -1,0 +1,169 @@
+"""Ablations of the fit, as in the paper's Table 3: the full model against each part switched off.
+
+Each variant is one ``monocloth fit`` run with an ablation flag, in its own folder under ``--out``:
+
+    full          the full model
+    no_closim     no CloSim offsets: LBS only (the paper's "w/o Δ*")
+    no_temporal   CloSim sees the current frame only (the paper's "w/o temporal")
+    no_geometry   no normal/depth/silhouette losses (the paper's "w/o L_geo")
+    no_physics    no stretch, bending, collision or inertia terms (ours)
+
+and the table compares their held-out-frame and novel-view metrics (white background, the paper's
+protocol), the cloth geometry error and the fit time. The table goes to ``ablation.md`` and
+``ablation.json`` in ``--out``. Runs are resumable: a variant whose ``metrics.json`` exists is read,
+not refitted; an interrupted one continues from its newest checkpoint.
+
+    python examples/ablation.py                              # default subject, default preset, CPU
+    python examples/ablation.py --preset fast --out runs/ablation-fast
+    python examples/ablation.py path/to/subject --device cuda --preset paper --out runs/ablation-paper
+    python examples/ablation.py --full-from runs/default     # reuse a finished full run
+
+Extra ``monocloth fit`` options go after ``--``, e.g. ``-- --set optim.steps=600``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import shutil
+import sys
+from pathlib import Path
+
+from monocloth_warp.cli import main as monocloth
+from monocloth_warp.data.files import atomic_write_bytes
+from monocloth_warp.errors import UserError
+
+VARIANTS = {
+    "full": ("Ours (full)", []),
+    "no_closim": ("w/o Δ* (LBS only)", ["--no-closim"]),
+    "no_temporal": ("w/o temporal", ["--no-temporal"]),
+    "no_geometry": ("w/o L_geo", ["--no-geometry"]),
+    "no_physics": ("w/o physics terms", ["--no-physics"]),
+}
+COLUMNS = [  # (label, metrics.json path, format, higher is better)
+    ("PSNR ↑", ("heldout", "psnr"), ".2f", True),
+    ("SSIM ↑", ("heldout", "ssim"), ".4f", True),
+    ("LPIPS ↓", ("heldout", "lpips"), ".4f", False),
+    ("masked PSNR ↑", ("heldout", "psnr_masked"), ".2f", True),
+    ("novel PSNR ↑", ("novel_view", "psnr"), ".2f", True),
+    ("novel SSIM ↑", ("novel_view", "ssim"), ".4f", True),
+    ("flicker ↓", ("temporal", "flicker"), ".4f", False),
+    ("cloth Chamfer cm ↓", ("cloth", "chamfer_cm"), ".2f", False),
+    ("fit s", ("fit_seconds",), ".0f", None),
+]
+
+
+def parse(argv: list[str]) -> tuple[argparse.Namespace, list[str]]:
+    extra: list[str] = []
+    if "--" in argv:
+        cut = argv.index("--")
+        argv, extra = argv[:cut], argv[cut + 1 :]
+    p = argparse.ArgumentParser(
+        description=__doc__.split("\n\n")[0], formatter_class=argparse.RawDescriptionHelpFormatter, epilog=__doc__
+    )
+    p.add_argument("subject", nargs="?", help="subject folder (default: the embedded synthetic subject)")
+    p.add_argument("--preset", default="default", choices=["fast", "default", "paper"])
+    p.add_argument("--out", default="runs/ablation", help="folder of the runs and the table")
+    p.add_argument("--device", default="cpu")
+    p.add_argument(
+        "--variants",
+        nargs="+",
+        default=list(VARIANTS),
+        choices=list(VARIANTS),
+        help="which runs (default: all)",
+    )
+    p.add_argument("--full-from", type=Path, help="a finished full run to reuse (its folder is copied)")
+    p.add_argument("--table-only", action="store_true", help="only tabulate the runs already finished")
+    p.add_argument("-q", "--quiet", action="store_true")
+    return p.parse_args(argv), extra
+
+
+def dig(metrics: dict, path: tuple[str, ...]):
+    value = metrics
+    for key in path:
+        value = value.get(key) if isinstance(value, dict) else None
+    return value
+
+
+def run_variant(name: str, args: argparse.Namespace, extra: list[str]) -> Path:
+    run = Path(args.out) / name
+    if (run / "metrics.json").exists():
+        return run
+    if name == "full" and args.full_from is not None:
+        if not (args.full_from / "metrics.json").exists():
+            raise UserError(f"--full-from {args.full_from}: no metrics.json there (is the run finished?)")
+        shutil.copytree(args.full_from, run, dirs_exist_ok=True)
+        return run
+    command = ["fit", *([args.subject] if args.subject else []), "--preset", args.preset, "--out", str(run)]
+    command += ["--device", args.device, *VARIANTS[name][1], *extra]
+    if (run / "checkpoints").is_dir() and any((run / "checkpoints").iterdir()):
+        command.append("--resume")
+    if args.quiet:
+        command.append("-q")
+    print(f"[ablation] {name}: monocloth {' '.join(command)}", file=sys.stderr)
+    if monocloth(command) != 0:
+        raise UserError(f"the {name} run failed (see above); fix it and run again to continue")
+    return run
+
+
+def table(rows: dict[str, dict]) -> str:
+    """A markdown table like the paper's Table 3; the best value of each metric column in bold."""
+    best = {}
+    for label, path, _, higher in COLUMNS:
+        values = [dig(m, path) for m in rows.values() if dig(m, path) is not None]
+        if values and higher is not None:
+            best[label] = max(values) if higher else min(values)
+    lines = ["| Method | " + " | ".join(c[0] for c in COLUMNS) + " |", "|---" * (len(COLUMNS) + 1) + "|"]
+    for name, metrics in rows.items():
+        cells = []
+        for label, path, spec, _ in COLUMNS:
+            value = dig(metrics, path)
+            text = "—" if value is None else format(value, spec)
+            cells.append(f"**{text}**" if value is not None and value == best.get(label) else text)
+        lines.append(f"| {VARIANTS[name][0]} | " + " | ".join(cells) + " |")
+    return "\n".join(lines)
+
+
+def main(argv: list[str] | None = None) -> int:
+    args, extra = parse(sys.argv[1:] if argv is None else argv)
+    out = Path(args.out)
+    try:
+        rows = {}
+        for name in args.variants:
+            run = out / name if args.table_only else run_variant(name, args, extra)
+            if (run / "metrics.json").exists():
+                rows[name] = json.loads((run / "metrics.json").read_text())
+        if not rows:
+            raise UserError(f"{out}: no finished run to tabulate")
+    except UserError as error:
+        print(f"ablation: {error}", file=sys.stderr)
+        return 2
+    full = rows.get("full")
+    beaten = {}
+    if full is not None:
+        for name, metrics in rows.items():
+            if name != "full" and dig(full, ("heldout", "psnr")) is not None and dig(metrics, ("heldout", "psnr")):
+                beaten[name] = dig(full, ("heldout", "psnr")) > dig(metrics, ("heldout", "psnr"))
+    subject = next(iter(rows.values())).get("subject")
+    md = f"Ablations on subject `{subject}`, preset `{args.preset}` (held-out frames unless marked novel).\n\n"
+    md += table(rows) + "\n"
+    if beaten:
+        verdicts = ", ".join(f"{name} {'yes' if above else 'NO'}" for name, above in beaten.items())
+        md += f"\nFull model's held-out PSNR above: {verdicts}\n"
+    result = {
+        "subject": subject,
+        "preset": args.preset,
+        "extra_options": extra,
+        "columns": [{"label": c[0], "metric": ".".join(c[1])} for c in COLUMNS],
+        "rows": {name: {".".join(c[1]): dig(m, c[1]) for c in COLUMNS} for name, m in rows.items()},
+        "full_beats_heldout_psnr": beaten,
+    }
+    atomic_write_bytes(out / "ablation.md", md.encode())
+    atomic_write_bytes(out / "ablation.json", (json.dumps(result, indent=2) + "\n").encode())
+    print(md)
+    print(f"[ablation] {out / 'ablation.md'}, {out / 'ablation.json'}", file=sys.stderr)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,56 @@
+"""``examples/ablation.py``: runs each variant once, tabulates, resumes by reading finished runs."""
+
+from __future__ import annotations
+
+import importlib.util
+import json
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parents[2]
+
+
+@pytest.fixture(scope="module")
+def ablation():
+    spec = importlib.util.spec_from_file_location("ablation_example", ROOT / "examples" / "ablation.py")
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
+
+
+TINY = ["--", "--set", "optim.steps=4", "--set", "optim.decomposition_steps=2", "--set", "optim.checkpoint_every=2"]
+
+
+def test_ablation_runs_tabulates_and_reuses(ablation, tiny_subject, tmp_path, capsys):
+    out = tmp_path / "abl"
+    args = [str(tiny_subject.root), "--preset", "fast", "--out", str(out), "-q", "--variants", "full", "no_closim"]
+    assert ablation.main([*args, *TINY]) == 0
+    for name, flag in (("full", False), ("no_closim", True)):
+        config = json.loads((out / name / "config.json").read_text())
+        assert config["ablation"]["no_closim"] is flag and config["optim"]["steps"] == 4
+    result = json.loads((out / "ablation.json").read_text())
+    assert list(result["rows"]) == ["full", "no_closim"]
+    full = json.loads((out / "full" / "metrics.json").read_text())
+    assert result["rows"]["full"]["heldout.psnr"] == full["heldout"]["psnr"]
+    assert result["extra_options"] == TINY[1:]
+    md = (out / "ablation.md").read_text()
+    rows = [line for line in md.splitlines() if line.startswith("| ")]
+    assert rows[0].startswith("| Method | PSNR ↑ | SSIM ↑ | LPIPS ↓")
+    assert rows[1].startswith("| Ours (full) |") and rows[2].startswith("| w/o Δ* (LBS only) |")
+    assert "**" in md  # the best of each column is marked
+    # A second call reads the finished runs instead of fitting again.
+    stamp = (out / "full" / "metrics.json").stat().st_mtime_ns
+    capsys.readouterr()
+    assert ablation.main([*args, *TINY]) == 0
+    assert (out / "full" / "metrics.json").stat().st_mtime_ns == stamp
+    assert "monocloth fit" not in capsys.readouterr().err
+
+
+def test_ablation_reuses_a_full_run_and_reports_user_errors(ablation, tiny_subject, tmp_path, capsys):
+    assert ablation.main(["--out", str(tmp_path / "none"), "--table-only"]) == 2
+    assert "no finished run to tabulate" in capsys.readouterr().err
+    missing = tmp_path / "unfinished"
+    missing.mkdir()
+    assert ablation.main(["--out", str(tmp_path / "x"), "--variants", "full", "--full-from", str(missing)]) == 2
+    assert "no metrics.json there" in capsys.readouterr().err
