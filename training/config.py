@@ -156,7 +156,7 @@ def preset(name: str) -> FitConfig:
             optim=OptimConfig(steps=12, decomposition_steps=4, checkpoint_every=6, log_every=4),
         )
     if name == "default":
-        return FitConfig(model=ModelConfig(upsampled=False), optim=OptimConfig(steps=1500, decomposition_steps=300))
+        return FitConfig(model=ModelConfig(upsampled=False), optim=OptimConfig(steps=1400, decomposition_steps=300))
     if name == "paper":
         return FitConfig(
             model=ModelConfig(upsampled=True, avatar=AvatarConfig(isotropic=True, learn_opacity=False)),

@@ -91,6 +91,7 @@ def run_fit(
     default_subject=None,
     log: Callable[[str], None] = print,
     progress: bool = True,
+    tensorboard: bool = False,
 ) -> FitResult:
     """Fit an avatar; returns the run directory, the avatar file and the trainer (for evaluation).
 
@@ -102,6 +103,7 @@ def run_fit(
         resume: continue from the newest checkpoint in ``run_dir``.
         evaluation: how to evaluate the fit at the end (held-out frames, novel views, geometry) into
             ``run_dir/metrics.json``; None skips it.
+        tensorboard: also log the training rows as TensorBoard scalars (``run_dir/tensorboard``).
     """
     from monocloth_warp.data import load_subject
     from monocloth_warp.data.default_subject import DefaultSubjectConfig, make_default_subject
@@ -117,7 +119,7 @@ def run_fit(
     body, options = body_for_subject(subject)
     trainer = Trainer(config, subject, body, options, run_dir, log=log)
     log(f"avatar: {trainer.avatar.num_gaussians} Gaussians on {config.device}; run directory {run_dir}")
-    trainer.fit(resume=resume, progress=progress)
+    trainer.fit(resume=resume, progress=progress, tensorboard=tensorboard)
     avatar = run_dir / "avatar.pt"
     trainer.save_avatar(avatar)
     log(f"avatar written to {avatar} ({trainer.fit_seconds:.0f} s of fitting)")

@@ -56,6 +56,18 @@ BACKGROUNDS = {"white": (1.0, 1.0, 1.0), "black": (0.0, 0.0, 0.0)}
 REST_REFRESH = 100
 
 
+def tensorboard_writer(folder: Path):
+    """A TensorBoard ``SummaryWriter`` for ``folder``, or a :class:`UserError` saying how to get one."""
+    try:
+        from torch.utils.tensorboard import SummaryWriter
+    except ImportError as error:  # torch's module needs the separate tensorboard package
+        raise UserError(
+            f"--tensorboard: needs the tensorboard package ({error}); "
+            "pip install 'monocloth_warp[tensorboard]' or leave the flag off"
+        ) from None
+    return SummaryWriter(log_dir=str(folder))
+
+
 class Trainer:
     """Fits a :class:`~monocloth_warp.avatar.GaussianAvatar` to one subject.
 
@@ -309,9 +321,14 @@ class Trainer:
 
     # ----- loop -------------------------------------------------------------------------------------
 
-    def fit(self, resume: bool = False, progress: bool = True) -> None:
-        """Train to ``optim.steps``, checkpointing on the way; ``progress`` shows a bar on stderr."""
+    def fit(self, resume: bool = False, progress: bool = True, tensorboard: bool = False) -> None:
+        """Train to ``optim.steps``, checkpointing on the way; ``progress`` shows a bar on stderr.
+
+        ``tensorboard`` also writes every logged row as scalars under ``run_dir/tensorboard`` (needs
+        the ``tensorboard`` package: ``pip install 'monocloth_warp[tensorboard]'``).
+        """
         cfg = self.config.optim
+        board = tensorboard_writer(self.run_dir / "tensorboard") if tensorboard else None
         self.run_dir.mkdir(parents=True, exist_ok=True)
         write_json_atomic(self.run_dir / "config.json", json.loads(to_json(self.config)))
         checkpoints = self.run_dir / "checkpoints"
@@ -345,11 +362,17 @@ class Trainer:
                 self.history.append(logged)
                 with log_path.open("a") as f:
                     f.write(json.dumps(logged) + "\n")
+                if board is not None:
+                    for key, value in logged.items():
+                        if key != "step":
+                            board.add_scalar(f"train/{key}", value, self.step)
                 bar.set_postfix(loss=f"{logged['total']:.4f}", psnr=f"{logged['psnr']:.2f}")
             bar.update(1)
             if self.step % cfg.checkpoint_every == 0 or self.step == cfg.steps:
                 save_checkpoint(checkpoints, self.step, self.state())
         bar.close()
+        if board is not None:
+            board.close()
         if not bool(self.avatar.cloth.any()) and cfg.decomposition_steps >= cfg.steps:
             self.decompose()
 

@@ -49,6 +49,11 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     )
     p.add_argument("--out", type=Path, default=None, help="run directory (default: runs/<subject>-<preset>)")
     p.add_argument("--resume", action="store_true", help="continue from the newest checkpoint in --out")
+    p.add_argument(
+        "--tensorboard",
+        action="store_true",
+        help="also log losses and PSNR for TensorBoard (OUT/tensorboard; needs the tensorboard package)",
+    )
     p.add_argument("--device", default=None, help="cpu (default) or cuda[:i]")
     p.add_argument("--steps", type=int, help="training steps (shorthand for --set optim.steps=N)")
     p.add_argument("--downscale", type=int, help="shrink the subject's images by this integer factor")
@@ -132,7 +137,14 @@ def run(args: argparse.Namespace) -> int:
     log = log_to_stderr(args.quiet)
     evaluation = None if args.no_eval else EvalConfig(fit_test_poses=args.fit_test_poses)
     result = run_fit(
-        args.subject, config, out, resume=args.resume, evaluation=evaluation, log=log, progress=not args.quiet
+        args.subject,
+        config,
+        out,
+        resume=args.resume,
+        evaluation=evaluation,
+        log=log,
+        progress=not args.quiet,
+        tensorboard=args.tensorboard,
     )
     print(result.avatar)
     return 0

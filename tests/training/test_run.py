@@ -99,3 +99,10 @@ def test_body_for_subject_uses_the_phenotype(tiny_subject, monkeypatch):
         body_for_subject(dataclasses.replace(tiny_subject, body=Body("anny", {"phenotype": torch.ones(2)})))
     with pytest.raises(UserError, match="SMPL-X betas are not supported"):
         body_for_subject(dataclasses.replace(tiny_subject, body=Body("smplx", {"betas": torch.ones(10)})))
+
+
+def test_fit_command_tensorboard(tiny_subject, tmp_path):
+    out = tmp_path / "tb"
+    args = ["fit", str(tiny_subject.root), "--preset", "fast", "--out", str(out), "-q", "--no-eval", "--tensorboard"]
+    assert main([*args, "--set", "optim.steps=2", "--set", "optim.decomposition_steps=1"]) == 0
+    assert any(p.name.startswith("events.out.tfevents") for p in (out / "tensorboard").iterdir())

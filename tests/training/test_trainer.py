@@ -138,3 +138,26 @@ def test_steady_steps_rebuild_no_index_plans(tiny_subject, anny_star, tmp_path, 
     trainer.config = tiny_config(**{"optim.steps": 9})
     trainer.fit()
     assert trainer.step == 9 and builds == []
+
+
+def test_tensorboard_logging(tiny_subject, anny_star, tmp_path):
+    from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
+
+    trainer = Trainer(tiny_config(**{"optim.steps": 3}), tiny_subject, anny_star, {}, tmp_path, log=lambda s: None)
+    trainer.fit(tensorboard=True)
+    events = EventAccumulator(str(tmp_path / "tensorboard"))
+    events.Reload()
+    total = events.Scalars("train/total")
+    assert [e.step for e in total] == [1, 2, 3]
+    assert [e.value for e in total] == pytest.approx([row["total"] for row in trainer.history])
+    assert "train/psnr" in events.Tags()["scalars"]
+
+
+def test_tensorboard_missing_is_a_user_error(tiny_subject, anny_star, tmp_path, monkeypatch):
+    import sys
+
+    monkeypatch.setitem(sys.modules, "torch.utils.tensorboard", None)
+    trainer = Trainer(tiny_config(**{"optim.steps": 3}), tiny_subject, anny_star, {}, tmp_path, log=lambda s: None)
+    with pytest.raises(UserError, match=r"--tensorboard: needs the tensorboard package .*pip install"):
+        trainer.fit(tensorboard=True)
+    assert trainer.step == 0
