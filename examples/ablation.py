@@ -106,6 +106,18 @@ def run_variant(name: str, args: argparse.Namespace, extra: list[str]) -> Path:
     return run
 
 
+def run_settings(run: Path) -> dict:
+    """What a run was fitted with, from its config.json: preset-independent, so tables describe themselves."""
+    config = json.loads((run / "config.json").read_text())
+    return {
+        "steps": config["optim"]["steps"],
+        "decomposition at": config["optim"]["decomposition_steps"],
+        "downscale": config["data"]["downscale"],
+        "template": "upsampled" if config["model"]["upsampled"] else "base",
+        "device": config["device"],
+    }
+
+
 def table(rows: dict[str, dict]) -> str:
     """A markdown table like the paper's Table 3; the best value of each metric column in bold."""
     best = {}
@@ -128,11 +140,12 @@ def main(argv: list[str] | None = None) -> int:
     args, extra = parse(sys.argv[1:] if argv is None else argv)
     out = Path(args.out)
     try:
-        rows = {}
+        rows, settings = {}, {}
         for name in args.variants:
             run = out / name if args.table_only else run_variant(name, args, extra)
             if (run / "metrics.json").exists():
                 rows[name] = json.loads((run / "metrics.json").read_text())
+                settings[name] = run_settings(run)
         if not rows:
             raise UserError(f"{out}: no finished run to tabulate")
     except UserError as error:
@@ -145,7 +158,9 @@ def main(argv: list[str] | None = None) -> int:
             if name != "full" and dig(full, ("heldout", "psnr")) is not None and dig(metrics, ("heldout", "psnr")):
                 beaten[name] = dig(full, ("heldout", "psnr")) > dig(metrics, ("heldout", "psnr"))
     subject = next(iter(rows.values())).get("subject")
-    md = f"Ablations on subject `{subject}`, preset `{args.preset}` (held-out frames unless marked novel).\n\n"
+    common = {k: v for k, v in next(iter(settings.values())).items() if all(s.get(k) == v for s in settings.values())}
+    described = ", ".join(f"{k} {v}" for k, v in common.items())
+    md = f"Ablations on subject `{subject}` ({described}); held-out frames unless marked novel.\n\n"
     md += table(rows) + "\n"
     if beaten:
         verdicts = ", ".join(f"{name} {'yes' if above else 'NO'}" for name, above in beaten.items())
@@ -154,6 +169,7 @@ def main(argv: list[str] | None = None) -> int:
         "subject": subject,
         "preset": args.preset,
         "extra_options": extra,
+        "settings": settings,
         "columns": [{"label": c[0], "metric": ".".join(c[1])} for c in COLUMNS],
         "rows": {name: {".".join(c[1]): dig(m, c[1]) for c in COLUMNS} for name, m in rows.items()},
         "full_beats_heldout_psnr": beaten,

@@ -34,11 +34,15 @@ def test_ablation_runs_tabulates_and_reuses(ablation, tiny_subject, tmp_path, ca
     full = json.loads((out / "full" / "metrics.json").read_text())
     assert result["rows"]["full"]["heldout.psnr"] == full["heldout"]["psnr"]
     assert result["extra_options"] == TINY[1:]
+    assert result["settings"]["full"] == {
+        "steps": 4, "decomposition at": 2, "downscale": 1, "template": "base", "device": "cpu"
+    }  # fmt: skip
     md = (out / "ablation.md").read_text()
     rows = [line for line in md.splitlines() if line.startswith("| ")]
     assert rows[0].startswith("| Method | PSNR ↑ | SSIM ↑ | LPIPS ↓")
     assert rows[1].startswith("| Ours (full) |") and rows[2].startswith("| w/o Δ* (LBS only) |")
     assert "**" in md  # the best of each column is marked
+    assert "(steps 4, decomposition at 2, downscale 1, template base, device cpu)" in md
     # A second call reads the finished runs instead of fitting again.
     stamp = (out / "full" / "metrics.json").stat().st_mtime_ns
     capsys.readouterr()
