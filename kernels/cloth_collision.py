@@ -8,9 +8,9 @@ and the body positions (the face choice is piecewise constant; at a switch both 
 distance). Very close to the surface, where the direction to the closest point is lost in rounding,
 the distance is measured along the face normal instead.
 
-The BVHs are cached per body-faces tensor and device: one ``wp.Mesh`` per batch element, built on
-first use and refit to the new body positions on every call (a refit is linear in the face count;
-a rebuild happens only when the faces, vertex count, batch size or device change).
+The BVHs are cached per body-faces tensor and device: one ``wp.Mesh`` per batch element, rebuilt
+when the body positions change (not refit: a refit keeps the first body's tree, which makes results
+depend on the history of calls) and kept while the same body tensor comes back unchanged.
 
 Faces must be oriented outward (counter-clockwise seen from outside), as body models are.
 """
@@ -150,41 +150,43 @@ _kernels = per_scalar(_make_kernels)
 
 
 class _BodyMeshes:
-    """One ``wp.Mesh`` per batch element over a float32 copy of the body positions, refit on update.
+    """One ``wp.Mesh`` per batch element over a float32 copy of the body positions, rebuilt on update.
 
-    The BVHs are built over the first body they are given: a tree built over placeholder points and
-    refit afterwards keeps a meaningless topology, and its queries ran about 10× slower. The points
-    are a copy (never a view of the caller's tensor, which later refits would overwrite).
+    The BVHs are rebuilt, not refit, whenever the body changes: a refit keeps the tree topology of the
+    first body it was built over, so query results (which triangle wins a tie at a shared edge) would
+    depend on the history of calls, and a resumed fit would not repeat a straight one bit for bit. A
+    build costs about 22 ms against 15 ms for a refit of Anny's 27k faces on the CPU. The points are a
+    copy (never a view of the caller's tensor, which a later update overwrites).
     """
 
     def __init__(self, faces32: torch.Tensor, body: torch.Tensor) -> None:
-        device = body.device
         self.points = body.detach().to(torch.float32, copy=True).contiguous()
         self.indices = faces32.reshape(-1).contiguous()
         self.faces32 = faces32
+        self._build(body.device)
+        self._source: weakref.ref | None = None
+        self._key: tuple[int, int] | None = None
+
+    def _build(self, device: torch.device) -> None:
         with warp_scope(device) as wp_device:
             indices = wp.from_torch(self.indices, dtype=wp.int32)
             self.meshes = [
                 wp.Mesh(wp.from_torch(self.points[b], dtype=wp.vec3), indices, support_winding_number=True)
-                for b in range(body.shape[0])
+                for b in range(self.points.shape[0])
             ]
             self.ids = wp.array([m.id for m in self.meshes], dtype=wp.uint64, device=wp_device)
-        self._source: weakref.ref | None = None
-        self._key: tuple[int, int] | None = None
 
     def update(self, body: torch.Tensor, source: torch.Tensor) -> None:
-        """Refit to ``body [B, Vb, 3]``, a view of the caller's ``source`` tensor.
+        """Rebuild over ``body [B, Vb, 3]``, a view of the caller's ``source`` tensor.
 
-        The same ``source`` passed again unchanged (same object, version and storage) keeps the BVHs:
-        on the CPU a refit of Anny's 27k faces costs more than querying a few thousand points.
+        The same ``source`` passed again unchanged (same object, version and storage) keeps the BVHs.
         """
         key = (source.data_ptr(), source._version)
         if self._source is not None and self._source() is source and self._key == key:
             return
-        self.points.copy_(body.detach())
-        with warp_scope(body.device):
-            for mesh in self.meshes:
-                mesh.refit()
+        if self._source is not None:  # the constructor built over this body already
+            self.points.copy_(body.detach())
+            self._build(body.device)
         self._source, self._key = weakref.ref(source), key
 
 
@@ -305,8 +307,8 @@ def body_collision_energy(
 ) -> torch.Tensor:
     """Penalty on cloth points closer to the body than ``margin`` or inside it: ``k/2 · max(0, margin − d)²``.
 
-    ``d`` is :func:`body_signed_distance`. The body's BVH is cached per ``body_faces`` tensor and refit to
-    ``body_verts`` on every call, so passing a new posed body each frame is cheap.
+    ``d`` is :func:`body_signed_distance`. The body's BVH is cached per ``body_faces`` tensor and rebuilt
+    over ``body_verts`` when they change (about 22 ms for Anny's 27k faces on the CPU).
 
     Args:
         positions: ``[V, 3]`` or ``[B, V, 3]``, float32/float64.
