@@ -162,10 +162,15 @@ def _segment_sum(src: torch.Tensor, order: torch.Tensor, offsets: torch.Tensor, 
     return out
 
 
+#: Thread layout of the normalised spmm: None picks per device (CUDA: one thread per row and feature,
+#: coalesced over features; CPU: one thread per row), "rows" or "features" forces one (the tests run
+#: both layouts on every device).
+SPMM_LAYOUT: str | None = None
+
+
 def _spmm(x, self_coef, edge_coef, edges32, order, offsets) -> torch.Tensor:
     out = fresh_empty(x)
-    # CUDA: one thread per (row, feature), coalesced over features; CPU: one thread per row.
-    rows = x.device.type == "cpu"
+    rows = SPMM_LAYOUT == "rows" or (SPMM_LAYOUT is None and x.device.type == "cpu")
     with warp_scope(x.device) as device:
         launch(
             _kernels(x.dtype)["sym_spmm_rows" if rows else "sym_spmm"],

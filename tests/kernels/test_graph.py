@@ -58,8 +58,17 @@ def test_scatter_add_rows(feature_shape, dtype, device, gen):
     )
 
 
+@pytest.fixture(params=["rows", "features"])
+def spmm_layout(request, monkeypatch):
+    """Both thread layouts of the spmm on every device (each device uses one of them by default)."""
+    from monocloth_warp.kernels import graph
+
+    monkeypatch.setattr(graph, "SPMM_LAYOUT", request.param)
+    return request.param
+
+
 @pytest.mark.parametrize("weighted", [False, True])
-def test_gcn_aggregate(weighted, dtype, device, gen):
+def test_gcn_aggregate(weighted, dtype, device, gen, spmm_layout):
     num_nodes = 12
     edges = random_edges(gen, num_nodes - 2, 20, device)  # nodes 10 and 11 stay isolated
     x = randn(gen, (num_nodes, 6), dtype, device).requires_grad_()
@@ -117,7 +126,7 @@ def test_empty_nodes(device):
     assert scatter_add_rows(out, index, 3).shape == (3, 4)
 
 
-def test_gradcheck_float64(device, gen):
+def test_gradcheck_float64(device, gen, spmm_layout):
     edges = random_edges(gen, 6, 7, device)
     x = randn(gen, (6, 2), torch.float64, device).requires_grad_()
     w = (torch.rand(edges.shape[0], generator=gen, dtype=torch.float64) + 0.1).to(device).requires_grad_()
