@@ -54,7 +54,7 @@ def write_figures(
             name: (x, [row.get(name, float("nan")) for row in steps]) for name in ("total", "l1") if name in steps[-1]
         }
         # The trainer logs PSNR over the person's pixels, so the held-out points are that one too.
-        curves = {"train, sampled frame": (x, [row.get("psnr", float("nan")) for row in steps])}
+        curves = {"train, mean per log interval": (x, [row.get("psnr", float("nan")) for row in steps])}
         for name, key in (("held-out", "heldout"), ("held-out, fitted poses", "heldout_fitted_poses")):
             if key in metrics and metrics[key]["psnr_masked"] is not None:
                 curves[name] = ([x[-1]], [metrics[key]["psnr_masked"]])

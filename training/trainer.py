@@ -110,6 +110,7 @@ class Trainer:
         self.step = 0
         self.history: list[dict[str, float]] = []
         self.fit_seconds = 0.0
+        self._running: dict[str, tuple[torch.Tensor, int]] = {}  # log sums since the last row
         self.body_faces = self.body.template.faces
         self._rest: tuple[int, torch.Tensor] | None = None
 
@@ -195,15 +196,19 @@ class Trainer:
             return self.data.pose[index], self.data.transl[index]
         return self.corrections(torch.tensor(frames))
 
-    def losses(self) -> tuple[torch.Tensor, dict[str, float]]:
-        """The weighted objective of one sampled frame, and every term (and PSNR) as floats for the log."""
+    def losses(self) -> tuple[torch.Tensor, dict[str, torch.Tensor]]:
+        """The weighted objective of one sampled frame, and every term (and PSNR) detached for the log.
+
+        The logged values stay tensors on the device: they are summed over a log interval and read
+        (one host synchronisation) only when a row is written.
+        """
         terms, psnr_value = self.terms()
         total = sum(terms.values())
-        logged = {k: float(v.detach()) for k, v in terms.items()}
-        logged["total"], logged["psnr"] = float(total.detach()), psnr_value
+        logged = {k: v.detach() for k, v in terms.items()}
+        logged["total"], logged["psnr"] = total.detach(), psnr_value
         return total, logged
 
-    def terms(self) -> tuple[dict[str, torch.Tensor], float]:
+    def terms(self) -> tuple[dict[str, torch.Tensor], torch.Tensor]:
         """Every weighted loss term of one sampled frame (tensors), and the frame's masked PSNR."""
         cfg, ab, data, av = self.config.loss, self.config.ablation, self.data, self.avatar
         window, t, alpha = self.sample_window()
@@ -270,7 +275,7 @@ class Trainer:
         if not ab.no_pose_refinement:
             terms["pose"] = cfg.pose * self.corrections.regularizer(torch.tensor(window))
         with torch.no_grad():
-            frame_psnr = float(psnr(out.rgb, target, mask[..., 0]).mean())
+            frame_psnr = psnr(out.rgb, target, mask[..., 0]).mean()
         return terms, frame_psnr
 
     def physics(self, offsets, pose_w, transl_w, posed_cloth, body_verts) -> dict[str, torch.Tensor]:
@@ -350,14 +355,21 @@ class Trainer:
         while self.step < cfg.steps:
             if self.step == cfg.decomposition_steps and not bool(self.avatar.cloth.any()):
                 self.decompose()
-            total, logged = self.losses()
+            total, values = self.losses()
             self.optimizer.zero_grad(set_to_none=True)
             total.backward()
             self.optimizer.step()
             self.scheduler.step()
             self.step += 1
             self.fit_seconds = time.perf_counter() - start
+            for key, value in values.items():  # each term's sum over the steps since the last row
+                total_so_far, count = self._running.get(key, (0.0, 0))
+                self._running[key] = (total_so_far + value, count + 1)
             if self.step % cfg.log_every == 0 or self.step == cfg.steps:
+                # A row holds each term's mean over the steps since the previous row (terms that start
+                # or stop inside the interval, at the decomposition, over the steps they were there).
+                logged = {key: float(sum_ / count) for key, (sum_, count) in self._running.items()}
+                self._running = {}
                 logged["step"], logged["seconds"] = self.step, self.fit_seconds
                 self.history.append(logged)
                 with log_path.open("a") as f:
@@ -389,6 +401,7 @@ class Trainer:
             "rng": rng_state(self.generator),
             "history": self.history,
             "fit_seconds": self.fit_seconds,
+            "log_running": {k: (v.detach().cpu(), n) for k, (v, n) in self._running.items()},
             "cloth_rest": self._rest,
         }
 
@@ -405,6 +418,8 @@ class Trainer:
         self.scheduler.load_state_dict(state["scheduler"])
         set_rng_state(state["rng"], self.generator)
         self.step, self.history, self.fit_seconds = state["step"], state["history"], state["fit_seconds"]
+        # Checkpoints written before rows were interval means hold no sums (their rows were single steps).
+        self._running = {k: (v.to(self.device), n) for k, (v, n) in state.get("log_running", {}).items()}
         rest = state["cloth_rest"]
         self._rest = None if rest is None else (rest[0], rest[1].to(self.device))
 

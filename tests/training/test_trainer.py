@@ -161,3 +161,42 @@ def test_tensorboard_missing_is_a_user_error(tiny_subject, anny_star, tmp_path, 
     with pytest.raises(UserError, match=r"--tensorboard: needs the tensorboard package .*pip install"):
         trainer.fit(tensorboard=True)
     assert trainer.step == 0
+
+
+def test_log_rows_are_interval_means_and_resume_exactly(tiny_subject, anny_star, tmp_path):
+    """Rows average the steps since the previous row; a checkpoint inside an interval carries the sums."""
+    config = tiny_config(**{"optim.log_every": 3})  # rows at 3, 6, 9, 10; checkpoints at 5, 10
+    straight = Trainer(config, tiny_subject, anny_star, {}, tmp_path / "a", log=lambda s: None)
+    steps = []
+    real_losses = straight.losses
+
+    def recording_losses():
+        total, values = real_losses()
+        steps.append({k: float(v) for k, v in values.items()})
+        return total, values
+
+    straight.losses = recording_losses
+    straight.fit()
+    assert [row["step"] for row in straight.history] == [3, 6, 9, 10]
+    for row, chunk in zip(straight.history, [steps[0:3], steps[3:6], steps[6:9], steps[9:10]], strict=True):
+        for key in ("total", "l1", "psnr"):
+            assert row[key] == pytest.approx(sum(s[key] for s in chunk) / len(chunk), rel=1e-6)
+    # "classifier" is logged before the decomposition (step 4) only: row 6 averages its one step there.
+    assert "classifier" in straight.history[1] and "classifier" not in straight.history[2]
+
+    crashing = Trainer(config, tiny_subject, anny_star, {}, tmp_path / "b", log=lambda s: None)
+    real = crashing.losses
+
+    def crash():
+        if crashing.step == 7:
+            raise KeyboardInterrupt
+        return real()
+
+    crashing.losses = crash
+    with pytest.raises(KeyboardInterrupt):
+        crashing.fit()
+    resumed = Trainer(config, tiny_subject, anny_star, {}, tmp_path / "b", log=lambda s: None)
+    resumed.fit(resume=True)
+    assert resumed.history == [
+        {**row, "seconds": got["seconds"]} for row, got in zip(straight.history, resumed.history, strict=True)
+    ]
