@@ -72,7 +72,15 @@ def parse(argv: list[str]) -> tuple[argparse.Namespace, list[str]]:
         choices=list(VARIANTS),
         help="which runs (default: all)",
     )
-    p.add_argument("--full-from", type=Path, help="a finished full run to reuse (its folder is copied)")
+    p.add_argument(
+        "--seeds",
+        nargs="+",
+        type=int,
+        default=[0],
+        help="fit each variant once per seed (folders VARIANT, VARIANT-seed1, …); the table shows means "
+        "and, with several seeds, PSNR ± half the range",
+    )
+    p.add_argument("--full-from", type=Path, help="a finished full run to reuse as seed 0 (its folder is copied)")
     p.add_argument("--table-only", action="store_true", help="only tabulate the runs already finished")
     p.add_argument("-q", "--quiet", action="store_true")
     return p.parse_args(argv), extra
@@ -85,22 +93,28 @@ def dig(metrics: dict, path: tuple[str, ...]):
     return value
 
 
-def run_variant(name: str, args: argparse.Namespace, extra: list[str]) -> Path:
-    run = Path(args.out) / name
+def run_dir(out: Path, name: str, seed: int) -> Path:
+    return out / (name if seed == 0 else f"{name}-seed{seed}")
+
+
+def run_variant(name: str, seed: int, args: argparse.Namespace, extra: list[str]) -> Path:
+    run = run_dir(Path(args.out), name, seed)
     if (run / "metrics.json").exists():
         return run
-    if name == "full" and args.full_from is not None:
+    if name == "full" and seed == 0 and args.full_from is not None:
         if not (args.full_from / "metrics.json").exists():
             raise UserError(f"--full-from {args.full_from}: no metrics.json there (is the run finished?)")
         shutil.copytree(args.full_from, run, dirs_exist_ok=True)
         return run
     command = ["fit", *([args.subject] if args.subject else []), "--preset", args.preset, "--out", str(run)]
     command += ["--device", args.device, *VARIANTS[name][1], *extra]
+    if seed != 0:
+        command += ["--set", f"seed={seed}"]
     if (run / "checkpoints").is_dir() and any((run / "checkpoints").iterdir()):
         command.append("--resume")
     if args.quiet:
         command.append("-q")
-    print(f"[ablation] {name}: monocloth {' '.join(command)}", file=sys.stderr)
+    print(f"[ablation] {name}, seed {seed}: monocloth {' '.join(command)}", file=sys.stderr)
     if monocloth(command) != 0:
         raise UserError(f"the {name} run failed (see above); fix it and run again to continue")
     return run
@@ -118,20 +132,35 @@ def run_settings(run: Path) -> dict:
     }
 
 
-def table(rows: dict[str, dict]) -> str:
-    """A markdown table like the paper's Table 3; the best value of each metric column in bold."""
+def summarise(runs: list[dict]) -> tuple[dict, float | None]:
+    """Mean of each column over a variant's seeds (None where any is missing), and PSNR's half range."""
+    means = {}
+    for _, path, _, _ in COLUMNS:
+        values = [dig(m, path) for m in runs]
+        means[".".join(path)] = None if any(v is None for v in values) else sum(values) / len(values)
+    psnrs = [dig(m, ("heldout", "psnr")) for m in runs]
+    spread = None if len(runs) < 2 or None in psnrs else (max(psnrs) - min(psnrs)) / 2
+    return means, spread
+
+
+def table(rows: dict[str, dict], spreads: dict[str, float | None]) -> str:
+    """A markdown table like the paper's Table 3 (means over seeds); the best of each metric column in bold."""
     best = {}
     for label, path, _, higher in COLUMNS:
-        values = [dig(m, path) for m in rows.values() if dig(m, path) is not None]
+        values = [m[".".join(path)] for m in rows.values() if m[".".join(path)] is not None]
         if values and higher is not None:
             best[label] = max(values) if higher else min(values)
     lines = ["| Method | " + " | ".join(c[0] for c in COLUMNS) + " |", "|---" * (len(COLUMNS) + 1) + "|"]
     for name, metrics in rows.items():
         cells = []
         for label, path, spec, _ in COLUMNS:
-            value = dig(metrics, path)
+            value = metrics[".".join(path)]
             text = "—" if value is None else format(value, spec)
-            cells.append(f"**{text}**" if value is not None and value == best.get(label) else text)
+            if value is not None and value == best.get(label):
+                text = f"**{text}**"
+            if path == ("heldout", "psnr") and spreads.get(name) is not None:
+                text += f" ± {spreads[name]:.2f}"
+            cells.append(text)
         lines.append(f"| {VARIANTS[name][0]} | " + " | ".join(cells) + " |")
     return "\n".join(lines)
 
@@ -140,28 +169,34 @@ def main(argv: list[str] | None = None) -> int:
     args, extra = parse(sys.argv[1:] if argv is None else argv)
     out = Path(args.out)
     try:
-        rows, settings = {}, {}
+        runs, settings = {}, {}
         for name in args.variants:
-            run = out / name if args.table_only else run_variant(name, args, extra)
-            if (run / "metrics.json").exists():
-                rows[name] = json.loads((run / "metrics.json").read_text())
-                settings[name] = run_settings(run)
-        if not rows:
+            for seed in args.seeds:
+                run = run_dir(out, name, seed) if args.table_only else run_variant(name, seed, args, extra)
+                if (run / "metrics.json").exists():
+                    runs.setdefault(name, {})[seed] = json.loads((run / "metrics.json").read_text())
+                    settings[f"{name}/seed{seed}"] = run_settings(run)
+        if not runs:
             raise UserError(f"{out}: no finished run to tabulate")
     except UserError as error:
         print(f"ablation: {error}", file=sys.stderr)
         return 2
-    full = rows.get("full")
+    rows, spreads = {}, {}
+    for name, by_seed in runs.items():
+        rows[name], spreads[name] = summarise(list(by_seed.values()))
+    full = rows.get("full", {}).get("heldout.psnr")
     beaten = {}
-    if full is not None:
-        for name, metrics in rows.items():
-            if name != "full" and dig(full, ("heldout", "psnr")) is not None and dig(metrics, ("heldout", "psnr")):
-                beaten[name] = dig(full, ("heldout", "psnr")) > dig(metrics, ("heldout", "psnr"))
-    subject = next(iter(rows.values())).get("subject")
+    for name, metrics in rows.items():
+        if name != "full" and full is not None and metrics["heldout.psnr"] is not None:
+            beaten[name] = full > metrics["heldout.psnr"]
+    subject = next(iter(next(iter(runs.values())).values())).get("subject")
     common = {k: v for k, v in next(iter(settings.values())).items() if all(s.get(k) == v for s in settings.values())}
     described = ", ".join(f"{k} {v}" for k, v in common.items())
-    md = f"Ablations on subject `{subject}` ({described}); held-out frames unless marked novel.\n\n"
-    md += table(rows) + "\n"
+    seeds = sorted({seed for by_seed in runs.values() for seed in by_seed})
+    seeded = f"seed {seeds[0]}" if len(seeds) == 1 else f"seeds {', '.join(map(str, seeds))}, means"
+    md = f"Ablations on subject `{subject}` ({described}; {seeded}); "
+    md += "held-out frames unless marked novel.\n\n"
+    md += table(rows, spreads) + "\n"
     if beaten:
         verdicts = ", ".join(f"{name} {'yes' if above else 'NO'}" for name, above in beaten.items())
         md += f"\nFull model's held-out PSNR above: {verdicts}\n"
@@ -171,7 +206,12 @@ def main(argv: list[str] | None = None) -> int:
         "extra_options": extra,
         "settings": settings,
         "columns": [{"label": c[0], "metric": ".".join(c[1])} for c in COLUMNS],
-        "rows": {name: {".".join(c[1]): dig(m, c[1]) for c in COLUMNS} for name, m in rows.items()},
+        "rows": rows,
+        "heldout_psnr_half_range": spreads,
+        "per_seed": {
+            name: {str(seed): {".".join(c[1]): dig(m, c[1]) for c in COLUMNS} for seed, m in by_seed.items()}
+            for name, by_seed in runs.items()
+        },
         "full_beats_heldout_psnr": beaten,
     }
     atomic_write_bytes(out / "ablation.md", md.encode())

@@ -34,7 +34,7 @@ def test_ablation_runs_tabulates_and_reuses(ablation, tiny_subject, tmp_path, ca
     full = json.loads((out / "full" / "metrics.json").read_text())
     assert result["rows"]["full"]["heldout.psnr"] == full["heldout"]["psnr"]
     assert result["extra_options"] == TINY[1:]
-    assert result["settings"]["full"] == {
+    assert result["settings"]["full/seed0"] == {
         "steps": 4, "decomposition at": 2, "downscale": 1, "template": "base", "device": "cpu"
     }  # fmt: skip
     md = (out / "ablation.md").read_text()
@@ -42,7 +42,7 @@ def test_ablation_runs_tabulates_and_reuses(ablation, tiny_subject, tmp_path, ca
     assert rows[0].startswith("| Method | PSNR ↑ | SSIM ↑ | LPIPS ↓")
     assert rows[1].startswith("| Ours (full) |") and rows[2].startswith("| w/o Δ* (LBS only) |")
     assert "**" in md  # the best of each column is marked
-    assert "(steps 4, decomposition at 2, downscale 1, template base, device cpu)" in md
+    assert "(steps 4, decomposition at 2, downscale 1, template base, device cpu; seed 0)" in md
     # A second call reads the finished runs instead of fitting again.
     stamp = (out / "full" / "metrics.json").stat().st_mtime_ns
     capsys.readouterr()
@@ -58,3 +58,17 @@ def test_ablation_reuses_a_full_run_and_reports_user_errors(ablation, tiny_subje
     missing.mkdir()
     assert ablation.main(["--out", str(tmp_path / "x"), "--variants", "full", "--full-from", str(missing)]) == 2
     assert "no metrics.json there" in capsys.readouterr().err
+
+
+def test_ablation_seeds_are_averaged(ablation, tiny_subject, tmp_path):
+    out = tmp_path / "seeds"
+    args = [str(tiny_subject.root), "--preset", "fast", "--out", str(out), "-q", "--variants", "full"]
+    assert ablation.main([*args, "--seeds", "0", "1", *TINY]) == 0
+    assert json.loads((out / "full-seed1" / "config.json").read_text())["seed"] == 1
+    assert json.loads((out / "full" / "config.json").read_text())["seed"] == 0
+    result = json.loads((out / "ablation.json").read_text())
+    per_seed = [result["per_seed"]["full"][k]["heldout.psnr"] for k in ("0", "1")]
+    assert result["rows"]["full"]["heldout.psnr"] == pytest.approx(sum(per_seed) / 2)
+    assert result["heldout_psnr_half_range"]["full"] == pytest.approx(abs(per_seed[0] - per_seed[1]) / 2)
+    md = (out / "ablation.md").read_text()
+    assert "seeds 0, 1, means" in md and " ± " in md
