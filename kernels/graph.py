@@ -24,6 +24,15 @@ from . import _checks
 from ._bridge import PLANS, checked_index_range, fresh_empty, launch, per_scalar, segment_plan, to_warp, warp_scope
 
 
+@wp.func
+def half_edge(edges: wp.array2d(dtype=wp.int32), h: int):
+    """Edge row and far end of half-edge ``h``: ``h < E`` runs ``edges[h, 0] → edges[h, 1]``, ``h ≥ E`` back."""
+    num_edges = edges.shape[0]
+    if h >= num_edges:
+        return h - num_edges, edges[h - num_edges, 0]
+    return h, edges[h, 1]
+
+
 def _make_kernels(s: type):
     zero = s(0.0)
 
@@ -60,17 +69,10 @@ def _make_kernels(s: type):
         out: wp.array2d(dtype=s),  # [N, D]
     ):
         i, d = wp.tid()
-        num_edges = edges.shape[0]
         acc = self_coef[i] * x[i, d]
         for o in range(offsets[i], offsets[i + 1]):
-            # Half-edge h < E runs edges[h, 0] → edges[h, 1]; h ≥ E runs the other way.
-            h = order[o]
-            e = h
-            other = int(1)
-            if h >= num_edges:
-                e = h - num_edges
-                other = 0
-            acc += edge_coef[e] * x[edges[e, other], d]
+            e, j = half_edge(edges, order[o])
+            acc += edge_coef[e] * x[j, d]
         out[i, d] = acc
 
     @wp.kernel(enable_backward=False, module="unique")
@@ -87,18 +89,11 @@ def _make_kernels(s: type):
         # other, so decoding each half-edge once per row (not once per row and feature) and walking
         # rows contiguously is what makes it fast there. The additions come in the same order.
         i = wp.tid()
-        num_edges = edges.shape[0]
         c = self_coef[i]
         for d in range(x.shape[1]):
             out[i, d] = c * x[i, d]
         for o in range(offsets[i], offsets[i + 1]):
-            h = order[o]
-            e = h
-            other = int(1)
-            if h >= num_edges:
-                e = h - num_edges
-                other = 0
-            j = edges[e, other]
+            e, j = half_edge(edges, order[o])
             w = edge_coef[e]
             for d in range(x.shape[1]):
                 out[i, d] = out[i, d] + w * x[j, d]
