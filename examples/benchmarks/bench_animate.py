@@ -20,7 +20,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import os
 import platform
 import sys
 import time
@@ -34,6 +33,7 @@ from monocloth_warp.avatar.animate import drive_motion, framing_points, render_v
 from monocloth_warp.avatar.clothing import RefitConfig, refit_attachment, transfer_avatar
 from monocloth_warp.avatar.views import CameraSpec, spec_cameras
 from monocloth_warp.body import builtin_motion, load_body_model
+from monocloth_warp.data.files import atomic_write_bytes
 
 HEAVY = {"weight": 0.9, "muscle": 0.8}
 
@@ -140,10 +140,7 @@ def main(argv: list[str] | None = None) -> int:
         "rows": rows,
     }
     path = args.json or Path("runs") / f"bench_animate_{device.type}.json"
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_suffix(".json.tmp")
-    tmp.write_text(json.dumps(result, indent=2))
-    os.replace(tmp, path)
+    atomic_write_bytes(path, json.dumps(result, indent=2).encode())
     print(f"wrote {path}")
     return 0
 

@@ -33,6 +33,7 @@ import warp as wp
 
 from monocloth_warp.body import load_body_model
 from monocloth_warp.body.kinematics import relative_bone_transforms
+from monocloth_warp.data.files import atomic_write_bytes
 from monocloth_warp.kernels import reference, skin_points
 
 
@@ -160,10 +161,7 @@ def main(argv: list[str] | None = None) -> int:
         "rows": rows,
     }
     path = args.json or Path("runs") / f"bench_body_{device.type}.json"
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_suffix(".json.tmp")
-    tmp.write_text(json.dumps(result, indent=2))
-    os.replace(tmp, path)
+    atomic_write_bytes(path, json.dumps(result, indent=2).encode())
     print(f"wrote {path}")
     return 0
 

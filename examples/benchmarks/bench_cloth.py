@@ -17,11 +17,9 @@ from __future__ import annotations
 import argparse
 import importlib.util
 import json
-import os
 import platform
 import statistics
 import sys
-import tempfile
 import time
 from pathlib import Path
 
@@ -31,6 +29,7 @@ import warp as wp
 import monocloth_warp.kernels as K
 import monocloth_warp.kernels.reference as R
 from monocloth_warp.cloth import ClothSolver, ClothSolverConfig, make_dress
+from monocloth_warp.data.files import atomic_write_bytes
 
 ROOT = Path(__file__).resolve().parents[2]
 
@@ -169,14 +168,6 @@ def _sparse_cotangent(faces: torch.Tensor, rest: torch.Tensor):
     return energy
 
 
-def write_json(path: Path, payload: dict) -> None:
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, suffix=".json")
-    with os.fdopen(fd, "w") as f:
-        json.dump(payload, f, indent=2)
-    os.replace(tmp, path)
-
-
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--device", default="cpu", help="cpu or cuda[:i]")
@@ -234,7 +225,7 @@ def main(argv: list[str] | None = None) -> int:
         "date": time.strftime("%Y-%m-%d"),
     }
     out = args.out or ROOT / "runs" / f"bench_cloth_{device.type}.json"
-    write_json(out, payload)
+    atomic_write_bytes(out, json.dumps(payload, indent=2).encode())
     print(f"\nwrote {out}")
     return 0
 

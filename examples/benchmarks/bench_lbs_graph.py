@@ -26,6 +26,7 @@ from pathlib import Path
 import torch
 import warp as wp
 
+from monocloth_warp.data.files import atomic_write_bytes
 from monocloth_warp.kernels import edges_from_faces, gcn_aggregate, reference, skin_points
 
 F32 = 4
@@ -205,9 +206,7 @@ def main(argv=None) -> int:
         "copy_GBps": copy,
         "rows": rows,
     }
-    tmp = args.out.with_suffix(args.out.suffix + ".tmp")
-    tmp.write_text(json.dumps(report, indent=2))
-    tmp.replace(args.out)
+    atomic_write_bytes(args.out, json.dumps(report, indent=2).encode())
     print(f"wrote {args.out}")
     return 0
 

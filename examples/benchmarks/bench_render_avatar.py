@@ -33,7 +33,6 @@ import datetime
 import importlib
 import io
 import json
-import os
 import platform
 import statistics
 import subprocess
@@ -49,6 +48,7 @@ import warp as wp
 import monocloth_warp.kernels
 from monocloth_warp.avatar import AvatarConfig, GaussianAvatar, template_from_body
 from monocloth_warp.body import load_body_model
+from monocloth_warp.data.files import atomic_write_bytes
 
 #: main before the CPU loop order of the rasterizer (the kernels of issue 3 and their first fixes).
 BASELINE = "84a22eb"
@@ -302,10 +302,7 @@ def run(args: argparse.Namespace, scratch: Path) -> None:
             "units": "ms, [wall, cpu]",
             "rows": rows,
         }
-        folder = os.path.dirname(os.path.abspath(args.out))
-        with tempfile.NamedTemporaryFile("w", dir=folder, delete=False, suffix=".tmp") as f:
-            json.dump(result, f, indent=2)
-        os.replace(f.name, args.out)
+        atomic_write_bytes(args.out, json.dumps(result, indent=2).encode())
         print(f"wrote {args.out}")
 
 

@@ -38,16 +38,15 @@ import argparse
 import datetime
 import json
 import math
-import os
 import platform
 import statistics
-import tempfile
 import time
 from collections.abc import Callable
 
 import torch
 import warp as wp
 
+from monocloth_warp.data.files import atomic_write_bytes
 from monocloth_warp.kernels import rasterize_gaussians
 from monocloth_warp.kernels import reference as ref
 from monocloth_warp.kernels.reference.splat import random_scene
@@ -359,10 +358,7 @@ def main() -> None:
             "warmup": warmup,
             "rows": rows,
         }
-        folder = os.path.dirname(os.path.abspath(args.out))
-        with tempfile.NamedTemporaryFile("w", dir=folder, delete=False, suffix=".tmp") as f:
-            json.dump(result, f, indent=2)
-        os.replace(f.name, args.out)
+        atomic_write_bytes(args.out, json.dumps(result, indent=2).encode())
         print(f"wrote {args.out}")
 
 

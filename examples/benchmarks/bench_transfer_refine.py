@@ -20,7 +20,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import os
 import platform
 import sys
 import time
@@ -33,6 +32,7 @@ import warp as wp
 from monocloth_warp.avatar.transfer import TransferConfig, bind_cloth, cloth_faces, resolve_penetrations, vertex_normals
 from monocloth_warp.body import PoseCorrections, PoseFitConfig, fit_poses, load_body_model
 from monocloth_warp.body.rig import SEMANTIC_JOINTS
+from monocloth_warp.data.files import atomic_write_bytes
 from monocloth_warp.kernels import body_signed_distance
 
 TARGETS = {
@@ -197,10 +197,7 @@ def main(argv: list[str] | None = None) -> int:
         "refine": refine,
     }
     path = args.json or Path("runs") / f"bench_transfer_refine_{device.type}.json"
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_suffix(".json.tmp")
-    tmp.write_text(json.dumps(result, indent=2))
-    os.replace(tmp, path)
+    atomic_write_bytes(path, json.dumps(result, indent=2).encode())
     print(f"wrote {path}")
     return 0
 
