@@ -9,7 +9,10 @@
 #   1. carry .gpu1:  bash examples/benchmarks/cuda_session.sh stage .gpu1
 #   2. carry .gpu2:  bash examples/benchmarks/cuda_session.sh stage .gpu2
 #   3. carry .gpu3:  bash examples/benchmarks/cuda_session.sh stage .gpu3 setup tests bench_small
-#   4. (nothing):    bash examples/benchmarks/cuda_session.sh bench_splat
+#   4. carry .gpu4:  bash examples/benchmarks/cuda_session.sh stage .gpu4 bench_splat
+#   5. (nothing):    bash examples/benchmarks/cuda_session.sh fit_gpu   (again to resume if cut at 600 s)
+# .gpu4 holds the project's body-model cache (~/.cache/monocloth_warp/body/*.npz), so that the
+# synthetic subject and the fit run without Anny (whose own cache is 790 MB) on the machine.
 # Results go to $OUT (the device tool fetches that folder back).
 set -u
 OUT=${OUT:-runs/cuda_session}
@@ -56,6 +59,25 @@ bench_small() {
 bench_splat() {
     MAX_JOBS=${MAX_JOBS:-16} python3 examples/benchmarks/bench_splat.py --device cuda \
         --out "$OUT/bench_splat_cuda.json" 2>&1 | tee "$OUT/bench_splat_cuda.txt" | tail -30
+}
+
+fit_gpu() {
+    # Issue 7's GPU target: a 540x960, 300-frame synthetic subject, the default preset, on CUDA.
+    export MONOCLOTH_CACHE_DIR=/tmp/mcw_cache
+    mkdir -p "$MONOCLOTH_CACHE_DIR/body" && cp -n "$STAGE"/anny-*.npz "$MONOCLOTH_CACHE_DIR/body/" 2>/dev/null
+    SUBJECT=/tmp/mcw_subject540
+    if [ ! -f "$SUBJECT/subject.json" ]; then
+        /usr/bin/time -f "synth %e s" python3 -P -m monocloth_warp.cli synth --device cuda --width 540 \
+            --height 960 --frames 300 --motion walk_turn_long --out "$SUBJECT" -q 2>&1 | tee "$OUT/synth540.txt"
+    fi
+    RUN=/tmp/mcw_fit540
+    RESUME=""
+    [ -d "$RUN/checkpoints" ] && RESUME=--resume
+    python3 -P -m monocloth_warp.cli fit "$SUBJECT" --device cuda --preset "${PRESET:-default}" --out "$RUN" \
+        --set optim.checkpoint_every=200 $RESUME 2>&1 | tr '\r' '\n' | grep -v "it/s\]$" | tail -40
+    mkdir -p "$OUT/fit540"
+    cp "$RUN"/*.json "$RUN"/*.jsonl "$RUN"/*.png "$OUT/fit540/" 2>/dev/null
+    nvidia-smi --query-gpu=name,memory.used --format=csv >> "$OUT/fit540/gpu.txt" 2>&1
 }
 
 while [ $# -gt 0 ]; do

@@ -44,10 +44,13 @@ class Segment:
 
 
 # Named sequences. The default walks a full circle (the camera sees front, sides and back), then
-# twists in place with swinging arms (fast reversals that make a dress swirl and lag).
+# twists in place with swinging arms (fast reversals that make a dress swirl and lag). The long one
+# (10.2 s: 300 frames at 30 fps, the GPU fitting benchmark's subject) walks the circle, twists through
+# a whole turn_and_swing cycle, then walks a quarter turn on.
 SEQUENCES: dict[str, tuple[Segment, ...]] = {
     "walk_turn": (Segment("walk", 2.9, 360.0), Segment("turn_and_swing", 2.0)),
     "walk_circle": (Segment("walk", 4.4, 360.0),),
+    "walk_turn_long": (Segment("walk", 4.4, 360.0), Segment("turn_and_swing", 4.8), Segment("walk", 1.0, 90.0)),
 }
 
 

@@ -255,9 +255,10 @@ def test_dress_follows_the_torso_not_the_arms(body):
     assert start.shape == (1, body.num_joints, 3, 3)
 
 
-def test_choreography_is_continuous_and_walks_a_circle(body):
+@pytest.mark.parametrize("sequence", sorted(SEQUENCES))
+def test_choreography_is_continuous_and_walks_a_circle(body, sequence):
     fps = 30.0
-    motion = named_motion("walk_turn", body, fps, sum(s.duration for s in SEQUENCES["walk_turn"]))
+    motion = named_motion(sequence, body, fps, sum(s.duration for s in SEQUENCES[sequence]))
     step = motion.transl.diff(dim=0).norm(dim=1)
     assert float(step.max()) < 2.0 / fps  # under 2 m/s: no jump at the cross-fade
     rel = motion.poses[:-1].transpose(-1, -2) @ motion.poses[1:]
