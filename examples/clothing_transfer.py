@@ -46,7 +46,7 @@ from monocloth_warp.avatar.views import CameraSpec, spec_cameras
 from monocloth_warp.body import load_body_model
 from monocloth_warp.data import load_subject
 from monocloth_warp.data.default_subject import DefaultSubjectConfig, make_default_subject
-from monocloth_warp.data.files import write_png
+from monocloth_warp.data.files import atomic_write_bytes, write_png
 from monocloth_warp.export import to_uint8_frame, write_video
 from monocloth_warp.training.config import preset, with_overrides
 from monocloth_warp.training.trainer import Trainer
@@ -95,7 +95,7 @@ def fit(name: str, config: DefaultSubjectConfig, steps: int, out: Path, device: 
     trainer = Trainer(fit_config, subject, body, options, out / name / "run", log=print)
     trainer.fit()
     trainer.save_avatar(path)
-    done.write_text(json.dumps(settings))
+    atomic_write_bytes(done, json.dumps(settings).encode())
     return path
 
 
@@ -187,7 +187,7 @@ def main(argv: list[str] | None = None) -> int:
         "figure": str(args.out / "transfer.png"),
         "video": str(args.out / "transfer.mp4"),
     }
-    (args.out / "transfer.json").write_text(json.dumps(report, indent=1))
+    atomic_write_bytes(args.out / "transfer.json", json.dumps(report, indent=1).encode())
     print(
         f"anna's dress on ben: {len(result.indices)} Gaussians; inside ben {r.inside_before:.1%} → {r.inside_after:.1%}"
     )

@@ -24,6 +24,7 @@ import torch
 import warp as wp
 
 from monocloth_warp.data import DefaultSubjectConfig, make_default_subject
+from monocloth_warp.data.files import atomic_write_bytes
 
 STAGES = ("body and motion", "garment", "cloth", "textures", "render")
 
@@ -83,7 +84,7 @@ def main(argv: list[str] | None = None) -> int:
         },
         "seconds": results,
     }
-    args.json.write_text(json.dumps(doc, indent=1))
+    atomic_write_bytes(args.json, json.dumps(doc, indent=1).encode())
     print(f"wrote {args.json}")
     return 0
 

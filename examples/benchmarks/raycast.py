@@ -34,6 +34,7 @@ from monocloth_warp.data import (
     synthesize_subject,
     textures,
 )
+from monocloth_warp.data.files import atomic_write_bytes
 from monocloth_warp.data.shapes import tube
 
 
@@ -128,7 +129,7 @@ def main(argv: list[str] | None = None) -> int:
         "torch": torch.__version__,
         "warp": wp.__version__,
     }
-    Path(args.json).write_text(json.dumps(result, indent=1))
+    atomic_write_bytes(Path(args.json), json.dumps(result, indent=1).encode())
     print(f"wrote {args.json}")
     return 0
 
