@@ -4,15 +4,16 @@
 # wheels come in three ignored folders, each copied to a staging folder outside the tree on arrival:
 #   .gpu1/  warp.so.xz.00, warp-clang.so.xz, warp_slim.tar.xz (warp's wheel without its two libraries)
 #   .gpu2/  warp.so.xz.01; trimesh, libigl, tqdm; gsplat and its pure-python dependencies
-#   .gpu3/  scikit-image, pillow, roma, smplx, lazy_loader
+#   .gpu3/  scikit-image, pillow, roma, smplx, lazy_loader; the two entries of the project's body-model
+#           cache (~/.cache/monocloth_warp/body/anny-*.npz) that the default Anny body and its
+#           appearance use, so that the synthetic subject and the fit run without Anny (whose own
+#           cache is 790 MB) on the machine
 # Calls, back to back (the machine is given back after ~30 s idle):
 #   1. carry .gpu1:  bash examples/benchmarks/cuda_session.sh stage .gpu1
 #   2. carry .gpu2:  bash examples/benchmarks/cuda_session.sh stage .gpu2
 #   3. carry .gpu3:  bash examples/benchmarks/cuda_session.sh stage .gpu3 setup tests bench_small
-#   4. carry .gpu4:  bash examples/benchmarks/cuda_session.sh stage .gpu4 bench_splat
+#   4. (nothing):    bash examples/benchmarks/cuda_session.sh bench_splat
 #   5. (nothing):    bash examples/benchmarks/cuda_session.sh fit_gpu   (again to resume if cut at 600 s)
-# .gpu4 holds the project's body-model cache (~/.cache/monocloth_warp/body/*.npz), so that the
-# synthetic subject and the fit run without Anny (whose own cache is 790 MB) on the machine.
 # Results go to $OUT (the device tool fetches that folder back).
 set -u
 OUT=${OUT:-runs/cuda_session}
