@@ -321,6 +321,16 @@ class Trainer:
             prob, av.t_edges, av.t_faces, protected, threshold=self.config.model.avatar.cloth_threshold
         )
         av.set_cloth(cloth)
+        import os
+        if os.environ.get("MCW_LOOSE"):
+            names = self.body.joint_names
+            leg = torch.tensor([n.startswith(("upperleg", "lowerleg", "foot", "toe")) for n in names], device=cloth.device)
+            idx = av.t_skin_indices.clone()
+            rows = cloth[:, None] & leg[idx]
+            idx[rows] = names.index(os.environ["MCW_LOOSE"])
+            av.t_skin_indices.copy_(idx)
+            av.set_cloth(cloth)
+            self.log(f"loose skinning: {int(rows.any(1).sum())} cloth Gaussians re-rigged to {os.environ['MCW_LOOSE']}")
         self._rest = None
         self.log(f"cloth set fixed at step {self.step}: {int(cloth.sum())} of {av.num_gaussians} Gaussians")
 

@@ -4,7 +4,7 @@
 # wheels come in three ignored folders, each copied to a staging folder outside the tree on arrival:
 #   .gpu1/  warp.so.xz.00, warp-clang.so.xz, warp_slim.tar.xz (warp's wheel without its two libraries)
 #   .gpu2/  warp.so.xz.01; trimesh, libigl, tqdm; gsplat and its pure-python dependencies
-#   .gpu3/  scikit-image, pillow, roma, smplx, lazy_loader; the two entries of the project's body-model
+#   .gpu3/  scikit-image, pillow, roma, smplx, lazy_loader, pytorch-msssim; the two entries of the project's body-model
 #           cache (~/.cache/monocloth_warp/body/anny-*.npz) that the default Anny body and its
 #           appearance use, so that the synthetic subject and the fit run without Anny (whose own
 #           cache is 790 MB) on the machine
@@ -38,6 +38,12 @@ setup() {
         xz -dc "$STAGE"/warp-clang.so.xz > "$SITE/warp/bin/warp-clang.so"
         python3 -m pip install -q --no-deps --no-index --no-compile --target "$SITE" "$STAGE"/*.whl
     fi
+    # The body-model cache entries were built with anny 0.6.2 and their keys name its version, which
+    # is read from the package's metadata; the package itself (48 MB) is not needed to read them.
+    if ! python3 -c "import importlib.metadata as m; m.version('anny')" 2>/dev/null; then
+        mkdir -p "$SITE/anny-0.6.2.dist-info"
+        printf 'Metadata-Version: 2.1\nName: anny\nVersion: 0.6.2\n' > "$SITE/anny-0.6.2.dist-info/METADATA"
+    fi
     # The package as it installs (kernels/ and training/ mapped into monocloth_warp), without pip.
     rm -rf "$PKG" && mkdir -p "$PKG/monocloth_warp"
     for entry in "$ROOT"/monocloth_warp/*; do ln -s "$entry" "$PKG/monocloth_warp/"; done
@@ -50,6 +56,14 @@ tests() {
     # -P: the tree's own monocloth_warp/ (without kernels/) must not shadow the mapped package.
     python3 -P -m pytest -q -p no:cacheprovider tests/kernels tests/cloth -k cuda \
         --junitxml="$OUT/junit_cuda.xml" 2>&1 | tee "$OUT/pytest_cuda.txt" | tail -25
+}
+
+diag() {
+    # Re-run what failed on CUDA last time, and look for the part of a solver step that is not
+    # deterministic there.
+    python3 -P -m pytest -q -p no:cacheprovider "tests/kernels/test_splat.py::test_gradcheck_float64" \
+        "tests/cloth/test_solver.py::test_runs_are_bitwise_reproducible" 2>&1 | tail -5
+    python3 -P examples/benchmarks/solver_determinism.py --device cuda 2>&1 | grep -v "^Module" | tee "$OUT/solver_determinism.txt"
 }
 
 bench_small() {

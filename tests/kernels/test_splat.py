@@ -96,7 +96,10 @@ def test_gradcheck_float64(device):
         )
         return render, alpha, depth
 
-    assert torch.autograd.gradcheck(f, inputs, eps=1e-6, atol=1e-5, rtol=1e-4, fast_mode=True)
+    # On CUDA the backward pass reduces each warp's gradients and then adds them with global atomics,
+    # whose order varies between runs: two backward passes agree to rounding, not bit for bit.
+    nondet_tol = 1e-12 if device.type == "cuda" else 0.0
+    assert torch.autograd.gradcheck(f, inputs, eps=1e-6, atol=1e-5, rtol=1e-4, fast_mode=True, nondet_tol=nondet_tol)
 
 
 def test_unnormalised_quaternions_render_the_same(device):
