@@ -159,6 +159,16 @@ def dihedral_angles(x: torch.Tensor, stencils: torch.Tensor) -> torch.Tensor:
     return torch.atan2(sin, cos)
 
 
+def _sum_into(size: int, index: torch.Tensor, values: torch.Tensor) -> torch.Tensor:
+    """``zeros(size).index_add(0, index, values)``, summed on the CPU in index order and moved back.
+
+    On CUDA ``index_add`` adds with atomics in no fixed order, so the rest quantities (and every
+    simulation or loss built on them) would differ in their last bits from run to run.
+    """
+    out = torch.zeros(size, dtype=values.dtype).index_add(0, index.cpu(), values.cpu())
+    return out.to(values.device)
+
+
 def dihedral_rest(stencils: torch.Tensor, rest: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
     """Rest angles ``[S]`` (zero for a flat 2-D rest) and Grinspun weights ``3|ē|² / (Ā₁ + Ā₂)`` ``[S]``."""
     s = stencils
@@ -202,8 +212,7 @@ def voronoi_areas(faces: torch.Tensor, rest: torch.Tensor) -> torch.Tensor:
     obtuse = cot < 0
     any_obtuse = obtuse.any(dim=1, keepdim=True)
     mixed = torch.where(any_obtuse, torch.where(obtuse, area[:, None] / 2, area[:, None] / 4), voronoi)
-    out = torch.zeros(rest.shape[0], dtype=rest.dtype, device=rest.device)
-    return out.index_add(0, faces.long().reshape(-1), mixed.reshape(-1))
+    return _sum_into(rest.shape[0], faces.long().reshape(-1), mixed.reshape(-1))
 
 
 def cotangent_laplacian_csr(
@@ -226,12 +235,12 @@ def cotangent_laplacian_csr(
     w = 0.5 * torch.cat([cot.reshape(-1), cot.reshape(-1)])
     key = i * num_verts + j
     unique, inverse = torch.unique(key, return_inverse=True)
-    weights = torch.zeros(unique.shape[0], dtype=rest.dtype, device=rest.device).index_add(0, inverse, w)
+    weights = _sum_into(unique.shape[0], inverse, w)
     rows, cols = unique // num_verts, unique % num_verts
     counts = torch.bincount(rows, minlength=num_verts)
     offsets = torch.zeros(num_verts + 1, dtype=torch.int64, device=rest.device)
     offsets[1:] = torch.cumsum(counts, 0)
-    diag = -torch.zeros(num_verts, dtype=rest.dtype, device=rest.device).index_add(0, rows, weights)
+    diag = -_sum_into(num_verts, rows, weights)
     return offsets.to(torch.int32), cols.to(torch.int32), weights, diag
 
 
@@ -250,8 +259,9 @@ def lumped_masses(faces: torch.Tensor, rest_positions: torch.Tensor, density: fl
     check_positive("density", density)
     with torch.no_grad():
         areas = face_areas(faces, rest_positions)
-        out = torch.zeros(rest_positions.shape[0], dtype=rest_positions.dtype, device=rest_positions.device)
-        return out.index_add(0, faces.long().reshape(-1), (areas / 3.0).repeat_interleave(3)) * density
+        return (
+            _sum_into(rest_positions.shape[0], faces.long().reshape(-1), (areas / 3.0).repeat_interleave(3)) * density
+        )
 
 
 def check_positive(name: str, value: float, *, allow_zero: bool = False) -> float:
