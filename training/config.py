@@ -14,6 +14,7 @@ import typing
 from dataclasses import dataclass, field
 
 from monocloth_warp.avatar.model import AvatarConfig
+from monocloth_warp.avatar.rigging import CLOTH_SKINNING
 from monocloth_warp.cloth.closim import CloSimConfig
 
 
@@ -56,6 +57,16 @@ class DataConfig:
 class ModelConfig:
     upsampled: bool = True  # one Gaussian per vertex of the upsampled template (else the base mesh)
     avatar: AvatarConfig = field(default_factory=AvatarConfig)
+    # How the cloth Gaussians are skinned once the cloth set is fixed: "body" (the body's weights),
+    # "hips" (leg bones handed to the pelvis: skirts, dresses) or "auto" (hips when the subject's
+    # metadata names a dress or skirt); see monocloth_warp.avatar.rigging.
+    cloth_skinning: str = "auto"
+
+    def __post_init__(self) -> None:
+        _require(
+            self.cloth_skinning in CLOTH_SKINNING,
+            f"model.cloth_skinning: expected one of {CLOTH_SKINNING}, got {self.cloth_skinning!r}",
+        )
 
 
 @dataclass(frozen=True)

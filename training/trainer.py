@@ -26,6 +26,7 @@ from tqdm.auto import tqdm
 from monocloth_warp.avatar import GaussianAvatar, render, template_from_body
 from monocloth_warp.avatar.drive import drive_frame, window_half_width, window_indices, window_position
 from monocloth_warp.avatar.io import avatar_file, save_avatar
+from monocloth_warp.avatar.rigging import hip_skinning, leg_bones, resolve_cloth_skinning
 from monocloth_warp.body.refine import PoseCorrections
 from monocloth_warp.data import Subject
 from monocloth_warp.data.files import atomic_write_bytes
@@ -99,6 +100,7 @@ class Trainer:
         self.data = FitData.from_subject(subject, self.body, self.device)
         template = template_from_body(body, upsampled=config.model.upsampled)
         self.avatar = GaussianAvatar(template, config.model.avatar).to(self.device)
+        self.cloth_skinning = resolve_cloth_skinning(config.model.cloth_skinning, subject.metadata)
         self.corrections = PoseCorrections.for_body(self.body, self.data.pose, self.data.transl)
         self.window = window_half_width(config.data.window_seconds, self.data.fps)
         self.optimizer, self.scheduler = self._optimizer()
@@ -320,19 +322,15 @@ class Trainer:
         cloth = refine_cloth_set(
             prob, av.t_edges, av.t_faces, protected, threshold=self.config.model.avatar.cloth_threshold
         )
+        if self.cloth_skinning == "hips":
+            legs, root = leg_bones(self.body)
+            av.t_skin_indices = hip_skinning(av.t_skin_indices, cloth, legs, root)
         av.set_cloth(cloth)
-        import os
-        if os.environ.get("MCW_LOOSE"):
-            names = self.body.joint_names
-            leg = torch.tensor([n.startswith(("upperleg", "lowerleg", "foot", "toe")) for n in names], device=cloth.device)
-            idx = av.t_skin_indices.clone()
-            rows = cloth[:, None] & leg[idx]
-            idx[rows] = names.index(os.environ["MCW_LOOSE"])
-            av.t_skin_indices.copy_(idx)
-            av.set_cloth(cloth)
-            self.log(f"loose skinning: {int(rows.any(1).sum())} cloth Gaussians re-rigged to {os.environ['MCW_LOOSE']}")
         self._rest = None
-        self.log(f"cloth set fixed at step {self.step}: {int(cloth.sum())} of {av.num_gaussians} Gaussians")
+        self.log(
+            f"cloth set fixed at step {self.step}: {int(cloth.sum())} of {av.num_gaussians} Gaussians"
+            + (", hanging from the hips (cloth_skinning 'hips')" if self.cloth_skinning == "hips" else "")
+        )
 
     # ----- loop -------------------------------------------------------------------------------------
 

@@ -66,7 +66,9 @@ class GaussianAvatar(nn.Module):
         self.config = config
         n = template.num_verts
         for name, value in template.state().items():
-            self.register_buffer(f"t_{name}", value)
+            # Copies: on the CPU the template's tensors are the body model's own, which in-place changes
+            # of the avatar's buffers (a garment re-rigged by rigging.hip_skinning) must not touch.
+            self.register_buffer(f"t_{name}", value.clone())
         self.offset = nn.Parameter(torch.zeros(n, 3))
         self.color = nn.Parameter(torch.zeros(n, 3))  # sigmoid(0) = mid grey
         init = _initial_log_scale(template.verts, template.edges, config.scale_factor)
@@ -168,8 +170,12 @@ class GaussianAvatar(nn.Module):
         e, f = self.t_edges, self.t_faces
         self.cloth_edges = index[e[mask[e[:, 0]] & mask[e[:, 1]]]]
         self.cloth_faces = index[f[mask[f].all(dim=1)]]
+        self._derive_cloth()
+
+    def _derive_cloth(self) -> None:
         # Fixed index tensors of the garment, so per-step ops reuse their cached plans (sort orders,
         # validated ranges) instead of rebuilding them for a fresh boolean-mask copy every step.
+        mask = self.cloth
         self.cloth_index = torch.nonzero(mask)[:, 0]
         self.cloth_skin_indices = self.t_skin_indices[mask]
         self.cloth_skin_weights = self.t_skin_weights[mask]
@@ -185,6 +191,9 @@ class GaussianAvatar(nn.Module):
         if index_key in state_dict and values_key in state_dict:
             self.set_feature_override(state_dict[index_key], state_dict[values_key])
         super()._load_from_state_dict(state_dict, prefix, *args, **kwargs)
+        # The garment's skinning is derived from the template's, which the state may change (a garment
+        # hung from the hips, see monocloth_warp.avatar.rigging).
+        self._derive_cloth()
 
     # ----- per-frame offsets -------------------------------------------------------------------------
 

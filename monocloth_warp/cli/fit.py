@@ -23,6 +23,9 @@ from monocloth_warp.errors import UserError
 from ._command import Command, log_to_stderr, quiet_warp, user_input
 
 PRESETS = ("fast", "default", "paper")  # training.config.PRESETS, spelled out to keep --help light
+# monocloth_warp.avatar.rigging.CLOTH_SKINNING, spelled out: --help must not import torch (a test
+# keeps the two equal).
+CLOTH_SKINNING = ("auto", "body", "hips")
 ABLATIONS = ("no_closim", "no_temporal", "no_geometry", "no_physics", "no_pose_refinement")
 
 
@@ -57,6 +60,12 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--device", default=None, help="cpu (default) or cuda[:i]")
     p.add_argument("--steps", type=int, help="training steps (shorthand for --set optim.steps=N)")
     p.add_argument("--downscale", type=int, help="shrink the subject's images by this integer factor")
+    p.add_argument(
+        "--cloth-skinning",
+        choices=CLOTH_SKINNING,
+        help="body: cloth follows the body's skinning; hips: a skirt or dress hangs from the pelvis; auto "
+        "(default): hips when the subject's metadata names a dress or skirt",
+    )
     for name in ABLATIONS:
         p.add_argument(f"--{name.replace('_', '-')}", action="store_true", help=f"ablation: {name.replace('_', ' ')}")
     p.add_argument("--no-eval", action="store_true", help="skip the evaluation at the end")
@@ -110,6 +119,8 @@ def resolve(args: argparse.Namespace):
         overrides["data.downscale"] = args.downscale
     if args.format is not None:
         overrides["data.format"] = args.format
+    if args.cloth_skinning is not None:
+        overrides["model.cloth_skinning"] = args.cloth_skinning
     for name in ABLATIONS:
         if getattr(args, name):
             overrides[f"ablation.{name}"] = True

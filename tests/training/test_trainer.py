@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import math
 
@@ -9,6 +10,7 @@ import pytest
 import torch
 
 from monocloth_warp.avatar.io import load_avatar
+from monocloth_warp.avatar.rigging import leg_bones
 from monocloth_warp.errors import UserError
 from monocloth_warp.training.config import from_json, preset, to_json, with_overrides
 from monocloth_warp.training.trainer import Trainer
@@ -200,3 +202,51 @@ def test_log_rows_are_interval_means_and_resume_exactly(tiny_subject, anny_star,
     assert resumed.history == [
         {**row, "seconds": got["seconds"]} for row, got in zip(straight.history, resumed.history, strict=True)
     ]
+
+
+def test_hips_cloth_skinning_rigs_the_garment_saves_and_resumes(tiny_subject, anny_star, tmp_path):
+    config = tiny_config(**{"model.cloth_skinning": "hips"})
+    body_skinning = anny_star.template.skin_indices.clone()  # the fast preset uses the base mesh
+    straight = Trainer(config, tiny_subject, anny_star, {}, tmp_path / "a", log=lambda s: None)
+    before = straight.avatar.t_skin_indices.clone()
+    straight.fit()
+    assert torch.equal(anny_star.template.skin_indices, body_skinning), "the body model's skinning changed"
+    av = straight.avatar
+    legs, _ = leg_bones(anny_star)
+    assert bool(av.cloth.any())
+    assert not bool(legs[av.t_skin_indices[av.cloth]].any()), "a cloth Gaussian still follows a leg bone"
+    assert torch.equal(av.t_skin_indices[~av.cloth], before[~av.cloth])
+    changed = (av.t_skin_indices != before).any(1)
+    assert bool(changed.any()) and bool(av.cloth[changed].all())
+    assert torch.equal(av.cloth_skin_indices, av.t_skin_indices[av.cloth])
+    straight.save_avatar(tmp_path / "avatar.pt")
+    loaded, _ = load_avatar(tmp_path / "avatar.pt")
+    assert torch.equal(loaded.t_skin_indices, av.t_skin_indices)
+    assert torch.equal(loaded.cloth_skin_indices, av.cloth_skin_indices)  # derived again on load
+
+    crashing = Trainer(config, tiny_subject, anny_star, {}, tmp_path / "b", log=lambda s: None)
+    real_losses = crashing.losses
+
+    def crash_after_checkpoint():
+        if crashing.step == 7:
+            raise KeyboardInterrupt
+        return real_losses()
+
+    crashing.losses = crash_after_checkpoint
+    with pytest.raises(KeyboardInterrupt):
+        crashing.fit()
+    resumed = Trainer(config, tiny_subject, anny_star, {}, tmp_path / "b", log=lambda s: None)
+    resumed.fit(resume=True)
+    assert torch.equal(resumed.avatar.cloth_skin_indices, av.cloth_skin_indices)
+    for (k, a), (_, b) in zip(av.state_dict().items(), resumed.avatar.state_dict().items(), strict=True):
+        torch.testing.assert_close(a, b, rtol=0, atol=0, msg=lambda m, k=k: f"{k}: {m}")
+
+
+def test_cloth_skinning_auto_follows_the_subject(tiny_subject, anny_star, tmp_path):
+    assert Trainer(tiny_config(), tiny_subject, anny_star, {}, tmp_path / "a", log=lambda s: None).cloth_skinning == (
+        "body"
+    )
+    dressed = dataclasses.replace(tiny_subject, metadata={**tiny_subject.metadata, "garment": {"name": "dress"}})
+    assert Trainer(tiny_config(), dressed, anny_star, {}, tmp_path / "b", log=lambda s: None).cloth_skinning == "hips"
+    with pytest.raises(ValueError, match=r"model\.cloth_skinning"):
+        tiny_config(**{"model.cloth_skinning": "legs"})
