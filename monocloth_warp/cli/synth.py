@@ -54,7 +54,7 @@ _FIELDS = {
 
 # The choices are spelled out here rather than imported, so that `monocloth --help` does not load
 # torch; DefaultSubjectConfig validates them (and the tests check that these lists stay complete).
-MOTIONS = ("walk_turn", "walk_circle", "walk", "turn_and_swing")
+MOTIONS = ("walk_turn", "walk_circle", "walk_turn_long", "walk", "turn_and_swing")
 CAMERAS = ("static", "orbit", "handheld")
 GARMENTS = ("dress", "skirt")
 FABRICS = ("floral", "stripes", "checks")
