@@ -165,6 +165,9 @@ def transfer_avatar(
         c.rotation[idx] = rotate_quats(turn, a.rotation[idx])
         for name in ("color", "log_scale", "opacity"):
             getattr(c, name)[idx] = getattr(a, name)[idx]
+        # The garment keeps the rig its CloSim was trained with (a skirt hung from the hips stays so,
+        # see rigging.py); the weights are the template's, the same on A and B.
+        c.t_skin_indices[idx] = a.t_skin_indices[idx].to(c.t_skin_indices.device)
     # B's own override (B may itself be a transfer) stays where A's garment does not replace it.
     keep = ~a.cloth[b.feature_override_index]
     c.set_feature_override(

@@ -10,6 +10,7 @@ from monocloth_warp.avatar.clothing import RefitConfig, check_compatible, refit_
 from monocloth_warp.avatar.drive import drive_frame
 from monocloth_warp.avatar.io import avatar_file, load_avatar, save_avatar
 from monocloth_warp.avatar.posing import rotate_quats, vertex_normals
+from monocloth_warp.avatar.rigging import hip_skinning, leg_bones
 from monocloth_warp.avatar.transfer import TransferConfig, vertex_frames
 from monocloth_warp.body import builtin_motion
 from monocloth_warp.errors import UserError
@@ -61,6 +62,24 @@ def test_the_new_avatar_combines_a_garment_and_b_body(a, body_b, device):
         features = c.canonical_features()
         torch.testing.assert_close(features[idx], a.canonical_features()[idx], rtol=0, atol=0)
         torch.testing.assert_close(features[rest], b.canonical_features()[rest], rtol=0, atol=0)
+
+
+def test_the_garment_keeps_its_rig(a, body_b, anny_star):
+    legs, root = leg_bones(anny_star)
+    hung = GaussianAvatar(a.template, a.config)
+    hung.set_cloth(a.cloth)
+    hung.load_state_dict(a.state_dict())
+    hung.t_skin_indices = hip_skinning(a.t_skin_indices, a.cloth, legs, root)
+    hung.set_cloth(a.cloth)
+    assert not torch.equal(hung.t_skin_indices, a.t_skin_indices), "the tiny avatar's garment has no leg weights"
+    b = make_b(body_b, a.config)
+    c, result = transfer_avatar(hung, b, TransferConfig(steps=0))
+    idx = result.indices
+    assert torch.equal(c.t_skin_indices[idx], hung.t_skin_indices[idx])
+    rest = torch.ones(c.num_gaussians, dtype=torch.bool)
+    rest[idx] = False
+    assert torch.equal(c.t_skin_indices[rest], b.t_skin_indices[rest])
+    assert torch.equal(c.cloth_skin_indices, c.t_skin_indices[c.cloth])
 
 
 def test_a_closim_drives_the_garment_as_on_a(a, body_b, anny_star):
