@@ -19,8 +19,9 @@ steps in physics simulation"); in each one the solver
 Constraints are graph-coloured once (greedy, in index order) so that no two constraints of a colour
 share a vertex: every launch writes each vertex from at most one thread, with no atomics, and the rest
 quantities (masses) are summed in a fixed order, so a run is bitwise reproducible (tested on the CPU;
-see ``examples/benchmarks/solver_determinism.py`` for CUDA). The solver runs in float32 on the device of its inputs;
-its launches are recorded once and replayed, and nothing in a step synchronises with the host.
+see ``examples/benchmarks/solver_determinism.py`` for CUDA). The solver runs in float32 on the device
+of its inputs; its launches are recorded once and replayed, and nothing in a step synchronises with
+the host.
 
 Not modelled: cloth self-collision, and contacts deeper than ``query_radius`` inside the body.
 """

@@ -24,6 +24,25 @@ def tiny_config(**overrides):
     return with_overrides(config, overrides)
 
 
+def crash_and_resume(config, subject, body, run_dir) -> Trainer:
+    """Fit into ``run_dir``, crash at step 7 (the step-5 checkpoint is on disk, two more steps are
+    lost), then resume there to the end; returns the resumed trainer."""
+    crashing = Trainer(config, subject, body, {}, run_dir, log=lambda s: None)
+    real_losses = crashing.losses
+
+    def crash_after_checkpoint():
+        if crashing.step == 7:
+            raise KeyboardInterrupt
+        return real_losses()
+
+    crashing.losses = crash_after_checkpoint
+    with pytest.raises(KeyboardInterrupt):
+        crashing.fit()
+    resumed = Trainer(config, subject, body, {}, run_dir, log=lambda s: None)
+    resumed.fit(resume=True)
+    return resumed
+
+
 def test_fit_runs_and_checkpoints(tiny_subject, anny_star, tmp_path):
     trainer = Trainer(tiny_config(), tiny_subject, anny_star, {}, tmp_path / "run", log=lambda s: None)
     trainer.fit()
@@ -47,19 +66,7 @@ def test_resume_continues_exactly(tiny_subject, anny_star, tmp_path):
     straight = Trainer(tiny_config(), tiny_subject, anny_star, {}, tmp_path / "a", log=lambda s: None)
     straight.fit()
 
-    crashing = Trainer(tiny_config(), tiny_subject, anny_star, {}, tmp_path / "b", log=lambda s: None)
-    real_losses = crashing.losses
-
-    def crash_after_checkpoint():
-        if crashing.step == 7:  # the step-5 checkpoint is on disk, two more steps are lost
-            raise KeyboardInterrupt
-        return real_losses()
-
-    crashing.losses = crash_after_checkpoint
-    with pytest.raises(KeyboardInterrupt):
-        crashing.fit()
-    resumed = Trainer(tiny_config(), tiny_subject, anny_star, {}, tmp_path / "b", log=lambda s: None)
-    resumed.fit(resume=True)
+    resumed = crash_and_resume(tiny_config(), tiny_subject, anny_star, tmp_path / "b")
     assert resumed.step == 10
     for (k, a), (_, b) in zip(straight.avatar.state_dict().items(), resumed.avatar.state_dict().items(), strict=True):
         torch.testing.assert_close(a, b, rtol=0, atol=0, msg=lambda m, k=k: f"{k}: {m}")
@@ -186,19 +193,7 @@ def test_log_rows_are_interval_means_and_resume_exactly(tiny_subject, anny_star,
     # "classifier" is logged before the decomposition (step 4) only: row 6 averages its one step there.
     assert "classifier" in straight.history[1] and "classifier" not in straight.history[2]
 
-    crashing = Trainer(config, tiny_subject, anny_star, {}, tmp_path / "b", log=lambda s: None)
-    real = crashing.losses
-
-    def crash():
-        if crashing.step == 7:
-            raise KeyboardInterrupt
-        return real()
-
-    crashing.losses = crash
-    with pytest.raises(KeyboardInterrupt):
-        crashing.fit()
-    resumed = Trainer(config, tiny_subject, anny_star, {}, tmp_path / "b", log=lambda s: None)
-    resumed.fit(resume=True)
+    resumed = crash_and_resume(config, tiny_subject, anny_star, tmp_path / "b")
     assert resumed.history == [
         {**row, "seconds": got["seconds"]} for row, got in zip(straight.history, resumed.history, strict=True)
     ]
@@ -224,19 +219,7 @@ def test_hips_cloth_skinning_rigs_the_garment_saves_and_resumes(tiny_subject, an
     assert torch.equal(loaded.t_skin_indices, av.t_skin_indices)
     assert torch.equal(loaded.cloth_skin_indices, av.cloth_skin_indices)  # derived again on load
 
-    crashing = Trainer(config, tiny_subject, anny_star, {}, tmp_path / "b", log=lambda s: None)
-    real_losses = crashing.losses
-
-    def crash_after_checkpoint():
-        if crashing.step == 7:
-            raise KeyboardInterrupt
-        return real_losses()
-
-    crashing.losses = crash_after_checkpoint
-    with pytest.raises(KeyboardInterrupt):
-        crashing.fit()
-    resumed = Trainer(config, tiny_subject, anny_star, {}, tmp_path / "b", log=lambda s: None)
-    resumed.fit(resume=True)
+    resumed = crash_and_resume(config, tiny_subject, anny_star, tmp_path / "b")
     assert torch.equal(resumed.avatar.cloth_skin_indices, av.cloth_skin_indices)
     for (k, a), (_, b) in zip(av.state_dict().items(), resumed.avatar.state_dict().items(), strict=True):
         torch.testing.assert_close(a, b, rtol=0, atol=0, msg=lambda m, k=k: f"{k}: {m}")
