@@ -12,7 +12,7 @@
 #   1. carry .gpu1:  bash examples/benchmarks/cuda_session.sh stage .gpu1
 #   2. carry .gpu2:  bash examples/benchmarks/cuda_session.sh stage .gpu2
 #   3. carry .gpu3:  bash examples/benchmarks/cuda_session.sh stage .gpu3 setup tests bench_small
-#   4. (nothing):    bash examples/benchmarks/cuda_session.sh bench_splat
+#   4. (nothing):    bash examples/benchmarks/cuda_session.sh bench_splat profile
 #   5. (nothing):    bash examples/benchmarks/cuda_session.sh fit_gpu   (again to resume if cut at 600 s)
 # Results go to $OUT (the device tool fetches that folder back).
 set -u
@@ -69,6 +69,13 @@ diag() {
 bench_small() {
     python3 examples/benchmarks/bench_lbs_graph.py --device cuda --out "$OUT/bench_lbs_graph_cuda.json" 2>&1 | tail -14
     python3 examples/benchmarks/bench_cloth.py --device cuda --out "$OUT/bench_cloth_cuda.json" 2>&1 | tail -12
+}
+
+profile() {
+    for size in 1920x1080 960x540; do
+        python3 -P examples/benchmarks/profile_splat.py --device cuda --size $size --count 100000 \
+            --out "$OUT/profile_splat_$size.json" 2>&1 | grep -v "^Module" | tee -a "$OUT/profile_splat.txt"
+    done
 }
 
 bench_splat() {
