@@ -40,13 +40,29 @@ def warp_scalar(dtype: torch.dtype) -> type:
     return _WARP_SCALAR[dtype]
 
 
+#: Warp wrappers of torch CUDA streams, by (device ordinal, stream handle). Wrapping registers the
+#: handle with Warp's runtime and the wrapper unregisters it when it dies, so one wrapper per launch
+#: would add two runtime calls to every op; each wrapper keeps its torch stream alive.
+_STREAMS: dict[tuple[int, int], wp.Stream] = {}
+
+
+def _warp_stream(device: torch.device) -> wp.Stream:
+    stream = torch.cuda.current_stream(device)
+    key = (stream.device.index, stream.cuda_stream)
+    cached = _STREAMS.get(key)
+    if cached is None:
+        if len(_STREAMS) >= 64:  # streams the user made and dropped: forget the oldest wrapper
+            _STREAMS.pop(next(iter(_STREAMS)))
+        cached = _STREAMS[key] = wp.stream_from_torch(stream)
+    return cached
+
+
 @contextlib.contextmanager
 def warp_scope(device: torch.device) -> Iterator[wp.context.Device]:
     """Make ``device`` Warp's current device and, on CUDA, torch's current stream its stream."""
     wp_device = warp_device(device)
     if wp_device.is_cuda:
-        stream = wp.stream_from_torch(device)
-        with wp.ScopedDevice(wp_device), wp.ScopedStream(stream, sync_enter=False):
+        with wp.ScopedDevice(wp_device), wp.ScopedStream(_warp_stream(device), sync_enter=False):
             yield wp_device
     else:
         with wp.ScopedDevice(wp_device):

@@ -15,42 +15,69 @@ from dataclasses import dataclass
 import torch
 import warp as wp
 
-from ._bridge import launch, to_warp, warp_scope
+from ._bridge import launch, per_scalar, to_warp, warp_scope
 from .splat_project import TILE_SIZE
 
 
+def _make_kernels(s: type):
+    vec2 = wp.types.vector(2, s)
+    size = s(TILE_SIZE)
+
+    @wp.kernel(enable_backward=False, module="unique")
+    def emit_intersections(
+        means2d: wp.array2d(dtype=vec2),  # [C, N] pixel means from the projection
+        radii: wp.array2d(dtype=wp.vec2i),  # [C, N]
+        ends: wp.array2d(dtype=wp.int64),  # [C, N] inclusive prefix sum of the tile counts
+        depth_bits: wp.array2d(dtype=wp.int32),  # [C, N] bit patterns of the float32 depths
+        tiles_x: int,
+        tiles_y: int,
+        keys: wp.array(dtype=wp.int64),  # [M] out: (camera · tiles + tile) << 32 | depth bits
+        flat_ids: wp.array(dtype=wp.int32),  # [M] out: camera · N + Gaussian
+    ):
+        c, n = wp.tid()
+        r = radii[c, n]
+        if r[0] == 0 and r[1] == 0:
+            return
+        m = means2d[c, n]
+        rx = s(r[0])
+        ry = s(r[1])
+        # the projection's tile rule in the projection's precision, so the count matches its slots
+        x0 = wp.clamp(int(wp.floor((m[0] - rx) / size)), 0, tiles_x)
+        x1 = wp.clamp(int(wp.floor((m[0] + rx) / size)) + 1, 0, tiles_x)
+        y0 = wp.clamp(int(wp.floor((m[1] - ry) / size)), 0, tiles_y)
+        y1 = wp.clamp(int(wp.floor((m[1] + ry) / size)) + 1, 0, tiles_y)
+        out = ends[c, n] - wp.int64((x1 - x0) * (y1 - y0))
+        base = c * tiles_x * tiles_y
+        flat = wp.int32(c * means2d.shape[1] + n)
+        bits = wp.int64(depth_bits[c, n])
+        for ty in range(y0, y1):
+            for tx in range(x0, x1):
+                keys[out] = (wp.int64(base + ty * tiles_x + tx) << wp.int64(32)) | bits
+                flat_ids[out] = flat
+                out += wp.int64(1)
+
+    return {"emit": emit_intersections, "vec2": vec2}
+
+
+_emit_kernels = per_scalar(_make_kernels)
+
+
 @wp.kernel(enable_backward=False, module="unique")
-def _emit_intersections(
-    means2d_x: wp.array2d(dtype=float),  # [C, N] float32 copies of the pixel means
-    means2d_y: wp.array2d(dtype=float),
-    radii: wp.array2d(dtype=wp.vec2i),  # [C, N]
-    offsets: wp.array2d(dtype=wp.int32),  # [C, N] exclusive prefix sum of the tile counts
-    tiles_x: int,
-    tiles_y: int,
-    tile_ids: wp.array(dtype=wp.int32),  # [M] out: camera · tiles + tile
-    flat_ids: wp.array(dtype=wp.int32),  # [M] out: camera · N + Gaussian
+def _tile_ranges(
+    keys: wp.array(dtype=wp.int64),  # [M] sorted
+    count: int,
+    offsets: wp.array(dtype=wp.int32),  # [C·T + 1] out: first entry of each tile, M at the end
 ):
-    c, n = wp.tid()
-    r = radii[c, n]
-    if r[0] == 0 and r[1] == 0:
-        return
-    mx = means2d_x[c, n]
-    my = means2d_y[c, n]
-    rx = float(r[0])
-    ry = float(r[1])
-    size = float(TILE_SIZE)
-    x0 = wp.clamp(int(wp.floor((mx - rx) / size)), 0, tiles_x)
-    x1 = wp.clamp(int(wp.floor((mx + rx) / size)) + 1, 0, tiles_x)
-    y0 = wp.clamp(int(wp.floor((my - ry) / size)), 0, tiles_y)
-    y1 = wp.clamp(int(wp.floor((my + ry) / size)) + 1, 0, tiles_y)
-    out = offsets[c, n]
-    base = c * tiles_x * tiles_y
-    flat = c * means2d_x.shape[1] + n
-    for ty in range(y0, y1):
-        for tx in range(x0, x1):
-            tile_ids[out] = wp.int32(base + ty * tiles_x + tx)
-            flat_ids[out] = wp.int32(flat)
-            out += 1
+    t = wp.tid()
+    lo = int(0)
+    hi = count
+    while lo < hi:  # first entry whose tile is t or later
+        mid = (lo + hi) // 2
+        if int(keys[mid] >> wp.int64(32)) < t:
+            lo = mid + 1
+        else:
+            hi = mid
+    offsets[t] = wp.int32(lo)
 
 
 @dataclass(frozen=True)
@@ -92,40 +119,34 @@ def intersect_tiles(
     num_cams, num_gauss = radii.shape[:2]
     tiles_x, tiles_y = tile_grid(width, height)
     num_tiles = num_cams * tiles_x * tiles_y
-    counts = tile_counts.reshape(-1).to(torch.int64)
-    ends = torch.cumsum(counts, 0)
+    ends = torch.cumsum(tile_counts.reshape(-1), 0, dtype=torch.int64)  # cameras one after another
     total = int(ends[-1]) if ends.numel() else 0  # the one host synchronisation
     if total >= 2**31:
         raise ValueError(f"rasterize_gaussians: {total} tile intersections exceed the int32 index range")
-    tile_ids = torch.empty(total, dtype=torch.int32, device=device)
+    # the radix sort uses the second half of both buffers as scratch
+    keys = torch.empty(2 * max(total, 1), dtype=torch.int64, device=device)
     flat_ids = torch.empty(2 * max(total, 1), dtype=torch.int32, device=device)
+    tile_offsets = torch.zeros(num_tiles + 1, dtype=torch.int32, device=device)
     if total:
-        offsets = (ends - counts).to(torch.int32).reshape(num_cams, num_gauss)
-        mxy = means2d.detach().to(torch.float32)
+        depth_bits = depths.detach().to(torch.float32).view(torch.int32)
         with warp_scope(device) as wp_device:
+            kern = _emit_kernels(means2d.dtype)
             launch(
-                _emit_intersections,
+                kern["emit"],
                 (num_cams, num_gauss),
                 [
-                    to_warp(mxy[..., 0]),
-                    to_warp(mxy[..., 1]),
+                    to_warp(means2d.detach(), kern["vec2"]),
                     to_warp(radii, wp.vec2i),
-                    to_warp(offsets),
+                    to_warp(ends.reshape(num_cams, num_gauss)),
+                    to_warp(depth_bits),
                     tiles_x,
                     tiles_y,
-                    to_warp(tile_ids),
+                    to_warp(keys),
                     to_warp(flat_ids),
                 ],
                 wp_device,
             )
-            depth_bits = depths.detach().to(torch.float32).reshape(-1).view(torch.int32)
-            keys = torch.empty(2 * total, dtype=torch.int64, device=device)
-            keys[:total] = (tile_ids.to(torch.int64) << 32) | depth_bits[flat_ids[:total].long()].to(torch.int64)
             end_bit = 32 + max(int(num_tiles - 1).bit_length(), 1)
             wp.utils.radix_sort_pairs(wp.from_torch(keys), wp.from_torch(flat_ids), total, begin_bit=0, end_bit=end_bit)
-        sorted_tiles = (keys[:total] >> 32).to(torch.int32)
-    else:
-        sorted_tiles = tile_ids
-    bounds = torch.arange(num_tiles + 1, device=device, dtype=torch.int32)
-    tile_offsets = torch.searchsorted(sorted_tiles, bounds, out_int32=True)
+            launch(_tile_ranges, num_tiles + 1, [to_warp(keys), total, to_warp(tile_offsets)], wp_device)
     return Intersections(flat_ids[:total], tile_offsets, tiles_x, tiles_y, total)
