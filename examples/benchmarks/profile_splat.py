@@ -122,7 +122,10 @@ def main() -> None:
     scene = random_scene(args.count, 1, width, height, seed=args.seed, dtype=torch.float32, device=device)
     scene.update(backgrounds=None, near=0.01, far=1e4)
     gen = torch.Generator().manual_seed(args.seed)
-    cot = (torch.randn(1, height, width, 3, generator=gen).to(device), torch.randn(1, height, width, 1, generator=gen).to(device))
+    cot = (
+        torch.randn(1, height, width, 3, generator=gen).to(device),
+        torch.randn(1, height, width, 1, generator=gen).to(device),
+    )
 
     def forward(_):
         with torch.no_grad():
