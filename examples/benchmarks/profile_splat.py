@@ -41,6 +41,12 @@ def parse_args() -> argparse.Namespace:
     p.add_argument("--count", type=int, default=100_000, help="number of Gaussians")
     p.add_argument("--repeats", type=int, default=20)
     p.add_argument("--seed", type=int, default=0)
+    p.add_argument(
+        "--backward-shapes",
+        nargs="*",
+        default=["2x32", "4x64", "8x128", "16x256"],
+        help="CUDA backward launch shapes to time, as ROWSxBATCH (rows of a tile per block, Gaussians per batch)",
+    )
     p.add_argument("--out", default=None, help="write the results as JSON here")
     return p.parse_args()
 
@@ -109,6 +115,37 @@ def stages(scene: dict, cot, repeats: int) -> dict:
     return out
 
 
+def backward_shapes(device, shapes: list[str], setup_backward, backward, repeats: int) -> list[dict]:
+    """The backward timed with other launch shapes, and its gradients against the default shape's."""
+    from monocloth_warp.kernels import splat_raster
+
+    if device.type != "cuda" or not shapes:
+        return []
+    default = splat_raster.BACKWARD_CUDA
+
+    def grads(shape):
+        splat_raster.BACKWARD_CUDA = shape
+        leaf, loss = setup_backward()
+        loss.backward()
+        return [leaf[name].grad for name in GRAD_INPUTS]
+
+    rows = []
+    try:
+        want = grads(default)
+        for text in shapes:
+            r, b = (int(v) for v in text.split("x"))
+            shape = splat_raster.LaunchShape(rows=r, batch=b)
+            got = grads(shape)
+            err = max(
+                float((g - w).abs().max() / w.abs().max().clamp_min(1e-30)) for g, w in zip(got, want, strict=True)
+            )
+            t = timed(device, backward, repeats, lambda: (setup_backward()[1],))
+            rows.append({"shape": text, "wall_ms": t["wall_ms"], "max_rel_diff_vs_default": err})
+    finally:
+        splat_raster.BACKWARD_CUDA = default
+    return rows
+
+
 def main() -> None:
     args = parse_args()
     wp.config.log_level = wp.LOG_WARNING
@@ -131,12 +168,15 @@ def main() -> None:
         with torch.no_grad():
             rasterize_gaussians(**scene)
 
-    def setup_backward():
+    def setup_leaves():
         leaf = dict(scene)
         for name in GRAD_INPUTS:
             leaf[name] = scene[name].detach().clone().requires_grad_()
         render, alpha, _, _ = rasterize_gaussians(**leaf)
-        return ((render * cot[0]).sum() + (alpha * cot[1]).sum(),)
+        return leaf, (render * cot[0]).sum() + (alpha * cot[1]).sum()
+
+    def setup_backward():
+        return (setup_leaves()[1],)
 
     def backward(state):
         state[0].backward()
@@ -155,6 +195,7 @@ def main() -> None:
         "backward": timed(device, backward, args.repeats, setup_backward)
         | device_kernels(device, backward, args.repeats, setup_backward),
         "forward_stages": stages(scene, cot, args.repeats),
+        "backward_shapes": backward_shapes(device, args.backward_shapes, setup_leaves, backward, args.repeats),
     }
     print(f"{result['device']}  {width}x{height}  N={args.count}  intersections={isects}")
     for side in ("forward", "backward"):
@@ -165,6 +206,9 @@ def main() -> None:
             print(f"    {row['ms']:8.3f} ms  ×{row['calls']:<4.1f} {row['kernel']}")
     for name, r in result["forward_stages"].items():
         print(f"stage {name:10s} wall {r['wall_ms']:.3f}  host {r['host_ms']:.3f}")
+    for row in result["backward_shapes"]:
+        diff = row["max_rel_diff_vs_default"]
+        print(f"backward shape {row['shape']:7s} wall {row['wall_ms']:.3f}  grads vs default {diff:.1e}")
     if args.out:
         atomic_write_bytes(args.out, json.dumps(result, indent=2).encode())
 
