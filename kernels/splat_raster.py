@@ -102,6 +102,14 @@ def channel_width(num_channels: int) -> int:
     return CHANNEL_WIDTHS[-1]
 
 
+_BLOCK_COUNT = """
+#if defined(__CUDA_ARCH__)
+return __syncthreads_count(flag);
+#else
+return flag;
+#endif
+"""
+
 _LANE_ANY = """
 #if defined(__CUDA_ARCH__)
 return __any_sync(0xffffffff, flag);
@@ -146,6 +154,10 @@ def _make_kernels(s: type, k: int, fwd: LaunchShape, bwd: LaunchShape):
     # the vote and the sums are that thread's own values.
     @wp.func_native(_LANE_ANY)
     def lane_any(flag: int) -> int: ...
+
+    # How many threads of the block pass a nonzero flag: one barrier (the forward's stop vote).
+    @wp.func_native(_BLOCK_COUNT)
+    def block_count(flag: int) -> int: ...
 
     @wp.func_native(_lane_sum_snippet(GRAD_RECORD))
     def lane_sum_record(v: grad_record) -> grad_record: ...
@@ -428,7 +440,7 @@ def _make_kernels(s: type, k: int, fwd: LaunchShape, bwd: LaunchShape):
                             last = base + j
                             trans = next_trans
                     # every pixel of the block finished: stop loading (the vote is uniform over the block)
-                    if wp.tile_sum(wp.tile(done))[0] == threads:
+                    if block_count(done) == threads:
                         break
                 if inside:
                     i = (cam * height + py) * width + px
