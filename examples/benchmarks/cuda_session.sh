@@ -1,19 +1,18 @@
 #!/usr/bin/env bash
 # CUDA evidence on a borrowed GPU machine that has PyTorch but not warp-lang (the project's `device`
 # tool). One call carries at most 64 MiB, and carried folders do not survive to the next call, so the
-# wheels come in three ignored folders, each copied to a staging folder outside the tree on arrival:
+# wheels come in two ignored folders, each copied to a staging folder outside the tree on arrival:
 #   .gpu1/  warp.so.xz.00, warp-clang.so.xz, warp_slim.tar.xz (warp's wheel without its two libraries)
-#   .gpu2/  warp.so.xz.01; trimesh, libigl, tqdm; gsplat and its pure-python dependencies
-#   .gpu3/  scikit-image, pillow, roma, smplx, lazy_loader, pytorch-msssim; the two entries of the project's body-model
-#           cache (~/.cache/monocloth_warp/body/anny-*.npz) that the default Anny body and its
-#           appearance use, so that the synthetic subject and the fit run without Anny (whose own
-#           cache is 790 MB) on the machine
+#   .gpu2/  warp.so.xz.01; trimesh, libigl, gsplat, roma, smplx, pytorch-msssim (the machine's image
+#           has the rest: scikit-image, pillow, tqdm, rich, jaxtyping, ninja, ...); the two entries of
+#           the project's body-model cache (~/.cache/monocloth_warp/body/anny-*.npz) that the default
+#           Anny body and its appearance use, so that the synthetic subject and the fit run without
+#           Anny (whose own cache is 790 MB) on the machine
 # Calls, back to back (the machine is given back after ~30 s idle):
 #   1. carry .gpu1:  bash examples/benchmarks/cuda_session.sh stage .gpu1
-#   2. carry .gpu2:  bash examples/benchmarks/cuda_session.sh stage .gpu2
-#   3. carry .gpu3:  bash examples/benchmarks/cuda_session.sh stage .gpu3 setup tests bench_small
-#   4. (nothing):    bash examples/benchmarks/cuda_session.sh bench_splat profile
-#   5. (nothing):    bash examples/benchmarks/cuda_session.sh fit_gpu   (again to resume if cut at 600 s)
+#   2. carry .gpu2:  bash examples/benchmarks/cuda_session.sh stage .gpu2 setup tests diag profile bench_splat
+#   3. (nothing):    bash examples/benchmarks/cuda_session.sh fit_gpu   (again to resume if cut at 600 s)
+#   (bench_small: the LBS/graph and cloth benchmarks)
 # Results go to $OUT (the device tool fetches that folder back).
 set -u
 OUT=${OUT:-runs/cuda_session}
