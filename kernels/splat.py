@@ -18,7 +18,8 @@ from . import _checks
 from ._bridge import fresh_empty, launch, to_warp, warp_scope
 from .splat_bin import Intersections, intersect_tiles, tile_grid
 from .splat_project import kernels as project_kernels
-from .splat_raster import GRAD_RECORD, RECORD, channel_width
+from .splat_project import RECORD
+from .splat_raster import GRAD_RECORD, channel_width
 from .splat_raster import kernels as raster_kernels
 
 
@@ -34,6 +35,7 @@ class _Project(torch.autograd.Function):
         depths = torch.empty((num_cams, num_gauss), **opts)
         radii = torch.empty((num_cams, num_gauss, 2), dtype=torch.int32, device=means.device)
         tile_counts = torch.empty((num_cams, num_gauss), dtype=torch.int32, device=means.device)
+        records = torch.empty((num_cams, num_gauss, RECORD), **opts)
         with warp_scope(means.device) as device:
             launch(
                 kern["forward"],
@@ -56,17 +58,18 @@ class _Project(torch.autograd.Function):
                     to_warp(depths),
                     to_warp(radii, wp.vec2i),
                     to_warp(tile_counts),
+                    to_warp(records, kern["record"]),
                 ],
                 device,
             )
         ctx.save_for_backward(means, quats, scales, viewmats, ks, radii, conics)
         ctx.size = (width, height)
-        ctx.mark_non_differentiable(radii, tile_counts)
-        return means2d, conics, depths, radii, tile_counts
+        ctx.mark_non_differentiable(radii, tile_counts, records)
+        return means2d, conics, depths, radii, tile_counts, records
 
     @staticmethod
     @once_differentiable
-    def backward(ctx, v_means2d, v_conics, v_depths, _v_radii, _v_counts):
+    def backward(ctx, v_means2d, v_conics, v_depths, _v_radii, _v_counts, _v_records):
         means, quats, scales, viewmats, ks, radii, conics = ctx.saved_tensors
         kern = project_kernels(means.dtype)
         v_means = fresh_empty(means)
@@ -120,24 +123,16 @@ def _scene_inputs(kern, records, feats, bgs, flat_ids, tile_offsets, meta) -> li
 
 class _Rasterize(torch.autograd.Function):
     @staticmethod
-    def forward(ctx, means2d, conics, depths, opacities, features, backgrounds, radii, isect, width, height):
+    def forward(ctx, means2d, conics, depths, opacities, features, backgrounds, records, isect, width, height):
+        # means2d, conics, depths and opacities carry the gradients; the kernels read their values
+        # from the projection's records (the same numbers, laid out for the rasteriser)
         num_cams, num_gauss = means2d.shape[:2]
         num_channels = features.shape[1]
         k = channel_width(num_channels)
         blocks_per_tile = -(-num_channels // k)
         is_cuda = means2d.device.type == "cuda"
         kern = raster_kernels(means2d.dtype, k, is_cuda)
-        records = torch.cat(
-            [
-                means2d,
-                conics,
-                opacities.expand(num_cams, num_gauss).unsqueeze(-1),
-                depths.unsqueeze(-1),
-                radii.to(means2d.dtype),
-                means2d.new_zeros((num_cams, num_gauss, 1)),
-            ],
-            dim=-1,
-        ).reshape(num_cams * num_gauss, RECORD)
+        records = records.reshape(num_cams * num_gauss, RECORD)
         feats = features.contiguous()
         bgs = backgrounds.contiguous() if backgrounds is not None else feats.new_zeros((num_cams, num_channels))
         pixels = num_cams * height * width
@@ -299,12 +294,12 @@ def rasterize_gaussians(
     α ≤ 0.99, skip α < 1/255, stop before T would drop below 1e-4).
     """
     _validate(means, quats, scales, opacities, features, viewmats, Ks, width, height, backgrounds, near, far)
-    means2d, conics, depths, radii, tile_counts = _Project.apply(
+    means2d, conics, depths, radii, tile_counts, records = _Project.apply(
         means, quats, scales, opacities, viewmats, Ks, width, height, float(near), float(far)
     )
     isect: Intersections = intersect_tiles(means2d, radii, depths, tile_counts, width, height)
     render, alpha, depth = _Rasterize.apply(
-        means2d, conics, depths, opacities, features, backgrounds, radii, isect, width, height
+        means2d, conics, depths, opacities, features, backgrounds, records, isect, width, height
     )
     meta = {
         "radii": radii,

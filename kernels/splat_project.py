@@ -35,6 +35,9 @@ EPS2D = 0.3
 ALPHA_THRESHOLD = 1.0 / 255.0
 #: Side of the square screen tiles (px).
 TILE_SIZE = 16
+#: What the rasteriser reads of one projected Gaussian in one camera, written by the projection:
+#: mean2d (2), conic (3), opacity, depth, radii (2), pad.
+RECORD = 10
 
 
 def _make_kernels(s: type):
@@ -45,6 +48,7 @@ def _make_kernels(s: type):
     mat23 = wp.types.matrix((2, 3), s)
     mat33 = wp.types.matrix((3, 3), s)
     mat44 = wp.types.matrix((4, 4), s)
+    record = wp.types.vector(RECORD, s)
     zero = s(0.0)
     one = s(1.0)
     two = s(2.0)
@@ -128,6 +132,7 @@ def _make_kernels(s: type):
         depths: wp.array2d(dtype=s),  # [C, N] out
         radii: wp.array2d(dtype=wp.vec2i),  # [C, N] out
         tile_counts: wp.array2d(dtype=wp.int32),  # [C, N] out
+        records: wp.array2d(dtype=record),  # [C, N] out, the rasteriser's copy (see RECORD)
     ):
         c, n = wp.tid()
         means2d[c, n] = vec2()
@@ -135,6 +140,7 @@ def _make_kernels(s: type):
         depths[c, n] = zero
         radii[c, n] = wp.vec2i(0, 0)
         tile_counts[c, n] = 0
+        records[c, n] = record()
 
         view = viewmats[c]
         rot_c = camera_rotation(view)
@@ -161,10 +167,12 @@ def _make_kernels(s: type):
         my = k[1, 1] * p[1] / z + k[1, 2]
         if mx + rx <= zero or mx - rx >= s(width) or my + ry <= zero or my - ry >= s(height):
             return
+        conic = vec3(cov2[1, 1] / det, -cov2[0, 1] / det, cov2[0, 0] / det)
         means2d[c, n] = vec2(mx, my)
-        conics[c, n] = vec3(cov2[1, 1] / det, -cov2[0, 1] / det, cov2[0, 0] / det)
+        conics[c, n] = conic
         depths[c, n] = z
         radii[c, n] = wp.vec2i(int(rx), int(ry))
+        records[c, n] = record(mx, my, conic[0], conic[1], conic[2], opacity, z, rx, ry, zero)
         # Tiles whose pixel centres can fall inside the box (the upper bound is inclusive, hence +1).
         x0 = wp.clamp(int(wp.floor((mx - rx) / tile)), 0, tiles_x)
         x1 = wp.clamp(int(wp.floor((mx + rx) / tile)) + 1, 0, tiles_x)
@@ -259,6 +267,7 @@ def _make_kernels(s: type):
         "vec4": vec4,
         "mat33": mat33,
         "mat44": mat44,
+        "record": record,
         "forward": project_forward,
         "backward": project_backward,
     }

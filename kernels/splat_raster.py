@@ -49,7 +49,7 @@ from dataclasses import dataclass
 import warp as wp
 
 from ._bridge import warp_scalar
-from .splat_project import ALPHA_THRESHOLD, TILE_SIZE
+from .splat_project import ALPHA_THRESHOLD, RECORD, TILE_SIZE
 
 #: Largest α one Gaussian may reach (3DGS; gsplat uses 0.999).
 ALPHA_MAX = 0.99
@@ -57,8 +57,6 @@ ALPHA_MAX = 0.99
 TRANSMITTANCE_MIN = 1e-4
 #: The expected depth divides by ``max(alpha, DEPTH_ALPHA_MIN)``.
 DEPTH_ALPHA_MIN = 1e-10
-#: Record of one projected Gaussian in one camera: mean2d (2), conic (3), opacity, depth, radii (2), pad.
-RECORD = 10
 #: Gradient record: mean2d (2), conic (3), opacity, depth, and the number of pixels reached.
 GRAD_RECORD = 8
 #: Channel widths compiled; wider features are split into chunks of the widest.

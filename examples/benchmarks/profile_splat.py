@@ -107,10 +107,10 @@ def stages(scene: dict, cot, repeats: int) -> dict:
     out = {}
     with torch.no_grad():
         out["project"] = timed(device, lambda _: _Project.apply(*args), repeats)
-        m2d, conics, depths, radii, counts = _Project.apply(*args)
+        m2d, conics, depths, radii, counts, records = _Project.apply(*args)
         out["bin"] = timed(device, lambda _: intersect_tiles(m2d, radii, depths, counts, w, h), repeats)
         isect = intersect_tiles(m2d, radii, depths, counts, w, h)
-        raster_args = (m2d, conics, depths, s["opacities"], s["features"], None, radii, isect, w, h)
+        raster_args = (m2d, conics, depths, s["opacities"], s["features"], None, records, isect, w, h)
         out["rasterize"] = timed(device, lambda _: _Rasterize.apply(*raster_args), repeats)
     return out
 
