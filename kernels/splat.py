@@ -17,8 +17,8 @@ from torch.autograd.function import once_differentiable
 from . import _checks
 from ._bridge import fresh_empty, launch, to_warp, warp_scope
 from .splat_bin import Intersections, intersect_tiles, tile_grid
-from .splat_project import kernels as project_kernels
 from .splat_project import RECORD
+from .splat_project import kernels as project_kernels
 from .splat_raster import GRAD_RECORD, channel_width
 from .splat_raster import kernels as raster_kernels
 
