@@ -1,7 +1,8 @@
 """Configuration of a fit: one frozen dataclass per concern, composed into :class:`FitConfig`.
 
 Presets (:func:`preset`): ``fast`` (a smoke run in seconds, CI), ``default`` (the CPU target: the
-default subject in ≤ 10 minutes on a 2-core machine) and ``paper`` (the paper's settings: upsampled
+default subject in ≤ 10 minutes on a 2-core machine; without the stretch and bending terms, see
+:func:`preset`) and ``paper`` (the paper's settings: upsampled
 template, isotropic Gaussians of opacity 1, full schedule; meant for a GPU). The resolved config is
 saved as JSON with every run (:func:`to_json` / :func:`from_json`).
 """
@@ -167,7 +168,15 @@ def preset(name: str) -> FitConfig:
             optim=OptimConfig(steps=12, decomposition_steps=4, checkpoint_every=6, log_every=4),
         )
     if name == "default":
-        return FitConfig(model=ModelConfig(upsampled=False), optim=OptimConfig(steps=1400, decomposition_steps=300))
+        # No stretch or bending terms: their rest shape is the canonical cloth Gaussians, i.e. the body
+        # template's skin-tight surface, so for a loose garment they penalise exactly the deformation
+        # CloSim has to produce (with them its offsets collapse to one rigid shift of the whole garment
+        # and the skirt cannot leave the thighs). Collision and inertia stay.
+        return FitConfig(
+            model=ModelConfig(upsampled=False),
+            loss=LossConfig(stretch=0.0, bending=0.0),
+            optim=OptimConfig(steps=1400, decomposition_steps=300),
+        )
     if name == "paper":
         return FitConfig(
             model=ModelConfig(upsampled=True, avatar=AvatarConfig(isotropic=True, learn_opacity=False)),
