@@ -71,7 +71,7 @@ bench_small() {
 }
 
 profile() {
-    for size in 1920x1080 960x540; do
+    for size in ${PROFILE_SIZES:-1920x1080 960x540}; do
         python3 -P examples/benchmarks/profile_splat.py --device cuda --size $size --count 100000 \
             --out "$OUT/profile_splat_$size.json" 2>&1 | grep -v "^Module" | tee -a "$OUT/profile_splat.txt"
     done
