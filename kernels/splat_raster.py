@@ -27,7 +27,7 @@ to the last bit and the same gradients up to the order of the per-block sums:
 
 * **pixel-major** (CUDA): one thread per pixel. The block's threads load batches of the tile's
   Gaussians cooperatively into shared memory, then each thread composites its pixel against the
-  batch. The backward block is one warp, so the per-Gaussian sum is a vote and warp shuffles.
+  batch. The backward block is one warp, so the per-Gaussian sum is a warp shuffle (``wp.tile_sum``).
 * **Gaussian-major** (CPU, where Warp runs one thread per block): the thread walks the tile's list
   once and visits only the pixels on each Gaussian's ellipse (``row_span``, ``column_span``),
   keeping the block's pixel state in block scratch (shared-storage tiles). An ellipse covers a few
@@ -100,34 +100,6 @@ def channel_width(num_channels: int) -> int:
     return CHANNEL_WIDTHS[-1]
 
 
-_BLOCK_COUNT = """
-#if defined(__CUDA_ARCH__)
-return __syncthreads_count(flag);
-#else
-return flag;
-#endif
-"""
-
-_LANE_ANY = """
-#if defined(__CUDA_ARCH__)
-return __any_sync(0xffffffff, flag);
-#else
-return flag;
-#endif
-"""
-
-
-def _lane_sum_snippet(length: int) -> str:
-    return f"""
-#if defined(__CUDA_ARCH__)
-for (int offset = 16; offset > 0; offset >>= 1)
-    for (int i = 0; i < {length}; ++i)
-        v.c[i] += __shfl_xor_sync(0xffffffff, v.c[i], offset);
-#endif
-return v;
-"""
-
-
 @functools.cache
 def _make_kernels(s: type, k: int, fwd: LaunchShape, bwd: LaunchShape):
     vec_k = wp.types.vector(k, s)
@@ -145,23 +117,6 @@ def _make_kernels(s: type, k: int, fwd: LaunchShape, bwd: LaunchShape):
     tile = TILE_SIZE
     f_rows, f_batch, f_pixels, f_bands = fwd.rows, fwd.batch, TILE_SIZE * fwd.rows, TILE_SIZE // fwd.rows
     b_rows, b_batch, b_pixels, b_bands = bwd.rows, bwd.batch, TILE_SIZE * bwd.rows, TILE_SIZE // bwd.rows
-
-    # Warp-wide vote and sums for the pixel-major backward: a vote, then butterfly shuffles that leave
-    # the warp's sum in every lane, with no shared memory and no barrier (a block-wide ``wp.tile_sum``
-    # pays two barriers and a shared-memory broadcast per call). On the CPU a block is one thread, and
-    # the vote and the sums are that thread's own values.
-    @wp.func_native(_LANE_ANY)
-    def lane_any(flag: int) -> int: ...
-
-    # How many threads of the block pass a nonzero flag: one barrier (the forward's stop vote).
-    @wp.func_native(_BLOCK_COUNT)
-    def block_count(flag: int) -> int: ...
-
-    @wp.func_native(_lane_sum_snippet(GRAD_RECORD))
-    def lane_sum_record(v: grad_record) -> grad_record: ...
-
-    @wp.func_native(_lane_sum_snippet(k))
-    def lane_sum_k(v: vec_k) -> vec_k: ...
 
     @wp.func
     def load_k(a: wp.array2d(dtype=s), row: int, chunk: int) -> vec_k:
@@ -438,7 +393,7 @@ def _make_kernels(s: type, k: int, fwd: LaunchShape, bwd: LaunchShape):
                             last = base + j
                             trans = next_trans
                     # every pixel of the block finished: stop loading (the vote is uniform over the block)
-                    if block_count(done) == threads:
+                    if wp.tile_sum(wp.tile(done))[0] == threads:
                         break
                 if inside:
                     i = (cam * height + py) * width + px
@@ -612,7 +567,6 @@ def _make_kernels(s: type, k: int, fwd: LaunchShape, bwd: LaunchShape):
                             g_rec = grad_record()
                             g_feat = vec_k()
                             row = ids[j] - cam * num_gauss
-                            hit = int(0)
                             if inside and base + j <= last:
                                 dx = r[0] - pxf
                                 dy = r[1] - pyf
@@ -620,17 +574,16 @@ def _make_kernels(s: type, k: int, fwd: LaunchShape, bwd: LaunchShape):
                                 vis = wp.exp(-sigma)
                                 alpha = wp.min(alpha_max, r[5] * vis)
                                 if sigma >= zero and alpha >= alpha_min:
-                                    hit = 1
                                     trans, suffix, suffix_z, g_rec, g_feat = pixel_grads(
                                         r, load_k(features, row, chunk), dx, dy, vis, alpha, v_c, v_a, v_z,
                                         trans_final, trans, suffix, suffix_z,
                                     )  # fmt: skip
-                            # Sum over the block's pixels, then one global add per Gaussian and block;
-                            # Gaussians that reached no pixel here cost one vote (uniform over the warp).
-                            if lane_any(hit) != 0:
-                                sum_rec = lane_sum_record(g_rec)
-                                sum_feat = lane_sum_k(g_feat)
-                                if lane % 32 == 0:  # one add per warp (the CPU's block is one thread)
+                            # Sum over the block's pixels, then one global add per Gaussian and block; skip
+                            # Gaussians that reached no pixel here (the sum is broadcast, so this is uniform).
+                            sum_rec = wp.tile_sum(wp.tile(g_rec, preserve_type=True))[0]
+                            if sum_rec[GRAD_RECORD - 1] > zero:
+                                sum_feat = wp.tile_sum(wp.tile(g_feat, preserve_type=True))[0]
+                                if lane == 0:
                                     wp.atomic_add(v_records, ids[j], sum_rec)
                                     add_k(v_features, row, chunk, sum_feat)
 
@@ -647,8 +600,4 @@ def _make_kernels(s: type, k: int, fwd: LaunchShape, bwd: LaunchShape):
 def kernels(dtype, k: int, is_cuda: bool) -> dict:
     """The forward/backward rasterisation kernels for a torch dtype, channel width and device kind."""
     fwd, bwd = (FORWARD_CUDA, BACKWARD_CUDA) if is_cuda else (FORWARD_CPU, BACKWARD_CPU)
-    if is_cuda and not bwd.gaussian_major and bwd.block_dim(True) % 32:
-        raise ValueError(
-            f"the pixel-major backward sums over whole warps: rows × 16 must be a multiple of 32, got {bwd}"
-        )
     return _make_kernels(warp_scalar(dtype), k, fwd, bwd) | {"fwd_shape": fwd, "bwd_shape": bwd}
