@@ -285,3 +285,40 @@ def test_loop_orders_agree(monkeypatch, forward, backward, dtype):
     for g, w in zip(got, want, strict=True):
         assert torch.equal(g, w)
     assert_close_grads(g_got, g_want, rtol=1e-5 if dtype == torch.float32 else 1e-12)
+
+
+@pytest.mark.parametrize("dtype", [torch.float32, torch.float64])
+def test_binning_emits_exactly_the_projection_tile_counts(device, dtype):
+    # Box edges a hair inside a tile boundary, closer than float32 can tell apart in float64: the
+    # binning must apply the projection's tile rule in the projection's precision, or it would emit
+    # a different number of entries than the slots the prefix sum of the counts reserved.
+    from monocloth_warp.kernels.splat_bin import intersect_tiles
+
+    width, height, size = 70, 50, 16
+    eps = 1e-12 if dtype == torch.float64 else 1e-5
+    r = torch.tensor([[3, 2], [5, 4], [1, 1], [7, 3], [0, 0]], dtype=torch.int32)
+    mx = torch.tensor([16 + 3 - eps, 32 - 5 + eps, 48 + 1 - eps, 10.0, 30.0], dtype=dtype)
+    my = torch.tensor([20.0, 16 + 4 - eps, 32 - 1 + eps, 48 - 3 + eps, 30.0], dtype=dtype)
+
+    def tiles(m, rad, limit):
+        lo = torch.floor((m - rad) / size).long().clamp(0, limit)
+        hi = (torch.floor((m + rad) / size).long() + 1).clamp(0, limit)
+        return lo, hi
+
+    x0, x1 = tiles(mx, r[:, 0].to(dtype), -(-width // size))
+    y0, y1 = tiles(my, r[:, 1].to(dtype), -(-height // size))
+    counts = ((x1 - x0) * (y1 - y0)).to(torch.int32)
+    counts[4] = 0  # culled (radii 0)
+    means2d = torch.stack([mx, my], -1)[None].to(device)
+    depths = torch.tensor([[2.0, 1.0, 3.0, 1.5, 1.0]], dtype=dtype, device=device)
+    isect = intersect_tiles(means2d, r[None].to(device), depths, counts[None].to(device), width, height)
+    assert isect.count == int(counts.sum())
+    ids = isect.flat_ids.cpu()
+    assert torch.equal(torch.bincount(ids.long(), minlength=5).to(torch.int32), counts)
+    offsets = isect.tile_offsets.cpu()
+    tiles_x = isect.tiles_x
+    for t in range(offsets.numel() - 1):
+        members = ids[offsets[t] : offsets[t + 1]].long()
+        tx, ty = t % tiles_x, t // tiles_x
+        assert bool(((x0[members] <= tx) & (tx < x1[members]) & (y0[members] <= ty) & (ty < y1[members])).all())
+        assert bool((depths[0, members].cpu().diff() >= 0).all())  # front to back
