@@ -22,7 +22,9 @@ from __future__ import annotations
 import argparse
 import json
 import statistics
+import sys
 import time
+from pathlib import Path
 
 import torch
 import warp as wp
@@ -31,7 +33,9 @@ from monocloth_warp.data.files import atomic_write_bytes
 from monocloth_warp.kernels import rasterize_gaussians
 from monocloth_warp.kernels.reference.splat import random_scene
 
-GRAD_INPUTS = ("means", "quats", "scales", "opacities", "features")
+# the benchmark's scene conventions (this folder; also when run with ``python -P``)
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from bench_splat import GRAD_INPUTS, cotangents, leaves
 
 
 def parse_args() -> argparse.Namespace:
@@ -95,7 +99,7 @@ def device_kernels(device: torch.device, fn, repeats: int, setup=lambda: None) -
     return {"device_ms": sum(r["ms"] for r in rows), "top": rows[:10]}
 
 
-def stages(scene: dict, cot, repeats: int) -> dict:
+def stages(scene: dict, repeats: int) -> dict:
     """Each stage of a call alone (synchronised around it)."""
     from monocloth_warp.kernels.splat import _Project, _Rasterize
     from monocloth_warp.kernels.splat_bin import intersect_tiles
@@ -103,7 +107,7 @@ def stages(scene: dict, cot, repeats: int) -> dict:
     device = scene["means"].device
     s = scene
     w, h = s["width"], s["height"]
-    args = (s["means"], s["quats"], s["scales"], s["opacities"], s["viewmats"], s["Ks"], w, h, 0.01, 1e4)
+    args = (s["means"], s["quats"], s["scales"], s["opacities"], s["viewmats"], s["Ks"], w, h, s["near"], s["far"])
     out = {}
     with torch.no_grad():
         out["project"] = timed(device, lambda _: _Project.apply(*args), repeats)
@@ -158,20 +162,14 @@ def main() -> None:
         raise SystemExit(f"--size: expected WxH such as 1920x1080, got {args.size!r}") from None
     scene = random_scene(args.count, 1, width, height, seed=args.seed, dtype=torch.float32, device=device)
     scene.update(backgrounds=None, near=0.01, far=1e4)
-    gen = torch.Generator().manual_seed(args.seed)
-    cot = (
-        torch.randn(1, height, width, 3, generator=gen).to(device),
-        torch.randn(1, height, width, 1, generator=gen).to(device),
-    )
+    cot = cotangents(scene, args.seed)
 
     def forward(_):
         with torch.no_grad():
             rasterize_gaussians(**scene)
 
     def setup_leaves():
-        leaf = dict(scene)
-        for name in GRAD_INPUTS:
-            leaf[name] = scene[name].detach().clone().requires_grad_()
+        leaf = leaves(scene)
         render, alpha, _, _ = rasterize_gaussians(**leaf)
         return leaf, (render * cot[0]).sum() + (alpha * cot[1]).sum()
 
@@ -194,7 +192,7 @@ def main() -> None:
         "forward": timed(device, forward, args.repeats) | device_kernels(device, forward, args.repeats),
         "backward": timed(device, backward, args.repeats, setup_backward)
         | device_kernels(device, backward, args.repeats, setup_backward),
-        "forward_stages": stages(scene, cot, args.repeats),
+        "forward_stages": stages(scene, args.repeats),
         "backward_shapes": backward_shapes(device, args.backward_shapes, setup_leaves, backward, args.repeats),
     }
     print(f"{result['device']}  {width}x{height}  N={args.count}  intersections={isects}")
