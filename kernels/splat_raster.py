@@ -78,6 +78,11 @@ class LaunchShape:
     rows: int
     batch: int
     gaussian_major: bool = False
+    #: Pixel-major on CUDA only: reduce with CUDA's warp intrinsics instead of Warp's block-wide tile
+    #: reductions: the backward's per-Gaussian sums become a warp vote and butterfly shuffles with one
+    #: global add per warp (``rows`` × 16 must be a multiple of 32), the forward's stop vote one
+    #: ``__syncthreads_count``. ``wp.tile_sum`` pays two barriers and a shared-memory broadcast a call.
+    native_sums: bool = False
 
     def block_dim(self, is_cuda: bool) -> int:
         return TILE_SIZE * self.rows if is_cuda and not self.gaussian_major else 1
@@ -90,6 +95,34 @@ BACKWARD_CUDA = LaunchShape(rows=2, batch=32)
 #: On the CPU one thread walks each whole tile's list once per pass.
 FORWARD_CPU = LaunchShape(rows=16, batch=0, gaussian_major=True)
 BACKWARD_CPU = LaunchShape(rows=16, batch=0, gaussian_major=True)
+
+
+_BLOCK_COUNT = """
+#if defined(__CUDA_ARCH__)
+return __syncthreads_count(flag);
+#else
+return flag;
+#endif
+"""
+
+_LANE_ANY = """
+#if defined(__CUDA_ARCH__)
+return __any_sync(0xffffffff, flag);
+#else
+return flag;
+#endif
+"""
+
+
+def _lane_sum_snippet(length: int) -> str:
+    return f"""
+#if defined(__CUDA_ARCH__)
+for (int offset = 16; offset > 0; offset >>= 1)
+    for (int i = 0; i < {length}; ++i)
+        v.c[i] += __shfl_xor_sync(0xffffffff, v.c[i], offset);
+#endif
+return v;
+"""
 
 
 def channel_width(num_channels: int) -> int:
@@ -117,6 +150,22 @@ def _make_kernels(s: type, k: int, fwd: LaunchShape, bwd: LaunchShape):
     tile = TILE_SIZE
     f_rows, f_batch, f_pixels, f_bands = fwd.rows, fwd.batch, TILE_SIZE * fwd.rows, TILE_SIZE // fwd.rows
     b_rows, b_batch, b_pixels, b_bands = bwd.rows, bwd.batch, TILE_SIZE * bwd.rows, TILE_SIZE // bwd.rows
+    f_native, b_native = fwd.native_sums, bwd.native_sums
+
+    # CUDA's warp vote and butterfly sums (every lane ends with the warp's sum; no shared memory, no
+    # barrier) and the block-wide count of nonzero flags; on the CPU a block is one thread, and these
+    # are that thread's own values.
+    @wp.func_native(_LANE_ANY)
+    def lane_any(flag: int) -> int: ...
+
+    @wp.func_native(_BLOCK_COUNT)
+    def block_count(flag: int) -> int: ...
+
+    @wp.func_native(_lane_sum_snippet(GRAD_RECORD))
+    def lane_sum_record(v: grad_record) -> grad_record: ...
+
+    @wp.func_native(_lane_sum_snippet(k))
+    def lane_sum_k(v: vec_k) -> vec_k: ...
 
     @wp.func
     def load_k(a: wp.array2d(dtype=s), row: int, chunk: int) -> vec_k:
@@ -393,8 +442,12 @@ def _make_kernels(s: type, k: int, fwd: LaunchShape, bwd: LaunchShape):
                             last = base + j
                             trans = next_trans
                     # every pixel of the block finished: stop loading (the vote is uniform over the block)
-                    if wp.tile_sum(wp.tile(done))[0] == threads:
-                        break
+                    if wp.static(f_native):
+                        if block_count(done) == threads:
+                            break
+                    else:
+                        if wp.tile_sum(wp.tile(done))[0] == threads:
+                            break
                 if inside:
                     i = (cam * height + py) * width + px
                     store_pixel(
@@ -567,6 +620,7 @@ def _make_kernels(s: type, k: int, fwd: LaunchShape, bwd: LaunchShape):
                             g_rec = grad_record()
                             g_feat = vec_k()
                             row = ids[j] - cam * num_gauss
+                            hit = int(0)
                             if inside and base + j <= last:
                                 dx = r[0] - pxf
                                 dy = r[1] - pyf
@@ -574,18 +628,29 @@ def _make_kernels(s: type, k: int, fwd: LaunchShape, bwd: LaunchShape):
                                 vis = wp.exp(-sigma)
                                 alpha = wp.min(alpha_max, r[5] * vis)
                                 if sigma >= zero and alpha >= alpha_min:
+                                    hit = 1
                                     trans, suffix, suffix_z, g_rec, g_feat = pixel_grads(
                                         r, load_k(features, row, chunk), dx, dy, vis, alpha, v_c, v_a, v_z,
                                         trans_final, trans, suffix, suffix_z,
                                     )  # fmt: skip
-                            # Sum over the block's pixels, then one global add per Gaussian and block; skip
-                            # Gaussians that reached no pixel here (the sum is broadcast, so this is uniform).
-                            sum_rec = wp.tile_sum(wp.tile(g_rec, preserve_type=True))[0]
-                            if sum_rec[GRAD_RECORD - 1] > zero:
-                                sum_feat = wp.tile_sum(wp.tile(g_feat, preserve_type=True))[0]
-                                if lane == 0:
-                                    wp.atomic_add(v_records, ids[j], sum_rec)
-                                    add_k(v_features, row, chunk, sum_feat)
+                            if wp.static(b_native):
+                                # Sum over each warp's pixels, one global add per Gaussian and warp;
+                                # Gaussians that reached none of them cost one vote (uniform over the warp).
+                                if lane_any(hit) != 0:
+                                    sum_rec = lane_sum_record(g_rec)
+                                    sum_feat = lane_sum_k(g_feat)
+                                    if lane % 32 == 0:
+                                        wp.atomic_add(v_records, ids[j], sum_rec)
+                                        add_k(v_features, row, chunk, sum_feat)
+                            else:
+                                # Sum over the block's pixels, then one global add per Gaussian and block;
+                                # skip Gaussians that reached no pixel here (the sum is broadcast: uniform).
+                                sum_rec = wp.tile_sum(wp.tile(g_rec, preserve_type=True))[0]
+                                if sum_rec[GRAD_RECORD - 1] > zero:
+                                    sum_feat = wp.tile_sum(wp.tile(g_feat, preserve_type=True))[0]
+                                    if lane == 0:
+                                        wp.atomic_add(v_records, ids[j], sum_rec)
+                                        add_k(v_features, row, chunk, sum_feat)
 
     return {
         "record": record,
@@ -600,4 +665,9 @@ def _make_kernels(s: type, k: int, fwd: LaunchShape, bwd: LaunchShape):
 def kernels(dtype, k: int, is_cuda: bool) -> dict:
     """The forward/backward rasterisation kernels for a torch dtype, channel width and device kind."""
     fwd, bwd = (FORWARD_CUDA, BACKWARD_CUDA) if is_cuda else (FORWARD_CPU, BACKWARD_CPU)
+    for name, shape in (("forward", fwd), ("backward", bwd)):
+        if shape.native_sums and shape.gaussian_major:
+            raise ValueError(f"the {name} launch shape {shape}: native_sums needs the pixel-major order")
+    if bwd.native_sums and bwd.block_dim(True) % 32:
+        raise ValueError(f"the backward's native warp sums need rows × 16 to be a multiple of 32, got {bwd}")
     return _make_kernels(warp_scalar(dtype), k, fwd, bwd) | {"fwd_shape": fwd, "bwd_shape": bwd}

@@ -65,6 +65,11 @@ def parse_args() -> argparse.Namespace:
     p.add_argument("--warmup", type=int, default=None, help="untimed runs first (default: CPU 1, CUDA 3)")
     p.add_argument("--ref-pairs", type=float, default=8e6, help="CPU: pixel-Gaussian pairs the reference is timed on")
     p.add_argument("--seed", type=int, default=0)
+    p.add_argument(
+        "--native-sums",
+        action="store_true",
+        help="CUDA: the rasteriser's warp-intrinsic reductions instead of Warp's tile sums (LaunchShape.native_sums)",
+    )
     p.add_argument("--out", default=None, help="write the results as JSON here")
     return p.parse_args()
 
@@ -291,6 +296,13 @@ def main() -> None:
     if device.type == "cuda" and not torch.cuda.is_available():
         raise SystemExit("--device cuda: torch sees no CUDA device")
     sizes, counts, repeats = defaults(args)
+    if args.native_sums:
+        from dataclasses import replace
+
+        from monocloth_warp.kernels import splat_raster
+
+        splat_raster.FORWARD_CUDA = replace(splat_raster.FORWARD_CUDA, native_sums=True)
+        splat_raster.BACKWARD_CUDA = replace(splat_raster.BACKWARD_CUDA, native_sums=True)
     warmup = args.warmup if args.warmup is not None else (3 if device.type == "cuda" else 1)
     timer = Timer(device, warmup, repeats)
     have_gsplat = False
@@ -356,6 +368,7 @@ def main() -> None:
             "warp": wp.__version__,
             "repeats": repeats,
             "warmup": warmup,
+            "native_sums": args.native_sums,
             "rows": rows,
         }
         atomic_write_bytes(args.out, json.dumps(result, indent=2).encode())

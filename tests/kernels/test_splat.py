@@ -8,6 +8,7 @@ import torch
 from monocloth_warp.kernels import rasterize_gaussians, splat_raster
 from monocloth_warp.kernels import reference as ref
 from monocloth_warp.kernels.reference.splat import random_scene
+from monocloth_warp.kernels.splat_raster import BACKWARD_CPU as BACKWARD_CPU_DEFAULT
 from monocloth_warp.kernels.splat_raster import LaunchShape
 
 GRAD_INPUTS = ("means", "quats", "scales", "opacities", "features", "backgrounds")
@@ -256,6 +257,51 @@ def test_launch_shapes_do_not_change_the_result(monkeypatch, forward, backward):
     monkeypatch.setattr(splat_raster, "BACKWARD_CPU", backward)
     _, meta, _ = compare(scene, "cpu")
     assert meta["num_intersections"] / (3 * 2) > 1.5 * forward.batch  # several batches per tile
+
+
+NATIVE = (LaunchShape(16, 256, native_sums=True), LaunchShape(2, 32, native_sums=True))
+
+
+@pytest.mark.parametrize(
+    "backward",
+    [NATIVE[1], LaunchShape(4, 64, native_sums=True)],
+    ids=["one-warp", "two-warps"],
+)
+@pytest.mark.parametrize("dtype", [torch.float32, torch.float64])
+def test_native_warp_sums_agree_with_block_sums(monkeypatch, device, backward, dtype):
+    # CUDA's warp vote/shuffle sums (one add per warp; blocks of one and of two warps) and the
+    # __syncthreads_count stop vote against Warp's block-wide tile sums: the same image to the last
+    # bit and the same gradients up to the order of the sums. On the CPU a block is one thread and
+    # the intrinsics are that thread's values, so this checks the fallback path there.
+    scene = random_scene(600, 2, 37, 29, 11, seed=13, scale=3.0)
+    scene["opacities"][::3] = 1.0
+    cot = random_cotangents(scene)
+    prefix = "CUDA" if device.type == "cuda" else "CPU"
+    results = []
+    for fwd, bwd in ((NATIVE[0], backward), (splat_raster.FORWARD_CUDA, splat_raster.BACKWARD_CUDA)):
+        monkeypatch.setattr(splat_raster, f"FORWARD_{prefix}", fwd)
+        monkeypatch.setattr(splat_raster, f"BACKWARD_{prefix}", bwd)
+        results.append(run(rasterize_gaussians, scene, dtype, device, cot))
+    (got, meta, g_got), (want, _, g_want) = results
+    assert meta["num_intersections"] > 20 * 6
+    for g, w in zip(got, want, strict=True):
+        assert torch.equal(g, w)
+    assert_close_grads(g_got, g_want, rtol=1e-5 if dtype == torch.float32 else 1e-12)
+
+
+@pytest.mark.parametrize(
+    ("forward", "backward", "message"),
+    [
+        (LaunchShape(16, 0, gaussian_major=True, native_sums=True), BACKWARD_CPU_DEFAULT, "pixel-major"),
+        (splat_raster.FORWARD_CUDA, LaunchShape(1, 16, native_sums=True), "multiple of 32"),
+    ],
+    ids=["gaussian-major", "half-warp"],
+)
+def test_native_sums_refuse_launch_shapes_they_cannot_serve(monkeypatch, forward, backward, message):
+    monkeypatch.setattr(splat_raster, "FORWARD_CPU", forward)
+    monkeypatch.setattr(splat_raster, "BACKWARD_CPU", backward)
+    with pytest.raises(ValueError, match=message):
+        rasterize_gaussians(**random_scene(20, 1, 16, 16, seed=1))
 
 
 GAUSSIAN_MAJOR = (LaunchShape(16, 0, gaussian_major=True), LaunchShape(4, 0, gaussian_major=True))
