@@ -83,6 +83,9 @@ class LaunchShape:
     #: global add per warp (``rows`` × 16 must be a multiple of 32), the forward's stop vote one
     #: ``__syncthreads_count``. ``wp.tile_sum`` pays two barriers and a shared-memory broadcast a call.
     native_sums: bool = False
+    #: CUDA: compile with ``--use_fast_math`` (approximate float32 ``exp``, division and square root,
+    #: denormals flushed; what gsplat's build uses). The CPU and float64 are unaffected.
+    fast_math: bool = False
 
     def block_dim(self, is_cuda: bool) -> int:
         return TILE_SIZE * self.rows if is_cuda and not self.gaussian_major else 1
@@ -305,7 +308,7 @@ def _make_kernels(s: type, k: int, fwd: LaunchShape, bwd: LaunchShape):
             out_trans[i] = trans
             out_last[i] = wp.int32(last)
 
-    @wp.kernel(enable_backward=False, module="unique")
+    @wp.kernel(enable_backward=False, module="unique", module_options={"fast_math": fwd.fast_math})
     def rasterize_forward(
         records: wp.array(dtype=record),  # [C·N]
         features: wp.array2d(dtype=s),  # [N, D]
@@ -454,7 +457,7 @@ def _make_kernels(s: type, k: int, fwd: LaunchShape, bwd: LaunchShape):
                         out_render, out_alpha, out_depth, out_trans, out_last, i, chunk, acc, bg, depth, trans, last
                     )
 
-    @wp.kernel(enable_backward=False, module="unique")
+    @wp.kernel(enable_backward=False, module="unique", module_options={"fast_math": bwd.fast_math})
     def rasterize_backward(
         records: wp.array(dtype=record),  # [C·N]
         features: wp.array2d(dtype=s),  # [N, D]

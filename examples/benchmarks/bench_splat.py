@@ -70,6 +70,11 @@ def parse_args() -> argparse.Namespace:
         action="store_true",
         help="CUDA: the rasteriser's warp-intrinsic reductions instead of Warp's tile sums (LaunchShape.native_sums)",
     )
+    p.add_argument(
+        "--fast-math",
+        action="store_true",
+        help="CUDA: the rasteriser compiled with --use_fast_math, as gsplat is (LaunchShape.fast_math)",
+    )
     p.add_argument("--out", default=None, help="write the results as JSON here")
     return p.parse_args()
 
@@ -296,13 +301,14 @@ def main() -> None:
     if device.type == "cuda" and not torch.cuda.is_available():
         raise SystemExit("--device cuda: torch sees no CUDA device")
     sizes, counts, repeats = defaults(args)
-    if args.native_sums:
+    variant = {k: True for k, on in (("native_sums", args.native_sums), ("fast_math", args.fast_math)) if on}
+    if variant:
         from dataclasses import replace
 
         from monocloth_warp.kernels import splat_raster
 
-        splat_raster.FORWARD_CUDA = replace(splat_raster.FORWARD_CUDA, native_sums=True)
-        splat_raster.BACKWARD_CUDA = replace(splat_raster.BACKWARD_CUDA, native_sums=True)
+        splat_raster.FORWARD_CUDA = replace(splat_raster.FORWARD_CUDA, **variant)
+        splat_raster.BACKWARD_CUDA = replace(splat_raster.BACKWARD_CUDA, **variant)
     warmup = args.warmup if args.warmup is not None else (3 if device.type == "cuda" else 1)
     timer = Timer(device, warmup, repeats)
     have_gsplat = False
@@ -369,6 +375,7 @@ def main() -> None:
             "repeats": repeats,
             "warmup": warmup,
             "native_sums": args.native_sums,
+            "fast_math": args.fast_math,
             "rows": rows,
         }
         atomic_write_bytes(args.out, json.dumps(result, indent=2).encode())

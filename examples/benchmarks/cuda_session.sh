@@ -12,7 +12,7 @@
 #   1. carry .gpu1:  bash examples/benchmarks/cuda_session.sh stage .gpu1
 #   2. carry .gpu2:  bash examples/benchmarks/cuda_session.sh stage .gpu2 setup tests diag profile bench_splat
 #   3. (nothing):    bash examples/benchmarks/cuda_session.sh fit_gpu   (again to resume if cut at 600 s)
-#   (bench_small: the LBS/graph and cloth benchmarks; bench_native: bench_splat with native_sums)
+#   (bench_small: the LBS/graph and cloth benchmarks; bench_variants: bench_splat with native_sums / fast_math)
 # Results go to $OUT (the device tool fetches that folder back).
 set -u
 OUT=${OUT:-runs/cuda_session}
@@ -82,9 +82,12 @@ bench_splat() {
         --out "$OUT/bench_splat_cuda.json" 2>&1 | tee "$OUT/bench_splat_cuda.txt" | tail -30
 }
 
-bench_native() {  # bench_splat with LaunchShape.native_sums (CUDA warp intrinsics), gsplat alongside again
-    MAX_JOBS=${MAX_JOBS:-16} python3 examples/benchmarks/bench_splat.py --device cuda --native-sums \
-        --out "$OUT/bench_splat_cuda_native.json" 2>&1 | tee "$OUT/bench_splat_cuda_native.txt" | tail -30
+bench_variants() {  # bench_splat with LaunchShape.native_sums / fast_math, gsplat alongside again
+    for flags in "--native-sums" "--fast-math" "--native-sums --fast-math"; do
+        name=$(echo $flags | tr -d ' -')
+        MAX_JOBS=${MAX_JOBS:-16} python3 examples/benchmarks/bench_splat.py --device cuda $flags --sizes 1920x1080 --counts 100000 500000 \
+            --out "$OUT/bench_splat_cuda_$name.json" 2>&1 | tee "$OUT/bench_splat_cuda_$name.txt" | tail -12
+    done
 }
 
 fit_gpu() {

@@ -48,9 +48,9 @@ def parse_args() -> argparse.Namespace:
     p.add_argument(
         "--backward-shapes",
         nargs="*",
-        default=["2x32", "4x64", "8x128", "16x256", "2x32n", "4x64n", "8x128n"],
+        default=["2x32", "4x64", "8x128", "16x256", "2x32n", "4x64n", "8x128n", "2x32f", "2x32nf"],
         help="CUDA backward launch shapes to time, as ROWSxBATCH (rows of a tile per block, Gaussians per "
-        "batch), with a trailing n for the warp-intrinsic sums (LaunchShape.native_sums)",
+        "batch), then n for the warp-intrinsic sums (LaunchShape.native_sums), f for fast math",
     )
     p.add_argument("--out", default=None, help="write the results as JSON here")
     return p.parse_args()
@@ -138,8 +138,10 @@ def backward_shapes(device, shapes: list[str], setup_backward, backward, repeats
     try:
         want = grads(default)
         for text in shapes:
-            r, b = (int(v) for v in text.removesuffix("n").split("x"))
-            shape = splat_raster.LaunchShape(rows=r, batch=b, native_sums=text.endswith("n"))
+            numbers = text.rstrip("nf")
+            flags = text[len(numbers) :]
+            r, b = (int(v) for v in numbers.split("x"))
+            shape = splat_raster.LaunchShape(rows=r, batch=b, native_sums="n" in flags, fast_math="f" in flags)
             got = grads(shape)
             err = max(
                 float((g - w).abs().max() / w.abs().max().clamp_min(1e-30)) for g, w in zip(got, want, strict=True)

@@ -72,7 +72,14 @@ def test_matches_reference_float64(device, num, cams, width, height, channels):
     assert_close_grads(g_got, g_want, rtol=1e-9)
 
 
-def test_float32_matches_float64_reference(device):
+@pytest.mark.parametrize("variant", [{}, {"fast_math": True}, {"fast_math": True, "native_sums": True}],
+                         ids=["plain", "fast-math", "fast-math-native-sums"])  # fmt: skip
+def test_float32_matches_float64_reference(monkeypatch, device, variant):
+    # fast math (CUDA only; ignored by the CPU) approximates exp and division: still within float32 limits
+    from dataclasses import replace
+
+    for name in ("FORWARD_CUDA", "BACKWARD_CUDA"):
+        monkeypatch.setattr(splat_raster, name, replace(getattr(splat_raster, name), **variant))
     scene = random_scene(120, 2, 40, 28, 3, seed=3, scale=2.0)
     cot = random_cotangents(scene)
     got, _, g_got = run(rasterize_gaussians, scene, torch.float32, device, cot)
