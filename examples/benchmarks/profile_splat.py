@@ -48,7 +48,7 @@ def parse_args() -> argparse.Namespace:
     p.add_argument(
         "--backward-shapes",
         nargs="*",
-        default=["2x32", "4x64", "8x128", "16x256", "2x32n", "4x64n", "8x128n", "2x32f", "2x32nf"],
+        default="2x32 4x64 8x128 16x256 2x32n 4x64n 8x128n 16x256n 16x64n 2x32nf 16x256nf".split(),
         help="CUDA backward launch shapes to time, as ROWSxBATCH (rows of a tile per block, Gaussians per "
         "batch), then n for the warp-intrinsic sums (LaunchShape.native_sums), f for fast math",
     )
