@@ -75,9 +75,11 @@ def test_matches_reference_float64(device, num, cams, width, height, channels):
 @pytest.mark.parametrize("variant", [{}, {"fast_math": True}, {"fast_math": True, "native_sums": True}],
                          ids=["plain", "fast-math", "fast-math-native-sums"])  # fmt: skip
 def test_float32_matches_float64_reference(monkeypatch, device, variant):
-    # fast math (CUDA only; ignored by the CPU) approximates exp and division: still within float32 limits
+    # fast math approximates exp and division: still within float32 limits
     from dataclasses import replace
 
+    if variant and device.type != "cuda":
+        pytest.skip("fast math is a CUDA compile option (the CPU build ignores it)")
     for name in ("FORWARD_CUDA", "BACKWARD_CUDA"):
         monkeypatch.setattr(splat_raster, name, replace(getattr(splat_raster, name), **variant))
     scene = random_scene(120, 2, 40, 28, 3, seed=3, scale=2.0)
