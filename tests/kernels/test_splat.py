@@ -273,8 +273,8 @@ NATIVE = (LaunchShape(16, 256, native_sums=True), LaunchShape(2, 32, native_sums
 
 @pytest.mark.parametrize(
     "backward",
-    [NATIVE[1], LaunchShape(4, 64, native_sums=True)],
-    ids=["one-warp", "two-warps"],
+    [NATIVE[1], LaunchShape(4, 64, native_sums=True), LaunchShape(16, 256, native_sums=True)],
+    ids=["one-warp", "two-warps", "whole-tile"],
 )
 @pytest.mark.parametrize("dtype", [torch.float32, torch.float64])
 def test_native_warp_sums_agree_with_block_sums(monkeypatch, device, backward, dtype):
