@@ -32,6 +32,8 @@ def _init_warp() -> None:
 def warp_device(device: torch.device) -> wp.context.Device:
     """The Warp device that aliases a torch device (``cpu`` or ``cuda:i``)."""
     _init_warp()
+    if device.type == "cuda" and device.index is None:  # "cuda": torch's current CUDA device
+        device = torch.device("cuda", torch.cuda.current_device())
     return wp.device_from_torch(device)
 
 

@@ -3,16 +3,18 @@
 # tool). One call carries at most 64 MiB, and carried folders do not survive to the next call, so the
 # wheels come in two ignored folders, each copied to a staging folder outside the tree on arrival:
 #   .gpu1/  warp.so.xz.00, warp-clang.so.xz, warp_slim.tar.xz (warp's wheel without its two libraries)
-#   .gpu2/  warp.so.xz.01; trimesh, libigl, gsplat, roma, smplx, pytorch-msssim (the machine's image
-#           has the rest: scikit-image, pillow, tqdm, rich, jaxtyping, ninja, ...); the two entries of
-#           the project's body-model cache (~/.cache/monocloth_warp/body/anny-*.npz) that the default
-#           Anny body and its appearance use, so that the synthetic subject and the fit run without
-#           Anny (whose own cache is 790 MB) on the machine
-# Calls, back to back (the machine is given back after ~30 s idle):
+#   .gpu2/  warp.so.xz.01; trimesh, libigl, roma, smplx, pytorch-msssim, plyfile, imageio (the
+#           machine's image has the rest: scikit-image, pillow, tqdm, rich, jaxtyping, ninja, opencv,
+#           scipy, ...); the two entries of the project's body-model cache
+#           (~/.cache/monocloth_warp/body/anny-*.npz) that the default Anny body and its appearance
+#           use, so that the synthetic subject and the fit run without Anny (whose own cache is 790 MB)
+#   .gpu3/  gsplat (the splatting benchmark only)
+# Calls, back to back (the machine is given back after ~30 s idle; a fresh one needs 1 and 2 again):
 #   1. carry .gpu1:  bash examples/benchmarks/cuda_session.sh stage .gpu1
-#   2. carry .gpu2:  bash examples/benchmarks/cuda_session.sh stage .gpu2 setup tests diag profile bench_splat
-#   3. (nothing):    bash examples/benchmarks/cuda_session.sh fit_gpu   (again to resume if cut at 600 s)
-#   (bench_small: the LBS/graph and cloth benchmarks; bench_variants: bench_splat with native_sums / fast_math)
+#   2. carry .gpu2:  bash examples/benchmarks/cuda_session.sh stage .gpu2 setup tests fit_gpu
+#   3. carry .gpu3:  bash examples/benchmarks/cuda_session.sh stage .gpu3 setup profile bench_splat bench_variants
+#   (fit_gpu again resumes a fit cut at 600 s; bench_small: the LBS/graph and cloth benchmarks;
+#   bench_variants: bench_splat with native_sums / fast_math)
 # Results go to $OUT (the device tool fetches that folder back).
 set -u
 OUT=${OUT:-runs/cuda_session}
@@ -35,7 +37,15 @@ setup() {
         tar xJf "$STAGE"/warp_slim.tar.xz -C "$SITE"
         cat "$STAGE"/warp.so.xz.00 "$STAGE"/warp.so.xz.01 | xz -d > "$SITE/warp/bin/warp.so"
         xz -dc "$STAGE"/warp-clang.so.xz > "$SITE/warp/bin/warp-clang.so"
-        python3 -m pip install -q --no-deps --no-index --no-compile --target "$SITE" "$STAGE"/*.whl
+    fi
+    for wheel in "$STAGE"/*.whl; do  # each staged wheel once (gsplat's folder may come later)
+        marker="$SITE/.installed-$(basename "$wheel")"
+        [ -f "$marker" ] || { python3 -m pip install -q --no-deps --no-index --no-compile --target "$SITE" "$wheel" && touch "$marker"; }
+    done
+    # imageio-ffmpeg's wheel (68 MB, an ffmpeg binary) is over what a call carries; the fit and the
+    # tests write no video, so a stand-in lets monocloth_warp.export import.
+    if ! python3 -c "import imageio_ffmpeg" 2>/dev/null; then
+        mkdir -p "$SITE/imageio_ffmpeg" && echo "# stand-in: no video is written here" > "$SITE/imageio_ffmpeg/__init__.py"
     fi
     # The body-model cache entries were built with anny 0.6.2 and their keys name its version, which
     # is read from the package's metadata; the package itself (48 MB) is not needed to read them.

@@ -90,3 +90,16 @@ def test_cloth_energies(energy, device, gen):
     positions = rest + 0.1 * rnd(gen, 12, 3).to(device)
     fn = getattr(K, energy)
     check_same(lambda positions: fn(positions, faces, rest), {"positions": positions}, ["positions"])
+
+
+def test_a_device_without_an_index_is_the_current_one(device):
+    # torch.device("cuda") has no index: ops (and `--device cuda` on the command line) must run on
+    # torch's current CUDA device instead of failing inside Warp's device lookup.
+    from monocloth_warp.kernels._bridge import warp_device
+
+    bare = torch.device(device.type)
+    assert warp_device(bare) == warp_device(torch.device(device.type, 0) if device.type == "cuda" else device)
+    scene = random_scene(10, 1, 16, 16, seed=1)
+    scene = {k: v.to(bare) if torch.is_tensor(v) else v for k, v in scene.items()}
+    render, _, _, _ = K.rasterize_gaussians(**scene)
+    assert render.device.type == device.type
