@@ -172,10 +172,15 @@ def preset(name: str) -> FitConfig:
         # template's skin-tight surface, so for a loose garment they penalise exactly the deformation
         # CloSim has to produce (with them its offsets collapse to one rigid shift of the whole garment
         # and the skirt cannot leave the thighs). Collision and inertia stay.
+        # CloSim at 5× the base rate, the offset L2 at 0.1 and λ_N at 10 (the paper's 5): in this short
+        # schedule CloSim's offsets otherwise stay too small for the hem to reach the dress's silhouette
+        # (uncovered dress pixels on held-out frames 3.6 % → 1.4 % at 192², 750 steps).
         return FitConfig(
             model=ModelConfig(upsampled=False),
-            loss=LossConfig(stretch=0.0, bending=0.0),
-            optim=OptimConfig(steps=1400, decomposition_steps=300),
+            loss=LossConfig(stretch=0.0, bending=0.0, normal=10.0, offset=0.1),
+            optim=OptimConfig(
+                steps=1400, decomposition_steps=300, lr_scale={**OptimConfig().lr_scale, "closim": 5.0}
+            ),
         )
     if name == "paper":
         return FitConfig(
