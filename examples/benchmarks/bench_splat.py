@@ -66,14 +66,10 @@ def parse_args() -> argparse.Namespace:
     p.add_argument("--ref-pairs", type=float, default=8e6, help="CPU: pixel-Gaussian pairs the reference is timed on")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument(
-        "--native-sums",
+        "--plain",
         action="store_true",
-        help="CUDA: the rasteriser's warp-intrinsic reductions instead of Warp's tile sums (LaunchShape.native_sums)",
-    )
-    p.add_argument(
-        "--fast-math",
-        action="store_true",
-        help="CUDA: the rasteriser compiled with --use_fast_math, as gsplat is (LaunchShape.fast_math)",
+        help="CUDA: the rasteriser with Warp's tile sums and exact math instead of the defaults' warp "
+        "intrinsics and fast math (LaunchShape.native_sums, LaunchShape.fast_math)",
     )
     p.add_argument("--out", default=None, help="write the results as JSON here")
     return p.parse_args()
@@ -301,14 +297,14 @@ def main() -> None:
     if device.type == "cuda" and not torch.cuda.is_available():
         raise SystemExit("--device cuda: torch sees no CUDA device")
     sizes, counts, repeats = defaults(args)
-    variant = {k: True for k, on in (("native_sums", args.native_sums), ("fast_math", args.fast_math)) if on}
-    if variant:
+    if args.plain:
         from dataclasses import replace
 
         from monocloth_warp.kernels import splat_raster
 
-        splat_raster.FORWARD_CUDA = replace(splat_raster.FORWARD_CUDA, **variant)
-        splat_raster.BACKWARD_CUDA = replace(splat_raster.BACKWARD_CUDA, **variant)
+        plain = dict(native_sums=False, fast_math=False)
+        splat_raster.FORWARD_CUDA = replace(splat_raster.FORWARD_CUDA, **plain)
+        splat_raster.BACKWARD_CUDA = replace(splat_raster.BACKWARD_CUDA, **plain)
     warmup = args.warmup if args.warmup is not None else (3 if device.type == "cuda" else 1)
     timer = Timer(device, warmup, repeats)
     have_gsplat = False
@@ -374,8 +370,7 @@ def main() -> None:
             "warp": wp.__version__,
             "repeats": repeats,
             "warmup": warmup,
-            "native_sums": args.native_sums,
-            "fast_math": args.fast_math,
+            "plain": args.plain,
             "rows": rows,
         }
         atomic_write_bytes(args.out, json.dumps(result, indent=2).encode())

@@ -14,7 +14,7 @@
 #   2. carry .gpu2:  bash examples/benchmarks/cuda_session.sh stage .gpu2 setup tests fit_gpu
 #   3. carry .gpu3:  bash examples/benchmarks/cuda_session.sh stage .gpu3 setup profile bench_splat bench_variants
 #   (fit_gpu again resumes a fit cut at 600 s; bench_small: the LBS/graph and cloth benchmarks;
-#   bench_variants: bench_splat with native_sums / fast_math)
+#   bench_variants: bench_splat --plain)
 # Results go to $OUT (the device tool fetches that folder back).
 set -u
 OUT=${OUT:-runs/cuda_session}
@@ -92,12 +92,9 @@ bench_splat() {
         --out "$OUT/bench_splat_cuda.json" 2>&1 | tee "$OUT/bench_splat_cuda.txt" | tail -30
 }
 
-bench_variants() {  # bench_splat with LaunchShape.native_sums / fast_math, gsplat alongside again
-    for flags in "--native-sums" "--fast-math" "--native-sums --fast-math"; do
-        name=$(echo $flags | tr -d ' -')
-        MAX_JOBS=${MAX_JOBS:-16} python3 examples/benchmarks/bench_splat.py --device cuda $flags --sizes 1920x1080 --counts 100000 500000 \
-            --out "$OUT/bench_splat_cuda_$name.json" 2>&1 | tee "$OUT/bench_splat_cuda_$name.txt" | tail -12
-    done
+bench_variants() {  # bench_splat with the tile-sum, exact-math kernels (--plain), gsplat alongside again
+    MAX_JOBS=${MAX_JOBS:-16} python3 examples/benchmarks/bench_splat.py --device cuda --plain --sizes 1920x1080 \
+        --counts 100000 500000 --out "$OUT/bench_splat_cuda_plain.json" 2>&1 | tee "$OUT/bench_splat_cuda_plain.txt" | tail -8
 }
 
 fit_gpu() {

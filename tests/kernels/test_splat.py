@@ -72,13 +72,16 @@ def test_matches_reference_float64(device, num, cams, width, height, channels):
     assert_close_grads(g_got, g_want, rtol=1e-9)
 
 
-@pytest.mark.parametrize("variant", [{}, {"fast_math": True}, {"fast_math": True, "native_sums": True}],
-                         ids=["plain", "fast-math", "fast-math-native-sums"])  # fmt: skip
+@pytest.mark.parametrize(
+    "variant",
+    [{"fast_math": False}, {"fast_math": True, "native_sums": False}, {"fast_math": True, "native_sums": True}],
+    ids=["exact-math", "fast-math", "fast-math-native-sums"],
+)
 def test_float32_matches_float64_reference(monkeypatch, device, variant):
     # fast math approximates exp and division: still within float32 limits
     from dataclasses import replace
 
-    if variant and device.type != "cuda":
+    if variant["fast_math"] and device.type != "cuda":
         pytest.skip("fast math is a CUDA compile option (the CPU build ignores it)")
     for name in ("FORWARD_CUDA", "BACKWARD_CUDA"):
         monkeypatch.setattr(splat_raster, name, replace(getattr(splat_raster, name), **variant))
@@ -269,6 +272,7 @@ def test_launch_shapes_do_not_change_the_result(monkeypatch, forward, backward):
 
 
 NATIVE = (LaunchShape(16, 256, native_sums=True), LaunchShape(2, 32, native_sums=True))
+TILE_SUMS = (LaunchShape(16, 256), LaunchShape(2, 32))
 
 
 @pytest.mark.parametrize(
@@ -287,7 +291,7 @@ def test_native_warp_sums_agree_with_block_sums(monkeypatch, device, backward, d
     cot = random_cotangents(scene)
     prefix = "CUDA" if device.type == "cuda" else "CPU"
     results = []
-    for fwd, bwd in ((NATIVE[0], backward), (splat_raster.FORWARD_CUDA, splat_raster.BACKWARD_CUDA)):
+    for fwd, bwd in ((NATIVE[0], backward), TILE_SUMS):
         monkeypatch.setattr(splat_raster, f"FORWARD_{prefix}", fwd)
         monkeypatch.setattr(splat_raster, f"BACKWARD_{prefix}", bwd)
         results.append(run(rasterize_gaussians, scene, dtype, device, cot))
