@@ -178,9 +178,7 @@ def preset(name: str) -> FitConfig:
         return FitConfig(
             model=ModelConfig(upsampled=False),
             loss=LossConfig(stretch=0.0, bending=0.0, normal=10.0, offset=0.1),
-            optim=OptimConfig(
-                steps=1400, decomposition_steps=300, lr_scale={**OptimConfig().lr_scale, "closim": 5.0}
-            ),
+            optim=OptimConfig(steps=1400, decomposition_steps=300, lr_scale={**OptimConfig().lr_scale, "closim": 5.0}),
         )
     if name == "paper":
         return FitConfig(
