@@ -1,10 +1,11 @@
 """Configuration of a fit: one frozen dataclass per concern, composed into :class:`FitConfig`.
 
 Presets (:func:`preset`): ``fast`` (a smoke run in seconds, CI), ``default`` (the CPU target: the
-default subject in ≤ 10 minutes on a 2-core machine; without the stretch and bending terms, see
-:func:`preset`) and ``paper`` (the paper's settings: upsampled
-template, isotropic Gaussians of opacity 1, full schedule; meant for a GPU). The resolved config is
-saved as JSON with every run (:func:`to_json` / :func:`from_json`).
+default subject in ≤ 10 minutes on a 2-core machine; no stretch or bending terms, and CloSim's
+learning rate, the offset L2 and the normal weight tuned for the short schedule, see :func:`preset`)
+and ``paper`` (the paper's settings: upsampled template, isotropic Gaussians of opacity 1, full
+schedule; meant for a GPU). The resolved config is saved as JSON with every run (:func:`to_json` /
+:func:`from_json`).
 """
 
 from __future__ import annotations
