@@ -9,6 +9,8 @@
 #           (~/.cache/monocloth_warp/body/anny-*.npz) that the default Anny body and its appearance
 #           use, so that the synthetic subject and the fit run without Anny (whose own cache is 790 MB)
 #   .gpu3/  gsplat (the splatting benchmark only)
+# `bash examples/benchmarks/cuda_session.sh pack`, run here (not on the device machine), builds the three
+# folders from PyPI and the local body-model cache (one fit or `monocloth synth` here fills that).
 # Calls, back to back (the machine is given back after ~30 s idle; a fresh one needs 1 and 2 again):
 #   1. carry .gpu1:  bash examples/benchmarks/cuda_session.sh stage .gpu1
 #   2. carry .gpu2:  bash examples/benchmarks/cuda_session.sh stage .gpu2 setup tests fit_gpu
@@ -29,6 +31,29 @@ export PYTHONUNBUFFERED=1
 
 stage() {  # stage FOLDER: copy a carried folder off the tree
     mkdir -p "$STAGE" && cp "$1"/* "$STAGE"/ && ls "$STAGE"
+}
+
+pack() {  # run locally: build .gpu1, .gpu2 and .gpu3 for the device machine (Python 3.12, x86-64)
+    local py=${PYTHON:-.venv/bin/python} dl=build/gpu_wheels
+    local plat="--only-binary=:all: --python-version 3.12 --implementation cp --platform manylinux_2_28_x86_64 --platform manylinux_2_27_x86_64 --platform manylinux_2_17_x86_64 --platform manylinux2014_x86_64"
+    local version
+    version() { "$py" -c "import importlib.metadata as m; print(m.version('$1'))"; }
+    rm -rf "$dl" .gpu1 .gpu2 .gpu3 && mkdir -p "$dl/warp" .gpu1 .gpu2 .gpu3
+    "$py" -m pip download -q --no-deps $plat -d "$dl" "warp-lang==$(version warp-lang)" || return 1
+    (cd "$dl/warp" && unzip -q ../warp_lang-*.whl)
+    # two equal halves: each folder, with the tree (~2 MB), must stay under a call's 64 MiB
+    xz -T2 -9 -c "$dl/warp/warp/bin/warp.so" > "$dl/warp.so.xz"
+    split -n 2 -d "$dl/warp.so.xz" .gpu1/warp.so.xz. && mv .gpu1/warp.so.xz.01 .gpu2/
+    xz -T2 -9 -c "$dl/warp/warp/bin/warp-clang.so" > .gpu1/warp-clang.so.xz
+    rm "$dl/warp/warp/bin/warp.so" "$dl/warp/warp/bin/warp-clang.so"
+    tar cJf .gpu1/warp_slim.tar.xz -C "$dl/warp" .
+    for name in trimesh libigl roma smplx pytorch-msssim plyfile imageio; do
+        "$py" -m pip download -q --no-deps $plat -d .gpu2 "$name==$(version $name)" || return 1
+    done
+    # the rig + templates entry and the appearance entry (the shape basis, 24 MB, loads only on demand)
+    cp "${MONOCLOTH_CACHE_DIR:-$HOME/.cache/monocloth_warp}"/body/anny-{[0-9a-f]*,appearance-*}.npz .gpu2/ || return 1
+    "$py" -m pip download -q --no-deps --only-binary=:all: -d .gpu3 "gsplat==${GSPLAT_VERSION:-1.5.3}" || return 1
+    du -sh .gpu1 .gpu2 .gpu3
 }
 
 setup() {
