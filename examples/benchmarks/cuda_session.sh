@@ -134,7 +134,8 @@ fit_gpu() {
     RUN=/tmp/mcw_fit540
     RESUME=""
     [ -d "$RUN/checkpoints" ] && RESUME=--resume
-    python3 -P -m monocloth_warp.cli fit "$SUBJECT" --device cuda --preset "${PRESET:-default}" --out "$RUN" \
+    # FIT_LIMIT (s) ends the fit inside the call's limit, so that its output and files come back
+    timeout --signal=INT "${FIT_LIMIT:-86400}" python3 -P -m monocloth_warp.cli fit "$SUBJECT" --device cuda --preset "${PRESET:-default}" --out "$RUN" \
         --set optim.checkpoint_every=200 $RESUME 2>&1 | tr '\r' '\n' | grep -v "it/s\]$" | tail -40
     mkdir -p "$OUT/fit540"
     cp "$RUN"/*.json "$RUN"/*.jsonl "$RUN"/*.png "$OUT/fit540/" 2>/dev/null
