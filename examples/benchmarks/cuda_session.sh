@@ -8,7 +8,7 @@
 #           scipy, ...); the two entries of the project's body-model cache
 #           (~/.cache/monocloth_warp/body/anny-*.npz) that the default Anny body and its appearance
 #           use, so that the synthetic subject and the fit run without Anny (whose own cache is 790 MB)
-#   .gpu3/  gsplat (the splatting benchmark only)
+#   .gpu3/  gsplat (the splatting benchmark), the body model's shape-basis cache entry (bench_use)
 # `bash examples/benchmarks/cuda_session.sh pack`, run here (not on the device machine), builds the three
 # folders from PyPI and the local body-model cache (one fit or `monocloth synth` here fills that).
 # Calls, back to back (the machine is given back after ~30 s idle; a fresh one needs 1 and 2 again):
@@ -53,6 +53,7 @@ pack() {  # run locally: build .gpu1, .gpu2 and .gpu3 for the device machine (Py
     # the rig + templates entry and the appearance entry (the shape basis, 24 MB, loads only on demand)
     cp "${MONOCLOTH_CACHE_DIR:-$HOME/.cache/monocloth_warp}"/body/anny-{[0-9a-f]*,appearance-*}.npz .gpu2/ || return 1
     "$py" -m pip download -q --no-deps --only-binary=:all: -d .gpu3 "gsplat==${GSPLAT_VERSION:-1.5.3}" || return 1
+    cp "${MONOCLOTH_CACHE_DIR:-$HOME/.cache/monocloth_warp}"/body/anny-shape-*.npz .gpu3/ || return 1  # bench_use
     du -sh .gpu1 .gpu2 .gpu3
 }
 
@@ -122,6 +123,13 @@ bench_variants() {  # bench_splat with the tile-sum, exact-math kernels (--plain
         --counts 100000 500000 --out "$OUT/bench_splat_cuda_plain.json" 2>&1 | tee "$OUT/bench_splat_cuda_plain.txt" | tail -8
 }
 
+bench_use() {  # skinning (warm cache only: a cold load needs Anny itself) and using an avatar
+    export MONOCLOTH_CACHE_DIR=/tmp/mcw_cache
+    mkdir -p "$MONOCLOTH_CACHE_DIR/body" && cp -n "$STAGE"/anny-*.npz "$MONOCLOTH_CACHE_DIR/body/" 2>/dev/null
+    python3 -P examples/benchmarks/bench_body.py --device cuda --json "$OUT/bench_body_cuda.json" 2>&1 | tail -8
+    python3 -P examples/benchmarks/bench_animate.py --device cuda --json "$OUT/bench_animate_cuda.json" 2>&1 | tail -8
+}
+
 fit_gpu() {
     # Issue 7's GPU target: a 540x960, 300-frame synthetic subject, the default preset, on CUDA.
     export MONOCLOTH_CACHE_DIR=/tmp/mcw_cache
@@ -140,6 +148,31 @@ fit_gpu() {
     mkdir -p "$OUT/fit540"
     cp "$RUN"/*.json "$RUN"/*.jsonl "$RUN"/*.png "$OUT/fit540/" 2>/dev/null
     nvidia-smi --query-gpu=name,memory.used --format=csv >> "$OUT/fit540/gpu.txt" 2>&1
+}
+
+quality() {
+    # Fits of the default subject (384², 118 training frames) on CUDA, one per QUALITY entry
+    # "NAME:PRESET:OVERRIDES" (overrides comma-separated --set values), to see what more Gaussians or
+    # more steps buy; each is resumable (checkpoints every 400 steps) and bounded by FIT_LIMIT.
+    export MONOCLOTH_CACHE_DIR=/tmp/mcw_cache
+    mkdir -p "$MONOCLOTH_CACHE_DIR/body" && cp -n "$STAGE"/anny-*.npz "$MONOCLOTH_CACHE_DIR/body/" 2>/dev/null
+    local subject
+    subject=$(python3 -P -c "from monocloth_warp.data.default_subject import make_default_subject as m; print(m(device='cuda'))") || return 1
+    mkdir -p "$OUT/quality"
+    for entry in ${QUALITY:-base:default:}; do
+        local name=${entry%%:*} rest=${entry#*:}
+        local preset=${rest%%:*} overrides=${rest#*:} sets=() resume=""
+        [ -n "$overrides" ] && for o in ${overrides//,/ }; do sets+=(--set "$o"); done
+        [ -f "/tmp/q_$name/metrics.json" ] && { echo "$name: done"; continue; }
+        [ -d "/tmp/q_$name/checkpoints" ] && resume=--resume
+        echo "--- $name: --preset $preset ${sets[*]}"
+        timeout --signal=INT "${FIT_LIMIT:-86400}" python3 -P -m monocloth_warp.cli fit "$subject" --device cuda \
+            --preset "$preset" --out "/tmp/q_$name" --set optim.checkpoint_every=400 "${sets[@]}" $resume -q 2>&1 | tail -8
+        [ -f "/tmp/q_$name/metrics.json" ] && cp "/tmp/q_$name/metrics.json" "$OUT/quality/$name.json" && python3 -c "
+import json, sys; m = json.load(open(sys.argv[1]))
+print(sys.argv[2], 'fit %.0f s' % m['fit_seconds'], 'held-out %.2f dB masked %.2f SSIM %.4f' % tuple(m['heldout'][k] for k in ('psnr', 'psnr_masked', 'ssim')),
+      'novel %.2f' % m['novel_view']['psnr'], 'chamfer %.2f cm' % m['cloth']['chamfer_cm'])" "/tmp/q_$name/metrics.json" "$name"
+    done
 }
 
 while [ $# -gt 0 ]; do
