@@ -157,7 +157,7 @@ quality() {
     export MONOCLOTH_CACHE_DIR=/tmp/mcw_cache
     mkdir -p "$MONOCLOTH_CACHE_DIR/body" && cp -n "$STAGE"/anny-*.npz "$MONOCLOTH_CACHE_DIR/body/" 2>/dev/null
     local subject
-    subject=$(python3 -P -c "from monocloth_warp.data.default_subject import make_default_subject as m; print(m(device='cuda'))") || return 1
+    subject=$(python3 -P -c "from monocloth_warp.data.default_subject import make_default_subject as m; print(m(device='cuda'))" | tail -1) || return 1  # Warp prints to stdout too
     mkdir -p "$OUT/quality"
     for entry in ${QUALITY:-base:default:}; do
         local name=${entry%%:*} rest=${entry#*:}
