@@ -37,13 +37,43 @@ def colorize_error(err: np.ndarray, vmax: float) -> np.ndarray:
     return np.ascontiguousarray(cv2.applyColorMap(level, cv2.COLORMAP_INFERNO)[:, :, ::-1])
 
 
+_MIN_CAPTION_SCALE = 0.25  # below this Hershey glyphs are no longer legible
+
+
+def _caption_style(height: int, width: int, text: str) -> tuple[float, int] | None:
+    """Font scale and stroke for a caption of a ``height`` × ``width`` tile: sized to the height, and
+    shrunk so that the whole text, outline included, fits the width (a 540-pixel-wide portrait tile);
+    None when it would have to be too small to read."""
+    scale = max(0.3, height / 640)
+    while scale >= _MIN_CAPTION_SCALE:
+        thickness = max(1, round(scale))
+        (w, _), _ = cv2.getTextSize(text, _FONT, scale, thickness)
+        if w + 8 <= width:
+            return scale, thickness
+        if width <= 8:
+            return None
+        scale *= 0.95 * (width - 8) / w  # the stroke's share of the width does not shrink with it
+    return None
+
+
 def _caption(tile: np.ndarray, text: str) -> None:
-    """White text with a dark outline in the tile's top-left corner, sized to the tile."""
-    scale = max(0.3, tile.shape[0] / 640)
-    (_, h), _ = cv2.getTextSize(text, _FONT, scale, 1)
-    org = (3, h + 3)
-    cv2.putText(tile, text, org, _FONT, scale, (0, 0, 0), 3, cv2.LINE_AA)
-    cv2.putText(tile, text, org, _FONT, scale, (255, 255, 255), 1, cv2.LINE_AA)
+    """White text with a dark outline in the tile's top-left corner, sized to the tile (none on a tile
+    too small for it).
+
+    The outline is the text itself drawn at the eight one-pixel shifts: OpenCV's glyph advance grows
+    with the stroke, so a thicker copy underneath would drift out of step along the line.
+    """
+    style = _caption_style(tile.shape[0], tile.shape[1], text)
+    if style is None:
+        return
+    scale, thickness = style
+    (_, h), _ = cv2.getTextSize(text, _FONT, scale, thickness)
+    x, y = 3, h + 3
+    for dx in (-1, 0, 1):
+        for dy in (-1, 0, 1):
+            if dx or dy:
+                cv2.putText(tile, text, (x + dx, y + dy), _FONT, scale, (0, 0, 0), thickness, cv2.LINE_AA)
+    cv2.putText(tile, text, (x, y), _FONT, scale, (255, 255, 255), thickness, cv2.LINE_AA)
 
 
 def _colorbar(width: int, tile_w: int, vmax: float) -> np.ndarray:

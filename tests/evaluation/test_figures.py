@@ -146,3 +146,24 @@ def test_training_curves_sizes(tmp_path):
     both = training_curves(loss, {"train": (steps, 20 + np.log1p(steps))}, size=(801, 300), path=tmp_path / "c.png")
     assert both.shape == (300, 801, 3) and (tmp_path / "c.png").is_file()
     assert training_curves(loss, size=(500, 260)).shape == (260, 500, 3)
+
+
+@pytest.mark.parametrize("h, w", [(960, 540), (128, 160), (384, 384)])
+def test_captions_fit_their_tiles(h, w):
+    # A tall, narrow tile (a 540×960 portrait video) once had its caption sized to the height alone,
+    # so the text ran past the tile's right edge and was cut there.
+    white = np.full((1, h, w, 3), 255, np.uint8)
+    sheet = comparison_sheet(white, white, labels=["frame 000240"])
+    gt_tile = sheet[:h, :w]
+    dark = gt_tile.min(-1) < 128
+    assert dark[: h // 4].any()  # the caption is there, near the top
+    cols = np.nonzero(dark.any(0))[0]
+    assert cols.max() < w - 2  # and ends inside the tile
+    ours = sheet[:h, w : 2 * w].min(-1) < 128  # "ours  XX dB" on the white prediction tile
+    assert ours[: h // 4].any() and np.nonzero(ours.any(0))[0].max() < w - 2
+
+
+def test_a_caption_too_long_for_its_tile_is_left_out():
+    white = np.full((1, 96, 40, 3), 255, np.uint8)
+    sheet = comparison_sheet(white, white, labels=["a caption far too long for forty pixels"])
+    assert (sheet[:96, :40] == 255).all()
