@@ -2,7 +2,8 @@
 
 Presets (:func:`preset`): ``fast`` (a smoke run in seconds, CI), ``default`` (the CPU target: the
 default subject in ≤ 10 minutes on a 2-core machine; no stretch or bending terms, and CloSim's
-learning rate, the offset L2 and the normal weight tuned for the short schedule, see :func:`preset`)
+learning rate, the offset L2 and the normal weight tuned for its short schedule of 800 steps, which
+generalises better than a longer one, see :func:`preset`)
 and ``paper`` (the paper's settings: upsampled template, isotropic Gaussians of opacity 1, full
 schedule; meant for a GPU). The resolved config is saved as JSON with every run (:func:`to_json` /
 :func:`from_json`).
@@ -176,10 +177,14 @@ def preset(name: str) -> FitConfig:
         # CloSim at 5× the base rate, the offset L2 at 0.1 and λ_N at 10 (the paper's 5): in this short
         # schedule CloSim's offsets otherwise stay too small for the hem to reach the dress's silhouette
         # (uncovered dress pixels on held-out frames 3.6 % → 1.4 % at 192², 750 steps).
+        # 800 steps, not more: on the default subject held-out PSNR is best at 800–1,000 steps and
+        # falls with longer fits (600: 24.6 dB, 800: 25.1, 1,400: 24.2 on the CPU; 800: 25.3,
+        # 1,400: 24.5, 4,200: 24.3 on a GPU): the avatar then fits its 118 training frames' print more
+        # closely, in places where it is not on new poses.
         return FitConfig(
             model=ModelConfig(upsampled=False),
             loss=LossConfig(stretch=0.0, bending=0.0, normal=10.0, offset=0.1),
-            optim=OptimConfig(steps=1400, decomposition_steps=300, lr_scale={**OptimConfig().lr_scale, "closim": 5.0}),
+            optim=OptimConfig(steps=800, decomposition_steps=170, lr_scale={**OptimConfig().lr_scale, "closim": 5.0}),
         )
     if name == "paper":
         return FitConfig(
