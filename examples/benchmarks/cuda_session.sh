@@ -8,7 +8,7 @@
 #           scipy, ...); the two entries of the project's body-model cache
 #           (~/.cache/monocloth_warp/body/anny-*.npz) that the default Anny body and its appearance
 #           use, so that the synthetic subject and the fit run without Anny (whose own cache is 790 MB)
-#   .gpu3/  gsplat (the splatting benchmark), the body model's shape-basis cache entry (bench_use)
+#   .gpu3/  gsplat (the splatting benchmark); the cache entries of Anny's default and a heavy phenotype (bench_use)
 # `bash examples/benchmarks/cuda_session.sh pack`, run here (not on the device machine), builds the three
 # folders from PyPI and the local body-model cache (one fit or `monocloth synth` here fills that).
 # Calls, back to back (the machine is given back after ~30 s idle; a fresh one needs 1 and 2 again):
@@ -50,10 +50,28 @@ pack() {  # run locally: build .gpu1, .gpu2 and .gpu3 for the device machine (Py
     for name in trimesh libigl roma smplx pytorch-msssim plyfile imageio; do
         "$py" -m pip download -q --no-deps $plat -d .gpu2 "$name==$(version $name)" || return 1
     done
-    # the rig + templates entry and the appearance entry (the shape basis, 24 MB, loads only on demand)
-    cp "${MONOCLOTH_CACHE_DIR:-$HOME/.cache/monocloth_warp}"/body/anny-{[0-9a-f]*,appearance-*}.npz .gpu2/ || return 1
+    # Body-model cache entries, by the loads that read them (each is built here if missing): the
+    # default subject's body and appearance for the fit (.gpu2); Anny's default phenotype, the
+    # benchmark's heavy one for bench_use (.gpu3).
+    "$py" - .gpu2 .gpu3 <<'PY' || return 1
+import shutil, sys
+from monocloth_warp.body import cache, load_body_model
+from monocloth_warp.data import anny_appearance
+from monocloth_warp.data.default_subject import DEFAULT_PHENOTYPE
+read = []
+cached = cache.cached
+cache.cached = lambda path, *a, **k: (read.append(path), cached(path, *a, **k))[1]
+def stage(folder, *loads):
+    read.clear()
+    for load in loads:
+        load()
+    for path in dict.fromkeys(read):
+        shutil.copy(path, folder)
+subject_body = lambda: load_body_model("anny", phenotype=dict(DEFAULT_PHENOTYPE))
+stage(sys.argv[1], subject_body, lambda: anny_appearance.anny_appearance(subject_body()))
+stage(sys.argv[2], lambda: load_body_model("anny"), lambda: load_body_model("anny", phenotype={"weight": 0.9, "muscle": 0.8}))
+PY
     "$py" -m pip download -q --no-deps --only-binary=:all: -d .gpu3 "gsplat==${GSPLAT_VERSION:-1.5.3}" || return 1
-    cp "${MONOCLOTH_CACHE_DIR:-$HOME/.cache/monocloth_warp}"/body/anny-shape-*.npz .gpu3/ || return 1  # bench_use
     du -sh .gpu1 .gpu2 .gpu3
 }
 
