@@ -179,8 +179,9 @@ def preset(name: str) -> FitConfig:
         # (uncovered dress pixels on held-out frames 3.6 % → 1.4 % at 192², 750 steps).
         # 800 steps, not more: on the default subject held-out PSNR is best at 800–1,000 steps and
         # falls with longer fits (600: 24.6 dB, 800: 25.1, 1,400: 24.2 on the CPU; 800: 25.3,
-        # 1,400: 24.5, 4,200: 24.3 on a GPU): the avatar then fits its 118 training frames' print more
-        # closely, in places where it is not on new poses.
+        # 1,400: 24.5, 4,200: 24.3 on a GPU). Longer fits do not fit the training frames better (the
+        # logged training PSNR on the person ends at 15.6 dB after 800 steps, 15.5 after 1,400); the
+        # gap to held-out frames grows (0.8 → 1.6 dB).
         return FitConfig(
             model=ModelConfig(upsampled=False),
             loss=LossConfig(stretch=0.0, bending=0.0, normal=10.0, offset=0.1),
