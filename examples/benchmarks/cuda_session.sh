@@ -6,8 +6,9 @@
 #   .gpu2/  warp.so.xz.01; trimesh, libigl, roma, smplx, pytorch-msssim, plyfile, imageio (the
 #           machine's image has the rest: scikit-image, pillow, tqdm, rich, jaxtyping, ninja, opencv,
 #           scipy, ...); the two entries of the project's body-model cache
-#           (~/.cache/monocloth_warp/body/anny-*.npz) that the default Anny body and its appearance
-#           use, so that the synthetic subject and the fit run without Anny (whose own cache is 790 MB)
+#           (~/.cache/monocloth_warp/body/anny-*.npz) that the default subject's body and its
+#           appearance use, so that the synthetic subject and the fit run without Anny (whose own
+#           cache is 790 MB)
 #   .gpu3/  gsplat (the splatting benchmark); the cache entries of Anny's default and a heavy phenotype (bench_use)
 # `bash examples/benchmarks/cuda_session.sh pack`, run here (not on the device machine), builds the three
 # folders from PyPI and the local body-model cache (one fit or `monocloth synth` here fills that).
@@ -36,7 +37,6 @@ stage() {  # stage FOLDER: copy a carried folder off the tree
 pack() {  # run locally: build .gpu1, .gpu2 and .gpu3 for the device machine (Python 3.12, x86-64)
     local py=${PYTHON:-.venv/bin/python} dl=build/gpu_wheels
     local plat="--only-binary=:all: --python-version 3.12 --implementation cp --platform manylinux_2_28_x86_64 --platform manylinux_2_27_x86_64 --platform manylinux_2_17_x86_64 --platform manylinux2014_x86_64"
-    local version
     version() { "$py" -c "import importlib.metadata as m; print(m.version('$1'))"; }
     rm -rf "$dl" .gpu1 .gpu2 .gpu3 && mkdir -p "$dl/warp" .gpu1 .gpu2 .gpu3
     "$py" -m pip download -q --no-deps $plat -d "$dl" "warp-lang==$(version warp-lang)" || return 1
@@ -55,6 +55,8 @@ pack() {  # run locally: build .gpu1, .gpu2 and .gpu3 for the device machine (Py
     # benchmark's heavy one for bench_use (.gpu3).
     "$py" - .gpu2 .gpu3 <<'PY' || return 1
 import shutil, sys
+sys.path.insert(0, "examples/benchmarks")
+from bench_animate import HEAVY
 from monocloth_warp.body import cache, load_body_model
 from monocloth_warp.data import anny_appearance
 from monocloth_warp.data.default_subject import DEFAULT_PHENOTYPE
@@ -69,7 +71,7 @@ def stage(folder, *loads):
         shutil.copy(path, folder)
 subject_body = lambda: load_body_model("anny", phenotype=dict(DEFAULT_PHENOTYPE))
 stage(sys.argv[1], subject_body, lambda: anny_appearance.anny_appearance(subject_body()))
-stage(sys.argv[2], lambda: load_body_model("anny"), lambda: load_body_model("anny", phenotype={"weight": 0.9, "muscle": 0.8}))
+stage(sys.argv[2], lambda: load_body_model("anny"), lambda: load_body_model("anny", phenotype=HEAVY))
 PY
     "$py" -m pip download -q --no-deps --only-binary=:all: -d .gpu3 "gsplat==${GSPLAT_VERSION:-1.5.3}" || return 1
     du -sh .gpu1 .gpu2 .gpu3
@@ -141,17 +143,20 @@ bench_variants() {  # bench_splat with the tile-sum, exact-math kernels (--plain
         --counts 100000 500000 --out "$OUT/bench_splat_cuda_plain.json" 2>&1 | tee "$OUT/bench_splat_cuda_plain.txt" | tail -8
 }
 
-bench_use() {  # skinning (warm cache only: a cold load needs Anny itself) and using an avatar
+body_cache() {  # the staged body-model cache entries, in a cache folder the package then reads
     export MONOCLOTH_CACHE_DIR=/tmp/mcw_cache
     mkdir -p "$MONOCLOTH_CACHE_DIR/body" && cp -n "$STAGE"/anny-*.npz "$MONOCLOTH_CACHE_DIR/body/" 2>/dev/null
+}
+
+bench_use() {  # skinning (warm cache only: a cold load needs Anny itself) and using an avatar
+    body_cache
     python3 -P examples/benchmarks/bench_body.py --device cuda --json "$OUT/bench_body_cuda.json" 2>&1 | tail -8
     python3 -P examples/benchmarks/bench_animate.py --device cuda --json "$OUT/bench_animate_cuda.json" 2>&1 | tail -8
 }
 
 fit_gpu() {
     # Issue 7's GPU target: a 540x960, 300-frame synthetic subject, the default preset, on CUDA.
-    export MONOCLOTH_CACHE_DIR=/tmp/mcw_cache
-    mkdir -p "$MONOCLOTH_CACHE_DIR/body" && cp -n "$STAGE"/anny-*.npz "$MONOCLOTH_CACHE_DIR/body/" 2>/dev/null
+    body_cache
     SUBJECT=/tmp/mcw_subject540
     if [ ! -f "$SUBJECT/subject.json" ]; then
         /usr/bin/time -f "synth %e s" python3 -P -m monocloth_warp.cli synth --device cuda --width 540 \
@@ -172,8 +177,7 @@ quality() {
     # Fits of the default subject (384², 118 training frames) on CUDA, one per QUALITY entry
     # "NAME:PRESET:OVERRIDES" (overrides comma-separated --set values), to see what more Gaussians or
     # more steps buy; each is resumable (checkpoints every 400 steps) and bounded by FIT_LIMIT.
-    export MONOCLOTH_CACHE_DIR=/tmp/mcw_cache
-    mkdir -p "$MONOCLOTH_CACHE_DIR/body" && cp -n "$STAGE"/anny-*.npz "$MONOCLOTH_CACHE_DIR/body/" 2>/dev/null
+    body_cache
     local subject
     subject=$(python3 -P -c "from monocloth_warp.data.default_subject import make_default_subject as m; print(m(device='cuda'))" | tail -1) || return 1  # Warp prints to stdout too
     mkdir -p "$OUT/quality"

@@ -44,14 +44,14 @@ def _caption_style(height: int, width: int, text: str) -> tuple[float, int] | No
     """Font scale and stroke for a caption of a ``height`` × ``width`` tile: sized to the height, and
     shrunk so that the whole text, outline included, fits the width (a 540-pixel-wide portrait tile);
     None when it would have to be too small to read."""
+    if width <= 8:
+        return None
     scale = max(0.3, height / 640)
     while scale >= _MIN_CAPTION_SCALE:
         thickness = max(1, round(scale))
         (w, _), _ = cv2.getTextSize(text, _FONT, scale, thickness)
         if w + 8 <= width:
             return scale, thickness
-        if width <= 8:
-            return None
         scale *= 0.95 * (width - 8) / w  # the stroke's share of the width does not shrink with it
     return None
 
