@@ -16,6 +16,7 @@ import json
 import typing
 from dataclasses import dataclass, field
 
+from monocloth_warp.avatar.garment import GarmentConfig
 from monocloth_warp.avatar.model import AvatarConfig
 from monocloth_warp.avatar.rigging import CLOTH_SKINNING
 from monocloth_warp.cloth.closim import CloSimConfig
@@ -64,6 +65,9 @@ class ModelConfig:
     # "hips" (leg bones handed to the pelvis: skirts, dresses) or "auto" (hips when the subject's
     # metadata names a dress or skirt); see monocloth_warp.avatar.rigging.
     cloth_skinning: str = "auto"
+    # Where the cloth Gaussians live once the cloth set is fixed: on a garment mesh of their own,
+    # simulated along the motion (loose garments), or on the body template (see avatar.garment).
+    garment: GarmentConfig = field(default_factory=GarmentConfig)
 
     def __post_init__(self) -> None:
         _require(

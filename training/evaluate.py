@@ -47,6 +47,7 @@ import trimesh
 
 from monocloth_warp.avatar import GaussianAvatar, render
 from monocloth_warp.avatar.drive import DrivenFrame, drive_frame, window_half_width, window_indices, window_position
+from monocloth_warp.avatar.garment import simulate_garment
 from monocloth_warp.body.refine import PoseCorrections, PoseFitConfig, fit_poses
 from monocloth_warp.data import Subject, Views
 from monocloth_warp.data.files import write_json
@@ -196,12 +197,15 @@ class _Evaluator:
     def window(self, frame: int) -> list[int]:
         return window_indices(frame, self.half_width, len(self.subject))
 
-    def drive(self, frame: int, window_pose: torch.Tensor, pose: torch.Tensor, transl: torch.Tensor) -> DrivenFrame:
-        """``window_pose [3, J, 3, 3]`` around ``frame``; ``pose [1, J, 3, 3]``, ``transl [1, 3]`` its own."""
+    def drive(
+        self, frame: int, window_pose: torch.Tensor, pose: torch.Tensor, transl: torch.Tensor, garment=None
+    ) -> DrivenFrame:
+        """``window_pose [3, J, 3, 3]`` around ``frame``; ``pose [1, J, 3, 3]``, ``transl [1, 3]`` its own;
+        ``garment [Vg, 3]`` the simulated garment at ``frame`` (an avatar with a garment mesh)."""
         alpha = window_position(self.window(frame), frame)
         return drive_frame(
             self.avatar, self.body, window_pose, pose, transl, alpha, use_closim=self.config.closim,
-            features=self.features,
+            features=self.features, garment=garment,
         )  # fmt: skip
 
     def ground_truth(self, views: Views, index: list[int]) -> tuple[torch.Tensor, torch.Tensor]:
@@ -254,9 +258,17 @@ class _Evaluator:
         cloth: list[dict] = []
         pairs = _PairFlicker()
         test = set(self.test)
+        # The garment is simulated along the whole sequence, so a held-out frame continues the motion
+        # of the frames before it.
+        track = (
+            simulate_garment(self.avatar, self.body, pose, transl, self.subject.fps)
+            if self.avatar.has_garment
+            else None
+        )
         for frame in sorted(test | set(self.novel_by_frame)):
             window = self.window(frame)
-            driven = self.drive(frame, pose[window], pose[frame : frame + 1], transl[frame : frame + 1])
+            garment = None if track is None else track[frame]
+            driven = self.drive(frame, pose[window], pose[frame : frame + 1], transl[frame : frame + 1], garment)
             if frame in test:
                 gt, masks = self.ground_truth(self.subject.frames, [frame])
                 pred, (record,) = self.score(self.render(driven, self.subject.frames, [frame]).rgb, gt, masks)

@@ -25,6 +25,7 @@ from tqdm.auto import tqdm
 
 from monocloth_warp.avatar import GaussianAvatar, render, template_from_body
 from monocloth_warp.avatar.drive import drive_frame, window_half_width, window_indices, window_position
+from monocloth_warp.avatar.garment import fit_hanging_garment, garment_means, resolve_cloth_layer, simulate_garment
 from monocloth_warp.avatar.io import avatar_file, save_avatar
 from monocloth_warp.avatar.rigging import hip_skinning, leg_bones, resolve_cloth_skinning
 from monocloth_warp.body.refine import PoseCorrections
@@ -52,6 +53,7 @@ from .checkpoint import (
 from .config import FitConfig, to_json
 from .data import FitData
 from .decompose import refine_cloth_set
+from .evaluate import evaluation_poses
 
 BACKGROUNDS = {"white": (1.0, 1.0, 1.0), "black": (0.0, 0.0, 0.0)}
 REST_REFRESH = 100
@@ -101,6 +103,8 @@ class Trainer:
         template = template_from_body(body, upsampled=config.model.upsampled)
         self.avatar = GaussianAvatar(template, config.model.avatar).to(self.device)
         self.cloth_skinning = resolve_cloth_skinning(config.model.cloth_skinning, subject.metadata)
+        self.cloth_layer = resolve_cloth_layer(config.model.garment.layer, subject.metadata)
+        self.track: torch.Tensor | None = None  # [F, Vg, 3] the garment simulated over every frame
         self.corrections = PoseCorrections.for_body(self.body, self.data.pose, self.data.transl)
         self.window = window_half_width(config.data.window_seconds, self.data.fps)
         self.optimizer, self.scheduler = self._optimizer()
@@ -148,15 +152,19 @@ class Trainer:
         return torch.tensor(BACKGROUNDS[name], device=self.device)
 
     @torch.no_grad()
-    def initialise_colours(self, frames: int = 8) -> None:
-        """Start each Gaussian at the mean colour it projects onto in a few frames where it faces the camera."""
+    def initialise_colours(self, frames: int = 8, rows: torch.Tensor | None = None, region: str = "person") -> None:
+        """Start Gaussians (``rows``, default all) at the mean colour they project onto in a few frames
+        where they face the camera, counting only pixels of ``region``: ``person`` (the mask), ``cloth``
+        (the cloth mask) or ``skin`` (the person outside the cloth mask). Rows that see no such pixel
+        keep their colour."""
         data, av = self.data, self.avatar
         pick = data.train[torch.linspace(0, len(data.train) - 1, min(frames, len(data.train))).long()]
-        total = torch.zeros(av.num_gaussians, 3, device=self.device)
-        weight = torch.zeros(av.num_gaussians, 1, device=self.device)
+        rows = torch.arange(av.num_gaussians, device=self.device) if rows is None else rows
+        total = torch.zeros(rows.numel(), 3, device=self.device)
+        weight = torch.zeros(rows.numel(), 1, device=self.device)
         for i in pick.tolist():
             bt, _ = self.body.forward(data.pose[i : i + 1], transl=data.transl[i : i + 1], check_values=False)
-            g = av.posed(bt)
+            g = av.posed(bt, garment=None if self.track is None else self.track[i]).subset(rows)
             cam = g.means @ data.viewmats[i, :3, :3].T + data.viewmats[i, :3, 3]
             uv = cam @ data.Ks[i].T
             px = (uv[:, :2] / uv[:, 2:].clamp_min(1e-6)).long()
@@ -166,12 +174,17 @@ class Trainer:
                 max=torch.tensor([data.width - 1, data.height - 1], device=self.device),
             )
             facing = -(g.normals @ data.viewmats[i, :3, :3].T * torch.nn.functional.normalize(cam, dim=1)).sum(1)
-            on_person = data.masks[i, px[:, 1], px[:, 0], 0] > 0.5
-            w = (facing.clamp_min(0) * inside * on_person)[:, None]
+            person = data.masks[i, px[:, 1], px[:, 0], 0] > 0.5
+            cloth = data.cloth_masks[i, px[:, 1], px[:, 0], 0] > 0.5
+            counted = {"person": person, "cloth": person & cloth, "skin": person & ~cloth}[region]
+            w = (facing.clamp_min(0) * inside * counted)[:, None]
             total += w * data.images[i, px[:, 1], px[:, 0]]
             weight += w
-        colour = torch.where(weight > 1e-3, total / weight.clamp_min(1e-6), torch.full_like(total, 0.5))
-        av.color.copy_(torch.logit(colour.clamp(0.02, 0.98)))
+        seen = weight[:, 0] > 1e-3
+        colour = torch.where(seen[:, None], total / weight.clamp_min(1e-6), torch.full_like(total, 0.5))
+        if region != "person":
+            rows, colour = rows[seen], colour[seen]
+        av.color[rows] = torch.logit(colour.clamp(0.02, 0.98))
 
     # ----- one step ---------------------------------------------------------------------------------
 
@@ -230,6 +243,7 @@ class Trainer:
             use_body_offsets=self.decomposed,
             cloth_prob=prob,
             features=features,
+            garment=None if self.track is None else self.track[t],
         )
         g, offsets, body_offsets = frame.gaussians, frame.offsets, frame.body_offsets
         bg = self.background()
@@ -272,7 +286,9 @@ class Trainer:
                 terms["temporal"] = cfg.temporal * losses.temporal_loss(offsets)
             if not ab.no_physics:
                 terms.update(
-                    self.physics(offsets, pose_w[:3], transl_w[:3], g.means[av.cloth_index], frame.body_verts[0])
+                    self.physics(
+                        offsets, window, pose_w[:3], transl_w[:3], g.means[av.cloth_index], frame.body_verts[0]
+                    )
                 )
         if not ab.no_pose_refinement:
             terms["pose"] = cfg.pose * self.corrections.regularizer(torch.tensor(window))
@@ -280,8 +296,12 @@ class Trainer:
             frame_psnr = psnr(out.rgb, target, mask[..., 0]).mean()
         return terms, frame_psnr
 
-    def physics(self, offsets, pose_w, transl_w, posed_cloth, body_verts) -> dict[str, torch.Tensor]:
-        """Stretch, bending, collision and inertia of the cloth Gaussians' mesh (see the cloth kernels)."""
+    def physics(self, offsets, window, pose_w, transl_w, posed_cloth, body_verts) -> dict[str, torch.Tensor]:
+        """Stretch, bending, collision and inertia of the cloth Gaussians' mesh (see the cloth kernels).
+
+        With a garment mesh the window's cloth positions for the inertia term are the simulated garment
+        plus the offsets (as the frame is posed); otherwise the skinned rest shape plus the offsets.
+        """
         cfg, av = self.config.loss, self.avatar
         rest = self.cloth_rest()
         faces = av.cloth_faces
@@ -299,12 +319,17 @@ class Trainer:
             )
             terms["collision"] = cfg.collision * energy.sum()
         if cfg.inertia > 0:
-            bt, _ = self.body.forward(pose_w, transl=transl_w, check_values=False)
-            window, _ = skin_points(
-                rest[None] + dx, bt, av.cloth_skin_weights, av.cloth_skin_indices, check_values=False
-            )
+            if self.track is not None:
+                positions = self.track[window]
+                deltas = av.offset[av.cloth_index] + dx
+                moving = garment_means(positions, av.garment_rotations(positions), deltas)
+            else:
+                bt, _ = self.body.forward(pose_w, transl=transl_w, check_values=False)
+                moving, _ = skin_points(
+                    rest[None] + dx, bt, av.cloth_skin_weights, av.cloth_skin_indices, check_values=False
+                )
             dt = self.window / self.data.fps
-            terms["inertia"] = cfg.inertia * inertia_energy(window, faces, rest, dt=dt).sum()
+            terms["inertia"] = cfg.inertia * inertia_energy(moving, faces, rest, dt=dt).sum()
         return terms
 
     def cloth_rest(self) -> torch.Tensor:
@@ -322,6 +347,10 @@ class Trainer:
         cloth = refine_cloth_set(
             prob, av.t_edges, av.t_faces, protected, threshold=self.config.model.avatar.cloth_threshold
         )
+        if self.cloth_layer == "garment" and bool(cloth.any()):
+            self.attach_garment(cloth)
+            self.log(f"cloth set fixed at step {self.step}: a garment mesh of {int(av.cloth.sum())} Gaussians")
+            return
         if self.cloth_skinning == "hips":
             legs, root = leg_bones(self.body)
             av.t_skin_indices = hip_skinning(av.t_skin_indices, cloth, legs, root)
@@ -331,6 +360,60 @@ class Trainer:
             f"cloth set fixed at step {self.step}: {int(cloth.sum())} of {av.num_gaussians} Gaussians"
             + (", hanging from the hips (cloth_skinning 'hips')" if self.cloth_skinning == "hips" else "")
         )
+
+    def attach_garment(self, cloth: torch.Tensor) -> None:
+        """Give the cloth set a garment mesh of its own (:mod:`monocloth_warp.avatar.garment`), fitted to
+        the cloth masks, simulate it over the sequence and start its Gaussians at the colours they see."""
+        av, data, cfg = self.avatar, self.data, self.config.model.garment
+        picks = data.train[torch.linspace(0, len(data.train) - 1, min(cfg.search_frames, len(data.train))).long()]
+        with torch.no_grad():
+            pose, transl = self.frame_poses(picks.tolist())
+        frames = [
+            (pose[j : j + 1], transl[j : j + 1], data.viewmats[i], data.Ks[i], data.cloth_masks[i, ..., 0])
+            for j, i in enumerate(picks.tolist())
+        ]
+        garment = fit_hanging_garment(
+            self.body, av.canonical_positions()[cloth].detach(), frames, cfg, av.t_skin_indices.shape[1], self.log
+        )
+        av.set_cloth(cloth)
+        old = av.cloth.clone()
+        groups = {group["name"]: group["lr"] for group in self.optimizer.param_groups}
+        states = {name: self.optimizer.state.get(p) for name, p in self._named_parameters()}
+        av.attach_garment(garment)
+        self.optimizer, self.scheduler = self._regrown_optimizer(groups, states)
+        self._rest = None
+        self.simulate()
+        self.initialise_colours(rows=av.garment_index, region="cloth")
+        # The Gaussians that were cloth on the body template are the body under the garment now.
+        self.initialise_colours(rows=torch.nonzero(old)[:, 0], region="skin")
+
+    def simulate(self) -> None:
+        """Simulate the garment over every frame with the current poses (corrections on training frames)."""
+        pose, transl = evaluation_poses(self.subject, self.body, self.device, self.corrections)
+        self.track = simulate_garment(self.avatar, self.body, pose, transl, self.data.fps, log=self.log)
+
+    def _named_parameters(self) -> list[tuple[str, torch.nn.Parameter]]:
+        return [(name, p) for name, p in self.avatar.named_parameters() if p.requires_grad]
+
+    def _regrown_optimizer(self, lrs: dict[str, float], states: dict[str, dict | None]):
+        """A new optimiser over the avatar's (partly regrown) parameters that keeps every group's current
+        rate and every parameter's Adam moments (zeros for the new rows), and the schedule's position."""
+        optimizer, scheduler = self._optimizer()
+        scheduler.load_state_dict(self.scheduler.state_dict())
+        for group in optimizer.param_groups:
+            group["lr"] = lrs[group["name"]]
+        for name, p in self._named_parameters():
+            state = states.get(name)
+            if not state:
+                continue
+            grown = {}
+            for key, value in state.items():
+                if torch.is_tensor(value) and value.dim() and value.shape != p.shape:
+                    pad = value.new_zeros((p.shape[0] - value.shape[0], *value.shape[1:]))
+                    value = torch.cat([value, pad])
+                grown[key] = value
+            optimizer.state[p] = grown
+        return optimizer, scheduler
 
     # ----- loop -------------------------------------------------------------------------------------
 
@@ -411,6 +494,7 @@ class Trainer:
             "fit_seconds": self.fit_seconds,
             "log_running": {k: (v.detach().cpu(), n) for k, (v, n) in self._running.items()},
             "cloth_rest": self._rest,
+            "garment_track": None if self.track is None else self.track.cpu(),
         }
 
     def load_state(self, state: dict) -> None:
@@ -419,8 +503,13 @@ class Trainer:
                 f"{self.run_dir}: the checkpoint was written with another configuration; "
                 "resume with the same config (see config.json) or start a new run directory"
             )
-        self.avatar.set_cloth(state["cloth"])
+        if state["cloth"].numel() == self.avatar.num_gaussians:
+            self.avatar.set_cloth(state["cloth"])
         self.avatar.load_state_dict(state["avatar"])
+        if self.avatar.has_garment:  # its parameters are new, larger tensors: a new optimiser over them
+            self.optimizer, self.scheduler = self._optimizer()
+        track = state.get("garment_track")
+        self.track = None if track is None else track.to(self.device)
         self.corrections.load_state_dict(state["corrections"])
         self.optimizer.load_state_dict(state["optimizer"])
         self.scheduler.load_state_dict(state["scheduler"])

@@ -26,6 +26,7 @@ from monocloth_warp.body import Motion, builtin_motion, list_motions, load_motio
 from monocloth_warp.errors import UserError
 
 from .drive import DrivenFrame, drive_frame, window_indices, window_position
+from .garment import simulate_garment
 from .model import GaussianAvatar
 from .render import PosedGaussians, render
 from .views import box_centre
@@ -44,6 +45,7 @@ def drive_motion(
     use_closim: bool = True,
     carry_state: bool = True,
     stop: int | None = None,
+    fps: float | None = None,
 ) -> Iterator[DrivenFrame]:
     """Drive the avatar through a pose sequence, one :class:`DrivenFrame` per frame, in order.
 
@@ -55,17 +57,27 @@ def drive_motion(
         carry_state: pass each window's final GRU state on to the next frame (False: every window
             starts from zero, as in training).
         stop: drive only frames ``0 … stop − 1`` (their windows still see the frames after them).
+        fps: the motion's frame rate; needed for an avatar with a garment mesh, which is simulated
+            along the motion first (:func:`~monocloth_warp.avatar.garment.simulate_garment`, from its
+            build pose through a settling pre-roll into the first frame).
 
     Gradients flow as in training (a refit may use them); wrap the loop in ``torch.no_grad()`` to render.
+    The garment's simulation carries none.
     """
     if poses.dim() != 4 or poses.shape[1:] != (body.num_joints, 3, 3):
         raise ValueError(f"poses: expected [T, {body.num_joints}, 3, 3], got {list(poses.shape)}")
     if transl.shape != (poses.shape[0], 3):
         raise ValueError(f"transl: expected [{poses.shape[0]}, 3], got {list(transl.shape)}")
     num_frames = poses.shape[0]
+    count = num_frames if stop is None else min(stop, num_frames)
+    track = None
+    if avatar.has_garment and count:
+        if fps is None:
+            raise ValueError("fps: the avatar has a garment mesh, which is simulated at the motion's frame rate")
+        track = simulate_garment(avatar, body, poses[:count], transl[:count], fps)
     features = avatar.canonical_features()
     hidden = None
-    for t in range(num_frames if stop is None else min(stop, num_frames)):
+    for t in range(count):
         window = window_indices(t, half_width, num_frames)
         frame = drive_frame(
             avatar,
@@ -77,6 +89,7 @@ def drive_motion(
             use_closim=use_closim,
             hidden=hidden if carry_state else None,
             features=features,
+            garment=None if track is None else track[t],
         )
         hidden = frame.hidden
         yield frame
@@ -117,7 +130,9 @@ def pose_frame(
 ) -> DrivenFrame:
     """Frame ``frame`` of ``motion`` as its animation shows it (driven through frames ``0 … frame``)."""
     poses, transl = motion.poses, motion.transl
-    *_, last = drive_motion(avatar, body, poses, transl, half_width, use_closim=use_closim, stop=frame + 1)
+    *_, last = drive_motion(
+        avatar, body, poses, transl, half_width, use_closim=use_closim, stop=frame + 1, fps=motion.fps
+    )
     return last
 
 
@@ -176,8 +191,9 @@ def render_motion(
     Ks, viewmats = Ks.to(device, torch.float32), viewmats.to(device, torch.float32)
     bg = torch.tensor(background, dtype=torch.float32, device=device)
     frames = drive_motion(
-        avatar, body, motion.poses, motion.transl, half_width, use_closim=use_closim, carry_state=carry_state
-    )
+        avatar, body, motion.poses, motion.transl, half_width, use_closim=use_closim, carry_state=carry_state,
+        fps=motion.fps,
+    )  # fmt: skip
     for t, frame in enumerate(frames):
         out = render(frame.gaussians, viewmats[t : t + 1], Ks[t : t + 1], width, height, bg, channels="rgb")
         yield RenderedFrame(out.rgb[0], out.alpha[0], frame)

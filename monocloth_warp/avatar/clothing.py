@@ -35,9 +35,20 @@ from monocloth_warp.errors import UserError
 from monocloth_warp.kernels import body_collision_energy, body_signed_distance, stretch_energy
 
 from .drive import drive_frame, window_half_width, window_indices, window_position
+from .garment import AvatarGarment, simulate_garment
 from .model import GaussianAvatar
 from .posing import rotate_quats
-from .transfer import PointAdam, TransferConfig, TransferResult, reference_neighbours, transfer_cloth, vertex_frames
+from .template import AvatarTemplate
+from .transfer import (
+    PointAdam,
+    TransferConfig,
+    TransferResult,
+    bind_points,
+    reference_neighbours,
+    resolve_penetrations,
+    transfer_cloth,
+    vertex_frames,
+)
 
 # Settings that change what a Gaussian's parameters mean: A's and B's must agree.
 _SHARED_SETTINGS = ("isotropic", "learn_opacity", "triplane_channels")
@@ -99,17 +110,19 @@ class RefitReport:
 
 
 def check_compatible(cloth_from: GaussianAvatar, body_from: GaussianAvatar) -> None:
-    """Raise :class:`UserError` (one line) unless A's garment can be moved onto B: the same template
-    mesh (vertex count and triangles; the shapes may differ), the same parameterisation settings,
-    and a cloth set in A."""
+    """Raise :class:`UserError` (one line) unless A's garment can be moved onto B: the same body
+    template (vertex count and triangles, garment meshes aside; the shapes may differ), the same
+    parameterisation settings, and a cloth set in A."""
     a, b = cloth_from, body_from
-    if a.num_gaussians != b.num_gaussians:
+    rows_a, rows_b = int(a.garment_start), int(b.garment_start)
+    if rows_a != rows_b:
         raise UserError(
-            f"incompatible avatars: the garment's avatar has {a.num_gaussians} Gaussians, the body's "
-            f"{b.num_gaussians}; clothing transfer needs avatars fitted on the same template "
+            f"incompatible avatars: the garment's avatar has {rows_a} body Gaussians, the body's "
+            f"{rows_b}; clothing transfer needs avatars fitted on the same template "
             "(same body model and template resolution)"
         )
-    if a.t_faces.shape != b.t_faces.shape or not torch.equal(a.t_faces.cpu(), b.t_faces.cpu()):
+    faces_a, faces_b = body_faces(a), body_faces(b)
+    if faces_a.shape != faces_b.shape or not torch.equal(faces_a.cpu(), faces_b.cpu()):
         raise UserError(
             "incompatible avatars: their templates have different triangles; clothing transfer needs avatars "
             "fitted on the same template (same body model and template resolution)"
@@ -122,6 +135,38 @@ def check_compatible(cloth_from: GaussianAvatar, body_from: GaussianAvatar) -> N
             )
     if not bool(a.cloth.any()):
         raise UserError("the garment's avatar has no cloth Gaussians (was its fit stopped before decomposition?)")
+
+
+def body_faces(avatar: GaussianAvatar) -> torch.Tensor:
+    """``[F, 3]`` the template triangles of the body (those of a garment mesh left out)."""
+    return avatar.t_faces[(avatar.t_faces < int(avatar.garment_start)).all(dim=1)]
+
+
+def without_garment(avatar: GaussianAvatar) -> GaussianAvatar:
+    """A copy of ``avatar`` without its garment mesh: its body template rows, their Gaussians and all its
+    networks (the avatar itself when it has no garment mesh)."""
+    if not avatar.has_garment:
+        return avatar
+    rows = int(avatar.garment_start)
+    t = avatar.template
+    template = AvatarTemplate(
+        verts=t.verts[:rows], faces=body_faces(avatar), skin_indices=t.skin_indices[:rows],
+        skin_weights=t.skin_weights[:rows], parts=t.parts[:rows], edges=t.edges[(t.edges < rows).all(dim=1)],
+        feature_influence=t.feature_influence[:rows],
+    ).to("cpu")  # fmt: skip
+    body = GaussianAvatar(template, avatar.config).to(avatar.t_verts.device)
+    per_row = {"offset", "color", "log_scale", "rotation", "opacity"}
+    state = {k: v[:rows] if k in per_row else v for k, v in avatar.state_dict().items() if not k.startswith("t_")}
+    state.update({f"t_{name}": value for name, value in template.state().items()})
+    state.update(cloth=torch.zeros(rows, dtype=torch.bool), garment_start=torch.tensor(rows))
+    state.update(garment_pinned=state["garment_pinned"][:0], garment_physics=state["garment_physics"][:0])
+    state.update(cloth_edges=state["cloth_edges"][:0], cloth_faces=state["cloth_faces"][:0])
+    keep = avatar.feature_override_index < rows
+    state.update(
+        feature_override_index=avatar.feature_override_index[keep], feature_override=avatar.feature_override[keep]
+    )
+    body.load_state_dict(state)
+    return body
 
 
 def transfer_avatar(
@@ -140,24 +185,17 @@ def transfer_avatar(
         of A's cloth Gaussians (positions on B, penetration report).
     """
     check_compatible(cloth_from, body_from)
-    a, b = cloth_from, body_from
+    a, b = cloth_from, without_garment(body_from)
+    config = TransferConfig() if config is None else config
+    if a.has_garment:
+        return _transfer_garment(a, b, config)
     verts_a, verts_b, faces = a.t_verts, b.t_verts, b.t_faces
     with torch.no_grad():
         positions_a, features_a = a.canonical_positions(), a.canonical_features()
-    config = TransferConfig() if config is None else config
     result = transfer_cloth(verts_a, verts_b, faces, positions_a, a.cloth, verts_b, faces, config)
     idx = result.indices
 
-    # Built on the CPU (as load_avatar does), then moved: the module's initialisers allocate there.
-    c = GaussianAvatar(b.template.to("cpu"), dataclasses.replace(b.config, closim=a.config.closim))
-    c = c.to(verts_b.device)
-    replaced = ("closim.", "feature_override", "cloth_edges", "cloth_faces")  # set below
-    missing, unexpected = c.load_state_dict(
-        {k: v for k, v in b.state_dict().items() if not k.startswith(replaced)}, strict=False
-    )
-    if unexpected or any(not k.startswith(replaced) for k in missing):
-        raise RuntimeError(f"avatar state does not match its own layout: missing {missing}, unexpected {unexpected}")
-    c.closim.load_state_dict(a.closim.state_dict())
+    c = _copy_of(b, a)
     neighbours = reference_neighbours(faces, b.num_gaussians)
     turn = vertex_frames(verts_b, faces, neighbours)[idx] @ vertex_frames(verts_a, faces, neighbours)[idx].mT
     with torch.no_grad():
@@ -176,6 +214,51 @@ def transfer_avatar(
     )
     c.set_cloth(a.cloth | b.cloth)
     return c, result
+
+
+def _copy_of(b: GaussianAvatar, closim: GaussianAvatar) -> GaussianAvatar:
+    """A new avatar with ``b``'s template and state and ``closim``'s CloSim (built on the CPU, as
+    load_avatar does, then moved: the module's initialisers allocate there)."""
+    c = GaussianAvatar(b.template.to("cpu"), dataclasses.replace(b.config, closim=closim.config.closim))
+    c = c.to(b.t_verts.device)
+    replaced = ("closim.", "feature_override", "cloth_edges", "cloth_faces")  # set by the callers
+    missing, unexpected = c.load_state_dict(
+        {k: v for k, v in b.state_dict().items() if not k.startswith(replaced)}, strict=False
+    )
+    if unexpected or any(not k.startswith(replaced) for k in missing):
+        raise RuntimeError(f"avatar state does not match its own layout: missing {missing}, unexpected {unexpected}")
+    c.closim.load_state_dict(closim.closim.state_dict())
+    return c
+
+
+def _transfer_garment(a: GaussianAvatar, b: GaussianAvatar, config: TransferConfig):
+    """C = B's body wearing A's garment mesh: its rest shape moved from A's body onto B's (each vertex
+    keeps its offset in the frame of its nearest body vertex, then B's body is pushed out of it),
+    A's garment Gaussians, skinning, physics and CloSim; B's body Gaussians (a garment of B's on its
+    template becomes part of its body)."""
+    rows_a = a.garment_index
+    body_a = a.t_verts[: int(a.garment_start)]
+    with torch.no_grad():
+        rest_a = a.t_verts[rows_a]
+        features_a = a.canonical_features()[rows_a]
+        anchors = torch.cdist(rest_a, body_a).argmin(dim=1)
+        bound = bind_points(body_a, b.t_verts, b.t_faces, rest_a, anchors, config.offset_scaling).detach()
+    positions, report = resolve_penetrations(bound, a.garment_faces, b.t_verts, b.t_faces, config)
+    garment = AvatarGarment(
+        verts=positions, faces=a.garment_faces, pinned=a.garment_pinned, skin_indices=a.t_skin_indices[rows_a],
+        skin_weights=a.t_skin_weights[rows_a], feature_influence=a.t_feature_influence[rows_a],
+        physics=a.garment_physics,
+    )  # fmt: skip
+    c = _copy_of(b, a)
+    c.attach_garment(garment)
+    rows_c = c.garment_index
+    with torch.no_grad():
+        for name in ("offset", "color", "log_scale", "rotation", "opacity"):
+            getattr(c, name)[rows_c] = getattr(a, name)[rows_a]
+    c.set_feature_override(
+        torch.cat([b.feature_override_index, rows_c]), torch.cat([b.feature_override, features_a.float()])
+    )
+    return c, TransferResult(rows_c, positions, positions - b.t_verts[anchors], bound, report)
 
 
 def refit_attachment(
@@ -202,7 +285,9 @@ def refit_attachment(
     centres = torch.linspace(0, motion.num_frames - 1, config.poses).round().long().tolist()
     windows = [window_indices(t, half_width, motion.num_frames) for t in centres]
     cloth, faces = avatar.cloth, avatar.cloth_faces
-    body_faces = body.template.faces
+    skin_faces = body.template.faces
+    # A garment mesh is simulated against the body, which keeps it clear: measured, never nudged.
+    track = simulate_garment(avatar, body, motion.poses, motion.transl, motion.fps) if avatar.has_garment else None
     trainable = [p for p in avatar.parameters() if p.requires_grad]
     for p in trainable:
         p.requires_grad_(False)
@@ -223,6 +308,7 @@ def refit_attachment(
                 window_position(window, t),
                 use_closim=use_closim,
                 features=features,
+                garment=None if track is None else track[t],
             )
             return frame.gaussians.means[cloth], frame.body_verts[0]
 
@@ -230,10 +316,10 @@ def refit_attachment(
 
         def measure() -> torch.Tensor:
             with torch.no_grad():
-                return torch.cat([body_signed_distance(*posed(t, w), body_faces, check_values=False) for t, w in poses])
+                return torch.cat([body_signed_distance(*posed(t, w), skin_faces, check_values=False) for t, w in poses])
 
         before = measure()
-        steps = config.steps if bool((before < config.margin).any()) else 0
+        steps = config.steps if bool((before < config.margin).any()) and track is None else 0
         if steps:
             offset.requires_grad_(True)
             p = rest[faces]
@@ -245,7 +331,7 @@ def refit_attachment(
                 for t, w in poses:
                     points, body_verts = posed(t, w)
                     energy = body_collision_energy(
-                        points, body_verts, body_faces, margin=config.margin, check_values=False
+                        points, body_verts, skin_faces, margin=config.margin, check_values=False
                     )
                     total = total + config.collision_weight * inv_sq * energy.sum()
                     if faces.numel() and config.stretch_weight > 0:

@@ -49,6 +49,7 @@ def drive_frame(
     hidden: torch.Tensor | None = None,
     cloth_prob: torch.Tensor | None = None,
     features: torch.Tensor | None = None,
+    garment: torch.Tensor | None = None,
 ) -> DrivenFrame:
     """Pose the avatar for one frame.
 
@@ -61,6 +62,9 @@ def drive_frame(
         hidden: CloSim's recurrent state from the previous window (animation), or None.
         cloth_prob: ``[N]`` composited as the cloth channel (default: the cloth set as 0/1).
         features: the avatar's canonical features, if the caller already computed them.
+        garment: ``[Vg, 3]`` the avatar's garment mesh simulated to this frame
+            (:func:`~monocloth_warp.avatar.garment.simulate_garment`), for an avatar with one; None
+            skins the garment's rest shape instead.
     """
     features = avatar.canonical_features() if features is None else features
     six = joint_features(body, torch.cat([window_pose, pose]))
@@ -73,7 +77,7 @@ def drive_frame(
     else:
         body_offsets = features.new_zeros((avatar.num_gaussians, 3))
     bone_transforms, body_verts = body.forward(pose, transl=transl, check_values=False)
-    gaussians = avatar.posed(bone_transforms, offset_t, body_offsets, cloth_prob)
+    gaussians = avatar.posed(bone_transforms, offset_t, body_offsets, cloth_prob, garment)
     return DrivenFrame(gaussians, offsets, body_offsets, bone_transforms, body_verts, new_hidden)
 
 

@@ -16,10 +16,13 @@ import torch
 from torch import nn
 
 from monocloth_warp.cloth.closim import CloSim, CloSimConfig, pose_features, split_offsets
+from monocloth_warp.kernels import edges_from_faces
 
-from .posing import pose_gaussians, vertex_normals
+from .garment import garment_means, surface_rotations
+from .posing import pose_gaussians, rotate_quats, vertex_normals
 from .render import PosedGaussians
 from .template import PARTS, AvatarTemplate
+from .transfer import reference_neighbours
 from .triplane import Triplane
 
 
@@ -100,6 +103,13 @@ class GaussianAvatar(nn.Module):
         # CloSim was trained on); empty for a fitted avatar. Sized by set_feature_override.
         self.register_buffer("feature_override_index", torch.zeros((0,), dtype=torch.int64))
         self.register_buffer("feature_override", torch.zeros((0, feat)))
+        # The garment mesh of a loose garment (see monocloth_warp.avatar.garment), attached after the
+        # cloth decomposition as extra template rows from garment_start on; none: garment_start = N.
+        self.register_buffer("garment_start", torch.tensor(n, dtype=torch.int64))
+        self.register_buffer("garment_pinned", torch.zeros((0,), dtype=torch.int64))
+        self.register_buffer("garment_physics", torch.zeros((0,), dtype=torch.float64))
+        self.register_buffer("garment_neighbour", torch.zeros((0,), dtype=torch.int64), persistent=False)
+        self.register_buffer("garment_faces", torch.zeros((0, 3), dtype=torch.int64), persistent=False)
 
     # ----- canonical attributes ---------------------------------------------------------------------
 
@@ -190,10 +200,98 @@ class GaussianAvatar(nn.Module):
             state_dict[values_key] = torch.zeros((0, self.triplane.out_features))
         if index_key in state_dict and values_key in state_dict:
             self.set_feature_override(state_dict[index_key], state_dict[values_key])
+        self._resize_to(state_dict, prefix)
         super()._load_from_state_dict(state_dict, prefix, *args, **kwargs)
         # The garment's skinning is derived from the template's, which the state may change (a garment
         # hung from the hips, see monocloth_warp.avatar.rigging).
         self._derive_cloth()
+        self._derive_garment()
+
+    def _resize_to(self, state_dict, prefix: str) -> None:
+        # A state with an attached garment has more Gaussians and template rows than a fresh avatar
+        # (and a state from before garments has no garment buffers: it keeps this avatar's none).
+        key = prefix + "garment_start"
+        if key not in state_dict:
+            state_dict[key] = torch.tensor(state_dict[prefix + "offset"].shape[0], dtype=torch.int64)
+            state_dict[prefix + "garment_pinned"] = torch.zeros((0,), dtype=torch.int64)
+            state_dict[prefix + "garment_physics"] = torch.zeros((0,), dtype=torch.float64)
+        for name, param in list(self._parameters.items()):
+            saved = state_dict.get(prefix + name)
+            if param is not None and saved is not None and saved.shape != param.shape:
+                setattr(self, name, nn.Parameter(param.new_zeros(saved.shape), requires_grad=param.requires_grad))
+        for name, buffer in list(self._buffers.items()):
+            saved = state_dict.get(prefix + name)
+            if buffer is not None and saved is not None and saved.shape != buffer.shape:
+                setattr(self, name, buffer.new_zeros(saved.shape))
+
+    # ----- garment mesh --------------------------------------------------------------------------------
+
+    @property
+    def has_garment(self) -> bool:
+        return int(self.garment_start) < self.num_gaussians
+
+    @property
+    def garment_index(self) -> torch.Tensor:
+        """``[Vg]`` rows of the garment's Gaussians (one per garment vertex, in vertex order)."""
+        return torch.arange(int(self.garment_start), self.num_gaussians, device=self.t_verts.device)
+
+    def attach_garment(self, garment) -> None:
+        """Give the cloth layer a mesh of its own (an :class:`~monocloth_warp.avatar.garment.AvatarGarment`).
+
+        The garment's vertices become new template rows with fresh Gaussians (zero offsets, mid-grey,
+        scales from its edge lengths) and they alone are the cloth set from now on; the Gaussians
+        that were cloth on the body template go back to the body (offsets reset, so they lie on the
+        skin under the garment). Parameters are new tensors: rebuild any optimiser over them.
+        """
+        if self.has_garment:
+            raise ValueError("avatar: already has a garment mesh")
+        n, v = self.num_gaussians, garment.verts.shape[0]
+        dev = self.t_verts.device
+        faces = garment.faces.to(dev)
+        edges = edges_from_faces(faces)
+        rows = {
+            "t_verts": garment.verts, "t_skin_indices": garment.skin_indices, "t_skin_weights": garment.skin_weights,
+            "t_parts": torch.full((v,), PARTS.index("body"), dtype=torch.int64),
+            "t_feature_influence": garment.feature_influence,
+        }  # fmt: skip
+        for name, extra in rows.items():
+            setattr(self, name, torch.cat([getattr(self, name), extra.to(dev, getattr(self, name).dtype)]))
+        self.t_faces = torch.cat([self.t_faces, faces + n])
+        self.t_edges = torch.cat([self.t_edges, edges + n])
+        init = _initial_log_scale(garment.verts.cpu(), edges.cpu(), self.config.scale_factor).to(dev)
+        fresh = {
+            "offset": torch.zeros(v, 3, device=dev),
+            "color": torch.zeros(v, 3, device=dev),
+            "log_scale": init.expand(v, self.log_scale.shape[1]),
+            "rotation": torch.tensor([1.0, 0.0, 0.0, 0.0], device=dev).repeat(v, 1),
+            "opacity": torch.full((v,), float(self.opacity.detach()[self.cloth].mean()) if self.cloth.any() else 0.0,
+                                  device=dev),
+        }  # fmt: skip
+        with torch.no_grad():
+            self.offset[self.cloth] = 0.0
+        for name, extra in fresh.items():
+            old = getattr(self, name)
+            setattr(self, name, nn.Parameter(torch.cat([old.detach(), extra]), requires_grad=old.requires_grad))
+        self.garment_start = torch.tensor(n, dtype=torch.int64, device=dev)
+        self.garment_pinned = garment.pinned.to(dev)
+        self.garment_physics = garment.physics.to(dev)
+        self.cloth = torch.zeros(n + v, dtype=torch.bool, device=dev)
+        self.set_cloth(torch.arange(n + v, device=dev) >= n)
+        self._derive_garment()
+
+    def _derive_garment(self) -> None:
+        start = int(self.garment_start)
+        if start >= self.num_gaussians:
+            self.garment_faces = torch.zeros((0, 3), dtype=torch.int64, device=self.t_faces.device)
+            self.garment_neighbour = torch.zeros((0,), dtype=torch.int64, device=self.t_faces.device)
+            return
+        self.garment_faces = self.t_faces[(self.t_faces >= start).all(dim=1)] - start
+        self.garment_neighbour = reference_neighbours(self.garment_faces, self.num_gaussians - start)
+
+    def garment_rotations(self, positions: torch.Tensor) -> torch.Tensor:
+        """``[..., Vg, 3, 3]`` local surface rotations of the garment from rest to ``positions [..., Vg, 3]``."""
+        rest = self.t_verts[self.garment_index]
+        return surface_rotations(rest, positions, self.garment_faces, self.garment_neighbour)
 
     # ----- per-frame offsets -------------------------------------------------------------------------
 
@@ -244,16 +342,26 @@ class GaussianAvatar(nn.Module):
         cloth_offsets: torch.Tensor | None = None,
         body_offsets: torch.Tensor | None = None,
         cloth_prob: torch.Tensor | None = None,
+        garment: torch.Tensor | None = None,
     ) -> PosedGaussians:
         """The avatar in one pose: ``bone_transforms [1, J, 4, 4]`` canonical → posed (world frame).
 
         ``cloth_prob [N]`` is composited as the cloth channel (default: the cloth set as 0/1).
+        ``garment [Vg, 3]``: the simulated garment mesh in this frame (world), for an avatar with a
+        garment; its Gaussians sit on it (:func:`~monocloth_warp.avatar.garment.garment_means`)
+        instead of being skinned. Without it they are skinned like the rest (the rest shape posed).
         """
         means_c, colors, scales = self.canonical_frame(cloth_offsets, body_offsets)
         means, quats, _ = pose_gaussians(
             means_c, self.rotation, bone_transforms, self.t_skin_weights, self.t_skin_indices
         )
         means, quats = means[0], quats[0]
+        if garment is not None and self.has_garment:
+            rows = self.garment_index
+            rotations = self.garment_rotations(garment)
+            on_garment = garment_means(garment, rotations, means_c[rows] - self.t_verts[rows])
+            means = means.index_copy(0, rows, on_garment)
+            quats = quats.index_copy(0, rows, rotate_quats(rotations, self.rotation[rows]))
         normals = vertex_normals(means, self.t_faces)
         prob = self.cloth.to(means.dtype) if cloth_prob is None else cloth_prob
         return PosedGaussians(means, quats, scales, self.opacities(), colors, normals, prob)

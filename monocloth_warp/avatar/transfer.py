@@ -156,19 +156,19 @@ def reference_neighbours(faces: torch.Tensor, num_verts: int) -> torch.Tensor:
 
 
 def vertex_frames(verts: torch.Tensor, faces: torch.Tensor, neighbours: torch.Tensor | None = None) -> torch.Tensor:
-    """Local frames ``[V, 3, 3]`` whose columns are the unit normal, tangent and bitangent of each vertex.
+    """Local frames ``[..., V, 3, 3]`` whose columns are the unit normal, tangent and bitangent of each vertex.
 
     The tangent is the edge to :func:`reference_neighbours` projected onto the tangent plane; the
     bitangent is ``normal × tangent`` (right-handed, orthonormal). Vertices in no face get zeros.
 
     Args:
-        verts: ``[V, 3]`` float32/float64. faces: ``[F, 3]`` int, outward (counter-clockwise).
+        verts: ``[..., V, 3]`` float32/float64. faces: ``[F, 3]`` int, outward (counter-clockwise).
         neighbours: ``[V]`` from :func:`reference_neighbours` (computed when None).
     """
     if neighbours is None:
-        neighbours = reference_neighbours(faces, verts.shape[0])
+        neighbours = reference_neighbours(faces, verts.shape[-2])
     normal = vertex_normals(verts, faces)
-    edge = verts[neighbours.clamp_min(0)] - verts
+    edge = verts[..., neighbours.clamp_min(0), :] - verts
     tangent = edge - (edge * normal).sum(-1, keepdim=True) * normal
     tangent = torch.nn.functional.normalize(tangent, dim=-1, eps=torch.finfo(verts.dtype).tiny)
     tangent = torch.where((neighbours >= 0)[:, None], tangent, torch.zeros_like(tangent))
@@ -210,17 +210,31 @@ def bind_cloth(
     indices = _check_transfer_inputs(verts_a, verts_b, faces, positions_a, cloth_mask)
     if offset_scaling not in OFFSET_SCALINGS:
         raise ValueError(f"offset_scaling: expected one of {OFFSET_SCALINGS}, got {offset_scaling!r}")
+    return bind_points(verts_a, verts_b, faces, positions_a[indices], indices, offset_scaling)
+
+
+def bind_points(
+    verts_a: torch.Tensor,
+    verts_b: torch.Tensor,
+    faces: torch.Tensor,
+    points_a: torch.Tensor,
+    anchors: torch.Tensor,
+    offset_scaling: str = "none",
+) -> torch.Tensor:
+    """Points ``points_a [M, 3]`` near A's template, moved onto B's: each keeps its offset from its
+    anchor vertex ``anchors [M]`` in that vertex's local frame (:func:`vertex_frames`); ``[M, 3]``,
+    differentiable. The other arguments as for :func:`bind_cloth` (which binds a template's own rows)."""
     neighbours = reference_neighbours(faces, verts_a.shape[0])
-    frame_a = vertex_frames(verts_a, faces, neighbours)[indices]
-    frame_b = vertex_frames(verts_b, faces, neighbours)[indices]
-    local = (frame_a.transpose(-1, -2) @ (positions_a[indices] - verts_a[indices])[..., None])[..., 0]
+    frame_a = vertex_frames(verts_a, faces, neighbours)[anchors]
+    frame_b = vertex_frames(verts_b, faces, neighbours)[anchors]
+    local = (frame_a.transpose(-1, -2) @ (points_a - verts_a[anchors])[..., None])[..., 0]
     if offset_scaling != "none":
-        ratio = (vertex_areas(verts_b, faces)[indices] / vertex_areas(verts_a, faces)[indices]).sqrt()
+        ratio = (vertex_areas(verts_b, faces)[anchors] / vertex_areas(verts_a, faces)[anchors]).sqrt()
         if offset_scaling == "normal":
             local = torch.cat([local[:, :1] * ratio[:, None], local[:, 1:]], dim=1)
         else:
             local = local * ratio[:, None]
-    return verts_b[indices] + (frame_b @ local[..., None])[..., 0]
+    return verts_b[anchors] + (frame_b @ local[..., None])[..., 0]
 
 
 def _check_transfer_inputs(verts_a, verts_b, faces, positions_a, cloth_mask) -> torch.Tensor:

@@ -68,7 +68,9 @@ def run(args: argparse.Namespace) -> int:
         half_width = window_half_width(info["window_seconds"], motion.fps)
         written = []
         with torch.no_grad():
-            frames = drive_motion(avatar, body, motion.poses, motion.transl, half_width, use_closim=info["closim"])
+            frames = drive_motion(
+                avatar, body, motion.poses, motion.transl, half_width, use_closim=info["closim"], fps=motion.fps
+            )
             for t, driven in enumerate(tqdm(frames, total=motion.num_frames, desc="export", disable=args.quiet)):
                 if t % args.every == 0:
                     g, posed_body = driven.gaussians, driven.body_verts[0]

@@ -160,7 +160,7 @@ def _finish(
 # Garments.
 
 
-def _skirt_like(
+def make_hanging(
     name: str,
     body: BodyDescription,
     top: float,
@@ -173,11 +173,18 @@ def _skirt_like(
     pin_above: float,
     attachment: str,
 ) -> Garment:
+    """A garment that hangs as one tube from ``top`` down to ``hem`` (heights in metres): a skirt or dress.
+
+    Each ring is the support curve of the body's torso and legs around the waist's vertical axis, plus
+    ``ease``; above ``fitted_above`` the rings follow that shape, below it they hang: never inward
+    going down, and widening by ``flare`` per metre below the hips. Rings at or above ``pin_above``
+    are pinned (they follow the body by skinning); at least the top ring is.
+    """
     b = geo.Body(body)
     lm = b.lm
     up = np.array([0.0, 1.0, 0.0])
     heights = np.linspace(top, hem, geo.count(top - hem, spacing))
-    hem_radius = 0.3 + flare * (b.hip_centre[1] - hem)
+    hem_radius = 0.3 + flare * max(0.0, b.hip_centre[1] - hem)
     segments = max(16, int(round(2 * np.pi * hem_radius / spacing / 4)) * 4)
     angles = 2 * np.pi * np.arange(segments) / segments
     centre = lambda y: np.array([lm.waist[0], y, lm.waist[2]])  # noqa: E731
@@ -188,7 +195,7 @@ def _skirt_like(
     builder = geo.Builder()
     rings = [builder.add(geo.ring(centre(y), up, angles, r)) for y, r in zip(heights, radii, strict=True)]
     builder.tube(rings, chart=0)
-    pinned = np.concatenate([ring for ring, y in zip(rings, heights, strict=True) if y >= pin_above - 1e-9])
+    pinned = np.concatenate([rings[0]] + [r for r, y in zip(rings, heights, strict=True) if y >= pin_above - 1e-9])
     return _finish(name, body, builder, pinned, attachment, clearance=ease * 0.5, target=None, iterations=10)
 
 
@@ -208,7 +215,7 @@ def make_skirt(
     ankle = 0.5 * (lm["ankle_left"][1] + lm["ankle_right"][1])
     top = lm.waist[1]
     hem = top - length * (top - ankle)
-    return _skirt_like(
+    return make_hanging(
         "skirt",
         body,
         top,
@@ -243,7 +250,7 @@ def make_dress(
     shoulder = 0.5 * (lm["shoulder_left"][1] + lm["shoulder_right"][1])
     top = shoulder - 0.35 * (shoulder - waist)
     hem = waist - length * (waist - ankle)
-    return _skirt_like(
+    return make_hanging(
         "dress",
         body,
         top,
@@ -425,6 +432,7 @@ __all__ = [
     "Garment",
     "make_dress",
     "make_garment",
+    "make_hanging",
     "make_shorts",
     "make_skirt",
     "make_trousers",

@@ -315,7 +315,7 @@ def _generate(path: Path, config: DefaultSubjectConfig, device: torch.device, ov
     solver = ClothSolverConfig(fps=config.fps, substeps=config.substeps)
     cloth = simulate(
         body, garment, start, poses, transl, solver, settle_seconds=config.settle_seconds, device=device, log=log
-    )
+    ).cpu()
 
     stage = time.perf_counter()
     skin = skin_texture(body, appearance, config.texture_size, config.skin_tone, config.seed)
