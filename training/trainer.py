@@ -25,7 +25,13 @@ from tqdm.auto import tqdm
 
 from monocloth_warp.avatar import GaussianAvatar, render, template_from_body
 from monocloth_warp.avatar.drive import drive_frame, window_half_width, window_indices, window_position
-from monocloth_warp.avatar.garment import fit_hanging_garment, garment_means, resolve_cloth_layer, simulate_garment
+from monocloth_warp.avatar.garment import (
+    SearchMotion,
+    fit_hanging_garment,
+    garment_means,
+    resolve_cloth_layer,
+    simulate_garment,
+)
 from monocloth_warp.avatar.io import avatar_file, save_avatar
 from monocloth_warp.avatar.rigging import hip_skinning, leg_bones, resolve_cloth_skinning
 from monocloth_warp.body.refine import PoseCorrections
@@ -347,8 +353,7 @@ class Trainer:
         cloth = refine_cloth_set(
             prob, av.t_edges, av.t_faces, protected, threshold=self.config.model.avatar.cloth_threshold
         )
-        if self.cloth_layer == "garment" and bool(cloth.any()):
-            self.attach_garment(cloth)
+        if self.cloth_layer == "garment" and bool(cloth.any()) and self.attach_garment(cloth):
             self.log(f"cloth set fixed at step {self.step}: a garment mesh of {int(av.cloth.sum())} Gaussians")
             return
         if self.cloth_skinning == "hips":
@@ -361,9 +366,10 @@ class Trainer:
             + (", hanging from the hips (cloth_skinning 'hips')" if self.cloth_skinning == "hips" else "")
         )
 
-    def attach_garment(self, cloth: torch.Tensor) -> None:
+    def attach_garment(self, cloth: torch.Tensor) -> bool:
         """Give the cloth set a garment mesh of its own (:mod:`monocloth_warp.avatar.garment`), fitted to
-        the cloth masks, simulate it over the sequence and start its Gaussians at the colours they see."""
+        the cloth masks, simulate it over the sequence and start its Gaussians at the colours they see;
+        False (and a log line) when no hanging garment fits the cloth set."""
         av, data, cfg = self.avatar, self.data, self.config.model.garment
         picks = data.train[torch.linspace(0, len(data.train) - 1, min(cfg.search_frames, len(data.train))).long()]
         with torch.no_grad():
@@ -372,9 +378,17 @@ class Trainer:
             (pose[j : j + 1], transl[j : j + 1], data.viewmats[i], data.Ks[i], data.cloth_masks[i, ..., 0])
             for j, i in enumerate(picks.tolist())
         ]
-        garment = fit_hanging_garment(
-            self.body, av.canonical_positions()[cloth].detach(), frames, cfg, av.t_skin_indices.shape[1], self.log
-        )
+        with torch.no_grad():
+            all_pose, all_transl = evaluation_poses(self.subject, self.body, self.device, self.corrections)
+        motion = SearchMotion(all_pose, all_transl, data.fps, picks)
+        try:
+            garment = fit_hanging_garment(
+                self.body, av.canonical_positions()[cloth].detach(), frames, cfg, av.t_skin_indices.shape[1],
+                self.log, motion,
+            )  # fmt: skip
+        except ValueError as error:  # a cloth set no hanging garment fits: it stays on the template
+            self.log(f"no garment mesh: {error}; the cloth stays on the body template")
+            return False
         av.set_cloth(cloth)
         old = av.cloth.clone()
         groups = {group["name"]: group["lr"] for group in self.optimizer.param_groups}
@@ -386,6 +400,7 @@ class Trainer:
         self.initialise_colours(rows=av.garment_index, region="cloth")
         # The Gaussians that were cloth on the body template are the body under the garment now.
         self.initialise_colours(rows=torch.nonzero(old)[:, 0], region="skin")
+        return True
 
     def simulate(self) -> None:
         """Simulate the garment over every frame with the current poses (corrections on training frames)."""

@@ -25,6 +25,7 @@ The stretch and bending terms then have the garment's own rest shape, not the sk
 
 from __future__ import annotations
 
+import dataclasses
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 
@@ -58,6 +59,9 @@ class GarmentConfig:
         hem_shifts: candidate hems, metres below (negative: above) the lowest cloth Gaussian.
         flares: candidate flares, radius growth per metre below the hips.
         search_frames: training frames the candidates' silhouettes are compared on.
+        simulated: how many of the best flares (each with its best hem) are compared simulated (0: none).
+        bend_scales, dampings: the physical parameters the simulated winner is tried with: factors of
+            the solver's bend compliance (larger is floppier) and damping values (1/s).
         substeps: solver substeps per frame; settle_seconds: pre-roll from the build pose.
     """
 
@@ -67,6 +71,9 @@ class GarmentConfig:
     hem_shifts: tuple[float, ...] = (-0.1, -0.05, 0.0, 0.05, 0.1, 0.15)
     flares: tuple[float, ...] = (0.0, 0.2, 0.4, 0.6, 0.8)
     search_frames: int = 8
+    simulated: int = 3
+    bend_scales: tuple[float, ...] = (1.0,)
+    dampings: tuple[float, ...] = (0.5,)
     substeps: int = 10
     settle_seconds: float = 1.0
 
@@ -77,14 +84,17 @@ class GarmentConfig:
             value = getattr(self, name)
             if not (isinstance(value, (int, float)) and 0.005 <= value <= 0.2):
                 raise ValueError(f"model.garment.{name}: expected metres in [0.005, 0.2], got {value!r}")
-        for name in ("hem_shifts", "flares"):
+        for name in ("hem_shifts", "flares", "bend_scales", "dampings"):
             values = getattr(self, name)
             if not (isinstance(values, (tuple, list)) and values and all(isinstance(v, (int, float)) for v in values)):
                 raise ValueError(f"model.garment.{name}: expected a non-empty list of numbers, got {values!r}")
             object.__setattr__(self, name, tuple(float(v) for v in values))
-        if any(f < 0 for f in self.flares):
-            raise ValueError(f"model.garment.flares: expected values >= 0, got {self.flares!r}")
-        for name, low in (("search_frames", 1), ("substeps", 1)):
+        for name in ("flares", "dampings"):
+            if any(v < 0 for v in getattr(self, name)):
+                raise ValueError(f"model.garment.{name}: expected values >= 0, got {getattr(self, name)!r}")
+        if any(v <= 0 for v in self.bend_scales):
+            raise ValueError(f"model.garment.bend_scales: expected values > 0, got {self.bend_scales!r}")
+        for name, low in (("search_frames", 1), ("simulated", 0), ("substeps", 1)):
             value = getattr(self, name)
             if not (isinstance(value, int) and not isinstance(value, bool) and value >= low):
                 raise ValueError(f"model.garment.{name}: expected an integer >= {low}, got {value!r}")
@@ -178,6 +188,18 @@ def _silhouette_iou(
     return float(np.mean(scores))
 
 
+@dataclass(frozen=True)
+class SearchMotion:
+    """The motion the simulated stage of :func:`fit_hanging_garment` drives candidates along:
+    ``pose [F, J, 3, 3]``, ``transl [F, 3]`` from the video's first frame at ``fps``, and ``frames [K]``,
+    the index in it of each frame the candidates are compared on (the ``frames`` argument's order)."""
+
+    pose: torch.Tensor
+    transl: torch.Tensor
+    fps: float
+    frames: torch.Tensor
+
+
 def fit_hanging_garment(
     body,
     cloth_verts: torch.Tensor,
@@ -185,8 +207,15 @@ def fit_hanging_garment(
     config: GarmentConfig,
     skin_columns: int,
     log: Callable[[str], None] | None = None,
+    motion: SearchMotion | None = None,
 ) -> AvatarGarment:
     """The hanging garment whose silhouette best matches the cloth masks of ``frames``.
+
+    Two stages: every (hem, flare) of the grid is skinned rigidly into the frames and compared (a
+    garment at rest, cheap); then, given ``motion``, the best hem of each of the ``config.simulated``
+    best flares is simulated along it and compared again, where the fabric drapes and swings, and
+    the winner is simulated with each of the physical parameters of ``config.bend_scales`` ×
+    ``config.dampings`` (the fit of its physics to the video).
 
     Args:
         body: the body model (its base mesh is what the tube is built around).
@@ -196,66 +225,93 @@ def fit_hanging_garment(
             training frames, on the body's device.
         config: the candidate grid and mesh spacing.
         skin_columns: ``K`` of the avatar's sparse skinning.
+        motion: the video's motion for the simulated stage (None: the rigid stage only).
     """
     # Built around the body in the build pose (the canonical star with the arms raised, so no hand is
     # inside a ring); the garment's skinning has no arm bones, so that is its canonical shape too.
     described = garment_body(body, build_pose(body))
-    lm = described.landmarks
+    waist = described.landmarks.waist[1]
     y = cloth_verts[:, 1].detach().cpu().double().numpy()
     top, lowest = float(np.quantile(y, 0.99)), float(np.quantile(y, 0.01))
-    waist = lm.waist[1]
     # A dress hangs from its bodice (pinned down to the waist); a skirt from its waistband.
-    fitted = waist if top > waist + 2 * config.spacing else top
-    pin_above = waist if top > waist + 2 * config.spacing else top - 1.5 * config.spacing
+    dress = top > waist + 2 * config.spacing
+    pin_above = waist if dress else top - 1.5 * config.spacing
     pose = torch.cat([f[0] for f in frames])
     transl = torch.cat([f[1] for f in frames])
     viewmats, Ks = torch.stack([f[2] for f in frames]), torch.stack([f[3] for f in frames])
     masks = torch.stack([f[4] for f in frames])
     with torch.no_grad():
         bones, _ = body.forward(pose, transl=transl, check_values=False)
-    best = None
-    scores = {}
+    radius = 0.6 * config.spacing
+    physics = physics_tensor(ClothSolverConfig(substeps=config.substeps), config.settle_seconds)
+
+    def build(shift: float, flare: float) -> AvatarGarment:
+        made = make_hanging(
+            "garment", described, top, lowest - shift, ease=config.ease, fitted_above=waist if dress else top,
+            flare=flare, spacing=config.spacing, pin_above=pin_above, attachment="hangs from the body's waist",
+        )  # fmt: skip
+        indices, weights, influence = _skinning(body, made.verts, skin_columns)
+        return AvatarGarment(made.verts.float(), made.faces, made.pinned, indices, weights.float(), influence, physics)
+
+    rigid: dict[tuple[float, float], tuple[float, AvatarGarment]] = {}
     for shift in config.hem_shifts:
-        hem = lowest - shift
-        if hem > top - 4 * config.spacing:
+        if lowest - shift > top - 4 * config.spacing:
             continue
         for flare in config.flares:
-            made = make_hanging(
-                "garment", described, top, hem, ease=config.ease, fitted_above=fitted, flare=flare,
-                spacing=config.spacing, pin_above=pin_above, attachment="fitted: hangs from the body's waist",
-            )  # fmt: skip
-            verts = made.verts.to(bones)
-            indices, weights, _ = _skinning(body, verts.cpu(), skin_columns)
+            garment = build(shift, flare)
+            verts, w, i = (t.to(bones.device) for t in (garment.verts, garment.skin_weights, garment.skin_indices))
             with torch.no_grad():
-                posed, _ = skin_points(verts, bones, weights.to(bones), indices.to(bones.device), check_values=False)
-            score = _silhouette_iou(posed, 0.6 * config.spacing, viewmats, Ks, masks)
-            scores[(shift, flare)] = score
-            if best is None or score > best[0]:
-                best = (score, shift, flare, made)
-    if best is None:
+                posed, _ = skin_points(verts, bones, w, i, check_values=False)
+            rigid[(shift, flare)] = (_silhouette_iou(posed, radius, viewmats, Ks, masks), garment)
+    if not rigid:
         raise ValueError(
             f"the cloth set spans {top - lowest:.3f} m vertically: too short for a hanging garment "
             f"(model.garment.hem_shifts {config.hem_shifts} leave no hem below its top)"
         )
-    score, shift, flare, made = best
-    indices, weights, influence = _skinning(body, made.verts, skin_columns)
+    (shift, flare), (score, garment) = max(rigid.items(), key=lambda item: item[1][0])
+    stage = f"rigid IoU {score:.3f} (of {len(rigid)} candidates on {masks.shape[0]} frames)"
+    if motion is not None and config.simulated > 0:
+
+        def simulated(candidate: AvatarGarment) -> float:
+            last = int(motion.frames.max()) + 1
+            track = simulate_mesh(candidate, body, motion.pose[:last], motion.transl[:last], motion.fps)
+            return _silhouette_iou(track[motion.frames.to(track.device)], radius, viewmats, Ks, masks)
+
+        best_hem = {}
+        for (s_, f_), (sc, g) in rigid.items():
+            if f_ not in best_hem or sc > best_hem[f_][0]:
+                best_hem[f_] = (sc, s_, g)
+        flares = sorted(best_hem, key=lambda f_: -best_hem[f_][0])[: config.simulated]
+        tried = {f_: simulated(best_hem[f_][2]) for f_ in flares}
+        flare = max(tried, key=tried.get)
+        score, (_, shift, garment) = tried[flare], best_hem[flare]
+        grid = [
+            (b_, d_)
+            for b_ in config.bend_scales
+            for d_ in config.dampings
+            if (b_, d_) != (1.0, float(physics[PHYSICS.index("damping")]))
+        ]
+        for bend, damping in grid:
+            values = physics.clone()
+            values[PHYSICS.index("bend_compliance")] *= bend
+            values[PHYSICS.index("damping")] = damping
+            candidate = dataclasses.replace(garment, physics=values)
+            value = simulated(candidate)
+            if value > score:
+                score, garment = value, candidate
+        stage = (
+            f"simulated IoU {score:.3f} (flares {', '.join(f'{f_:.2f}: {v:.3f}' for f_, v in tried.items())}; "
+            f"{len(grid)} physics variants)"
+        )
+    settings = dict(zip(PHYSICS, garment.physics.tolist(), strict=True))
     summary = (
-        f"garment mesh: {made.verts.shape[0]} vertices, {100 * (top - lowest + shift):.0f} cm long "
-        f"(hem {100 * shift:+.0f} cm below the cloth set's), flare {flare:.2f}; cloth-mask IoU {score:.3f} "
-        f"(worst candidate {min(scores.values()):.3f}, {len(scores)} tried on {masks.shape[0]} frames)"
+        f"garment mesh: {garment.verts.shape[0]} vertices, {100 * (top - lowest + shift):.0f} cm long "
+        f"(hem {abs(100 * shift):.0f} cm {'below' if shift >= 0 else 'above'} the cloth set's lowest), flare {flare:.2f}, bend compliance "
+        f"{settings['bend_compliance']:g}, damping {settings['damping']:g}; {stage}"
     )
     if log is not None:
         log(summary)
-    return AvatarGarment(
-        verts=made.verts.float(),
-        faces=made.faces,
-        pinned=made.pinned,
-        skin_indices=indices,
-        skin_weights=weights.float(),
-        feature_influence=influence,
-        physics=physics_tensor(ClothSolverConfig(substeps=config.substeps), config.settle_seconds),
-        summary=summary,
-    )
+    return dataclasses.replace(garment, summary=summary)
 
 
 def simulate_garment(
@@ -278,24 +334,41 @@ def simulate_garment(
     """
     if not avatar.has_garment:
         raise ValueError("avatar: has no garment mesh to simulate (fitted with model.garment.layer 'template')")
-    device = avatar.offset.device
     rows = avatar.garment_index
-    rest = avatar.t_verts[rows].detach()
+    garment = AvatarGarment(
+        verts=avatar.t_verts[rows].detach(), faces=avatar.garment_faces, pinned=avatar.garment_pinned,
+        skin_indices=avatar.t_skin_indices[rows], skin_weights=avatar.t_skin_weights[rows],
+        feature_influence=avatar.t_feature_influence[rows], physics=avatar.garment_physics,
+    )  # fmt: skip
+    return simulate_mesh(garment, body, pose, transl, fps, log=log)
+
+
+def simulate_mesh(
+    garment: AvatarGarment,
+    body,
+    pose: torch.Tensor,
+    transl: torch.Tensor,
+    fps: float,
+    *,
+    log: Callable[[str], None] | None = None,
+) -> torch.Tensor:
+    """:func:`simulate_garment` for a garment not (yet) attached: ``[F, V, 3]`` on ``garment.verts``' device."""
+    device = garment.verts.device
+    rest = garment.verts.detach()
     start = build_pose(body).to(device)
+    indices, weights = garment.skin_indices.to(device), garment.skin_weights.to(device)
     with torch.no_grad():
         bones, _ = body.forward(start, check_values=False)
-        initial, _ = skin_points(
-            rest, bones, avatar.t_skin_weights[rows], avatar.t_skin_indices[rows], check_values=False
-        )
+        initial, _ = skin_points(rest, bones, weights, indices, check_values=False)
     dense = torch.zeros(rest.shape[0], body.num_joints, device=device)
-    dense.scatter_add_(1, avatar.t_skin_indices[rows], avatar.t_skin_weights[rows])
-    garment = Garment(
-        name="avatar garment", verts=initial[0], faces=avatar.garment_faces, uvs=torch.zeros(0, 2),
-        uv_faces=torch.zeros(0, 3, dtype=torch.int64), skin_weights=dense, pinned=avatar.garment_pinned,
+    dense.scatter_add_(1, indices, weights)
+    worn = Garment(
+        name="avatar garment", verts=initial[0], faces=garment.faces.to(device), uvs=torch.zeros(0, 2),
+        uv_faces=torch.zeros(0, 3, dtype=torch.int64), skin_weights=dense, pinned=garment.pinned.to(device),
     )  # fmt: skip
-    solver, settle_seconds = solver_config(avatar.garment_physics.cpu(), fps)
+    solver, settle_seconds = solver_config(garment.physics.cpu(), fps)
     return simulate(
-        body, garment, start, pose.detach(), transl.detach(), solver, settle_seconds=settle_seconds, rest=rest,
+        body, worn, start, pose.detach(), transl.detach(), solver, settle_seconds=settle_seconds, rest=rest,
         device=device, log=log,
     )  # fmt: skip
 
@@ -315,9 +388,11 @@ __all__ = [
     "CLOTH_LAYERS",
     "AvatarGarment",
     "GarmentConfig",
+    "SearchMotion",
     "fit_hanging_garment",
     "garment_means",
     "resolve_cloth_layer",
     "simulate_garment",
+    "simulate_mesh",
     "surface_rotations",
 ]

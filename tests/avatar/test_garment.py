@@ -12,7 +12,9 @@ from monocloth_warp.avatar import AvatarConfig, GaussianAvatar, template_from_bo
 from monocloth_warp.avatar.animate import drive_motion
 from monocloth_warp.avatar.clothing import transfer_avatar, without_garment
 from monocloth_warp.avatar.garment import (
+    PHYSICS,
     GarmentConfig,
+    SearchMotion,
     _skinning,
     fit_hanging_garment,
     resolve_cloth_layer,
@@ -126,10 +128,31 @@ def test_the_fit_recovers_length_and_flare_from_silhouettes(fitted):
     garment, truth, logged = fitted
     assert garment.verts.shape == truth.verts.shape
     torch.testing.assert_close(garment.verts, truth.verts, atol=1e-5, rtol=0)
-    assert "cloth-mask IoU 1.000" in logged[0]
+    assert "rigid IoU 1.000" in logged[0] and "10 cm below" in logged[0]
     assert garment.faces.shape[1] == 3 and garment.pinned.numel() > 0
     assert garment.skin_weights.shape == garment.skin_indices.shape
     torch.testing.assert_close(garment.skin_weights.sum(1), torch.ones(garment.verts.shape[0]))
+
+
+def test_the_simulated_stage_drapes_the_candidates_and_fits_the_physics(anny_star, template, cloth_rows):
+    body = anny_star
+    motion = builtin_motion("turn_and_swing", body, duration=0.3)
+    views, Ks = cameras(2)
+    picks = torch.tensor([3, 8])
+    masks = silhouettes(body, body.template.verts, template.skin_indices.shape[1], views, Ks, motion.poses[picks])
+    frames = [
+        (motion.poses[i : i + 1], motion.transl[i : i + 1], views[c], Ks[c], masks[c]) for c, i in enumerate(picks)
+    ]
+    config = GarmentConfig(spacing=0.06, hem_shifts=(0.0,), flares=(0.0, 0.5), simulated=2, bend_scales=(1.0, 50.0),
+                           search_frames=2, substeps=2, settle_seconds=0.2)  # fmt: skip
+    logged = []
+    garment = fit_hanging_garment(
+        body, template.verts[cloth_rows], frames, config, 9, logged.append, SearchMotion(
+            motion.poses, motion.transl, motion.fps, picks)
+    )  # fmt: skip
+    assert "simulated IoU" in logged[0] and "flares 0." in logged[0] and "1 physics variants" in logged[0]
+    bend = garment.physics[PHYSICS.index("bend_compliance")].item()
+    assert bend in (2000.0, 100000.0) and f"bend compliance {bend:g}" in logged[0]
 
 
 def test_a_cloth_set_too_short_for_a_garment_is_refused(anny_star, template):

@@ -233,3 +233,47 @@ def test_cloth_skinning_auto_follows_the_subject(tiny_subject, anny_star, tmp_pa
     assert Trainer(tiny_config(), dressed, anny_star, {}, tmp_path / "b", log=lambda s: None).cloth_skinning == "hips"
     with pytest.raises(ValueError, match=r"model\.cloth_skinning"):
         tiny_config(**{"model.cloth_skinning": "legs"})
+
+
+GARMENT = {
+    "model.garment.layer": "garment",
+    "model.garment.spacing": 0.06,
+    "model.garment.hem_shifts": [0.0, 0.1],
+    "model.garment.flares": [0.0, 0.4],
+    "model.garment.search_frames": 2,
+    "model.garment.substeps": 2,
+    "model.garment.settle_seconds": 0.2,
+}
+
+
+def test_garment_layer_fits_saves_and_resumes_exactly(tiny_subject, anny_star, tmp_path):
+    config = tiny_config(**GARMENT)
+    lines = []
+    straight = Trainer(config, tiny_subject, anny_star, {}, tmp_path / "a", log=lines.append)
+    n = straight.avatar.num_gaussians
+    straight.fit()
+    av = straight.avatar
+    assert any(line.startswith("garment mesh:") for line in lines), lines
+    assert av.has_garment and int(av.garment_start) == n and torch.equal(av.cloth, torch.arange(av.num_gaussians) >= n)
+    assert straight.track.shape == (len(tiny_subject), av.garment_index.numel(), 3)
+    assert all(math.isfinite(v) for row in straight.history for v in row.values())
+    assert "inertia" in straight.history[-1] and "collision" in straight.history[-1]
+    straight.save_avatar(tmp_path / "avatar.pt")
+    loaded, _ = load_avatar(tmp_path / "avatar.pt")
+    assert loaded.has_garment and torch.equal(loaded.garment_faces, av.garment_faces)
+
+    # The checkpoint at step 5 holds the grown avatar, its optimiser and the simulated garment.
+    resumed = crash_and_resume(config, tiny_subject, anny_star, tmp_path / "b")
+    assert torch.equal(resumed.track, straight.track)
+    for (k, a), (_, b) in zip(av.state_dict().items(), resumed.avatar.state_dict().items(), strict=True):
+        torch.testing.assert_close(a, b, rtol=0, atol=0, msg=lambda m, k=k: f"{k}: {m}")
+    assert [row["total"] for row in resumed.history] == [row["total"] for row in straight.history]
+
+
+def test_a_cloth_set_no_garment_fits_stays_on_the_template(tiny_subject, anny_star, tmp_path):
+    config = tiny_config(**{**GARMENT, "model.garment.hem_shifts": [-5.0]})  # every hem above the top
+    lines = []
+    trainer = Trainer(config, tiny_subject, anny_star, {}, tmp_path / "a", log=lines.append)
+    trainer.fit()
+    assert not trainer.avatar.has_garment and bool(trainer.avatar.cloth.any()) and trainer.track is None
+    assert any("no garment mesh" in line for line in lines), lines
