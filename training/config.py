@@ -98,6 +98,9 @@ class LossConfig:
     collision_margin: float = 0.003  # metres
     inertia: float = 0.01
     pose: float = 1.0  # regulariser of the per-frame pose corrections
+    # Screen-space motion of the Gaussians vs the video's own optical flow (monocloth_warp.data.flow),
+    # between consecutive training frames; the error is in image sizes (pixels / longer side).
+    flow: float = 0.0
 
     def __post_init__(self) -> None:
         for f in dataclasses.fields(self):

@@ -35,8 +35,10 @@ from monocloth_warp.avatar.garment import (
 from monocloth_warp.avatar.io import avatar_file, save_avatar
 from monocloth_warp.avatar.rigging import hip_skinning, leg_bones, resolve_cloth_skinning
 from monocloth_warp.body.refine import PoseCorrections
+from monocloth_warp.cloth.closim import interpolate_offsets
 from monocloth_warp.data import Subject
 from monocloth_warp.data.files import atomic_write_bytes
+from monocloth_warp.data.flow import video_flow
 from monocloth_warp.errors import UserError
 from monocloth_warp.kernels import (
     body_collision_energy,
@@ -125,6 +127,7 @@ class Trainer:
         self._running: dict[str, tuple[torch.Tensor, int]] = {}  # log sums since the last row
         self.body_faces = self.body.template.faces
         self._rest: tuple[int, torch.Tensor] | None = None
+        self.flow = self._video_flow() if config.loss.flow > 0 else None
 
     # ----- set-up -----------------------------------------------------------------------------------
 
@@ -150,6 +153,43 @@ class Trainer:
         decay = math.log(cfg.final_lr_fraction) / max(1, cfg.steps)
         scheduler = torch.optim.lr_scheduler.LambdaLR(optimizer, lambda s: math.exp(decay * min(s, cfg.steps)))
         return optimizer, scheduler
+
+    def _video_flow(self) -> dict[int, tuple[torch.Tensor, torch.Tensor]]:
+        """``{a: (flow [H, W, 2], valid [H, W])}`` from training frame ``a`` to ``a + 1`` where both are
+        training frames (held-out images never enter the fit), on the device."""
+        train = set(self.data.train.tolist())
+        pairs = torch.tensor([(a, a + 1) for a in sorted(train) if a + 1 in train], dtype=torch.int64).reshape(-1, 2)
+        views = self.subject.frames
+        flows, valid = video_flow(views.images, views.masks, pairs)
+        return {int(a): (flows[p].to(self.device), valid[p].to(self.device)) for p, a in enumerate(pairs[:, 0])}
+
+    def _pixels(self, points: torch.Tensor, frame: int) -> torch.Tensor:
+        """``points [N, 3]`` (world) → ``[N, 2]`` pixel positions in frame ``frame``'s camera."""
+        view, K = self.data.viewmats[frame], self.data.Ks[frame]
+        cam = points @ view[:3, :3].T + view[:3, 3]
+        uv = cam @ K.T
+        return uv[:, :2] / uv[:, 2:].clamp_min(1e-6)
+
+    def screen_motion(self, frame, window: list[int], t: int) -> torch.Tensor:
+        """``[N, 2]`` pixels each Gaussian moves on screen from frame ``t`` to ``t + 1`` (each in its own
+        camera, as the video's flow sees it): the avatar posed at ``t + 1`` with the same window's
+        CloSim offsets at that time, the same body offsets and the garment simulated to ``t + 1``."""
+        av = self.avatar
+        pose, transl = self.frame_poses([t + 1])
+        bones, _ = self.body.forward(pose, transl=transl, check_values=False)
+        offsets = None
+        if frame.offsets is not None:
+            offsets = interpolate_offsets(frame.offsets, window_position(window, min(t + 1, window[-1])))
+        garment = None if self.track is None else self.track[t + 1]
+        moved = av.posed(bones, offsets, frame.body_offsets, garment=garment).means
+        return self._pixels(moved, t + 1) - self._pixels(frame.gaussians.means, t)
+
+    def flow_term(self, rendered: torch.Tensor, t: int) -> torch.Tensor:
+        """Mean |rendered − video flow| over the frame's reliable flow pixels, in image sizes."""
+        flow, valid = self.flow[t]
+        error = (rendered[0] - flow).abs().sum(-1)
+        weight = valid.to(error.dtype)
+        return (error * weight).sum() / weight.sum().clamp_min(1.0) / max(self.data.width, self.data.height)
 
     def background(self) -> torch.Tensor:
         name = self.config.data.background
@@ -253,7 +293,8 @@ class Trainer:
         )
         g, offsets, body_offsets = frame.gaussians, frame.offsets, frame.body_offsets
         bg = self.background()
-        out = render(g, data.viewmats[t : t + 1], data.Ks[t : t + 1], data.width, data.height, bg)
+        motion = self.screen_motion(frame, window, t) if self.flow is not None and t in self.flow else None
+        out = render(g, data.viewmats[t : t + 1], data.Ks[t : t + 1], data.width, data.height, bg, extra=motion)
         target = data.target(t, bg)
         mask, cloth_mask = data.masks[t : t + 1], data.cloth_masks[t : t + 1]
 
@@ -268,6 +309,8 @@ class Trainer:
                 terms["normal"] = cfg.normal * losses.normal_loss(out.normal, data.normals[t : t + 1], mask)
             if data.depths is not None and cfg.depth > 0:
                 terms["depth"] = cfg.depth * losses.depth_loss(out.depth, data.depths[t : t + 1], mask)
+        if motion is not None:
+            terms["flow"] = cfg.flow * self.flow_term(out.extra, t)
         if not self.decomposed:
             terms["classifier"] = cfg.classifier * losses.classifier_loss(out.cloth, cloth_mask, mask)
         elif cfg.cloth > 0 and bool(av.cloth.any()):

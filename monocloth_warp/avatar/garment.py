@@ -304,10 +304,11 @@ def fit_hanging_garment(
             f"{len(grid)} physics variants)"
         )
     settings = dict(zip(PHYSICS, garment.physics.tolist(), strict=True))
+    where = f"{abs(100 * shift):.0f} cm {'below' if shift >= 0 else 'above'} the cloth set's lowest"
     summary = (
         f"garment mesh: {garment.verts.shape[0]} vertices, {100 * (top - lowest + shift):.0f} cm long "
-        f"(hem {abs(100 * shift):.0f} cm {'below' if shift >= 0 else 'above'} the cloth set's lowest), flare {flare:.2f}, bend compliance "
-        f"{settings['bend_compliance']:g}, damping {settings['damping']:g}; {stage}"
+        f"(hem {where}), flare {flare:.2f}, bend compliance {settings['bend_compliance']:g}, "
+        f"damping {settings['damping']:g}; {stage}"
     )
     if log is not None:
         log(summary)

@@ -39,6 +39,7 @@ class RenderOutput:
     normal: torch.Tensor  # [C, H, W, 3] camera frame (not renormalised)
     cloth: torch.Tensor  # [C, H, W, 1] composited cloth probability (≤ alpha)
     meta: dict
+    extra: torch.Tensor | None = None  # [C, H, W, E] composited extra per-Gaussian channels, when given
 
 
 def render(
@@ -49,11 +50,13 @@ def render(
     height: int,
     background: torch.Tensor,
     channels: str = "all",
+    extra: torch.Tensor | None = None,
 ) -> RenderOutput:
     """Render ``C`` cameras (``viewmats [C,4,4]`` world→camera OpenCV, ``Ks [C,3,3]``).
 
     ``background [3]`` is the colour behind the avatar. ``channels='rgb'`` composites colour only (for
-    evaluation and the cloth-only pass); other outputs are then empty tensors.
+    evaluation and the cloth-only pass); other outputs are then empty tensors. ``extra [N, E]``: more
+    per-Gaussian channels composited in the same pass (0 behind the avatar), e.g. screen-space motion.
     """
     num_cameras = viewmats.shape[0]
     if channels == "rgb":
@@ -62,7 +65,11 @@ def render(
     else:
         # Normals per camera would need C passes; composite world normals and rotate per pixel instead.
         features = torch.cat([gaussians.colors, gaussians.normals, gaussians.cloth_prob[:, None]], dim=1)
-        bg = torch.cat([background, background.new_zeros(4)]).expand(num_cameras, 7)
+        bg = torch.cat([background, background.new_zeros(4)])
+        if extra is not None:
+            features = torch.cat([features, extra.to(features.dtype)], dim=1)
+            bg = torch.cat([bg, bg.new_zeros(extra.shape[1])])
+        bg = bg.expand(num_cameras, -1)
     image, alpha, depth, meta = rasterize_gaussians(
         gaussians.means, gaussians.quats, gaussians.scales, gaussians.opacities, features, viewmats, Ks,
         width, height, bg,
@@ -72,4 +79,5 @@ def render(
         return RenderOutput(image, alpha, depth, empty, empty, meta)
     rot = viewmats[:, None, None, :3, :3]  # world → camera
     normal = (rot @ image[..., 3:6, None])[..., 0]
-    return RenderOutput(image[..., :3], alpha, depth, normal, image[..., 6:7], meta)
+    more = image[..., 7:] if extra is not None else None
+    return RenderOutput(image[..., :3], alpha, depth, normal, image[..., 6:7], meta, more)

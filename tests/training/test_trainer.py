@@ -9,6 +9,8 @@ import math
 import pytest
 import torch
 
+from monocloth_warp.avatar import render
+from monocloth_warp.avatar.drive import drive_frame, window_indices
 from monocloth_warp.avatar.io import load_avatar
 from monocloth_warp.avatar.rigging import leg_bones
 from monocloth_warp.errors import UserError
@@ -277,3 +279,28 @@ def test_a_cloth_set_no_garment_fits_stays_on_the_template(tiny_subject, anny_st
     trainer.fit()
     assert not trainer.avatar.has_garment and bool(trainer.avatar.cloth.any()) and trainer.track is None
     assert any("no garment mesh" in line for line in lines), lines
+
+
+def test_flow_term_compares_screen_motion_with_the_video(tiny_subject, anny_star, tmp_path):
+    trainer = Trainer(
+        tiny_config(**{"loss.flow": 1.0}), tiny_subject, anny_star, {}, tmp_path / "a", log=lambda s: None
+    )
+    train = set(tiny_subject.splits["train"].tolist())
+    assert set(trainer.flow) == {a for a in train if a + 1 in train}, "pairs of training frames only"
+    # One term by hand: its gradient reaches the pose corrections of the frame and of the next one.
+    data, t = trainer.data, 3
+    window = window_indices(t, trainer.window, len(tiny_subject))
+    pose, transl = trainer.frame_poses([*window, t])
+    frame = drive_frame(trainer.avatar, trainer.body, pose[:3], pose[3:], transl[3:], 0.5)
+    motion = trainer.screen_motion(frame, window, t)
+    assert motion.shape == (trainer.avatar.num_gaussians, 2)
+    bg = torch.ones(3)
+    out = render(frame.gaussians, data.viewmats[t : t + 1], data.Ks[t : t + 1], data.width, data.height, bg,
+                 extra=motion)  # fmt: skip
+    assert out.extra.shape == (1, data.height, data.width, 2)
+    (grad,) = torch.autograd.grad(trainer.flow_term(out.extra, t), trainer.corrections.translations)
+    moved = grad.abs().sum(1) > 0
+    assert bool(moved[t]) and bool(moved[t + 1]) and not bool(moved[t + 2])
+    trainer.fit()
+    logged = [row["flow"] for row in trainer.history if "flow" in row]  # not when t + 1 is held out
+    assert len(logged) >= 5 and all(math.isfinite(v) for v in logged)
