@@ -52,7 +52,8 @@ class GarmentConfig:
 
     Attributes:
         layer: ``"garment"`` (cloth Gaussians on a simulated garment mesh), ``"template"`` (on the
-            body template, skinned) or ``"auto"``: ``garment`` when the subject's metadata names a
+            body template, skinned; the default, which measures better held-out PSNR on the default
+            subject, see the README) or ``"auto"``: ``garment`` when the subject's metadata names a
             dress or skirt, as :func:`~monocloth_warp.avatar.rigging.resolve_cloth_skinning` decides.
         spacing: target edge length of the garment mesh, metres (one cloth Gaussian per vertex).
         ease: clearance of the bodice or waistband from the body, metres.
@@ -65,7 +66,7 @@ class GarmentConfig:
         substeps: solver substeps per frame; settle_seconds: pre-roll from the build pose.
     """
 
-    layer: str = "auto"
+    layer: str = "template"
     spacing: float = 0.025
     ease: float = 0.015
     hem_shifts: tuple[float, ...] = (-0.1, -0.05, 0.0, 0.05, 0.1, 0.15)
