@@ -1,12 +1,16 @@
 """Generate a synthetic subject: an Anny body in a simulated garment, ray-cast with full ground truth.
 
 Without options this builds the embedded default subject (cached under $MONOCLOTH_CACHE_DIR,
-default ~/.cache/monocloth_warp; instant the second time) and prints its folder. Options change
-the configuration (monocloth_warp.data.DefaultSubjectConfig); --config reads one from JSON (field
-names as keys), and options given on the command line override it.
+default ~/.cache/monocloth_warp; instant the second time) and prints its folder. --preset starts
+from a named subject of the suite instead (default, tight, skirt, noisy-poses; see
+docs/subject_format.md). Options change the configuration (monocloth_warp.data.DefaultSubjectConfig);
+--config reads fields from JSON (field names as keys) over the preset's, and options given on the
+command line override both.
 
 examples:
   monocloth synth                                   # the default subject; prints its folder
+  monocloth synth --preset tight --contact-sheet runs/tight.png   # t-shirt and jeans, soft light
+  monocloth synth --preset skirt --frames 60 --show-config        # a preset with a field changed
   monocloth synth --out runs/small --size 256 --frames 60 --camera orbit
   monocloth synth --pose-noise 0.05 --transl-noise 0.02   # perturbed stored poses (clean ones in *_gt)
   monocloth synth --config subject.json --contact-sheet runs/sheet.png
@@ -47,6 +51,8 @@ _FIELDS = {
     "supersample": "supersample",
     "shadows": "shadow_samples",
     "texture_size": "texture_size",
+    "ambient": "ambient",
+    "light": "light",
     "novel_views": "novel_views",
     "test_fraction": "test_fraction",
 }
@@ -56,9 +62,10 @@ _FIELDS = {
 # torch; DefaultSubjectConfig validates them (and the tests check that these lists stay complete).
 MOTIONS = ("walk_turn", "walk_circle", "walk_turn_long", "walk", "turn_and_swing")
 CAMERAS = ("static", "orbit", "handheld")
-GARMENTS = ("dress", "skirt")
+GARMENTS = ("dress", "skirt", "tshirt_trousers")
 FABRICS = ("floral", "stripes", "checks")
 SKIN_TONES = ("light", "medium", "tan", "brown", "dark")
+PRESETS = ("default", "tight", "skirt", "noisy-poses")
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
@@ -66,6 +73,12 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     out.add_argument("--out", type=Path, help="write the subject here instead of the cache")
     out.add_argument("--overwrite", action="store_true", help="replace what --out holds")
     out.add_argument("--contact-sheet", type=Path, metavar="PNG", help="also write a contact sheet of the subject")
+    out.add_argument(
+        "--preset",
+        default="default",
+        metavar="NAME",
+        help=f"a subject of the suite: {', '.join(PRESETS)} (default: default)",
+    )
     out.add_argument("--config", type=Path, metavar="JSON", help="configuration file (DefaultSubjectConfig fields)")
     out.add_argument("--show-config", action="store_true", help="print the resolved configuration and exit")
     out.add_argument("--device", default="cpu", help="where to simulate and ray-cast: cpu (default) or cuda[:i]")
@@ -89,7 +102,11 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     img.add_argument("--test-fraction", type=float, metavar="F", help="share of frames held out at the end")
 
     subject = p.add_argument_group("subject")
-    subject.add_argument("--garment", metavar="NAME", help=f"one of {', '.join(GARMENTS)} (default dress)")
+    subject.add_argument(
+        "--garment",
+        metavar="NAME",
+        help=f"one of {', '.join(GARMENTS)} (default dress; tshirt_trousers are painted on)",
+    )
     subject.add_argument("--fabric", metavar="NAME", help=f"one of {', '.join(FABRICS)} (default floral)")
     subject.add_argument("--spacing", type=float, metavar="M", help="garment edge length (0.02: ~6k vertices)")
     subject.add_argument("--substeps", type=int, help="cloth-solver substeps per frame")
@@ -103,6 +120,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     quality.add_argument("--supersample", type=int, metavar="S", help="S×S colour rays per pixel")
     quality.add_argument("--shadows", type=int, metavar="N", help="shadow rays per shaded point (0: none)")
     quality.add_argument("--texture-size", type=int, metavar="PX", help="body texture side")
+    quality.add_argument("--ambient", type=float, metavar="I", help="ambient light intensity (default 0.3)")
+    quality.add_argument("--light", type=float, metavar="I", help="directional light intensity (default 0.85)")
 
 
 def _phenotype(text: str) -> dict[str, float]:
@@ -135,16 +154,21 @@ def _file_config(path: Path, fields: set[str]) -> dict[str, Any]:
 
 def resolve(args: argparse.Namespace):
     """The :class:`~monocloth_warp.data.DefaultSubjectConfig` the options describe."""
-    from monocloth_warp.data.default_subject import DefaultSubjectConfig
+    from monocloth_warp.data.default_subject import DefaultSubjectConfig, subject_preset
 
     fields = {f.name for f in dataclasses.fields(DefaultSubjectConfig)}
-    values = _file_config(args.config, fields) if args.config is not None else {}
+    try:
+        values = dataclasses.asdict(subject_preset(args.preset))
+    except ValueError as err:
+        raise UserError(f"--preset: {err}".replace("subject preset: ", "")) from None
+    if args.config is not None:
+        values.update(_file_config(args.config, fields))
     if args.size is not None:
         values["width"] = values["height"] = args.size
     for option, field in _FIELDS.items():
         if getattr(args, option) is not None:
             values[field] = getattr(args, option)
-    phenotype = dict(values.get("phenotype", DefaultSubjectConfig.phenotype))
+    phenotype = dict(values["phenotype"])
     if args.phenotype is not None:
         phenotype.update(_phenotype(args.phenotype))
     values["phenotype"] = tuple(phenotype.items())

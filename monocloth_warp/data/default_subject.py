@@ -8,7 +8,8 @@
 3. a loose garment (:mod:`monocloth_warp.cloth`, glued on by :mod:`.dressing`) built around the
    body and simulated by the XPBD solver against the moving body — from its rest state, through a
    pre-roll that eases the body into the first frame and lets the cloth settle, then along the
-   motion;
+   motion; or tight clothes painted onto the body's texture (:mod:`.outfit`: a t-shirt, trousers
+   and shoes, labelled per texel);
 4. procedural textures (:mod:`.textures`): skin with a face, hair and nails painted by 3D
    position, and a printed fabric;
 5. rendered by the independent ray caster and written by :func:`~.synth.synthesize_subject`: RGB,
@@ -22,6 +23,9 @@ Poses (``poses.npz``) are in the body module's parameterisation, ready for
   ``metadata.body_model.joint_names`` order); ``transl`` ``[N, 3]`` metres. With ``pose_noise`` or
   ``transl_noise`` these are perturbed (what a pose estimator would hand the fit);
 * ``pose_gt``, ``transl_gt`` — the clean poses the images were rendered with.
+
+:data:`SUBJECT_PRESETS` names a suite of configurations (:func:`subject_preset`): ``default``
+(exactly ``DefaultSubjectConfig()``), ``tight``, ``skirt`` and ``noisy-poses``.
 
 Generation is deterministic for a config. Without ``out_dir`` the subject is cached under
 ``$MONOCLOTH_CACHE_DIR`` (default ``~/.cache/monocloth_warp``) ``/subjects/default-<hash>/``, keyed by
@@ -51,14 +55,22 @@ from .anny_appearance import anny_appearance
 from .cameras import CameraPath, camera_path
 from .choreography import SEQUENCES, motion_names, named_motion
 from .dressing import FABRICS, dress, fabric_texture, simulate, skin_texture
+from .outfit import paint_outfit
 from .raycast import Shading
-from .subject import Body
+from .subject import DEFAULT_LABEL_MAP, Body
 from .synth import SynthConfig, SynthMesh, synthesize_subject
 
 # Bump whenever a change here changes the subject written for the same config (cache key).
 GENERATOR_VERSION = 1
 
-GARMENT_LABELS = {"dress": "full_garment", "skirt": "lower_garment"}
+# The label-map classes each garment's pixels carry. Dress and skirt are meshes simulated by the
+# cloth solver; the t-shirt and trousers are painted onto the body (:mod:`.outfit`).
+GARMENT_LABELS = {
+    "dress": ("full_garment",),
+    "skirt": ("lower_garment",),
+    "tshirt_trousers": ("upper_garment", "lower_garment"),
+}
+SIMULATED_GARMENTS = ("dress", "skirt")
 CAMERAS = ("static", "orbit", "handheld")
 DEFAULT_PHENOTYPE = (
     ("gender", 0.2),
@@ -84,20 +96,26 @@ class DefaultSubjectConfig:
         phenotype: Anny phenotype values, ``(name, value)`` pairs or a mapping (gender 0 is female;
             each in [0, 1]; a phenotype left out is Anny's 0.5); stored as all six, in Anny's order.
         skin_tone: a :data:`~.textures.SKIN_TONES` name.
-        garment: ``dress`` (labelled ``full_garment``) or ``skirt`` (``lower_garment``).
-        fabric: garment texture, ``floral`` (a print), ``stripes`` or ``checks``.
+        garment: ``dress`` (labelled ``full_garment``) or ``skirt`` (``lower_garment``), simulated;
+            or ``tshirt_trousers``, painted onto the body (``upper_garment``, ``lower_garment``; shoes
+            ``shoes``): no garment mesh, no simulation.
+        fabric: garment texture (the t-shirt's, for ``tshirt_trousers``; the trousers are denim),
+            ``floral`` (a print), ``stripes`` or ``checks``.
         garment_spacing: target edge length of the garment mesh, metres (0.02: ~6k vertices).
         substeps: cloth-solver substeps per frame; settle_seconds: pre-roll from the pose the garment
-            is built in (:func:`build_pose`) into the first frame.
+            is built in (:func:`build_pose`) into the first frame (both for simulated garments).
         camera: ``static`` (a tripod; the subject turns in front of it), ``orbit`` or ``handheld``.
         camera_distance: metres to the subject (grown automatically until every frame fits);
             camera_elevation: camera height above the aim point, metres; fov_y_deg: field of view.
         pose_noise: σ (radians) of Gaussian axis-angle noise on the stored rotations of the pelvis
             and the 21 body joints, per frame; transl_noise: σ (metres) on the stored translation.
         seed: seeds pose noise, textures, shading and hand-held shake.
-        supersample, shadow_samples: ray-casting quality; light_radius_deg: angular radius of the
-            light (0: hard shadows; soft ones are noisy with few shadow samples, and noise in the
-            images is something no fit can reproduce); texture_size: body texture height, texels.
+        supersample, shadow_samples: ray-casting quality (0 shadow samples: no shadows);
+            light_radius_deg: angular radius of the light (0: hard shadows; soft ones are noisy with
+            few shadow samples, and noise in the images is something no fit can reproduce);
+            texture_size: body texture height, texels.
+        ambient, light: linear intensities of the unshadowed ambient term and of the directional
+            light (:class:`~.raycast.Shading`); a larger ambient share is a softer light.
         test_fraction: share of frames held out at the end; novel_views: cameras per test frame.
     """
 
@@ -126,6 +144,8 @@ class DefaultSubjectConfig:
     texture_size: int = 1024
     test_fraction: float = 0.2
     novel_views: int = 4
+    ambient: float = 0.3
+    light: float = 0.85
 
     def __post_init__(self) -> None:
         def need(ok: bool, name: str, expected: str) -> None:
@@ -156,6 +176,8 @@ class DefaultSubjectConfig:
         need(0 <= self.shadow_samples <= 64, "shadow_samples", "an int in [0, 64]")
         need(0 <= self.light_radius_deg <= 30, "light_radius_deg", "degrees in [0, 30]")
         need(64 <= self.texture_size <= 4096, "texture_size", "texels in [64, 4096]")
+        need(0 <= self.ambient <= 2, "ambient", "an intensity in [0, 2]")
+        need(0 <= self.light <= 2, "light", "an intensity in [0, 2]")
         need(0 < self.test_fraction < 1, "test_fraction", "a fraction in (0, 1)")
         need(self.novel_views >= 0, "novel_views", "a count >= 0")
         duration = (self.frames - 1) / self.fps
@@ -164,10 +186,60 @@ class DefaultSubjectConfig:
             need(duration <= longest + 1e-9, "frames", f"at most {int(longest * self.fps) + 1} at {self.fps:g} fps")
 
     def key(self) -> str:
-        """Cache key: a hash of this config, :data:`GENERATOR_VERSION` and the Anny version."""
-        return cache.cache_key(
-            generator=GENERATOR_VERSION, anny=anny_model.anny_version(), config=dataclasses.asdict(self)
-        )
+        """Cache key: a hash of this config, :data:`GENERATOR_VERSION` and the Anny version.
+
+        Fields added since the first version (:data:`_LATER_FIELDS`) enter it only when they differ
+        from their defaults, so every config that existed before them keeps its key and its cache.
+        """
+        config = dataclasses.asdict(self)
+        for name in _LATER_FIELDS:
+            if config[name] == _DEFAULTS[name]:
+                del config[name]
+        return cache.cache_key(generator=GENERATOR_VERSION, anny=anny_model.anny_version(), config=config)
+
+
+_DEFAULTS = {f.name: f.default for f in dataclasses.fields(DefaultSubjectConfig)}
+_LATER_FIELDS = ("ambient", "light")
+
+# The subject suite: named configurations, as changes to DefaultSubjectConfig().
+SUBJECT_PRESETS: dict[str, dict] = {
+    # The embedded default subject: a loose floral dress, hard light.
+    "default": {},
+    # Body-hugging clothes under soft light, as in the real videos monocular-avatar papers report on:
+    # a printed t-shirt and jeans painted onto the body (they move with the skin: no garment mesh),
+    # shoes; no shadows (soft shadows from a few rays per point are noise, and many rays cost minutes
+    # per subject) with half the light ambient, so the shading still follows the pose but nothing
+    # hard moves across the clothes.
+    "tight": {
+        "garment": "tshirt_trousers",
+        "fabric": "floral",
+        "phenotype": (("gender", 0.8), ("age", 0.4), ("weight", 0.5), ("height", 0.55)),
+        "skin_tone": "light",
+        "shadow_samples": 0,
+        "ambient": 0.5,
+        "light": 0.55,
+    },
+    # A striped skirt on another body and skin tone, twisting in place, filmed by an orbiting camera.
+    "skirt": {
+        "garment": "skirt",
+        "fabric": "stripes",
+        "phenotype": (("gender", 0.9), ("weight", 0.9), ("height", 0.35)),
+        "skin_tone": "brown",
+        "motion": "turn_and_swing",
+        "camera": "orbit",
+    },
+    # The default subject with its stored poses perturbed as a monocular estimate's are: about 2.3°
+    # per joint (22 joints: errors compound to 2–4 cm at the wrists and ankles, the size of the
+    # PA-MPJPE of good video estimators after refinement) and 1.5 cm of root jitter per frame.
+    "noisy-poses": {"pose_noise": 0.04, "transl_noise": 0.015},
+}
+
+
+def subject_preset(name: str) -> DefaultSubjectConfig:
+    """The :data:`SUBJECT_PRESETS` configuration ``name`` (``dataclasses.replace`` it to change fields)."""
+    if name not in SUBJECT_PRESETS:
+        raise ValueError(f"subject preset: unknown name {name!r}; expected one of {', '.join(SUBJECT_PRESETS)}")
+    return DefaultSubjectConfig(**SUBJECT_PRESETS[name])
 
 
 def default_subject_path(config: DefaultSubjectConfig = DefaultSubjectConfig()) -> Path:
@@ -269,7 +341,7 @@ _POSE_KEYS = {
 }
 
 
-def _metadata(config, body, garment, solver, motion, distance) -> dict:
+def _metadata(config, body, garment: dict, motion, distance) -> dict:
     return {
         "generator": "monocloth_warp.data.default_subject",
         "default_subject": {"key": config.key(), "version": GENERATOR_VERSION, "config": dataclasses.asdict(config)},
@@ -288,16 +360,64 @@ def _metadata(config, body, garment, solver, motion, distance) -> dict:
                 "seed": config.seed,
             },
         },
-        "garment": {
-            "name": config.garment,
-            "vertices": int(garment.verts.shape[0]),
-            "attachment": garment.attachment,
-            "fabric": config.fabric,
-            "solver": dataclasses.asdict(solver),
-        },
+        "garment": {"name": config.garment, **garment},
         "motion": {"name": config.motion, "composed_of": motion.name},
         "camera": {"kind": config.camera, "distance": distance, "fov_y_deg": config.fov_y_deg},
     }
+
+
+def _simulated_garment(config, body, poses, transl, skin, uvs, uv_faces, body_verts, device, log):
+    """The body and the garment simulated over it: the meshes to render, the garment's metadata and
+    points of it [N, P, 3] the camera has to keep in view."""
+    stage = time.perf_counter()
+    garment, start = dress(body, config.garment, config.garment_spacing)
+    log(f"garment: {config.garment}, {garment.verts.shape[0]} vertices in {time.perf_counter() - stage:.1f} s")
+    solver = ClothSolverConfig(fps=config.fps, substeps=config.substeps)
+    cloth = simulate(
+        body, garment, start, poses, transl, solver, settle_seconds=config.settle_seconds, device=device, log=log
+    )
+    fabric = fabric_texture(config.fabric, config.texture_size // 2, config.seed)
+    (label,) = GARMENT_LABELS[config.garment]
+    meshes = [
+        SynthMesh("body", "body", body_verts, body.template.faces.cpu(), skin, uvs, uv_faces),
+        SynthMesh("garment", label, cloth, garment.faces, fabric, garment.uvs, garment.uv_faces),
+    ]
+    info = {
+        "vertices": int(garment.verts.shape[0]),
+        "attachment": garment.attachment,
+        "fabric": config.fabric,
+        "solver": dataclasses.asdict(solver),
+    }
+    return meshes, info, cloth[:, ::4]
+
+
+# The ground-truth meshes of painted clothes: the body's faces under each garment, per frame.
+_PAINTED_MESHES = {"tshirt": "upper_garment", "trousers": "lower_garment"}
+
+
+def _painted_garment(config, body, appearance, skin, uvs, uv_faces, body_verts):
+    """The body with the clothes painted on (labelled per texel), and the body's faces under each
+    garment as that garment's ground-truth mesh (not rendered): the meshes, the garment's metadata and
+    no extra points for the camera (the clothes are the body's surface)."""
+    fabric = fabric_texture(config.fabric, config.texture_size // 2, config.seed)
+    outfit = paint_outfit(body, appearance, skin, fabric, DEFAULT_LABEL_MAP, config.seed)
+    faces = body.template.faces.cpu()
+    meshes = [SynthMesh("body", "body", body_verts, faces, outfit.texture, uvs, uv_faces, label_texture=outfit.labels)]
+    counts = {}
+    for name, label in _PAINTED_MESHES.items():
+        under = torch.as_tensor(faces.numpy()[outfit.faces_under(faces.numpy(), DEFAULT_LABEL_MAP[label])])
+        used, local = torch.unique(under, return_inverse=True)
+        meshes.append(SynthMesh(name, label, body_verts[:, used], local.reshape(-1, 3), render=False))
+        counts[name] = int(under.shape[0])
+    info = {
+        "fabric": config.fabric,
+        "painted": "onto the body's texture (labels per texel); no garment mesh, no simulation",
+        "ground_truth_meshes": {
+            name: f"the body's {counts[name]} faces with two or more corners under the {name} ({label})"
+            for name, label in _PAINTED_MESHES.items()
+        },
+    }
+    return meshes, info, body_verts[:, :0]
 
 
 def _generate(path: Path, config: DefaultSubjectConfig, device: torch.device, overwrite: bool, log: Log) -> Path:
@@ -310,30 +430,24 @@ def _generate(path: Path, config: DefaultSubjectConfig, device: torch.device, ov
     log(f"body and motion: {time.perf_counter() - clock:.1f} s")
 
     stage = time.perf_counter()
-    garment, start = dress(body, config.garment, config.garment_spacing)
-    log(f"garment: {config.garment}, {garment.verts.shape[0]} vertices in {time.perf_counter() - stage:.1f} s")
-    solver = ClothSolverConfig(fps=config.fps, substeps=config.substeps)
-    cloth = simulate(
-        body, garment, start, poses, transl, solver, settle_seconds=config.settle_seconds, device=device, log=log
-    )
-
-    stage = time.perf_counter()
     skin = skin_texture(body, appearance, config.texture_size, config.skin_tone, config.seed)
-    fabric = fabric_texture(config.fabric, config.texture_size // 2, config.seed)
-    log(f"textures: {time.perf_counter() - stage:.1f} s")
-
     uvs, uv_faces = torch.as_tensor(appearance.uvs), torch.as_tensor(appearance.uv_faces)
-    label = GARMENT_LABELS[config.garment]
-    meshes = [
-        SynthMesh("body", "body", body_verts, body.template.faces.cpu(), skin, uvs, uv_faces),
-        SynthMesh("garment", label, cloth, garment.faces, fabric, garment.uvs, garment.uv_faces),
-    ]
-    sample = torch.cat([body_verts[:, :: max(1, body_verts.shape[1] // 2000)], cloth[:, ::4]], 1).double()
+    if config.garment in SIMULATED_GARMENTS:
+        meshes, garment, garment_points = _simulated_garment(
+            config, body, poses, transl, skin, uvs, uv_faces, body_verts, device, log
+        )
+    else:
+        meshes, garment, garment_points = _painted_garment(config, body, appearance, skin, uvs, uv_faces, body_verts)
+    log(f"garment and textures: {time.perf_counter() - stage:.1f} s")
+
+    sample = torch.cat([body_verts[:, :: max(1, body_verts.shape[1] // 2000)], garment_points], 1).double()
     targets = _centres(sample)
     Ks, viewmats, distance = _cameras(config, sample, targets)
     noisy_pose, noisy_transl = _noisy(body, poses, transl, config)
     stored = {"pose": noisy_pose, "transl": noisy_transl, "pose_gt": poses, "transl_gt": transl}
     shading = Shading(
+        light=config.light,
+        ambient=config.ambient,
         supersample=config.supersample,
         shadow_samples=config.shadow_samples,
         light_radius_deg=config.light_radius_deg,
@@ -362,7 +476,7 @@ def _generate(path: Path, config: DefaultSubjectConfig, device: torch.device, ov
         body=Body("anny", shape),
         cameras=(Ks, viewmats),
         targets=targets,
-        metadata=_metadata(config, body, garment, solver, motion, distance),
+        metadata=_metadata(config, body, garment, motion, distance),
         overwrite=overwrite,
         device=device,
         progress=progress,
@@ -375,7 +489,10 @@ __all__ = [
     "CAMERAS",
     "GARMENT_LABELS",
     "GENERATOR_VERSION",
+    "SIMULATED_GARMENTS",
+    "SUBJECT_PRESETS",
     "DefaultSubjectConfig",
     "default_subject_path",
     "make_default_subject",
+    "subject_preset",
 ]

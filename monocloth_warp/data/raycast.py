@@ -2,10 +2,11 @@
 
 This is deliberately *not* the Gaussian rasterizer the avatar is fitted with: ground truth comes
 from exact ray–triangle hits on the meshes. Several meshes (body, garment, hair, …) are cast
-together through one BVH; each has a label, and either a UV texture (sampled bilinearly, repeating)
-and/or per-vertex colours. Shading is Lambert under one directional light plus ambient, with
-optional soft shadows cast by the same meshes. One call renders, per pixel: sRGB colour, person
-mask, label of the mesh hit, camera-space depth, camera-space normal, and which mesh/face was hit.
+together through one BVH; each has a label (or a label texture, for clothes painted onto a body),
+and either a UV texture (sampled bilinearly, repeating) and/or per-vertex colours. Shading is
+Lambert under one directional light plus ambient, with optional soft shadows cast by the same
+meshes. One call renders, per pixel: sRGB colour, person mask, label of the mesh (or texel) hit,
+camera-space depth, camera-space normal, and which mesh/face was hit.
 
 Conventions: OpenCV camera (x right, y down, z forward), ``viewmat`` world→camera, pixel centres at
 +0.5, metres; UVs with u to the right and v up (row 0 of a texture is v = 1); textures and colours
@@ -63,6 +64,9 @@ class RenderMesh:
             (default: ``faces``, i.e. one UV per vertex). Needed with a texture.
         vertex_colors: [V, 3] float sRGB in [0, 1], multiplied with the texture (default white).
         num_verts: V, the number of vertices (default: one more than the largest face index).
+        label_texture: [Hl, Wl] int label values in [0, 255] in the same UV layout (nearest texel,
+            repeating), written instead of ``label`` where given: clothes painted onto a body's texture
+            are labelled as the garment they show. Needs ``uvs``.
     """
 
     faces: torch.Tensor
@@ -72,6 +76,7 @@ class RenderMesh:
     uv_faces: torch.Tensor | None = None
     vertex_colors: torch.Tensor | None = None
     num_verts: int | None = None
+    label_texture: torch.Tensor | None = None
 
 
 @dataclass(frozen=True)
@@ -115,6 +120,21 @@ def _sample_texture(texels: wp.array(dtype=wp.vec3), offset: int, w: int, h: int
 
 
 @wp.func
+def _uv(face: int, bu: float, bv: float, uvs: wp.array(dtype=wp.vec2), uv_faces: wp.array(dtype=wp.int32)) -> wp.vec2:
+    bw = 1.0 - bu - bv
+    return bu * uvs[uv_faces[3 * face]] + bv * uvs[uv_faces[3 * face + 1]] + bw * uvs[uv_faces[3 * face + 2]]
+
+
+@wp.func
+def _sample_label(labels: wp.array(dtype=wp.int32), offset: int, w: int, h: int, uv: wp.vec2) -> int:
+    i = int(wp.floor(uv[0] * float(w)))
+    j = int(wp.floor((1.0 - uv[1]) * float(h)))
+    i = ((i % w) + w) % w
+    j = ((j % h) + h) % h
+    return labels[offset + j * w + i]
+
+
+@wp.func
 def _albedo(
     face: int,
     bu: float,
@@ -133,8 +153,7 @@ def _albedo(
     c = bu * colors[faces[3 * face]] + bv * colors[faces[3 * face + 1]] + bw * colors[faces[3 * face + 2]]
     m = face_mesh[face]
     if tex_w[m] > 0:
-        uv = bu * uvs[uv_faces[3 * face]] + bv * uvs[uv_faces[3 * face + 1]] + bw * uvs[uv_faces[3 * face + 2]]
-        c = wp.cw_mul(c, _sample_texture(texels, tex_offset[m], tex_w[m], tex_h[m], uv))
+        c = wp.cw_mul(c, _sample_texture(texels, tex_offset[m], tex_w[m], tex_h[m], _uv(face, bu, bv, uvs, uv_faces)))
     return c
 
 
@@ -153,6 +172,10 @@ def _render(
     tex_w: wp.array(dtype=wp.int32),
     tex_h: wp.array(dtype=wp.int32),
     texels: wp.array(dtype=wp.vec3),
+    label_offset: wp.array(dtype=wp.int32),
+    label_w: wp.array(dtype=wp.int32),
+    label_h: wp.array(dtype=wp.int32),
+    label_texels: wp.array(dtype=wp.int32),
     rot: wp.mat33,  # world→camera rotation
     origin: wp.vec3,  # camera centre, world
     intr: wp.vec4,  # fx, fy, cx, cy
@@ -217,7 +240,11 @@ def _render(
                 m = face_mesh[f]
                 out_depth[row, col] = pc[2]
                 out_normal[row, col] = rot @ n
-                out_label[row, col] = mesh_label[m]
+                label = mesh_label[m]
+                if label_w[m] > 0:
+                    uv = _uv(f, q.u, q.v, uvs, uv_faces)
+                    label = _sample_label(label_texels, label_offset[m], label_w[m], label_h[m], uv)
+                out_label[row, col] = label
                 out_mesh[row, col] = m
                 out_face[row, col] = f - mesh_first_face[m]
             if s >= 0:
@@ -299,6 +326,21 @@ def _srgb_to_linear(c: torch.Tensor) -> torch.Tensor:
     return c.clamp(0.0, 1.0) ** _GAMMA
 
 
+def _pack(images: Sequence[torch.Tensor | None], empty: torch.Tensor):
+    """The meshes' images (``[H, W]`` or ``[H, W, C]``, or None) in one flat array (``empty`` if there are
+    none), and per mesh the offset, width and height of its image in it (width 0: no image)."""
+    flat, offsets, widths, heights = [], [], [], []
+    start = 0
+    for image in images:
+        offsets.append(start if image is not None else 0)
+        widths.append(0 if image is None else image.shape[1])
+        heights.append(0 if image is None else image.shape[0])
+        if image is not None:
+            flat.append(image.reshape(image.shape[0] * image.shape[1], *image.shape[2:]))
+            start += flat[-1].shape[0]
+    return (torch.cat(flat) if flat else empty), offsets, widths, heights
+
+
 class RayCaster:
     """Renders a fixed set of meshes whose vertices move from call to call (one BVH, refitted).
 
@@ -312,10 +354,10 @@ class RayCaster:
             raise ValueError("meshes: expected at least one RenderMesh")
         self.device = torch.device(device)
         dev = self.device
-        faces, uvs, uv_faces, colors, texels = [], [], [], [], []
+        faces, uvs, uv_faces, colors, textures, label_textures = [], [], [], [], [], []
         self.num_verts: list[int] = []
-        face_mesh, first_face, labels, tex_offset, tex_w, tex_h = [], [], [], [], [], []
-        v_off = uv_off = f_off = t_off = 0
+        face_mesh, first_face, labels = [], [], []
+        v_off = uv_off = f_off = 0
         for i, m in enumerate(meshes):
             f = torch.as_tensor(m.faces, dtype=torch.int64)
             if f.dim() != 2 or f.shape[1] != 3 or f.shape[0] == 0:
@@ -339,10 +381,17 @@ class RayCaster:
             face_mesh.append(torch.full((f.shape[0],), i, dtype=torch.int32))
             first_face.append(f_off)
             labels.append(int(m.label))
-            if m.texture is not None:
-                tex = torch.as_tensor(m.texture, dtype=torch.float32)
-                if tex.dim() != 3 or tex.shape[2] != 3 or m.uvs is None:
-                    raise ValueError(f"meshes[{i}]: a texture must be [Ht, Wt, 3] and come with uvs")
+            tex = None if m.texture is None else torch.as_tensor(m.texture, dtype=torch.float32)
+            if tex is not None and (tex.dim() != 3 or tex.shape[2] != 3 or m.uvs is None):
+                raise ValueError(f"meshes[{i}]: a texture must be [Ht, Wt, 3] and come with uvs")
+            lab = None if m.label_texture is None else torch.as_tensor(m.label_texture)
+            if lab is not None and (lab.dim() != 2 or lab.is_floating_point() or m.uvs is None):
+                raise ValueError(f"meshes[{i}]: a label texture must be [Hl, Wl] integers and come with uvs")
+            if lab is not None and (int(lab.min()) < 0 or int(lab.max()) > 255):
+                raise ValueError(f"meshes[{i}].label_texture: expected labels in [0, 255]")
+            textures.append(None if tex is None else _srgb_to_linear(tex))
+            label_textures.append(None if lab is None else lab.to(torch.int32))
+            if tex is not None or lab is not None:
                 uv = torch.as_tensor(m.uvs, dtype=torch.float32)
                 uvf = torch.as_tensor(m.faces if m.uv_faces is None else m.uv_faces, dtype=torch.int64)
                 if uv.dim() != 2 or uv.shape[1] != 2 or uvf.shape != f.shape or int(uvf.max()) >= uv.shape[0]:
@@ -350,16 +399,8 @@ class RayCaster:
                 uvs.append(uv)
                 uv_faces.append(uvf + uv_off)
                 uv_off += uv.shape[0]
-                texels.append(_srgb_to_linear(tex).reshape(-1, 3))
-                tex_offset.append(t_off)
-                tex_h.append(tex.shape[0])
-                tex_w.append(tex.shape[1])
-                t_off += tex.shape[0] * tex.shape[1]
             else:
                 uv_faces.append(torch.zeros_like(f))
-                tex_offset.append(0)
-                tex_w.append(0)
-                tex_h.append(0)
             v_off += nv
             f_off += f.shape[0]
         self.faces = torch.cat(faces).to(dev)
@@ -367,9 +408,12 @@ class RayCaster:
         self._uvs = (torch.cat(uvs) if uvs else torch.zeros(1, 2)).to(dev).contiguous()
         self._uv_faces = torch.cat(uv_faces).to(torch.int32).reshape(-1).to(dev).contiguous()
         self._colors = torch.cat(colors).to(dev).contiguous()
-        self._texels = (torch.cat(texels) if texels else torch.zeros(1, 3)).to(dev).contiguous()
+        texels, tex_offset, tex_w, tex_h = _pack(textures, torch.zeros(1, 3))
+        label_texels, label_offset, label_w, label_h = _pack(label_textures, torch.zeros(1, dtype=torch.int32))
+        self._texels, self._label_texels = texels.to(dev).contiguous(), label_texels.to(dev).contiguous()
         self._face_mesh = torch.cat(face_mesh).to(dev)
-        ints = {"first_face": first_face, "labels": labels, "tex_offset": tex_offset, "tex_w": tex_w, "tex_h": tex_h}
+        ints = {"first_face": first_face, "labels": labels, "tex_offset": tex_offset, "tex_w": tex_w, "tex_h": tex_h,
+                "label_offset": label_offset, "label_w": label_w, "label_h": label_h}  # fmt: skip
         self._ints = {k: torch.tensor(v, dtype=torch.int32, device=dev) for k, v in ints.items()}
         self._points = torch.zeros(v_off, 3, device=dev)
         self._mesh: wp.Mesh | None = None
@@ -440,6 +484,10 @@ class RayCaster:
                     to_warp(self._ints["tex_w"]),
                     to_warp(self._ints["tex_h"]),
                     to_warp(self._texels, wp.vec3),
+                    to_warp(self._ints["label_offset"]),
+                    to_warp(self._ints["label_w"]),
+                    to_warp(self._ints["label_h"]),
+                    to_warp(self._label_texels),
                     wp.mat33(*rot.reshape(-1).tolist()),
                     wp.vec3(*centre.tolist()),
                     wp.vec4(float(K[0, 0]), float(K[1, 1]), float(K[0, 2]), float(K[1, 2])),

@@ -35,7 +35,11 @@ class SynthMesh:
         verts: [N, V, 3] float world positions per frame (metres, y up).
         faces: [F, 3] int triangles.
         texture, uvs, uv_faces, vertex_colors: appearance, as in :class:`~.raycast.RenderMesh`.
+        label_texture: [Hl, Wl] label-map values per texel of the UV layout, written instead of
+            ``label`` where the mesh is seen (clothes painted onto a body); see :class:`~.raycast.RenderMesh`.
         save: write the per-frame GT mesh.
+        render: ray-cast it (False: a ground-truth mesh only, e.g. the body's faces under clothes
+            painted onto it).
     """
 
     name: str
@@ -46,7 +50,9 @@ class SynthMesh:
     uvs: torch.Tensor | None = None
     uv_faces: torch.Tensor | None = None
     vertex_colors: torch.Tensor | None = None
+    label_texture: torch.Tensor | np.ndarray | None = None
     save: bool = True
+    render: bool = True
 
 
 @dataclass(frozen=True)
@@ -151,6 +157,13 @@ def synthesize_subject(
             raise ValueError(f"meshes[{m.name!r}].verts: expected [{n}, V, 3], got {list(m.verts.shape)}")
         if m.label not in config.label_map:
             raise ValueError(f"meshes[{m.name!r}].label: {m.label!r} is not in the label map {dict(config.label_map)}")
+        if m.label_texture is not None:
+            unknown = set(np.unique(np.asarray(m.label_texture)).tolist()) - set(config.label_map.values())
+            if unknown:
+                raise ValueError(f"meshes[{m.name!r}].label_texture: values {sorted(unknown)} are not in the label map")
+    rendered = [m for m in meshes if m.render]
+    if not rendered:
+        raise ValueError("meshes: expected at least one mesh to render")
     w, h = config.width, config.height
     if targets is None:
         lo = torch.stack([m.verts.amin(dim=1) for m in meshes]).amin(0)
@@ -187,8 +200,9 @@ def synthesize_subject(
                 uv_faces=m.uv_faces,
                 vertex_colors=m.vertex_colors,
                 num_verts=int(m.verts.shape[1]),
+                label_texture=None if m.label_texture is None else torch.as_tensor(m.label_texture),
             )
-            for m in meshes
+            for m in rendered
         ],
         device=device,
     )
@@ -204,7 +218,7 @@ def synthesize_subject(
         overwrite=overwrite,
     ) as writer:
         for i, name in enumerate(names):
-            caster.set_vertices([m.verts[i] for m in meshes])
+            caster.set_vertices([m.verts[i] for m in rendered])
             shading = replace(config.shading, seed=config.shading.seed + i)
             v = _view(caster.render(Ks[i], viewmats[i], w, h, shading))
             saved = {m.name: (m.verts[i], m.faces, m.label) for m in meshes if m.save}

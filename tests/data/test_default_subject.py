@@ -93,7 +93,7 @@ def test_tiny_subject_loads_with_every_channel(clean, body):
     train, test = subject.splits["train"].tolist(), subject.splits["test"].tolist()
     assert len(test) == 2 and set(train).isdisjoint(test) and max(train) < min(test)  # held-out poses at the end
     assert len(subject.novel_views) == TINY.novel_views * len(test)
-    garment = subject.label_map[GARMENT_LABELS[TINY.garment]]
+    (garment,) = (subject.label_map[name] for name in GARMENT_LABELS[TINY.garment])
     for i in range(len(subject)):
         labels = subject.frames.labels[i]
         assert bool((labels == garment).any()) and bool((labels == subject.label_map["body"]).any())
