@@ -29,9 +29,9 @@ import shutil
 import sys
 from pathlib import Path
 
-from monocloth_warp.cli import main as monocloth
-from monocloth_warp.data.files import atomic_write_bytes
+from monocloth_warp.cli.fit import fit_unless_finished
 from monocloth_warp.errors import UserError
+from monocloth_warp.evaluation.tables import Column, common_settings, fit_settings, markdown_table, metric, write_table
 
 VARIANTS = {
     "full": ("Ours (full)", []),
@@ -40,16 +40,16 @@ VARIANTS = {
     "no_geometry": ("w/o L_geo", ["--no-geometry"]),
     "no_physics": ("w/o physics terms", ["--no-physics"]),
 }
-COLUMNS = [  # (label, metrics.json path, format, higher is better)
-    ("PSNR ↑", ("heldout", "psnr"), ".2f", True),
-    ("SSIM ↑", ("heldout", "ssim"), ".4f", True),
-    ("LPIPS ↓", ("heldout", "lpips"), ".4f", False),
-    ("masked PSNR ↑", ("heldout", "psnr_masked"), ".2f", True),
-    ("novel PSNR ↑", ("novel_view", "psnr"), ".2f", True),
-    ("novel SSIM ↑", ("novel_view", "ssim"), ".4f", True),
-    ("flicker ↓", ("temporal", "flicker"), ".4f", False),
-    ("cloth Chamfer cm ↓", ("cloth", "chamfer_cm"), ".2f", False),
-    ("fit s", ("fit_seconds",), ".0f", None),
+COLUMNS = [
+    Column("PSNR ↑", ("heldout", "psnr"), ".2f", True),
+    Column("SSIM ↑", ("heldout", "ssim"), ".4f", True),
+    Column("LPIPS ↓", ("heldout", "lpips"), ".4f", False),
+    Column("masked PSNR ↑", ("heldout", "psnr_masked"), ".2f", True),
+    Column("novel PSNR ↑", ("novel_view", "psnr"), ".2f", True),
+    Column("novel SSIM ↑", ("novel_view", "ssim"), ".4f", True),
+    Column("flicker ↓", ("temporal", "flicker"), ".4f", False),
+    Column("cloth Chamfer cm ↓", ("cloth", "chamfer_cm"), ".2f", False),
+    Column("fit s", ("fit_seconds",), ".0f", None),
 ]
 
 
@@ -86,83 +86,39 @@ def parse(argv: list[str]) -> tuple[argparse.Namespace, list[str]]:
     return p.parse_args(argv), extra
 
 
-def dig(metrics: dict, path: tuple[str, ...]):
-    value = metrics
-    for key in path:
-        value = value.get(key) if isinstance(value, dict) else None
-    return value
-
-
 def run_dir(out: Path, name: str, seed: int) -> Path:
     return out / (name if seed == 0 else f"{name}-seed{seed}")
 
 
 def run_variant(name: str, seed: int, args: argparse.Namespace, extra: list[str]) -> Path:
     run = run_dir(Path(args.out), name, seed)
-    if (run / "metrics.json").exists():
-        return run
-    if name == "full" and seed == 0 and args.full_from is not None:
+    if name == "full" and seed == 0 and args.full_from is not None and not (run / "metrics.json").exists():
         if not (args.full_from / "metrics.json").exists():
             raise UserError(f"--full-from {args.full_from}: no metrics.json there (is the run finished?)")
         shutil.copytree(args.full_from, run, dirs_exist_ok=True)
         return run
-    command = ["fit", *([args.subject] if args.subject else []), "--preset", args.preset, "--out", str(run)]
-    command += ["--device", args.device, *VARIANTS[name][1], *extra]
-    if seed != 0:
-        command += ["--set", f"seed={seed}"]
-    if (run / "checkpoints").is_dir() and any((run / "checkpoints").iterdir()):
-        command.append("--resume")
-    if args.quiet:
-        command.append("-q")
-    print(f"[ablation] {name}, seed {seed}: monocloth {' '.join(command)}", file=sys.stderr)
-    if monocloth(command) != 0:
-        raise UserError(f"the {name} run failed (see above); fix it and run again to continue")
+    options = [*([args.subject] if args.subject else []), "--preset", args.preset, "--device", args.device]
+    options += [*VARIANTS[name][1], *extra, *(["--set", f"seed={seed}"] if seed != 0 else [])]
+    fit_unless_finished(run, options, resume=True, quiet=args.quiet, label=f"ablation {name}, seed {seed}")
     return run
-
-
-def run_settings(run: Path) -> dict:
-    """What a run was fitted with, from its config.json: preset-independent, so tables describe themselves."""
-    config = json.loads((run / "config.json").read_text())
-    return {
-        "steps": config["optim"]["steps"],
-        "decomposition at": config["optim"]["decomposition_steps"],
-        "downscale": config["data"]["downscale"],
-        "template": "upsampled" if config["model"]["upsampled"] else "base",
-        "device": config["device"],
-    }
 
 
 def summarise(runs: list[dict]) -> tuple[dict, float | None]:
     """Mean of each column over a variant's seeds (None where any is missing), and PSNR's half range."""
     means = {}
-    for _, path, _, _ in COLUMNS:
-        values = [dig(m, path) for m in runs]
-        means[".".join(path)] = None if any(v is None for v in values) else sum(values) / len(values)
-    psnrs = [dig(m, ("heldout", "psnr")) for m in runs]
+    for c in COLUMNS:
+        values = [metric(m, c.path) for m in runs]
+        means[c.key] = None if any(v is None for v in values) else sum(values) / len(values)
+    psnrs = [metric(m, ("heldout", "psnr")) for m in runs]
     spread = None if len(runs) < 2 or None in psnrs else (max(psnrs) - min(psnrs)) / 2
     return means, spread
 
 
 def table(rows: dict[str, dict], spreads: dict[str, float | None]) -> str:
     """A markdown table like the paper's Table 3 (means over seeds); the best of each metric column in bold."""
-    best = {}
-    for label, path, _, higher in COLUMNS:
-        values = [m[".".join(path)] for m in rows.values() if m[".".join(path)] is not None]
-        if values and higher is not None:
-            best[label] = max(values) if higher else min(values)
-    lines = ["| Method | " + " | ".join(c[0] for c in COLUMNS) + " |", "|---" * (len(COLUMNS) + 1) + "|"]
-    for name, metrics in rows.items():
-        cells = []
-        for label, path, spec, _ in COLUMNS:
-            value = metrics[".".join(path)]
-            text = "—" if value is None else format(value, spec)
-            if value is not None and value == best.get(label):
-                text = f"**{text}**"
-            if path == ("heldout", "psnr") and spreads.get(name) is not None:
-                text += f" ± {spreads[name]:.2f}"
-            cells.append(text)
-        lines.append(f"| {VARIANTS[name][0]} | " + " | ".join(cells) + " |")
-    return "\n".join(lines)
+    suffixes = {VARIANTS[n][0]: {"heldout.psnr": f" ± {s:.2f}"} for n, s in spreads.items() if s is not None}
+    named = {VARIANTS[name][0]: values for name, values in rows.items()}
+    return markdown_table("Method", COLUMNS, named, mark_best=True, suffixes=suffixes)
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -175,7 +131,7 @@ def main(argv: list[str] | None = None) -> int:
                 run = run_dir(out, name, seed) if args.table_only else run_variant(name, seed, args, extra)
                 if (run / "metrics.json").exists():
                     runs.setdefault(name, {})[seed] = json.loads((run / "metrics.json").read_text())
-                    settings[f"{name}/seed{seed}"] = run_settings(run)
+                    settings[f"{name}/seed{seed}"] = fit_settings(run)
         if not runs:
             raise UserError(f"{out}: no finished run to tabulate")
     except UserError as error:
@@ -190,8 +146,7 @@ def main(argv: list[str] | None = None) -> int:
         if name != "full" and full is not None and metrics["heldout.psnr"] is not None:
             beaten[name] = full > metrics["heldout.psnr"]
     subject = next(iter(next(iter(runs.values())).values())).get("subject")
-    common = {k: v for k, v in next(iter(settings.values())).items() if all(s.get(k) == v for s in settings.values())}
-    described = ", ".join(f"{k} {v}" for k, v in common.items())
+    described = common_settings(settings)
     seeds = sorted({seed for by_seed in runs.values() for seed in by_seed})
     seeded = f"seed {seeds[0]}" if len(seeds) == 1 else f"seeds {', '.join(map(str, seeds))}, means"
     md = f"Ablations on subject `{subject}` ({described}; {seeded}); "
@@ -205,19 +160,18 @@ def main(argv: list[str] | None = None) -> int:
         "preset": args.preset,
         "extra_options": extra,
         "settings": settings,
-        "columns": [{"label": c[0], "metric": ".".join(c[1])} for c in COLUMNS],
+        "columns": [{"label": c.label, "metric": c.key} for c in COLUMNS],
         "rows": rows,
         "heldout_psnr_half_range": spreads,
         "per_seed": {
-            name: {str(seed): {".".join(c[1]): dig(m, c[1]) for c in COLUMNS} for seed, m in by_seed.items()}
+            name: {str(seed): {c.key: metric(m, c.path) for c in COLUMNS} for seed, m in by_seed.items()}
             for name, by_seed in runs.items()
         },
         "full_beats_heldout_psnr": beaten,
     }
-    atomic_write_bytes(out / "ablation.md", md.encode())
-    atomic_write_bytes(out / "ablation.json", (json.dumps(result, indent=2) + "\n").encode())
+    paths = write_table(out, "ablation", md, result)
     print(md)
-    print(f"[ablation] {out / 'ablation.md'}, {out / 'ablation.json'}", file=sys.stderr)
+    print(f"[ablation] {paths[0]}, {paths[1]}", file=sys.stderr)
     return 0
 
 

@@ -16,11 +16,13 @@ from __future__ import annotations
 
 import argparse
 import json
+import sys
+from collections.abc import Sequence
 from pathlib import Path
 
 from monocloth_warp.errors import UserError
 
-from ._command import Command, log_to_stderr, quiet_warp, user_input
+from ._command import Command, log_to_stderr, main, quiet_warp, user_input
 
 PRESETS = ("fast", "default", "paper")  # training.config.PRESETS, spelled out to keep --help light
 # monocloth_warp.avatar.rigging.CLOTH_SKINNING, spelled out: --help must not import torch (a test
@@ -159,6 +161,28 @@ def run(args: argparse.Namespace) -> int:
     )
     print(result.avatar)
     return 0
+
+
+def fit_unless_finished(run: Path, options: Sequence[str], *, resume: bool, quiet: bool, label: str) -> bool:
+    """``monocloth fit OPTIONS --out RUN`` unless ``RUN`` holds a finished, evaluated fit (``metrics.json``).
+
+    For scripts that run several fits (``examples/ablation.py``, ``examples/benchmarks/bench_quality.py``):
+    with ``resume`` an interrupted fit continues from its newest checkpoint (without it, the fit
+    refuses a folder that holds one). The command is echoed on stderr as ``[LABEL] monocloth fit …``.
+    Returns whether it fitted; raises :class:`UserError` when the fit fails.
+    """
+    if (Path(run) / "metrics.json").exists():
+        return False
+    command = ["fit", *options, "--out", str(run)]
+    checkpoints = Path(run) / "checkpoints"
+    if resume and checkpoints.is_dir() and any(checkpoints.iterdir()):
+        command.append("--resume")
+    if quiet:
+        command.append("-q")
+    print(f"[{label}] monocloth {' '.join(command)}", file=sys.stderr)
+    if main(command) != 0:
+        raise UserError(f"{label}: the fit failed (see above); fix it and run again to continue")
+    return True
 
 
 COMMAND = Command("fit", "fit an animatable avatar to a subject", add_arguments, run, __doc__, order=20)

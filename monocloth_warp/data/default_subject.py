@@ -366,7 +366,7 @@ def _metadata(config, body, garment: dict, motion, distance) -> dict:
     }
 
 
-def _simulated_garment(config, body, poses, transl, skin, uvs, uv_faces, body_verts, device, log):
+def _simulated_garment(config, body, poses, transl, skin, fabric, uvs, uv_faces, body_verts, device, log):
     """The body and the garment simulated over it: the meshes to render, the garment's metadata and
     points of it [N, P, 3] the camera has to keep in view."""
     stage = time.perf_counter()
@@ -376,7 +376,6 @@ def _simulated_garment(config, body, poses, transl, skin, uvs, uv_faces, body_ve
     cloth = simulate(
         body, garment, start, poses, transl, solver, settle_seconds=config.settle_seconds, device=device, log=log
     )
-    fabric = fabric_texture(config.fabric, config.texture_size // 2, config.seed)
     (label,) = GARMENT_LABELS[config.garment]
     meshes = [
         SynthMesh("body", "body", body_verts, body.template.faces.cpu(), skin, uvs, uv_faces),
@@ -395,11 +394,11 @@ def _simulated_garment(config, body, poses, transl, skin, uvs, uv_faces, body_ve
 _PAINTED_MESHES = {"tshirt": "upper_garment", "trousers": "lower_garment"}
 
 
-def _painted_garment(config, body, appearance, skin, uvs, uv_faces, body_verts):
+def _painted_garment(config, body, appearance, skin, fabric, uvs, uv_faces, body_verts, log):
     """The body with the clothes painted on (labelled per texel), and the body's faces under each
     garment as that garment's ground-truth mesh (not rendered): the meshes, the garment's metadata and
     no extra points for the camera (the clothes are the body's surface)."""
-    fabric = fabric_texture(config.fabric, config.texture_size // 2, config.seed)
+    stage = time.perf_counter()
     outfit = paint_outfit(body, appearance, skin, fabric, DEFAULT_LABEL_MAP, config.seed)
     faces = body.template.faces.cpu()
     meshes = [SynthMesh("body", "body", body_verts, faces, outfit.texture, uvs, uv_faces, label_texture=outfit.labels)]
@@ -409,6 +408,7 @@ def _painted_garment(config, body, appearance, skin, uvs, uv_faces, body_verts):
         used, local = torch.unique(under, return_inverse=True)
         meshes.append(SynthMesh(name, label, body_verts[:, used], local.reshape(-1, 3), render=False))
         counts[name] = int(under.shape[0])
+    log(f"garment: {config.garment}, painted onto the body in {time.perf_counter() - stage:.1f} s")
     info = {
         "fabric": config.fabric,
         "painted": "onto the body's texture (labels per texel); no garment mesh, no simulation",
@@ -431,14 +431,18 @@ def _generate(path: Path, config: DefaultSubjectConfig, device: torch.device, ov
 
     stage = time.perf_counter()
     skin = skin_texture(body, appearance, config.texture_size, config.skin_tone, config.seed)
+    fabric = fabric_texture(config.fabric, config.texture_size // 2, config.seed)
+    log(f"textures: {time.perf_counter() - stage:.1f} s")
+
     uvs, uv_faces = torch.as_tensor(appearance.uvs), torch.as_tensor(appearance.uv_faces)
     if config.garment in SIMULATED_GARMENTS:
         meshes, garment, garment_points = _simulated_garment(
-            config, body, poses, transl, skin, uvs, uv_faces, body_verts, device, log
+            config, body, poses, transl, skin, fabric, uvs, uv_faces, body_verts, device, log
         )
     else:
-        meshes, garment, garment_points = _painted_garment(config, body, appearance, skin, uvs, uv_faces, body_verts)
-    log(f"garment and textures: {time.perf_counter() - stage:.1f} s")
+        meshes, garment, garment_points = _painted_garment(
+            config, body, appearance, skin, fabric, uvs, uv_faces, body_verts, log
+        )
 
     sample = torch.cat([body_verts[:, :: max(1, body_verts.shape[1] // 2000)], garment_points], 1).double()
     targets = _centres(sample)

@@ -10,7 +10,7 @@ from test_cli import monocloth
 from monocloth_warp.cli import main, synth
 from monocloth_warp.data import load_subject
 from monocloth_warp.data.choreography import motion_names
-from monocloth_warp.data.default_subject import CAMERAS, GARMENT_LABELS
+from monocloth_warp.data.default_subject import CAMERAS, GARMENT_LABELS, SUBJECT_PRESETS
 from monocloth_warp.data.dressing import FABRICS
 from monocloth_warp.data.textures import SKIN_TONES
 
@@ -21,7 +21,8 @@ TINY += ["--supersample", "1", "--shadows", "0", "--novel-views", "2"]
 def test_help():
     out = monocloth("synth", "--help")
     assert out.returncode == 0
-    for option in ("--out", "--size", "--frames", "--garment", "--motion", "--camera", "--pose-noise", "--config"):
+    for option in ("--out", "--size", "--frames", "--garment", "--motion", "--camera", "--pose-noise", "--config",
+                   "--preset", "tight", "noisy-poses"):  # fmt: skip
         assert option in out.stdout
 
 
@@ -32,6 +33,7 @@ def test_help_lists_every_choice_the_library_accepts():
     assert set(synth.GARMENTS) == set(GARMENT_LABELS)
     assert set(synth.FABRICS) == set(FABRICS)
     assert set(synth.SKIN_TONES) == set(SKIN_TONES)
+    assert synth.PRESETS == tuple(SUBJECT_PRESETS)
 
 
 def test_tiny_run_writes_a_subject_and_prints_its_path(tmp_path, capsys, monkeypatch):
@@ -66,9 +68,37 @@ def test_show_config_merges_file_and_options(tmp_path, capsys):
     assert shown["phenotype"]["gender"] == 0.9 and shown["phenotype"]["height"] == 0.3
 
 
+def test_preset_with_file_and_options_over_it(tmp_path, capsys):
+    """--preset starts from a suite subject; --config fields and then options override its fields."""
+    assert main(["synth", "--preset", "tight", "--show-config"]) == 0
+    tight = json.loads(capsys.readouterr().out)
+    assert tight["garment"] == "tshirt_trousers" and tight["shadow_samples"] == 0 and tight["ambient"] == 0.5
+    path = tmp_path / "config.json"
+    path.write_text(json.dumps({"fabric": "checks", "frames": 40}))
+    options = ["--preset", "skirt", "--config", str(path), "--frames", "30", "--camera", "static"]
+    assert main(["synth", *options, "--phenotype", "height=0.6", "--show-config"]) == 0
+    shown = json.loads(capsys.readouterr().out)
+    assert shown["garment"] == "skirt" and shown["motion"] == "turn_and_swing"  # the preset's
+    assert shown["fabric"] == "checks" and shown["frames"] == 30 and shown["camera"] == "static"
+    assert shown["phenotype"]["gender"] == 0.9 and shown["phenotype"]["height"] == 0.6
+
+
+def test_tiny_tight_preset_run(load_anny, tmp_path, capsys):
+    """The painted clothes through the command line: shirt and trousers labels, their meshes."""
+    out = tmp_path / "tight"
+    assert main(["synth", "--preset", "tight", *TINY, "--out", str(out), "-q"]) == 0
+    assert capsys.readouterr().out.strip() == str(out)
+    subject = load_subject(out)
+    assert subject.metadata["garment"]["name"] == "tshirt_trousers"
+    assert {2, 3} <= set(subject.frames.labels.unique().tolist())
+    assert {m.label for m in subject.meshes.values()} == {"body", "upper_garment", "lower_garment"}
+
+
 @pytest.mark.parametrize(
     ("args", "message"),
     [
+        (["--preset", "dancer"], "--preset: unknown name 'dancer'; expected one of default, tight, skirt, noisy-poses"),
+        (["--preset", "tight", "--ambient", "-1"], "--ambient: expected an intensity"),
         (["--size", "5"], "--width: expected an image width"),
         (["--garment", "cape"], "--garment: expected one of"),
         (["--pose-noise", "-1"], "--pose-noise: expected"),

@@ -14,11 +14,17 @@ import numpy as np
 import pytest
 import torch
 
-from monocloth_warp.body import load_body_model
+from monocloth_warp.body import anny_model, cache, load_body_model
 from monocloth_warp.data import DefaultSubjectConfig, default_subject_path, load_subject, make_default_subject
 from monocloth_warp.data.anny_appearance import anny_appearance, fingertips, head_frame
 from monocloth_warp.data.choreography import SEQUENCES, Segment, compose, motion_names, named_motion
-from monocloth_warp.data.default_subject import GARMENT_LABELS, _noisy
+from monocloth_warp.data.default_subject import (
+    GARMENT_LABELS,
+    GENERATOR_VERSION,
+    SUBJECT_PRESETS,
+    _noisy,
+    subject_preset,
+)
 from monocloth_warp.data.dressing import dress
 from monocloth_warp.kernels import body_signed_distance
 
@@ -194,9 +200,50 @@ def test_cache_key_follows_the_config():
     assert DefaultSubjectConfig(phenotype={"gender": 0.9}).phenotype[0] == ("gender", 0.9)
 
 
+# The fields of the first GENERATOR_VERSION: every config spelled with these alone keeps its cache key.
+FIRST_FIELDS = (
+    "width", "height", "frames", "fps", "motion", "phenotype", "skin_tone", "garment", "fabric", "garment_spacing",
+    "substeps", "settle_seconds", "camera", "camera_distance", "camera_elevation", "fov_y_deg", "pose_noise",
+    "transl_noise", "seed", "supersample", "shadow_samples", "light_radius_deg", "texture_size", "test_fraction",
+    "novel_views",
+)  # fmt: skip
+
+
+def test_fields_added_later_leave_the_earlier_keys_alone():
+    """The default subject's cache (and every earlier config's) stays valid: its key hashes the first
+    version's fields only, and a later field enters the key once it is changed."""
+    for config in (DefaultSubjectConfig(), TINY, NOISY, subject_preset("skirt")):
+        first = {name: value for name, value in dataclasses.asdict(config).items() if name in FIRST_FIELDS}
+        assert config.key() == cache.cache_key(
+            generator=GENERATOR_VERSION, anny=anny_model.anny_version(), config=first
+        )
+    assert dataclasses.replace(TINY, ambient=0.5).key() != TINY.key()
+    assert dataclasses.replace(TINY, light=0.5).key() != TINY.key()
+
+
+def test_subject_presets():
+    default = DefaultSubjectConfig()
+    assert list(SUBJECT_PRESETS) == ["default", "tight", "skirt", "noisy-poses"]
+    assert subject_preset("default") == default and subject_preset("default").key() == default.key()
+    tight, skirt, noisy = (subject_preset(name) for name in ("tight", "skirt", "noisy-poses"))
+    assert tight.garment == "tshirt_trousers" and GARMENT_LABELS[tight.garment] == ("upper_garment", "lower_garment")
+    assert tight.shadow_samples == 0 and tight.ambient > default.ambient and tight.light < default.light
+    assert skirt.garment == "skirt" and skirt.fabric in ("stripes", "checks") and skirt.camera == "orbit"
+    assert skirt.phenotype != default.phenotype and skirt.skin_tone != default.skin_tone
+    assert skirt.motion != default.motion
+    changed = {f.name for f in dataclasses.fields(default) if getattr(noisy, f.name) != getattr(default, f.name)}
+    assert changed == {"pose_noise", "transl_noise"}
+    assert 0.03 <= noisy.pose_noise <= 0.05 and 0.01 <= noisy.transl_noise <= 0.02
+    assert len({subject_preset(name).key() for name in SUBJECT_PRESETS}) == len(SUBJECT_PRESETS)
+    with pytest.raises(ValueError, match="unknown name 'dancer'; expected one of default, tight, skirt, noisy-poses"):
+        subject_preset("dancer")
+
+
 @pytest.mark.parametrize(
     ("field", "value", "match"),
     [
+        ("ambient", -0.5, "ambient"),
+        ("light", 3.0, "light"),
         ("width", 8, "width"),
         ("frames", 1, "frames"),
         ("frames", 10_000, "at most"),

@@ -124,6 +124,32 @@ def test_occlusion_labels_and_supersampling(device):
     assert torch.allclose(one.rgb[front], many.rgb[front], atol=1e-4)
 
 
+def test_label_texture_labels_each_texel_region(device):
+    """A 2×2 label texture on a quad, and a second mesh without one: nearest texel per pixel, the
+    mesh's own label elsewhere; the mask is the same as without a label texture."""
+    label_texture = torch.tensor([[2, 3], [4, 6]], dtype=torch.uint8)  # row 0 is v = 1 (top)
+    K, vm = camera()
+    meshes = [
+        RenderMesh(QUAD_FACES, 1, uvs=QUAD_UVS, label_texture=label_texture),
+        RenderMesh(QUAD_FACES, 5),
+    ]
+    caster = RayCaster(meshes, device)
+    caster.set_vertices([quad(0.8, offset=(-0.5, 0.0)), quad(0.3, z=0.5, offset=(0.7, 0.0))])
+    out = caster.render(K, vm, S, S, FLAT)
+    plain = RayCaster([RenderMesh(QUAD_FACES, 1), RenderMesh(QUAD_FACES, 5)], device)
+    plain.set_vertices([quad(0.8, offset=(-0.5, 0.0)), quad(0.3, z=0.5, offset=(0.7, 0.0))])
+    assert torch.equal(out.mask, plain.render(K, vm, S, S, FLAT).mask)
+    assert (out.labels[out.mesh == 1] == 5).all()
+    x, y = _pixel_world(K, vm, 3.0)
+    labels, textured = out.labels.cpu().numpy(), (out.mesh == 0).cpu().numpy()
+    margin = 0.04  # pixels whose centre is within this of a texel border may take either texel
+    expected = {(True, True): 2, (False, True): 3, (True, False): 4, (False, False): 6}  # (left, top)
+    for (left, top), value in expected.items():
+        region = textured & ((x < -0.5 - margin) if left else (x > -0.5 + margin))
+        region &= (y > margin) if top else (y < -margin)
+        assert region.sum() > 20 and (labels[region] == value).all(), (left, top)
+
+
 def test_deterministic(device):
     K, vm = camera()
     caster = RayCaster([RenderMesh(QUAD_FACES, 1)], device)
@@ -137,6 +163,12 @@ def test_bad_inputs():
         RayCaster([])
     with pytest.raises(ValueError, match=r"meshes\[0\]: a texture must be"):
         RayCaster([RenderMesh(QUAD_FACES, 1, texture=torch.zeros(2, 2, 3))])
+    with pytest.raises(ValueError, match=r"meshes\[0\]: a label texture must be \[Hl, Wl\] integers"):
+        RayCaster([RenderMesh(QUAD_FACES, 1, label_texture=torch.ones(2, 2, dtype=torch.uint8))])
+    with pytest.raises(ValueError, match=r"meshes\[0\]: a label texture must be"):
+        RayCaster([RenderMesh(QUAD_FACES, 1, uvs=QUAD_UVS, label_texture=torch.ones(2, 2))])  # floats
+    with pytest.raises(ValueError, match=r"label_texture: expected labels in \[0, 255\]"):
+        RayCaster([RenderMesh(QUAD_FACES, 1, uvs=QUAD_UVS, label_texture=torch.full((2, 2), 300))])
     caster = RayCaster([RenderMesh(QUAD_FACES, 1)])
     with pytest.raises(RuntimeError, match="set_vertices first"):
         caster.render(*camera(), S, S)

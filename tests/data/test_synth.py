@@ -134,6 +134,37 @@ def test_contact_sheet(generated, tmp_path):
     assert sheet.shape == (4 * 64, 5 * 64, 3) and (tmp_path / "sheet.png").is_file()
 
 
+def test_painted_labels_and_meshes_saved_but_not_rendered(tmp_path):
+    """A label texture paints the lower half of the body as a garment; a ground-truth-only mesh (the
+    body's faces under it) is written but never seen, and the subject's views are as without it."""
+    body = scene()[0]
+    config = SynthConfig(width=48, height=48, camera=CONFIG.camera, shading=Shading(shadow_samples=0))
+    labels = torch.ones(32, 32, dtype=torch.uint8)
+    labels[16:] = 3  # v < 0.5: the lower half of the tube's side (its UVs run up it)
+    painted = SynthMesh(
+        "body", "body", body.verts, body.faces, body.texture, body.uvs, body.uv_faces, label_texture=labels
+    )
+    lower = body.verts[0, :, 1] < 0.5 * TOP
+    under = body.faces[lower[body.faces].all(1)]
+    hidden = SynthMesh("trousers", "lower_garment", body.verts, under, render=False)
+    path = synthesize_subject(tmp_path / "p", [painted, hidden], config, poses={}, body=BODY)
+    s = load_subject(path)
+    assert set(s.meshes) == {"body", "trousers"} and s.meshes["trousers"].label == "lower_garment"
+    assert torch.equal(s.meshes["trousers"].faces, under)
+    plain = load_subject(synthesize_subject(tmp_path / "q", [body], config, poses={}, body=BODY))
+    assert torch.equal(s.frames.images, plain.frames.images) and torch.equal(s.frames.masks, plain.frames.masks)
+    v = s.frames
+    assert set(v.labels.unique().tolist()) == {0, 1, 3} and torch.equal(v.masks, v.labels > 0)
+    rows = torch.arange(48)[:, None].expand(48, 48)
+    assert rows[v.labels[0] == 3].float().mean() > rows[v.labels[0] == 1].float().mean() + 5  # below, in the image
+    with pytest.raises(ValueError, match=r"label_texture: values \[9\] are not in the label map"):
+        bad = SynthMesh("body", "body", body.verts, body.faces, uvs=body.uvs, uv_faces=body.uv_faces,
+                        label_texture=torch.full((2, 2), 9))  # fmt: skip
+        synthesize_subject(tmp_path / "x", [bad], config, poses={}, body=BODY)
+    with pytest.raises(ValueError, match="at least one mesh to render"):
+        synthesize_subject(tmp_path / "x", [hidden], config, poses={}, body=BODY)
+
+
 def test_split_helper_and_bad_inputs(tmp_path):
     assert held_out_frames(10, 0.2, "tail") == [8, 9] and held_out_frames(10, 0.2, "interleaved") == [2, 7]
     assert held_out_frames(10, 0.0) == []
