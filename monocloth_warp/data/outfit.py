@@ -51,8 +51,8 @@ _RIB = 0.016  # neck and sleeve bands
 _HEM_ABOVE_ANKLE = 0.035
 _TROUSER_HEM = 0.03
 _SEAM = 0.0022  # half-width of a seam line
-_STITCH = 0.0012  # half-width of a topstitch line, and its distance from the seam
-_STITCH_OFFSET = 0.005
+_STITCH = 0.0012  # half-width of a topstitch line
+_STITCH_OFFSET = 0.005  # its distance from the seam
 
 _SHIRT_RIB = (0.1, 0.14, 0.3)
 _DENIM = (0.16, 0.24, 0.42)
@@ -148,8 +148,8 @@ def _limb_coordinates(points: np.ndarray, axis: np.ndarray):
 class _Layout:
     """Where each of N points falls: its limb (index into :data:`_LIMBS`), its coordinates on that limb
     (:func:`_limb_coordinates`), its height, the region it is in (masks), the height of the neckline
-    at its angle about the torso, and where the garment on its limb ends (sleeve or trouser leg, as a
-    distance along the limb)."""
+    at its angle about the torso, and where the garment on its limb ends (the sleeve or the trouser
+    leg, as a distance along the limb; 0 on the torso)."""
 
     limb: np.ndarray
     along: np.ndarray
@@ -184,7 +184,8 @@ def _layout(points: np.ndarray, groups: np.ndarray, skeleton: _Skeleton) -> _Lay
             points[pick], skeleton.axes[name]
         )
         lengths = np.linalg.norm(np.diff(skeleton.axes[name], axis=0), axis=1)
-        end[pick] = _SLEEVE * lengths[0] if name.startswith("arm") else lengths.sum() - _HEM_ABOVE_ANKLE
+        if name != "torso":
+            end[pick] = _SLEEVE * lengths[0] if name.startswith("arm") else lengths.sum() - _HEM_ABOVE_ANKLE
     y = points[:, 1]
     # The crew neckline, by the angle about the neck joint: lowest at the front, highest at the back;
     # it rises toward the sides, so the shirt covers the shoulders (and not the chin).
@@ -348,7 +349,7 @@ def paint_outfit(
     kernel = np.ones((3, 3), np.uint8)
     highest = cv2.dilate(limb_map, kernel)
     lowest = cv2.erode(np.where(covered, limb_map, 99.0).astype(np.float32), kernel)
-    armholes = ((highest != lowest)[covered] & (lay.limb <= 2)).astype(np.float64)
+    armholes = (highest != lowest)[covered].astype(np.float64)
     color = skin[covered].astype(np.float64)
     color = _paint_shirt(color, lay, fabric, armholes)
     color = _paint_trousers(color, lay, skeleton.waist, seed)
