@@ -167,6 +167,7 @@ def main(argv: list[str] | None = None) -> int:
     argv = sys.argv[1:] if argv is None else argv
     args = parse(argv)
     started = datetime.datetime.now().astimezone().isoformat(timespec="seconds")
+    commit = git_commit()  # the code that runs, before anything is edited during the fits
     try:
         configs = subject_configs(args)
         rows, records, settings = {}, {}, {}
@@ -188,7 +189,6 @@ def main(argv: list[str] | None = None) -> int:
         return 2
     command = "python examples/benchmarks/bench_quality.py " + shlex.join(argv)
     host = machine(args.device)
-    commit = git_commit()
     md = f"Fit quality on the subject suite, `{args.preset}` preset ({common_settings(settings)}), {started}.\n\n"
     md += f"`{command.strip()}`; {host['cpu']} ({host['cpu_count']} cores)"
     md += f"{', ' + host['gpu'] if 'gpu' in host else ''}, torch {host['torch']}, Warp {host['warp']}; commit "
