@@ -35,10 +35,12 @@ from pathlib import Path
 
 from monocloth_warp.cli.fit import PRESETS, fit_unless_finished
 from monocloth_warp.data.default_subject import SUBJECT_PRESETS, make_default_subject, subject_preset
+from monocloth_warp.data.files import atomic_write_bytes
 from monocloth_warp.errors import UserError
 from monocloth_warp.evaluation.tables import Column, common_settings, fit_settings, markdown_table, row, write_table
 
 ROOT = Path(__file__).resolve().parents[2]
+RECORD = "bench_quality.json"  # in each run folder: the load average around its fit
 COLUMNS = [
     Column("held-out PSNR", ("heldout", "psnr")),
     Column("on the person", ("heldout", "psnr_masked")),
@@ -149,17 +151,25 @@ def machine(device: str) -> dict:
 
 
 def fit_subject(name: str, config, args: argparse.Namespace) -> dict:
-    """Generate (or find) the subject, fit it unless finished; what the run's row records besides its metrics."""
+    """Generate (or find) the subject and fit it unless finished; returns what its row records besides
+    the metrics: the subject, and the load average around the fit (kept in the run, ``RECORD``)."""
     run = args.out / name
     log = None if args.quiet else (lambda line: print(line, file=sys.stderr))
     path = make_default_subject(config=config, device=args.device, log=log)
     before = os.getloadavg()
-    fitted = fit_unless_finished(
-        run, fit_options(args, path), resume=args.resume, quiet=args.quiet, label=f"quality {name}"
-    )
-    record = {"subject_key": config.key(), "subject": str(path), "run": str(run)}
-    if fitted:
-        record["load_average"] = {"before": before, "after": os.getloadavg()}
+    if fit_unless_finished(run, fit_options(args, path), resume=args.resume, quiet=args.quiet, label=f"quality {name}"):
+        load = {"before": before, "after": os.getloadavg()}
+        atomic_write_bytes(run / RECORD, (json.dumps({"load_average": load}, indent=1) + "\n").encode())
+    return {"subject_key": config.key(), "subject": str(path), "run": str(run)}
+
+
+def run_record(name: str, args: argparse.Namespace) -> dict:
+    """What a finished run's row says about it: when it finished, its settings, its load average."""
+    run = args.out / name
+    made = datetime.datetime.fromtimestamp((run / "metrics.json").stat().st_mtime).astimezone()
+    record = {"finished": made.isoformat(timespec="seconds"), "settings": fit_settings(run)}
+    if (run / RECORD).exists():
+        record.update(json.loads((run / RECORD).read_text()))
     return record
 
 
@@ -178,10 +188,8 @@ def main(argv: list[str] | None = None) -> int:
                 continue
             metrics = json.loads(metrics_file.read_text())
             rows[name] = row(metrics, COLUMNS)
-            settings[name] = fit_settings(args.out / name)
-            made = datetime.datetime.fromtimestamp(metrics_file.stat().st_mtime).astimezone()
-            records[name] = {**record, "finished": made.isoformat(timespec="seconds"), "settings": settings[name]}
-            records[name]["lpips_note"] = metrics.get("lpips_note")
+            records[name] = {**record, **run_record(name, args), "lpips_note": metrics.get("lpips_note")}
+            settings[name] = records[name]["settings"]
         if not rows:
             raise UserError(f"{args.out}: no fitted subject to tabulate")
     except UserError as error:
@@ -194,7 +202,11 @@ def main(argv: list[str] | None = None) -> int:
     md += f"{', ' + host['gpu'] if 'gpu' in host else ''}, torch {host['torch']}, Warp {host['warp']}; commit "
     md += f"`{commit}`.\n\n" + markdown_table("subject", COLUMNS, rows) + "\n"
     md += "\nHeld-out frames: the subject's last frames (poses never trained on); novel views: other cameras at them.\n"
-    md += "".join(f"\n- `{name}` fitted {r['finished']}" for name, r in records.items()) + "\n"
+    for name, r in records.items():
+        load = r.get("load_average")
+        md += f"\n- `{name}`: finished {r['finished']}"
+        md += f", load average {load['before'][0]:.1f} before the fit, {load['after'][0]:.1f} after" if load else ""
+    md += "\n"
     document = {
         "command": command.strip(),
         "date": started,
