@@ -10,14 +10,21 @@
   build the scene; :func:`contact_sheet` tiles a subject into one picture.
 * :func:`make_default_subject` generates (and caches) the embedded default subject: an Anny body
   in a dress simulated by the cloth solver, walking a circle and twisting
-  (:class:`DefaultSubjectConfig` for variants; ``monocloth synth`` on the command line).
+  (:class:`DefaultSubjectConfig` for variants, :func:`subject_preset` for the named subjects of the
+  suite; ``monocloth synth`` on the command line).
 
 Importing this package is cheap: Warp kernels compile on first use.
 """
 
 from .cameras import CameraPath, camera_center, camera_path, intrinsics_from_fov, look_at, novel_view_cameras
 from .contact_sheet import contact_sheet
-from .default_subject import DefaultSubjectConfig, default_subject_path, make_default_subject
+from .default_subject import (
+    SUBJECT_PRESETS,
+    DefaultSubjectConfig,
+    default_subject_path,
+    make_default_subject,
+    subject_preset,
+)
 from .errors import Problem, SubjectError
 from .load import FORMATS, detect_format, load_subject
 from .monocloth_writer import SubjectWriter, write_subject
@@ -31,6 +38,7 @@ __all__ = [
     "DEFAULT_LABEL_MAP",
     "FORMATS",
     "PARSING_PRESETS",
+    "SUBJECT_PRESETS",
     "Body",
     "CameraPath",
     "DefaultSubjectConfig",
@@ -59,6 +67,7 @@ __all__ = [
     "look_at",
     "make_default_subject",
     "novel_view_cameras",
+    "subject_preset",
     "synthesize_subject",
     "write_subject",
 ]

@@ -103,7 +103,7 @@ class DefaultSubjectConfig:
             ``floral`` (a print), ``stripes`` or ``checks``.
         garment_spacing: target edge length of the garment mesh, metres (0.02: ~6k vertices).
         substeps: cloth-solver substeps per frame; settle_seconds: pre-roll from the pose the garment
-            is built in (:func:`build_pose`) into the first frame (both for simulated garments).
+            is built in (:func:`build_pose`) into the first frame (both only for simulated garments).
         camera: ``static`` (a tripod; the subject turns in front of it), ``orbit`` or ``handheld``.
         camera_distance: metres to the subject (grown automatically until every frame fits);
             camera_elevation: camera height above the aim point, metres; fov_y_deg: field of view.
