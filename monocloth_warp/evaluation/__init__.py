@@ -1,11 +1,15 @@
-"""Evaluation figures: contact sheets of renders against ground truth and training curves.
+"""Evaluation figures and tables: contact sheets of renders against ground truth, training curves, and
+tables of finished fits.
 
 * figures — :func:`comparison_sheet` (GT | ours | error heat map per frame), :func:`training_curves`
   (loss on a log axis and PSNR against step), :func:`colorize_error`
 * plot — :func:`line_plot`, a small OpenCV line-chart renderer (axes, ticks, labels, legend, log scale)
+* tables — :class:`~.tables.Column`, :func:`~.tables.markdown_table` and helpers: tables of finished
+  fits read from their ``metrics.json`` and ``config.json`` (``examples/ablation.py``,
+  ``examples/benchmarks/bench_quality.py``)
 
-Independent of the training code: it draws what it is given. The metrics themselves live in
-:mod:`monocloth_warp.metrics`.
+Independent of the training code: it draws (and tabulates) what it is given. The metrics themselves
+live in :mod:`monocloth_warp.metrics`.
 """
 
 from .figures import COLORBAR_HEIGHT, colorize_error, comparison_sheet, training_curves
