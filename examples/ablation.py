@@ -7,6 +7,8 @@ Each variant is one ``monocloth fit`` run with an ablation flag, in its own fold
     no_temporal   CloSim sees the current frame only (the paper's "w/o temporal")
     no_geometry   no normal/depth/silhouette losses (the paper's "w/o L_geo")
     no_physics    no stretch, bending, collision or inertia terms (ours)
+    garment       with a garment mesh of its own, simulated (ours; off in the presets)
+    flow          with the optical-flow term, λ = 10 (ours; off in the presets)
 
 and the table compares their held-out-frame and novel-view metrics (white background, the paper's
 protocol), the cloth geometry error and the fit time. The table goes to ``ablation.md`` and
@@ -39,6 +41,8 @@ VARIANTS = {
     "no_temporal": ("w/o temporal", ["--no-temporal"]),
     "no_geometry": ("w/o L_geo", ["--no-geometry"]),
     "no_physics": ("w/o physics terms", ["--no-physics"]),
+    "garment": ("with a garment mesh", ["--set", "model.garment.layer=garment"]),
+    "flow": ("with optical flow", ["--set", "loss.flow=10"]),
 }
 COLUMNS = [
     Column("PSNR ↑", ("heldout", "psnr"), ".2f", True),
