@@ -13,6 +13,8 @@ Families:
     cloth  — :func:`stretch_energy`, :func:`dihedral_bending_energy`, :func:`cotangent_bending_energy`,
              :func:`inertia_energy`, :func:`body_collision_energy`, :func:`body_signed_distance`,
              :func:`bending_stencils`, :func:`lumped_masses`
+    visibility — :func:`ray_visibility` (share of rays from points that escape a mesh: shadows),
+             :func:`cone_directions`
 
 This package imports nothing from the rest of monocloth_warp.
 """
@@ -24,12 +26,14 @@ from .graph import GraphConv, edges_from_faces, gather_rows, gcn_aggregate, scat
 from .lbs import skin_points
 from .sh import sh_to_color
 from .splat import rasterize_gaussians
+from .visibility import cone_directions, ray_visibility
 
 __all__ = [
     "GraphConv",
     "bending_stencils",
     "body_collision_energy",
     "body_signed_distance",
+    "cone_directions",
     "cotangent_bending_energy",
     "dihedral_bending_energy",
     "edges_from_faces",
@@ -38,6 +42,7 @@ __all__ = [
     "inertia_energy",
     "lumped_masses",
     "rasterize_gaussians",
+    "ray_visibility",
     "scatter_add_rows",
     "sh_to_color",
     "skin_points",

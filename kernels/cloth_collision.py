@@ -8,21 +8,22 @@ and the body positions (the face choice is piecewise constant; at a switch both 
 distance). Very close to the surface, where the direction to the closest point is lost in rounding,
 the distance is measured along the face normal instead.
 
-The BVHs are cached per body-faces tensor and device: one ``wp.Mesh`` per batch element, rebuilt
-when the body positions change (not refit: a refit keeps the first body's tree, which makes results
-depend on the history of calls) and kept while the same body tensor comes back unchanged.
+The BVHs are cached per body-faces tensor and device (:func:`._meshes.cached_meshes`): one ``wp.Mesh``
+per batch element, rebuilt when the body positions change (not refit: a refit keeps the first body's
+tree, which makes results depend on the history of calls) and kept while the same body tensor comes
+back unchanged.
 
 Faces must be oriented outward (counter-clockwise seen from outside), as body models are.
 """
 
 import functools
-import weakref
 
 import torch
 import warp as wp
 
 from . import _checks
-from ._bridge import PLANS, checked_index_range, launch, per_scalar, to_warp, warp_scope
+from ._bridge import checked_index_range, launch, per_scalar, to_warp, warp_scope
+from ._meshes import cached_meshes
 from ._tape import Arr, Out, launch_autodiff
 from .cloth_rest import check_positive
 
@@ -149,58 +150,6 @@ def _make_kernels(s: type):
 _kernels = per_scalar(_make_kernels)
 
 
-class _BodyMeshes:
-    """One ``wp.Mesh`` per batch element over a float32 copy of the body positions, rebuilt on update.
-
-    The BVHs are rebuilt, not refit, whenever the body changes: a refit keeps the tree topology of the
-    first body it was built over, so query results (which triangle wins a tie at a shared edge) would
-    depend on the history of calls, and a resumed fit would not repeat a straight one bit for bit. A
-    build costs about 22 ms against 15 ms for a refit of Anny's 27k faces on the CPU. The points are a
-    copy (never a view of the caller's tensor, which a later update overwrites).
-    """
-
-    def __init__(self, faces32: torch.Tensor, body: torch.Tensor) -> None:
-        self.points = body.detach().to(torch.float32, copy=True).contiguous()
-        self.indices = faces32.reshape(-1).contiguous()
-        self.faces32 = faces32
-        self._build(body.device)
-        self._source: weakref.ref | None = None
-        self._key: tuple[int, int] | None = None
-
-    def _build(self, device: torch.device) -> None:
-        with warp_scope(device) as wp_device:
-            indices = wp.from_torch(self.indices, dtype=wp.int32)
-            self.meshes = [
-                wp.Mesh(wp.from_torch(self.points[b], dtype=wp.vec3), indices, support_winding_number=True)
-                for b in range(self.points.shape[0])
-            ]
-            self.ids = wp.array([m.id for m in self.meshes], dtype=wp.uint64, device=wp_device)
-
-    def update(self, body: torch.Tensor, source: torch.Tensor) -> None:
-        """Rebuild over ``body [B, Vb, 3]``, a view of the caller's ``source`` tensor.
-
-        The same ``source`` passed again unchanged (same object, version and storage) keeps the BVHs.
-        """
-        key = (source.data_ptr(), source._version)
-        if self._source is not None and self._source() is source and self._key == key:
-            return
-        if self._source is not None:  # the constructor built over this body already
-            self.points.copy_(body.detach())
-            self._build(body.device)
-        self._source, self._key = weakref.ref(source), key
-
-
-def _body_meshes(body_faces: torch.Tensor, body: torch.Tensor, source: torch.Tensor) -> _BodyMeshes:
-    batch, num_verts = body.shape[:2]
-
-    def build() -> _BodyMeshes:
-        return _BodyMeshes(body_faces.to(torch.int32).contiguous(), body)
-
-    meshes = PLANS.get("body_meshes", body_faces, (str(body.device), batch, num_verts), build)
-    meshes.update(body, source)
-    return meshes
-
-
 def _collide(positions, body_verts, body_faces, margin, stiffness, check_values):
     _checks.tensor("positions", positions, _checks.FLOATS)
     _checks.tensor("body_verts", body_verts, _checks.FLOATS)
@@ -235,7 +184,7 @@ def _collide(positions, body_verts, body_faces, margin, stiffness, check_values)
     kern = _kernels(x.dtype)
     vec3 = kern["vec3"]
     batch, num_verts = x.shape[:2]
-    meshes = _body_meshes(body_faces, body, body_verts)
+    meshes = cached_meshes(body_faces, body, body_verts, winding_number=True)
     face = torch.empty((batch, num_verts), dtype=torch.int32, device=x.device)
     sign = torch.empty((batch, num_verts), dtype=x.dtype, device=x.device)
     xc = x.detach().contiguous()

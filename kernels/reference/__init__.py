@@ -17,6 +17,7 @@ from .graph import edges_from_faces, gather_rows, gcn_aggregate, scatter_add_row
 from .lbs import skin_points
 from .sh import sh_to_color
 from .splat import rasterize_gaussians
+from .visibility import ray_visibility
 
 __all__ = [
     "bending_stencils",
@@ -30,6 +31,7 @@ __all__ = [
     "inertia_energy",
     "lumped_masses",
     "rasterize_gaussians",
+    "ray_visibility",
     "scatter_add_rows",
     "sh_to_color",
     "skin_points",
