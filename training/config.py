@@ -116,6 +116,7 @@ class OptimConfig:
             "classifier": 1.0,
             "closim": 1.0,
             "body_mlp": 1.0,
+            "shading": 5.0,  # the light's direction and ambient share (with a shading model)
             "pose": 0.5,
         }
     )

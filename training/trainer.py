@@ -27,6 +27,7 @@ from monocloth_warp.avatar import GaussianAvatar, render, template_from_body
 from monocloth_warp.avatar.drive import drive_frame, window_half_width, window_indices, window_position
 from monocloth_warp.avatar.io import avatar_file, save_avatar
 from monocloth_warp.avatar.rigging import hip_skinning, leg_bones, resolve_cloth_skinning
+from monocloth_warp.avatar.shading import estimate_light
 from monocloth_warp.body.refine import PoseCorrections
 from monocloth_warp.data import Subject
 from monocloth_warp.data.files import atomic_write_bytes
@@ -131,6 +132,7 @@ class Trainer:
             "classifier": list(av.classifier.parameters()),
             "closim": list(av.closim.parameters()),
             "body_mlp": list(av.body_mlp.parameters()),
+            "shading": [] if av.shading is None else list(av.shading.parameters()),
             "pose": [] if self.config.ablation.no_pose_refinement else list(self.corrections.parameters()),
         }
         params = [
@@ -149,11 +151,17 @@ class Trainer:
 
     @torch.no_grad()
     def initialise_colours(self, frames: int = 8) -> None:
-        """Start each Gaussian at the mean colour it projects onto in a few frames where it faces the camera."""
+        """Start each Gaussian at the mean colour it projects onto in a few frames where it faces the camera.
+
+        With a shading model, first the light that best explains those colours
+        (:func:`~monocloth_warp.avatar.shading.estimate_light`), then each Gaussian's albedo under it
+        (the least-squares fit of albedo × shading, shadows included).
+        """
         data, av = self.data, self.avatar
         pick = data.train[torch.linspace(0, len(data.train) - 1, min(frames, len(data.train))).long()]
         total = torch.zeros(av.num_gaussians, 3, device=self.device)
         weight = torch.zeros(av.num_gaussians, 1, device=self.device)
+        seen = []
         for i in pick.tolist():
             bt, _ = self.body.forward(data.pose[i : i + 1], transl=data.transl[i : i + 1], check_values=False)
             g = av.posed(bt)
@@ -167,11 +175,30 @@ class Trainer:
             )
             facing = -(g.normals @ data.viewmats[i, :3, :3].T * torch.nn.functional.normalize(cam, dim=1)).sum(1)
             on_person = data.masks[i, px[:, 1], px[:, 0], 0] > 0.5
-            w = (facing.clamp_min(0) * inside * on_person)[:, None]
-            total += w * data.images[i, px[:, 1], px[:, 0]]
-            weight += w
+            seen.append((g, data.images[i, px[:, 1], px[:, 0]], (facing.clamp_min(0) * inside * on_person)[:, None]))
+        if av.shading is None:
+            for _, c, w in seen:
+                total += w * c
+                weight += w
+        else:
+            for (_, c, w), s in zip(seen, self._initial_light(seen), strict=True):
+                total += w * s * c
+                weight += w * s * s
         colour = torch.where(weight > 1e-3, total / weight.clamp_min(1e-6), torch.full_like(total, 0.5))
         av.color.copy_(torch.logit(colour.clamp(0.02, 0.98)))
+
+    def _initial_light(self, seen: list) -> list[torch.Tensor]:
+        """Set the avatar's light from ``seen`` (per frame: posed Gaussians, colours ``[N, 3]`` at them,
+        weights ``[N, 1]``); returns each frame's shading factors ``S^(1/γ)`` ``[N, 1]`` under it."""
+        av, shading = self.avatar, self.avatar.shading
+        colours, weights = torch.stack([c for _, c, _ in seen]), torch.stack([w[:, 0] for _, _, w in seen])
+        normals = torch.stack([g.normals for g, _, _ in seen])
+        direction, ambient = estimate_light(colours, weights, normals, shading.config.gamma)
+        shading.set_light(direction, ambient)
+        light = ", ".join(f"{v:.2f}" for v in shading.direction().tolist())
+        self.log(f"light estimated from {len(seen)} frames: direction ({light}), ambient share {ambient:.2f}")
+        power = 1.0 / shading.config.gamma
+        return [shading.irradiance(g.means, g.normals, av.t_faces, av.cloth).pow(power)[:, None] for g, _, _ in seen]
 
     # ----- one step ---------------------------------------------------------------------------------
 

@@ -11,6 +11,8 @@ share a template (same body model and mesh: Gaussian ``n`` of A ↔ Gaussian ``n
 * **Cloth set**: the union of A's and B's. Where B's own garment reaches beyond A's (B's long
   sleeves under A's dress) its Gaussians stay: C has one Gaussian per template vertex and there is
   no skin under B's garment to show instead, so they remain cloth and move with it.
+* **Light** (with a shading model, which A and B must share): B's, so A's garment (its albedo) is lit
+  as B's video was.
 * **Networks**: B's triplane, body-offset MLP and classifier; A's CloSim. CloSim consumes canonical
   features sampled from A's triplane at A's template; those exact features travel with A's cloth
   Gaussians as C's per-Gaussian feature override (:meth:`GaussianAvatar.set_feature_override`),
@@ -100,8 +102,8 @@ class RefitReport:
 
 def check_compatible(cloth_from: GaussianAvatar, body_from: GaussianAvatar) -> None:
     """Raise :class:`UserError` (one line) unless A's garment can be moved onto B: the same template
-    mesh (vertex count and triangles; the shapes may differ), the same parameterisation settings,
-    and a cloth set in A."""
+    mesh (vertex count and triangles; the shapes may differ), the same parameterisation settings
+    and shading model, and a cloth set in A."""
     a, b = cloth_from, body_from
     if a.num_gaussians != b.num_gaussians:
         raise UserError(
@@ -120,6 +122,12 @@ def check_compatible(cloth_from: GaussianAvatar, body_from: GaussianAvatar) -> N
                 f"incompatible avatars: {name} is {getattr(a.config, name)} for the garment's avatar and "
                 f"{getattr(b.config, name)} for the body's; fit both with the same setting"
             )
+    if a.config.shading.model != b.config.shading.model:
+        # With a shading model the colours are albedos, without one they hold the video's light.
+        raise UserError(
+            f"incompatible avatars: shading.model is {a.config.shading.model!r} for the garment's avatar and "
+            f"{b.config.shading.model!r} for the body's; fit both with the same setting"
+        )
     if not bool(a.cloth.any()):
         raise UserError("the garment's avatar has no cloth Gaussians (was its fit stopped before decomposition?)")
 

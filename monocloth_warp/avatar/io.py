@@ -1,12 +1,12 @@
 """The avatar file: one versioned ``.pt`` holding everything needed to animate a fitted avatar.
 
-Layout (``format = "monocloth-avatar"``, ``version = 2``; the full description, with what each
+Layout (``format = "monocloth-avatar"``, ``version = 3``; the full description, with what each
 version changed, is ``docs/avatar_format.md``)::
 
-    config          AvatarConfig as a dict
+    config          AvatarConfig as a dict (``closim`` and ``shading`` nested as dicts)
     template        AvatarTemplate tensors (the canonical mesh, skinning, parts, graph, feature influence)
     state           GaussianAvatar.state_dict() (Gaussians, triplane, classifier, CloSim, body MLP,
-                    the feature override of a transferred garment)
+                    the feature override of a transferred garment, the light with a shading model)
     cloth           [N] bool cloth set
     body            {"model": "anny" | "smplx", "options": load_body_model keyword arguments}
     subject         {"name", "fps", ...} of the video it was fitted to (informational)
@@ -36,11 +36,12 @@ from monocloth_warp.data.files import atomic_output
 from monocloth_warp.errors import UserError
 
 from .model import AvatarConfig, GaussianAvatar
+from .shading import ShadingConfig
 from .template import AvatarTemplate
 
 FORMAT = "monocloth-avatar"
-VERSION = 2
-SUPPORTED = (1, 2)
+VERSION = 3
+SUPPORTED = (1, 2, 3)
 # The paper's Δt = 0.2 s, for files that do not store the window they were fitted with.
 DEFAULT_WINDOW_SECONDS = 0.2
 
@@ -89,14 +90,19 @@ def save_avatar(path: str | Path, data: dict[str, Any]) -> None:
 def _config(values: dict[str, Any]) -> AvatarConfig:
     values = dict(values)
     values["closim"] = CloSimConfig(**values["closim"])
+    values["shading"] = ShadingConfig(**values["shading"])
     return AvatarConfig(**values)
 
 
 def _upgrade(data: dict[str, Any]) -> dict[str, Any]:
     """An older file's dictionary in the current layout. Version 1 → 2: no window or CloSim flag was
-    recorded (and its state has no feature override, which :class:`GaussianAvatar` loads as none)."""
+    recorded (and its state has no feature override, which :class:`GaussianAvatar` loads as none).
+    Version 2 → 3: no shading model (one colour per Gaussian, ``shading.model = "none"``)."""
     if data["version"] == 1:
         data = {**data, "window_seconds": None, "closim": None, "version": 2}
+    if data["version"] == 2:
+        config = {**data["config"], "shading": {"model": "none"}}
+        data = {**data, "config": config, "version": 3}
     return data
 
 

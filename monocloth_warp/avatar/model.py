@@ -19,6 +19,7 @@ from monocloth_warp.cloth.closim import CloSim, CloSimConfig, pose_features, spl
 
 from .posing import pose_gaussians, vertex_normals
 from .render import PosedGaussians
+from .shading import Shading, ShadingConfig
 from .template import PARTS, AvatarTemplate
 from .triplane import Triplane
 
@@ -36,6 +37,7 @@ class AvatarConfig:
     body_offsets: bool = True  # pose-dependent offsets of non-cloth Gaussians
     cloth_threshold: float = 0.5
     closim: CloSimConfig = field(default_factory=CloSimConfig)
+    shading: ShadingConfig = field(default_factory=ShadingConfig)  # see monocloth_warp.avatar.shading
 
 
 def _positional_encoding(x: torch.Tensor, bands: int = 4) -> torch.Tensor:
@@ -88,6 +90,8 @@ class GaussianAvatar(nn.Module):
         with torch.no_grad():
             self.body_mlp[-1].weight.mul_(1e-3)
             self.body_mlp[-1].bias.zero_()
+        # The light of the video (model "lambert"): colours are then albedos, shaded when posed.
+        self.shading = Shading(config.shading) if config.shading.model != "none" else None
         self.register_buffer("cloth", torch.zeros(n, dtype=torch.bool))
         self.register_buffer("cloth_edges", torch.zeros((0, 2), dtype=torch.int64))
         self.register_buffer("cloth_faces", torch.zeros((0, 3), dtype=torch.int64))
@@ -247,7 +251,8 @@ class GaussianAvatar(nn.Module):
     ) -> PosedGaussians:
         """The avatar in one pose: ``bone_transforms [1, J, 4, 4]`` canonical → posed (world frame).
 
-        ``cloth_prob [N]`` is composited as the cloth channel (default: the cloth set as 0/1).
+        ``cloth_prob [N]`` is composited as the cloth channel (default: the cloth set as 0/1). With a
+        shading model the colours are the albedos shaded by the light in this pose (:mod:`.shading`).
         """
         means_c, colors, scales = self.canonical_frame(cloth_offsets, body_offsets)
         means, quats, _ = pose_gaussians(
@@ -255,5 +260,7 @@ class GaussianAvatar(nn.Module):
         )
         means, quats = means[0], quats[0]
         normals = vertex_normals(means, self.t_faces)
+        if self.shading is not None:
+            colors = self.shading(colors, means, normals, self.t_faces, self.cloth)
         prob = self.cloth.to(means.dtype) if cloth_prob is None else cloth_prob
         return PosedGaussians(means, quats, scales, self.opacities(), colors, normals, prob)

@@ -14,7 +14,10 @@ a common stem::
 ``i`` of a cloth or body mesh is the ``i``-th cloth (non-cloth) Gaussian in avatar order. Posed
 frames hold the frame's posed means, orientations, scales and colours (CloSim's Δx, Δc, Δs
 applied); the canonical frame holds the canonical Gaussians (no offsets), in the avatar's canonical
-pose (a star, y up, facing +z).
+pose (a star, y up, facing +z). With a shading model (:mod:`monocloth_warp.avatar.shading`) a posed
+frame's colours are shaded by the fitted light in that pose, shadows included (what a render of the
+frame shows), while the canonical frame's are the albedos: the light-free base colours, for the
+reading tool to light.
 """
 
 from __future__ import annotations
@@ -34,7 +37,7 @@ MESH_FORMATS = ("ply", "obj")
 
 
 def canonical_gaussians(avatar: GaussianAvatar) -> PosedGaussians:
-    """The avatar's canonical Gaussians (no pose-dependent offsets) as a :class:`PosedGaussians`."""
+    """The avatar's canonical Gaussians (no pose-dependent offsets; albedos, unshaded) as a :class:`PosedGaussians`."""
     with torch.no_grad():
         means, colors, scales = avatar.canonical_frame(None, None)
         quats = torch.nn.functional.normalize(avatar.rotation, dim=-1)

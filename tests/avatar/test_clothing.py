@@ -11,6 +11,7 @@ from monocloth_warp.avatar.drive import drive_frame
 from monocloth_warp.avatar.io import avatar_file, load_avatar, save_avatar
 from monocloth_warp.avatar.posing import rotate_quats, vertex_normals
 from monocloth_warp.avatar.rigging import hip_skinning, leg_bones
+from monocloth_warp.avatar.shading import ShadingConfig
 from monocloth_warp.avatar.transfer import TransferConfig, vertex_frames
 from monocloth_warp.body import builtin_motion
 from monocloth_warp.errors import UserError
@@ -123,6 +124,25 @@ def test_incompatible_avatars_are_refused(a, body_b, anny_star):
         check_compatible(a, iso)
     with pytest.raises(UserError, match="no cloth Gaussians"):
         check_compatible(make_b(body_b, a.config, cloth=False), b)
+    lit = make_b(body_b, dataclasses.replace(a.config, shading=ShadingConfig(model="lambert")))
+    with pytest.raises(UserError, match=r"shading\.model is 'none' for the garment's avatar and 'lambert'"):
+        check_compatible(a, lit)
+
+
+def test_a_lit_garment_takes_the_light_of_b(a, body_b):
+    import dataclasses
+
+    config = dataclasses.replace(a.config, shading=ShadingConfig(model="lambert"))
+    a_lit = GaussianAvatar(a.template, config)
+    a_lit.set_cloth(a.cloth)
+    a_lit.load_state_dict(a.state_dict(), strict=False)  # A's Gaussians and networks; a light of its own
+    a_lit.shading.set_light(torch.tensor([1.0, 0.0, 0.0]), 0.5)
+    b = make_b(body_b, config)
+    b.shading.set_light(torch.tensor([0.0, 0.6, 0.8]), 0.2)
+    c, _ = transfer_avatar(a_lit, b, TransferConfig(steps=0))
+    torch.testing.assert_close(c.shading.direction(), b.shading.direction())
+    torch.testing.assert_close(c.shading.ambient_share(), b.shading.ambient_share())
+    torch.testing.assert_close(c.color[a.cloth], a.color[a.cloth])  # the garment's albedo
 
 
 def test_refit_clears_the_posed_body_and_moves_only_the_garment(a, body_b, device):

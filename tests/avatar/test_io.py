@@ -1,5 +1,5 @@
 """The avatar file: version 2's window and feature override, reading version 1, refusing newer ones, the body
-reference."""
+reference (version 3's shading: tests/avatar/test_shading.py)."""
 
 from __future__ import annotations
 
@@ -36,7 +36,7 @@ def test_window_and_override_round_trip(tmp_path, avatar):
     path = tmp_path / "a.pt"
     save_avatar(path, avatar_file(avatar, "anny", {}, {"name": "a"}, window_seconds=0.1))
     loaded, info = load_avatar(path)
-    assert info["window_seconds"] == 0.1 and info["version"] == VERSION == 2
+    assert info["window_seconds"] == 0.1 and info["version"] == VERSION == 3
     assert torch.equal(loaded.feature_override_index, index) and torch.equal(loaded.feature_override, values)
     features = loaded.canonical_features()
     torch.testing.assert_close(features[index], values, rtol=0, atol=0)
@@ -77,7 +77,7 @@ def test_malformed_and_newer_files_are_refused(tmp_path, avatar):
     data = avatar_file(avatar, "anny", {}, {})
     data["version"] = VERSION + 1
     torch.save(data, tmp_path / "future.pt")
-    with pytest.raises(ValueError, match=rf"version {VERSION + 1}; this monocloth_warp reads versions \(1, 2\)"):
+    with pytest.raises(ValueError, match=rf"version {VERSION + 1}; this monocloth_warp reads versions \(1, 2, 3\)"):
         load_avatar(tmp_path / "future.pt")
     data = avatar_file(avatar, "anny", {}, {})
     data["state"]["feature_override"] = torch.zeros(3, 96)  # no index rows for them

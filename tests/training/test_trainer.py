@@ -130,12 +130,14 @@ def test_config_json_and_overrides():
         preset("huge")
 
 
-def test_steady_steps_rebuild_no_index_plans(tiny_subject, anny_star, tmp_path, monkeypatch):
-    """Index plans (sort orders, CSR offsets, the body's BVH, range checks) are built once per run:
-    a plan cache too small for one step's plans would rebuild all of them every step."""
+@pytest.mark.parametrize("shading", ["none", "lambert"])
+def test_steady_steps_rebuild_no_index_plans(shading, tiny_subject, anny_star, tmp_path, monkeypatch):
+    """Index plans (sort orders, CSR offsets, the body's and the shadows' BVHs, range checks) are built
+    once per run: a plan cache too small for one step's plans would rebuild all of them every step."""
     from monocloth_warp.kernels import _bridge
 
-    trainer = Trainer(tiny_config(**{"optim.steps": 6}), tiny_subject, anny_star, {}, tmp_path, log=lambda s: None)
+    config = tiny_config(**{"optim.steps": 6, "model.avatar.shading.model": shading})
+    trainer = Trainer(config, tiny_subject, anny_star, {}, tmp_path, log=lambda s: None)
     trainer.fit()  # through the decomposition (step 4) and two steps with the cloth set
     builds = []
     real_get = _bridge.IndexPlanCache.get
@@ -144,7 +146,7 @@ def test_steady_steps_rebuild_no_index_plans(tiny_subject, anny_star, tmp_path, 
         return real_get(self, tag, index, extra, lambda: builds.append(tag) or build())
 
     monkeypatch.setattr(_bridge.IndexPlanCache, "get", counting_get)
-    trainer.config = tiny_config(**{"optim.steps": 9})
+    trainer.config = tiny_config(**{"optim.steps": 9, "model.avatar.shading.model": shading})
     trainer.fit()
     assert trainer.step == 9 and builds == []
 
@@ -233,3 +235,30 @@ def test_cloth_skinning_auto_follows_the_subject(tiny_subject, anny_star, tmp_pa
     assert Trainer(tiny_config(), dressed, anny_star, {}, tmp_path / "b", log=lambda s: None).cloth_skinning == "hips"
     with pytest.raises(ValueError, match=r"model\.cloth_skinning"):
         tiny_config(**{"model.cloth_skinning": "legs"})
+
+
+def test_fit_with_shading_estimates_the_light_resumes_exactly_and_saves_it(tiny_subject, anny_star, tmp_path):
+    config = tiny_config(**{"model.avatar.shading.model": "lambert"})
+    lines = []
+    straight = Trainer(config, tiny_subject, anny_star, {}, tmp_path / "a", log=lines.append)
+    straight.fit()
+    assert any(line.startswith("light estimated from") for line in lines)
+    assert "shading" in {group["name"] for group in straight.optimizer.param_groups}
+    light = straight.avatar.shading.direction().detach()
+    assert not torch.allclose(light, torch.tensor([0.0, 1.0, 0.0]))  # estimated, then trained
+    resumed = crash_and_resume(config, tiny_subject, anny_star, tmp_path / "b")
+    for (k, a), (_, b) in zip(straight.avatar.state_dict().items(), resumed.avatar.state_dict().items(), strict=True):
+        torch.testing.assert_close(a, b, rtol=0, atol=0, msg=lambda m, k=k: f"{k}: {m}")
+    assert [row["total"] for row in resumed.history] == [row["total"] for row in straight.history]
+    straight.save_avatar(tmp_path / "avatar.pt")
+    avatar, _ = load_avatar(tmp_path / "avatar.pt")
+    assert avatar.config.shading.model == "lambert"
+    torch.testing.assert_close(avatar.shading.direction(), light)
+
+
+def test_shading_off_leaves_the_fit_as_it_was(tiny_subject, anny_star, tmp_path):
+    """The default (no shading model) adds no parameters, no optimiser group and no state entries."""
+    trainer = Trainer(tiny_config(**{"optim.steps": 2}), tiny_subject, anny_star, {}, tmp_path, log=lambda s: None)
+    assert trainer.avatar.shading is None
+    assert "shading" not in {group["name"] for group in trainer.optimizer.param_groups}
+    assert not any(key.startswith("shading.") for key in trainer.avatar.state_dict())

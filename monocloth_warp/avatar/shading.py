@@ -1,0 +1,198 @@
+"""Appearance that follows shading: a base colour per Gaussian lit by one directional light with shadows.
+
+With ``ShadingConfig.model = "lambert"`` a posed Gaussian's colour is its albedo ``ρ`` (the avatar's
+colour, sRGB in [0, 1]) under the irradiance of one directional light fixed in the world plus ambient::
+
+    S = a + (1 − a) · max(0, n · l) · v          colour = ρ · S^(1/γ)
+
+``n`` is the Gaussian's posed normal (the normal of the posed mesh whose vertices are the Gaussian
+centres), ``l`` the learned unit direction toward the light (world frame: a video's light does not
+move with the person), ``a`` the learned ambient share of the light, and ``v`` the light's
+visibility: the share of ``shadow_rays`` rays in a cone of ``shadow_cone_deg`` around ``l``, cast from
+``shadow_offset`` metres along the normal, that escape the posed avatar
+(:func:`~monocloth_warp.kernels.ray_visibility`). The occluders are the posed Gaussians' mesh: the
+template's triangles among body Gaussians and among cloth Gaussians (the garment), without the
+triangles that join the two (once the garment moves off the skin they are stretched sheets, not
+surface).
+
+Shading is in linear light, as a camera and the synthetic subjects' ray caster form images:
+``(ρ_lin · S)^(1/γ)`` with ``ρ_lin = ρ^γ`` is ``ρ · S^(1/γ)``, so the albedo stays an sRGB colour like the
+single colour it replaces. The overall brightness belongs to the albedo (S ≤ 1): light intensity and
+albedo cannot be told apart from images, so only the ambient share is learned beside the direction.
+Visibility has no gradient, and the shading does not move the geometry (the normal is detached):
+gradients reach the albedo, the light direction and the ambient share.
+
+:func:`estimate_light` gives the fit its starting light: the direction and ambient share that best
+explain a few frames' colours with one albedo per Gaussian (a search over the sphere, no shadows).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import torch
+from torch import nn
+
+from monocloth_warp.kernels import cone_directions, ray_visibility
+
+SHADING_MODELS = ("none", "lambert")
+
+
+@dataclass(frozen=True)
+class ShadingConfig:
+    """How a Gaussian's colour depends on the light (module docstring).
+
+    Attributes:
+        model: ``none`` (one colour per Gaussian, as before) or ``lambert``.
+        gamma: the power of the images' transfer curve (2.2: sRGB-like); shading is applied in linear light.
+        shadow_rays: rays per Gaussian toward the light (0: no shadows, ``v = 1``).
+        shadow_cone_deg: half-angle of their cone (a soft shadow edge, the same rays every frame).
+        shadow_offset: metres along the normal that shadow rays start from (a surface must not shadow itself).
+        init_ambient: the ambient share ``a`` before :func:`estimate_light` sets it.
+    """
+
+    model: str = "none"
+    gamma: float = 2.2
+    shadow_rays: int = 4
+    shadow_cone_deg: float = 3.0
+    shadow_offset: float = 0.01
+    init_ambient: float = 0.35
+
+    def __post_init__(self) -> None:
+        if self.model not in SHADING_MODELS:
+            raise ValueError(f"shading.model: expected one of {SHADING_MODELS}, got {self.model!r}")
+        if not self.gamma > 0:
+            raise ValueError(f"shading.gamma: expected a power > 0, got {self.gamma!r}")
+        if not (isinstance(self.shadow_rays, int) and self.shadow_rays >= 0):
+            raise ValueError(f"shading.shadow_rays: expected an integer ≥ 0, got {self.shadow_rays!r}")
+        if not 0 <= self.shadow_cone_deg < 90:
+            raise ValueError(f"shading.shadow_cone_deg: expected degrees in [0, 90), got {self.shadow_cone_deg!r}")
+        if not self.shadow_offset >= 0:
+            raise ValueError(f"shading.shadow_offset: expected metres ≥ 0, got {self.shadow_offset!r}")
+        if not 0 < self.init_ambient < 1:
+            raise ValueError(f"shading.init_ambient: expected a share in (0, 1), got {self.init_ambient!r}")
+
+
+def occluder_faces(faces: torch.Tensor, cloth: torch.Tensor) -> torch.Tensor:
+    """The triangles of ``faces [F, 3]`` whose corners are all cloth or all not cloth (``cloth [N]`` bool)."""
+    corners = cloth[faces]
+    return faces[corners.all(1) | ~corners.any(1)]
+
+
+class Shading(nn.Module):
+    """The light of one video: its direction (world), its ambient share, and the shading they give.
+
+    Parameters (stored before activation): ``light_dir [3]`` (normalised on use) and ``ambient``
+    (a logit: ``a = sigmoid(ambient)``).
+    """
+
+    def __init__(self, config: ShadingConfig) -> None:
+        super().__init__()
+        self.config = config
+        self.light_dir = nn.Parameter(torch.tensor([0.0, 1.0, 0.0]))  # from above until estimated
+        self.ambient = nn.Parameter(torch.logit(torch.tensor(config.init_ambient)))
+        self._occluders: tuple[torch.Tensor, torch.Tensor, tuple[int, int], torch.Tensor] | None = None
+
+    def direction(self) -> torch.Tensor:
+        """``[3]`` unit direction toward the light, world frame."""
+        return nn.functional.normalize(self.light_dir, dim=0)
+
+    def ambient_share(self) -> torch.Tensor:
+        return torch.sigmoid(self.ambient)
+
+    def set_light(self, direction: torch.Tensor, ambient_share: float) -> None:
+        """Set the light to ``direction [3]`` (any length) and ambient share ``a`` in (0, 1)."""
+        with torch.no_grad():
+            self.light_dir.copy_(nn.functional.normalize(direction.to(self.light_dir), dim=0))
+            self.ambient.fill_(math.log(ambient_share / (1.0 - ambient_share)))
+
+    def occluders(self, faces: torch.Tensor, cloth: torch.Tensor) -> torch.Tensor:
+        """:func:`occluder_faces`, kept while the cloth set is unchanged (the visibility op caches its
+        BVH per faces tensor, so the same tensor must come back every step)."""
+        versions = (faces._version, cloth._version)
+        cached = self._occluders
+        if cached is None or cached[0] is not faces or cached[1] is not cloth or cached[2] != versions:
+            self._occluders = cached = (faces, cloth, versions, occluder_faces(faces, cloth))
+        return cached[3]
+
+    @torch.no_grad()
+    def visibility(self, means: torch.Tensor, normals: torch.Tensor, faces: torch.Tensor, cloth: torch.Tensor):
+        """``[N]`` share of each Gaussian's shadow rays that escape the posed avatar (1 where it faces
+        away from the light: there the light adds nothing anyway)."""
+        cfg = self.config
+        light = self.direction().detach()
+        vis = torch.ones(means.shape[0], dtype=means.dtype, device=means.device)
+        if cfg.shadow_rays == 0:
+            return vis
+        lit = (normals @ light) > 0
+        rays = cone_directions(light, cfg.shadow_cone_deg, cfg.shadow_rays).to(means.dtype)
+        origins = means[lit] + cfg.shadow_offset * normals[lit]
+        vis[lit] = ray_visibility(origins, rays, means, self.occluders(faces, cloth), check_values=False)
+        return vis
+
+    def irradiance(self, means: torch.Tensor, normals: torch.Tensor, faces: torch.Tensor, cloth: torch.Tensor):
+        """``S [N]`` in [a, 1] of the posed Gaussians (``means``, unit ``normals [N, 3]``, world frame;
+        ``faces [F, 3]`` the template's triangles, ``cloth [N]`` bool the cloth set)."""
+        n = normals.detach()
+        a = self.ambient_share()
+        lambert = (n @ self.direction()).clamp_min(0.0)
+        return a + (1.0 - a) * lambert * self.visibility(means.detach(), n, faces, cloth)
+
+    def forward(
+        self, albedo: torch.Tensor, means: torch.Tensor, normals: torch.Tensor, faces: torch.Tensor, cloth: torch.Tensor
+    ) -> torch.Tensor:
+        """Shaded colours ``[N, 3]`` of albedos ``[N, 3]`` (sRGB) at the posed Gaussians (see :meth:`irradiance`)."""
+        s = self.irradiance(means, normals, faces, cloth)
+        return albedo * s.pow(1.0 / self.config.gamma)[:, None]
+
+
+def _sphere(count: int, dtype: torch.dtype) -> torch.Tensor:
+    """``[count, 3]`` unit vectors spread evenly over the sphere (a Fibonacci lattice)."""
+    i = torch.arange(count, dtype=dtype) + 0.5
+    z = 1.0 - 2.0 * i / count
+    r = (1.0 - z * z).sqrt()
+    phi = i * math.pi * (3.0 - math.sqrt(5.0))
+    return torch.stack([r * phi.cos(), z, r * phi.sin()], dim=1)
+
+
+@torch.no_grad()
+def estimate_light(
+    colours: torch.Tensor,
+    weights: torch.Tensor,
+    normals: torch.Tensor,
+    gamma: float = 2.2,
+    directions: int = 600,
+    ambient_shares: tuple[float, ...] = (0.15, 0.25, 0.35, 0.5, 0.7),
+) -> tuple[torch.Tensor, float]:
+    """The light that best explains observed colours with one albedo per Gaussian, shadows ignored.
+
+    For each candidate (direction on a Fibonacci sphere × ambient share) the albedo of each Gaussian and
+    channel is the weighted least-squares fit of ``ρ · S_f^(1/γ)`` to its colours over the frames; the
+    candidate with the smallest weighted residual wins.
+
+    Args:
+        colours: ``[F, N, 3]`` colours (sRGB) seen at the Gaussians in ``F`` frames.
+        weights: ``[F, N]`` ≥ 0, how much each observation counts (0: not seen).
+        normals: ``[F, N, 3]`` the Gaussians' unit posed normals in those frames (world frame).
+        gamma: the images' transfer power. directions: how many candidate directions.
+        ambient_shares: candidate ambient shares, in (0, 1).
+
+    Returns:
+        ``(direction [3] unit, toward the light, on the inputs' device and dtype; ambient share)``.
+    """
+    w = weights[..., None]
+    wc2 = (w * colours.square()).sum(0)  # [N, 3]
+    best = (math.inf, None, None)
+    candidates = _sphere(directions, colours.dtype).to(colours.device)
+    for chunk in candidates.split(32):
+        lambert = torch.einsum("fnk,mk->mfn", normals, chunk).clamp_min(0.0)  # [M, F, N]
+        for a in ambient_shares:
+            s = (a + (1.0 - a) * lambert).pow(1.0 / gamma)[..., None]  # [M, F, N, 1]
+            wcs = (w * colours * s).sum(1)  # [M, N, 3]
+            wss = (w * s.square()).sum(1).clamp_min(1e-12)  # [M, N, 1]
+            residual = (wc2 - wcs.square() / wss).sum((1, 2))  # [M]
+            value, index = residual.min(0)
+            if float(value) < best[0]:
+                best = (float(value), chunk[index], a)
+    return best[1], best[2]
