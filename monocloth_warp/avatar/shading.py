@@ -156,43 +156,57 @@ def _sphere(count: int, dtype: torch.dtype) -> torch.Tensor:
     return torch.stack([r * phi.cos(), z, r * phi.sin()], dim=1)
 
 
+def _residuals(colours, weights, normals, directions, ambient: float, gamma: float) -> torch.Tensor:
+    """``[M]`` weighted residual of the best albedos under each of ``directions [M, 3]`` (see
+    :func:`estimate_light`)."""
+    w = weights[..., None]  # [F, N, 1]
+    wc = w * colours
+    residual = []
+    for chunk in directions.split(64):
+        lambert = torch.einsum("fnk,mk->mfn", normals, chunk).clamp_min(0.0)
+        s = (ambient + (1.0 - ambient) * lambert).pow(1.0 / gamma)  # [M, F, N]
+        wcs = torch.einsum("mfn,fnc->mnc", s, wc)
+        wss = torch.einsum("mfn,fn->mn", s.square(), weights).clamp_min(1e-12)[..., None]
+        residual.append(-(wcs.square() / wss).sum((1, 2)))  # up to the constant Σ w c²
+    return torch.cat(residual)
+
+
 @torch.no_grad()
 def estimate_light(
     colours: torch.Tensor,
     weights: torch.Tensor,
     normals: torch.Tensor,
     gamma: float = 2.2,
-    directions: int = 600,
     ambient_shares: tuple[float, ...] = (0.15, 0.25, 0.35, 0.5, 0.7),
+    max_gaussians: int = 2048,
 ) -> tuple[torch.Tensor, float]:
     """The light that best explains observed colours with one albedo per Gaussian, shadows ignored.
 
-    For each candidate (direction on a Fibonacci sphere × ambient share) the albedo of each Gaussian and
-    channel is the weighted least-squares fit of ``ρ · S_f^(1/γ)`` to its colours over the frames; the
-    candidate with the smallest weighted residual wins.
+    For each candidate (direction × ambient share) the albedo of each Gaussian and channel is the
+    weighted least-squares fit of ``ρ · S_f^(1/γ)`` to its colours over the frames; the candidate with
+    the smallest weighted residual wins. Directions are searched on a Fibonacci sphere (about 10°
+    apart), then within 12° of the best (about 2° apart). Up to ``max_gaussians`` Gaussians seen in
+    two frames or more take part (evenly strided, so the answer does not depend on a random draw).
 
     Args:
         colours: ``[F, N, 3]`` colours (sRGB) seen at the Gaussians in ``F`` frames.
         weights: ``[F, N]`` ≥ 0, how much each observation counts (0: not seen).
         normals: ``[F, N, 3]`` the Gaussians' unit posed normals in those frames (world frame).
-        gamma: the images' transfer power. directions: how many candidate directions.
+        gamma: the images' transfer power.
         ambient_shares: candidate ambient shares, in (0, 1).
 
     Returns:
         ``(direction [3] unit, toward the light, on the inputs' device and dtype; ambient share)``.
     """
-    w = weights[..., None]
-    wc2 = (w * colours.square()).sum(0)  # [N, 3]
-    best = (math.inf, None, None)
-    candidates = _sphere(directions, colours.dtype).to(colours.device)
-    for chunk in candidates.split(32):
-        lambert = torch.einsum("fnk,mk->mfn", normals, chunk).clamp_min(0.0)  # [M, F, N]
-        for a in ambient_shares:
-            s = (a + (1.0 - a) * lambert).pow(1.0 / gamma)[..., None]  # [M, F, N, 1]
-            wcs = (w * colours * s).sum(1)  # [M, N, 3]
-            wss = (w * s.square()).sum(1).clamp_min(1e-12)  # [M, N, 1]
-            residual = (wc2 - wcs.square() / wss).sum((1, 2))  # [M]
-            value, index = residual.min(0)
-            if float(value) < best[0]:
-                best = (float(value), chunk[index], a)
-    return best[1], best[2]
+    seen = torch.nonzero((weights > 0).sum(0) >= 2)[:, 0]
+    seen = seen[:: max(1, -(-seen.numel() // max_gaussians))]
+    colours, weights, normals = colours[:, seen], weights[:, seen], normals[:, seen]
+    coarse = _sphere(400, colours.dtype).to(colours.device)
+    best, direction, ambient = math.inf, coarse[0], ambient_shares[0]
+    for share in ambient_shares:
+        residual = _residuals(colours, weights, normals, coarse, share, gamma)
+        if float(residual.min()) < best:
+            best, direction, ambient = float(residual.min()), coarse[int(residual.argmin())], share
+    fine = cone_directions(direction, 12.0, 121)  # the first is the coarse winner itself
+    index = _residuals(colours, weights, normals, fine, ambient, gamma).argmin()
+    return fine[int(index)], ambient
