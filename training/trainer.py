@@ -27,7 +27,7 @@ from monocloth_warp.avatar import GaussianAvatar, render, template_from_body
 from monocloth_warp.avatar.drive import drive_frame, window_half_width, window_indices, window_position
 from monocloth_warp.avatar.io import avatar_file, save_avatar
 from monocloth_warp.avatar.rigging import hip_skinning, leg_bones, resolve_cloth_skinning
-from monocloth_warp.avatar.shading import estimate_light
+from monocloth_warp.avatar.shading import LIGHT_FRAMES, estimate_light
 from monocloth_warp.body.refine import PoseCorrections
 from monocloth_warp.data import Subject
 from monocloth_warp.data.files import atomic_write_bytes
@@ -153,11 +153,12 @@ class Trainer:
     def initialise_colours(self, frames: int = 8) -> None:
         """Start each Gaussian at the mean colour it projects onto in a few frames where it faces the camera.
 
-        With a shading model, first the light that best explains those colours
-        (:func:`~monocloth_warp.avatar.shading.estimate_light`), then each Gaussian's albedo under it
-        (the least-squares fit of albedo × shading, shadows included).
+        With a shading model (over at least ``LIGHT_FRAMES`` frames), first the light that best explains
+        those colours (:func:`~monocloth_warp.avatar.shading.estimate_light`), then each Gaussian's albedo
+        under it (the least-squares fit of albedo × shading, shadows included).
         """
         data, av = self.data, self.avatar
+        frames = frames if av.shading is None else max(frames, LIGHT_FRAMES)
         pick = data.train[torch.linspace(0, len(data.train) - 1, min(frames, len(data.train))).long()]
         total = torch.zeros(av.num_gaussians, 3, device=self.device)
         weight = torch.zeros(av.num_gaussians, 1, device=self.device)

@@ -20,7 +20,8 @@ Shading is in linear light, as a camera and the synthetic subjects' ray caster f
 single colour it replaces. The overall brightness belongs to the albedo (S ≤ 1): light intensity and
 albedo cannot be told apart from images, so only the ambient share is learned beside the direction.
 Visibility has no gradient, and the shading does not move the geometry (the normal is detached):
-gradients reach the albedo, the light direction and the ambient share.
+gradients reach the albedo, the light direction (from the body's Gaussians only: the garment's
+normals are poor evidence of it) and the ambient share.
 
 :func:`estimate_light` gives the fit its starting light: the direction and ambient share that best
 explain a few frames' colours with one albedo per Gaussian (a search over the sphere, no shadows).
@@ -37,6 +38,9 @@ from torch import nn
 from monocloth_warp.kernels import cone_directions, ray_visibility
 
 SHADING_MODELS = ("none", "lambert")
+# Frames the fit's first light estimate looks at: on the default subject (192², template geometry)
+# 8 frames put it 15° from the true light, 24 frames 2°.
+LIGHT_FRAMES = 24
 
 
 @dataclass(frozen=True)
@@ -136,7 +140,11 @@ class Shading(nn.Module):
         ``faces [F, 3]`` the template's triangles, ``cloth [N]`` bool the cloth set)."""
         n = normals.detach()
         a = self.ambient_share()
-        lambert = (n @ self.direction()).clamp_min(0.0)
+        light = self.direction()
+        # The garment's normals are the skin's moved by offsets (a skirt's come from the thighs), poor
+        # evidence of where the light is: the direction is learned from the body's Gaussians only.
+        toward = torch.where(cloth[:, None], light.detach(), light)
+        lambert = (n * toward).sum(1).clamp_min(0.0)
         return a + (1.0 - a) * lambert * self.visibility(means.detach(), n, faces, cloth)
 
     def forward(

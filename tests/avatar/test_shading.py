@@ -68,6 +68,11 @@ def test_shapes_and_gradients_reach_albedo_light_and_ambient():
     for name, grad in grads.items():
         assert grad is not None and bool(grad.abs().sum() > 0), name
         assert bool(torch.isfinite(grad).all()), name
+    # the garment's Gaussians do not train the direction (their normals are poor evidence of it)
+    shading.zero_grad()
+    shading(albedo, means, normals, faces, torch.ones_like(cloth)).square().sum().backward()
+    assert shading.light_dir.grad is None or not bool(shading.light_dir.grad.any())
+    assert bool(shading.ambient.grad.abs() > 0)
 
 
 def test_no_direct_light_leaves_the_ambient_term():
