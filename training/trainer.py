@@ -176,30 +176,35 @@ class Trainer:
             )
             facing = -(g.normals @ data.viewmats[i, :3, :3].T * torch.nn.functional.normalize(cam, dim=1)).sum(1)
             on_person = data.masks[i, px[:, 1], px[:, 0], 0] > 0.5
-            seen.append((g, data.images[i, px[:, 1], px[:, 0]], (facing.clamp_min(0) * inside * on_person)[:, None]))
+            seen.append(
+                (g, bt, data.images[i, px[:, 1], px[:, 0]], (facing.clamp_min(0) * inside * on_person)[:, None])
+            )
         if av.shading is None:
-            for _, c, w in seen:
+            for _, _, c, w in seen:
                 total += w * c
                 weight += w
         else:
-            for (_, c, w), s in zip(seen, self._initial_light(seen), strict=True):
+            for (_, _, c, w), s in zip(seen, self._initial_light(seen), strict=True):
                 total += w * s * c
                 weight += w * s * s
         colour = torch.where(weight > 1e-3, total / weight.clamp_min(1e-6), torch.full_like(total, 0.5))
         av.color.copy_(torch.logit(colour.clamp(0.02, 0.98)))
 
     def _initial_light(self, seen: list) -> list[torch.Tensor]:
-        """Set the avatar's light from ``seen`` (per frame: posed Gaussians, colours ``[N, 3]`` at them,
-        weights ``[N, 1]``); returns each frame's shading factors ``S^(1/γ)`` ``[N, 1]`` under it."""
+        """Set the avatar's light from ``seen`` (per frame: posed Gaussians, bone transforms, colours
+        ``[N, 3]`` at the Gaussians, weights ``[N, 1]``); returns each frame's shading factors
+        ``S^(1/γ)`` ``[N, 1]`` under it."""
         av, shading = self.avatar, self.avatar.shading
-        colours, weights = torch.stack([c for _, c, _ in seen]), torch.stack([w[:, 0] for _, _, w in seen])
-        normals = torch.stack([g.normals for g, _, _ in seen])
-        direction, ambient = estimate_light(colours, weights, normals, shading.config.gamma)
+        surfaces = [shading.surface(g.means, bt, av.template, av.cloth) for g, bt, _, _ in seen]
+        colours, weights = torch.stack([c for *_, c, _ in seen]), torch.stack([w[:, 0] for *_, w in seen])
+        direction, ambient = estimate_light(
+            colours, weights, torch.stack([n for _, n in surfaces]), shading.config.gamma
+        )
         shading.set_light(direction, ambient)
         light = ", ".join(f"{v:.2f}" for v in shading.direction().tolist())
         self.log(f"light estimated from {len(seen)} frames: direction ({light}), ambient share {ambient:.2f}")
         power = 1.0 / shading.config.gamma
-        return [shading.irradiance(g.means, g.normals, av.t_faces, av.cloth).pow(power)[:, None] for g, _, _ in seen]
+        return [shading.irradiance(p, n, av.t_faces, av.cloth).pow(power)[:, None] for p, n in surfaces]
 
     # ----- one step ---------------------------------------------------------------------------------
 

@@ -261,6 +261,6 @@ class GaussianAvatar(nn.Module):
         means, quats = means[0], quats[0]
         normals = vertex_normals(means, self.t_faces)
         if self.shading is not None:
-            colors = self.shading(colors, means, normals, self.t_faces, self.cloth)
+            colors = self.shading(colors, means, bone_transforms, self.template, self.cloth)
         prob = self.cloth.to(means.dtype) if cloth_prob is None else cloth_prob
         return PosedGaussians(means, quats, scales, self.opacities(), colors, normals, prob)

@@ -5,23 +5,29 @@ colour, sRGB in [0, 1]) under the irradiance of one directional light fixed in t
 
     S = a + (1 − a) · max(0, n · l) · v          colour = ρ · S^(1/γ)
 
-``n`` is the Gaussian's posed normal (the normal of the posed mesh whose vertices are the Gaussian
-centres), ``l`` the learned unit direction toward the light (world frame: a video's light does not
-move with the person), ``a`` the learned ambient share of the light, and ``v`` the light's
-visibility: the share of ``shadow_rays`` rays in a cone of ``shadow_cone_deg`` around ``l``, cast from
-``shadow_offset`` metres along the normal, that escape the posed avatar
-(:func:`~monocloth_warp.kernels.ray_visibility`). The occluders are the posed Gaussians' mesh: the
-template's triangles among body Gaussians and among cloth Gaussians (the garment), without the
-triangles that join the two (once the garment moves off the skin they are stretched sheets, not
-surface).
+``l`` is the learned unit direction toward the light (world frame: a video's light does not move
+with the person), ``a`` the learned ambient share of the light, ``n`` the normal of the surface the
+Gaussian lights and ``v`` the light's visibility there: the share of ``shadow_rays`` rays in a cone of
+``shadow_cone_deg`` around ``l``, cast from ``shadow_offset`` metres along the normal, that escape that
+surface (:func:`~monocloth_warp.kernels.ray_visibility`).
+
+The surface (:meth:`Shading.surface`) is the posed template — the body model's own surface, without
+the Gaussians' learned offsets — at the body's Gaussians, and the posed Gaussians themselves at the
+garment's. The mesh of the posed Gaussian centres is no surface to light: their offsets (about 1 cm,
+the template's edges are 1–2 cm) crumple it, and on the default subject its vertex normals are a
+median 49° off the true body's (43% of them more than 60°), which puts false shadows everywhere
+and pulls the learned light 25–35° off. The garment's Gaussians are its surface (their normals are
+a median 16° off the true garment's). Its triangles — for the normals and as the occluders — are
+the template's among body vertices and among cloth vertices, without those that join the two (once
+the garment moves off the skin they are stretched sheets, not surface).
 
 Shading is in linear light, as a camera and the synthetic subjects' ray caster form images:
 ``(ρ_lin · S)^(1/γ)`` with ``ρ_lin = ρ^γ`` is ``ρ · S^(1/γ)``, so the albedo stays an sRGB colour like the
 single colour it replaces. The overall brightness belongs to the albedo (S ≤ 1): light intensity and
 albedo cannot be told apart from images, so only the ambient share is learned beside the direction.
-Visibility has no gradient, and the shading does not move the geometry (the normal is detached):
+Visibility has no gradient, and the shading does not move the geometry (the surface is detached):
 gradients reach the albedo, the light direction (from the body's Gaussians only: the garment's
-normals are poor evidence of it) and the ambient share.
+normals are poorer evidence of it) and the ambient share.
 
 :func:`estimate_light` gives the fit its starting light: the direction and ambient share that best
 explain a few frames' colours with one albedo per Gaussian (a search over the sphere, no shadows).
@@ -35,7 +41,10 @@ from dataclasses import dataclass
 import torch
 from torch import nn
 
-from monocloth_warp.kernels import cone_directions, ray_visibility
+from monocloth_warp.kernels import cone_directions, ray_visibility, skin_points
+
+from .posing import vertex_normals
+from .template import AvatarTemplate
 
 SHADING_MODELS = ("none", "lambert")
 # Frames the fit's first light estimate looks at: on the default subject (192², template geometry)
@@ -121,37 +130,59 @@ class Shading(nn.Module):
         return cached[3]
 
     @torch.no_grad()
-    def visibility(self, means: torch.Tensor, normals: torch.Tensor, faces: torch.Tensor, cloth: torch.Tensor):
-        """``[N]`` share of each Gaussian's shadow rays that escape the posed avatar (1 where it faces
-        away from the light: there the light adds nothing anyway)."""
+    def surface(
+        self, means: torch.Tensor, bone_transforms: torch.Tensor, template: AvatarTemplate, cloth: torch.Tensor
+    ) -> tuple[torch.Tensor, torch.Tensor]:
+        """The surface the light is computed on (module docstring): points ``[N, 3]`` and unit normals
+        ``[N, 3]`` (world frame, no gradient).
+
+        Args:
+            means: ``[N, 3]`` the posed Gaussian centres. bone_transforms: ``[1, J, 4, 4]`` their pose.
+            template: the avatar's template (canonical mesh and skinning). cloth: ``[N]`` bool cloth set.
+        """
+        skinned, _ = skin_points(
+            template.verts, bone_transforms, template.skin_weights, template.skin_indices, check_values=False
+        )
+        points = torch.where(cloth[:, None], means.detach(), skinned[0])
+        return points, vertex_normals(points, self.occluders(template.faces, cloth))
+
+    @torch.no_grad()
+    def visibility(self, points: torch.Tensor, normals: torch.Tensor, faces: torch.Tensor, cloth: torch.Tensor):
+        """``[N]`` share of the shadow rays from each surface point that escape the surface (1 where it
+        faces away from the light: there the light adds nothing anyway)."""
         cfg = self.config
         light = self.direction().detach()
-        vis = torch.ones(means.shape[0], dtype=means.dtype, device=means.device)
+        vis = torch.ones(points.shape[0], dtype=points.dtype, device=points.device)
         if cfg.shadow_rays == 0:
             return vis
         lit = (normals @ light) > 0
-        rays = cone_directions(light, cfg.shadow_cone_deg, cfg.shadow_rays).to(means.dtype)
-        origins = means[lit] + cfg.shadow_offset * normals[lit]
-        vis[lit] = ray_visibility(origins, rays, means, self.occluders(faces, cloth), check_values=False)
+        rays = cone_directions(light, cfg.shadow_cone_deg, cfg.shadow_rays).to(points.dtype)
+        origins = points[lit] + cfg.shadow_offset * normals[lit]
+        vis[lit] = ray_visibility(origins, rays, points, self.occluders(faces, cloth), check_values=False)
         return vis
 
-    def irradiance(self, means: torch.Tensor, normals: torch.Tensor, faces: torch.Tensor, cloth: torch.Tensor):
-        """``S [N]`` in [a, 1] of the posed Gaussians (``means``, unit ``normals [N, 3]``, world frame;
-        ``faces [F, 3]`` the template's triangles, ``cloth [N]`` bool the cloth set)."""
-        n = normals.detach()
+    def irradiance(self, points: torch.Tensor, normals: torch.Tensor, faces: torch.Tensor, cloth: torch.Tensor):
+        """``S [N]`` in [a, 1] at surface ``points`` with unit ``normals [N, 3]`` (world frame; ``faces
+        [F, 3]`` the surface's triangles, ``cloth [N]`` bool the cloth set)."""
         a = self.ambient_share()
         light = self.direction()
-        # The garment's normals are the skin's moved by offsets (a skirt's come from the thighs), poor
-        # evidence of where the light is: the direction is learned from the body's Gaussians only.
+        # The garment's normals are poorer evidence of where the light is than the body's (a skirt's
+        # Gaussians come from the thighs): the direction is learned from the body's Gaussians only.
         toward = torch.where(cloth[:, None], light.detach(), light)
-        lambert = (n * toward).sum(1).clamp_min(0.0)
-        return a + (1.0 - a) * lambert * self.visibility(means.detach(), n, faces, cloth)
+        lambert = (normals * toward).sum(1).clamp_min(0.0)
+        return a + (1.0 - a) * lambert * self.visibility(points, normals, faces, cloth)
 
     def forward(
-        self, albedo: torch.Tensor, means: torch.Tensor, normals: torch.Tensor, faces: torch.Tensor, cloth: torch.Tensor
+        self,
+        albedo: torch.Tensor,
+        means: torch.Tensor,
+        bone_transforms: torch.Tensor,
+        template: AvatarTemplate,
+        cloth: torch.Tensor,
     ) -> torch.Tensor:
-        """Shaded colours ``[N, 3]`` of albedos ``[N, 3]`` (sRGB) at the posed Gaussians (see :meth:`irradiance`)."""
-        s = self.irradiance(means, normals, faces, cloth)
+        """Shaded colours ``[N, 3]`` of albedos ``[N, 3]`` (sRGB) of the posed Gaussians (see :meth:`surface`)."""
+        points, normals = self.surface(means, bone_transforms, template, cloth)
+        s = self.irradiance(points, normals, template.faces, cloth)
         return albedo * s.pow(1.0 / self.config.gamma)[:, None]
 
 

@@ -11,6 +11,7 @@ import torch
 from monocloth_warp.avatar import AvatarConfig, GaussianAvatar, template_from_body
 from monocloth_warp.avatar.io import avatar_file, load_avatar, save_avatar
 from monocloth_warp.avatar.shading import Shading, ShadingConfig, estimate_light, occluder_faces
+from monocloth_warp.avatar.template import AvatarTemplate
 from monocloth_warp.cloth.closim import CloSimConfig
 
 LAMBERT = ShadingConfig(model="lambert")
@@ -37,6 +38,17 @@ def _shading(direction=(0.0, 0.0, 1.0), ambient: float = 0.3, **options) -> Shad
     return shading
 
 
+def _template(verts: torch.Tensor, faces: torch.Tensor) -> AvatarTemplate:
+    """A template of ``verts`` on one bone (identity transforms pose it as it is)."""
+    n = verts.shape[0]
+    one = torch.zeros(n, 1, dtype=torch.int64)
+    return AvatarTemplate(verts, faces, one, torch.ones(n, 1), one[:, 0], torch.zeros(0, 2, dtype=torch.int64),
+                          torch.ones(n, 1))  # fmt: skip
+
+
+IDENTITY = torch.eye(4)[None, None]
+
+
 def test_config_is_validated():
     assert ShadingConfig().model == "none"
     for bad in ({"model": "phong"}, {"gamma": 0.0}, {"shadow_rays": -1}, {"shadow_rays": 1.5},
@@ -58,21 +70,33 @@ def test_occluders_drop_the_triangles_between_body_and_cloth():
 
 def test_shapes_and_gradients_reach_albedo_light_and_ambient():
     means, faces, cloth = _two_sheets()
-    normals = torch.nn.functional.normalize(torch.randn(18, 3, generator=torch.Generator().manual_seed(0)), dim=1)
-    shading = _shading(direction=(0.3, 0.2, 1.0))
+    shading = _shading(direction=(1.0, 0.0, 0.3))  # from the side: both sheets lit
     albedo = torch.rand(18, 3, generator=torch.Generator().manual_seed(1)).requires_grad_(True)
-    colours = shading(albedo, means, normals, faces, cloth)
+    colours = shading(albedo, means, IDENTITY, _template(means, faces), cloth)
     assert colours.shape == (18, 3) and colours.dtype == torch.float32
     colours.square().sum().backward()
     grads = {"albedo": albedo.grad, "light_dir": shading.light_dir.grad, "ambient": shading.ambient.grad}
     for name, grad in grads.items():
         assert grad is not None and bool(grad.abs().sum() > 0), name
         assert bool(torch.isfinite(grad).all()), name
-    # the garment's Gaussians do not train the direction (their normals are poor evidence of it)
+    # the garment's Gaussians do not train the direction (their normals are poorer evidence of it)
     shading.zero_grad()
-    shading(albedo, means, normals, faces, torch.ones_like(cloth)).square().sum().backward()
+    shading(albedo, means, IDENTITY, _template(means, faces), torch.ones_like(cloth)).square().sum().backward()
     assert shading.light_dir.grad is None or not bool(shading.light_dir.grad.any())
     assert bool(shading.ambient.grad.abs() > 0)
+
+
+def test_the_surface_is_the_posed_template_at_the_body_and_the_gaussians_at_the_garment():
+    means, faces, cloth = _two_sheets()
+    template = _template(means, faces)
+    moved = means + 0.01 * torch.randn(18, 3, generator=torch.Generator().manual_seed(4))  # learned offsets
+    shift = torch.eye(4)
+    shift[:3, 3] = torch.tensor([0.0, 2.0, 0.0])  # the pose: 2 m along y
+    points, normals = _shading().surface(moved + shift[:3, 3], shift[None, None], template, cloth)
+    torch.testing.assert_close(points[~cloth], means[~cloth] + shift[:3, 3])  # the template, posed
+    torch.testing.assert_close(points[cloth], moved[cloth] + shift[:3, 3])  # the Gaussians themselves
+    torch.testing.assert_close(normals[~cloth], torch.tensor([0.0, 0.0, 1.0]).expand(9, 3))
+    assert not points.requires_grad
 
 
 def test_no_direct_light_leaves_the_ambient_term():
@@ -80,13 +104,12 @@ def test_no_direct_light_leaves_the_ambient_term():
     albedo = torch.rand(18, 3, generator=torch.Generator().manual_seed(2))
     away = torch.tensor([0.0, 0.0, -1.0]).expand(18, 3)
     shading = _shading(ambient=0.25)
-    expected = albedo * 0.25 ** (1 / 2.2)
-    torch.testing.assert_close(shading(albedo, means, away, faces, cloth), expected)
-    # the light straight on a lit surface: the full light, S = 1, the colour is the albedo
-    up = torch.tensor([0.0, 0.0, 1.0]).expand(18, 3)
-    lit = shading(albedo, means, up, faces, cloth)
+    torch.testing.assert_close(shading.irradiance(means, away, faces, cloth), torch.full((18,), 0.25))
+    # the light straight on the sheets: the upper one takes the full light (S = 1, the albedo), the
+    # lower one lies in its shadow and keeps the ambient term
+    lit = shading(albedo, means, IDENTITY, _template(means, faces), cloth)
     torch.testing.assert_close(lit[9:], albedo[9:])
-    torch.testing.assert_close(lit[4], expected[4])  # the lower sheet's centre lies in the upper's shadow
+    torch.testing.assert_close(lit[:9], albedo[:9] * 0.25 ** (1 / 2.2))
 
 
 def test_visibility_of_a_sheet_under_another():
@@ -130,10 +153,11 @@ def test_posed_colours_are_shaded_albedos(avatar, anny_star):
     bones, _ = anny_star.forward(torch.eye(3).expand(1, anny_star.num_joints, 3, 3))
     g = avatar.posed(bones)
     albedo = torch.sigmoid(avatar.color)
-    s = avatar.shading.irradiance(g.means, g.normals, avatar.t_faces, avatar.cloth).detach()
+    points, normals = avatar.shading.surface(g.means, bones, avatar.template, avatar.cloth)
+    s = avatar.shading.irradiance(points, normals, avatar.t_faces, avatar.cloth).detach()
     torch.testing.assert_close(g.colors, albedo * s[:, None] ** (1 / 2.2))
     assert float(s.min()) == pytest.approx(0.3) and float(s.max()) <= 1.0
-    vis = avatar.shading.visibility(g.means, g.normals, avatar.t_faces, avatar.cloth)
+    vis = avatar.shading.visibility(points, normals, avatar.t_faces, avatar.cloth)
     assert 0.0 < float((vis < 1).float().mean()) < 0.3  # some of the body lies in its own shadow
 
 
