@@ -1,9 +1,9 @@
 """Configuration of a fit: one frozen dataclass per concern, composed into :class:`FitConfig`.
 
 Presets (:func:`preset`): ``fast`` (a smoke run in seconds, CI), ``default`` (the CPU target: the
-default subject in ≤ 10 minutes on a 2-core machine; no stretch or bending terms, and CloSim's
+default subject in ≤ 10 minutes on a 2-core machine; no stretch or bending terms, CloSim's
 learning rate, the offset L2 and the normal weight tuned for its short schedule of 800 steps, which
-generalises better than a longer one, see :func:`preset`)
+generalises better than a longer one, and a shading model, see :func:`preset`)
 and ``paper`` (the paper's settings: upsampled template, isotropic Gaussians of opacity 1, full
 schedule; meant for a GPU). The resolved config is saved as JSON with every run (:func:`to_json` /
 :func:`from_json`).
@@ -18,6 +18,7 @@ from dataclasses import dataclass, field
 
 from monocloth_warp.avatar.model import AvatarConfig
 from monocloth_warp.avatar.rigging import CLOTH_SKINNING
+from monocloth_warp.avatar.shading import ShadingConfig
 from monocloth_warp.cloth.closim import CloSimConfig
 
 
@@ -183,8 +184,11 @@ def preset(name: str) -> FitConfig:
         # 1,400: 24.5, 4,200: 24.3 on a GPU). Longer fits do not fit the training frames better (the
         # logged training PSNR on the person ends at 15.6 dB after 800 steps, 15.5 after 1,400); the
         # gap to held-out frames grows (0.8 → 1.6 dB).
+        # Shading (monocloth_warp.avatar.shading): at 192², 750 steps it gives +0.59 / +0.63 dB held-out
+        # on the default subject (seeds 0 / 1) and +0.22 dB on a striped-skirt subject, with better
+        # SSIM, novel views and flicker on both, for about 5% more time per step.
         return FitConfig(
-            model=ModelConfig(upsampled=False),
+            model=ModelConfig(upsampled=False, avatar=AvatarConfig(shading=ShadingConfig(model="lambert"))),
             loss=LossConfig(stretch=0.0, bending=0.0, normal=10.0, offset=0.1),
             optim=OptimConfig(steps=800, decomposition_steps=170, lr_scale={**OptimConfig().lr_scale, "closim": 5.0}),
         )
