@@ -34,6 +34,7 @@ from monocloth_warp.avatar.garment import (
 )
 from monocloth_warp.avatar.io import avatar_file, save_avatar
 from monocloth_warp.avatar.rigging import hip_skinning, leg_bones, resolve_cloth_skinning
+from monocloth_warp.avatar.shading import LIGHT_FRAMES, estimate_light
 from monocloth_warp.body.refine import PoseCorrections
 from monocloth_warp.cloth.closim import interpolate_offsets
 from monocloth_warp.data import Subject
@@ -144,6 +145,7 @@ class Trainer:
             "classifier": list(av.classifier.parameters()),
             "closim": list(av.closim.parameters()),
             "body_mlp": list(av.body_mlp.parameters()),
+            "shading": [] if av.shading is None else list(av.shading.parameters()),
             "pose": [] if self.config.ablation.no_pose_refinement else list(self.corrections.parameters()),
         }
         params = [
@@ -201,17 +203,25 @@ class Trainer:
     def initialise_colours(self, frames: int = 8, rows: torch.Tensor | None = None, region: str = "person") -> None:
         """Start Gaussians (``rows``, default all) at the mean colour they project onto in a few frames
         where they face the camera, counting only pixels of ``region``: ``person`` (the mask), ``cloth``
-        (the cloth mask) or ``skin`` (the person outside the cloth mask). Rows that see no such pixel
-        keep their colour."""
+        (the cloth mask) or ``skin`` (the person outside the cloth mask). Given ``rows``, those that
+        see no such pixel keep their colour.
+
+        With a shading model (over at least ``LIGHT_FRAMES`` frames) the colour is each Gaussian's
+        albedo under the light (the least-squares fit of albedo × shading, shadows included); the first
+        call, for every Gaussian, estimates that light first
+        (:func:`~monocloth_warp.avatar.shading.estimate_light`).
+        """
         data, av = self.data, self.avatar
+        frames = frames if av.shading is None else max(frames, LIGHT_FRAMES)
         pick = data.train[torch.linspace(0, len(data.train) - 1, min(frames, len(data.train))).long()]
-        rows = torch.arange(av.num_gaussians, device=self.device) if rows is None else rows
-        total = torch.zeros(rows.numel(), 3, device=self.device)
-        weight = torch.zeros(rows.numel(), 1, device=self.device)
+        every = rows is None
+        rows = torch.arange(av.num_gaussians, device=self.device) if every else rows
+        seen = []
         for i in pick.tolist():
             bt, _ = self.body.forward(data.pose[i : i + 1], transl=data.transl[i : i + 1], check_values=False)
-            g = av.posed(bt, garment=None if self.track is None else self.track[i]).subset(rows)
-            cam = g.means @ data.viewmats[i, :3, :3].T + data.viewmats[i, :3, 3]
+            g = av.posed(bt, garment=None if self.track is None else self.track[i])
+            part = g.subset(rows)
+            cam = part.means @ data.viewmats[i, :3, :3].T + data.viewmats[i, :3, 3]
             uv = cam @ data.Ks[i].T
             px = (uv[:, :2] / uv[:, 2:].clamp_min(1e-6)).long()
             inside = (px[:, 0] >= 0) & (px[:, 0] < data.width) & (px[:, 1] >= 0) & (px[:, 1] < data.height)
@@ -219,18 +229,46 @@ class Trainer:
                 min=torch.zeros(2, dtype=torch.long, device=self.device),
                 max=torch.tensor([data.width - 1, data.height - 1], device=self.device),
             )
-            facing = -(g.normals @ data.viewmats[i, :3, :3].T * torch.nn.functional.normalize(cam, dim=1)).sum(1)
+            facing = -(part.normals @ data.viewmats[i, :3, :3].T * torch.nn.functional.normalize(cam, dim=1)).sum(1)
             person = data.masks[i, px[:, 1], px[:, 0], 0] > 0.5
             cloth = data.cloth_masks[i, px[:, 1], px[:, 0], 0] > 0.5
             counted = {"person": person, "cloth": person & cloth, "skin": person & ~cloth}[region]
-            w = (facing.clamp_min(0) * inside * counted)[:, None]
-            total += w * data.images[i, px[:, 1], px[:, 0]]
-            weight += w
-        seen = weight[:, 0] > 1e-3
-        colour = torch.where(seen[:, None], total / weight.clamp_min(1e-6), torch.full_like(total, 0.5))
-        if region != "person":
-            rows, colour = rows[seen], colour[seen]
+            seen.append((g, bt, data.images[i, px[:, 1], px[:, 0]], (facing.clamp_min(0) * inside * counted)[:, None]))
+        if av.shading is None:
+            factors = [1.0] * len(seen)
+        elif every:
+            factors = self._initial_light(seen)
+        else:
+            factors = [self._shading_factors(g, bt)[rows] for g, bt, _, _ in seen]
+        total = sum(w * s * c for (_, _, c, w), s in zip(seen, factors, strict=True))
+        weight = sum(w * s * s for (_, _, _, w), s in zip(seen, factors, strict=True))
+        lit = weight[:, 0] > 1e-3
+        colour = torch.where(lit[:, None], total / weight.clamp_min(1e-6), torch.full_like(total, 0.5))
+        if not every:
+            rows, colour = rows[lit], colour[lit]
         av.color[rows] = torch.logit(colour.clamp(0.02, 0.98))
+
+    def _initial_light(self, seen: list) -> list[torch.Tensor]:
+        """Set the avatar's light from ``seen`` (per frame: posed Gaussians, bone transforms, colours
+        ``[N, 3]`` at the Gaussians, weights ``[N, 1]``); returns each frame's shading factors
+        ``S^(1/γ)`` ``[N, 1]`` under it."""
+        av, shading = self.avatar, self.avatar.shading
+        surfaces = [shading.surface(g.means, bt, av.template, av.cloth) for g, bt, _, _ in seen]
+        colours, weights = torch.stack([c for *_, c, _ in seen]), torch.stack([w[:, 0] for *_, w in seen])
+        direction, ambient = estimate_light(
+            colours, weights, torch.stack([n for _, n in surfaces]), shading.config.gamma
+        )
+        shading.set_light(direction, ambient)
+        light = ", ".join(f"{v:.2f}" for v in shading.direction().tolist())
+        self.log(f"light estimated from {len(seen)} frames: direction ({light}), ambient share {ambient:.2f}")
+        return [self._shading_factors(g, bt, surface) for (g, bt, _, _), surface in zip(seen, surfaces, strict=True)]
+
+    def _shading_factors(self, g, bt, surface=None) -> torch.Tensor:
+        """``[N, 1]`` shading factors ``S^(1/γ)`` of the posed Gaussians ``g`` (bone transforms ``bt``)
+        under the avatar's light; ``surface``: their lit surface, if already computed."""
+        av, shading = self.avatar, self.avatar.shading
+        p, n = shading.surface(g.means, bt, av.template, av.cloth) if surface is None else surface
+        return shading.irradiance(p, n, av.t_faces, av.cloth).pow(1.0 / shading.config.gamma)[:, None]
 
     # ----- one step ---------------------------------------------------------------------------------
 

@@ -21,6 +21,7 @@ from monocloth_warp.kernels import edges_from_faces
 from .garment import garment_means, surface_rotations
 from .posing import pose_gaussians, rotate_quats, vertex_normals
 from .render import PosedGaussians
+from .shading import Shading, ShadingConfig
 from .template import PARTS, AvatarTemplate
 from .transfer import reference_neighbours
 from .triplane import Triplane
@@ -39,6 +40,7 @@ class AvatarConfig:
     body_offsets: bool = True  # pose-dependent offsets of non-cloth Gaussians
     cloth_threshold: float = 0.5
     closim: CloSimConfig = field(default_factory=CloSimConfig)
+    shading: ShadingConfig = field(default_factory=ShadingConfig)  # see monocloth_warp.avatar.shading
 
 
 def _positional_encoding(x: torch.Tensor, bands: int = 4) -> torch.Tensor:
@@ -91,6 +93,8 @@ class GaussianAvatar(nn.Module):
         with torch.no_grad():
             self.body_mlp[-1].weight.mul_(1e-3)
             self.body_mlp[-1].bias.zero_()
+        # The light of the video (model "lambert"): colours are then albedos, shaded when posed.
+        self.shading = Shading(config.shading) if config.shading.model != "none" else None
         self.register_buffer("cloth", torch.zeros(n, dtype=torch.bool))
         self.register_buffer("cloth_edges", torch.zeros((0, 2), dtype=torch.int64))
         self.register_buffer("cloth_faces", torch.zeros((0, 3), dtype=torch.int64))
@@ -350,6 +354,7 @@ class GaussianAvatar(nn.Module):
         ``garment [Vg, 3]``: the simulated garment mesh in this frame (world), for an avatar with a
         garment; its Gaussians sit on it (:func:`~monocloth_warp.avatar.garment.garment_means`)
         instead of being skinned. Without it they are skinned like the rest (the rest shape posed).
+        With a shading model the colours are the albedos shaded by the light in this pose (:mod:`.shading`).
         """
         means_c, colors, scales = self.canonical_frame(cloth_offsets, body_offsets)
         means, quats, _ = pose_gaussians(
@@ -363,5 +368,7 @@ class GaussianAvatar(nn.Module):
             means = means.index_copy(0, rows, on_garment)
             quats = quats.index_copy(0, rows, rotate_quats(rotations, self.rotation[rows]))
         normals = vertex_normals(means, self.t_faces)
+        if self.shading is not None:
+            colors = self.shading(colors, means, bone_transforms, self.template, self.cloth)
         prob = self.cloth.to(means.dtype) if cloth_prob is None else cloth_prob
         return PosedGaussians(means, quats, scales, self.opacities(), colors, normals, prob)
