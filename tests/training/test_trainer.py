@@ -250,8 +250,9 @@ GARMENT = {
 }
 
 
-def test_garment_layer_fits_saves_and_resumes_exactly(tiny_subject, anny_star, tmp_path):
-    config = tiny_config(**GARMENT)
+@pytest.mark.parametrize("shading", ["none", "lambert"])
+def test_garment_layer_fits_saves_and_resumes_exactly(shading, tiny_subject, anny_star, tmp_path):
+    config = tiny_config(**GARMENT, **{"model.avatar.shading.model": shading})
     lines = []
     straight = Trainer(config, tiny_subject, anny_star, {}, tmp_path / "a", log=lines.append)
     n = straight.avatar.num_gaussians
