@@ -37,7 +37,7 @@ from monocloth_warp.cloth.garments import make_hanging
 from monocloth_warp.cloth.wearing import build_pose, garment_body, simulate, torso_weights
 from monocloth_warp.kernels import rasterize_gaussians, skin_points
 
-from .rigging import LOOSE_GARMENTS, hip_skinning, leg_bones
+from .rigging import hip_skinning, leg_bones, loose_garment
 from .transfer import vertex_frames
 
 CLOTH_LAYERS = ("auto", "garment", "template")
@@ -109,9 +109,7 @@ def resolve_cloth_layer(choice: str, metadata) -> str:
         raise ValueError(f"model.garment.layer: expected one of {CLOTH_LAYERS}, got {choice!r}")
     if choice != "auto":
         return choice
-    garment = metadata.get("garment") if isinstance(metadata, dict) else None
-    name = garment.get("name") if isinstance(garment, dict) else None
-    return "garment" if name in LOOSE_GARMENTS else "template"
+    return "garment" if loose_garment(metadata) else "template"
 
 
 @dataclass(frozen=True, eq=False)

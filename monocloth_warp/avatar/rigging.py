@@ -57,9 +57,15 @@ def resolve_cloth_skinning(choice: str, metadata: Mapping[str, Any]) -> str:
         raise ValueError(f"model.cloth_skinning: expected one of {CLOTH_SKINNING}, got {choice!r}")
     if choice != "auto":
         return choice
+    return "hips" if loose_garment(metadata) else "body"
+
+
+def loose_garment(metadata: Mapping[str, Any]) -> bool:
+    """Whether a subject's metadata names a loose garment (``metadata.garment.name`` a dress or skirt,
+    as the synthetic generators record it)."""
     garment = metadata.get("garment") if isinstance(metadata, Mapping) else None
     name = garment.get("name") if isinstance(garment, Mapping) else None
-    return "hips" if name in LOOSE_GARMENTS else "body"
+    return name in LOOSE_GARMENTS
 
 
-__all__ = ["CLOTH_SKINNING", "LOOSE_GARMENTS", "hip_skinning", "leg_bones", "resolve_cloth_skinning"]
+__all__ = ["CLOTH_SKINNING", "LOOSE_GARMENTS", "hip_skinning", "leg_bones", "loose_garment", "resolve_cloth_skinning"]
