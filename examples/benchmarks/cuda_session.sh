@@ -10,6 +10,8 @@
 #           appearance use, so that the synthetic subject and the fit run without Anny (whose own
 #           cache is 790 MB)
 #   .gpu3/  gsplat (the splatting benchmark); the cache entries of Anny's default and a heavy phenotype (bench_use)
+#   .gpu4/  every entry of the local body-model cache (~/.cache/monocloth_warp/body), so that `study`
+#           can generate the suite's subjects (other phenotypes than the default) on the machine
 # `bash examples/benchmarks/cuda_session.sh pack`, run here (not on the device machine), builds the three
 # folders from PyPI and the local body-model cache (one fit or `monocloth synth` here fills that).
 # Calls, back to back (the machine is given back after ~30 s idle; a fresh one needs 1 and 2 again):
@@ -195,6 +197,57 @@ import json, sys; m = json.load(open(sys.argv[1]))
 print(sys.argv[2], 'fit %.0f s' % m['fit_seconds'], 'held-out %.2f dB masked %.2f SSIM %.4f' % tuple(m['heldout'][k] for k in ('psnr', 'psnr_masked', 'ssim')),
       'novel %.2f' % m['novel_view']['psnr'], 'chamfer %.2f cm' % m['cloth']['chamfer_cm'])" "/tmp/q_$name/metrics.json" "$name"
     done
+}
+
+study() {
+    # Short fits of the suite's subjects on CUDA, JOBS at a time on the one GPU, for studies of a
+    # lever: one per STUDY entry "NAME:SUBJECT_PRESET:OVERRIDES" (overrides comma-separated --set
+    # values), each with FIT_ARGS (default: 192², 750 steps, the cloth set fixed at 150, as
+    # docs/fidelity.md's protocol). The subjects are generated here (monocloth synth --preset, on
+    # CUDA) from the body-model cache entries staged from .gpu4 (pack_study). Resumable per fit.
+    body_cache
+    mkdir -p "$OUT/study"
+    local presets
+    presets=$(for entry in $STUDY; do rest=${entry#*:}; echo "${rest%%:*}"; done | sort -u)
+    for preset in $presets; do
+        [ -f "/tmp/mcw_subjects/$preset/subject.json" ] && continue
+        python3 -P -m monocloth_warp.cli synth --preset "$preset" --device cuda --out "/tmp/mcw_subjects/$preset" -q \
+            > "$OUT/study/synth_$preset.txt" 2>&1 &
+    done
+    wait
+    local args=${FIT_ARGS:---downscale 2 --steps 750 --set optim.decomposition_steps=150}
+    run_one() {
+        local name=$1 preset=$2 overrides=$3 sets=() resume=""
+        [ -n "$overrides" ] && for o in ${overrides//,/ }; do sets+=(--set "$o"); done
+        [ -f "/tmp/s_$name/metrics.json" ] && return 0
+        [ -d "/tmp/s_$name/checkpoints" ] && resume=--resume
+        timeout --signal=INT "${FIT_LIMIT:-86400}" python3 -P -m monocloth_warp.cli fit "/tmp/mcw_subjects/$preset" \
+            --device cuda $args --set optim.checkpoint_every=250 "${sets[@]}" --out "/tmp/s_$name" $resume -q \
+            > "$OUT/study/$name.txt" 2>&1
+        cp "/tmp/s_$name/metrics.json" "$OUT/study/$name.json" 2>/dev/null
+        cp "/tmp/s_$name/comparison.png" "$OUT/study/$name.png" 2>/dev/null
+        tail -1 "/tmp/s_$name/log.jsonl" > "$OUT/study/$name.last.json" 2>/dev/null
+    }
+    local running=0
+    for entry in $STUDY; do
+        local name=${entry%%:*} rest=${entry#*:}
+        run_one "$name" "${rest%%:*}" "${rest#*:}" &
+        running=$((running + 1))
+        if [ "$running" -ge "${JOBS:-4}" ]; then wait -n; running=$((running - 1)); fi
+    done
+    wait
+    python3 - "$OUT/study" <<'PY'
+import json, pathlib, sys
+for path in sorted(pathlib.Path(sys.argv[1]).glob("*.json")):
+    if path.name.endswith(".last.json"):
+        continue
+    m = json.loads(path.read_text())
+    last = path.with_name(path.stem + ".last.json")
+    train = json.loads(last.read_text()).get("psnr", float("nan")) if last.exists() else float("nan")
+    print(f"{path.stem:28s} held-out {m['heldout']['psnr']:.2f} / {m['heldout']['psnr_masked']:.2f}  novel "
+          f"{m['novel_view']['psnr']:.2f} / {m['novel_view']['psnr_masked']:.2f}  train person {train:.2f}  "
+          f"fit {m['fit_seconds']:.0f} s")
+PY
 }
 
 while [ $# -gt 0 ]; do
