@@ -7,6 +7,7 @@ Each variant is one ``monocloth fit`` run with an ablation flag, in its own fold
     no_temporal   CloSim sees the current frame only (the paper's "w/o temporal")
     no_geometry   no normal/depth/silhouette losses (the paper's "w/o L_geo")
     no_physics    no stretch, bending, collision or inertia terms (ours)
+    no_shading    one colour per Gaussian, no Lambert shading or shadows (ours; on in the default preset)
     garment       with a garment mesh of its own, simulated (ours; off in the presets)
     flow          with the optical-flow term, λ = 10 (ours; off in the presets)
 
@@ -41,6 +42,7 @@ VARIANTS = {
     "no_temporal": ("w/o temporal", ["--no-temporal"]),
     "no_geometry": ("w/o L_geo", ["--no-geometry"]),
     "no_physics": ("w/o physics terms", ["--no-physics"]),
+    "no_shading": ("w/o shading (one colour per Gaussian)", ["--set", "model.avatar.shading.model=none"]),
     "garment": ("with a garment mesh", ["--set", "model.garment.layer=garment"]),
     "flow": ("with optical flow", ["--set", "loss.flow=10"]),
 }

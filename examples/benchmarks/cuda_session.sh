@@ -111,7 +111,7 @@ setup() {
 
 tests() {
     # -P: the tree's own monocloth_warp/ (without kernels/) must not shadow the mapped package.
-    python3 -P -m pytest -q -p no:cacheprovider tests/kernels tests/cloth -k cuda \
+    python3 -P -m pytest -q -p no:cacheprovider tests/kernels tests/cloth tests/data/test_raycast.py -k cuda \
         --junitxml="$OUT/junit_cuda.xml" 2>&1 | tee "$OUT/pytest_cuda.txt" | tail -25
 }
 
@@ -215,7 +215,7 @@ study() {
             > "$OUT/study/synth_$preset.txt" 2>&1 &
     done
     wait
-    local args=${FIT_ARGS:---downscale 2 --steps 750 --set optim.decomposition_steps=150}
+    local args=${FIT_ARGS:---downscale 2 --set optim.steps=750 --set optim.decomposition_steps=150}  # an entry's --set comes later and wins
     run_one() {
         local name=$1 preset=$2 overrides=$3 sets=() resume=""
         [ -n "$overrides" ] && for o in ${overrides//,/ }; do sets+=(--set "$o"); done
