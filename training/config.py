@@ -83,6 +83,10 @@ class LossConfig:
 
     l1: float = 0.8
     ssim: float = 0.2
+    # Mean squared error of the image (off in the presets). PSNR is squared error: where the garment's
+    # print cannot be registered, its minimiser is the mean colour, while L1 (the median) and SSIM's
+    # contrast term reward a sharp print in the wrong place.
+    l2: float = 0.0
     lpips: float = 0.0  # needs local LPIPS weights (see monocloth_warp.metrics); skipped with a notice
     cloth: float = 0.5  # L_cloth: cloth Gaussians rendered alone vs the masked garment pixels
     classifier: float = 1.0  # BCE of the rendered cloth probability vs the cloth mask (decomposition)

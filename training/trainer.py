@@ -339,6 +339,8 @@ class Trainer:
         terms: dict[str, torch.Tensor] = {}
         l1, dssim = losses.rgb_loss(out.rgb, target, cfg.ssim)
         terms["l1"], terms["ssim"] = cfg.l1 * l1, cfg.ssim * dssim
+        if cfg.l2 > 0:
+            terms["l2"] = cfg.l2 * (out.rgb - target).square().mean()
         if self.lpips is not None:
             terms["lpips"] = cfg.lpips * self.lpips(out.rgb, target).mean()
         if not ab.no_geometry:

@@ -334,3 +334,32 @@ def test_shading_off_leaves_the_fit_as_it_was(tiny_subject, anny_star, tmp_path)
     assert trainer.avatar.shading is None
     assert "shading" not in {group["name"] for group in trainer.optimizer.param_groups}
     assert not any(key.startswith("shading.") for key in trainer.avatar.state_dict())
+
+
+def test_l2_term_is_the_weighted_mean_squared_error_and_trains(tiny_subject, anny_star, tmp_path):
+    off = Trainer(tiny_config(), tiny_subject, anny_star, {}, tmp_path / "off", log=lambda s: None)
+    assert "l2" not in off.terms()[0], "off by default"
+    config = tiny_config(**{"loss.l2": 3.0, "loss.l1": 0.0, "optim.steps": 40, "optim.decomposition_steps": 10})
+    trainer = Trainer(config, tiny_subject, anny_star, {}, tmp_path / "on", log=lambda s: None)
+    torch.manual_seed(0)
+    state = torch.random.get_rng_state(), trainer.generator.get_state()
+    terms, _ = trainer.terms()
+    torch.random.set_rng_state(state[0])
+    trainer.generator.set_state(state[1])
+    window, t, alpha = trainer.sample_window()  # the same draw as terms() made
+    frame = trainer.data
+    pose_w, transl_w = trainer.frame_poses([*window, t])
+    driven = drive_frame(trainer.avatar, trainer.body, pose_w[:3], pose_w[3:], transl_w[3:], alpha,
+                         use_closim=False, use_body_offsets=False,
+                         cloth_prob=torch.sigmoid(trainer.avatar.cloth_logits()))  # fmt: skip
+    bg = trainer.background()
+    out = render(driven.gaussians, frame.viewmats[t : t + 1], frame.Ks[t : t + 1], frame.width, frame.height, bg)
+    expected = 3.0 * (out.rgb - frame.target(t, bg)).square().mean()
+    assert float(terms["l2"].detach()) == pytest.approx(float(expected.detach()), rel=1e-4)
+    assert float(terms["l1"]) == 0.0
+    trainer.fit()
+    first = sum(row["l2"] for row in trainer.history[:5]) / 5
+    last = sum(row["l2"] for row in trainer.history[-5:]) / 5
+    assert last < 0.8 * first
+    with pytest.raises(ValueError, match="loss.l2"):
+        tiny_config(**{"loss.l2": -1.0})
