@@ -5,7 +5,8 @@ evaluation's white background, and degrades only the garment pixels (the subject
 otherwise perfect image: a Gaussian blur of σ px, a shift of d px (the garment's print moved inside
 its own silhouette, as when a print slides relative to where a model puts it), or the garment's mean
 colour. The PSNR of each against the untouched frame is what a model would score if it got the body,
-the background and the garment's silhouette exactly right and the garment only as right as that.
+the background and the garment's silhouette exactly right and the garment only as right as that,
+over the whole image and over the person's pixels (the evaluation's ``psnr_masked``).
 
     python examples/benchmarks/psnr_ceiling.py [SUBJECT] [--split test] [--json runs/psnr_ceiling.json]
 """
@@ -66,13 +67,15 @@ def main(argv: list[str] | None = None) -> int:
         f"subject {subject.name}, split {args.split!r}: {len(views)} views, garment = "
         f"{cloth.sum() / masks.sum():.0%} of person pixels"
     )
-    print(f"{'garment degraded by':<28} {'PSNR dB':>8}")
+    print(f"{'garment degraded by':<28} {'PSNR dB':>8} {'on the person':>14}")
     for kind, amount in cases:
         degraded = np.stack([degrade(white[i], cloth[i], kind, amount) for i in range(len(views))])
-        value = float(psnr(torch.from_numpy(degraded), torch.from_numpy(white)).mean())
+        pair = torch.from_numpy(degraded), torch.from_numpy(white)
+        value = float(psnr(*pair).mean())
+        person = float(psnr(*pair, torch.from_numpy(masks)).mean())  # the evaluation's psnr_masked
         label = {"blur": f"blur sigma {amount:g} px", "shift": f"shift {amount} px", "mean": "its mean colour"}[kind]
-        print(f"{label:<28} {value:8.2f}")
-        rows.append({"kind": kind, "amount": amount, "psnr": value})
+        print(f"{label:<28} {value:8.2f} {person:14.2f}")
+        rows.append({"kind": kind, "amount": amount, "psnr": value, "psnr_masked": person})
     report = {
         "subject": subject.name,
         "split": args.split,
