@@ -131,9 +131,20 @@ class OptimConfig:
     final_lr_fraction: float = 0.1  # exponential decay to this fraction of each rate at the last step
     checkpoint_every: int = 500
     log_every: int = 25
+    # Model selection (training.validation): hold back this many training frames (spread over the
+    # training split, never its first or last; 0: off), render them every `validate_every` steps once
+    # the cloth set is fixed as evaluation renders held-out frames, and end the fit with the state of
+    # the best PSNR on the person; stop after `early_stopping_patience` validations without a gain
+    # (0: never stop early, only keep the best).
+    validation_frames: int = 0
+    validate_every: int = 50
+    early_stopping_patience: int = 0
 
     def __post_init__(self) -> None:
         _count("optim.steps", self.steps, 1)
+        _count("optim.validation_frames", self.validation_frames, 0)
+        _count("optim.validate_every", self.validate_every, 1)
+        _count("optim.early_stopping_patience", self.early_stopping_patience, 0)
         _count("optim.decomposition_steps", self.decomposition_steps, 0)
         _count("optim.checkpoint_every", self.checkpoint_every, 1)
         _count("optim.log_every", self.log_every, 1)

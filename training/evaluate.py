@@ -58,7 +58,7 @@ from . import losses
 from .data import body_poses
 from .eval_report import sheet_keys, summary_table, write_figures
 
-__all__ = ["METRICS_FILE", "EvalConfig", "evaluate", "evaluation_poses", "summary_table"]
+__all__ = ["METRICS_FILE", "EvalConfig", "evaluate", "evaluation_poses", "summary_table", "validation_psnr"]
 
 METRICS_FILE = "metrics.json"
 # Per image: PSNR, SSIM, LPIPS of the whole white-composited image (the protocol), and PSNR over the
@@ -117,12 +117,17 @@ class EvalConfig:
 
 
 def evaluation_poses(
-    subject: Subject, body, device: torch.device | str = "cpu", corrections: PoseCorrections | None = None
+    subject: Subject,
+    body,
+    device: torch.device | str = "cpu",
+    corrections: PoseCorrections | None = None,
+    corrected: torch.Tensor | None = None,
 ) -> tuple[torch.Tensor, torch.Tensor]:
     """``(pose [F, J, 3, 3], transl [F, 3])`` of every frame as evaluation drives them, on ``device``.
 
     The subject's stored poses (:func:`~monocloth_warp.training.data.body_poses`), with ``corrections``
-    (learned in training, one row per frame of the subject) applied to the training frames only.
+    (learned in training, one row per frame of the subject) applied to the frames ``corrected``
+    (int64 ``[K]``; default the subject's training split) only.
     Raises ``ValueError`` when the poses do not fit ``body`` or the corrections do not fit the subject.
     """
     # A copy: body_poses may hand out the subject's own tensors, which the corrections must not touch.
@@ -133,12 +138,36 @@ def evaluation_poses(
                 f"corrections: expected one row per frame of subject {subject.name!r} ({len(subject)}), "
                 f"got {corrections.num_frames}"
             )
-        train = subject.splits.get("train", torch.arange(len(subject)))
+        train = subject.splits.get("train", torch.arange(len(subject))) if corrected is None else corrected.cpu()
         if train.numel():
             with torch.no_grad():
                 fixed_pose, fixed_transl = corrections(train)
             pose[train.to(device)], transl[train.to(device)] = fixed_pose.to(pose), fixed_transl.to(transl)
     return pose, transl
+
+
+@torch.no_grad()
+def validation_psnr(
+    avatar: GaussianAvatar,
+    body,
+    subject: Subject,
+    frames: list[int],
+    pose: torch.Tensor,
+    transl: torch.Tensor,
+    *,
+    window: int,
+    closim: bool = True,
+) -> float | None:
+    """Mean PSNR on the person (``psnr_masked``) of the subject's ``frames``, each driven, rendered and
+    compared exactly as :func:`evaluate` does its held-out frames, with the poses ``pose [F, J, 3, 3]``,
+    ``transl [F, 3]`` of every frame (:func:`evaluation_poses`) and pose-window half-width ``window``.
+
+    The fit's model selection (:mod:`~monocloth_warp.training.validation`) scores its held-back
+    training frames with it. None when no frame has a finite PSNR.
+    """
+    config = EvalConfig(closim=closim)
+    ev = _Evaluator(avatar, body, subject, config, window, lambda line: None, lpips=False)
+    return _mean([ev.heldout(frame, driven)[3]["psnr_masked"] for frame, driven in ev.driven(frames, pose, transl)])
 
 
 def _num(value: float | torch.Tensor | None) -> float | None:
@@ -170,7 +199,9 @@ def _frozen(module: torch.nn.Module) -> Iterator[None]:
 class _Evaluator:
     """The avatar, body and subject of one evaluation, and the passes over its frames."""
 
-    def __init__(self, avatar: GaussianAvatar, body, subject: Subject, config: EvalConfig, half_width: int, log):
+    def __init__(
+        self, avatar: GaussianAvatar, body, subject: Subject, config: EvalConfig, half_width: int, log, lpips=True
+    ):
         self.avatar, self.subject, self.config, self.half_width, self.log = avatar, subject, config, half_width, log
         self.device = avatar.offset.device
         self.body = body.to(self.device)
@@ -184,7 +215,9 @@ class _Evaluator:
         if self.novel is not None:
             for i, f in enumerate(self.novel.frame_index.tolist()):
                 self.novel_by_frame.setdefault(f, []).append(i)
-        self.lpips, self.lpips_note = load_lpips(config.lpips_backbone, config.lpips_linear, self.device)
+        self.lpips, self.lpips_note = None, "LPIPS not computed"
+        if lpips:
+            self.lpips, self.lpips_note = load_lpips(config.lpips_backbone, config.lpips_linear, self.device)
         sizes = [subject.frames] + ([self.novel] if self.novel is not None else [])
         if self.lpips is not None and min(min(v.width, v.height) for v in sizes) < LPIPS_MIN_SIZE:
             self.lpips, self.lpips_note = None, f"LPIPS unavailable: images smaller than {LPIPS_MIN_SIZE} pixels"
@@ -250,6 +283,26 @@ class _Evaluator:
 
     # ----- a pass over the held-out frames and novel views -------------------------------------------
 
+    def driven(self, frames: list[int], pose: torch.Tensor, transl: torch.Tensor) -> Iterator[tuple[int, DrivenFrame]]:
+        """Each of ``frames`` (in time order) driven with the poses ``pose [F, J, 3, 3]``, ``transl [F, 3]``."""
+        # The garment is simulated along the whole sequence, so a held-out frame continues the motion
+        # of the frames before it.
+        track = (
+            simulate_garment(self.avatar, self.body, pose, transl, self.subject.fps)
+            if self.avatar.has_garment
+            else None
+        )
+        for frame in sorted(frames):
+            window = self.window(frame)
+            garment = None if track is None else track[frame]
+            yield frame, self.drive(frame, pose[window], pose[frame : frame + 1], transl[frame : frame + 1], garment)
+
+    def heldout(self, frame: int, driven: DrivenFrame) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, dict]:
+        """Ground truth ``[1, H, W, 3]``, mask ``[1, H, W]``, compared prediction and the record of a frame."""
+        gt, masks = self.ground_truth(self.subject.frames, [frame])
+        pred, (record,) = self.score(self.render(driven, self.subject.frames, [frame]).rgb, gt, masks)
+        return gt, masks, pred, {"frame": frame, "name": self.subject.frames.names[frame], **record}
+
     @torch.no_grad()
     def run(self, pose: torch.Tensor, transl: torch.Tensor, keep: set[tuple[str, int]] | None = None):
         """Every metric with the poses ``pose [F, J, 3, 3]``, ``transl [F, 3]``, and the images ``keep``
@@ -258,21 +311,10 @@ class _Evaluator:
         cloth: list[dict] = []
         pairs = _PairFlicker()
         test = set(self.test)
-        # The garment is simulated along the whole sequence, so a held-out frame continues the motion
-        # of the frames before it.
-        track = (
-            simulate_garment(self.avatar, self.body, pose, transl, self.subject.fps)
-            if self.avatar.has_garment
-            else None
-        )
-        for frame in sorted(test | set(self.novel_by_frame)):
-            window = self.window(frame)
-            garment = None if track is None else track[frame]
-            driven = self.drive(frame, pose[window], pose[frame : frame + 1], transl[frame : frame + 1], garment)
+        for frame, driven in self.driven(list(test | set(self.novel_by_frame)), pose, transl):
             if frame in test:
-                gt, masks = self.ground_truth(self.subject.frames, [frame])
-                pred, (record,) = self.score(self.render(driven, self.subject.frames, [frame]).rgb, gt, masks)
-                heldout.append({"frame": frame, "name": self.subject.frames.names[frame], **record})
+                gt, masks, pred, record = self.heldout(frame, driven)
+                heldout.append(record)
                 pairs.add(frame, pred, gt, masks)
                 if keep and ("frame", frame) in keep:
                     kept[("frame", frame)] = (gt[0].cpu(), pred[0].cpu())
@@ -388,6 +430,7 @@ def evaluate(
     corrections: PoseCorrections | None = None,
     history: Sequence[dict[str, float]] | None = None,
     fit_seconds: float | None = None,
+    selection: dict[str, Any] | None = None,
     log: Callable[[str], None] = print,
 ) -> dict[str, Any]:
     """Evaluate a fitted avatar on a subject's held-out frames and novel views (module docstring).
@@ -404,6 +447,9 @@ def evaluate(
             training frames only, e.g. the neighbours inside a held-out frame's window).
         history: the training log (rows with ``step``, ``total``, ``psnr``, …) for the curves figure;
             ``fit_seconds`` defaults to its last ``seconds``.
+        selection: the fit's model selection on held-back training frames (which step's state this
+            avatar is; :meth:`~monocloth_warp.training.validation.Selection.summary`), recorded as
+            ``metrics["selection"]``.
         log: a line printer.
 
     Returns:
@@ -448,6 +494,8 @@ def evaluate(
         "cloth": m["cloth"],
         "lpips_note": ev.lpips_note or "LPIPS v0.1 (AlexNet)",
     }
+    if selection is not None:
+        metrics["selection"] = selection
     if not m["flicker_pairs"] and ev.test:
         notes.append("no two consecutive held-out frames: no flicker")
     if config.fit_test_poses and not ev.test:

@@ -139,6 +139,7 @@ def run_fit(
             corrections=trainer.corrections,
             history=trainer.history,
             fit_seconds=trainer.fit_seconds,
+            selection=trainer.selection.summary(subject.frames.names) if trainer.selection.enabled else None,
             log=log,
         )
         log(summary_table(metrics))

@@ -10,6 +10,9 @@
    and the physics-informed cloth terms.
 
 Per-frame pose corrections are learned throughout (monocular pose estimates are noisy).
+
+With ``optim.validation_frames`` a few training frames are held back and the fit ends with the state
+that rendered them best (:mod:`.validation`).
 """
 
 from __future__ import annotations
@@ -62,7 +65,8 @@ from .checkpoint import (
 from .config import FitConfig, to_json
 from .data import FitData
 from .decompose import refine_cloth_set
-from .evaluate import evaluation_poses
+from .evaluate import evaluation_poses, validation_psnr
+from .validation import SELECTION_FILE, Selection, hold_back
 
 BACKGROUNDS = {"white": (1.0, 1.0, 1.0), "black": (0.0, 0.0, 0.0)}
 REST_REFRESH = 100
@@ -109,6 +113,11 @@ class Trainer:
         self.body = body.to(self.device)
         self.subject = subject
         self.data = FitData.from_subject(subject, self.body, self.device)
+        # Held-back frames stay in the sequence (windows and the garment's simulation pass through
+        # them) but leave the training split: their images are never sampled, flowed or searched.
+        held = hold_back(self.data.train, config.optim.validation_frames)
+        self.selection = Selection(held, config.optim.early_stopping_patience)
+        self.data.train = self.data.train[~torch.isin(self.data.train, held)]
         template = template_from_body(body, upsampled=config.model.upsampled)
         self.avatar = GaussianAvatar(template, config.model.avatar).to(self.device)
         self.cloth_skinning = resolve_cloth_skinning(config.model.cloth_skinning, subject.metadata)
@@ -289,11 +298,22 @@ class Trainer:
         return window, t, window_position(window, t)
 
     def frame_poses(self, frames: list[int]) -> tuple[torch.Tensor, torch.Tensor]:
-        """Corrected poses of frames (CPU indices keep the range check off the device)."""
+        """Corrected poses of frames (CPU indices keep the range check off the device).
+
+        Held-back frames keep their stored poses, as held-out frames do in evaluation: their
+        corrections take no gradient, so they stay zero and no image of theirs reaches the fit.
+        """
+        index = torch.tensor(frames)
         if self.config.ablation.no_pose_refinement:
-            index = torch.tensor(frames, device=self.device)
+            index = index.to(self.device)
             return self.data.pose[index], self.data.transl[index]
-        return self.corrections(torch.tensor(frames))
+        pose, transl = self.corrections(index)
+        held = torch.isin(index, self.selection.frames)
+        if bool(held.any()):
+            held, index = held.to(self.device), index.to(self.device)
+            pose = torch.where(held[:, None, None, None], self.data.pose[index], pose)
+            transl = torch.where(held[:, None], self.data.transl[index], transl)
+        return pose, transl
 
     def losses(self) -> tuple[torch.Tensor, dict[str, torch.Tensor]]:
         """The weighted objective of one sampled frame, and every term (and PSNR) detached for the log.
@@ -460,7 +480,9 @@ class Trainer:
             for j, i in enumerate(picks.tolist())
         ]
         with torch.no_grad():
-            all_pose, all_transl = evaluation_poses(self.subject, self.body, self.device, self.corrections)
+            all_pose, all_transl = evaluation_poses(
+                self.subject, self.body, self.device, self.corrections, self.data.train
+            )
         motion = SearchMotion(all_pose, all_transl, data.fps, picks)
         try:
             garment = fit_hanging_garment(
@@ -485,7 +507,7 @@ class Trainer:
 
     def simulate(self) -> None:
         """Simulate the garment over every frame with the current poses (corrections on training frames)."""
-        pose, transl = evaluation_poses(self.subject, self.body, self.device, self.corrections)
+        pose, transl = evaluation_poses(self.subject, self.body, self.device, self.corrections, self.data.train)
         self.track = simulate_garment(self.avatar, self.body, pose, transl, self.data.fps, log=self.log)
 
     def _named_parameters(self) -> list[tuple[str, torch.nn.Parameter]]:
@@ -514,7 +536,8 @@ class Trainer:
     # ----- loop -------------------------------------------------------------------------------------
 
     def fit(self, resume: bool = False, progress: bool = True, tensorboard: bool = False) -> None:
-        """Train to ``optim.steps``, checkpointing on the way; ``progress`` shows a bar on stderr.
+        """Train to ``optim.steps`` (or an early stop), checkpointing on the way; ``progress`` shows a bar
+        on stderr. With held-back validation frames the trainer ends with the best-validation state.
 
         ``tensorboard`` also writes every logged row as scalars under ``run_dir/tensorboard`` (needs
         the ``tensorboard`` package: ``pip install 'monocloth_warp[tensorboard]'``).
@@ -539,7 +562,7 @@ class Trainer:
         # The log holds exactly the history: a resumed run drops the rows logged after its checkpoint.
         log_path = self.run_dir / "log.jsonl"
         atomic_write_bytes(log_path, "".join(json.dumps(row) + "\n" for row in self.history).encode())
-        while self.step < cfg.steps:
+        while self.step < cfg.steps and self.selection.stopped is None:
             if self.step == cfg.decomposition_steps and not bool(self.avatar.cloth.any()):
                 self.decompose()
             total, values = self.losses()
@@ -552,28 +575,84 @@ class Trainer:
             for key, value in values.items():  # each term's sum over the steps since the last row
                 total_so_far, count = self._running.get(key, (0.0, 0))
                 self._running[key] = (total_so_far + value, count + 1)
-            if self.step % cfg.log_every == 0 or self.step == cfg.steps:
-                # A row holds each term's mean over the steps since the previous row (terms that start
-                # or stop inside the interval, at the decomposition, over the steps they were there).
-                logged = {key: float(sum_ / count) for key, (sum_, count) in self._running.items()}
-                self._running = {}
-                logged["step"], logged["seconds"] = self.step, self.fit_seconds
-                self.history.append(logged)
-                with log_path.open("a") as f:
-                    f.write(json.dumps(logged) + "\n")
-                if board is not None:
-                    for key, value in logged.items():
-                        if key != "step":
-                            board.add_scalar(f"train/{key}", value, self.step)
-                bar.set_postfix(loss=f"{logged['total']:.4f}", psnr=f"{logged['psnr']:.2f}")
+            validated = self.validate_if_due()
+            if validated or self.step % cfg.log_every == 0 or self.step == cfg.steps:
+                self._write_row(log_path, board, bar)
             bar.update(1)
-            if self.step % cfg.checkpoint_every == 0 or self.step == cfg.steps:
+            if self.step % cfg.checkpoint_every == 0 or self.step == cfg.steps or self.selection.stopped is not None:
                 save_checkpoint(checkpoints, self.step, self.state())
         bar.close()
         if board is not None:
             board.close()
         if not bool(self.avatar.cloth.any()) and cfg.decomposition_steps >= cfg.steps:
             self.decompose()
+        self._keep_best()
+
+    def _write_row(self, log_path: Path, board, bar) -> None:
+        """Append a row to the history, ``log.jsonl`` (and TensorBoard): each term's mean over the steps
+        since the previous row (terms that start or stop inside the interval, at the decomposition,
+        over the steps they were there), and this step's validation PSNR when it validated."""
+        logged: dict[str, float | None] = {key: float(sum_ / count) for key, (sum_, count) in self._running.items()}
+        self._running = {}
+        logged["step"], logged["seconds"] = self.step, self.fit_seconds
+        validated = self.selection.history and self.selection.history[-1]["step"] == self.step
+        if validated:
+            logged["val_psnr"] = self.selection.history[-1]["val_psnr"]
+        self.history.append(logged)
+        with log_path.open("a") as f:
+            f.write(json.dumps(logged) + "\n")
+        if board is not None:
+            for key, value in logged.items():
+                if key != "step" and value is not None:
+                    board.add_scalar(f"{'val' if key == 'val_psnr' else 'train'}/{key}", value, self.step)
+        postfix = {"loss": f"{logged['total']:.4f}", "psnr": f"{logged['psnr']:.2f}"}
+        if validated and logged["val_psnr"] is not None:
+            postfix["val"] = f"{logged['val_psnr']:.2f}"
+        bar.set_postfix(**postfix)
+
+    # ----- model selection --------------------------------------------------------------------------
+
+    def validate_if_due(self) -> bool:
+        """Validate on the held-back frames (:mod:`.validation`) every ``optim.validate_every`` steps and
+        at the last, once the cloth set is fixed (the model changes its structure there); True if it did."""
+        cfg = self.config.optim
+        due = self.step % cfg.validate_every == 0 or self.step == cfg.steps
+        if not (self.selection.enabled and self.step > cfg.decomposition_steps and due):
+            return False
+        self.selection.record(self.step, self.validate(), self.avatar, self.corrections)
+        return True
+
+    def validate(self) -> float | None:
+        """Mean PSNR on the person of the held-back frames, rendered as evaluation renders held-out frames
+        (stored poses for them, learned corrections for the training frames of their windows)."""
+        ab = self.config.ablation
+        with torch.no_grad():
+            pose, transl = evaluation_poses(self.subject, self.body, self.device, self.corrections, self.data.train)
+        frames = self.selection.frames.tolist()
+        window = 0 if ab.no_temporal else self.window
+        return validation_psnr(
+            self.avatar, self.body, self.subject, frames, pose, transl, window=window, closim=not ab.no_closim
+        )
+
+    def _keep_best(self) -> None:
+        """End with the best-validation state and say which step it is (``selection.json``)."""
+        selection = self.selection
+        if not selection.enabled:
+            return
+        best = selection.best
+        if selection.stopped is not None and best is not None:
+            self.log(
+                f"stopped early at step {selection.stopped}: validation PSNR on the person best at step "
+                f"{best['step']} ({best['val_psnr']:.2f} dB)"
+            )
+        if selection.restore(self.avatar, self.corrections):
+            self.log(
+                f"model selection: kept the state of step {best['step']} (validation PSNR on the person "
+                f"{best['val_psnr']:.2f} dB on {selection.frames.numel()} held-back frames)"
+            )
+        else:
+            self.log("model selection: no validation ran (none after the decomposition); kept the last state")
+        write_json_atomic(self.run_dir / SELECTION_FILE, selection.summary(self.subject.frames.names))
 
     # ----- state ------------------------------------------------------------------------------------
 
@@ -591,6 +670,7 @@ class Trainer:
             "log_running": {k: (v.detach().cpu(), n) for k, (v, n) in self._running.items()},
             "cloth_rest": self._rest,
             "garment_track": None if self.track is None else self.track.cpu(),
+            "selection": self.selection.state(),
         }
 
     def load_state(self, state: dict) -> None:
@@ -615,6 +695,7 @@ class Trainer:
         self._running = {k: (v.to(self.device), n) for k, (v, n) in state.get("log_running", {}).items()}
         rest = state["cloth_rest"]
         self._rest = None if rest is None else (rest[0], rest[1].to(self.device))
+        self.selection.load(state.get("selection"))
 
     def save_avatar(self, path: Path) -> None:
         ab = self.config.ablation
