@@ -33,8 +33,9 @@ def write_figures(
     log: Callable[[str], None],
 ) -> None:
     """The contact sheet of the ``kept`` (ground truth, prediction) ``[H, W, 3]`` images in the order of
-    ``keys`` and, when there is a history, the training curves with the held-out PSNR (over the person's
-    pixels, as the trainer logs it) at the last step.
+    ``keys`` and, when there is a history, the training curves with the validation PSNR of held-back
+    training frames where it was logged and the held-out PSNR (over the person's pixels, as the trainer
+    logs it) at the step whose state was evaluated (the last, or the one model selection kept).
     Records the written files' names under ``metrics["figures"]``."""
     rows = []
     for kind, i in keys:
@@ -55,9 +56,16 @@ def write_figures(
         }
         # The trainer logs PSNR over the person's pixels, so the held-out points are that one too.
         curves = {"train, mean per log interval": (x, [row.get("psnr", float("nan")) for row in steps])}
+        validated = [row for row in steps if row.get("val_psnr") is not None]
+        if validated:
+            curves["validation (held-back frames)"] = (
+                [r["step"] for r in validated],
+                [r["val_psnr"] for r in validated],
+            )
+        kept = (metrics.get("selection") or {}).get("kept_step") or x[-1]
         for name, key in (("held-out", "heldout"), ("held-out, fitted poses", "heldout_fitted_poses")):
             if key in metrics and metrics[key]["psnr_masked"] is not None:
-                curves[name] = ([x[-1]], [metrics[key]["psnr_masked"]])
+                curves[name] = ([kept], [metrics[key]["psnr_masked"]])
         training_curves(loss, curves, path=out_dir / CURVES_FILE)
         metrics.setdefault("figures", {})["curves"] = CURVES_FILE
     elif history is not None:

@@ -63,6 +63,13 @@ def test_fit_command_user_errors(extra, message, tiny_subject, capsys):
     assert len(err) == 1 and message in err[0], err
 
 
+def test_fit_command_too_many_validation_frames(tiny_subject, tmp_path, capsys):
+    args = ["fit", str(tiny_subject.root), "--preset", "fast", "--out", str(tmp_path), "-q"]
+    assert main([*args, "--set", "optim.validation_frames=4"]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "optim.validation_frames: expected at most 3 for a subject with 8 training" in err[0], err
+
+
 def test_fit_command_missing_subject(tmp_path, capsys):
     assert main(["fit", str(tmp_path / "nowhere"), "--preset", "fast", "--out", str(tmp_path / "r")]) == 2
     assert "no known layout" in capsys.readouterr().err or "does not exist" in capsys.readouterr().err
