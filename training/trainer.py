@@ -640,10 +640,12 @@ class Trainer:
         if not selection.enabled:
             return
         best = selection.best
-        if selection.stopped is not None and best is not None:
+        if selection.stopped is not None:
             self.log(
                 f"stopped early at step {selection.stopped}: validation PSNR on the person best at step "
                 f"{best['step']} ({best['val_psnr']:.2f} dB)"
+                if best is not None
+                else f"stopped early at step {selection.stopped}: no validation gave a finite PSNR on the person"
             )
         if selection.restore(self.avatar, self.corrections):
             self.log(

@@ -33,6 +33,8 @@ def hold_back(train: torch.Tensor, count: int) -> torch.Tensor:
     (``count ≤ (T − 1) // 2``).
     """
     train = train.sort().values
+    if count == 0:
+        return train[:0]
     most = (len(train) - 1) // 2
     if count > most:
         raise UserError(

@@ -55,6 +55,7 @@ def test_options_are_validated(field, value, message):
 def test_held_back_frames_are_spread_inside_the_split_and_deterministic():
     assert hold_back(torch.arange(100), 4).tolist() == [20, 40, 60, 80]
     assert hold_back(torch.arange(100), 0).tolist() == []
+    assert hold_back(torch.zeros(0, dtype=torch.int64), 0).tolist() == []  # off needs no training frames
     # The split's time order, whatever order it is given in, and its own frame numbers.
     train = torch.tensor([30, 10, 0, 20, 40, 50, 60])
     assert hold_back(train, 2).tolist() == [20, 40]
