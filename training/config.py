@@ -205,6 +205,9 @@ def preset(name: str) -> FitConfig:
         # Shading (monocloth_warp.avatar.shading): at 192², 750 steps it gives +0.59 / +0.63 dB held-out
         # on the default subject (seeds 0 / 1) and +0.22 dB on a striped-skirt subject, with better
         # SSIM, novel views and flicker on both, for about 5% more time per step.
+        # Model selection (optim.validation_frames) stays off: at 192², 800 steps, 6 held-back frames
+        # and the best-validating state give 25.37 dB held-out instead of 25.82 on the default subject
+        # (docs/fidelity.md): the frames cost 0.22 dB and the flat validation curve keeps a step by noise.
         return FitConfig(
             model=ModelConfig(upsampled=False, avatar=AvatarConfig(shading=ShadingConfig(model="lambert"))),
             loss=LossConfig(stretch=0.0, bending=0.0, normal=10.0, offset=0.1),
