@@ -135,9 +135,20 @@ class OptimConfig:
     final_lr_fraction: float = 0.1  # exponential decay to this fraction of each rate at the last step
     checkpoint_every: int = 500
     log_every: int = 25
+    # Model selection (training.validation): hold back this many training frames (spread over the
+    # training split, never its first or last; 0: off), render them every `validate_every` steps once
+    # the cloth set is fixed as evaluation renders held-out frames, and end the fit with the state of
+    # the best PSNR on the person; stop after `early_stopping_patience` validations without a gain
+    # (0: never stop early, only keep the best).
+    validation_frames: int = 0
+    validate_every: int = 50
+    early_stopping_patience: int = 0
 
     def __post_init__(self) -> None:
         _count("optim.steps", self.steps, 1)
+        _count("optim.validation_frames", self.validation_frames, 0)
+        _count("optim.validate_every", self.validate_every, 1)
+        _count("optim.early_stopping_patience", self.early_stopping_patience, 0)
         _count("optim.decomposition_steps", self.decomposition_steps, 0)
         _count("optim.checkpoint_every", self.checkpoint_every, 1)
         _count("optim.log_every", self.log_every, 1)
@@ -198,6 +209,9 @@ def preset(name: str) -> FitConfig:
         # Shading (monocloth_warp.avatar.shading): at 192², 750 steps it gives +0.59 / +0.63 dB held-out
         # on the default subject (seeds 0 / 1) and +0.22 dB on a striped-skirt subject, with better
         # SSIM, novel views and flicker on both, for about 5% more time per step.
+        # Model selection (optim.validation_frames) stays off: at 192², 800 steps, 6 held-back frames
+        # and the best-validating state give 25.37 dB held-out instead of 25.82 on the default subject
+        # (docs/fidelity.md): the frames cost 0.22 dB and the flat validation curve keeps a step by noise.
         return FitConfig(
             model=ModelConfig(upsampled=False, avatar=AvatarConfig(shading=ShadingConfig(model="lambert"))),
             loss=LossConfig(stretch=0.0, bending=0.0, normal=10.0, offset=0.1),
