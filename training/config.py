@@ -109,6 +109,42 @@ class LossConfig:
 
 
 @dataclass(frozen=True)
+class DensifyConfig:
+    """Densification and pruning of the template's Gaussians (:mod:`monocloth_warp.training.densify`):
+    every ``every`` steps from ``start`` to ``stop``, mesh edges whose ends' mean screen-space positional
+    gradient exceeds ``grad_threshold`` are split, and Gaussians made by a split whose opacity fell below
+    ``prune_opacity`` are merged back. Off when ``every`` or ``max_added`` is 0."""
+
+    every: int = 0  # steps between densifications (0: off)
+    start: int = 0  # first step one may happen at
+    stop: int = 0  # last step one may happen at (0: optim.steps)
+    # Mean over the steps a Gaussian was drawn of |dL/d(projected centre)| in normalised device units
+    # (pixels × half the image size, as 3D Gaussian Splatting measures it; its default is 0.0002).
+    grad_threshold: float = 0.0002
+    max_added: float = 0.25  # at most this fraction of the initial Gaussians added over the fit
+    prune_opacity: float = 0.005  # 0: never prune
+
+    def __post_init__(self) -> None:
+        _count("optim.densify.every", self.every, 0)
+        _count("optim.densify.start", self.start, 0)
+        _count("optim.densify.stop", self.stop, 0)
+        _require(
+            self.stop == 0 or self.stop >= self.start,
+            f"optim.densify.stop: expected 0 or ≥ optim.densify.start ({self.start}), got {self.stop!r}",
+        )
+        _positive("optim.densify.grad_threshold", self.grad_threshold)
+        _positive("optim.densify.max_added", self.max_added, allow_zero=True)
+        _require(
+            isinstance(self.prune_opacity, (int, float)) and 0 <= self.prune_opacity < 1,
+            f"optim.densify.prune_opacity: expected a number in [0, 1), got {self.prune_opacity!r}",
+        )
+
+    @property
+    def enabled(self) -> bool:
+        return self.every > 0 and self.max_added > 0
+
+
+@dataclass(frozen=True)
 class OptimConfig:
     steps: int = 2000
     decomposition_steps: int = 400  # steps before the cloth set is fixed and CloSim starts
@@ -131,6 +167,7 @@ class OptimConfig:
     final_lr_fraction: float = 0.1  # exponential decay to this fraction of each rate at the last step
     checkpoint_every: int = 500
     log_every: int = 25
+    densify: DensifyConfig = field(default_factory=DensifyConfig)
 
     def __post_init__(self) -> None:
         _count("optim.steps", self.steps, 1)

@@ -62,6 +62,7 @@ from .checkpoint import (
 from .config import FitConfig, to_json
 from .data import FitData
 from .decompose import refine_cloth_set
+from .densify import Densifier
 from .evaluate import evaluation_poses
 
 BACKGROUNDS = {"white": (1.0, 1.0, 1.0), "black": (0.0, 0.0, 0.0)}
@@ -113,6 +114,14 @@ class Trainer:
         self.avatar = GaussianAvatar(template, config.model.avatar).to(self.device)
         self.cloth_skinning = resolve_cloth_skinning(config.model.cloth_skinning, subject.metadata)
         self.cloth_layer = resolve_cloth_layer(config.model.garment.layer, subject.metadata)
+        self.densifier = None
+        if config.optim.densify.enabled:
+            if self.cloth_layer == "garment":
+                raise UserError(
+                    "optim.densify: works on the template layer only; set model.garment.layer=template "
+                    "or optim.densify.every=0"
+                )
+            self.densifier = Densifier(config.optim.densify, self.avatar.num_gaussians, config.optim.steps, self.device)
         self.track: torch.Tensor | None = None  # [F, Vg, 3] the garment simulated over every frame
         self.corrections = PoseCorrections.for_body(self.body, self.data.pose, self.data.transl)
         self.window = window_half_width(config.data.window_seconds, self.data.fps)
@@ -333,6 +342,8 @@ class Trainer:
         bg = self.background()
         motion = self.screen_motion(frame, window, t) if self.flow is not None and t in self.flow else None
         out = render(g, data.viewmats[t : t + 1], data.Ks[t : t + 1], data.width, data.height, bg, extra=motion)
+        if self.densifier is not None:
+            self.densifier.watch(out.meta, self.step, data.width, data.height)
         target = data.target(t, bg)
         mask, cloth_mask = data.masks[t : t + 1], data.cloth_masks[t : t + 1]
 
@@ -548,6 +559,8 @@ class Trainer:
             self.optimizer.step()
             self.scheduler.step()
             self.step += 1
+            if self.densifier is not None and self.densifier.due(self.step):
+                self.densifier.densify(self)
             self.fit_seconds = time.perf_counter() - start
             for key, value in values.items():  # each term's sum over the steps since the last row
                 total_so_far, count = self._running.get(key, (0.0, 0))
@@ -591,6 +604,7 @@ class Trainer:
             "log_running": {k: (v.detach().cpu(), n) for k, (v, n) in self._running.items()},
             "cloth_rest": self._rest,
             "garment_track": None if self.track is None else self.track.cpu(),
+            "densify": None if self.densifier is None else self.densifier.state(),
         }
 
     def load_state(self, state: dict) -> None:
@@ -602,8 +616,10 @@ class Trainer:
         if state["cloth"].numel() == self.avatar.num_gaussians:
             self.avatar.set_cloth(state["cloth"])
         self.avatar.load_state_dict(state["avatar"])
-        if self.avatar.has_garment:  # its parameters are new, larger tensors: a new optimiser over them
-            self.optimizer, self.scheduler = self._optimizer()
+        # A garment or densification makes the parameters new, larger tensors: a new optimiser over them.
+        self.optimizer, self.scheduler = self._optimizer()
+        if self.densifier is not None:
+            self.densifier.load_state(state["densify"])
         track = state.get("garment_track")
         self.track = None if track is None else track.to(self.device)
         self.corrections.load_state_dict(state["corrections"])
