@@ -67,6 +67,8 @@ class Densifier:
         """Split, prune, restart the statistics and rebuild ``trainer``'s optimiser (moments kept)."""
         av = trainer.avatar
         before = av.num_gaussians
+        drawn = self.mean_gradient()[self.seen > 0]
+        spread = drawn.quantile(torch.tensor([0.5, 0.9], device=drawn.device)) if drawn.numel() else drawn.new_zeros(2)
         lrs = {group["name"]: group["lr"] for group in trainer.optimizer.param_groups}
         states = {name: trainer.optimizer.state.get(p) for name, p in trainer._named_parameters()}
         source = torch.arange(before, device=self.device)
@@ -80,7 +82,8 @@ class Densifier:
         self.seen = torch.zeros(av.num_gaussians, device=self.device)
         trainer.log(
             f"densified at step {trainer.step}: {split} split, {before + split - av.num_gaussians} pruned, "
-            f"{av.num_gaussians} Gaussians"
+            f"{av.num_gaussians} Gaussians (mean screen gradient of the drawn ones: median {float(spread[0]):.2e}, "
+            f"90th percentile {float(spread[1]):.2e}; threshold {self.config.grad_threshold:.2e})"
         )
 
     def _split(self, av) -> int:
