@@ -120,6 +120,8 @@ class DensifyConfig:
     stop: int = 0  # last step one may happen at (0: optim.steps)
     # Mean over the steps a Gaussian was drawn of |dL/d(projected centre)| in normalised device units
     # (pixels × half the image size, as 3D Gaussian Splatting measures it; its default is 0.0002).
+    # With this project's loss mix (the normal and silhouette terms dominate) the median is ~4e-3 at
+    # 192², so 0.0002 lets nearly every drawn Gaussian qualify and the cap decides, highest first.
     grad_threshold: float = 0.0002
     max_added: float = 0.25  # at most this fraction of the initial Gaussians added over the fit
     prune_opacity: float = 0.005  # 0: never prune
