@@ -4,19 +4,12 @@ from __future__ import annotations
 
 import pytest
 import torch
+from test_model import SMALL
 
-from monocloth_warp.avatar import AvatarConfig, GaussianAvatar, render, template_from_body
+from monocloth_warp.avatar import GaussianAvatar, render
 from monocloth_warp.avatar.densify import collapse_rows, collapsible, independent_edges, split_edges
 from monocloth_warp.avatar.io import avatar_file, load_avatar, save_avatar
-from monocloth_warp.cloth.closim import CloSimConfig
 from monocloth_warp.kernels import edges_from_faces
-
-SMALL = AvatarConfig(triplane_resolution=16, closim=CloSimConfig(hidden=8, mlp_hidden=8))
-
-
-@pytest.fixture(scope="module")
-def template(anny_star):
-    return template_from_body(anny_star, upsampled=False)
 
 
 @pytest.fixture

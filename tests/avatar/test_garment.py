@@ -46,11 +46,6 @@ def cameras(count: int, size: int = 64):
 
 
 @pytest.fixture(scope="module")
-def template(anny_star):
-    return template_from_body(anny_star, upsampled=False)
-
-
-@pytest.fixture(scope="module")
 def cloth_rows(template):
     """A dress-like cloth set on the base template: the torso from the chest down and the thighs."""
     v = template.verts

@@ -13,11 +13,6 @@ from monocloth_warp.cloth.closim import CloSimConfig
 SMALL = AvatarConfig(triplane_resolution=16, closim=CloSimConfig(hidden=8, mlp_hidden=8))
 
 
-@pytest.fixture(scope="module")
-def template(anny_star):
-    return template_from_body(anny_star, upsampled=False)
-
-
 @pytest.fixture
 def avatar(template):
     torch.manual_seed(0)

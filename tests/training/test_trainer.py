@@ -361,5 +361,5 @@ def test_l2_term_is_the_weighted_mean_squared_error_and_trains(tiny_subject, ann
     first = sum(row["l2"] for row in trainer.history[:5]) / 5
     last = sum(row["l2"] for row in trainer.history[-5:]) / 5
     assert last < 0.8 * first
-    with pytest.raises(ValueError, match="loss.l2"):
+    with pytest.raises(ValueError, match=r"loss\.l2"):
         tiny_config(**{"loss.l2": -1.0})
