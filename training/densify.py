@@ -19,7 +19,14 @@ from __future__ import annotations
 
 import torch
 
-from monocloth_warp.avatar.densify import ROW_PARAMETERS, collapse_rows, collapsible, independent_edges, split_edges
+from monocloth_warp.avatar.densify import (
+    ROW_PARAMETERS,
+    collapse_rows,
+    collapsible,
+    independent_edges,
+    renumbering,
+    split_edges,
+)
 
 from .config import DensifyConfig
 
@@ -118,8 +125,7 @@ class Densifier:
         if rows.numel() == 0:
             return everything
         keep = collapse_rows(av, rows, self.parents[rows])
-        new_index = torch.full((n,), -1, dtype=torch.int64, device=self.device)
-        new_index[keep] = torch.arange(keep.shape[0], device=self.device)
+        new_index = renumbering(keep, n)
         parents = self.parents[keep]
         self.parents = torch.where(parents >= 0, new_index[parents.clamp_min(0)], parents)
         return keep

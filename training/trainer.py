@@ -592,7 +592,7 @@ class Trainer:
                 self._running[key] = (total_so_far + value, count + 1)
             validated = self.validate_if_due()
             if validated or self.step % cfg.log_every == 0 or self.step == cfg.steps:
-                self._write_row(log_path, board, bar)
+                self._write_row(log_path, board, bar, validated)
             bar.update(1)
             if self.step % cfg.checkpoint_every == 0 or self.step == cfg.steps or self.selection.stopped is not None:
                 save_checkpoint(checkpoints, self.step, self.state())
@@ -603,14 +603,13 @@ class Trainer:
             self.decompose()
         self._keep_best()
 
-    def _write_row(self, log_path: Path, board, bar) -> None:
+    def _write_row(self, log_path: Path, board, bar, validated: bool) -> None:
         """Append a row to the history, ``log.jsonl`` (and TensorBoard): each term's mean over the steps
         since the previous row (terms that start or stop inside the interval, at the decomposition,
         over the steps they were there), and this step's validation PSNR when it validated."""
         logged: dict[str, float | None] = {key: float(sum_ / count) for key, (sum_, count) in self._running.items()}
         self._running = {}
         logged["step"], logged["seconds"] = self.step, self.fit_seconds
-        validated = self.selection.history and self.selection.history[-1]["step"] == self.step
         if validated:
             logged["val_psnr"] = self.selection.history[-1]["val_psnr"]
         self.history.append(logged)

@@ -95,8 +95,9 @@ class Selection:
     def restore(self, avatar: torch.nn.Module, corrections: torch.nn.Module) -> bool:
         """Load the best state into ``avatar`` and ``corrections``; False when there is none.
 
-        The best state is from after the decomposition, as is the avatar it goes back into, so every
-        tensor has its shape already and the parameters are overwritten in place.
+        The best state is from after the decomposition, as is the avatar it goes back into; after a
+        later densification its rows are fewer, and the avatar's loading resizes them back (so the
+        parameters may be new tensors: an optimiser over the old ones no longer applies).
         """
         if self.best is None:
             return False

@@ -166,6 +166,14 @@ def collapsible(faces: torch.Tensor, rows: torch.Tensor, parents: torch.Tensor) 
     return ok.to(rows.device)
 
 
+def renumbering(keep: torch.Tensor, n: int) -> torch.Tensor:
+    """``[n]`` int64: the new index of each of ``n`` old rows when only ``keep`` (old indices, in their new
+    order) remain; -1 for a removed row."""
+    new_index = torch.full((n,), -1, dtype=torch.int64, device=keep.device)
+    new_index[keep] = torch.arange(keep.shape[0], device=keep.device)
+    return new_index
+
+
 def collapse_rows(avatar: GaussianAvatar, rows: torch.Tensor, parents: torch.Tensor) -> torch.Tensor:
     """Merge ``rows [R]`` into their first parent (``parents [R, 2]``), in place: their faces holding both
     the row and that parent vanish, the others take the parent instead, the parents' edge comes back
@@ -185,11 +193,10 @@ def collapse_rows(avatar: GaussianAvatar, rows: torch.Tensor, parents: torch.Ten
     gone[rows] = True
     edges = torch.cat([av.t_edges[~gone[av.t_edges].any(1)], parents.sort(1).values])
     keep = torch.nonzero(~gone)[:, 0]
-    new_index = torch.full((n,), -1, dtype=torch.int64, device=dev)
-    new_index[keep] = torch.arange(keep.shape[0], device=dev)
+    new_index = renumbering(keep, n)
     current = _current_rows(av)
     _set_rows(av, {name: value[keep] for name, value in current.items()}, new_index[faces], new_index[edges])
     return keep
 
 
-__all__ = ["SPLIT_SHRINK", "collapse_rows", "collapsible", "independent_edges", "split_edges"]
+__all__ = ["SPLIT_SHRINK", "collapse_rows", "collapsible", "independent_edges", "renumbering", "split_edges"]
