@@ -10,6 +10,9 @@ Each variant is one ``monocloth fit`` run with an ablation flag, in its own fold
     no_shading    one colour per Gaussian, no Lambert shading or shadows (ours; on in the default preset)
     garment       with a garment mesh of its own, simulated (ours; off in the presets)
     flow          with the optical-flow term, λ = 10 (ours; off in the presets)
+    densify       with densification and pruning, every 100 steps from 100 to 500, at most +25 % (ours;
+                  off in the presets)
+    selection     with model selection on 6 held-back training frames (ours; off in the presets)
 
 and the table compares their held-out-frame and novel-view metrics (white background, the paper's
 protocol), the cloth geometry error and the fit time. The table goes to ``ablation.md`` and
@@ -45,6 +48,14 @@ VARIANTS = {
     "no_shading": ("w/o shading (one colour per Gaussian)", ["--set", "model.avatar.shading.model=none"]),
     "garment": ("with a garment mesh", ["--set", "model.garment.layer=garment"]),
     "flow": ("with optical flow", ["--set", "loss.flow=10"]),
+    "densify": (
+        "with densification",
+        [
+            *("--set", "optim.densify.every=100", "--set", "optim.densify.start=100"),
+            *("--set", "optim.densify.stop=500", "--set", "optim.densify.max_added=0.25"),
+        ],
+    ),
+    "selection": ("with model selection", ["--set", "optim.validation_frames=6"]),
 }
 COLUMNS = [
     Column("PSNR ↑", ("heldout", "psnr"), ".2f", True),

@@ -72,3 +72,31 @@ def test_ablation_seeds_are_averaged(ablation, tiny_subject, tmp_path):
     assert result["heldout_psnr_half_range"]["full"] == pytest.approx(abs(per_seed[0] - per_seed[1]) / 2)
     md = (out / "ablation.md").read_text()
     assert "seeds 0, 1, means" in md and " ± " in md
+
+
+def test_every_variant_resolves_to_a_valid_config_that_differs_from_full(ablation):
+    import argparse
+
+    from monocloth_warp.cli import fit
+
+    def config(name):
+        p = argparse.ArgumentParser()
+        fit.add_arguments(p)
+        return fit.resolve(p.parse_args(["--preset", "default", *ablation.VARIANTS[name][1]]))
+
+    full = config("full")
+    changed = {
+        "no_closim": lambda c: c.ablation.no_closim,
+        "no_temporal": lambda c: c.ablation.no_temporal,
+        "no_geometry": lambda c: c.ablation.no_geometry,
+        "no_physics": lambda c: c.ablation.no_physics,
+        "no_shading": lambda c: c.model.avatar.shading.model == "none",
+        "garment": lambda c: c.model.garment.layer == "garment",
+        "flow": lambda c: c.loss.flow == 10,
+        "densify": lambda c: (c.optim.densify.every, c.optim.densify.stop, c.optim.densify.max_added) == (100, 500, 0.25),
+        "selection": lambda c: c.optim.validation_frames == 6,
+    }
+    assert set(changed) == set(ablation.VARIANTS) - {"full"}
+    for name, check in changed.items():
+        variant = config(name)
+        assert check(variant) and not check(full), name
