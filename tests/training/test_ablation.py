@@ -93,7 +93,9 @@ def test_every_variant_resolves_to_a_valid_config_that_differs_from_full(ablatio
         "no_shading": lambda c: c.model.avatar.shading.model == "none",
         "garment": lambda c: c.model.garment.layer == "garment",
         "flow": lambda c: c.loss.flow == 10,
-        "densify": lambda c: (c.optim.densify.every, c.optim.densify.stop, c.optim.densify.max_added) == (100, 500, 0.25),
+        "densify": lambda c: (
+            (c.optim.densify.every, c.optim.densify.stop, c.optim.densify.max_added) == (100, 500, 0.25)
+        ),
         "selection": lambda c: c.optim.validation_frames == 6,
     }
     assert set(changed) == set(ablation.VARIANTS) - {"full"}
