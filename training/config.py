@@ -46,6 +46,10 @@ class DataConfig:
 
     format: str = "auto"
     downscale: int = 1  # integer factor applied on load (intrinsics scaled)
+    # The camera of a folder of frames without cameras.npz (one of the two; None for every other subject):
+    # vertical field of view in degrees, or focal length in pixels of the full-size images.
+    fov_deg: float | None = None
+    focal_px: float | None = None
     background: str = "white"  # white | black | random: colour the avatar and the targets are composited on
     window_seconds: float = 0.2  # Δt of CloSim's pose window {T−Δt, T, T+Δt} (the paper's 0.2 s)
 
@@ -56,6 +60,15 @@ class DataConfig:
             f"data.background: expected white, black or random, got {self.background!r}",
         )
         _positive("data.window_seconds", self.window_seconds)
+        if self.fov_deg is not None:
+            _positive("data.fov_deg", self.fov_deg)
+            _require(self.fov_deg < 180, f"data.fov_deg: expected a field of view below 180 degrees, got {self.fov_deg}")
+        if self.focal_px is not None:
+            _positive("data.focal_px", self.focal_px)
+        _require(
+            self.fov_deg is None or self.focal_px is None,
+            "data.fov_deg, data.focal_px: give one of them (a field of view or a focal length), not both",
+        )
 
 
 @dataclass(frozen=True)

@@ -112,7 +112,13 @@ def run_fit(
     if subject_path is None:
         log("default subject: generating it on first use (cached afterwards) …")
         subject_path = make_default_subject(config=default_subject or DefaultSubjectConfig(), log=log)
-    subject = load_subject(subject_path, format=config.data.format, downscale=config.data.downscale)
+    subject = load_subject(
+        subject_path,
+        format=config.data.format,
+        downscale=config.data.downscale,
+        fov_deg=config.data.fov_deg,
+        focal_px=config.data.focal_px,
+    )
     log(f"subject: {subject}")
     run_dir.mkdir(parents=True, exist_ok=True)
     write_json_atomic(run_dir / "run.json", {"subject": str(Path(subject_path).resolve()), **versions()})

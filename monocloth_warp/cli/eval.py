@@ -8,7 +8,9 @@ the subject's stored poses; --fit-test-poses also fits them to their images (ava
 reports every metric both ways. The pose window and whether CloSim drives the cloth are the fit's
 when the avatar file records them (else 0.2 s and CloSim). LPIPS needs local weights
 (--lpips-backbone/--lpips-linear, or torch hub's cache and the lpips package); without them it is
-reported as unavailable.
+reported as unavailable. A folder of frames without cameras.npz needs --fov or --focal; without
+them, the camera of the fit beside the avatar file (its config.json) is used when that fit's
+run.json names the same subject.
 
 examples:
   monocloth eval runs/fit/avatar.pt --subject ~/.cache/monocloth_warp/subjects/default
@@ -23,12 +25,14 @@ from pathlib import Path
 
 from monocloth_warp.errors import UserError
 
+from ._camera import add_camera_arguments, camera_options, check_camera_options, recorded_camera
 from ._command import Command, log_to_stderr, quiet_warp, user_input
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("avatar", type=Path, help="avatar file written by a fit (avatar.pt)")
     p.add_argument("--subject", type=Path, required=True, help="subject folder (any supported layout)")
+    add_camera_arguments(p)
     p.add_argument("--out", type=Path, help="output folder (default: runs/eval/<avatar file name>)")
     p.add_argument("--fit-test-poses", action="store_true", help="also fit the held-out frames' poses to their images")
     p.add_argument("--pose-fit-steps", type=int, metavar="N", help="Adam steps of that fit (default 100)")
@@ -85,7 +89,9 @@ def run(args: argparse.Namespace) -> int:
     with user_input():
         device = _device(args.device)
         avatar, info = load_avatar(args.avatar, device)
-        subject = load_subject(args.subject)
+        camera = camera_options(args) or recorded_camera(args.avatar.parent, args.subject)
+        check_camera_options(camera, args.subject)
+        subject = load_subject(args.subject, **camera)
         body = load_body_model(info["body"]["model"], **{**info["body"]["options"], "device": device})
         evaluation_poses(subject, body)  # the subject's poses must be for this body model
         # What the fit recorded about itself (load_avatar resolves files that predate it: 0.2 s, CloSim).

@@ -9,6 +9,7 @@ examples:
   monocloth fit --preset fast --out runs/smoke      # a smoke run in seconds
   monocloth fit path/to/subject --device cuda --preset paper --out runs/paper
   monocloth fit --out runs/default --resume         # continue where it stopped
+  monocloth fit my_frames --fov 50 --device cuda     # a folder of frames without cameras.npz
   monocloth fit --set optim.steps=3000 --set loss.lpips=0.1 --no-closim   # overrides and ablations
 """
 
@@ -22,6 +23,7 @@ from pathlib import Path
 
 from monocloth_warp.errors import UserError
 
+from ._camera import add_camera_arguments, camera_options, check_camera_options
 from ._command import Command, log_to_stderr, main, quiet_warp, user_input
 
 PRESETS = ("fast", "default", "paper")  # training.config.PRESETS, spelled out to keep --help light
@@ -62,6 +64,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--device", default=None, help="cpu (default) or cuda[:i]")
     p.add_argument("--steps", type=int, help="training steps (shorthand for --set optim.steps=N)")
     p.add_argument("--downscale", type=int, help="shrink the subject's images by this integer factor")
+    add_camera_arguments(p)
     p.add_argument(
         "--cloth-skinning",
         choices=CLOTH_SKINNING,
@@ -121,6 +124,8 @@ def resolve(args: argparse.Namespace):
         overrides["data.downscale"] = args.downscale
     if args.format is not None:
         overrides["data.format"] = args.format
+    for key, value in camera_options(args).items():
+        overrides[f"data.{key}"] = value
     if args.cloth_skinning is not None:
         overrides["model.cloth_skinning"] = args.cloth_skinning
     for name in ABLATIONS:
@@ -134,6 +139,8 @@ def run(args: argparse.Namespace) -> int:
     config = resolve(args)
     if args.resume and args.out is None:
         raise UserError("--resume: give the run directory to continue with --out")
+    data = config.data
+    check_camera_options({"fov_deg": data.fov_deg, "focal_px": data.focal_px}, args.subject, data.format)
     quiet_warp()
     import torch
 

@@ -21,9 +21,16 @@ def intrinsics_from_fov(fov_y_deg: float, width: int, height: int) -> torch.Tens
     """[3, 3] K of a centred pinhole camera with vertical field of view ``fov_y_deg`` and square pixels."""
     if not 0 < fov_y_deg < 180:
         raise ValueError(f"fov_y_deg: expected a field of view in (0, 180) degrees, got {fov_y_deg}")
+    return intrinsics_from_focal(0.5 * height / math.tan(math.radians(fov_y_deg) / 2), width, height)
+
+
+def intrinsics_from_focal(focal_px: float, width: int, height: int) -> torch.Tensor:
+    """[3, 3] K of a centred pinhole camera with focal length ``focal_px`` pixels and square pixels."""
+    if not (isinstance(focal_px, (int, float)) and math.isfinite(focal_px) and focal_px > 0):
+        raise ValueError(f"focal_px: expected a focal length > 0 pixels, got {focal_px}")
     if width <= 0 or height <= 0:
         raise ValueError(f"width, height: expected positive sizes, got {width}×{height}")
-    f = 0.5 * height / math.tan(math.radians(fov_y_deg) / 2)
+    f = float(focal_px)
     return torch.tensor([[f, 0.0, width / 2], [0.0, f, height / 2], [0.0, 0.0, 1.0]], dtype=torch.float64)
 
 

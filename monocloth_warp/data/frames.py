@@ -8,7 +8,8 @@ Layout::
                                  an optional string array ``body_model`` names the model ("smpl", …)
     cameras.npz                  optional: K [3, 3] or [N, 3, 3], viewmats [4, 4] or [N, 4, 4]
                                  (world→camera, OpenCV); without it pass ``fov_deg`` (vertical field
-                                 of view) and the camera sits at the world origin looking down +z
+                                 of view, degrees) or ``focal_px`` (focal length, pixels): a centred
+                                 camera with square pixels at the world origin, looking down +z
     splits.json                  optional: {"train": [stems], "test": [stems], …}; default all train
     priors/{depth,normals,parsing}/   optional estimator outputs (see ``monocloth_warp.data.priors``)
 """
@@ -21,7 +22,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from .cameras import intrinsics_from_fov
+from .cameras import intrinsics_from_focal, intrinsics_from_fov
 from .errors import Problems
 from .files import find_file, read_image, read_mask
 from .monocloth_reader import read_npz
@@ -33,9 +34,17 @@ IMAGE_EXTENSIONS = (".png", ".jpg", ".jpeg")
 
 
 def read_frames(
-    root: str | Path, *, fps: float = 30.0, fov_deg: float | None = None, priors: Priors | None = None
+    root: str | Path,
+    *,
+    fps: float = 30.0,
+    fov_deg: float | None = None,
+    focal_px: float | None = None,
+    priors: Priors | None = None,
 ) -> Subject:
-    """Read and validate a folder of user frames (see the module docstring for the layout)."""
+    """Read and validate a folder of user frames (see the module docstring for the layout).
+
+    ``fov_deg`` or ``focal_px`` (one of them) gives the camera of a folder without cameras.npz.
+    """
     root = Path(root)
     problems = Problems(root)
     paths = sorted(p for p in (root / "images").glob("*") if p.suffix.lower() in IMAGE_EXTENSIONS)
@@ -55,10 +64,11 @@ def read_frames(
         cams = read_npz(cam_file, problems, ("K",)) or {}
         K = np.asarray(cams.get("K", np.eye(3)), np.float64)
         viewmats = np.asarray(cams.get("viewmats", np.eye(4)), np.float64)
-    elif fov_deg is not None:
-        K, viewmats = intrinsics_from_fov(fov_deg, w, h).numpy(), np.eye(4)
+    elif fov_deg is not None or focal_px is not None:
+        K = intrinsics_from_fov(fov_deg, w, h) if focal_px is None else intrinsics_from_focal(focal_px, w, h)
+        K, viewmats = K.numpy(), np.eye(4)
     else:
-        problems.add(cam_file, "", "file is missing: give cameras.npz or pass fov_deg")
+        problems.add(cam_file, "", "file is missing: give cameras.npz or pass fov_deg or focal_px (--fov, --focal)")
         problems.raise_if_any()
     Ks = np.tile(K, (n, 1, 1)) if K.shape == (3, 3) else K
     viewmats = np.tile(viewmats, (n, 1, 1)) if viewmats.shape == (4, 4) else viewmats

@@ -209,3 +209,55 @@ def frames_folder(root: Path, n: int = 3, seed: int = 0, jpg: bool = False) -> d
         png(root / "masks" / f"f{i:03d}.png", np.where(mask, 255, 0).astype(np.uint8))
     np.savez(root / "poses.npz", body_pose=rng.normal(size=(n, 69)), body_model=np.array("smpl"))
     return {"masks": np.stack(masks), "stems": [f"f{i:03d}" for i in range(n)]}
+
+
+def peoplesnapshot_original(
+    root: Path,
+    n: int = 6,
+    seed: int = 0,
+    *,
+    distortion: tuple[float, ...] = (0.0,) * 5,
+    counts: tuple[int, int, int] | None = None,
+    consensus: bool = True,
+) -> dict:
+    """A subject of PeopleSnapshot's original release: ``<name>.mp4`` (written with imageio), masks.hdf5 and
+    reconstructed_poses.hdf5 (h5py), camera.pkl and consensus.pkl (protocol-2 pickles, read with latin1).
+    ``counts`` gives the video's, the masks' and the poses' frame counts where they should differ from ``n``."""
+    import h5py
+    import imageio.v2 as imageio
+
+    rng = np.random.default_rng(seed)
+    video_n, mask_n, pose_n = counts or (n, n, n)
+    root.mkdir(parents=True, exist_ok=True)
+    yy, xx = np.mgrid[0:H, 0:W]
+    frames = [  # smooth, so that H.264 keeps them close and undistortion has something to move
+        np.stack([(xx * 10 + 20 * i) % 256, yy * 15, (xx + yy) * 6], -1).astype(np.uint8) for i in range(video_n)
+    ]
+    imageio.mimwrite(root / f"{root.name}.mp4", frames, fps=25, macro_block_size=1, quality=10)
+    masks = np.stack([person(rng) for _ in range(mask_n)]).astype(np.uint8)
+    with h5py.File(root / "masks.hdf5", "w") as f:
+        f.create_dataset("masks", data=masks)
+    pose = rng.normal(size=(pose_n, 72))
+    trans = rng.normal(size=(pose_n, 3))
+    betas = rng.normal(size=10)
+    with h5py.File(root / "reconstructed_poses.hdf5", "w") as f:
+        f.create_dataset("pose", data=pose)
+        f.create_dataset("trans", data=trans)
+        f.create_dataset("betas", data=betas)
+    camera = {
+        "camera_f": np.array([30.0, 31.0]),
+        "camera_c": np.array([12.2, 7.9]),
+        "camera_k": np.array(distortion, np.float64),
+        "camera_rt": np.array([0.05, -0.1, 0.02]),
+        "camera_t": np.array([0.1, 0.2, 2.5]),
+        "width": W,
+        "height": H,
+    }
+    with open(root / "camera.pkl", "wb") as f:
+        pickle.dump(camera, f, protocol=2)
+    consensus_betas = rng.normal(size=10)
+    if consensus:
+        with open(root / "consensus.pkl", "wb") as f:
+            pickle.dump({"betas": consensus_betas, "v_personal": np.zeros((6890, 3))}, f, protocol=2)
+    return {"masks": masks, "pose": pose, "trans": trans, "betas": betas, "camera": camera,
+            "consensus_betas": consensus_betas}  # fmt: skip

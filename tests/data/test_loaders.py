@@ -171,7 +171,7 @@ def test_frames_folder_bad_inputs(tmp_path):
     root = tmp_path / "mine"
     truth = frames_folder(root)
     found = _problems(root)
-    assert found == ["cameras.npz: file is missing: give cameras.npz or pass fov_deg"]
+    assert found == ["cameras.npz: file is missing: give cameras.npz or pass fov_deg or focal_px (--fov, --focal)"]
     parsing = np.full((H, W), 42, np.uint8)
     png(root / "priors" / "parsing" / f"{truth['stems'][0]}.png", parsing)
     (root / "priors" / "parsing" / "labels.json").write_text(json.dumps({"0": "background", "1": "body"}))
