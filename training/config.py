@@ -62,7 +62,7 @@ class DataConfig:
         _positive("data.window_seconds", self.window_seconds)
         if self.fov_deg is not None:
             _positive("data.fov_deg", self.fov_deg)
-            _require(self.fov_deg < 180, f"data.fov_deg: expected a field of view below 180 degrees, got {self.fov_deg}")
+            _require(self.fov_deg < 180, f"data.fov_deg: expected a field of view below 180°, got {self.fov_deg}")
         if self.focal_px is not None:
             _positive("data.focal_px", self.focal_px)
         _require(

@@ -16,7 +16,15 @@
 Importing this package is cheap: Warp kernels compile on first use.
 """
 
-from .cameras import CameraPath, camera_center, camera_path, intrinsics_from_focal, intrinsics_from_fov, look_at, novel_view_cameras
+from .cameras import (
+    CameraPath,
+    camera_center,
+    camera_path,
+    intrinsics_from_focal,
+    intrinsics_from_fov,
+    look_at,
+    novel_view_cameras,
+)
 from .contact_sheet import contact_sheet
 from .default_subject import (
     SUBJECT_PRESETS,

@@ -41,8 +41,10 @@ def _naming(root: Path) -> str | None:
     masks = sorted((root / "masks").glob("*"))
     if not images:
         return None
-    if masks and all(re.fullmatch(r"image_\d+\.png", p.name) for p in images) and all(
-        re.fullmatch(r"mask_\d+\.(npy|png)", p.name) for p in masks
+    if (
+        masks
+        and all(re.fullmatch(r"image_\d+\.png", p.name) for p in images)
+        and all(re.fullmatch(r"mask_\d+\.(npy|png)", p.name) for p in masks)
     ):
         return "peoplesnapshot"
     stems = {p.stem for p in masks if p.suffix in (".png", ".npy")}
@@ -95,7 +97,8 @@ def detect_format(path: str | Path) -> str:
     problems = Problems(root)
     problems.add(root, "format", "no known layout: expected subject.json (monocloth), sparse/ + segmentations/ "
                  "(NeuMan), render/cameras.npz (X-Humans), camera.pkl + masks.hdf5 + reconstructed_poses.hdf5 + "
-                 "<name>.mp4 (PeopleSnapshot) or images/ (InstantAvatar's PeopleSnapshot, a folder of frames)")  # fmt: skip
+                 "<name>.mp4 (PeopleSnapshot) or images/ (InstantAvatar's PeopleSnapshot, a folder of "
+                 "frames)")  # fmt: skip
     problems.raise_if_any()
     raise AssertionError("unreachable")
 

@@ -240,7 +240,9 @@ def read_release(root: Path, problems: Problems, *, stride: int, max_frames: int
             return None
         try:
             if tuple(meta["size"]) != (w, h):
-                problems.add(video, "", f"expected frames of {w}×{h} (camera.pkl), got {meta['size'][0]}×{meta['size'][1]}")
+                problems.add(
+                    video, "", f"expected frames of {w}×{h} (camera.pkl), got {meta['size'][0]}×{meta['size'][1]}"
+                )
                 return None
             counts = {video.name: int(video_frames), "masks.hdf5": int(masks_ds.shape[0]),
                       "reconstructed_poses.hdf5": int(poses[0]["transl"].shape[0])}  # fmt: skip
