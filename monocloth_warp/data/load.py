@@ -53,7 +53,8 @@ def _naming(root: Path) -> str | None:
 
 def _frames_or_instantavatar(root: Path) -> str:
     """A folder of frames or PeopleSnapshot in InstantAvatar's layout, told apart by what cameras.npz holds
-    (intrinsic/extrinsic/height/width or K/viewmats) and by the file names; both must agree when both tell."""
+    (intrinsic/extrinsic/height/width or K/viewmats) and by the file names: either may decide alone, the
+    names break a tie of cameras.npz holding both, and the two must not disagree."""
     cam = root / "cameras.npz"
     by_names = _naming(root)
     if not cam.is_file():
@@ -61,10 +62,10 @@ def _frames_or_instantavatar(root: Path) -> str:
     keys = _npz_keys(cam)
     by_cameras = {"peoplesnapshot"} if {"intrinsic", "extrinsic"} <= keys else set()
     by_cameras |= {"frames"} if "K" in keys else set()
-    if len(by_cameras) == 1 and by_names in (None, *by_cameras):
-        return by_cameras.pop()
-    if not by_cameras and by_names is not None:
+    if by_names in by_cameras or (not by_cameras and by_names is not None):
         return by_names
+    if len(by_cameras) == 1 and by_names is None:
+        return by_cameras.pop()
     problems = Problems(root)
     names = {"peoplesnapshot": "InstantAvatar's (image_0000.png, mask_0000.npy)", "frames": "a frames folder's "
              "(masks/<stem> for images/<stem>)", None: "neither layout's"}[by_names]  # fmt: skip

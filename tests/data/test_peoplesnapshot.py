@@ -227,7 +227,7 @@ def test_detect_instantavatar_and_original(tmp_path):
 @pytest.mark.parametrize(
     ("arrays", "names"),
     [
-        ({"K": np.eye(3), "intrinsic": np.eye(3), "extrinsic": np.eye(4)}, "a frames folder's"),  # both kinds
+        ({"K": np.eye(3), "intrinsic": np.eye(3), "extrinsic": np.eye(4)}, "neither layout's"),  # both kinds
         ({"intrinsic": np.eye(3), "extrinsic": np.eye(4), "height": H, "width": W}, "a frames folder's"),  # clash
         ({"viewmats": np.eye(4)}, "neither layout's"),  # neither kind, and names of neither
     ],
@@ -235,11 +235,19 @@ def test_detect_instantavatar_and_original(tmp_path):
 def test_detect_ambiguous(tmp_path, arrays, names):
     root = _frames_with_cameras(tmp_path / "mine", **arrays)
     if names == "neither layout's":
-        (root / "masks" / "f001.png").unlink()
+        (root / "masks" / "f001.png").unlink()  # names that decide nothing
     with pytest.raises(SubjectError) as info:
         detect_format(root)
     (problem,) = info.value.problems
     assert str(problem).startswith("cameras.npz [format]: ambiguous layout: cameras.npz holds")
     assert f"the file names are {names}" in str(problem) and "pass format='peoplesnapshot' or 'frames'" in str(problem)
-    if "K" in arrays:
-        assert load_subject(root, format="frames").source == "frames"  # format= settles it
+
+
+def test_detect_names_break_a_tie_of_cameras(tmp_path):
+    both = {"K": np.array([[25.0, 0, 12], [0, 25, 8], [0, 0, 1]]), "intrinsic": np.eye(3), "extrinsic": np.eye(4)}
+    root = _frames_with_cameras(tmp_path / "mine", **both)
+    assert detect_format(root) == "frames"
+    (root / "masks" / "f001.png").unlink()
+    with pytest.raises(SubjectError, match="ambiguous layout"):
+        load_subject(root)
+    assert _problems(root, format="frames") == ["masks/f001.png [mask]: file is missing (looked for .png and .npy)"]
