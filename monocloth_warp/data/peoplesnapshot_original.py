@@ -204,7 +204,9 @@ def _consensus(root: Path, problems: Problems) -> list[float] | None:
 
 def _frame_counts(counts: dict[str, int], problems: Problems, root: Path) -> int:
     n = min(counts.values())
-    if max(counts.values()) - n > FRAME_COUNT_TOLERANCE:
+    if n == 0:
+        problems.add(root, "frames", f"no frames ({', '.join(f'{k} {v}' for k, v in counts.items())})")
+    elif max(counts.values()) - n > FRAME_COUNT_TOLERANCE:
         listed = ", ".join(f"{name} {count}" for name, count in counts.items())
         problems.add(root, "frames", f"the video, masks and poses differ by more than {FRAME_COUNT_TOLERANCE} "
                      f"frames ({listed}): not the same recording")  # fmt: skip
