@@ -10,13 +10,13 @@ from __future__ import annotations
 
 import dataclasses
 import os
-from collections.abc import Callable, Mapping
+from collections.abc import Callable, Mapping, Sequence
 from pathlib import Path
 
 import numpy as np
 import torch
 
-from . import anny_model, cache, smplx_model
+from . import anny_model, cache, smpl_family, smpl_model, smplx_model
 from .base import BodyModel, ShapeSpace
 from .rig import BodyData, ShapeBasis
 from .template import CanonicalPose, build_assets
@@ -58,34 +58,48 @@ def load_body_model(
     num_betas: int = 10,
     flame_vertex_ids: str | None = None,
     mano_vertex_ids: str | None = None,
+    betas: Sequence[float] | np.ndarray | torch.Tensor | None = None,
 ) -> BodyModel:
     """Load a body model (see :class:`~monocloth_warp.body.base.BodyModel`).
 
     Args:
-        name: ``"anny"`` (default, embedded) or ``"smplx"`` (from the user's model files).
+        name: ``"anny"`` (default, embedded), ``"smpl"`` or ``"smplx"`` (from the user's model files).
         device, dtype: where the model's tensors live and their float type (float32 or float64).
         canonical, upsample_vertices, max_influences: :class:`TemplateOptions`.
         phenotype: Anny only — phenotype values by name (gender, age, muscle, weight, height,
             proportions; each in [0, 1], 0.5 when omitted) the templates are built at.
-        model_path: SMPL-X only — the ``SMPLX_{GENDER}.npz`` file or its folder (default:
-            ``$MONOCLOTH_SMPLX_DIR``).
-        gender, num_betas: SMPL-X only — which model file and how many shape coefficients.
+        model_path: SMPL / SMPL-X — the model file or its folder (default: ``$MONOCLOTH_SMPL_DIR``
+            for SMPL, :mod:`~monocloth_warp.body.smpl_model`; ``$MONOCLOTH_SMPLX_DIR`` for SMPL-X,
+            ``SMPLX_{GENDER}.npz``).
+        gender, num_betas: SMPL / SMPL-X — which model file and how many shape coefficients.
         flame_vertex_ids, mano_vertex_ids: SMPL-X only — correspondence files, if not next to the model.
+        betas: SMPL / SMPL-X — the shape (at most ``num_betas`` values, zero-padded; None: the mean
+            shape) the rig and templates are built at, as Anny's phenotype is; it becomes
+            ``default_shape``.
     """
     options = TemplateOptions(CanonicalPose.parse(canonical), int(upsample_vertices), int(max_influences))
     if name == "anny":
         if model_path is not None or flame_vertex_ids is not None or mano_vertex_ids is not None:
-            raise ValueError("model_path / flame_vertex_ids / mano_vertex_ids apply to name='smplx' only")
+            raise ValueError("model_path / flame_vertex_ids / mano_vertex_ids apply to name='smpl' or 'smplx' only")
+        if betas is not None:
+            raise ValueError("betas apply to name='smpl' or 'smplx' only (Anny shapes are phenotypes)")
         data, assets, space = _load_anny(anny_model.phenotype_vector(phenotype), options)
-    elif name == "smplx":
+    elif name in ("smpl", "smplx"):
         if phenotype is not None:
-            raise ValueError("phenotype applies to name='anny' only (SMPL-X shapes are betas)")
-        model_file = smplx_model.find_model_file(model_path, gender)
-        data, assets, space = _load_smplx(
-            model_file, gender, int(num_betas), flame_vertex_ids, mano_vertex_ids, options
-        )
+            raise ValueError(f"phenotype applies to name='anny' only ({name} shapes are betas)")
+        shape = smpl_family.betas_vector(_numpy(betas), int(num_betas), f"num_betas={num_betas}")
+        if name == "smpl":
+            if flame_vertex_ids is not None or mano_vertex_ids is not None:
+                raise ValueError("flame_vertex_ids / mano_vertex_ids apply to name='smplx' only")
+            model_file = smpl_model.find_model_file(model_path, gender)
+            data, assets, space = _load_smpl(model_file, gender, int(num_betas), shape, options)
+        else:
+            model_file = smplx_model.find_model_file(model_path, gender)
+            data, assets, space = _load_smplx(
+                model_file, gender, int(num_betas), flame_vertex_ids, mano_vertex_ids, shape, options
+            )
     else:
-        raise ValueError(f"name: expected 'anny' or 'smplx', got {name!r}")
+        raise ValueError(f"name: expected 'anny', 'smpl' or 'smplx', got {name!r}")
     return BodyModel(data, assets, space, device=device, dtype=dtype)
 
 
@@ -162,29 +176,50 @@ def _load_anny(phenotype: np.ndarray, options: TemplateOptions) -> tuple[BodyDat
     return data, assets, space
 
 
+def _load_smpl(
+    model_file: Path, gender: str, num_betas: int, betas: np.ndarray, options: TemplateOptions
+) -> tuple[BodyData, dict, ShapeSpace]:
+    # Files are keyed on their identity and modification time: hashing a large model file on
+    # every load would cost more than the cache saves.
+    source = {"model": "smpl", "version": smpl_family.smplx_version(), "gender": gender, "num_betas": num_betas}
+    source["file"] = _file_identity(model_file)
+    data, assets, load_basis = _cached_model(
+        "smpl",
+        {**source, "betas": betas.tolist()},
+        source,
+        lambda: smpl_model.build_smpl(model_file, gender, num_betas, betas),
+        options,
+    )
+    return data, assets, ShapeSpace(data.shape_names, data.default_shape, None, load_basis, _linear_coefficients)
+
+
 def _load_smplx(
     model_file: Path,
     gender: str,
     num_betas: int,
     flame_vertex_ids: str | None,
     mano_vertex_ids: str | None,
+    betas: np.ndarray,
     options: TemplateOptions,
 ) -> tuple[BodyData, dict, ShapeSpace]:
     flame_file, mano_file = smplx_model.find_correspondences(model_file, flame_vertex_ids, mano_vertex_ids)
-    # Files are keyed on their identity and modification time: hashing a large model file on
-    # every load would cost more than the cache saves.
-    source = {"model": "smplx", "version": smplx_model.smplx_version(), "gender": gender, "num_betas": num_betas}
+    source = {"model": "smplx", "version": smpl_family.smplx_version(), "gender": gender, "num_betas": num_betas}
     source["file"] = _file_identity(model_file)
     correspondences = {"flame": _file_identity(flame_file), "mano": _file_identity(mano_file)}
     data, assets, load_basis = _cached_model(
         "smplx",
-        {**source, **correspondences},
+        {**source, **correspondences, "betas": betas.tolist()},
         source,
-        lambda: smplx_model.build_smplx(model_file, gender, num_betas, flame_file, mano_file),
+        lambda: smplx_model.build_smplx(model_file, gender, num_betas, flame_file, mano_file, betas),
         options,
     )
-    space = ShapeSpace(data.shape_names, data.default_shape, None, load_basis, _linear_coefficients)
-    return data, assets, space
+    return data, assets, ShapeSpace(data.shape_names, data.default_shape, None, load_basis, _linear_coefficients)
+
+
+def _numpy(values: Sequence[float] | np.ndarray | torch.Tensor | None) -> np.ndarray | None:
+    if isinstance(values, torch.Tensor):
+        return values.detach().cpu().double().numpy()
+    return None if values is None else np.asarray(values, dtype=np.float64)
 
 
 def _file_identity(path: Path | None) -> list | None:

@@ -17,7 +17,6 @@ head, jaw and eye joints). The face is the front of the head in either case.
 
 from __future__ import annotations
 
-import importlib.metadata
 import os
 import pickle
 from pathlib import Path
@@ -25,8 +24,8 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from . import parts
-from .rig import SEMANTIC_JOINTS, BodyData, ShapeBasis
+from . import parts, smpl_family
+from .rig import BodyData, ShapeBasis
 
 SMPLX_URL = "https://smpl-x.is.tue.mpg.de"
 ENV_DIR = "MONOCLOTH_SMPLX_DIR"
@@ -77,20 +76,11 @@ def _where_to_get(expected: str) -> str:
 
 def find_model_file(model_path: str | os.PathLike | None, gender: str) -> Path:
     """The SMPL-X ``.npz`` to read, from ``model_path`` or ``$MONOCLOTH_SMPLX_DIR``."""
-    if gender not in ("neutral", "male", "female"):
-        raise ValueError(f"gender: expected 'neutral', 'male' or 'female', got {gender!r}")
+    smpl_family.check_gender(gender)
     filename = f"SMPLX_{gender.upper()}.npz"
-    given = model_path if model_path is not None else os.environ.get(ENV_DIR)
-    if not given:
-        raise SmplxFileError(_where_to_get(f"No SMPL-X model given: expected {filename} via model_path or ${ENV_DIR}"))
-    root = Path(given).expanduser()
-    if root.is_file():
-        return root
-    candidates = [root / filename, root / "smplx" / filename]
-    for path in candidates:
-        if path.is_file():
-            return path
-    raise SmplxFileError(_where_to_get(f"SMPL-X model file not found: expected {' or '.join(map(str, candidates))}"))
+    return smpl_family.find_file(
+        model_path, "SMPL-X", ENV_DIR, [filename], "smplx", lambda message: SmplxFileError(_where_to_get(message))
+    )
 
 
 def validate_model_file(path: Path) -> None:
@@ -102,32 +92,7 @@ def validate_model_file(path: Path) -> None:
     except (OSError, ValueError) as err:
         message = f"{path} is not a readable .npz file ({err}); expected an SMPL-X model"
         raise SmplxFileError(_where_to_get(message)) from err
-    missing = sorted(set(_REQUIRED) - set(arrays))
-    if missing:
-        raise SmplxFileError(_where_to_get(f"{path} lacks the SMPL-X arrays {missing}; expected an SMPLX_*.npz model"))
-    sizes: dict[str, int] = {}
-    for key, spec in _REQUIRED.items():
-        shape = arrays[key].shape
-        ok = len(shape) == len(spec)
-        for want, got in zip(spec, shape, strict=False):
-            if isinstance(want, int):
-                ok &= got == want
-            elif isinstance(want, str):
-                ok &= sizes.setdefault(want, got) == got
-        if not ok:
-            raise SmplxFileError(
-                f"{path}: array {key!r} has shape {list(shape)}, expected {list(spec)} (SMPL-X layout)"
-            )
-    faces = arrays["f"]
-    if faces.min() < 0 or faces.max() >= sizes["V"]:
-        raise SmplxFileError(f"{path}: array 'f' indexes vertices outside [0, {sizes['V']})")
-
-
-def _sparse_weights(dense: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Every non-zero weight of ``[V, J]`` as ``[V, K]`` indices / weights, K the most per vertex."""
-    k = max(1, int((dense > 0).sum(1).max()))
-    order = np.argsort(-dense, axis=1, kind="stable")[:, :k]
-    return order.astype(np.int64), np.take_along_axis(dense, order, axis=1)
+    smpl_family.check_arrays(path, arrays, _REQUIRED, "SMPL-X", SmplxFileError)
 
 
 def find_correspondences(
@@ -165,11 +130,13 @@ def build_smplx(
     num_betas: int,
     flame_file: Path | None = None,
     mano_file: Path | None = None,
+    betas: np.ndarray | None = None,
 ) -> tuple[BodyData, ShapeBasis]:
     """The rig and shape basis of an SMPL-X model file, read through ``smplx.SMPLX``.
 
     ``flame_file`` / ``mano_file``: correspondence files (:func:`find_correspondences`), or None to
-    derive the head and hands from the skinning weights.
+    derive the head and hands from the skinning weights. ``betas``: the shape the rig is built at
+    (zero-padded; None: the mean shape).
     """
     import smplx
 
@@ -183,57 +150,30 @@ def build_smplx(
         flat_hand_mean=True,
         dtype=torch.float64,
     )
-    v_template = model.v_template.numpy()
-    regressor = model.J_regressor.numpy()
-    dense = model.lbs_weights.numpy()
-    parents = model.parents.numpy().astype(np.int64)
-    faces = np.asarray(model.faces, dtype=np.int64)
-    skin_indices, skin_weights = _sparse_weights(dense)
-    num_verts = len(v_template)
+    betas = smpl_family.betas_vector(betas, model.num_betas, str(model_file))
 
-    if mano_file is not None:
-        with open(mano_file, "rb") as f:
-            mano = pickle.load(f, encoding="latin1")
-        if not isinstance(mano, dict) or not {"left_hand", "right_hand"} <= set(mano):
-            raise SmplxFileError(f"{mano_file}: expected a dict with 'left_hand' and 'right_hand' vertex ids")
-        left, right = (_id_mask(mano[k], num_verts, mano_file) for k in ("left_hand", "right_hand"))
-    else:
-        left, right = (
-            parts.region_from_weights(skin_indices, skin_weights, SMPLX_JOINTS, _HAND_JOINTS[side])
-            for side in ("left", "right")
-        )
-    if flame_file is not None:
-        head = _id_mask(np.load(flame_file), num_verts, flame_file)
-    else:
-        head = parts.region_from_weights(skin_indices, skin_weights, SMPLX_JOINTS, _HEAD_JOINTS)
-    face = parts.front_of_head(v_template, head) & ~left & ~right
+    def part_labels(rest_verts: np.ndarray, skin_indices: np.ndarray, skin_weights: np.ndarray) -> np.ndarray:
+        num_verts = len(rest_verts)
+        if mano_file is not None:
+            with open(mano_file, "rb") as f:
+                mano = pickle.load(f, encoding="latin1")
+            if not isinstance(mano, dict) or not {"left_hand", "right_hand"} <= set(mano):
+                raise SmplxFileError(f"{mano_file}: expected a dict with 'left_hand' and 'right_hand' vertex ids")
+            left, right = (_id_mask(mano[k], num_verts, mano_file) for k in ("left_hand", "right_hand"))
+        else:
+            left, right = (
+                parts.region_from_weights(skin_indices, skin_weights, SMPLX_JOINTS, _HAND_JOINTS[side])
+                for side in ("left", "right")
+            )
+        if flame_file is not None:
+            head = _id_mask(np.load(flame_file), num_verts, flame_file)
+        else:
+            head = parts.region_from_weights(skin_indices, skin_weights, SMPLX_JOINTS, _HEAD_JOINTS)
+        face = parts.front_of_head(rest_verts, head) & ~left & ~right
+        return parts.compose_labels(num_verts, face, left, right)
 
-    shapedirs = model.shapedirs.numpy()  # [V, 3, C]
-    vert_dirs = np.moveaxis(shapedirs, -1, 0)
-    data = BodyData(
-        name="smplx",
-        source=f"smplx {smplx_version()} file {model_file.resolve()} ({gender}, {num_betas} betas)",
-        joint_names=SMPLX_JOINTS,
-        parents=tuple(int(p) for p in parents),
-        rest_verts=v_template,
-        rest_joints=regressor @ v_template,
-        faces=faces,
-        skin_indices=skin_indices,
-        skin_weights=skin_weights,
-        part_labels=parts.compose_labels(num_verts, face, left, right),
-        semantic_joints={name: (name, name) for name in SEMANTIC_JOINTS},
-        shape_names=tuple(f"beta{i}" for i in range(vert_dirs.shape[0])),
-        default_shape=np.zeros(vert_dirs.shape[0]),
-        shape_bounds=None,
-    )
-    basis = ShapeBasis(
-        vert_dirs=vert_dirs,
-        joint_dirs=np.einsum("jv,cvx->cjx", regressor, vert_dirs),
-        base_verts=v_template,
-        base_joints=regressor @ v_template,
-    )
-    return data, basis
+    source = f"smplx {smplx_version()} file {model_file.resolve()} ({gender}, {model.num_betas} betas)"
+    return smpl_family.rig_and_basis(model, "smplx", source, SMPLX_JOINTS, part_labels, betas)
 
 
-def smplx_version() -> str:
-    return importlib.metadata.version("smplx")
+smplx_version = smpl_family.smplx_version
