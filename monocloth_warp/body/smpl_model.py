@@ -20,6 +20,8 @@ are not applied (:mod:`~monocloth_warp.body.smpl_family`). Parts come from the s
 
 from __future__ import annotations
 
+import contextlib
+import io
 import os
 import pickle
 from pathlib import Path
@@ -122,8 +124,12 @@ def _multiarray(name: str):
     return getattr(multiarray, name)
 
 
+class _Refused(pickle.UnpicklingError):
+    """A class the SMPL pickle names but :class:`_SmplUnpickler` does not resolve."""
+
+
 _BUILTINS = frozenset(
-    [("copyreg", "_reconstructor"), ("copy_reg", "_reconstructor")]
+    [("copyreg", "_reconstructor"), ("copy_reg", "_reconstructor"), ("_codecs", "encode")]
     + [(m, n) for m in ("builtins", "__builtin__") for n in ("object", "set", "frozenset")]
 )
 
@@ -132,7 +138,8 @@ class _SmplUnpickler(pickle.Unpickler):
     """Resolves only the classes a SMPL model pickle holds; anything else is refused.
 
     Python-2 pickles name ``copy_reg`` / ``__builtin__`` and ``numpy.core``; they reach
-    :meth:`find_class` under those names.
+    :meth:`find_class` under those names. ``_codecs.encode`` is how Python 3 pickles bytes at
+    protocol 2 (an array's buffer).
     """
 
     def find_class(self, module: str, name: str):
@@ -146,7 +153,7 @@ class _SmplUnpickler(pickle.Unpickler):
             return _multiarray(name)
         if (module, name) in _BUILTINS:
             return super().find_class(module, name)
-        raise pickle.UnpicklingError(f"{module}.{name}")
+        raise _Refused(f"{module}.{name}")
 
 
 def read_pickle(path: Path) -> dict[str, np.ndarray]:
@@ -158,11 +165,11 @@ def read_pickle(path: Path) -> dict[str, np.ndarray]:
     try:
         with open(path, "rb") as f:
             raw = _SmplUnpickler(f, encoding="latin1").load()
-    except pickle.UnpicklingError as err:
+    except _Refused as err:
         raise SmplFileError(
             f"{path}: the pickle holds {err}, which is not part of a SMPL model; refusing to load it"
         ) from err
-    except (OSError, EOFError, ValueError, TypeError, AttributeError) as err:
+    except (pickle.UnpicklingError, OSError, EOFError, ValueError, TypeError, AttributeError) as err:
         raise SmplFileError(_where_to_get(f"{path} is not a readable SMPL pickle ({err})")) from err
     if not isinstance(raw, dict):
         raise SmplFileError(f"{path}: expected a pickled dict of SMPL arrays, got {type(raw).__name__}")
@@ -200,9 +207,10 @@ def build_smpl(
     from smplx.utils import Struct
 
     arrays = read_model_file(model_file)
-    model = smplx.SMPL(
-        model_path=str(model_file), data_struct=Struct(**arrays), num_betas=num_betas, dtype=torch.float64
-    )
+    with contextlib.redirect_stdout(io.StringIO()):  # smplx prints a warning for 10-beta files
+        model = smplx.SMPL(
+            model_path=str(model_file), data_struct=Struct(**arrays), num_betas=num_betas, dtype=torch.float64
+        )
     betas = smpl_family.betas_vector(betas, model.num_betas, str(model_file))
 
     def part_labels(rest_verts: np.ndarray, skin_indices: np.ndarray, skin_weights: np.ndarray) -> np.ndarray:

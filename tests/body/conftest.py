@@ -1,12 +1,15 @@
-"""Body-model fixtures: a tiny synthetic SMPL-X model file (the Anny fixtures are in ``tests/conftest.py``)."""
+"""Body-model fixtures: tiny synthetic SMPL and SMPL-X model files (the Anny fixtures are in ``tests/conftest.py``)."""
 
 from __future__ import annotations
 
 import pickle
+import sys
+import types
 from pathlib import Path
 
 import numpy as np
 import pytest
+import scipy.sparse as sp
 
 # ---------------------------------------------------------------------------------------- SMPL-X
 
@@ -47,42 +50,46 @@ def synthetic_smplx_joints() -> np.ndarray:
     return joints
 
 
-def write_synthetic_smplx(path: Path, seed: int = 0) -> dict[str, np.ndarray]:
-    """Write a tiny model in the SMPL-X ``.npz`` layout: an octahedron of vertices per joint.
-
-    Each cluster is skinned 0.7 to its joint and 0.3 to the parent, the joint regressor averages
-    the cluster (so joints are the cluster centres), the shape space has 10 betas + 10 expressions
-    of smooth random offsets, and pose correctives are zero.
-    """
+def _octahedra(joints: np.ndarray, parents: list[int], head: int, seed: int, num_shapes: int) -> dict[str, np.ndarray]:
+    """An octahedron of vertices per joint, skinned 0.7 to its joint and 0.3 to the parent; the joint
+    regressor averages each cluster (so joints are the cluster centres); ``num_shapes`` smooth random
+    shape directions."""
     rng = np.random.default_rng(seed)
-    joints = synthetic_smplx_joints()
+    num_joints = len(joints)
     octa = np.array([[1, 0, 0], [-1, 0, 0], [0, 1, 0], [0, -1, 0], [0, 0, 1], [0, 0, -1]], float)
     octa_faces = np.array([[0, 2, 4], [2, 1, 4], [1, 3, 4], [3, 0, 4], [2, 0, 5], [1, 2, 5], [3, 1, 5], [0, 3, 5]])
-    radius = np.full(55, 0.02)
-    radius[15] = 0.09  # a head big enough to have a front and a back
-    verts, faces, weights = [], [], np.zeros((55 * 6, 55))
-    for j in range(55):
+    radius = np.full(num_joints, 0.02)
+    radius[head] = 0.09  # a head big enough to have a front and a back
+    verts, faces, weights = [], [], np.zeros((num_joints * 6, num_joints))
+    for j in range(num_joints):
         verts.append(joints[j] + radius[j] * octa)
         faces.append(octa_faces + 6 * j)
         rows = slice(6 * j, 6 * j + 6)
         if j == 0:
             weights[rows, 0] = 1.0
         else:
-            weights[rows, j], weights[rows, SMPLX_PARENTS[j]] = 0.7, 0.3
+            weights[rows, j], weights[rows, parents[j]] = 0.7, 0.3
     v_template = np.concatenate(verts)
-    regressor = np.zeros((55, len(v_template)))
-    for j in range(55):
+    regressor = np.zeros((num_joints, len(v_template)))
+    for j in range(num_joints):
         regressor[j, 6 * j : 6 * j + 6] = 1.0 / 6.0
-    centres = rng.normal(size=(20, 3, 3))
-    shapedirs = 0.01 * np.tanh(np.einsum("vx,cxy->vyc", v_template, centres))
-    arrays = {
+    centres = rng.normal(size=(num_shapes, 3, 3))
+    return {
         "v_template": v_template,
         "f": np.concatenate(faces).astype(np.int64),
         "J_regressor": regressor,
-        "kintree_table": np.stack([np.array(SMPLX_PARENTS) % (2**32), np.arange(55)]).astype(np.int64),
+        "kintree_table": np.stack([np.array(parents) % (2**32), np.arange(num_joints)]).astype(np.int64),
         "weights": weights,
-        "shapedirs": shapedirs,
-        "posedirs": np.zeros((len(v_template), 3, 486)),
+        "shapedirs": 0.01 * np.tanh(np.einsum("vx,cxy->vyc", v_template, centres)),
+    }
+
+
+def write_synthetic_smplx(path: Path, seed: int = 0) -> dict[str, np.ndarray]:
+    """Write a tiny model in the SMPL-X ``.npz`` layout (:func:`_octahedra`): 10 betas + 10
+    expressions, zero pose correctives."""
+    arrays = _octahedra(synthetic_smplx_joints(), SMPLX_PARENTS, 15, seed, 20)
+    arrays |= {
+        "posedirs": np.zeros((len(arrays["v_template"]), 3, 486)),
         "hands_componentsl": np.eye(45),
         "hands_componentsr": np.eye(45),
         "hands_meanl": np.zeros(45),
@@ -91,6 +98,65 @@ def write_synthetic_smplx(path: Path, seed: int = 0) -> dict[str, np.ndarray]:
         "lmk_bary_coords": np.full((51, 3), 1.0 / 3.0),
     }
     np.savez(path, **arrays)
+    return arrays
+
+
+# ------------------------------------------------------------------------------------------ SMPL
+
+SMPL_PARENTS = [*SMPLX_PARENTS[:22], 20, 21]
+
+
+def synthetic_smpl_joints() -> np.ndarray:
+    """``[24, 3]``: the SMPL-X stick figure's 22 body joints, then a hand joint beyond each wrist."""
+    body = synthetic_smplx_joints()[:22]
+    return np.concatenate([body, body[[20, 21]] + [[0.08, 0.0, 0.0], [-0.08, 0.0, 0.0]]])
+
+
+class _ChumpyStubs:
+    """Classes named like chumpy's (``chumpy.ch.Ch``), importable only while writing a pickle."""
+
+    def __enter__(self):
+        self.modules = {name: types.ModuleType(name) for name in ("chumpy", "chumpy.ch")}
+        ch = type("Ch", (), {"__module__": "chumpy.ch"})
+        self.modules["chumpy.ch"].Ch = ch
+        self.previous = {name: sys.modules.get(name) for name in self.modules}
+        sys.modules.update(self.modules)
+        return ch
+
+    def __exit__(self, *exc):
+        for name, module in self.previous.items():
+            if module is None:
+                sys.modules.pop(name)
+            else:
+                sys.modules[name] = module
+
+
+def write_synthetic_smpl(path: Path, seed: int = 0, extra: dict | None = None) -> dict[str, np.ndarray]:
+    """Write a tiny model (:func:`_octahedra`, 10 betas, zero pose correctives) in the SMPL layout.
+
+    ``.npz``: plain arrays. ``.pkl``: as the official release, a protocol-2 pickle (Python-2 names)
+    of ``chumpy.ch.Ch`` objects (their ``x`` term holding the array, with chumpy's other state),
+    a ``scipy.sparse`` CSC joint regressor and a few non-array entries; ``extra`` adds entries.
+    """
+    arrays = _octahedra(synthetic_smpl_joints(), SMPL_PARENTS, 15, seed, 10)
+    arrays["posedirs"] = np.zeros((len(arrays["v_template"]), 3, 207))
+    if path.suffix == ".npz":
+        np.savez(path, **arrays)
+        return arrays
+    with _ChumpyStubs() as ch:
+
+        def chumpy(a: np.ndarray):
+            obj = ch()
+            obj.__dict__.update(x=a, _dirty_vars=set(), _itr=None, _depends_on_deps={}, _make_dense=False)
+            return obj
+
+        raw = {k: chumpy(arrays[k]) for k in ("v_template", "shapedirs", "posedirs", "weights")}
+        raw |= {"f": arrays["f"].astype(np.uint32), "kintree_table": arrays["kintree_table"]}
+        raw |= {"J_regressor": sp.csc_matrix(arrays["J_regressor"]), "bs_style": "lbs", "bs_type": "lrotmin"}
+        raw |= {"J": synthetic_smpl_joints(), "vert_sym_idxs": np.arange(len(arrays["v_template"]))}
+        raw |= extra or {}
+        with open(path, "wb") as f:
+            pickle.dump(raw, f, protocol=2)
     return arrays
 
 
@@ -119,3 +185,11 @@ def smplx_cache(tmp_path, monkeypatch):
     """A fresh project cache for one SMPL-X test."""
     monkeypatch.setenv("MONOCLOTH_CACHE_DIR", str(tmp_path / "cache"))
     return tmp_path / "cache"
+
+
+@pytest.fixture(scope="session")
+def smpl_dir(tmp_path_factory) -> Path:
+    """A folder holding a synthetic, chumpy-style ``SMPL_NEUTRAL.pkl``."""
+    folder = tmp_path_factory.mktemp("smpl")
+    write_synthetic_smpl(folder / "SMPL_NEUTRAL.pkl")
+    return folder

@@ -155,3 +155,24 @@ def test_malformed_files(tmp_path, smplx_cache):
     with pytest.raises(SmplxFileError, match="correspondence file not found"):
         write_synthetic_smplx(path)
         load_body_model("smplx", model_path=tmp_path, flame_vertex_ids=str(tmp_path / "missing.npy"))
+
+
+def test_betas_baked_into_templates(smplx_dir, smplx_cache):
+    """betas=: canonical='rest' poses smplx's own LBS at those betas without a shape argument; the
+    star templates equal the model's re-posing of that shape (base and upsampled)."""
+    reference = smplx.SMPLX(model_path=str(smplx_dir / "SMPLX_NEUTRAL.npz"), use_pca=False, dtype=torch.float64)
+    rotvec, _, transl = _random(2, seed=3)
+    betas = torch.linspace(2.0, -1.0, 10, dtype=torch.float64)
+    body = _load(smplx_dir, canonical="rest", betas=betas.tolist())
+    torch.testing.assert_close(body.default_shape, betas)
+    pose = roma.rotvec_to_rotmat(rotvec)
+    args = (reference.v_template, reference.shapedirs, reference.posedirs, reference.J_regressor)
+    expected, _ = lbs(betas.expand(2, -1), pose, *args, reference.parents, reference.lbs_weights, pose2rot=False)
+    torch.testing.assert_close(body.forward(pose, transl=transl).verts, expected + transl[:, None], atol=1e-10, rtol=0)
+    shaped = load_body_model("smplx", model_path=smplx_dir, dtype=torch.float64, upsample_vertices=600, betas=betas)
+    for upsampled, tpl in ((False, shaped.template), (True, shaped.upsampled)):
+        torch.testing.assert_close(tpl.verts, shaped.canonical_verts(betas[None], upsampled=upsampled)[0])
+    mean = load_body_model("smplx", model_path=smplx_dir, dtype=torch.float64, upsample_vertices=600)
+    assert not torch.allclose(shaped.template.verts, mean.template.verts)
+    with pytest.raises(ValueError, match=r"betas: 12 values, but num_betas=10 has 10 shape coefficients"):
+        _load(smplx_dir, betas=np.ones(12))
