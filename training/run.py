@@ -47,10 +47,12 @@ class FitResult:
 def body_for_subject(subject, device: torch.device | str = "cpu"):
     """The body model a subject's poses are for, and the ``load_body_model`` options that rebuild it.
 
-    Anny subjects carry their phenotype (``body.shape["phenotype"]``, in Anny's order), which is
-    baked into the canonical template. SMPL-X subjects need the user's model files
-    (``$MONOCLOTH_SMPLX_DIR``); their betas are not applied yet (the canonical template is SMPL-X's
-    mean shape), so a subject with non-zero betas is refused rather than fitted with the wrong skeleton.
+    Anny subjects carry their phenotype (``body.shape["phenotype"]``, in Anny's order), SMPL and
+    SMPL-X subjects their betas (``body.shape["betas"]``); either is baked into the canonical
+    template. SMPL and SMPL-X need the user's model files, found through ``$MONOCLOTH_SMPL_DIR`` /
+    ``$MONOCLOTH_SMPLX_DIR`` (machine-local paths, so environment variables rather than fit options);
+    without them the ``SmplFileError`` / ``SmplxFileError`` (``FileNotFoundError``) of
+    :func:`~monocloth_warp.body.load_body_model` propagates.
     """
     from monocloth_warp.body import load_body_model
     from monocloth_warp.body.anny_model import PHENOTYPES
@@ -66,18 +68,19 @@ def body_for_subject(subject, device: torch.device | str = "cpu"):
                     f"expected {len(PHENOTYPES)} ({', '.join(PHENOTYPES)})"
                 )
             options["phenotype"] = dict(zip(PHENOTYPES, values, strict=True))
-    elif model == "smplx":
-        betas = subject.body.shape.get("betas")
-        if betas is not None and bool(torch.as_tensor(betas).abs().max() > 1e-6):
-            raise UserError(
-                f"subject {subject.name!r}: SMPL-X betas are not supported by the fit yet "
-                "(only the mean shape); see the README's limitations"
-            )
+    elif model in ("smpl", "smplx"):
         options = {"gender": subject.body.gender}
-        if os.environ.get("MONOCLOTH_SMPLX_DIR"):
-            options["model_path"] = os.environ["MONOCLOTH_SMPLX_DIR"]
+        betas = subject.body.shape.get("betas")
+        if betas is not None:
+            values = torch.as_tensor(betas, dtype=torch.float64).reshape(-1)
+            if not bool(torch.isfinite(values).all()):
+                raise UserError(f"subject {subject.name!r}: body.shape.betas has NaN or infinite values")
+            options |= {"betas": values.tolist(), "num_betas": max(10, len(values))}
+        env = "MONOCLOTH_SMPL_DIR" if model == "smpl" else "MONOCLOTH_SMPLX_DIR"
+        if os.environ.get(env):
+            options["model_path"] = os.environ[env]
     else:
-        raise UserError(f"subject {subject.name!r}: unknown body model {model!r}; expected 'anny' or 'smplx'")
+        raise UserError(f"subject {subject.name!r}: unknown body model {model!r}; expected 'anny', 'smpl' or 'smplx'")
     return load_body_model(model, device=device, **options), options
 
 

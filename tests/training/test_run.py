@@ -100,12 +100,13 @@ def test_body_for_subject_uses_the_phenotype(tiny_subject, monkeypatch):
     monkeypatch.setattr("monocloth_warp.body.load_body_model", fake_load)
     body, options = body_for_subject(shaped)
     assert body == "body" and calls["name"] == "anny" and options["phenotype"]["height"] == pytest.approx(0.1)
-    with pytest.raises(UserError, match="unknown body model 'mano'"):
+    with pytest.raises(UserError, match="unknown body model 'mano'; expected 'anny', 'smpl' or 'smplx'"):
         body_for_subject(dataclasses.replace(tiny_subject, body=Body("mano", {})))
     with pytest.raises(UserError, match="phenotype has 2 values"):
         body_for_subject(dataclasses.replace(tiny_subject, body=Body("anny", {"phenotype": torch.ones(2)})))
-    with pytest.raises(UserError, match="SMPL-X betas are not supported"):
-        body_for_subject(dataclasses.replace(tiny_subject, body=Body("smplx", {"betas": torch.ones(10)})))
+    # SMPL-X (and SMPL) betas are baked into the template like the phenotype (tests/training/test_smpl_subjects.py).
+    body_for_subject(dataclasses.replace(tiny_subject, body=Body("smplx", {"betas": torch.ones(10)})))
+    assert calls["name"] == "smplx" and calls["betas"] == [1.0] * 10
 
 
 def test_fit_command_tensorboard(tiny_subject, tmp_path):
