@@ -1,7 +1,7 @@
-"""Body models for the avatar: Anny (default, embedded) and SMPL-X (from the user's files).
+"""Body models for the avatar: Anny (default, embedded), SMPL and SMPL-X (from the user's files).
 
     from monocloth_warp.body import load_body_model
-    body = load_body_model("anny")                       # or load_body_model("smplx", model_path=...)
+    body = load_body_model("anny")                       # or load_body_model("smpl" | "smplx", model_path=...)
     bone_transforms, verts = body.forward(pose, shape, transl)
     body.upsampled.verts, body.upsampled.edges           # ~50k-vertex template for the Gaussians + GCN
 

@@ -1,4 +1,4 @@
-"""``BodyModel``: one interface over every body backend (Anny, SMPL-X).
+"""``BodyModel``: one interface over every body backend (Anny, SMPL, SMPL-X).
 
 A model holds a rig (joints, parents, skinning weights, part labels) and two templates in the
 canonical pose — the base mesh and an upsampled one for the avatar's Gaussians — and poses them:

@@ -59,7 +59,7 @@ class BodyData:
     Arrays are NumPy, float64 / int64. ``V`` vertices, ``F`` triangles, ``J`` joints, ``K`` influences.
 
     Attributes:
-        name: backend name ("anny", "smplx").
+        name: backend name ("anny", "smpl", "smplx").
         source: what the rig was built from (package version, model file and its hash).
         joint_names: ``J`` names; parents: ``J`` parent indices (root first, -1).
         rest_verts ``[V, 3]``, rest_joints ``[J, 3]``: the rest pose (all-identity pose).

@@ -5,9 +5,10 @@ file, or a folder holding it or a ``smplx/`` folder holding it) or set ``$MONOCL
 SMPL-X's own frame is the project's (y up, facing +z, x toward the body's left), its rest pose is
 the T-pose with flat hands, and its 55 joints are :data:`SMPLX_JOINTS`.
 
-Bodies are pure linear blend skinning of the shaped template: SMPL-X's pose-corrective
-blendshapes and facial expressions are not applied (the avatar's Gaussians are skinned the same
-way, so body and avatar agree).
+Bodies are pure linear blend skinning of the shaped template (built at the ``betas`` given to
+:func:`build_smplx`): SMPL-X's pose-corrective blendshapes and facial expressions are not applied
+(the avatar's Gaussians are skinned the same way, so body and avatar agree). What SMPL shares with
+it lives in :mod:`~monocloth_warp.body.smpl_family`.
 
 Parts: hands from the user's ``MANO_SMPLX_vertex_ids.pkl`` and the head from
 ``SMPL-X__FLAME_vertex_ids.npy`` (both from the SMPL-X download page) when found next to the model
