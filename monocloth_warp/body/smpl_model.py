@@ -87,6 +87,8 @@ def find_model_file(model_path: str | os.PathLike | None, gender: str) -> Path:
 class _ChumpyArray:
     """Stands in for a pickled ``chumpy`` object: keeps the array of its ``x`` term."""
 
+    state = None
+
     def __setstate__(self, state) -> None:
         self.state = state[0] if isinstance(state, tuple) else state
 
@@ -100,6 +102,7 @@ class _SparseMatrix:
     """Stands in for a pickled ``scipy.sparse`` matrix (CSC or CSR, :attr:`build`): keeps its arrays."""
 
     build = sp.csc_matrix
+    state = None
 
     def __setstate__(self, state) -> None:
         self.state = state

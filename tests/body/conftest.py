@@ -131,12 +131,13 @@ class _ChumpyStubs:
                 sys.modules[name] = module
 
 
-def write_synthetic_smpl(path: Path, seed: int = 0, extra: dict | None = None) -> dict[str, np.ndarray]:
+def write_synthetic_smpl(path: Path, seed: int = 0, extra=None) -> dict[str, np.ndarray]:
     """Write a tiny model (:func:`_octahedra`, 10 betas, zero pose correctives) in the SMPL layout.
 
     ``.npz``: plain arrays. ``.pkl``: as the official release, a protocol-2 pickle (Python-2 names)
     of ``chumpy.ch.Ch`` objects (their ``x`` term holding the array, with chumpy's other state),
-    a ``scipy.sparse`` CSC joint regressor and a few non-array entries; ``extra`` adds entries.
+    a ``scipy.sparse`` CSC joint regressor and a few non-array entries; ``extra`` adds entries (a
+    dict, or a function of the stub ``Ch`` class returning one).
     """
     arrays = _octahedra(synthetic_smpl_joints(), SMPL_PARENTS, 15, seed, 10)
     arrays["posedirs"] = np.zeros((len(arrays["v_template"]), 3, 207))
@@ -154,7 +155,7 @@ def write_synthetic_smpl(path: Path, seed: int = 0, extra: dict | None = None) -
         raw |= {"f": arrays["f"].astype(np.uint32), "kintree_table": arrays["kintree_table"]}
         raw |= {"J_regressor": sp.csc_matrix(arrays["J_regressor"]), "bs_style": "lbs", "bs_type": "lrotmin"}
         raw |= {"J": synthetic_smpl_joints(), "vert_sym_idxs": np.arange(len(arrays["v_template"]))}
-        raw |= extra or {}
+        raw |= extra(ch) if callable(extra) else extra or {}
         with open(path, "wb") as f:
             pickle.dump(raw, f, protocol=2)
     return arrays

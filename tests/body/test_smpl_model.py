@@ -173,6 +173,9 @@ def test_malformed_files(tmp_path, smplx_cache):
     write_synthetic_smpl(pkl, extra={"weights": {"not": "an array"}})
     with pytest.raises(SmplFileError, match="array 'weights' is a dict, expected a numeric array"):
         _load(pkl)
+    write_synthetic_smpl(pkl, extra=lambda ch: {"shapedirs": ch()})  # a chumpy object with no stored x
+    with pytest.raises(SmplFileError, match="array 'shapedirs' is a chumpy expression, not a stored array"):
+        _load(pkl)
     pkl.write_bytes(b"not a pickle")
     with pytest.raises(SmplFileError, match="not a readable SMPL pickle"):
         _load(pkl)
