@@ -11,6 +11,7 @@ import pytest
 import roma
 import smplx
 import torch
+from smplx.joint_names import SMPLH_JOINT_NAMES
 from smplx.lbs import lbs
 from smplx.utils import Struct
 
@@ -64,6 +65,7 @@ def test_matches_smplx_lbs(suffix, tmp_path, smplx_cache, device):
     torch.testing.assert_close(verts.cpu(), expected, atol=1e-10, rtol=0)
     torch.testing.assert_close(body.joints(pose.to(device), betas.to(device), transl.to(device)).cpu(), joints)
     assert body.name == "smpl" and body.joint_names == SMPL_JOINTS and body.joint_names[:22] == SEMANTIC_JOINTS
+    assert list(SEMANTIC_JOINTS) == SMPLH_JOINT_NAMES[:22]  # smplx's names of SMPL's body joints
     assert "chumpy" not in sys.modules
 
 
