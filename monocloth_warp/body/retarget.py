@@ -12,9 +12,9 @@ drive bone of joint ``j`` gets the world rotation
 with ``C_j`` the smallest rotation taking the body's rest segment direction (drive joint → the next
 joint down the limb, from the body's own rest joints) to the T-pose direction of
 :data:`TPOSE_DIRECTIONS`. Joints whose two rest poses agree (pelvis, neck, head, ankles, feet:
-upright, facing +z, the neck leaning forward, feet forward) have ``C_j = I``. Every other bone (Anny's twist bones, the spine and neck
-bones between mapped ones, fingers, toes, face) keeps an identity local rotation, so it turns with
-its parent; each drive bone's local rotation is ``W_parent⁻¹ · W_drive``. The posed segment
+upright, facing +z, the neck leaning forward, feet forward) have ``C_j = I``. Every other bone
+(Anny's twist bones, the spine and neck bones between mapped ones, fingers, toes, face) keeps an
+identity local rotation, so it turns with its parent; each drive bone's local rotation is ``W_parent⁻¹ · W_drive``. The posed segment
 direction of joint ``j`` is then exactly SMPL's T-pose direction turned by ``G_j``.
 
 Dropped: SMPL's hand joints 22/23 (they turn SMPL's fingers as one block; Anny's fingers keep their
@@ -59,7 +59,9 @@ HAND_ENDS: dict[str, dict[str, str]] = {"anny": {"left_wrist": "finger3-1.L", "r
 
 # Joint counts of the accepted layouts: SMPL-X's body (root + 21), SMPL, SMPL-X.
 LAYOUTS = {22: "semantic", 24: "smpl", 55: "smplx"}
-SEMANTIC_PARENT_INDEX = tuple(-1 if j == 0 else SEMANTIC_JOINTS.index(SEMANTIC_PARENTS[n]) for j, n in enumerate(SEMANTIC_JOINTS))
+SEMANTIC_PARENT_INDEX = tuple(
+    -1 if j == 0 else SEMANTIC_JOINTS.index(SEMANTIC_PARENTS[n]) for j, n in enumerate(SEMANTIC_JOINTS)
+)
 
 
 def _smallest_rotation(a: np.ndarray, b: np.ndarray) -> np.ndarray:
@@ -153,7 +155,7 @@ class SmplRetarget:
     # ------------------------------------------------------------------ SMPL → body
     def world_rotations(self, rotvec: torch.Tensor) -> torch.Tensor:
         """SMPL's world rotations ``G [N, 22, 3, 3]`` of the semantic joints from ``rotvec [N, K, 3]``."""
-        local = roma.rotvec_to_rotmat(_check_rotvec(rotvec)[:, : len(SEMANTIC_JOINTS)])
+        local = roma.rotvec_to_rotmat(check_rotvec(rotvec)[:, : len(SEMANTIC_JOINTS)])
         world = [local[:, 0]]
         for j in range(1, len(SEMANTIC_JOINTS)):
             world.append(world[SEMANTIC_PARENT_INDEX[j]] @ local[:, j])
@@ -199,7 +201,8 @@ class SmplRetarget:
         return torch.cat([rotvec, rotvec.new_zeros(rotvec.shape[0], 2, 3)], 1)
 
 
-def _check_rotvec(rotvec: torch.Tensor) -> torch.Tensor:
+def check_rotvec(rotvec: torch.Tensor) -> torch.Tensor:
+    """``rotvec`` after checking it is a finite float ``[N, K, 3]`` with ``K`` 22, 24 or 55."""
     _checks.tensor("rotvec", rotvec, _checks.FLOATS)
     if rotvec.dim() != 3 or rotvec.shape[-1] != 3 or rotvec.shape[1] not in LAYOUTS:
         raise ValueError(
