@@ -21,6 +21,7 @@ from .checkpoint import write_json_atomic
 from .config import FitConfig
 from .eval_report import summary_table
 from .evaluate import EvalConfig, evaluate
+from .retarget import CACHE_FILE, SMPL_MODELS, RetargetConfig, retarget_subject
 from .trainer import Trainer
 
 
@@ -34,6 +35,7 @@ def versions() -> dict[str, str]:
 
 
 DEFAULT_EVALUATION = EvalConfig()
+DEFAULT_RETARGET = RetargetConfig()
 
 
 @dataclass(frozen=True)
@@ -81,6 +83,32 @@ def body_for_subject(subject, device: torch.device | str = "cpu"):
     return load_body_model(model, device=device, **options), options
 
 
+def smpl_model_file(subject) -> tuple[Path | None, str]:
+    """The user's model file for a SMPL / SMPL-X subject's poses, or None and why there is none."""
+    from monocloth_warp.body.smplx_model import ENV_DIR, SmplxFileError, find_model_file
+
+    if subject.body.model == "smpl":
+        # HOOK(smpl): return SMPL's model file here once load_body_model("smpl", model_path=...) exists.
+        return None, "the fit has no SMPL body model (SMPL-X or Anny only)"
+    try:
+        return find_model_file(os.environ.get(ENV_DIR), subject.body.gender), ""
+    except SmplxFileError:
+        return None, f"no SMPL-X model file (${ENV_DIR} is {'unset' if not os.environ.get(ENV_DIR) else 'without it'})"
+
+
+def retarget_if_needed(subject, run_dir: Path, config: RetargetConfig, log: Callable[[str], None] = print):
+    """A SMPL / SMPL-X subject whose model file is not here, retargeted onto Anny
+    (:func:`~monocloth_warp.training.retarget.retarget_subject`, cached in ``run_dir/retarget.npz``);
+    any other subject as it is."""
+    if subject.body.model not in SMPL_MODELS:
+        return subject
+    path, reason = smpl_model_file(subject)
+    if path is not None:
+        return subject
+    log(f"subject {subject.name!r}: {subject.body.model} poses retargeted onto Anny ({reason}; {run_dir / CACHE_FILE})")
+    return retarget_subject(subject, run_dir, config, log=log)
+
+
 def run_fit(
     subject_path: str | Path | None,
     config: FitConfig,
@@ -92,6 +120,7 @@ def run_fit(
     log: Callable[[str], None] = print,
     progress: bool = True,
     tensorboard: bool = False,
+    retarget: RetargetConfig | None = None,
 ) -> FitResult:
     """Fit an avatar; returns the run directory, the avatar file and the trainer (for evaluation).
 
@@ -104,6 +133,8 @@ def run_fit(
         evaluation: how to evaluate the fit at the end (held-out frames, novel views, geometry) into
             ``run_dir/metrics.json``; None skips it.
         tensorboard: also log the training rows as TensorBoard scalars (``run_dir/tensorboard``).
+        retarget: how SMPL / SMPL-X subjects without their model file are put on Anny
+            (:func:`retarget_if_needed`); None: :data:`DEFAULT_RETARGET`.
     """
     from monocloth_warp.data import load_subject
     from monocloth_warp.data.default_subject import DefaultSubjectConfig, make_default_subject
@@ -116,6 +147,7 @@ def run_fit(
     log(f"subject: {subject}")
     run_dir.mkdir(parents=True, exist_ok=True)
     write_json_atomic(run_dir / "run.json", {"subject": str(Path(subject_path).resolve()), **versions()})
+    subject = retarget_if_needed(subject, run_dir, retarget or DEFAULT_RETARGET, log)
     body, options = body_for_subject(subject)
     trainer = Trainer(config, subject, body, options, run_dir, log=log)
     log(f"avatar: {trainer.avatar.num_gaussians} Gaussians on {config.device}; run directory {run_dir}")

@@ -78,6 +78,7 @@ def run(args: argparse.Namespace) -> int:
     from monocloth_warp.body.refine import PoseFitConfig
     from monocloth_warp.data import load_subject
     from monocloth_warp.training.evaluate import EvalConfig, evaluate, evaluation_poses, summary_table
+    from monocloth_warp.training.retarget import subject_for_avatar
 
     log = log_to_stderr(args.quiet)
     if args.window_seconds is not None and not args.window_seconds >= 0:
@@ -85,7 +86,8 @@ def run(args: argparse.Namespace) -> int:
     with user_input():
         device = _device(args.device)
         avatar, info = load_avatar(args.avatar, device)
-        subject = load_subject(args.subject)
+        # A SMPL subject fitted on Anny is read as the fit saw it (its retarget.npz beside the avatar).
+        subject = subject_for_avatar(load_subject(args.subject), info["body"]["model"], args.avatar.parent)
         body = load_body_model(info["body"]["model"], **{**info["body"]["options"], "device": device})
         evaluation_poses(subject, body)  # the subject's poses must be for this body model
         # What the fit recorded about itself (load_avatar resolves files that predate it: 0.2 s, CloSim).
