@@ -468,7 +468,7 @@ def joint_targets(subject: Subject, motion: SmplMotion, model_path: str | None =
     pose[:, :k] = roma.rotvec_to_rotmat(motion.rotvec[:, :k])
     shape = None if betas is None else betas.double().reshape(1, -1)
     joints = smplx.joints(pose, shape, motion.transl)[:, : len(SEMANTIC_JOINTS)]
-    return (motion.root @ joints[..., None])[..., 0] + motion.offset[:, None]
+    return (motion.root[:, None] @ joints[..., None])[..., 0] + motion.offset[:, None]
 
 
 def apply_retarget(subject: Subject, result: RetargetResult) -> Subject:

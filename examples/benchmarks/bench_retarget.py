@@ -64,8 +64,8 @@ def as_smpl(subject: Subject, retarget: SmplRetarget, default_pelvis: torch.Tens
     transl = poses.get("transl_gt", poses["transl"]).double()
     values = subject.body.shape.get("phenotype")
     phenotype = torch.full((6,), 0.5, dtype=torch.float64) if values is None else values.double().reshape(6)
-    body_gt = load_body_model("anny", phenotype=dict(zip(PHENOTYPES, phenotype.tolist(), strict=True)), upsample_vertices=0,
-                              dtype=torch.float64)  # fmt: skip
+    named = dict(zip(PHENOTYPES, phenotype.tolist(), strict=True))
+    body_gt = load_body_model("anny", phenotype=named, upsample_vertices=0, dtype=torch.float64)
     rotvec = retarget.from_body(pose)
     pelvis = body_gt.rest_joints[0] + transl  # Anny's ground-truth pelvis
     smpl_transl = pelvis - (default_pelvis + shift)  # SMPL's, were its rest pelvis default_pelvis + shift
@@ -78,10 +78,14 @@ def as_smpl(subject: Subject, retarget: SmplRetarget, default_pelvis: torch.Tens
     return smpl, body_gt.joints(pose, transl=transl), phenotype
 
 
-def joint_errors(body, drive, pose, transl, phenotype, truth) -> tuple[float, float]:
+def joint_errors(body, drive, pose, transl, phenotype, truth) -> torch.Tensor:
+    """``[N, 22]`` distances (cm) of the semantic joints to the ground truth."""
     joints = body.joints(pose.double(), phenotype.double()[None], transl.double())
-    error = (joints[:, drive] - truth[:, drive]).norm(dim=-1) * 100
-    return float(error.mean()), float(error.max())
+    return (joints[:, drive] - truth[:, drive]).norm(dim=-1) * 100
+
+
+def summary(errors: torch.Tensor) -> tuple[float, float]:
+    return (float(errors.mean()), float(errors.max())) if errors.numel() else (float("nan"), float("nan"))
 
 
 def run_one(name: str, path: Path, body, config: RetargetConfig, shift: torch.Tensor) -> dict:
@@ -96,13 +100,15 @@ def run_one(name: str, path: Path, body, config: RetargetConfig, shift: torch.Te
     result = fit_retarget(smpl, body, config)
     seconds = time.perf_counter() - start
     after = joint_errors(body64, drive, result.pose, result.transl, result.phenotype, truth)
+    test = subject.splits.get("test", torch.zeros(0, dtype=torch.int64))
     return {
         "subject": name,
         "frames": len(subject),
         "size": f"{subject.frames.width}x{subject.frames.height}",
         "key_frames": int(result.key_frames.numel()),
-        "joint_cm_before": before,
-        "joint_cm_after": after,
+        "joint_cm_before": summary(before),
+        "joint_cm_after": summary(after),
+        "joint_cm_after_held_out": summary(after[test]),
         "silhouette_before": result.before,
         "silhouette_after": result.after,
         "pelvis_offset_true": shift.tolist(),
@@ -138,14 +144,15 @@ def main(argv: list[str] | None = None) -> int:
             else:
                 path = Path(name)
             rows.append(run_one(name, path, body, config, shift))
-    print("| subject | frames | key | joints before (cm, mean / max) | after | silhouette before → after | δ (m) | s |")
-    print("|" + "---|" * 8)
+    print("| subject | frames | key | joints before (cm, mean / max) | after | after, held-out frames | silhouette "
+          "before → after | δ (m) | s |")  # fmt: skip
+    print("|" + "---|" * 9)
     for r in rows:
-        b, a = r["joint_cm_before"], r["joint_cm_after"]
+        b, a, t = r["joint_cm_before"], r["joint_cm_after"], r["joint_cm_after_held_out"]
         offset = ", ".join(f"{v:+.3f}" for v in r["pelvis_offset_fit"])
         print(f"| {r['subject']} | {r['frames']} ({r['size']}) | {r['key_frames']} | {b[0]:.1f} / {b[1]:.1f} | "
-              f"{a[0]:.1f} / {a[1]:.1f} | {r['silhouette_before']:.4f} → {r['silhouette_after']:.4f} | "
-              f"({offset}) | {r['seconds']:.1f} |")  # fmt: skip
+              f"{a[0]:.1f} / {a[1]:.1f} | {t[0]:.1f} / {t[1]:.1f} | {r['silhouette_before']:.4f} → "
+              f"{r['silhouette_after']:.4f} | ({offset}) | {r['seconds']:.1f} |")  # fmt: skip
         fit = ", ".join(f"{k} {v:.2f}" for k, v in r["phenotype_fit"].items())
         true = ", ".join(f"{k} {v:.2f}" for k, v in r["phenotype_true"].items())
         print(f"  phenotype fit: {fit}\n  phenotype true: {true}")

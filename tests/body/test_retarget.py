@@ -130,3 +130,32 @@ def test_bad_smpl_parameters_and_poses(retarget):
         smpl_rotvecs(torch.zeros(2, 3), torch.zeros(2, 68))
     with pytest.raises(ValueError, match=r"pose: expected \[N, 104, 3, 3\]"):
         retarget.from_body(torch.eye(3).expand(1, 24, 3, 3))
+
+
+def test_smplx_joint_targets_from_the_users_model_file(tiny_subject, smplx_dir, smplx_cache, monkeypatch):
+    import dataclasses
+
+    from monocloth_warp.data import Body
+    from monocloth_warp.training.retarget import joint_targets, smpl_motion
+
+    from .conftest import synthetic_smplx_joints
+
+    n, scale = len(tiny_subject), 2.0
+    rot = roma.rotvec_to_rotmat(torch.tensor([0.2, -0.4, 0.1], dtype=torch.float64))
+    similarity = torch.eye(4, dtype=torch.float64).repeat(n, 1, 1)
+    similarity[:, :3, :3], similarity[:, :3, 3] = scale * rot, torch.tensor([0.4, 0.0, 2.0], dtype=torch.float64)
+    transl = torch.linspace(0, 1, 3 * n, dtype=torch.float64).reshape(n, 3)
+    poses = {"global_orient": torch.zeros(n, 3), "body_pose": torch.zeros(n, 63), "transl": transl}
+    subject = dataclasses.replace(
+        tiny_subject, poses={**poses, "body_to_world": similarity}, body=Body("smplx", {"betas": torch.zeros(10)})
+    )
+    motion = smpl_motion(subject)
+    targets = joint_targets(subject, motion, model_path=str(smplx_dir))
+    # T-pose joints of the synthetic model, moved by SMPL-X's translation and the metric similarity.
+    rest = torch.as_tensor(synthetic_smplx_joints()[:22])
+    expected = (rot @ (rest + transl[:, None])[..., None])[..., 0] + torch.tensor([0.2, 0.0, 1.0], dtype=torch.float64)
+    torch.testing.assert_close(targets, expected, atol=1e-6, rtol=0)
+    monkeypatch.delenv("MONOCLOTH_SMPLX_DIR", raising=False)
+    assert joint_targets(subject, motion) is None  # no model file: no joint term
+    smpl = dataclasses.replace(subject, body=Body("smpl", {}))
+    assert joint_targets(smpl, motion, model_path=str(smplx_dir)) is None  # the SMPL hook

@@ -80,6 +80,10 @@ def test_fit_reduces_silhouette_and_joint_errors(smpl_tiny, anny_base):
     assert joint_error(anny_base, result.pose, result.transl, result.phenotype, truth) < 0.5 * before
     assert result.pose.shape == (len(subject), anny_base.num_joints, 3, 3) and result.transl.shape == (len(subject), 3)
     assert result.world_scale == 1.0 and float(result.pelvis_offset[1]) < -0.1
+    # SMPL's joints, where the user's model file gives them, pull the body onto them too.
+    guided = rt.fit_retarget(subject, anny_base, config, joint_targets=truth)
+    error = joint_error(anny_base, result.pose, result.transl, result.phenotype, truth)
+    assert joint_error(anny_base, guided.pose, guided.transl, guided.phenotype, truth) < error
 
 
 def test_neuman_similarity_becomes_a_metric_world(smpl_tiny):
