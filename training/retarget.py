@@ -14,7 +14,8 @@ animation and export read unchanged:
    Anny (root rotation ``R · G_pelvis`` with ``R`` the body-to-world rotation).
 3. **Pelvis.** SMPL puts its pelvis at ``s R (J₀ + transl) + t``; ``J₀`` (SMPL's rest pelvis, from
    the model file) is unknown, so it is written ``J₀ = J₀(Anny) + δ`` with a per-sequence ``δ`` (in
-   SMPL's body frame) found from the masks: first their centroids and spreads, then the silhouettes.
+   SMPL's body frame) found from the masks: first their centroids (across the view only: SMPL's
+   translation is metric, and a silhouette tells depth poorly), then the silhouettes.
 4. **Silhouette fit** (:func:`fit_retarget`) on up to ``key_frames`` training frames at low
    resolution: a few Anny phenotypes (bounded by a sigmoid), ``δ``, and per-frame pose and
    translation corrections (:class:`~monocloth_warp.body.refine.PoseCorrections` on the semantic
@@ -86,7 +87,7 @@ class RetargetConfig:
     translation_lr: float = 0.005
     depth_rate: float = 0.1
     phenotype_lr: float = 0.05
-    regularization: float = 0.05
+    regularization: float = 1.0
     smoothness: float = 1.0
     phenotype_prior: float = 1e-3
     joints: float = 1.0
@@ -190,8 +191,8 @@ def _metric_views(views: Views | None, scale: float) -> Views | None:
 
 
 def initial_poses(retarget: SmplRetarget, body: BodyModel, motion: SmplMotion) -> tuple[torch.Tensor, torch.Tensor]:
-    """Retargeted ``pose [N, J, 3, 3]`` and the translation basis ``(A [N, 3, 3], b [N, 3])`` with
-    ``transl(δ) = A δ + b`` (float64): Anny's pelvis where SMPL's would be if ``J₀ = J₀(Anny) + δ``."""
+    """Retargeted ``pose [N, J, 3, 3]`` and ``base [N, 3]`` (float64, every frame): Anny's translation
+    ``transl(δ) = root · δ + base`` puts its pelvis where SMPL's is if ``J₀ = J₀(Anny) + δ``."""
     pose = retarget.to_body(motion.rotvec, root=motion.root)
     pelvis = body.rest_joints[0].double()
     base = (motion.root @ (pelvis + motion.transl)[..., None])[..., 0] + motion.offset - pelvis

@@ -93,7 +93,8 @@ def smpl_model_file(subject) -> tuple[Path | None, str]:
     try:
         return find_model_file(os.environ.get(ENV_DIR), subject.body.gender), ""
     except SmplxFileError:
-        return None, f"no SMPL-X model file (${ENV_DIR} is {'unset' if not os.environ.get(ENV_DIR) else 'without it'})"
+        where = f"${ENV_DIR} holds no {subject.body.gender} model" if os.environ.get(ENV_DIR) else f"${ENV_DIR} unset"
+        return None, f"no SMPL-X model file: {where}"
 
 
 def retarget_if_needed(subject, run_dir: Path, config: RetargetConfig, log: Callable[[str], None] = print):

@@ -14,8 +14,10 @@ joint down the limb, from the body's own rest joints) to the T-pose direction of
 :data:`TPOSE_DIRECTIONS`. Joints whose two rest poses agree (pelvis, neck, head, ankles, feet:
 upright, facing +z, the neck leaning forward, feet forward) have ``C_j = I``. Every other bone
 (Anny's twist bones, the spine and neck bones between mapped ones, fingers, toes, face) keeps an
-identity local rotation, so it turns with its parent; each drive bone's local rotation is ``W_parent⁻¹ · W_drive``. The posed segment
-direction of joint ``j`` is then exactly SMPL's T-pose direction turned by ``G_j``.
+identity local rotation, so it turns with its parent; each drive bone's local rotation is
+``W_parent⁻¹ · W_drive``. The posed segment direction of joint ``j`` is then exactly SMPL's T-pose
+direction turned by ``G_j``. ``C_j`` comes from the body's own rest joints at its built phenotype
+and stays fixed when a fit changes the phenotype (which moves Anny's joints by millimetres).
 
 Dropped: SMPL's hand joints 22/23 (they turn SMPL's fingers as one block; Anny's fingers keep their
 rest pose relative to the wrist) and SMPL-X's jaw, eyes and fingers (joints 22 to 54).
