@@ -55,6 +55,8 @@ from monocloth_warp.kernels import rasterize_gaussians
 SMPL_MODELS = ("smpl", "smplx")
 CACHE_FILE = "retarget.npz"
 _FORMAT = 1
+_KEYS = ("pose", "transl", "phenotype", "world_scale", "pelvis_offset", "key_frames", "silhouette", "frame_names",
+         "source_model", "config")  # fmt: skip
 
 
 @dataclasses.dataclass(frozen=True)
@@ -504,6 +506,9 @@ def load_retarget(path: Path, subject: Subject) -> tuple[RetargetResult, str]:
         raise UserError(f"{path}: not a readable retarget file ({err})") from None
     if int(arrays.get("format", -1)) != _FORMAT:
         raise UserError(f"{path}: unknown retarget file format {arrays.get('format')!r}; expected {_FORMAT}")
+    missing = sorted(set(_KEYS) - set(arrays))
+    if missing:
+        raise UserError(f"{path}: retarget file without {missing}; delete it to retarget again")
     names = tuple(str(s) for s in arrays["frame_names"])
     if names != subject.frames.names or str(arrays["source_model"]) != subject.body.model:
         raise UserError(

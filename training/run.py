@@ -1,6 +1,7 @@
 """A whole fit, as ``examples/fit_subject.py`` and ``monocloth fit`` run it: subject → body → fit → avatar.
 
-:func:`run_fit` loads (or, with no subject given, generates and caches) the subject, builds the body
+:func:`run_fit` loads (or, with no subject given, generates and caches) the subject, retargets SMPL /
+SMPL-X poses onto Anny when their model file is not here (:func:`retarget_if_needed`), builds the body
 model the subject's poses are for, fits with checkpoints (resumable), and writes the avatar file into
 the run directory.
 """

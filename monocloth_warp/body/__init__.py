@@ -18,6 +18,7 @@ Conventions (every loader and backend):
   :mod:`~monocloth_warp.body.builtin_motions` (walk, turn_and_swing; held out: jumping_jacks).
 * Pose refinement: :mod:`~monocloth_warp.body.refine` (per-frame corrections of noisy estimates,
   test-time pose fitting of held-out frames).
+* SMPL / SMPL-X poses on another backend (Anny): :mod:`~monocloth_warp.body.retarget`.
 """
 
 from .base import BodyModel, BodyOutput, ShapeSpace, Template
@@ -27,6 +28,7 @@ from .loader import TemplateOptions, load_body_model
 from .motion import Motion, load_motion
 from .parts import BODY, FACE, LEFT_HAND, PART_NAMES, RIGHT_HAND
 from .refine import FittedPoses, PoseCorrections, PoseFitConfig, fit_poses
+from .retarget import SmplRetarget
 from .rig import BODY_JOINTS, BodyData
 from .template import CanonicalPose
 
@@ -46,6 +48,7 @@ __all__ = [
     "PoseCorrections",
     "PoseFitConfig",
     "ShapeSpace",
+    "SmplRetarget",
     "Template",
     "TemplateOptions",
     "builtin_motion",

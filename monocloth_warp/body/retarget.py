@@ -17,7 +17,8 @@ upright, facing +z, the neck leaning forward, feet forward) have ``C_j = I``. Ev
 identity local rotation, so it turns with its parent; each drive bone's local rotation is
 ``W_parent⁻¹ · W_drive``. The posed segment direction of joint ``j`` is then exactly SMPL's T-pose
 direction turned by ``G_j``. ``C_j`` comes from the body's own rest joints at its built phenotype
-and stays fixed when a fit changes the phenotype (which moves Anny's joints by millimetres).
+and stays fixed when a fit changes the phenotype (a heavier, taller body, weight 0.93 and
+proportions 0.74, turns it by under a degree).
 
 Dropped: SMPL's hand joints 22/23 (they turn SMPL's fingers as one block; Anny's fingers keep their
 rest pose relative to the wrist) and SMPL-X's jaw, eyes and fingers (joints 22 to 54).

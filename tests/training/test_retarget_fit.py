@@ -143,6 +143,9 @@ def test_retarget_is_cached_in_the_run_folder(smpl_tiny, anny_base, tmp_path):
     renamed = dataclasses.replace(subject.frames, names=tuple(f"other{i}" for i in range(len(subject))))
     with pytest.raises(UserError, match="delete it to retarget again"):
         rt.load_retarget(tmp_path / rt.CACHE_FILE, dataclasses.replace(subject, frames=renamed))
+    np.savez(tmp_path / "bad.npz", format=np.array(1), pose=np.zeros(1))
+    with pytest.raises(UserError, match="retarget file without"):
+        rt.load_retarget(tmp_path / "bad.npz", subject)
     with pytest.raises(UserError, match=r"no retarget\.npz beside the avatar file"):
         rt.subject_for_avatar(subject, "anny", tmp_path / "elsewhere")
 
