@@ -93,9 +93,10 @@ def apply_body_to_world(
     ``R (j0 + transl) + t - j0`` (``j0`` the body's rest root joint), so every posed point ``x`` lands
     at ``R x + t``.
 
-    Only rigid alignments are handled: a similarity whose scale differs from 1 (NeuMan's usually
-    does, COLMAP scenes having no metric scale) would need the cameras and depths rescaled along with
-    it, which is not done yet, so it is refused with the frames and scales named.
+    Only rigid alignments are handled here: a fit first moves a scaled scene (NeuMan's COLMAP scenes
+    have no metric scale) into metres (:func:`~monocloth_warp.training.retarget.metric_subject`, which
+    rescales the cameras and depths along with it), so a scale that still differs from 1 is refused
+    with the frames and scales named.
     """
     align = subject.poses["body_to_world"].double().reshape(-1, 4, 4)
     name = f"subject {subject.name!r}: poses.body_to_world"

@@ -1,6 +1,7 @@
 """A whole fit, as ``examples/fit_subject.py`` and ``monocloth fit`` run it: subject → body → fit → avatar.
 
-:func:`run_fit` loads (or, with no subject given, generates and caches) the subject, builds the body
+:func:`run_fit` loads (or, with no subject given, generates and caches) the subject, retargets SMPL /
+SMPL-X poses onto Anny when their model file is not here (:func:`retarget_if_needed`), builds the body
 model the subject's poses are for, fits with checkpoints (resumable), and writes the avatar file into
 the run directory.
 """
@@ -21,6 +22,7 @@ from .checkpoint import write_json_atomic
 from .config import FitConfig
 from .eval_report import summary_table
 from .evaluate import EvalConfig, evaluate
+from .retarget import CACHE_FILE, SMPL_MODELS, RetargetConfig, metric_subject, retarget_subject
 from .trainer import Trainer
 
 
@@ -34,6 +36,7 @@ def versions() -> dict[str, str]:
 
 
 DEFAULT_EVALUATION = EvalConfig()
+DEFAULT_RETARGET = RetargetConfig()
 
 
 @dataclass(frozen=True)
@@ -84,6 +87,32 @@ def body_for_subject(subject, device: torch.device | str = "cpu"):
     return load_body_model(model, device=device, **options), options
 
 
+def smpl_model_file(subject) -> tuple[Path | None, str]:
+    """The user's model file for a SMPL / SMPL-X subject's poses, or None and why there is none."""
+    from monocloth_warp.body import smpl_model, smplx_model
+
+    backend = smpl_model if subject.body.model == "smpl" else smplx_model
+    env = backend.ENV_DIR
+    try:
+        return backend.find_model_file(os.environ.get(env), subject.body.gender), ""
+    except FileNotFoundError:
+        where = f"${env} holds no {subject.body.gender} model" if os.environ.get(env) else f"${env} unset"
+        return None, f"no {'SMPL' if backend is smpl_model else 'SMPL-X'} model file: {where}"
+
+
+def retarget_if_needed(subject, run_dir: Path, config: RetargetConfig, log: Callable[[str], None] = print):
+    """A SMPL / SMPL-X subject whose model file is not here, retargeted onto Anny
+    (:func:`~monocloth_warp.training.retarget.retarget_subject`, cached in ``run_dir/retarget.npz``);
+    any other subject as it is."""
+    if subject.body.model not in SMPL_MODELS:
+        return subject
+    path, reason = smpl_model_file(subject)
+    if path is not None:
+        return metric_subject(subject)  # fitted on the user's own SMPL / SMPL-X body, in metres
+    log(f"subject {subject.name!r}: {subject.body.model} poses retargeted onto Anny ({reason}; {run_dir / CACHE_FILE})")
+    return retarget_subject(subject, run_dir, config, log=log)
+
+
 def run_fit(
     subject_path: str | Path | None,
     config: FitConfig,
@@ -95,6 +124,7 @@ def run_fit(
     log: Callable[[str], None] = print,
     progress: bool = True,
     tensorboard: bool = False,
+    retarget: RetargetConfig | None = None,
 ) -> FitResult:
     """Fit an avatar; returns the run directory, the avatar file and the trainer (for evaluation).
 
@@ -107,6 +137,8 @@ def run_fit(
         evaluation: how to evaluate the fit at the end (held-out frames, novel views, geometry) into
             ``run_dir/metrics.json``; None skips it.
         tensorboard: also log the training rows as TensorBoard scalars (``run_dir/tensorboard``).
+        retarget: how SMPL / SMPL-X subjects without their model file are put on Anny
+            (:func:`retarget_if_needed`); None: :data:`DEFAULT_RETARGET`.
     """
     from monocloth_warp.data import load_subject
     from monocloth_warp.data.default_subject import DefaultSubjectConfig, make_default_subject
@@ -125,6 +157,7 @@ def run_fit(
     log(f"subject: {subject}")
     run_dir.mkdir(parents=True, exist_ok=True)
     write_json_atomic(run_dir / "run.json", {"subject": str(Path(subject_path).resolve()), **versions()})
+    subject = retarget_if_needed(subject, run_dir, retarget or DEFAULT_RETARGET, log)
     body, options = body_for_subject(subject)
     trainer = Trainer(config, subject, body, options, run_dir, log=log)
     log(f"avatar: {trainer.avatar.num_gaussians} Gaussians on {config.device}; run directory {run_dir}")

@@ -129,3 +129,37 @@ def test_fit_neuman_scene_with_smpl(model_dirs, tmp_path, capsys):
     assert saved["body"]["model"] == "smpl" and options["model_path"] == str(model_dirs / "smpl")
     betas = load_subject(tmp_path / "scene").body.shape["betas"]
     assert options["betas"] == pytest.approx(betas.tolist())  # NeuMan's mean betas, baked in
+
+
+def test_scaled_neuman_scene_is_moved_into_metres_for_the_smpl_body(model_dirs, tmp_path, capsys):
+    """NeuMan's scaled alignment: the fit on the user's SMPL divides the scene by the scale, so the
+    body is placed rigidly and every camera sees it where the scaled alignment put it."""
+    from monocloth_warp.training.retarget import metric_subject, subject_for_avatar
+
+    _neuman(tmp_path / "scene", scale=2.5)
+    subject = load_subject(tmp_path / "scene")
+    metric = metric_subject(subject)
+    assert metric.metadata["world_scale"] == pytest.approx(2.5)
+    body, _ = body_for_subject(metric)
+    pose, transl = body_poses(metric, body)  # rigid now: no refusal
+    body_frame = dataclasses.replace(subject, poses={k: v for k, v in subject.poses.items() if k != "body_to_world"})
+    pose0, transl0 = body_poses(body_frame, body)
+    verts = body.forward(pose0, transl=transl0).verts.double()
+    align = subject.poses["body_to_world"].double()
+    scene = verts @ align[:, :3, :3].mT + align[:, None, :3, 3]  # the body in NeuMan's scene units
+
+    def pixels(points, views):
+        cam = points @ views.viewmats[:, :3, :3].mT + views.viewmats[:, None, :3, 3]
+        uv = cam @ views.Ks.mT
+        return uv[..., :2] / uv[..., 2:]
+
+    placed = body.forward(pose, transl=transl).verts.double()
+    torch.testing.assert_close(pixels(placed, metric.frames), pixels(scene, subject.frames), atol=2e-3, rtol=0)
+    torch.testing.assert_close(metric.frames.viewmats[:, :3, 3], subject.frames.viewmats[:, :3, 3] / 2.5)
+    # The fit and its evaluation read the same metric scene.
+    out = tmp_path / "run"
+    args = ["fit", str(tmp_path / "scene"), "--preset", "fast", "--out", str(out), "-q", "--no-eval"]
+    args += ["--threads", "1", "--set", "optim.steps=2", "--set", "optim.decomposition_steps=1"]
+    assert main(args) == 0, capsys.readouterr().err
+    again = subject_for_avatar(subject, "smpl", out)
+    torch.testing.assert_close(again.frames.viewmats, metric.frames.viewmats)
