@@ -163,6 +163,13 @@ class DensifyConfig:
         return self.every > 0 and self.max_added > 0
 
 
+# The optimiser's parameter groups (training.trainer.Trainer), the names optim.lr_scale and optim.frozen use.
+PARAMETER_GROUPS = (
+    "offset", "color", "log_scale", "rotation", "opacity", "triplane", "classifier", "closim", "body_mlp",
+    "shading", "pose", "latent", "latent_decoder",
+)  # fmt: skip
+
+
 @dataclass(frozen=True)
 class OptimConfig:
     steps: int = 2000
@@ -195,8 +202,14 @@ class OptimConfig:
     validate_every: int = 50
     early_stopping_patience: int = 0
     densify: DensifyConfig = field(default_factory=DensifyConfig)
+    # Parameter groups (PARAMETER_GROUPS) that take no gradient and stay as they start: a fit from a
+    # pretrained prior with its shared networks frozen (monocloth fit --prior --freeze-prior).
+    frozen: tuple[str, ...] = ()
 
     def __post_init__(self) -> None:
+        object.__setattr__(self, "frozen", tuple(self.frozen))
+        unknown = sorted(set(self.frozen) - set(PARAMETER_GROUPS))
+        _require(not unknown, f"optim.frozen: unknown groups {unknown}; expected some of {list(PARAMETER_GROUPS)}")
         _count("optim.steps", self.steps, 1)
         _count("optim.validation_frames", self.validation_frames, 0)
         _count("optim.validate_every", self.validate_every, 1)

@@ -125,6 +125,7 @@ def run_fit(
     progress: bool = True,
     tensorboard: bool = False,
     retarget: RetargetConfig | None = None,
+    prior=None,
 ) -> FitResult:
     """Fit an avatar; returns the run directory, the avatar file and the trainer (for evaluation).
 
@@ -139,6 +140,8 @@ def run_fit(
         tensorboard: also log the training rows as TensorBoard scalars (``run_dir/tensorboard``).
         retarget: how SMPL / SMPL-X subjects without their model file are put on Anny
             (:func:`retarget_if_needed`); None: :data:`DEFAULT_RETARGET`.
+        prior: a pretrained :class:`~.prior.Prior` to start the shared networks from (``config`` made
+            by :func:`~.prior.prior_config`); None: a fit from scratch.
     """
     from monocloth_warp.data import load_subject
     from monocloth_warp.data.default_subject import DefaultSubjectConfig, make_default_subject
@@ -156,10 +159,18 @@ def run_fit(
     )
     log(f"subject: {subject}")
     run_dir.mkdir(parents=True, exist_ok=True)
-    write_json_atomic(run_dir / "run.json", {"subject": str(Path(subject_path).resolve()), **versions()})
+    record = {"subject": str(Path(subject_path).resolve()), **versions()}
+    if prior is not None:
+        record["prior"] = str(Path(prior.path).resolve())
+    write_json_atomic(run_dir / "run.json", record)
     subject = retarget_if_needed(subject, run_dir, retarget or DEFAULT_RETARGET, log)
     body, options = body_for_subject(subject)
     trainer = Trainer(config, subject, body, options, run_dir, log=log)
+    if prior is not None:
+        from .prior import apply_prior
+
+        apply_prior(trainer.avatar, prior, body.name)
+        log(f"prior: shared networks from {prior.path} ({len(prior.subjects)} subjects)")
     log(f"avatar: {trainer.avatar.num_gaussians} Gaussians on {config.device}; run directory {run_dir}")
     trainer.fit(resume=resume, progress=progress, tensorboard=tensorboard)
     avatar = run_dir / "avatar.pt"

@@ -62,7 +62,7 @@ from .checkpoint import (
     set_rng_state,
     write_json_atomic,
 )
-from .config import FitConfig, to_json
+from .config import FitConfig, OptimConfig, to_json
 from .data import FitData
 from .decompose import refine_cloth_set
 from .densify import Densifier
@@ -71,6 +71,18 @@ from .validation import SELECTION_FILE, Selection, hold_back
 
 BACKGROUNDS = {"white": (1.0, 1.0, 1.0), "black": (0.0, 0.0, 0.0)}
 REST_REFRESH = 100
+
+
+def adam_with_schedule(groups: dict[str, list[torch.nn.Parameter]], cfg: OptimConfig):
+    """Adam over the non-empty ``groups`` at ``cfg.lr`` × each group's ``cfg.lr_scale`` (1 unless given),
+    and its exponential decay to ``cfg.final_lr_fraction`` at ``cfg.steps``: ``(optimizer, scheduler)``."""
+    params = [
+        {"params": p, "lr": cfg.lr * cfg.lr_scale.get(name, 1.0), "name": name} for name, p in groups.items() if p
+    ]
+    optimizer = torch.optim.Adam(params, lr=cfg.lr, eps=1e-15)
+    decay = math.log(cfg.final_lr_fraction) / max(1, cfg.steps)
+    scheduler = torch.optim.lr_scheduler.LambdaLR(optimizer, lambda s: math.exp(decay * min(s, cfg.steps)))
+    return optimizer, scheduler
 
 
 def tensorboard_writer(folder: Path):
@@ -95,6 +107,8 @@ class Trainer:
         body_options: the ``load_body_model`` arguments that rebuild ``body`` (stored in the avatar file).
         run_dir: where checkpoints, logs and results go.
         log: a line printer (progress bars go to stderr through tqdm).
+        external: parameter groups that take gradients but that another optimiser steps (a
+            pretraining's shared networks, :mod:`.pretrain`); this trainer's optimiser leaves them out.
     """
 
     def __init__(
@@ -105,8 +119,10 @@ class Trainer:
         body_options: dict,
         run_dir: Path,
         log: Callable[[str], None] = print,
+        external: frozenset[str] = frozenset(),
     ):
         self.config, self.run_dir, self.log = config, Path(run_dir), log
+        self.external = frozenset(external)
         self.body_options = body_options
         self.device = torch.device(config.device)
         torch.manual_seed(config.seed)
@@ -133,6 +149,9 @@ class Trainer:
             self.densifier = Densifier(config.optim.densify, self.avatar.num_gaussians, config.optim.steps, self.device)
         self.track: torch.Tensor | None = None  # [F, Vg, 3] the garment simulated over every frame
         self.corrections = PoseCorrections.for_body(self.body, self.data.pose, self.data.transl)
+        for name in config.optim.frozen:
+            for p in self.parameter_groups()[name]:
+                p.requires_grad_(False)
         self.window = window_half_width(config.data.window_seconds, self.data.fps)
         self.optimizer, self.scheduler = self._optimizer()
         self.lpips = None
@@ -150,10 +169,12 @@ class Trainer:
 
     # ----- set-up -----------------------------------------------------------------------------------
 
-    def _optimizer(self):
-        cfg = self.config.optim
+    def parameter_groups(self) -> dict[str, list[torch.nn.Parameter]]:
+        """The avatar's (and the pose corrections') parameters by optimiser group
+        (:data:`~.config.PARAMETER_GROUPS`; empty lists for what this avatar does not have)."""
         av = self.avatar
-        groups = {
+        latent = av.config.latent_dim > 0
+        return {
             "offset": [av.offset],
             "color": [av.color],
             "log_scale": [av.log_scale],
@@ -165,14 +186,16 @@ class Trainer:
             "body_mlp": list(av.body_mlp.parameters()),
             "shading": [] if av.shading is None else list(av.shading.parameters()),
             "pose": [] if self.config.ablation.no_pose_refinement else list(self.corrections.parameters()),
+            "latent": [av.latent] if latent else [],
+            "latent_decoder": list(av.latent_decoder.parameters()) if latent else [],
         }
-        params = [
-            {"params": p, "lr": cfg.lr * cfg.lr_scale.get(name, 1.0), "name": name} for name, p in groups.items() if p
-        ]
-        optimizer = torch.optim.Adam(params, lr=cfg.lr, eps=1e-15)
-        decay = math.log(cfg.final_lr_fraction) / max(1, cfg.steps)
-        scheduler = torch.optim.lr_scheduler.LambdaLR(optimizer, lambda s: math.exp(decay * min(s, cfg.steps)))
-        return optimizer, scheduler
+
+    def _optimizer(self):
+        # Frozen groups are left out; so are external ones, which another optimiser steps (the shared
+        # networks of a pretraining, training.pretrain).
+        left_out = {*self.config.optim.frozen, *self.external}
+        groups = {name: p for name, p in self.parameter_groups().items() if name not in left_out}
+        return adam_with_schedule(groups, self.config.optim)
 
     def _video_flow(self) -> dict[int, tuple[torch.Tensor, torch.Tensor]]:
         """``{a: (flow [H, W, 2], valid [H, W])}`` from training frame ``a`` to ``a + 1`` where both are
@@ -576,20 +599,11 @@ class Trainer:
         log_path = self.run_dir / "log.jsonl"
         atomic_write_bytes(log_path, "".join(json.dumps(row) + "\n" for row in self.history).encode())
         while self.step < cfg.steps and self.selection.stopped is None:
-            if self.step == cfg.decomposition_steps and not bool(self.avatar.cloth.any()):
-                self.decompose()
-            total, values = self.losses()
+            total, values = self.step_loss()
             self.optimizer.zero_grad(set_to_none=True)
             total.backward()
-            self.optimizer.step()
-            self.scheduler.step()
-            self.step += 1
-            if self.densifier is not None and self.densifier.due(self.step):
-                self.densifier.densify(self)
+            self.finish_step(values)
             self.fit_seconds = time.perf_counter() - start
-            for key, value in values.items():  # each term's sum over the steps since the last row
-                total_so_far, count = self._running.get(key, (0.0, 0))
-                self._running[key] = (total_so_far + value, count + 1)
             validated = self.validate_if_due()
             if validated or self.step % cfg.log_every == 0 or self.step == cfg.steps:
                 self._write_row(log_path, board, bar, validated)
@@ -602,6 +616,25 @@ class Trainer:
         if not bool(self.avatar.cloth.any()) and cfg.decomposition_steps >= cfg.steps:
             self.decompose()
         self._keep_best()
+
+    def step_loss(self) -> tuple[torch.Tensor, dict[str, torch.Tensor]]:
+        """The first half of one training step (as :meth:`fit` and a pretraining run it): the cloth set is
+        fixed when the decomposition ends, then the objective of one sampled frame (:meth:`losses`)."""
+        if self.step == self.config.optim.decomposition_steps and not bool(self.avatar.cloth.any()):
+            self.decompose()
+        return self.losses()
+
+    def finish_step(self, values: dict[str, torch.Tensor]) -> None:
+        """The second half, once the gradients are in: the optimiser's and the schedule's step, the step
+        count, a due densification, and the logged ``values`` added to the running sums."""
+        self.optimizer.step()
+        self.scheduler.step()
+        self.step += 1
+        if self.densifier is not None and self.densifier.due(self.step):
+            self.densifier.densify(self)
+        for key, value in values.items():  # each term's sum over the steps since the last row
+            total_so_far, count = self._running.get(key, (0.0, 0))
+            self._running[key] = (total_so_far + value, count + 1)
 
     def _write_row(self, log_path: Path, board, bar, validated: bool) -> None:
         """Append a row to the history, ``log.jsonl`` (and TensorBoard): each term's mean over the steps

@@ -24,7 +24,7 @@ from .render import PosedGaussians
 from .shading import Shading, ShadingConfig
 from .template import PARTS, AvatarTemplate
 from .transfer import reference_neighbours
-from .triplane import Triplane
+from .triplane import LatentDecoder, Triplane
 
 
 @dataclass(frozen=True)
@@ -41,6 +41,17 @@ class AvatarConfig:
     cloth_threshold: float = 0.5
     closim: CloSimConfig = field(default_factory=CloSimConfig)
     shading: ShadingConfig = field(default_factory=ShadingConfig)  # see monocloth_warp.avatar.shading
+    # The paper's identity code z (64-d; 0: none, a single-subject fit as before): a learned latent
+    # whose shared decoder's coarse triplane (latent_resolution², see triplane.LatentDecoder) is added
+    # to the avatar's own planes, which then start at zero (monocloth_warp.training.pretrain).
+    latent_dim: int = 0
+    latent_resolution: int = 8
+
+    def __post_init__(self) -> None:
+        if not (isinstance(self.latent_dim, int) and self.latent_dim >= 0):
+            raise ValueError(f"model.avatar.latent_dim: expected an integer ≥ 0, got {self.latent_dim!r}")
+        if not (isinstance(self.latent_resolution, int) and self.latent_resolution >= 2):
+            raise ValueError(f"model.avatar.latent_resolution: expected an integer ≥ 2, got {self.latent_resolution!r}")
 
 
 def _positional_encoding(x: torch.Tensor, bands: int = 4) -> torch.Tensor:
@@ -114,6 +125,12 @@ class GaussianAvatar(nn.Module):
         self.register_buffer("garment_physics", torch.zeros((0,), dtype=torch.float64))
         self.register_buffer("garment_neighbour", torch.zeros((0,), dtype=torch.int64), persistent=False)
         self.register_buffer("garment_faces", torch.zeros((0, 3), dtype=torch.int64), persistent=False)
+        if config.latent_dim:
+            # Last, so that the draws above are those of an avatar without a latent code.
+            self.latent = nn.Parameter(0.01 * torch.randn(config.latent_dim))
+            self.latent_decoder = LatentDecoder(config.latent_dim, config.triplane_channels, config.latent_resolution)
+            with torch.no_grad():
+                self.triplane.planes.zero_()
 
     # ----- canonical attributes ---------------------------------------------------------------------
 
@@ -132,9 +149,13 @@ class GaussianAvatar(nn.Module):
         return self.t_verts + self.offset
 
     def canonical_features(self) -> torch.Tensor:
-        """``[N, F]`` canonical features: the triplane at the template vertices, with the overridden rows
+        """``[N, F]`` canonical features: the triplane at the template vertices (plus the latent code's
+        decoded triplane, with ``latent_dim > 0``), with the overridden rows
         (:meth:`set_feature_override`) replaced by their fixed values."""
         features = self.triplane(self.t_verts)
+        if self.config.latent_dim:
+            tp = self.triplane
+            features = features + self.latent_decoder(self.latent, self.t_verts, tp.bounds_min, tp.bounds_max)
         if self.feature_override_index.numel():
             features = features.index_put((self.feature_override_index,), self.feature_override.to(features.dtype))
         return features

@@ -3,7 +3,8 @@
 Three axis-aligned feature planes (xy, xz, yz), each ``C × R × R``; a canonical point's feature is the
 concatenation of the three bilinear samples, so ``C = 32`` gives the paper's 96-d ``feat_cano``. For a
 single subject the planes are learned directly; the paper's multi-subject stage decodes them from a
-64-d identity code, which a :class:`Triplane` can stand in for once such a decoder is trained.
+64-d identity code (:class:`LatentDecoder`; an avatar with ``latent_dim > 0`` adds its decoded
+features to its own planes, which then start at zero).
 """
 
 from __future__ import annotations
@@ -37,9 +38,37 @@ class Triplane(nn.Module):
 
     def forward(self, points: torch.Tensor) -> torch.Tensor:
         """``points [N, 3]`` canonical positions → ``[N, 3·C]`` features (same dtype as the planes)."""
-        unit = (points - self.bounds_min) / (self.bounds_max - self.bounds_min) * 2.0 - 1.0
-        unit = unit.clamp(-1.0, 1.0).to(self.planes.dtype)
-        # grid_sample's grid is (x, y) = (width, height) coordinates in [-1, 1].
-        coords = torch.stack([unit[:, [0, 1]], unit[:, [0, 2]], unit[:, [1, 2]]])  # [3, N, 2]
-        sampled = F.grid_sample(self.planes, coords[:, :, None], mode="bilinear", align_corners=True)
-        return sampled[..., 0].permute(2, 0, 1).reshape(points.shape[0], -1)  # [N, 3C]
+        return sample_planes(self.planes, points, self.bounds_min, self.bounds_max)
+
+
+def sample_planes(planes: torch.Tensor, points: torch.Tensor, lo: torch.Tensor, hi: torch.Tensor) -> torch.Tensor:
+    """Bilinear samples of ``planes [3, C, R, R]`` (xy, xz, yz over the box ``lo, hi [3]``) at
+    ``points [N, 3]`` → ``[N, 3·C]`` (the planes' dtype); points outside are clamped to the border."""
+    unit = (points - lo) / (hi - lo) * 2.0 - 1.0
+    unit = unit.clamp(-1.0, 1.0).to(planes.dtype)
+    # grid_sample's grid is (x, y) = (width, height) coordinates in [-1, 1].
+    coords = torch.stack([unit[:, [0, 1]], unit[:, [0, 2]], unit[:, [1, 2]]])  # [3, N, 2]
+    sampled = F.grid_sample(planes, coords[:, :, None], mode="bilinear", align_corners=True)
+    return sampled[..., 0].permute(2, 0, 1).reshape(points.shape[0], -1)  # [N, 3C]
+
+
+class LatentDecoder(nn.Module):
+    """The shared decoder ``D_φ`` of the paper's two-stage strategy: a subject's latent code
+    ``z [L]`` → a coarse triplane ``[3, C, r, r]`` (one linear layer), sampled like :class:`Triplane`
+    over the subject's own canonical box, so the same code gives the same feature at the same
+    relative place of bodies of different sizes.
+
+    Args:
+        latent_dim: ``L`` (the paper's 64).
+        channels: features per plane (as the avatar's :class:`Triplane`).
+        resolution: ``r``, samples along each side of a decoded plane.
+    """
+
+    def __init__(self, latent_dim: int, channels: int, resolution: int):
+        super().__init__()
+        self.shape = (3, channels, resolution, resolution)
+        self.linear = nn.Linear(latent_dim, 3 * channels * resolution * resolution)
+
+    def forward(self, latent: torch.Tensor, points: torch.Tensor, lo: torch.Tensor, hi: torch.Tensor) -> torch.Tensor:
+        """``latent [L]``, ``points [N, 3]`` in the box ``lo, hi [3]`` → features ``[N, 3·C]``."""
+        return sample_planes(self.linear(latent).reshape(self.shape), points, lo, hi)

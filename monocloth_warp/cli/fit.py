@@ -11,6 +11,7 @@ examples:
   monocloth fit --out runs/default --resume         # continue where it stopped
   monocloth fit my_frames --fov 50 --device cuda     # a folder of frames without cameras.npz
   monocloth fit --set optim.steps=3000 --set loss.lpips=0.1 --no-closim   # overrides and ablations
+  monocloth fit my_subject --prior runs/prior --freeze-prior   # Stage 2 from a pretrained prior
 """
 
 from __future__ import annotations
@@ -56,6 +57,15 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     )
     p.add_argument("--out", type=Path, default=None, help="run directory (default: runs/<subject>-<preset>)")
     p.add_argument("--resume", action="store_true", help="continue from the newest checkpoint in --out")
+    p.add_argument(
+        "--prior",
+        type=Path,
+        metavar="DIR",
+        help="start the shared networks from a pretrained prior (monocloth pretrain's --out) and learn a latent code",
+    )
+    p.add_argument(
+        "--freeze-prior", action="store_true", help="with --prior: keep the shared networks fixed (default: fine-tune)"
+    )
     p.add_argument(
         "--tensorboard",
         action="store_true",
@@ -137,6 +147,8 @@ def resolve(args: argparse.Namespace):
 
 def run(args: argparse.Namespace) -> int:
     config = resolve(args)
+    if args.freeze_prior and args.prior is None:
+        raise UserError("--freeze-prior: only applies with --prior")
     if args.resume and args.out is None:
         raise UserError("--resume: give the run directory to continue with --out")
     data = config.data
@@ -147,6 +159,12 @@ def run(args: argparse.Namespace) -> int:
     from monocloth_warp.training.evaluate import EvalConfig
     from monocloth_warp.training.run import run_fit
 
+    prior = None
+    if args.prior is not None:
+        from monocloth_warp.training.prior import load_prior, prior_config
+
+        prior = load_prior(args.prior)
+        config = prior_config(config, prior, freeze=args.freeze_prior)
     if config.device.startswith("cuda") and not torch.cuda.is_available():
         raise UserError(f"--device {config.device}: torch sees no CUDA device on this machine")
     if args.threads < 1:
@@ -165,6 +183,7 @@ def run(args: argparse.Namespace) -> int:
         log=log,
         progress=not args.quiet,
         tensorboard=args.tensorboard,
+        prior=prior,
     )
     print(result.avatar)
     return 0
