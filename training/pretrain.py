@@ -193,14 +193,18 @@ class Pretrainer:
         return {"loss": float(sums[0]), "psnr": float(sums[1])}
 
     def _reduce_gradients(self) -> None:
-        """Shared gradients ← their sum over every subject (all ranks) / the number of subjects."""
+        """Shared gradients ← their sum over every subject (all ranks) / the number of subjects.
+
+        A parameter no subject of any rank gave a gradient (CloSim before the cloth set is fixed) keeps
+        none, so Adam skips it as it does in a fit; a flag per parameter travels in the same buffer."""
         params = self.shared_parameters()
-        flat = torch.cat([(p.grad if p.grad is not None else torch.zeros_like(p)).reshape(-1) for p in params])
-        flat = self.group.all_reduce_sum(flat) / self.total
+        grads = [p.grad.reshape(-1) if p.grad is not None else torch.zeros_like(p).reshape(-1) for p in params]
+        flags = torch.tensor([p.grad is not None for p in params], dtype=grads[0].dtype, device=grads[0].device)
+        flat = self.group.all_reduce_sum(torch.cat([*grads, flags]))
         offset = 0
-        for p in params:
+        for p, flag in zip(params, flat[-len(params) :].tolist(), strict=True):
             n = p.numel()
-            p.grad = flat[offset : offset + n].view_as(p).clone()
+            p.grad = (flat[offset : offset + n] / self.total).view_as(p).clone() if flag > 0 else None
             offset += n
 
     # ----- loop -------------------------------------------------------------------------------------
@@ -247,7 +251,7 @@ class Pretrainer:
 
     def save(self) -> None:
         """Rank 0 writes ``checkpoints/step_N.pt`` with every rank's subject states."""
-        states = self.group.gather({self.names[i]: _without_shared(t.state()) for i, t in
+        states = self.group.gather({self.names[i]: _without_shared({**t.state(), "step": t.step}) for i, t in
                                     zip(self.local, self.trainers, strict=True)})  # fmt: skip
         if self.group.rank == 0:
             subjects = {name: state for part in states for name, state in part.items()}
