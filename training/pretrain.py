@@ -328,4 +328,6 @@ def check_networks(shared: dict[str, torch.nn.Module], avatar, where: str) -> No
         theirs = {k: tuple(v.shape) for k, v in getattr(avatar, name).state_dict().items()}
         ours = {k: tuple(v.shape) for k, v in module.state_dict().items()}
         if theirs != ours:
-            raise UserError(f"{where}: its {name} network has other shapes than the first subject's (another body model)")
+            raise UserError(
+                f"{where}: its {name} network has other shapes than the first subject's (another body model)"
+            )

@@ -51,10 +51,14 @@ def load_prior(location: str | Path) -> Prior:
         raise UserError(f"--prior {path}: not a readable prior ({str(err).splitlines()[0]})") from None
     if not isinstance(doc, dict) or doc.get("format") != PRIOR_FORMAT or doc.get("version") != PRIOR_VERSION:
         got = doc.get("format") if isinstance(doc, dict) else type(doc).__name__
-        raise UserError(f"--prior {path}: not a prior of version {PRIOR_VERSION} (format {got!r}, expected {PRIOR_FORMAT!r})")
+        raise UserError(
+            f"--prior {path}: not a prior of version {PRIOR_VERSION} (format {got!r}, expected {PRIOR_FORMAT!r})"
+        )
     missing = sorted({"avatar_config", "pose_width", "networks", "latents", "subjects"} - set(doc))
     if missing or sorted(doc["networks"]) != sorted(SHARED):
-        raise UserError(f"--prior {path}: incomplete prior (missing {missing or sorted(set(SHARED) - set(doc['networks']))})")
+        raise UserError(
+            f"--prior {path}: incomplete prior (missing {missing or sorted(set(SHARED) - set(doc['networks']))})"
+        )
     return Prior(path, doc["avatar_config"], int(doc["pose_width"]), doc["networks"], doc["latents"], doc["subjects"])
 
 

@@ -36,7 +36,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--out", type=Path, required=True, help="corpus folder")
     p.add_argument("--seed", type=int, default=0, help="corpus seed: subject i is drawn from (seed, i)")
     p.add_argument("--jobs", type=int, default=1, help="subjects generated in parallel processes (default 1)")
-    p.add_argument("--garments", default=",".join(GARMENTS), help=f"garments to draw from (default {','.join(GARMENTS)})")
+    p.add_argument(
+        "--garments", default=",".join(GARMENTS), help=f"garments to draw from (default {','.join(GARMENTS)})"
+    )
     p.add_argument("--frames", type=int, default=90, help="frames per subject (default 90)")
     p.add_argument("--size", type=int, default=256, metavar="PX", help="square image size (default 256)")
     p.add_argument("--novel-views", type=int, default=2, help="novel-view cameras per test frame (default 2)")

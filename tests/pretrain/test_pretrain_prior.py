@@ -31,7 +31,9 @@ def networks(state: dict, name: str) -> dict[str, torch.Tensor]:
 @pytest.mark.parametrize("freeze", [True, False], ids=["frozen", "fine-tuned"])
 def test_fit_from_a_prior(tiny_corpus, tiny_prior, tmp_path, freeze):
     run = tmp_path / "run"
-    assert fit(tiny_corpus / "subject_0001", run, "--prior", str(tiny_prior), *(["--freeze-prior"] if freeze else [])) == 0
+    assert (
+        fit(tiny_corpus / "subject_0001", run, "--prior", str(tiny_prior), *(["--freeze-prior"] if freeze else [])) == 0
+    )
     prior = torch.load(tiny_prior / PRIOR_FILE, weights_only=True)
     state = torch.load(run / "avatar.pt", weights_only=False)["state"]
     config = json.loads((run / "config.json").read_text())
@@ -89,7 +91,10 @@ def test_fit_without_prior_matches_the_baseline(tiny_corpus, tmp_path):
     subject = tiny_corpus / "subject_0000"
     args = ["-m", "monocloth_warp.cli", "fit", str(subject), "--preset", "fast", "--steps", "6", "--no-eval", "-q"]
     env = {k: v for k, v in os.environ.items() if k != "PYTHONPATH"}
-    for python, run, environment in ((os.environ["MONOCLOTH_BASELINE_PYTHON"], "base", env), (sys.executable, "new", None)):
+    for python, run, environment in (
+        (os.environ["MONOCLOTH_BASELINE_PYTHON"], "base", env),
+        (sys.executable, "new", None),
+    ):
         # Run from tmp_path: from the repository's root, -m would import the tree there.
         done = subprocess.run([python, *args, "--out", str(tmp_path / run)], env=environment, cwd=tmp_path,
                               capture_output=True, text=True, timeout=600)  # fmt: skip
