@@ -188,8 +188,9 @@ class Pretrainer:
         for trainer, values in zip(self.trainers, logged, strict=True):
             trainer.finish_step(values)
         self.step += 1
-        sums = torch.stack([torch.stack([v["total"], v["psnr"]]) for v in logged]).sum(0).detach().cpu().double()
-        sums = self.group.all_reduce_sum(sums) / self.total
+        # On the device: NCCL reduces CUDA tensors only.
+        sums = torch.stack([torch.stack([v["total"], v["psnr"]]) for v in logged]).sum(0).detach().double()
+        sums = self.group.all_reduce_sum(sums).cpu() / self.total
         return {"loss": float(sums[0]), "psnr": float(sums[1])}
 
     def _reduce_gradients(self) -> None:

@@ -67,3 +67,18 @@ def test_bad_options_are_one_line_errors(tmp_path, capsys, option, value, expect
     assert main(argv) == 2
     err = capsys.readouterr().err.strip()
     assert err.count("\n") == 0 and expected in err
+
+
+def test_a_corpus_is_any_folder_of_subjects(tmp_path):
+    from monocloth_warp.training.pretrain import find_subjects
+
+    (tmp_path / "a").mkdir()
+    (tmp_path / "a" / "subject.json").write_text("{}")
+    for split in ("train", "test"):  # X-Humans: <subject>/<split>/TakeN/render/{cameras.npz,image/}
+        take = tmp_path / "00016" / split / "Take1" / "render"
+        (take / "image").mkdir(parents=True)
+        (take / "cameras.npz").write_bytes(b"")
+    (tmp_path / ".b.x.partial").mkdir()
+    (tmp_path / ".b.x.partial" / "subject.json").write_text("{}")
+    (tmp_path / "notes").mkdir()
+    assert find_subjects(tmp_path) == [tmp_path / "00016" / "train" / "Take1", tmp_path / "a"]
