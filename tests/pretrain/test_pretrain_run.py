@@ -4,6 +4,7 @@ two gloo ranks that step exactly as one process does."""
 from __future__ import annotations
 
 import os
+import shutil
 import subprocess
 import sys
 
@@ -135,3 +136,26 @@ def test_a_corpus_without_subjects_is_a_one_line_error(tmp_path, capsys):
     assert main(["pretrain", str(tmp_path / "empty"), "--out", str(tmp_path / "p")]) == 2
     err = capsys.readouterr().err.strip()
     assert err.count("\n") == 0 and "holds no subject folder" in err
+
+
+def test_two_ranks_resume_from_rank_0s_checkpoint(tiny_corpus, tmp_path):
+    """2 gloo ranks to step 4; the same run with its step-4 checkpoint and prior lost, resumed from step 2
+    on 2 ranks: the same prior, bit for bit."""
+    args = ["-m", "torch.distributed.run", "--standalone", "--nproc-per-node", "2", "-m", "monocloth_warp.cli",
+            "pretrain", str(tiny_corpus), "--preset", "fast", "--steps", "4", "-q", "--set",
+            "optim.decomposition_steps=2", "--set", "optim.checkpoint_every=2"]  # fmt: skip
+    env = {**os.environ, "OMP_NUM_THREADS": "1"}
+    done = subprocess.run([sys.executable, *args, "--out", str(tmp_path / "a")], env=env, capture_output=True,
+                          text=True, timeout=600)  # fmt: skip
+    assert done.returncode == 0, done.stderr[-3000:]
+    shutil.copytree(tmp_path / "a", tmp_path / "b")
+    (tmp_path / "b" / "checkpoints" / "step_0000004.pt").unlink()
+    (tmp_path / "b" / PRIOR_FILE).unlink()
+    done = subprocess.run([sys.executable, *args, "--out", str(tmp_path / "b"), "--resume"], env=env,
+                          capture_output=True, text=True, timeout=600)  # fmt: skip
+    assert done.returncode == 0, done.stderr[-3000:]
+    a, b = (torch.load(tmp_path / d / PRIOR_FILE, weights_only=True) for d in ("a", "b"))
+    for name in SHARED:
+        for key, value in a["networks"][name].items():
+            assert torch.equal(b["networks"][name][key], value), f"{name}.{key}"
+    assert torch.equal(a["latents"], b["latents"])
