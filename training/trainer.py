@@ -62,7 +62,7 @@ from .checkpoint import (
     set_rng_state,
     write_json_atomic,
 )
-from .config import FitConfig, OptimConfig, to_json
+from .config import FitConfig, OptimConfig, from_json, to_json
 from .data import FitData
 from .decompose import refine_cloth_set
 from .densify import Densifier
@@ -83,6 +83,13 @@ def adam_with_schedule(groups: dict[str, list[torch.nn.Parameter]], cfg: OptimCo
     decay = math.log(cfg.final_lr_fraction) / max(1, cfg.steps)
     scheduler = torch.optim.lr_scheduler.LambdaLR(optimizer, lambda s: math.exp(decay * min(s, cfg.steps)))
     return optimizer, scheduler
+
+
+def _parsed(text: str) -> FitConfig | None:
+    try:
+        return from_json(text)
+    except (ValueError, TypeError):
+        return None
 
 
 def tensorboard_writer(folder: Path):
@@ -724,7 +731,9 @@ class Trainer:
         }
 
     def load_state(self, state: dict) -> None:
-        if state["config"] != to_json(self.config):
+        # Compared as configurations, not as text: a checkpoint written before a field existed (its
+        # JSON lacks it) resumes when the field is at its default.
+        if state["config"] != to_json(self.config) and _parsed(state["config"]) != self.config:
             raise UserError(
                 f"{self.run_dir}: the checkpoint was written with another configuration; "
                 "resume with the same config (see config.json) or start a new run directory"
