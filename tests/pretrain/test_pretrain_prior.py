@@ -13,6 +13,7 @@ import pytest
 import torch
 
 from monocloth_warp.cli import main
+from monocloth_warp.errors import UserError
 from monocloth_warp.training.config import preset
 from monocloth_warp.training.pretrain import PRIOR_FILE, SHARED
 from monocloth_warp.training.trainer import Trainer
@@ -109,3 +110,14 @@ def test_fit_without_prior_matches_the_baseline(tiny_corpus, tmp_path):
         return [{k: v for k, v in json.loads(line).items() if k != "seconds"} for line in lines]
 
     assert rows("base") == rows("new")
+
+
+def test_a_checkpoint_from_before_the_new_fields_resumes(tiny_subject, anny_star, tmp_path):
+    trainer = Trainer(preset("fast"), tiny_subject, anny_star, {}, tmp_path, log=lambda _: None)
+    state = {**trainer.state(), "step": 0}
+    old = json.loads(state["config"])
+    del old["model"]["avatar"]["latent_dim"], old["model"]["avatar"]["latent_resolution"], old["optim"]["frozen"]
+    trainer.load_state({**state, "config": json.dumps(old)})
+    old["optim"]["steps"] += 1
+    with pytest.raises(UserError, match="another configuration"):
+        trainer.load_state({**state, "config": json.dumps(old)})
