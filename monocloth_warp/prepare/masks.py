@@ -1,0 +1,130 @@
+"""Stage 2, person masks: a segmentation's probabilities → one clean person mask per frame.
+
+Refinement, per frame: the probabilities are averaged with their neighbours in time (weights
+``(s, 1 − 2s, s)``, ``s = smoothing``: at the default 0.15 a pixel seen in one frame only still
+passes 0.5, so only flicker at the threshold is changed), thresholded, opened and closed with an
+elliptic kernel of ~1 % of the image (OpenCV morphology), reduced to its largest connected
+component, and its holes filled. A second component at least ``SECOND_PERSON_FRACTION`` of the
+largest one's area is taken for a second person and refused: the fit models one.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import cv2
+import numpy as np
+
+from monocloth_warp.errors import UserError
+
+# A second component this large (relative to the largest) is a second person, not a stray blob.
+SECOND_PERSON_FRACTION = 0.25
+# Below this fraction of the image, a mask is "no person".
+MIN_PERSON_FRACTION = 0.002
+
+
+class MaskError(UserError):
+    """A frame without a person or with several; ``frames`` names them."""
+
+    def __init__(self, message: str, frames: list[str]) -> None:
+        super().__init__(message)
+        self.frames = frames
+
+
+def temporal_smooth(probs: np.ndarray, smoothing: float = 0.15) -> np.ndarray:
+    """``[N, H, W]`` probabilities averaged over (previous, this, next) with weights ``(s, 1 − 2s, s)``
+    (the ends reuse their own frame for the missing neighbour)."""
+    if not 0 <= smoothing < 0.5:
+        raise UserError(f"--mask-smoothing: expected a weight in [0, 0.5), got {smoothing}")
+    probs = np.asarray(probs, np.float32)
+    if smoothing == 0 or len(probs) < 2:
+        return probs
+    before = np.concatenate([probs[:1], probs[:-1]])
+    after = np.concatenate([probs[1:], probs[-1:]])
+    return smoothing * (before + after) + (1 - 2 * smoothing) * probs
+
+
+def fill_holes(mask: np.ndarray) -> np.ndarray:
+    """``[H, W]`` bool mask with every background region not connected to the border filled."""
+    h, w = mask.shape
+    padded = np.zeros((h + 2, w + 2), np.uint8)
+    padded[1:-1, 1:-1] = mask
+    flood = padded.copy()
+    cv2.floodFill(flood, np.zeros((h + 4, w + 4), np.uint8), (0, 0), 2)
+    return (flood != 2)[1:-1, 1:-1]
+
+
+def refine_mask(prob: np.ndarray, name: str = "", threshold: float = 0.5) -> np.ndarray:
+    """One frame: ``[H, W]`` probabilities (or a 0/1 mask) → ``[H, W]`` bool person mask (module docstring).
+
+    Raises:
+        MaskError: no person (an empty mask) or several (a second large component), naming ``name``.
+    """
+    h, w = prob.shape
+    binary = (np.asarray(prob) > threshold).astype(np.uint8)
+    k = max(3, round(0.01 * max(h, w))) | 1
+    kernel = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (k, k))
+    binary = cv2.morphologyEx(binary, cv2.MORPH_OPEN, kernel)
+    binary = cv2.morphologyEx(binary, cv2.MORPH_CLOSE, kernel)
+    count, labels, stats, _ = cv2.connectedComponentsWithStats(binary, connectivity=8)
+    areas = stats[1:, cv2.CC_STAT_AREA]
+    if count < 2 or areas.max() < MIN_PERSON_FRACTION * h * w:
+        raise MaskError(f"frame {name}: no person found", [name])
+    order = np.argsort(areas)[::-1]
+    if len(order) > 1 and areas[order[1]] >= SECOND_PERSON_FRACTION * areas[order[0]]:
+        raise MaskError(f"frame {name}: several people (person-sized regions of {areas[order[0]]} and "
+                        f"{areas[order[1]]} pixels); the fit models one person", [name])  # fmt: skip
+    return fill_holes(labels == order[0] + 1)
+
+
+def refine_masks(probs: np.ndarray, names: list[str], smoothing: float = 0.15) -> np.ndarray:
+    """``[N, H, W]`` probabilities → ``[N, H, W]`` bool masks; errors name every failing frame."""
+    smoothed = temporal_smooth(probs, smoothing)
+    masks, empty, several = [], [], []
+    for prob, name in zip(smoothed, names, strict=True):
+        try:
+            masks.append(refine_mask(prob, name))
+        except MaskError as err:
+            (empty if "no person" in str(err) else several).append(name)
+    if empty:
+        raise MaskError(f"no person found in {len(empty)} of {len(names)} frames: {_list(empty)} "
+                        "(trim the video to the frames that show the person, or pass --masks DIR)", empty)  # fmt: skip
+    if several:
+        raise MaskError(f"several people in {len(several)} of {len(names)} frames: {_list(several)}; "
+                        "the fit models one person (crop the video, or pass --masks DIR)", several)  # fmt: skip
+    return np.stack(masks)
+
+
+def load_masks(folder: str | Path, names: list[str], size: tuple[int, int]) -> np.ndarray:
+    """Masks the user supplies: ``folder/<frame>.png`` (``>= 128`` is the person) for every frame name
+    (or, when the names do not match, the folder's images in sorted order, one per frame), scaled to
+    ``size = (W, H)`` with nearest-neighbour sampling. Returns ``[N, H, W]`` bool."""
+    import imageio.v3 as iio
+
+    from .decode import IMAGE_SUFFIXES
+
+    folder = Path(folder)
+    if not folder.is_dir():
+        raise UserError(f"--masks {folder}: not a folder of mask images")
+    by_name = [folder / f"{n}.png" for n in names]
+    if not all(p.is_file() for p in by_name):
+        files = sorted(p for p in folder.iterdir() if p.suffix.lower() in IMAGE_SUFFIXES)
+        if len(files) != len(names):
+            raise UserError(f"--masks {folder}: expected <frame>.png for frames {_list(names)} or {len(names)} "
+                            f"images in order, found {len(files)} images")  # fmt: skip
+        by_name = files
+    out = []
+    for path in by_name:
+        mask = np.asarray(iio.imread(path))
+        if mask.ndim == 3:
+            mask = mask[..., 0]
+        mask = cv2.resize((mask >= 128).astype(np.uint8), size, interpolation=cv2.INTER_NEAREST).astype(bool)
+        if not mask.any():
+            raise UserError(f"--masks {path}: the mask is empty (expected the person as values >= 128)")
+        out.append(mask)
+    return np.stack(out)
+
+
+def _list(names: list[str], limit: int = 10) -> str:
+    shown = ", ".join(names[:limit])
+    return shown + (f", … ({len(names) - limit} more)" if len(names) > limit else "")
