@@ -146,14 +146,17 @@ def main() -> None:
         work.mkdir(parents=True, exist_ok=True)
         for subject in args.subjects:
             rows.append(evaluate(subject, args.frames, not args.no_focal, work))
-    print(
-        "| subject | garment / skin / camera | frames | mask IoU mean (min) | cloth IoU | joint err PA-frame / PA-seq (cm) | seconds |"
-    )
+    header = ("subject", "garment / skin / camera", "frames", "mask IoU mean (min)", "cloth IoU",
+              "joint err PA-frame / PA-seq (cm)", "seconds")  # fmt: skip
+    print("| " + " | ".join(header) + " |")
     print("|---|---|---|---|---|---|---|")
     for r in rows:
-        print(f"| {r['subject']} | {r['garment']} / {r['skin_tone']} / {r['camera']} | {r['frames']} "
-              f"| {r['mask_iou_mean']:.3f} ({r['mask_iou_min']:.3f}) | {r['cloth_iou']:.3f} "
-              f"| {r['joint_error_cm_pa_frame']:.1f} / {r['joint_error_cm_pa_sequence']:.1f} | {r['seconds']:.0f} |")  # fmt: skip
+        cells = (
+            f"{r['subject']} | {r['garment']} / {r['skin_tone']} / {r['camera']} | {r['frames']}",
+            f"{r['mask_iou_mean']:.3f} ({r['mask_iou_min']:.3f}) | {r['cloth_iou']:.3f}",
+            f"{r['joint_error_cm_pa_frame']:.1f} / {r['joint_error_cm_pa_sequence']:.1f} | {r['seconds']:.0f}",
+        )
+        print("| " + " | ".join(cells) + " |")
     if args.json:
         doc = {
             "device": f"CPU ({platform.processor() or platform.machine()}), {args.threads} torch thread(s)",

@@ -5,7 +5,8 @@ One module per stage, each replaceable by the user's files:
 * :mod:`.decode` — video or frames folder → frames at a working size;
 * :mod:`.detect` — MediaPipe Pose (optional dependency): segmentation and 33 landmarks;
 * :mod:`.masks` — refined, temporally smoothed person masks (``--masks``);
-* :mod:`.camera` — focal length (``--focal``/``--fov``, EXIF, phone default) and a still or turning camera (``--cameras``);
+* :mod:`.camera` — focal length (``--focal``/``--fov``, EXIF, phone default), a still or turning
+  camera (``--cameras``);
 * :mod:`.bodyfit` — the Anny phenotype and per-frame poses fitted to landmarks and silhouettes (``--poses``);
 * :mod:`.cloth` — cloth label maps from a skin colour model and the body's regions (``--labels``);
 * :mod:`.write` — train/test split, the subject (atomic) and a contact sheet.

@@ -83,11 +83,15 @@ JOINT_LANDMARKS: dict[str, str] = {
     )
 }
 # Limbs compared as 3D directions: (from, to) landmark names, the same pairs on the body.
-BONES = tuple(
-    (f"{s}_{a}", f"{s}_{b}")
-    for s in ("left", "right")
-    for a, b in (("shoulder", "elbow"), ("elbow", "wrist"), ("hip", "knee"), ("knee", "ankle"))
-) + (("right_hip", "left_hip"), ("right_shoulder", "left_shoulder"))
+BONES = (
+    *(
+        (f"{s}_{a}", f"{s}_{b}")
+        for s in ("left", "right")
+        for a, b in (("shoulder", "elbow"), ("elbow", "wrist"), ("hip", "knee"), ("knee", "ankle"))
+    ),
+    ("right_hip", "left_hip"),
+    ("right_shoulder", "left_shoulder"),
+)
 
 
 @dataclass(frozen=True)

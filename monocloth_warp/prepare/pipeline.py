@@ -21,7 +21,7 @@ from . import camera, cloth
 from . import masks as mask_stage
 from .bodyfit import BodyFitConfig, fit_body, load_poses
 from .decode import decode
-from .detect import Landmarks, detect
+from .detect import Landmarks, detect, import_mediapipe
 from .write import SIDE_FOLDER, load_labels, sheet_row, split_frames, write_prepared
 
 
@@ -73,14 +73,15 @@ def prepare_subject(
         say(f"{stage}: {how} ({now - clock:.1f} s)")
         clock = now
 
+    needs_landmarks = opt.landmarks_file is None and (opt.poses_file is None or opt.labels_dir is None)
+    need_detection = opt.masks_dir is None or needs_landmarks
+    if need_detection:
+        import_mediapipe()  # before decoding: a missing extra is reported at once
     frames = decode(source, stride=opt.stride, max_frames=opt.max_frames, size=opt.size, fps=opt.fps)
     names, images = frames.names, frames.images
     n, (w, h) = len(names), frames.size
     done("decode", f"{n} frames of {w}×{h} at {frames.fps:g} fps")
 
-    need_detection = opt.masks_dir is None or (
-        opt.landmarks_file is None and (opt.poses_file is None or opt.labels_dir is None)
-    )
     landmarks = None
     if need_detection:
         probs, landmarks = detect(images)

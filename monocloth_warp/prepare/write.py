@@ -116,7 +116,7 @@ def write_prepared(
     """Write the subject (every frame with its labels; poses ``pose``/``transl``; the phenotype in
     ``body.shape``) and, inside it, ``prepare/landmarks.npz`` and ``prepare/contact_sheet.png``;
     all appear together when the writer moves the finished folder into place."""
-    n, h, w = masks.shape
+    h, w = masks.shape[1:]
     body = Body("anny", {"phenotype": torch.as_tensor(phenotype, dtype=torch.float64)})
     sources = {"labels": "monocloth prepare: skin colour model + fitted body regions"}
     if metadata.get("stages", {}).get("labels") == "user file":
