@@ -110,3 +110,31 @@ def detect(images: np.ndarray, model_complexity: int = 1) -> tuple[np.ndarray, L
             if result.segmentation_mask is not None:
                 probs[i] = result.segmentation_mask
     return probs, Landmarks(points, visibility, world, found)
+
+
+def second_person(images: np.ndarray, masks: np.ndarray, names: list[str], samples: int = 5) -> list[str]:
+    """Frames (of ``samples`` spread over the video) in which a second person is detected.
+
+    MediaPipe Pose tracks and segments one person, so a second one is looked for by painting the
+    found person out (their dilated mask filled with the frame's median colour) and running the
+    single-image detector again; a detection with mean landmark visibility above one half counts.
+    """
+    import cv2
+
+    pose_solution = import_mediapipe()
+    n, h, w = masks.shape
+    picks = sorted({round(k * (n - 1) / max(samples - 1, 1)) for k in range(min(samples, n))})
+    grow = max(3, round(0.03 * max(h, w))) | 1
+    kernel = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (grow, grow))
+    found = []
+    with pose_solution.Pose(static_image_mode=True, model_complexity=1) as estimator:
+        for i in picks:
+            cover = cv2.dilate(masks[i].astype(np.uint8), kernel).astype(bool)
+            image = images[i].copy()
+            image[cover] = np.median(images[i].reshape(-1, 3), axis=0).astype(np.uint8)
+            result = estimator.process(image)
+            if result.pose_landmarks is not None:
+                visibility = np.mean([m.visibility for m in result.pose_landmarks.landmark])
+                if visibility > 0.5:
+                    found.append(names[i])
+    return found

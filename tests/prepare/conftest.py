@@ -13,9 +13,14 @@ CLIP_SIZE = 192
 
 def _frames(tiny_subject) -> tuple[np.ndarray, np.ndarray]:
     views = tiny_subject.frames
-    images = np.stack([cv2.resize(im, (CLIP_SIZE, CLIP_SIZE), interpolation=cv2.INTER_CUBIC) for im in views.images.numpy()])
+    images = np.stack(
+        [cv2.resize(im, (CLIP_SIZE, CLIP_SIZE), interpolation=cv2.INTER_CUBIC) for im in views.images.numpy()]
+    )
     masks = np.stack(
-        [cv2.resize(m.astype(np.uint8), (CLIP_SIZE, CLIP_SIZE), interpolation=cv2.INTER_NEAREST) for m in views.masks.numpy()]
+        [
+            cv2.resize(m.astype(np.uint8), (CLIP_SIZE, CLIP_SIZE), interpolation=cv2.INTER_NEAREST)
+            for m in views.masks.numpy()
+        ]
     )
     return images, masks.astype(bool)
 

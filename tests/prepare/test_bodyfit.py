@@ -1,0 +1,58 @@
+"""The body fit on landmarks made from a known Anny pose (no MediaPipe): it recovers the joints."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import torch
+
+from monocloth_warp.errors import UserError
+from monocloth_warp.prepare.bodyfit import BodyFitConfig, JOINT_LANDMARKS, fit_body, load_poses
+from monocloth_warp.prepare.detect import LANDMARK_NAMES, Landmarks
+
+
+def _camera_points(viewmats, points):
+    return np.einsum("nij,nkj->nki", viewmats[:, :3, :3], points) + viewmats[:, None, :3, 3]
+
+
+def test_fit_recovers_joints_from_exact_landmarks(tiny_subject, anny_star):
+    body = anny_star
+    n = 4
+    views = tiny_subject.frames
+    pose, transl = tiny_subject.poses["pose"][:n].float(), tiny_subject.poses["transl"][:n].float()
+    with torch.no_grad():
+        joints = body.joints(pose, None, transl).numpy()
+    K, viewmats = views.Ks[:n].double().numpy(), views.viewmats[:n].double().numpy()
+    cam = _camera_points(viewmats, joints)
+    points = np.zeros((n, 33, 2), np.float32)
+    world = np.zeros((n, 33, 3), np.float32)
+    visibility = np.zeros((n, 33), np.float32)
+    for lm, joint in JOINT_LANDMARKS.items():
+        k, j = LANDMARK_NAMES.index(lm), body.data.bone(joint, "drive")
+        points[:, k] = (cam[:, j, :2] / cam[:, j, 2:]) * K[:, [0, 1], [0, 1]] + K[:, :2, 2]
+        world[:, k] = cam[:, j]
+        visibility[:, k] = 1.0
+    hips = 0.5 * (world[:, LANDMARK_NAMES.index("left_hip")] + world[:, LANDMARK_NAMES.index("right_hip")])
+    world -= hips[:, None]
+    landmarks = Landmarks(points, visibility, world, np.ones(n, bool))
+    masks = views.masks[:n].numpy().astype(bool)
+    fit = fit_body(body, landmarks, masks, K, viewmats, BodyFitConfig(root_iterations=30, iterations=120))
+    assert fit.pose.shape == (n, body.num_joints, 3, 3) and fit.transl.shape == (n, 3)
+    assert ((fit.phenotype >= 0) & (fit.phenotype <= 1)).all()
+    with torch.no_grad():
+        mine = body.joints(torch.as_tensor(fit.pose), torch.as_tensor(fit.phenotype, dtype=torch.float32)[None],
+                           torch.as_tensor(fit.transl)).numpy()  # fmt: skip
+    ids = [body.data.bone(j, "drive") for j in JOINT_LANDMARKS.values()]
+    error = np.linalg.norm(_camera_points(viewmats, mine)[:, ids] - cam[:, ids], axis=-1)
+    # Without alignment: the fit places the body itself (depth from the torso's length).
+    assert np.median(error) < 0.06, np.median(error)
+
+
+def test_load_poses_accepts_rotvecs_and_checks_shapes(tmp_path):
+    np.savez(tmp_path / "p.npz", pose_rotvec=np.zeros((2, 104, 3)), transl=np.ones((2, 3)))
+    pose, transl, phenotype = load_poses(tmp_path / "p.npz", 2, 104)
+    np.testing.assert_allclose(pose, np.broadcast_to(np.eye(3), (2, 104, 3, 3)))
+    assert phenotype is None and (transl == 1).all()
+    np.savez(tmp_path / "q.npz", transl=np.ones((2, 3)))
+    with pytest.raises(UserError, match="expected pose"):
+        load_poses(tmp_path / "q.npz", 2, 104)
