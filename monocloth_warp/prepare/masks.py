@@ -87,12 +87,20 @@ def refine_masks(probs: np.ndarray, names: list[str], smoothing: float = 0.15) -
         except MaskError as err:
             (empty if "no person" in str(err) else several).append(name)
     if empty:
-        raise MaskError(f"no person found in {len(empty)} of {len(names)} frames: {_list(empty)} "
-                        "(trim the video to the frames that show the person, or pass --masks DIR)", empty)  # fmt: skip
+        raise no_person(empty, len(names))
     if several:
-        raise MaskError(f"several people in {len(several)} of {len(names)} frames: {_list(several)}; "
-                        "the fit models one person (crop the video, or pass --masks DIR)", several)  # fmt: skip
+        raise several_people(several, len(names))
     return np.stack(masks)
+
+
+def no_person(frames: list[str], total: int) -> MaskError:
+    return MaskError(f"no person found in {len(frames)} of {total} frames: {name_list(frames)} "
+                     "(trim the video to the frames that show the person, or pass --masks DIR)", frames)  # fmt: skip
+
+
+def several_people(frames: list[str], total: int) -> MaskError:
+    return MaskError(f"several people in {len(frames)} of {total} frames: {name_list(frames)}; "
+                     "the fit models one person (crop the video, or pass --masks DIR)", frames)  # fmt: skip
 
 
 def load_masks(folder: str | Path, names: list[str], size: tuple[int, int]) -> np.ndarray:
@@ -110,7 +118,7 @@ def load_masks(folder: str | Path, names: list[str], size: tuple[int, int]) -> n
     if not all(p.is_file() for p in by_name):
         files = sorted(p for p in folder.iterdir() if p.suffix.lower() in IMAGE_SUFFIXES)
         if len(files) != len(names):
-            raise UserError(f"--masks {folder}: expected <frame>.png for frames {_list(names)} or {len(names)} "
+            raise UserError(f"--masks {folder}: expected <frame>.png for frames {name_list(names)} or {len(names)} "
                             f"images in order, found {len(files)} images")  # fmt: skip
         by_name = files
     out = []
@@ -125,6 +133,6 @@ def load_masks(folder: str | Path, names: list[str], size: tuple[int, int]) -> n
     return np.stack(out)
 
 
-def _list(names: list[str], limit: int = 10) -> str:
+def name_list(names: list[str], limit: int = 10) -> str:
     shown = ", ".join(names[:limit])
     return shown + (f", … ({len(names) - limit} more)" if len(names) > limit else "")

@@ -21,7 +21,7 @@ from . import camera, cloth
 from . import masks as mask_stage
 from .bodyfit import BodyFitConfig, fit_body, load_poses
 from .decode import decode
-from .detect import Landmarks, detect, import_mediapipe, second_person
+from .detect import SECOND_PERSON_SAMPLES, Landmarks, detect, import_mediapipe, second_person
 from .write import SIDE_FOLDER, load_labels, sheet_row, split_frames, write_prepared
 
 
@@ -95,14 +95,11 @@ def prepare_subject(
     else:
         missing = [name for name, f in zip(names, landmarks.found, strict=True) if not f]
         if missing:
-            raise mask_stage.MaskError(f"no person found in {len(missing)} of {n} frames: {mask_stage._list(missing)} "
-                                       "(trim the video to the frames that show the person, or pass --masks DIR)",
-                                       missing)  # fmt: skip
+            raise mask_stage.no_person(missing, n)
         masks = mask_stage.refine_masks(probs, names, opt.mask_smoothing)
         others = second_person(images, masks, names)
         if others:
-            raise mask_stage.MaskError(f"several people: a second person in frames {mask_stage._list(others)}; "
-                                       "the fit models one person (crop the video, or pass --masks DIR)", others)  # fmt: skip
+            raise mask_stage.several_people(others, min(n, SECOND_PERSON_SAMPLES))
         done("masks", "MediaPipe segmentation, refined")
 
     if opt.cameras_file is not None:

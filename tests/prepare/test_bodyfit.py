@@ -7,7 +7,7 @@ import pytest
 import torch
 
 from monocloth_warp.errors import UserError
-from monocloth_warp.prepare.bodyfit import BodyFitConfig, JOINT_LANDMARKS, fit_body, load_poses
+from monocloth_warp.prepare.bodyfit import JOINT_LANDMARKS, BodyFitConfig, fit_body, load_poses
 from monocloth_warp.prepare.detect import LANDMARK_NAMES, Landmarks
 
 

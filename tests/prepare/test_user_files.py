@@ -20,7 +20,7 @@ def user_files(tiny_clip, tiny_subject, tmp_path_factory):
     _, images, masks = tiny_clip
     (root / "masks").mkdir()
     (root / "labels").mkdir()
-    for i, name in enumerate(tiny_subject.frame_names):
+    for i in range(len(tiny_subject)):
         iio.imwrite(root / "masks" / f"{i:06d}.png", masks[i].astype(np.uint8) * 255)
         iio.imwrite(root / "labels" / f"{i:06d}.png", tiny_subject.frames.labels[i].numpy())
     poses = tiny_subject.poses
