@@ -142,12 +142,19 @@ def test_user_cameras(tmp_path):
 def test_refine_keeps_the_person_fills_holes_and_drops_specks():
     prob = np.zeros((100, 100), np.float32)
     prob[20:80, 40:60] = 0.9
-    prob[45:50, 48:52] = 0.0  # a hole
+    prob[45:48, 48:51] = 0.0  # a hole
     prob[5:7, 5:7] = 1.0  # a speck
     mask = masks.refine_mask(prob, "000003")
     expected = np.zeros((100, 100), bool)
     expected[20:80, 40:60] = True
-    assert (mask ^ expected).sum() < 0.02 * expected.sum() and mask[45:50, 48:52].all() and not mask[5:7, 5:7].any()
+    assert (mask ^ expected).sum() < 0.02 * expected.sum() and mask[45:48, 48:51].all() and not mask[5:7, 5:7].any()
+
+
+def test_large_enclosed_background_is_not_filled():
+    ring = np.zeros((100, 100), bool)
+    ring[10:90, 10:90] = True
+    ring[30:70, 30:70] = False  # like the gap between an arm on the hip and the body
+    np.testing.assert_array_equal(masks.fill_holes(ring), ring)
 
 
 def test_several_people_and_no_person_are_refused_naming_the_frames():
