@@ -35,7 +35,7 @@ def test_wheel_installs_kernels_and_training(tmp_path):
     # itself can only be found in the fresh environment.
     probe = (
         "import monocloth_warp, monocloth_warp.kernels as k, monocloth_warp.training as t;"
-        "import monocloth_warp.metrics, monocloth_warp.export, monocloth_warp.evaluation;"
+        "import monocloth_warp.metrics, monocloth_warp.export, monocloth_warp.evaluation, monocloth_warp.prepare;"
         "print(monocloth_warp.__file__); print(k.__file__); print(t.__file__); print(k.skin_points.__name__)"
     )
     env = {**os.environ, "PYTHONPATH": sysconfig.get_paths()["purelib"]}
