@@ -8,8 +8,8 @@ No offline human parser exists, so the labels come from two cues:
 * **the body prior**: each person pixel takes the region of the nearest projected vertex of the
   fitted body (:data:`REGIONS`, from the bone that moves the vertex most).
 
-Then: skin → ``body``; else by region: head → ``hair``, hands → ``body``, feet → ``shoes``, legs →
-``lower_garment`` (``full_garment`` for ``garment="dress"``), the rest → ``upper_garment`` (or
+Then: skin → ``body``; else by region: head → ``hair``, hands → ``body``, feet → ``shoes``, legs and
+hips → ``lower_garment`` (``full_garment`` for ``garment="dress"``), the rest → ``upper_garment`` (or
 ``full_garment``). Values follow :data:`monocloth_warp.data.subject.DEFAULT_LABEL_MAP`.
 """
 
@@ -38,8 +38,8 @@ def bone_region(name: str) -> int:
         return HAND
     if name.startswith(("foot", "toe")):
         return FOOT
-    if name.startswith(("upperleg", "lowerleg")):
-        return LEG
+    if name.startswith(("upperleg", "lowerleg", "pelvis", "root")):
+        return LEG  # the hips too: a waistband or a skirt's top belongs to the lower garment
     return TORSO
 
 

@@ -213,7 +213,7 @@ def test_skin_model_and_labels():
 
 
 def test_bone_regions():
-    assert [cloth.bone_region(n) for n in ("head", "finger2-1.L", "toe1-1.R", "upperleg02.L", "spine03")] == [
+    assert [cloth.bone_region(n) for n in ("head", "finger2-1.L", "toe1-1.R", "pelvis.L", "spine03")] == [
         cloth.HEAD,
         cloth.HAND,
         cloth.FOOT,
