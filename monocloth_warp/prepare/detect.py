@@ -65,10 +65,17 @@ def import_mediapipe() -> Any:
     try:
         import mediapipe as mp
 
-        return mp.solutions.pose
+        pose = mp.solutions.pose
     except (ImportError, AttributeError) as err:
         raise UserError(f"monocloth prepare finds the person with MediaPipe, which is not installed ({err}); "
                         f"install it with: {INSTALL_COMMAND}") from err  # fmt: skip
+    # MediaPipe 0.10.21 imports under protobuf 6+, then fails building a solution's options.
+    import google.protobuf
+
+    if int(google.protobuf.__version__.split(".")[0]) >= 6:
+        raise UserError(f"MediaPipe 0.10.21 needs protobuf < 6, found protobuf {google.protobuf.__version__}; "
+                        "install the video extra's pin: pip install 'protobuf>=4.25,<6'")  # fmt: skip
+    return pose
 
 
 def mediapipe_available() -> bool:
