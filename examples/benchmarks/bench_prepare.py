@@ -20,6 +20,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import platform
 import sys
 import tempfile
@@ -30,6 +31,14 @@ import imageio.v2 as iio2
 import imageio.v3 as iio
 import numpy as np
 import torch
+
+
+def cpu_name() -> str:
+    try:
+        lines = Path("/proc/cpuinfo").read_text().splitlines()
+        return next(line.split(":", 1)[1].strip() for line in lines if line.startswith("model name"))
+    except (OSError, StopIteration):
+        return platform.processor() or platform.machine()
 
 
 def encode_mp4(subject: Path, names: list[str], path: Path, fps: float) -> None:
@@ -159,7 +168,7 @@ def main() -> None:
         print("| " + " | ".join(cells) + " |")
     if args.json:
         doc = {
-            "device": f"CPU ({platform.processor() or platform.machine()}), {args.threads} torch thread(s)",
+            "device": f"CPU ({cpu_name()}, {os.cpu_count()} cores), {args.threads} torch thread(s)",
             "rows": rows,
         }
         args.json.write_text(json.dumps(doc, indent=1))
