@@ -15,8 +15,6 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from monocloth_warp.errors import UserError
-
 from . import camera, cloth
 from . import masks as mask_stage
 from .bodyfit import BodyFitConfig, fit_body, load_poses
@@ -73,6 +71,7 @@ def prepare_subject(
         say(f"{stage}: {how} ({now - clock:.1f} s)")
         clock = now
 
+    # The body fit and the skin samples need landmarks, the masks MediaPipe's segmentation.
     needs_landmarks = opt.landmarks_file is None and (opt.poses_file is None or opt.labels_dir is None)
     need_detection = opt.masks_dir is None or needs_landmarks
     if need_detection:
@@ -121,8 +120,6 @@ def prepare_subject(
         losses: dict[str, float] = {}
         done("body", "user file")
     else:
-        if landmarks is None:
-            raise UserError("the body fit needs landmarks: pass --landmarks FILE with --masks, or let MediaPipe run")
         fit = fit_body(body, landmarks, masks, cams.K, cams.viewmats, opt.body_fit, log=say)
         pose, transl, phenotype, losses = fit.pose, fit.transl, fit.phenotype, fit.losses
         done("body", "fitted to landmarks and silhouettes")
@@ -138,8 +135,6 @@ def prepare_subject(
         labels = load_labels(opt.labels_dir, names, (w, h), DEFAULT_LABEL_MAP)
         done("labels", "user file")
     else:
-        if landmarks is None:
-            raise UserError("the cloth masks need landmarks (skin samples): pass --landmarks FILE or --labels DIR")
         model = cloth.fit_skin_model(cloth.skin_samples(images, masks, landmarks.points, landmarks.visibility))
         labels = np.stack(
             [cloth.label_frame(images[i], masks[i], body_px[i], regions, model, opt.garment) for i in range(n)]
