@@ -107,9 +107,10 @@ def _value(text: str):
         return text  # a bare string such as black
 
 
-def resolve(args: argparse.Namespace):
-    """The :class:`~monocloth_warp.training.config.FitConfig` the options describe."""
-    from monocloth_warp.training.config import from_json, preset, with_overrides
+def configured(args: argparse.Namespace) -> tuple:
+    """The configuration ``--config`` or ``--preset`` names and the overrides of ``--set``, ``--steps``,
+    ``--device`` and ``--format`` (shared by ``fit`` and ``pretrain``)."""
+    from monocloth_warp.training.config import from_json, preset
 
     if args.config is not None:
         try:
@@ -130,10 +131,18 @@ def resolve(args: argparse.Namespace):
         overrides["optim.steps"] = args.steps
     if args.device is not None:
         overrides["device"] = args.device
-    if args.downscale is not None:
-        overrides["data.downscale"] = args.downscale
     if args.format is not None:
         overrides["data.format"] = args.format
+    return config, overrides
+
+
+def resolve(args: argparse.Namespace):
+    """The :class:`~monocloth_warp.training.config.FitConfig` the options describe."""
+    from monocloth_warp.training.config import with_overrides
+
+    config, overrides = configured(args)
+    if args.downscale is not None:
+        overrides["data.downscale"] = args.downscale
     for key, value in camera_options(args).items():
         overrides[f"data.{key}"] = value
     if args.cloth_skinning is not None:

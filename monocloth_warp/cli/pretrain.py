@@ -26,7 +26,7 @@ from pathlib import Path
 from monocloth_warp.errors import UserError
 
 from ._command import Command, log_to_stderr, quiet_warp, user_input
-from .fit import PRESETS, _value
+from .fit import PRESETS
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
@@ -46,29 +46,11 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 def resolve(args: argparse.Namespace):
     """The fit configuration the options describe (before :func:`~monocloth_warp.training.pretrain.pretrain_config`)."""
-    from monocloth_warp.training.config import from_json, preset, with_overrides
+    from monocloth_warp.training.config import with_overrides
 
-    if args.config is not None:
-        try:
-            config = from_json(args.config.read_text())
-        except FileNotFoundError:
-            raise FileNotFoundError(f"--config: no such file: {args.config}") from None
-        except (ValueError, TypeError) as err:
-            raise UserError(f"--config {args.config}: {err}") from None
-    else:
-        config = preset(args.preset)
-    overrides = {}
-    for item in args.set:
-        field, sep, value = item.partition("=")
-        if not sep:
-            raise UserError(f"--set: expected FIELD=VALUE, got {item!r}")
-        overrides[field.strip()] = _value(value)
-    if args.steps is not None:
-        overrides["optim.steps"] = args.steps
-    if args.device is not None:
-        overrides["device"] = args.device
-    if args.format is not None:
-        overrides["data.format"] = args.format
+    from .fit import configured
+
+    config, overrides = configured(args)
     with user_input():
         return with_overrides(config, overrides)
 

@@ -59,7 +59,8 @@ def test_refused_where_the_layout_has_cameras(tmp_path):
 
 
 class _Loaded(Exception):
-    """Raised in place of building the body model: the fit has loaded its subject, which is all we look at."""
+    """Raised in place of retargeting or building the body model: the fit has loaded its subject, which is all we
+    look at."""
 
 
 @pytest.fixture
@@ -69,11 +70,12 @@ def fit_subject(monkeypatch):
 
     loaded = []
 
-    def stop(subject):
+    def stop(subject, *args, **kwargs):
         loaded.append(subject)
         raise _Loaded
 
-    monkeypatch.setattr(run, "body_for_subject", stop)
+    # the first step after loading: a SMPL subject would be retargeted onto Anny there
+    monkeypatch.setattr(run, "retarget_if_needed", stop)
 
     def fit(*args: str):
         with pytest.raises(_Loaded):
