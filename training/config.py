@@ -52,6 +52,10 @@ class DataConfig:
     focal_px: float | None = None
     background: str = "white"  # white | black | random: colour the avatar and the targets are composited on
     window_seconds: float = 0.2  # Δt of CloSim's pose window {T−Δt, T, T+Δt} (the paper's 0.2 s)
+    # σ in seconds of the temporal low-pass applied to the subject's stored poses, for training and
+    # evaluation alike (monocloth_warp.body.motion.smooth_poses; 0: the poses as stored). Per-frame
+    # monocular pose estimates jitter from frame to frame; clean poses lose little at a frame or two.
+    pose_smoothing: float = 0.0
 
     def __post_init__(self) -> None:
         _count("data.downscale", self.downscale, 1)
@@ -60,6 +64,11 @@ class DataConfig:
             f"data.background: expected white, black or random, got {self.background!r}",
         )
         _positive("data.window_seconds", self.window_seconds)
+        _positive("data.pose_smoothing", self.pose_smoothing, allow_zero=True)
+        _require(
+            self.pose_smoothing < float("inf"),
+            f"data.pose_smoothing: expected a finite standard deviation in seconds, got {self.pose_smoothing}",
+        )
         if self.fov_deg is not None:
             _positive("data.fov_deg", self.fov_deg)
             _require(self.fov_deg < 180, f"data.fov_deg: expected a field of view below 180°, got {self.fov_deg}")

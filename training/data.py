@@ -12,6 +12,7 @@ from dataclasses import dataclass
 import roma
 import torch
 
+from monocloth_warp.body.motion import smooth_poses
 from monocloth_warp.data import Subject
 from monocloth_warp.errors import UserError
 
@@ -24,7 +25,9 @@ _SMPL_STYLE = {
 _SIMILARITY_TOLERANCE = 1e-4
 
 
-def body_poses(subject: Subject, body, *, ground_truth: bool = False) -> tuple[torch.Tensor, torch.Tensor]:
+def body_poses(
+    subject: Subject, body, *, ground_truth: bool = False, smoothing: float = 0.0
+) -> tuple[torch.Tensor, torch.Tensor]:
     """``(pose [N, J, 3, 3], transl [N, 3])`` of every frame for ``body`` (float32, CPU).
 
     Accepts the project layout (``pose`` rotations or ``pose_rotvec`` axis-angle for the body's own
@@ -32,7 +35,9 @@ def body_poses(subject: Subject, body, *, ground_truth: bool = False) -> tuple[t
     ``[N, 69]`` for SMPL or ``[N, 63]`` for SMPL-X with optional jaw/eye/hand poses, ``transl``) when
     ``body`` is that model. ``ground_truth`` reads ``pose_gt``/``transl_gt`` where a synthetic subject
     stores the clean poses next to noisy ones. A ``body_to_world [N, 4, 4]`` (NeuMan's alignment of
-    its SMPL fits to the scene) is applied on top: see :func:`apply_body_to_world`.
+    its SMPL fits to the scene) is applied on top: see :func:`apply_body_to_world`. ``smoothing > 0``
+    low-passes the sequence in time with a Gaussian of that many seconds (``data.pose_smoothing``;
+    :func:`~monocloth_warp.body.motion.smooth_poses` at the subject's frame rate).
     """
     suffix = "_gt" if ground_truth else ""
     poses = subject.poses
@@ -55,6 +60,9 @@ def body_poses(subject: Subject, body, *, ground_truth: bool = False) -> tuple[t
     transl = poses.get(f"transl{suffix}", torch.zeros(n, 3)).float().reshape(n, 3)
     if "body_to_world" in poses:
         pose, transl = apply_body_to_world(subject, body, pose, transl)
+    if smoothing > 0:
+        pose, transl = smooth_poses(pose.double(), transl.double(), smoothing * float(subject.fps))
+        pose, transl = pose.float(), transl.float()
     return pose, transl
 
 
@@ -135,7 +143,7 @@ class FitData:
     depths: torch.Tensor | None  # [F, H, W, 1] metres, 0 where unknown
     Ks: torch.Tensor  # [F, 3, 3]
     viewmats: torch.Tensor  # [F, 4, 4]
-    pose: torch.Tensor  # [F, J, 3, 3] as loaded (possibly noisy)
+    pose: torch.Tensor  # [F, J, 3, 3] as loaded (possibly noisy; low-passed by data.pose_smoothing)
     transl: torch.Tensor  # [F, 3]
     train: torch.Tensor  # [T] int64 frame indices
     test: torch.Tensor  # [S] int64
@@ -150,14 +158,14 @@ class FitData:
         return int(self.images.shape[1])
 
     @classmethod
-    def from_subject(cls, subject: Subject, body, device: torch.device) -> FitData:
+    def from_subject(cls, subject: Subject, body, device: torch.device, *, pose_smoothing: float = 0.0) -> FitData:
         views = subject.frames
         labels = views.labels
         if labels is None:
             raise ValueError(f"subject {subject.name!r}: the fit needs cloth label maps (labels/ or a parsing prior)")
         cloth_values = torch.tensor([subject.label_map[c] for c in subject.cloth_classes], dtype=labels.dtype)
         cloth = torch.isin(labels, cloth_values)
-        pose, transl = body_poses(subject, body)
+        pose, transl = body_poses(subject, body, smoothing=pose_smoothing)
         train = subject.splits.get("train", torch.arange(len(subject)))
         test = subject.splits.get("test", torch.zeros(0, dtype=torch.int64))
 

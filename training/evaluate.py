@@ -73,6 +73,8 @@ class EvalConfig:
 
     Attributes:
         window_seconds: Δt of the pose window (the paper's 0.2 s); ``evaluate(window=…)`` overrides it.
+        pose_smoothing: σ in seconds of the temporal low-pass of the stored poses (the fit's
+            ``data.pose_smoothing``: the held-out frames are driven by poses read as the fit read them).
         closim: drive the cloth with CloSim's offsets (False for an avatar fitted without them).
         mask_prediction: composite the prediction with the ground-truth mask too (the protocol); False
             compares the render on white as it is, so spill outside the person costs.
@@ -91,6 +93,7 @@ class EvalConfig:
     """
 
     window_seconds: float = 0.2
+    pose_smoothing: float = 0.0
     closim: bool = True
     mask_prediction: bool = True
     fit_test_poses: bool = False
@@ -106,8 +109,9 @@ class EvalConfig:
     seed: int = 0
 
     def __post_init__(self) -> None:
-        if not self.window_seconds >= 0:
-            raise ValueError(f"EvalConfig.window_seconds: expected ≥ 0 seconds, got {self.window_seconds}")
+        for name in ("window_seconds", "pose_smoothing"):
+            if not 0 <= getattr(self, name) < float("inf"):
+                raise ValueError(f"EvalConfig.{name}: expected ≥ 0 seconds, got {getattr(self, name)}")
         for name in ("fit_l1", "fit_ssim", "fit_silhouette"):
             if not getattr(self, name) >= 0:
                 raise ValueError(f"EvalConfig.{name}: expected a non-negative weight, got {getattr(self, name)}")
@@ -122,16 +126,19 @@ def evaluation_poses(
     device: torch.device | str = "cpu",
     corrections: PoseCorrections | None = None,
     corrected: torch.Tensor | None = None,
+    *,
+    smoothing: float = 0.0,
 ) -> tuple[torch.Tensor, torch.Tensor]:
     """``(pose [F, J, 3, 3], transl [F, 3])`` of every frame as evaluation drives them, on ``device``.
 
-    The subject's stored poses (:func:`~monocloth_warp.training.data.body_poses`), with ``corrections``
+    The subject's stored poses (:func:`~monocloth_warp.training.data.body_poses`, low-passed by
+    ``smoothing`` seconds as the fit's ``data.pose_smoothing`` did), with ``corrections``
     (learned in training, one row per frame of the subject) applied to the frames ``corrected``
     (int64 ``[K]``; default the subject's training split) only.
     Raises ``ValueError`` when the poses do not fit ``body`` or the corrections do not fit the subject.
     """
     # A copy: body_poses may hand out the subject's own tensors, which the corrections must not touch.
-    pose, transl = (t.to(device, copy=True) for t in body_poses(subject, body))
+    pose, transl = (t.to(device, copy=True) for t in body_poses(subject, body, smoothing=smoothing))
     if corrections is not None:
         if corrections.num_frames != len(subject):
             raise ValueError(
@@ -462,7 +469,7 @@ def evaluate(
     if window < 0:
         raise ValueError(f"window: expected a half-width of ≥ 0 frames, got {window}")
     device = avatar.offset.device
-    pose, transl = evaluation_poses(subject, body, device, corrections)
+    pose, transl = evaluation_poses(subject, body, device, corrections, smoothing=config.pose_smoothing)
     ev = _Evaluator(avatar, body, subject, config, window, log)
     notes = []
     if not ev.test:
@@ -486,6 +493,7 @@ def evaluate(
             "fps": float(subject.fps),
             "closim": config.closim,
             "poses": "stored (training-frame corrections applied to training frames only)",
+            "pose_smoothing_seconds": config.pose_smoothing,
         },
         "fit_seconds": _num(fit_seconds if fit_seconds is not None else _last(history, "seconds")),
         "heldout": m["heldout"],

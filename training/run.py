@@ -180,7 +180,10 @@ def run_fit(
     if evaluation is not None:
         ab = config.ablation
         evaluation = dataclasses.replace(
-            evaluation, window_seconds=config.data.window_seconds, closim=evaluation.closim and not ab.no_closim
+            evaluation,
+            window_seconds=config.data.window_seconds,
+            pose_smoothing=config.data.pose_smoothing,
+            closim=evaluation.closim and not ab.no_closim,
         )
         metrics = evaluate(
             trainer.avatar,

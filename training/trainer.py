@@ -136,7 +136,8 @@ class Trainer:
         self.generator = torch.Generator().manual_seed(config.seed)
         self.body = body.to(self.device)
         self.subject = subject
-        self.data = FitData.from_subject(subject, self.body, self.device)
+        self.smoothing = config.data.pose_smoothing  # seconds; the stored poses as every stage reads them
+        self.data = FitData.from_subject(subject, self.body, self.device, pose_smoothing=self.smoothing)
         # Held-back frames stay in the sequence (windows and the garment's simulation pass through
         # them) but leave the training split: their images are never sampled, flowed or searched.
         held = hold_back(self.data.train, config.optim.validation_frames)
@@ -524,7 +525,7 @@ class Trainer:
         ]
         with torch.no_grad():
             all_pose, all_transl = evaluation_poses(
-                self.subject, self.body, self.device, self.corrections, self.data.train
+                self.subject, self.body, self.device, self.corrections, self.data.train, smoothing=self.smoothing
             )
         motion = SearchMotion(all_pose, all_transl, data.fps, picks)
         try:
@@ -550,7 +551,9 @@ class Trainer:
 
     def simulate(self) -> None:
         """Simulate the garment over every frame with the current poses (corrections on training frames)."""
-        pose, transl = evaluation_poses(self.subject, self.body, self.device, self.corrections, self.data.train)
+        pose, transl = evaluation_poses(
+            self.subject, self.body, self.device, self.corrections, self.data.train, smoothing=self.smoothing
+        )
         self.track = simulate_garment(self.avatar, self.body, pose, transl, self.data.fps, log=self.log)
 
     def _named_parameters(self) -> list[tuple[str, torch.nn.Parameter]]:
@@ -681,7 +684,9 @@ class Trainer:
         (stored poses for them, learned corrections for the training frames of their windows)."""
         ab = self.config.ablation
         with torch.no_grad():
-            pose, transl = evaluation_poses(self.subject, self.body, self.device, self.corrections, self.data.train)
+            pose, transl = evaluation_poses(
+                self.subject, self.body, self.device, self.corrections, self.data.train, smoothing=self.smoothing
+            )
         frames = self.selection.frames.tolist()
         window = 0 if ab.no_temporal else self.window
         return validation_psnr(
@@ -763,5 +768,6 @@ class Trainer:
         window_seconds = 0.0 if ab.no_temporal else self.config.data.window_seconds
         subject = {"name": self.subject.name, "fps": self.data.fps}
         data = avatar_file(self.avatar, self.body.name, self.body_options, subject,
-                           window_seconds=window_seconds, closim=not ab.no_closim)  # fmt: skip
+                           window_seconds=window_seconds, closim=not ab.no_closim,
+                           pose_smoothing=self.smoothing)  # fmt: skip
         save_avatar(path, data)

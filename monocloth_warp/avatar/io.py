@@ -14,6 +14,9 @@ version changed, is ``docs/avatar_format.md``)::
                     when the writer did not say (readers then use :data:`DEFAULT_WINDOW_SECONDS`)
     closim          whether the fit trained CloSim (False: fitted without it, the cloth follows
                     skinning only); absent or None reads as True
+    pose_smoothing  σ in seconds of the temporal low-pass the fit applied to the subject's stored
+                    poses (``data.pose_smoothing``), so that evaluation reads them the same way;
+                    absent reads as 0 (the poses as stored)
 
 The file holds tensors and plain Python values only (no pickled objects), so it is read with
 ``torch.load(weights_only=True)``: opening an avatar file never runs code from it. The body model is
@@ -53,6 +56,7 @@ def avatar_file(
     subject: dict[str, Any],
     window_seconds: float | None = None,
     closim: bool = True,
+    pose_smoothing: float = 0.0,
 ):
     """The dictionary written to an avatar file (save it with :func:`save_avatar` or ``torch.save``).
 
@@ -64,9 +68,12 @@ def avatar_file(
             it was fitted on single frames), so that animation queries CloSim as it was trained.
         closim: whether the fit trained CloSim (False for the "w/o Δ*" ablation: users of the file
             then pose the cloth by skinning only).
+        pose_smoothing: σ in seconds of the low-pass the fit applied to the subject's stored poses.
     """
     if window_seconds is not None and not window_seconds >= 0:
         raise ValueError(f"window_seconds: expected seconds >= 0 or None, got {window_seconds}")
+    if not 0 <= pose_smoothing < float("inf"):
+        raise ValueError(f"pose_smoothing: expected seconds >= 0, got {pose_smoothing}")
     return {
         "format": FORMAT,
         "version": VERSION,
@@ -78,6 +85,7 @@ def avatar_file(
         "subject": dict(subject),
         "window_seconds": None if window_seconds is None else float(window_seconds),
         "closim": bool(closim),
+        "pose_smoothing": float(pose_smoothing),
     }
 
 
@@ -112,8 +120,8 @@ def load_avatar(path: str | Path, device: torch.device | str = "cpu") -> tuple[G
     Returns:
         The avatar (on ``device``) and the file's information: ``body`` (``{"model", "options"}``),
         ``subject``, ``window_seconds`` (resolved: :data:`DEFAULT_WINDOW_SECONDS` when the file has
-        none), ``closim`` (resolved: True when the file has none) and ``version`` (the version the
-        file was written in).
+        none), ``closim`` (resolved: True when the file has none), ``pose_smoothing`` (0 when the file
+        has none) and ``version`` (the version the file was written in).
 
     Raises:
         FileNotFoundError: no such file. ValueError: not an avatar file, a version this code does
@@ -138,7 +146,8 @@ def load_avatar(path: str | Path, device: torch.device | str = "cpu") -> tuple[G
         avatar.set_cloth(data["cloth"])
         avatar.load_state_dict(data["state"])
         window, closim = data["window_seconds"], data["closim"]
-        info = {"body": data["body"], "subject": data["subject"], "version": version}
+        smoothing = float(data.get("pose_smoothing", 0.0))
+        info = {"body": data["body"], "subject": data["subject"], "version": version, "pose_smoothing": smoothing}
     except (KeyError, TypeError, RuntimeError, ValueError) as err:
         raise ValueError(f"{path}: malformed avatar file ({err})") from None
     info["window_seconds"] = DEFAULT_WINDOW_SECONDS if window is None else float(window)

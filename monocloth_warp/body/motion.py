@@ -16,6 +16,9 @@ names the poses refer to.
   ``trans [T, 3]``, ``mocap_framerate``.
 
 Interpolation is geodesic (slerp) per joint rotation and linear for the translation.
+:func:`smooth_poses` low-passes a pose sequence in time (the jitter of per-frame monocular
+estimates): a Gaussian-weighted local-linear fit per joint on the rotation manifold, and of the
+translations.
 """
 
 from __future__ import annotations
@@ -137,6 +140,14 @@ class Motion:
         poses[:, index] = self.poses.to(body.device, body.dtype)
         return Motion(poses, self.transl.to(body.device, body.dtype), self.fps, body.joint_names, self.name)
 
+    def smoothed(self, sigma_seconds: float) -> Motion:
+        """This motion low-passed in time by :func:`smooth_poses` (``sigma_seconds`` the kernel's
+        standard deviation; 0 returns the motion unchanged)."""
+        if not (np.isfinite(sigma_seconds) and sigma_seconds >= 0):
+            raise ValueError(f"sigma_seconds: expected seconds >= 0, got {sigma_seconds}")
+        poses, transl = smooth_poses(self.poses, self.transl, sigma_seconds * self.fps)
+        return dataclasses.replace(self, poses=poses, transl=transl)
+
     def save(self, path: str | Path) -> None:
         """Write the project layout (module docstring), atomically."""
         cache.write_npz(
@@ -148,6 +159,52 @@ class Motion:
                 "joint_names": np.array(self.joint_names),
             },
         )
+
+
+def smooth_poses(
+    poses: torch.Tensor, transl: torch.Tensor, sigma_frames: float, *, iterations: int = 2
+) -> tuple[torch.Tensor, torch.Tensor]:
+    """``(poses [T, J, 3, 3], transl [T, 3])`` low-passed in time: a local-linear fit under a Gaussian
+    of standard deviation ``sigma_frames`` frames (truncated at 3σ), per joint on the rotation manifold.
+
+    At frame ``t`` each joint's neighbouring rotations ``R_k`` are taken to the tangent space of the
+    current estimate ``R`` (``v_k = log(Rᵀ R_k)``), a straight line ``a + b (k − t)`` is fitted to them
+    by weighted least squares and ``R ← R · exp(a)``, ``iterations`` times from the frame's own
+    rotation; translations get the same fit in ℝ³. Away from the ends the kernel is symmetric and this
+    is the weighted (Karcher) mean; where the sequence ends it is cut and the line's slope keeps a
+    moving joint from being pulled back towards the inside (no lag at the first and last frames).
+    Motion at constant angular velocity about a fixed axis, and a straight walk, pass unchanged.
+    ``sigma_frames = 0`` returns the inputs unchanged. Per-frame pose estimates of a monocular video
+    jitter from frame to frame: this is the temporal filter such pipelines apply before use.
+    """
+    _checks.tensor("poses", poses, _checks.FLOATS)
+    _checks.tensor("transl", transl, _checks.FLOATS)
+    shapes = _checks.Shapes()
+    shapes.check("poses", poses, ("T", "J", 3, 3))
+    shapes.check("transl", transl, ("T", 3))
+    if not (np.isfinite(sigma_frames) and sigma_frames >= 0):
+        raise ValueError(f"sigma_frames: expected a standard deviation in frames >= 0, got {sigma_frames}")
+    if iterations < 1:
+        raise ValueError(f"iterations: expected at least 1 Gauss–Newton step, got {iterations}")
+    frames = poses.shape[0]
+    radius = min(int(np.ceil(3.0 * sigma_frames)), frames - 1)
+    if sigma_frames == 0 or radius < 1:
+        return poses, transl
+    offsets = torch.arange(-radius, radius + 1, device=poses.device)
+    index = torch.arange(frames, device=poses.device)[:, None] + offsets  # [T, K]
+    inside = (index >= 0) & (index < frames)
+    weights = torch.exp(-0.5 * (offsets.to(poses.dtype) / sigma_frames) ** 2)[None] * inside
+    # The intercept of a weighted straight-line fit is Σ_k c_k v_k with c = w (S2 − S1 d) / (S0 S2 − S1²).
+    d = offsets.to(poses.dtype)[None]
+    s0, s1, s2 = ((weights * d**n).sum(dim=1, keepdim=True) for n in (0, 1, 2))
+    coeff = weights * (s2 - s1 * d) / (s0 * s2 - s1**2)  # [T, K]; Σ_k c_k = 1, Σ_k c_k d_k = 0
+    index = index.clamp(0, frames - 1)
+    neighbours = poses[index]  # [T, K, J, 3, 3]
+    mean = poses
+    for _ in range(iterations):
+        step = roma.rotmat_to_rotvec(mean[:, None].transpose(-1, -2) @ neighbours)  # [T, K, J, 3]
+        mean = mean @ roma.rotvec_to_rotmat((coeff[..., None, None] * step).sum(dim=1))
+    return mean, (coeff[..., None] * transl[index]).sum(dim=1)
 
 
 def _smplx_joint_names() -> tuple[str, ...]:

@@ -99,6 +99,7 @@ def run(args: argparse.Namespace) -> int:
         # What the fit recorded about itself (load_avatar resolves files that predate it: 0.2 s, CloSim).
         config = EvalConfig(
             window_seconds=info["window_seconds"] if args.window_seconds is None else args.window_seconds,
+            pose_smoothing=info["pose_smoothing"],
             closim=not args.no_closim and info["closim"],
             fit_test_poses=args.fit_test_poses,
             lpips_backbone=None if args.lpips_backbone is None else str(args.lpips_backbone),

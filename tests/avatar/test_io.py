@@ -56,6 +56,15 @@ def test_no_window_stored_reads_as_the_default(tmp_path, avatar):
     assert load_avatar(tmp_path / "b.pt")[1]["window_seconds"] == 0.0
     with pytest.raises(ValueError, match="window_seconds"):
         avatar_file(avatar, "anny", {}, {}, window_seconds=-1.0)
+    assert load_avatar(tmp_path / "a.pt")[1]["pose_smoothing"] == 0.0
+    save_avatar(tmp_path / "c.pt", avatar_file(avatar, "anny", {}, {}, pose_smoothing=0.05))
+    assert load_avatar(tmp_path / "c.pt")[1]["pose_smoothing"] == 0.05
+    data = avatar_file(avatar, "anny", {}, {})
+    del data["pose_smoothing"]  # written before the fit could low-pass its poses
+    torch.save(data, tmp_path / "d.pt")
+    assert load_avatar(tmp_path / "d.pt")[1]["pose_smoothing"] == 0.0
+    with pytest.raises(ValueError, match="pose_smoothing"):
+        avatar_file(avatar, "anny", {}, {}, pose_smoothing=float("nan"))
 
 
 def test_version_1_files_are_upgraded(tmp_path, avatar):

@@ -9,7 +9,7 @@ import pytest
 import roma
 import torch
 
-from monocloth_warp.body.motion import Motion, load_motion
+from monocloth_warp.body.motion import Motion, load_motion, smooth_poses
 from monocloth_warp.body.smplx_model import SMPLX_JOINTS
 
 
@@ -135,3 +135,98 @@ def test_bad_motion_input(tmp_path):
         load_motion(tmp_path / "other.npz")
     with pytest.raises(FileNotFoundError, match="motion file not found"):
         load_motion(tmp_path / "missing.npz")
+
+
+# --- temporal smoothing ------------------------------------------------------------------------------
+
+
+def _geodesic(a: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
+    return roma.rotmat_to_rotvec(a.transpose(-1, -2) @ b).norm(dim=-1)
+
+
+def test_smoothing_by_zero_returns_the_poses_unchanged():
+    motion = _motion(frames=6)
+    poses, transl = smooth_poses(motion.poses, motion.transl, 0.0)
+    assert poses is motion.poses and transl is motion.transl
+
+
+def test_smoothing_keeps_a_constant_velocity_motion_up_to_the_ends():
+    # a rotation at constant angular velocity about a fixed axis, a straight walk: the local line fits
+    # them exactly, also at the first and last frames where the kernel is cut (a plain mean would lag)
+    t = torch.arange(30, dtype=torch.float64)
+    axis = torch.tensor([0.3, -0.8, 0.52], dtype=torch.float64)
+    axis = axis / axis.norm()
+    poses = roma.rotvec_to_rotmat((0.7 + 0.05 * t)[:, None, None] * axis).expand(30, 2, 3, 3).clone()
+    transl = torch.stack([0.02 * t, 0.9 + 0 * t, -0.01 * t], dim=1)
+    smooth, smooth_t = smooth_poses(poses, transl, 2.0)
+    assert float(_geodesic(smooth, poses).max()) < 1e-9
+    torch.testing.assert_close(smooth_t, transl)
+
+
+def test_smoothing_is_the_weighted_rotation_mean_of_a_reference_inside_the_sequence():
+    from scipy.spatial.transform import Rotation
+
+    g = torch.Generator().manual_seed(3)
+    base = roma.rotvec_to_rotmat(torch.randn(3, 3, generator=g, dtype=torch.float64))
+    frames = 12  # σ = 1.5: radius 5, so only frames 5 and 6 see a whole kernel
+    jitter = roma.rotvec_to_rotmat(0.05 * torch.randn(frames, 3, 3, generator=g, dtype=torch.float64))
+    poses = base @ jitter
+    transl = torch.randn(frames, 3, generator=g, dtype=torch.float64)
+    sigma = 1.5
+    smooth, smooth_t = smooth_poses(poses, transl, sigma, iterations=6)
+    radius = math.ceil(3 * sigma)
+    for t in (5, 6):  # 3σ from either end: the kernel is whole and symmetric
+        k = np.arange(max(0, t - radius), min(frames, t + radius + 1))
+        w = np.exp(-0.5 * ((k - t) / sigma) ** 2)
+        w = w / w.sum()
+        torch.testing.assert_close(smooth_t[t], torch.from_numpy((w[:, None] * transl[k].numpy()).sum(0)))
+        for j in range(3):
+            # the weighted Karcher mean's defining condition: the weighted logs around it sum to zero
+            logs = roma.rotmat_to_rotvec(smooth[t, j].T @ poses[k, j])
+            assert float((torch.from_numpy(w)[:, None] * logs).sum(0).norm()) < 1e-12
+            # scipy's weighted mean is the chordal one; for a 0.05 rad spread it agrees with the
+            # geodesic mean to far below the jitter
+            want = Rotation.from_matrix(poses[k, j].numpy()).mean(weights=w).as_matrix()
+            assert float(_geodesic(smooth[t, j], torch.from_numpy(want))) < 1e-4
+    for t in (0, 2, frames - 1):  # a cut kernel: a weighted straight-line fit's intercept (numpy's)
+        k = np.arange(max(0, t - radius), min(frames, t + radius + 1))
+        w = np.exp(-0.5 * ((k - t) / sigma) ** 2)
+        want = [np.polyfit(k - t, transl[k, c].numpy(), 1, w=np.sqrt(w))[1] for c in range(3)]
+        torch.testing.assert_close(smooth_t[t], torch.tensor(want, dtype=torch.float64))
+        for j in range(3):
+            logs = roma.rotmat_to_rotvec(smooth[t, j].T @ poses[k, j]).numpy()
+            fit = np.stack([np.polyfit(k - t, logs[:, c], 1, w=np.sqrt(w))[1] for c in range(3)])
+            assert np.abs(fit).max() < 1e-12  # the line through the tangent vectors passes through R
+
+
+def test_smoothing_reduces_frame_to_frame_jitter():
+    g = torch.Generator().manual_seed(1)
+    frames = 200
+    angle = torch.linspace(0, 1.0, frames, dtype=torch.float64)
+    clean = roma.rotvec_to_rotmat(angle[:, None, None] * torch.tensor([0.0, 1.0, 0.0], dtype=torch.float64))
+    noisy = clean @ roma.rotvec_to_rotmat(0.04 * torch.randn(frames, 1, 3, generator=g, dtype=torch.float64))
+    transl = 0.015 * torch.randn(frames, 3, generator=g, dtype=torch.float64)
+    smooth, smooth_t = smooth_poses(noisy, transl, 2.0)
+    before, after = _geodesic(noisy, clean).pow(2).mean().sqrt(), _geodesic(smooth, clean).pow(2).mean().sqrt()
+    # a Gaussian of σ = 2 frames keeps Σw² ≈ 1 / (2√π σ) of white noise's variance: √0.14 ≈ 0.38
+    assert 0.3 < float(after / before) < 0.5
+    assert 0.3 < float(smooth_t.pow(2).mean().sqrt() / transl.pow(2).mean().sqrt()) < 0.5
+
+
+def test_smoothed_motion_and_bad_arguments():
+    motion = _motion(frames=8)
+    smooth = motion.smoothed(0.1)  # 1 frame at 10 fps
+    torch.testing.assert_close(smooth.poses, smooth_poses(motion.poses, motion.transl, 1.0)[0])
+    assert motion.smoothed(0.0).poses is motion.poses
+    one = _motion(frames=1)
+    assert one.smoothed(1.0).poses is one.poses  # nothing to average a single frame with
+    with pytest.raises(ValueError, match="sigma_seconds"):
+        motion.smoothed(-1.0)
+    with pytest.raises(ValueError, match="sigma_frames"):
+        smooth_poses(motion.poses, motion.transl, float("nan"))
+    with pytest.raises(ValueError, match="transl"):
+        smooth_poses(motion.poses, motion.transl[:-1], 1.0)
+    with pytest.raises(ValueError, match="poses"):
+        smooth_poses(motion.poses[..., :2], motion.transl, 1.0)
+    with pytest.raises(ValueError, match="iterations"):
+        smooth_poses(motion.poses, motion.transl, 1.0, iterations=0)

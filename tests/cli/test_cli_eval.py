@@ -23,7 +23,8 @@ def avatar_file(tiny_subject, anny_star, tmp_path_factory):
     trainer.decompose()
     trainer.save_avatar(run / "avatar.pt")
     data = torch.load(run / "avatar.pt", weights_only=False)
-    data.update(window_seconds=0.1, closim=False)  # as a no-CloSim fit with a 0.1 s window writes it
+    # as a no-CloSim fit with a 0.1 s window and its stored poses low-passed by σ = 0.05 s writes it
+    data.update(window_seconds=0.1, closim=False, pose_smoothing=0.05)
     torch.save(data, run / "avatar.pt")
     rows = [{"step": s, "total": 1.0 / s, "l1": 0.5 / s, "psnr": 20.0 + s, "seconds": 0.5 * s} for s in (1, 2, 3)]
     (run / "log.jsonl").write_text("".join(json.dumps(r) + "\n" for r in rows))
@@ -48,6 +49,7 @@ def test_run_writes_metrics_and_prints_a_table(avatar_file, tiny_subject, tmp_pa
     assert metrics["heldout"]["frames"] == 2 and metrics["novel_view"]["views"] == 8
     assert metrics["heldout"]["psnr"] > 10
     assert metrics["protocol"]["window_half_width"] == 3 and metrics["protocol"]["closim"] is False
+    assert metrics["protocol"]["pose_smoothing_seconds"] == 0.05, "the held-out poses read as the fit read them"
     assert metrics["fit_seconds"] == 1.5, "read from the log.jsonl beside the avatar"
     assert (out / "curves.png").is_file() and (out / "comparison.png").is_file()
 

@@ -97,6 +97,26 @@ def test_training_corrections_apply_to_training_frames_only(fitted, tiny_subject
         evaluation_poses(tiny_subject, fitted.body, corrections=PoseCorrections(pose[:3], transl[:3]))
 
 
+def test_pose_smoothing_low_passes_the_stored_poses_of_every_frame(fitted, tiny_subject, tmp_path):
+    from monocloth_warp.body.motion import smooth_poses
+
+    stored_pose, stored_transl = evaluation_poses(tiny_subject, fitted.body)
+    pose, transl = evaluation_poses(tiny_subject, fitted.body, smoothing=0.1)  # σ = 1 frame at 10 fps
+    want_pose, want_transl = smooth_poses(stored_pose.double(), stored_transl.double(), 0.1 * tiny_subject.fps)
+    torch.testing.assert_close(pose, want_pose.float())
+    torch.testing.assert_close(transl, want_transl.float())
+    assert not torch.allclose(transl, stored_transl)  # the tiny subject turns and sways: a real change
+    # the learned corrections still replace the training frames; the held-out ones keep the low-pass
+    corrected, _ = evaluation_poses(tiny_subject, fitted.body, corrections=fitted.corrections, smoothing=0.1)
+    test = tiny_subject.splits["test"]
+    assert torch.equal(corrected[test], pose[test])
+    subject = heldout_only(tiny_subject, [8, 9])
+    metrics = evaluate(fitted.avatar, fitted.body, subject, tmp_path, EvalConfig(pose_smoothing=0.1), **QUIET)
+    assert metrics["protocol"]["pose_smoothing_seconds"] == 0.1
+    with pytest.raises(ValueError, match="pose_smoothing"):
+        EvalConfig(pose_smoothing=-0.1)
+
+
 def test_a_scrambled_avatar_scores_lower(fitted, tiny_subject, tmp_path):
     subject = heldout_only(tiny_subject, [8, 9])
     good = evaluate(fitted.avatar, fitted.body, subject, tmp_path / "good", **QUIET)

@@ -363,3 +363,24 @@ def test_l2_term_is_the_weighted_mean_squared_error_and_trains(tiny_subject, ann
     assert last < 0.8 * first
     with pytest.raises(ValueError, match=r"loss\.l2"):
         tiny_config(**{"loss.l2": -1.0})
+
+
+def test_pose_smoothing_reads_the_stored_poses_low_passed_and_saves_it(tiny_subject, anny_star, tmp_path):
+    from monocloth_warp.body.motion import smooth_poses
+    from monocloth_warp.training.data import body_poses
+
+    config = tiny_config(**{"data.pose_smoothing": 0.1, "optim.steps": 2})
+    trainer = Trainer(config, tiny_subject, anny_star, {}, tmp_path / "run", log=lambda s: None)
+    pose, transl = body_poses(tiny_subject, anny_star)
+    want_pose, want_transl = smooth_poses(pose.double(), transl.double(), 0.1 * tiny_subject.fps)
+    torch.testing.assert_close(trainer.data.pose, want_pose.float())
+    torch.testing.assert_close(trainer.data.transl, want_transl.float())
+    # the pose corrections start at the low-passed poses: step 0 of a fit draws the smoothed body
+    _, fixed_transl = trainer.corrections(trainer.data.train)
+    torch.testing.assert_close(fixed_transl, want_transl.float()[trainer.data.train])
+    trainer.fit()
+    trainer.save_avatar(tmp_path / "avatar.pt")
+    assert load_avatar(tmp_path / "avatar.pt")[1]["pose_smoothing"] == 0.1
+    for bad in (-0.1, float("nan"), float("inf")):
+        with pytest.raises(ValueError, match=r"data\.pose_smoothing"):
+            tiny_config(**{"data.pose_smoothing": bad})
