@@ -37,7 +37,9 @@ def test_forward_matches_reference(device, dtype, gen):
             max_distance=max_distance,
         )  # fmt: skip
         assert got.dtype == dtype and got.device.type == device.type and not got.requires_grad
-        torch.testing.assert_close(got.cpu().double(), want, rtol=0, atol=1e-7 if dtype == torch.float32 else 0)
+        # one ray moves the fraction by 1/len(rays); float64 differs only by the order in which CUDA's
+        # threads add up the lit rays (a few ulp)
+        torch.testing.assert_close(got.cpu().double(), want, rtol=0, atol=1e-7 if dtype == torch.float32 else 1e-12)
         assert 0.1 < float(want.mean()) < 0.95  # both shadowed and lit rays
 
 
