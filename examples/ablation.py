@@ -56,6 +56,7 @@ VARIANTS = {
         ],
     ),
     "selection": ("with model selection", ["--set", "optim.validation_frames=6"]),
+    "no_pose_smoothing": ("w/o pose smoothing (the stored poses as they are)", ["--set", "data.pose_smoothing=0"]),
 }
 COLUMNS = [
     Column("PSNR ↑", ("heldout", "psnr"), ".2f", True),

@@ -286,7 +286,11 @@ def preset(name: str) -> FitConfig:
         # Model selection (optim.validation_frames) stays off: at 192², 800 steps, 6 held-back frames
         # and the best-validating state give 25.37 dB held-out instead of 25.82 on the default subject
         # (docs/fidelity.md): the frames cost 0.22 dB and the flat validation curve keeps a step by noise.
+        # Pose smoothing (data.pose_smoothing, σ = 0.05 s): at 192², 750 steps +0.76 dB held-out on the
+        # person with the noisy-poses subject (flicker 0.149 → 0.102), +0.22 dB on the default subject as
+        # `monocloth prepare` makes it from its video, −0.02 dB (noise) with the default's exact poses.
         return FitConfig(
+            data=DataConfig(pose_smoothing=0.05),
             model=ModelConfig(upsampled=False, avatar=AvatarConfig(shading=ShadingConfig(model="lambert"))),
             loss=LossConfig(stretch=0.0, bending=0.0, normal=10.0, offset=0.1),
             optim=OptimConfig(steps=800, decomposition_steps=170, lr_scale={**OptimConfig().lr_scale, "closim": 5.0}),
