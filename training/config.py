@@ -13,6 +13,8 @@ from __future__ import annotations
 
 import dataclasses
 import json
+import re
+import types
 import typing
 from dataclasses import dataclass, field
 
@@ -58,6 +60,12 @@ class DataConfig:
     pose_smoothing: float = 0.0
 
     def __post_init__(self) -> None:
+        from monocloth_warp.data.load import FORMATS
+
+        _require(
+            self.format == "auto" or self.format in FORMATS,
+            f"data.format: expected auto or one of {', '.join(FORMATS)}, got {self.format!r}",
+        )
         _count("data.downscale", self.downscale, 1)
         _require(
             self.background in ("white", "black", "random"),
@@ -256,6 +264,12 @@ class FitConfig:
     seed: int = 0
     device: str = "cpu"
 
+    def __post_init__(self) -> None:
+        _require(
+            isinstance(self.device, str) and re.fullmatch(r"cpu|cuda(:\d+)?", self.device) is not None,
+            f"device: expected cpu, cuda or cuda:INDEX, got {self.device!r}",
+        )
+
 
 def preset(name: str) -> FitConfig:
     """``fast`` | ``default`` | ``paper`` (see the module docstring)."""
@@ -321,8 +335,14 @@ def _build(cls, values: dict, where: str):
     for name, value in values.items():
         hint = hints[name]
         if dataclasses.is_dataclass(hint):
+            if not isinstance(value, dict):
+                raise ValueError(
+                    f"{where}.{name}: expected a section {{FIELD: VALUE, …}} ({hint.__name__}), got {value!r}"
+                )
             kwargs[name] = _build(hint, value, f"{where}.{name}")
         else:
+            if not _fits(value, hint):
+                raise ValueError(f"{where}.{name}: expected {_type_name(hint)}, got {value!r}")
             kwargs[name] = value
     return cls(**kwargs)
 
@@ -330,6 +350,50 @@ def _build(cls, values: dict, where: str):
 def from_json(text: str) -> FitConfig:
     """Inverse of :func:`to_json`; unknown fields are an error naming them."""
     return _build(FitConfig, json.loads(text), "config")
+
+
+def _type_name(hint) -> str:
+    if dataclasses.is_dataclass(hint):
+        return f"a section ({hint.__name__})"
+    origin = typing.get_origin(hint)
+    if origin in (typing.Union, types.UnionType):
+        return " or ".join(_type_name(a) for a in typing.get_args(hint))
+    if origin is not None:
+        return {dict: "a mapping {KEY: VALUE, …}", tuple: "a list [A, B, …]", list: "a list [A, B, …]"}.get(
+            origin, str(hint)
+        )
+    return {int: "an integer", float: "a number", str: "a string", bool: "true or false", type(None): "null"}.get(
+        hint, getattr(hint, "__name__", str(hint))
+    )
+
+
+def _fits(value: object, hint) -> bool:
+    """Whether ``value`` is of the field type ``hint`` (the plain types a config holds; others pass)."""
+    if dataclasses.is_dataclass(hint):
+        return isinstance(value, hint)
+    origin = typing.get_origin(hint)
+    if origin in (typing.Union, types.UnionType):
+        return any(_fits(value, a) for a in typing.get_args(hint))
+    if origin is not None:
+        return isinstance(value, (list, tuple) if origin in (tuple, list) else origin)
+    if hint is float:
+        return isinstance(value, (int, float)) and not isinstance(value, bool)
+    if hint is int:
+        return isinstance(value, int) and not isinstance(value, bool)
+    if hint in (str, bool, type(None)):
+        return isinstance(value, hint)
+    return True
+
+
+def _check_type(dotted: str, value: object, hint, where: str = "override") -> None:
+    if dataclasses.is_dataclass(hint) and not isinstance(value, hint):
+        first = dataclasses.fields(hint)[0].name
+        raise ValueError(
+            f"{where} {dotted}={value!r}: {dotted} is a section ({hint.__name__}), not a value; "
+            f"set one of its fields, e.g. {dotted}.{first}=VALUE"
+        )
+    if not _fits(value, hint):
+        raise ValueError(f"{where} {dotted}={value!r}: expected {_type_name(hint)}")
 
 
 def with_overrides(config: FitConfig, overrides: dict[str, object]) -> FitConfig:
@@ -343,6 +407,7 @@ def with_overrides(config: FitConfig, overrides: dict[str, object]) -> FitConfig
             chain.append(getattr(chain[-1], part))
         if not dataclasses.is_dataclass(chain[-1]) or path[-1] not in {f.name for f in dataclasses.fields(chain[-1])}:
             raise ValueError(f"override {dotted!r}: no field {path[-1]!r}")
+        _check_type(dotted, value, typing.get_type_hints(type(chain[-1]))[path[-1]])
         new = dataclasses.replace(chain[-1], **{path[-1]: value})
         for parent, part in zip(reversed(chain[:-1]), reversed(path[:-1]), strict=True):
             new = dataclasses.replace(parent, **{part: new})

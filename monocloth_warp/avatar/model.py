@@ -48,6 +48,16 @@ class AvatarConfig:
     latent_resolution: int = 8
 
     def __post_init__(self) -> None:
+        for name in ("triplane_channels", "triplane_resolution"):
+            value = getattr(self, name)
+            if not (isinstance(value, int) and not isinstance(value, bool) and value >= 1):
+                raise ValueError(f"model.avatar.{name}: expected an integer ≥ 1, got {value!r}")
+        for name in ("init_opacity", "cloth_threshold"):
+            value = getattr(self, name)
+            if not (isinstance(value, (int, float)) and 0 < value < 1):
+                raise ValueError(f"model.avatar.{name}: expected a number in (0, 1), got {value!r}")
+        if not (isinstance(self.scale_factor, (int, float)) and self.scale_factor > 0):
+            raise ValueError(f"model.avatar.scale_factor: expected a number > 0, got {self.scale_factor!r}")
         if not (isinstance(self.latent_dim, int) and self.latent_dim >= 0):
             raise ValueError(f"model.avatar.latent_dim: expected an integer ≥ 0, got {self.latent_dim!r}")
         if not (isinstance(self.latent_resolution, int) and self.latent_resolution >= 2):

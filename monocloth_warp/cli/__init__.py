@@ -32,8 +32,10 @@ inside ``run``.
   raises :class:`monocloth_warp.errors.UserError` for them (``SubjectError`` is one); the CLI also
   maps ``FileNotFoundError``, ``FileExistsError``, ``NotADirectoryError``, ``IsADirectoryError`` and
   ``PermissionError``. Validate option values inside :func:`._command.user_input` so their
-  ``ValueError`` counts as the user's. Anything else is a bug and keeps its traceback (status 1).
-  ``MONOCLOTH_TRACEBACK=1`` shows tracebacks of user errors too.
+  ``ValueError`` counts as the user's, and devices with :func:`._command.checked_device` before any
+  work. Anything else is a bug (or an input nothing checks yet): one line
+  ``monocloth <command>: internal error: …``, status 1. ``monocloth --debug <command>`` (or
+  ``MONOCLOTH_TRACEBACK=1``) shows the traceback of every error instead.
 * Results go to stdout (``synth`` prints the subject folder, so ``$(monocloth synth -q)`` works);
   progress and logs go to stderr; ``-q`` silences them. Warp's own messages are kept to warnings.
 """

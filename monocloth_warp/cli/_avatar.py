@@ -8,7 +8,7 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-from ._command import quiet_warp, user_input
+from ._command import checked_device, quiet_warp, user_input
 
 BACKGROUNDS = {"white": (1.0, 1.0, 1.0), "black": (0.0, 0.0, 0.0)}
 POSE_HELP = "rest | canonical | MOTION.npz:FRAME | builtin:NAME:FRAME"
@@ -30,6 +30,7 @@ def add_view(p: argparse.ArgumentParser, camera_default: str, camera_help: str) 
 
 def open_avatar(path: Path, device: str):
     """``(avatar, info, body)`` of an avatar file; a bad file or body reference is the user's error."""
+    checked_device(device)
     quiet_warp()
     from monocloth_warp.avatar.io import load_avatar, load_body_of
 

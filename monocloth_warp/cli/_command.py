@@ -7,6 +7,7 @@ import contextlib
 import importlib
 import os
 import pkgutil
+import re
 import sys
 from collections.abc import Callable, Iterator
 from dataclasses import dataclass
@@ -17,6 +18,7 @@ from monocloth_warp.errors import UserError
 # Exceptions that mean the user's input is at fault (reported in one line, exit status 2).
 USER_ERRORS = (UserError, FileNotFoundError, FileExistsError, NotADirectoryError, IsADirectoryError, PermissionError)
 USER_ERROR_STATUS = 2
+INTERNAL_ERROR_STATUS = 1
 
 
 @dataclass(frozen=True)
@@ -62,6 +64,25 @@ def user_input() -> Iterator[None]:
         raise UserError(str(err)) from err
 
 
+def checked_device(name: str, option: str = "--device"):
+    """The ``torch.device`` that ``name`` (``cpu``, ``cuda`` or ``cuda:INDEX``) names, once it is known
+    to exist here; a :class:`UserError` naming ``option`` otherwise (checked before any work starts)."""
+    import torch
+
+    text = str(name).strip()
+    if not re.fullmatch(r"cpu|cuda(:\d+)?", text):
+        raise UserError(f"{option}: expected cpu, cuda or cuda:INDEX, got {name!r}")
+    device = torch.device(text)
+    if device.type == "cuda":
+        if not torch.cuda.is_available():
+            why = "this torch build has no CUDA" if torch.version.cuda is None else "torch sees no CUDA device here"
+            raise UserError(f"{option} {text}: {why} (torch {torch.__version__}); use --device cpu")
+        count = torch.cuda.device_count()
+        if device.index is not None and device.index >= count:
+            raise UserError(f"{option} {text}: this machine has {count} CUDA device(s), cuda:0 … cuda:{count - 1}")
+    return device
+
+
 def one_line(err: BaseException) -> str:
     """The error's message on one line (multi-line messages joined with '; ')."""
     if isinstance(err, OSError) and err.filename is not None and err.strerror:
@@ -79,6 +100,11 @@ def build_parser(found: list[Command]) -> argparse.ArgumentParser:
         epilog="Run 'monocloth <command> --help' for a command's options.",
     )
     parser.add_argument("--version", action="version", version=f"monocloth {__version__}")
+    parser.add_argument(
+        "--debug",
+        action="store_true",
+        help="show the traceback of any error (also MONOCLOTH_TRACEBACK=1)",
+    )
     sub = parser.add_subparsers(dest="command", metavar="<command>", required=True)
     for command in found:
         p = sub.add_parser(
@@ -96,16 +122,26 @@ def main(argv: list[str] | None = None) -> int:
     """Entry point of the ``monocloth`` console script; returns the exit status."""
     args = build_parser(commands()).parse_args(argv)
     command: Command = args._command
+    debug = args.debug or bool(os.environ.get("MONOCLOTH_TRACEBACK"))
     try:
         return int(command.run(args) or 0)
     except USER_ERRORS as err:
-        if os.environ.get("MONOCLOTH_TRACEBACK"):
+        if debug:
             raise
         print(f"monocloth {command.name}: error: {one_line(err)}", file=sys.stderr)
         return USER_ERROR_STATUS
     except KeyboardInterrupt:
         print(f"monocloth {command.name}: interrupted", file=sys.stderr)
         return 130
+    except Exception as err:  # a bug, or an input nothing checks yet: one line, the traceback on request
+        if debug:
+            raise
+        print(
+            f"monocloth {command.name}: internal error: {type(err).__name__}: {one_line(err)} "
+            "(rerun with monocloth --debug to see where; please report it)",
+            file=sys.stderr,
+        )
+        return INTERNAL_ERROR_STATUS
 
 
 def quiet_warp() -> None:

@@ -26,7 +26,7 @@ from pathlib import Path
 from monocloth_warp.errors import UserError
 
 from ._camera import add_camera_arguments, camera_options, check_camera_options, recorded_camera
-from ._command import Command, log_to_stderr, quiet_warp, user_input
+from ._command import Command, checked_device, log_to_stderr, quiet_warp, user_input
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
@@ -59,20 +59,6 @@ def _history(path: Path) -> list[dict]:
     return rows
 
 
-def _device(name: str):
-    import torch
-
-    try:
-        device = torch.device(name)
-    except RuntimeError:
-        raise UserError(f"--device: expected cpu or cuda[:i], got {name!r}") from None
-    if device.type not in ("cpu", "cuda"):
-        raise UserError(f"--device: expected cpu or cuda[:i], got {name!r}")
-    if device.type == "cuda" and not torch.cuda.is_available():
-        raise UserError(f"--device {name}: CUDA is not available here")
-    return device
-
-
 def run(args: argparse.Namespace) -> int:
     quiet_warp()
     import dataclasses
@@ -88,7 +74,7 @@ def run(args: argparse.Namespace) -> int:
     if args.window_seconds is not None and not args.window_seconds >= 0:
         raise UserError(f"--window-seconds: expected ≥ 0 seconds, got {args.window_seconds}")
     with user_input():
-        device = _device(args.device)
+        device = checked_device(args.device)
         avatar, info = load_avatar(args.avatar, device)
         camera = camera_options(args) or recorded_camera(args.avatar.parent, args.subject)
         check_camera_options(camera, args.subject)

@@ -25,7 +25,7 @@ from pathlib import Path
 from monocloth_warp.errors import UserError
 
 from ._camera import add_camera_arguments, camera_options, check_camera_options
-from ._command import Command, log_to_stderr, main, quiet_warp, user_input
+from ._command import Command, checked_device, log_to_stderr, main, quiet_warp, user_input
 
 PRESETS = ("fast", "default", "paper")  # training.config.PRESETS, spelled out to keep --help light
 # monocloth_warp.avatar.rigging.CLOTH_SKINNING, spelled out: --help must not import torch (a test
@@ -174,8 +174,7 @@ def run(args: argparse.Namespace) -> int:
 
         prior = load_prior(args.prior)
         config = prior_config(config, prior, freeze=args.freeze_prior)
-    if config.device.startswith("cuda") and not torch.cuda.is_available():
-        raise UserError(f"--device {config.device}: torch sees no CUDA device on this machine")
+    checked_device(config.device, "--device" if args.device is not None else "device (of the configuration)")
     if args.threads < 1:
         raise UserError(f"--threads: expected a positive number of threads, got {args.threads}")
     torch.set_num_threads(args.threads)

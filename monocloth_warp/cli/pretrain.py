@@ -25,7 +25,7 @@ from pathlib import Path
 
 from monocloth_warp.errors import UserError
 
-from ._command import Command, log_to_stderr, quiet_warp, user_input
+from ._command import Command, checked_device, log_to_stderr, quiet_warp, user_input
 from .fit import PRESETS
 
 
@@ -60,12 +60,11 @@ def _start_group(device: str) -> str:
     import torch
     import torch.distributed as dist
 
+    checked_device(device)
     if int(os.environ.get("WORLD_SIZE", "1")) <= 1:
         return device
     cuda = device.startswith("cuda")
     if cuda:
-        if not torch.cuda.is_available():
-            raise UserError(f"--device {device}: torch sees no CUDA device on this machine")
         device = f"cuda:{int(os.environ.get('LOCAL_RANK', '0'))}"
         torch.cuda.set_device(device)
     dist.init_process_group(backend="nccl" if cuda else "gloo")
@@ -85,8 +84,6 @@ def run(args: argparse.Namespace) -> int:
     from monocloth_warp.training.pretrain import Pretrainer, find_subjects
 
     torch.set_num_threads(args.threads)
-    if config.device.startswith("cuda") and not torch.cuda.is_available():
-        raise UserError(f"--device {config.device}: torch sees no CUDA device on this machine")
     subjects = find_subjects(args.corpus)
     config = dataclasses.replace(config, device=_start_group(config.device))
     try:

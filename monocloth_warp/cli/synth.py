@@ -28,7 +28,7 @@ from typing import Any
 
 from monocloth_warp.errors import UserError
 
-from ._command import Command, log_to_stderr, quiet_warp
+from ._command import Command, checked_device, log_to_stderr, quiet_warp
 
 # Option → config field, for the options that map one to one.
 _FIELDS = {
@@ -189,6 +189,7 @@ def run(args: argparse.Namespace) -> int:
         return 0
     if args.overwrite and args.out is None:
         raise UserError("--overwrite: only applies with --out (the cache is keyed by the configuration)")
+    checked_device(args.device)
     quiet_warp()
     from monocloth_warp.data import contact_sheet, load_subject
     from monocloth_warp.data.default_subject import make_default_subject

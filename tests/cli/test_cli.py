@@ -80,11 +80,20 @@ def test_user_errors_exit_2_with_one_line(monkeypatch, capsys, error):
     assert "Traceback" not in err
 
 
-def test_bugs_keep_their_traceback(monkeypatch):
+def test_bugs_are_one_line_with_the_traceback_on_request(monkeypatch, capsys):
     def run(args):
-        raise RuntimeError("a bug")
+        raise RuntimeError("a bug\nin two lines")
 
     _register(monkeypatch, run)
+    assert main(["probe"]) == 1
+    err = capsys.readouterr().err
+    assert err == (
+        "monocloth probe: internal error: RuntimeError: a bug; in two lines "
+        "(rerun with monocloth --debug to see where; please report it)\n"
+    )
+    with pytest.raises(RuntimeError, match="a bug"):
+        main(["--debug", "probe"])
+    monkeypatch.setenv("MONOCLOTH_TRACEBACK", "1")
     with pytest.raises(RuntimeError, match="a bug"):
         main(["probe"])
 
@@ -94,6 +103,8 @@ def test_tracebacks_on_request(monkeypatch):
         raise UserError("bad")
 
     _register(monkeypatch, run)
+    with pytest.raises(UserError):
+        main(["--debug", "probe"])
     monkeypatch.setenv("MONOCLOTH_TRACEBACK", "1")
     with pytest.raises(UserError):
         main(["probe"])

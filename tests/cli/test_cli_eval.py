@@ -58,7 +58,7 @@ def test_run_writes_metrics_and_prints_a_table(avatar_file, tiny_subject, tmp_pa
     ("args", "message"),
     [
         (["missing.pt"], "missing.pt: no such avatar file"),
-        (["{avatar}", "--device", "tpu"], "--device: expected cpu or cuda"),
+        (["{avatar}", "--device", "tpu"], "--device: expected cpu, cuda or cuda:INDEX"),
         (["{avatar}", "--window-seconds", "-1"], "--window-seconds: expected"),
         (["{avatar}", "--pose-fit-steps", "0"], "steps: expected at least 1"),
         (["{avatar}", "--log", "missing.jsonl"], "--log: no such file"),

@@ -76,6 +76,7 @@ def fit_subject(monkeypatch):
 
     # the first step after loading: a SMPL subject would be retargeted onto Anny there
     monkeypatch.setattr(run, "retarget_if_needed", stop)
+    monkeypatch.setenv("MONOCLOTH_TRACEBACK", "1")  # the sentinel must pass the CLI's catch-all
 
     def fit(*args: str):
         with pytest.raises(_Loaded):
@@ -130,6 +131,7 @@ def test_cli_eval_camera(tmp_path, monkeypatch):
         raise _Loaded
 
     monkeypatch.setattr(avatar_io, "load_avatar", lambda path, device: (None, {}))
+    monkeypatch.setenv("MONOCLOTH_TRACEBACK", "1")  # the sentinel must pass the CLI's catch-all
     monkeypatch.setattr(data, "load_subject", load)
     run = tmp_path / "run"
     run.mkdir()
@@ -147,4 +149,5 @@ def test_cli_eval_camera(tmp_path, monkeypatch):
         main(["eval", str(avatar), "--subject", str(tmp_path / "mine"), "--focal", "40", "-q"])
     assert torch.equal(loaded[-1].frames.Ks[0], _K(40.0)), "the flag wins"
     (run / "run.json").write_text(json.dumps({"subject": str(tmp_path / "elsewhere")}))
+    monkeypatch.delenv("MONOCLOTH_TRACEBACK")  # user errors are one line again
     assert main(["eval", str(avatar), "--subject", str(tmp_path / "mine"), "-q"]) == 2  # another subject: no camera

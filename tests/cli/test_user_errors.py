@@ -1,0 +1,95 @@
+"""A catalogue of user errors across the subcommands: each ends with status 2 and one line on stderr that
+names the culprit, before anything is computed or written (no run folder, no output file)."""
+
+from __future__ import annotations
+
+import json
+
+import pytest
+import torch
+
+from monocloth_warp.cli import main
+
+NO_CUDA = not torch.cuda.is_available()
+DEVICE = "device: expected cpu, cuda or cuda:INDEX"
+
+# (arguments, what the one line must say); {tmp} is the test's folder, {out} a path that must stay absent.
+CASES = [
+    (["fit", "--format", "nope"], "data.format: expected auto or one of monocloth, neuman"),
+    (["fit", "--device", "foo"], f"{DEVICE}, got 'foo'"),
+    (["fit", "--device", "mps"], f"{DEVICE}, got 'mps'"),
+    (["fit", "--device", "cudax"], f"{DEVICE}, got 'cudax'"),
+    (["fit", "--set", "device=cuda:x"], f"{DEVICE}, got 'cuda:x'"),
+    (["fit", "--set", "seed=abc"], "override seed='abc': expected an integer"),
+    (["fit", "--set", "optim.steps=1.5"], "override optim.steps=1.5: expected an integer"),
+    (["fit", "--set", "loss=3"], "override loss=3: loss is a section (LossConfig), not a value; set one of its fields"),
+    (["fit", "--set", "optim=x"], "optim is a section (OptimConfig)"),
+    (["fit", "--set", "optim.lr_scale=3"], "override optim.lr_scale=3: expected a mapping"),
+    (["fit", "--set", "loss.l1=abc"], "override loss.l1='abc': expected a number"),
+    (["fit", "--set", "model.upsampled=3"], "override model.upsampled=3: expected true or false"),
+    (
+        ["fit", "--set", "model.avatar.triplane_resolution=-1"],
+        "model.avatar.triplane_resolution: expected an integer ≥ 1",
+    ),
+    (["fit", "--set", "model.avatar.init_opacity=1.5"], "model.avatar.init_opacity: expected a number in (0, 1)"),
+    (["fit", "--set", "model.avatar.scale_factor=0"], "model.avatar.scale_factor: expected a number > 0"),
+    (["fit", "--set", "data.pose_smoothing=-1"], "data.pose_smoothing: expected a number ≥ 0"),
+    (["fit", "--set", "data.downscale=0"], "data.downscale"),
+    (["fit", "--set", "nope.x=1"], "override 'nope.x': no field 'nope'"),
+    (["fit", "--set", "loss.nope=1"], "override 'loss.nope': no field 'nope'"),
+    (["fit", "--set", "loss.l1"], "--set: expected FIELD=VALUE, got 'loss.l1'"),
+    (["fit", "--config", "{tmp}/missing.json"], "--config: no such file"),
+    (["fit", "--config", "{tmp}/bad_seed.json"], "config.seed: expected an integer, got 'x'"),
+    (["fit", "--config", "{tmp}/bad_section.json"], "config.loss: expected a section"),
+    (["fit", "--config", "{tmp}/unknown.json"], "config: unknown fields ['bogus']"),
+    (["fit", "--config", "{tmp}/not_json.json"], "--config {tmp}/not_json.json:"),
+    (["fit", "--threads", "0"], "--threads: expected a positive number of threads, got 0"),
+    (["fit", "--resume"], "--resume: give the run directory to continue with --out"),
+    (["pretrain", "{tmp}", "--device", "foo"], f"{DEVICE}, got 'foo'"),
+    (["pretrain", "{tmp}", "--set", "seed=abc"], "override seed='abc': expected an integer"),
+    (["synth", "--device", "cudax"], f"--{DEVICE}, got 'cudax'"),
+    (["synth", "--device", "foo"], f"--{DEVICE}, got 'foo'"),
+    (["synth-corpus", "--count", "1", "--device", "foo"], f"--{DEVICE}, got 'foo'"),
+    (["eval", "{tmp}/a.pt", "--subject", "{tmp}", "--device", "foo"], f"--{DEVICE}, got 'foo'"),
+    (["animate", "{tmp}/a.pt", "--motion", "walk", "--device", "foo"], f"--{DEVICE}, got 'foo'"),
+    (["render", "{tmp}/a.pt", "--device", "foo"], f"--{DEVICE}, got 'foo'"),
+    (["export", "{tmp}/a.pt", "--device", "foo"], f"--{DEVICE}, got 'foo'"),
+    (
+        ["transfer", "--cloth-from", "{tmp}/a.pt", "--body-from", "{tmp}/a.pt", "--device", "foo"],
+        f"--{DEVICE}, got 'foo'",
+    ),
+]
+if NO_CUDA:  # on a machine with CUDA these are valid devices
+    for command in (["fit"], ["synth"], ["eval", "{tmp}/a.pt", "--subject", "{tmp}"], ["export", "{tmp}/a.pt"]):
+        CASES.append(([*command, "--device", "cuda"], "--device cuda: "))
+        CASES.append(([*command, "--device", "cuda:1"], "--device cuda:1: "))
+
+
+@pytest.fixture
+def files(tmp_path):
+    (tmp_path / "bad_seed.json").write_text(json.dumps({"seed": "x"}))
+    (tmp_path / "bad_section.json").write_text(json.dumps({"loss": 3}))
+    (tmp_path / "unknown.json").write_text(json.dumps({"bogus": 1}))
+    (tmp_path / "not_json.json").write_text("{nope")
+    (tmp_path / "a.pt").write_bytes(b"")  # never read: the device is checked first
+    return tmp_path
+
+
+@pytest.mark.parametrize(("args", "message"), CASES, ids=[" ".join(a) for a, _ in CASES])
+def test_user_error_is_one_line_and_writes_nothing(args, message, files, capsys):
+    out = files / "out"
+    args = [a.format(tmp=files) for a in args]
+    if args[0] in ("fit", "pretrain", "synth", "synth-corpus", "eval", "animate", "render", "export", "transfer"):
+        if "--resume" not in args or args[0] != "fit":
+            args += ["--out", str(out / {"transfer": "c.pt", "animate": "run.mp4"}.get(args[0], "run"))]
+    if args[0] == "fit":
+        args += ["--no-eval"]
+    before = sorted(p.name for p in files.iterdir())
+    assert main([*args, "-q"] if args[0] not in ("transfer",) else args) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "Traceback" not in err, err
+    line = err.strip()
+    assert line.startswith(f"monocloth {args[0]}: error: "), line
+    assert message.format(tmp=files) in line, line
+    assert sorted(p.name for p in files.iterdir()) == before, "a refused command wrote into the folder"
+    assert not out.exists()
