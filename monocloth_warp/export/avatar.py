@@ -3,7 +3,8 @@
 Each exported frame (the canonical avatar, one pose, or every frame of a motion) is four files with
 a common stem::
 
-    <stem>_gaussians.ply    every Gaussian, standard 3DGS layout (Inria; :mod:`.gaussian_ply`)
+    <stem>_gaussians.ply    every Gaussian, standard 3DGS layout (Inria; :mod:`.gaussian_ply`), SH
+                            degree 3 by default: the colour in f_dc, the 45 f_rest zero
     <stem>_cloth.<fmt>      the garment: the mesh of the cloth Gaussians' centres, vertex colours
     <stem>_body.<fmt>       the avatar without its garment: the non-cloth Gaussians' mesh, vertex
                             colours (open where the garment covers the body)
@@ -30,7 +31,7 @@ from monocloth_warp.avatar.model import GaussianAvatar
 from monocloth_warp.avatar.posing import vertex_normals
 from monocloth_warp.avatar.render import PosedGaussians
 
-from .gaussian_ply import write_gaussian_ply
+from .gaussian_ply import DEFAULT_SH_DEGREE, write_gaussian_ply
 from .mesh import submesh, write_mesh
 
 MESH_FORMATS = ("ply", "obj")
@@ -54,6 +55,8 @@ def write_frame(
     body_verts: torch.Tensor,
     body_faces: torch.Tensor,
     mesh_format: str = "ply",
+    *,
+    sh_degree: int = DEFAULT_SH_DEGREE,
 ) -> list[Path]:
     """Write one frame's files (module docstring) under ``out_dir``; returns their paths.
 
@@ -63,6 +66,8 @@ def write_frame(
         gaussians: the frame (``N`` Gaussians, the avatar's order). avatar: for the cloth set and triangles.
         body_verts, body_faces: ``[Vb, 3]`` / ``[Fb, 3]`` the body model's surface in the same pose.
         mesh_format: ``ply`` or ``obj``.
+        sh_degree: the SH degree of the ``.ply`` layout, 0 to 3 (default 3, the original 3DGS layout; the
+            avatar's colours are degree 0, so the higher bases are written as zeros).
     """
     if mesh_format not in MESH_FORMATS:
         raise ValueError(f"mesh_format: expected one of {MESH_FORMATS}, got {mesh_format!r}")
@@ -70,7 +75,7 @@ def write_frame(
     g = gaussians
     colors = g.colors.detach().clamp(0, 1)
     paths = [out_dir / f"{stem}_gaussians.ply"]
-    write_gaussian_ply(paths[0], g.means, g.quats, g.scales, g.opacities, colors=colors)
+    write_gaussian_ply(paths[0], g.means, g.quats, g.scales, g.opacities, colors=colors, sh_degree=sh_degree)
     for part, keep in (("cloth", avatar.cloth), ("body", ~avatar.cloth)):
         if not bool(keep.any()):
             continue

@@ -15,6 +15,14 @@ with ``K = (L + 1)²`` SH bases for degree ``L``, and the values stored *before*
   channel ``c`` (all red coefficients, then green, then blue);
 * ``nx ny nz`` are unused by 3DGS and written as zeros.
 
+The writer uses ``L = 3`` unless told otherwise (``sh_degree``): 62 properties with 45 ``f_rest``, the
+layout the original 3DGS code writes and that loaders built on it assert (they expect ``3·(L+1)² − 3``
+``f_rest`` properties for their fixed degree and refuse other files). Coefficients the Gaussians do not
+have (a plain colour has only degree 0) are written as zeros, which render as the same colour from every
+direction. A lower ``sh_degree`` writes smaller files (17 properties at degree 0); it is refused when it
+would drop coefficients that are not zero, rather than truncating them silently. The reader takes every
+degree, including files without ``f_rest``.
+
 SH coefficients here are ``[N, K, 3]``, bases-major, the layout of ``monocloth_warp.kernels.sh_to_color``
 (colour = ``0.5 + Σ_k Y_k(d) · sh[:, k]``), which is the Inria convention. Posed frames are exported the
 same way from posed means, rotations and scales; view-dependent coefficients (degree > 0) are stored as
@@ -33,8 +41,9 @@ from plyfile import PlyData, PlyElement, PlyParseError
 
 from monocloth_warp.data.files import atomic_output
 from monocloth_warp.kernels import _checks
-from monocloth_warp.kernels.sh import C0
+from monocloth_warp.kernels.sh import C0, MAX_DEGREE
 
+DEFAULT_SH_DEGREE = MAX_DEGREE  # the original 3DGS layout: 45 f_rest properties
 OPACITY_EPS = 1e-6  # opacities are clamped to [eps, 1 − eps] so their logits stay finite (±13.8)
 
 
@@ -87,6 +96,12 @@ def rgb_to_sh(rgb: torch.Tensor) -> torch.Tensor:
     return ((rgb - 0.5) / C0)[:, None]
 
 
+def _highest_degree(sh: torch.Tensor) -> int:
+    """The highest SH degree with a non-zero coefficient in ``sh`` [N, K, 3] (0 when all are zero)."""
+    bases = (sh != 0).any(dim=2).any(dim=0).nonzero()  # [bases holding a non-zero coefficient, 1]
+    return math.isqrt(int(bases[-1, 0])) if len(bases) else 0
+
+
 def write_gaussian_ply(
     path: str | Path,
     means: torch.Tensor,
@@ -95,6 +110,8 @@ def write_gaussian_ply(
     opacities: torch.Tensor,
     colors: torch.Tensor | None = None,
     sh: torch.Tensor | None = None,
+    *,
+    sh_degree: int = DEFAULT_SH_DEGREE,
 ) -> None:
     """Write Gaussians to a 3DGS ``.ply`` (Inria layout, see the module docstring), atomically.
 
@@ -104,7 +121,13 @@ def write_gaussian_ply(
         colors: [N, 3] RGB, the colour the renderer shows (as ``0.5 + C0 · f_dc``) — or
         sh: [N, K, 3] SH coefficients with K = 1, 4, 9, 16, … (give exactly one of the two).
         Float32 or float64 tensors on any one device; values are written as float32.
+        sh_degree: the SH degree of the file's layout, 0 to 3 (default 3, the original 3DGS layout with
+            45 ``f_rest``): missing bases are written as zeros; bases above it must all be zero.
+    Raises:
+        ValueError: a bad argument (named), or ``sh_degree`` below the degree of a non-zero coefficient.
     """
+    if isinstance(sh_degree, bool) or not isinstance(sh_degree, int) or not 0 <= sh_degree <= MAX_DEGREE:
+        raise ValueError(f"sh_degree: expected an int in [0, {MAX_DEGREE}], got {sh_degree!r}")
     if (colors is None) == (sh is None):
         raise ValueError("colors, sh: expected exactly one of them (RGB colours or SH coefficients)")
     named = {"means": means, "quats": quats, "scales": scales, "opacities": opacities}
@@ -128,6 +151,12 @@ def write_gaussian_ply(
         k = shapes["K"]
         if math.isqrt(k) ** 2 != k:
             raise ValueError(f"sh: expected (degree + 1)² bases (1, 4, 9, 16, …), got shape {list(sh.shape)}")
+        used = _highest_degree(sh)
+        if used > sh_degree:
+            raise ValueError(
+                f"sh_degree: {sh_degree} would drop non-zero SH coefficients of degree {used} "
+                f"(sh has shape {list(sh.shape)}); expected sh_degree ≥ {used}"
+            )
     if bool((scales <= 0).any()):
         raise ValueError("scales: expected activated (linear) standard deviations > 0, found values ≤ 0")
     if bool(((opacities < 0) | (opacities > 1)).any()):
@@ -136,20 +165,22 @@ def write_gaussian_ply(
     if bool((norms < 1e-12).any()):
         raise ValueError("quats: expected non-zero quaternions (wxyz), found a zero one")
 
-    n, k = means.shape[0], sh.shape[1]
+    n, k = means.shape[0], (sh_degree + 1) ** 2
     f64 = {"device": "cpu", "dtype": torch.float64}
+    sh = sh.detach().to(**f64)[:, :k]
+    sh = torch.cat([sh, torch.zeros(n, k - sh.shape[1], 3, **f64)], dim=1)
     alpha = opacities.detach().to(**f64).clamp(OPACITY_EPS, 1 - OPACITY_EPS)
     columns = [
         means.detach().to(**f64),
         torch.zeros(n, 3, **f64),
-        sh[:, 0].detach().to(**f64),
-        sh[:, 1:].detach().to(**f64).transpose(1, 2).reshape(n, 3 * (k - 1)),  # channel-major
+        sh[:, 0],
+        sh[:, 1:].transpose(1, 2).reshape(n, 3 * (k - 1)),  # channel-major
         torch.logit(alpha)[:, None],
         scales.detach().to(**f64).log(),
         (quats / norms).detach().to(**f64),
     ]
     values = torch.cat(columns, dim=1).to(torch.float32).numpy()
-    names = property_names(math.isqrt(k) - 1)
+    names = property_names(sh_degree)
     vertex = np.empty(n, dtype=[(name, "<f4") for name in names])
     for i, name in enumerate(names):
         vertex[name] = values[:, i]

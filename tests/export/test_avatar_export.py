@@ -32,7 +32,7 @@ def test_canonical_export_is_the_inria_layout_of_the_avatar(avatar, anny_star, t
     ]  # fmt: skip
     ply = PlyData.read(str(paths[0]))
     vertex = ply["vertex"]
-    assert [p.name for p in vertex.properties] == property_names(0) and vertex.count == avatar.num_gaussians
+    assert [p.name for p in vertex.properties] == property_names(3) and vertex.count == avatar.num_gaussians
     assert all(p.val_dtype in ("f4", "float32", "float") for p in vertex.properties)
     with torch.no_grad():
         means = avatar.canonical_positions().double().numpy()
@@ -46,6 +46,13 @@ def test_canonical_export_is_the_inria_layout_of_the_avatar(avatar, anny_star, t
     np.testing.assert_allclose(columns(paths[0], "rot_0", "rot_1", "rot_2", "rot_3"), quats, atol=1e-6)
     np.testing.assert_allclose(0.5 + C0 * columns(paths[0], "f_dc_0", "f_dc_1", "f_dc_2"), rgb, atol=1e-5)
     np.testing.assert_array_equal(columns(paths[0], "nx", "ny", "nz"), 0)
+    np.testing.assert_array_equal(columns(paths[0], *(f"f_rest_{i}" for i in range(45))), 0)  # degree-0 colours
+    small = write_frame(tmp_path, "small", canonical_gaussians(avatar), avatar, tpl.verts, tpl.faces, sh_degree=0)
+    assert [p.name for p in PlyData.read(str(small[0]))["vertex"].properties] == property_names(0)
+    np.testing.assert_array_equal(columns(small[0], *property_names(0)), columns(paths[0], *property_names(0)))
+    with pytest.raises(ValueError, match="sh_degree"):
+        write_frame(tmp_path, "bad", canonical_gaussians(avatar), avatar, tpl.verts, tpl.faces, sh_degree=4)
+    assert not list(tmp_path.glob("bad_*"))
 
 
 def read_obj(path) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
