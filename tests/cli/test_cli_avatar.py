@@ -16,7 +16,7 @@ from monocloth_warp.avatar.animate import pose_frame, pose_from_spec, truncate
 from monocloth_warp.avatar.io import avatar_file, load_avatar, save_avatar
 from monocloth_warp.body import builtin_motion
 from monocloth_warp.cli import main
-from monocloth_warp.export import read_gaussian_ply, read_video
+from monocloth_warp.export import property_names, read_gaussian_ply, read_video
 
 TINY = ["--size", "32x24", "-q"]
 
@@ -45,7 +45,7 @@ def test_help_of_every_avatar_command():
         "animate": ("--motion", "--camera", "--frames-dir", "--size", "--fps", "--device"),
         "render": ("--pose", "--camera", "--out"),
         "transfer": ("--cloth-from", "--body-from", "--refit-steps"),
-        "export": ("--pose", "--frames", "--mesh-format"),
+        "export": ("--pose", "--frames", "--mesh-format", "--sh-degree"),
         "bench": ("--dir",),
     }.items():
         out = monocloth(command, "--help")
@@ -159,16 +159,35 @@ def test_export_writes_ply_meshes_and_a_manifest(tiny_avatar_path, anny_star, tm
     assert main(["export", *args, "--every", "3", "--mesh-format", "obj", "-q"]) == 0
     assert capsys.readouterr().out.strip() == str(out)
     manifest = json.loads((out / "export.json").read_text())
+    assert manifest["sh_degree"] == 3
     assert manifest["canonical"] == [
         "canonical_gaussians.ply", "canonical_cloth.obj", "canonical_body.obj", "canonical_body_model.obj",
     ]  # fmt: skip
     assert manifest["pose"]["files"][0] == "pose_gaussians.ply"
     assert [w["frame"] for w in manifest["frames"]["written"]] == [0, 3, 6]
     for name in ("canonical_gaussians.ply", "pose_gaussians.ply", "frames/frame_00003_gaussians.ply"):
-        assert PlyData.read(str(out / name))["vertex"].count == 13718
+        vertex = PlyData.read(str(out / name))["vertex"]
+        assert vertex.count == 13718 and [p.name for p in vertex.properties] == property_names(3)  # 45 f_rest
     posed = read_gaussian_ply(out / "frames/frame_00006_gaussians.ply")
     canonical = read_gaussian_ply(out / "canonical_gaussians.ply")
     assert (posed.means - canonical.means).norm(dim=1).max() > 0.1  # arms lowered from the star
+
+
+def test_export_sh_degree_round_trips(tiny_avatar_path, tmp_path, capsys):
+    """--sh-degree 0 and 1 write the smaller layouts; they read back to the Gaussians of the default file."""
+    assert main(["export", str(tiny_avatar_path), "--out", str(tmp_path / "default"), "-q"]) == 0
+    default = read_gaussian_ply(tmp_path / "default" / "canonical_gaussians.ply")
+    assert default.degree == 3 and bool((default.sh[:, 1:] == 0).all())
+    for degree in (0, 1):
+        out = tmp_path / f"sh{degree}"
+        assert main(["export", str(tiny_avatar_path), "--out", str(out), "--sh-degree", str(degree), "-q"]) == 0
+        assert json.loads((out / "export.json").read_text())["sh_degree"] == degree
+        path = out / "canonical_gaussians.ply"
+        assert [p.name for p in PlyData.read(str(path))["vertex"].properties] == property_names(degree)
+        back = read_gaussian_ply(path)
+        assert back.degree == degree and torch.equal(back.sh, default.sh[:, : (degree + 1) ** 2])
+        for field in ("means", "quats", "scales", "opacities"):
+            assert torch.equal(getattr(back, field), getattr(default, field)), field
 
 
 def test_an_avatar_fitted_without_closim_is_posed_by_skinning(tiny_avatar_path, anny_star, tmp_path, capsys):
@@ -199,6 +218,8 @@ def test_an_avatar_fitted_without_closim_is_posed_by_skinning(tiny_avatar_path, 
         (["render", "{avatar}", "--pose", "sideways", "--out", "{tmp}/v"], "expected rest"),
         (["render", "{avatar}", "--camera", "{tmp}/none.npz", "--out", "{tmp}/v"], "no such camera file"),
         (["export", "{avatar}", "--out", "{tmp}/e", "--every", "0"], "--every"),
+        (["export", "{avatar}", "--out", "{tmp}/e", "--sh-degree", "4"], "--sh-degree: expected one of 0, 1, 2, 3"),
+        (["export", "{avatar}", "--out", "{tmp}/e", "--sh-degree", "x"], "--sh-degree: expected one of 0, 1, 2, 3"),
         (["transfer", "--cloth-from", "{avatar}", "--body-from", "{missing}", "--out", "{tmp}/c.pt"], "no such avatar"),
         (["bench", "nothing"], "no benchmark 'nothing'"),
     ],
