@@ -56,7 +56,8 @@ from monocloth_warp.metrics import load_lpips, psnr
 from . import losses
 from .checkpoint import (
     latest_checkpoint,
-    load_checkpoint,
+    load_latest,
+    remove_temporaries,
     rng_state,
     save_checkpoint,
     set_rng_state,
@@ -591,10 +592,13 @@ class Trainer:
         cfg = self.config.optim
         board = tensorboard_writer(self.run_dir / "tensorboard") if tensorboard else None
         self.run_dir.mkdir(parents=True, exist_ok=True)
-        write_json_atomic(self.run_dir / "config.json", json.loads(to_json(self.config)))
         checkpoints = self.run_dir / "checkpoints"
-        if resume and (path := latest_checkpoint(checkpoints)) is not None:
-            self.load_state(load_checkpoint(path))
+        for folder in (self.run_dir, checkpoints):
+            remove_temporaries(folder, self.log)
+        write_json_atomic(self.run_dir / "config.json", json.loads(to_json(self.config)))
+        if resume and (found := load_latest(checkpoints, self.log)) is not None:
+            path, state = found
+            self.load_state(state)
             self.log(f"resumed from {path} at step {self.step}")
         elif self.step == 0 and latest_checkpoint(checkpoints) is not None:
             raise UserError(

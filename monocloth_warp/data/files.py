@@ -18,6 +18,7 @@ import contextlib
 import io
 import json
 import os
+import re
 import secrets
 from collections.abc import Iterator
 from pathlib import Path
@@ -29,6 +30,8 @@ import numpy as np
 from .errors import Problems
 
 _U16 = 65535
+# The names of atomic_output's temporary files (a kill while writing leaves one behind).
+TEMPORARY_NAME = re.compile(r"\..+\.[0-9a-f]{12}\.tmp(\.[^.]*)?")
 
 
 @contextlib.contextmanager
