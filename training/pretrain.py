@@ -40,7 +40,14 @@ import torch.distributed as dist
 
 from monocloth_warp.errors import UserError
 
-from .checkpoint import latest_checkpoint, load_checkpoint, save_atomic, save_checkpoint, write_json_atomic
+from .checkpoint import (
+    latest_checkpoint,
+    load_latest,
+    remove_temporaries,
+    save_atomic,
+    save_checkpoint,
+    write_json_atomic,
+)
 from .config import FitConfig, to_json, with_overrides
 from .trainer import Trainer, adam_with_schedule
 
@@ -215,11 +222,14 @@ class Pretrainer:
         then write the prior (:data:`PRIOR_FILE`)."""
         cfg = self.config.optim
         checkpoints = self.out / "checkpoints"
-        found = latest_checkpoint(checkpoints)
-        if resume and found is not None:
-            self.load_state(load_checkpoint(found))
-            self.log(f"resumed from {found} at step {self.step}")
-        elif found is not None:
+        if self.group.rank == 0:
+            for folder in (self.out, checkpoints):
+                remove_temporaries(folder, self.log)
+        if resume and (found := load_latest(checkpoints, self.log)) is not None:
+            path, state = found
+            self.load_state(state)
+            self.log(f"resumed from {path} at step {self.step}")
+        elif latest_checkpoint(checkpoints) is not None:
             raise UserError(
                 f"{self.out}: holds the checkpoints of an earlier pretraining; continue it with --resume "
                 "or give another --out"

@@ -106,6 +106,24 @@ def test_resume_continues_exactly(tiny_corpus, tmp_path):
     torch.testing.assert_close(prior["latents"][1], straight.trainers[1].avatar.latent.detach(), rtol=0, atol=0)
 
 
+def test_resume_past_a_truncated_checkpoint_continues_exactly(tiny_corpus, tmp_path):
+    subjects = find_subjects(tiny_corpus)
+    straight = Pretrainer(tiny_config(), subjects, tmp_path, log=quiet)
+    straight.fit()
+    newest = tmp_path / "checkpoints" / "step_0000004.pt"
+    newest.write_bytes(newest.read_bytes()[:1000])
+    stale = tmp_path / "checkpoints" / ".step_0000004.pt.tmp4242"
+    stale.write_bytes(b"PK")
+    lines = []
+    resumed = Pretrainer(tiny_config(), subjects, tmp_path, log=lines.append)
+    resumed.fit(resume=True)
+    assert f"removed {stale}: a temporary file left by an interrupted write" in lines
+    assert any(line.startswith(f"resume: skipped {newest}: truncated (1000 bytes") for line in lines), lines
+    assert f"resumed from {tmp_path / 'checkpoints' / 'step_0000002.pt'} at step 2" in lines
+    for k, v in shared_state(straight).items():
+        torch.testing.assert_close(shared_state(resumed)[k], v, rtol=0, atol=0, msg=lambda m, k=k: f"{k}: {m}")
+
+
 def test_two_gloo_ranks_step_as_one_process(tiny_corpus, tmp_path):
     """torchrun, 2 CPU processes, one subject each, one step: the shared networks as one process's step."""
     args = ["pretrain", str(tiny_corpus), "--preset", "fast", "--steps", "1", "-q",
