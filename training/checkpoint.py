@@ -59,7 +59,7 @@ def save_atomic(obj: Any, path: Path) -> None:
                 cause = cause.__context__
             if cause is None:
                 raise
-            raise cause from err
+            raise cause from None
         f.flush()
         os.fsync(f.fileno())  # on disk before the rename, and so before save_checkpoint drops an older one
 

@@ -236,9 +236,17 @@ def test_resume_past_a_truncated_checkpoint_continues_exactly(tiny_subject, anny
     assert leftovers(tmp_path) == [] and leftovers(tmp_path / "checkpoints") == []
 
 
-def test_resume_when_no_checkpoint_loads_is_a_user_error(tiny_subject, anny_star, tmp_path):
+def test_a_fresh_fit_removes_stale_temporaries_and_resume_refuses_when_no_checkpoint_loads(
+    tiny_subject, anny_star, tmp_path
+):
     config = tiny_config(**{"optim.steps": 5})
-    Trainer(config, tiny_subject, anny_star, {}, tmp_path, log=lambda s: None).fit()
+    stale = tmp_path / "checkpoints" / ".step_0000005.pt.tmp4242"  # a kill during the first checkpoint
+    stale.parent.mkdir()
+    stale.write_bytes(b"PK")
+    lines = []
+    Trainer(config, tiny_subject, anny_star, {}, tmp_path, log=lines.append).fit()
+    assert f"removed {stale}: a temporary file left by an interrupted write" in lines
+    assert leftovers(tmp_path / "checkpoints") == []
     damage(tmp_path / "checkpoints" / "step_0000005.pt", "empty")
     again = Trainer(config, tiny_subject, anny_star, {}, tmp_path, log=lambda s: None)
     with pytest.raises(UserError, match=f"^{re.escape(str(tmp_path / 'checkpoints'))}: no checkpoint there loads"):
