@@ -12,6 +12,7 @@ import torch
 from test_trainer import tiny_config
 
 from monocloth_warp.cli import main
+from monocloth_warp.data.files import TEMPORARY_NAME, atomic_output
 from monocloth_warp.errors import UserError
 from monocloth_warp.training import checkpoint
 from monocloth_warp.training.checkpoint import (
@@ -199,14 +200,19 @@ def test_load_latest_skips_damaged_checkpoints_and_refuses_when_none_loads(tmp_p
 
 
 def test_remove_temporaries_removes_only_temporaries(tmp_path):
+    run = tmp_path / "run"
+    run.mkdir()
     names = [".step_0000005.pt.tmp4242", ".config.json.tmp17", ".log.0123456789ab.tmp.jsonl", ".x.0123456789ab.tmp"]
     kept = ["step_0000005.pt", "config.json", ".hidden", "notes.tmp12"]
     for name in names + kept:
-        (tmp_path / name).write_bytes(b"x")
+        (run / name).write_bytes(b"x")
+    for name in ("log.jsonl", "step_0000005.pt", "selection"):  # the names atomic_output really gives
+        with atomic_output(tmp_path / name) as tmp:
+            assert TEMPORARY_NAME.fullmatch(tmp.name), tmp.name
     lines = []
-    remove_temporaries(tmp_path, lines.append)
-    assert sorted(p.name for p in tmp_path.iterdir()) == sorted(kept)
-    assert lines == [f"removed {tmp_path / n}: a temporary file left by an interrupted write" for n in sorted(names)]
+    remove_temporaries(run, lines.append)
+    assert sorted(p.name for p in run.iterdir()) == sorted(kept)
+    assert lines == [f"removed {run / n}: a temporary file left by an interrupted write" for n in sorted(names)]
 
 
 # ----- a fit --------------------------------------------------------------------------------------
