@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 import contextlib
+import errno
 import importlib
 import os
 import pkgutil
@@ -19,6 +20,12 @@ from monocloth_warp.errors import UserError
 USER_ERRORS = (UserError, FileNotFoundError, FileExistsError, NotADirectoryError, IsADirectoryError, PermissionError)
 USER_ERROR_STATUS = 2
 INTERNAL_ERROR_STATUS = 1
+# OS errors that say the output's file system cannot take the write (the user's to fix, not a bug).
+_DISK_ERRORS = {
+    errno.ENOSPC: "the disk is full",
+    errno.EDQUOT: "the disk quota is exceeded",
+    errno.EROFS: "the output is on a read-only file system",
+}
 
 
 @dataclass(frozen=True)
@@ -136,6 +143,10 @@ def main(argv: list[str] | None = None) -> int:
     except Exception as err:  # a bug, or an input nothing checks yet: one line, the traceback on request
         if debug:
             raise
+        if isinstance(err, OSError) and err.errno in _DISK_ERRORS:  # the machine's state, not a bug
+            where = f" ({err.filename})" if err.filename else ""
+            print(f"monocloth {command.name}: error: {_DISK_ERRORS[err.errno]}{where}: {err.strerror}", file=sys.stderr)
+            return USER_ERROR_STATUS
         print(
             f"monocloth {command.name}: internal error: {type(err).__name__}: {one_line(err)} "
             "(rerun with monocloth --debug to see where; please report it)",

@@ -3,7 +3,9 @@
 from __future__ import annotations
 
 import argparse
+import errno
 import importlib.metadata
+import os
 import subprocess
 import sys
 
@@ -123,3 +125,17 @@ def test_each_subcommand_has_help():
         with pytest.raises(SystemExit) as err:
             parser.parse_args([command.name, "--help"])
         assert err.value.code == 0
+
+
+@pytest.mark.parametrize(
+    ("code", "says"),
+    [(errno.ENOSPC, "the disk is full"), (errno.EROFS, "the output is on a read-only file system")],
+)
+def test_a_full_or_read_only_disk_is_the_users_one_line(code, says, monkeypatch, capsys):
+    def run(args):
+        raise OSError(code, os.strerror(code), "runs/x/log.jsonl")
+
+    _register(monkeypatch, run)
+    assert main(["probe"]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and err.startswith(f"monocloth probe: error: {says} (runs/x/log.jsonl): ")
