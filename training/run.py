@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import dataclasses
 import os
+import shutil
 from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
@@ -158,19 +159,28 @@ def run_fit(
         focal_px=config.data.focal_px,
     )
     log(f"subject: {subject}")
-    run_dir.mkdir(parents=True, exist_ok=True)
+    # Nothing of an existing run directory changes until the trainer accepts it (open_run), and a new
+    # one refused before that is removed again: a refused run leaves things as they were.
+    created = not run_dir.exists()
+    try:
+        run_dir.mkdir(parents=True, exist_ok=True)  # the retarget's cache goes there
+        subject = retarget_if_needed(subject, run_dir, retarget or DEFAULT_RETARGET, log)
+        body, options = body_for_subject(subject)
+        trainer = Trainer(config, subject, body, options, run_dir, log=log)
+        if prior is not None:
+            from .prior import apply_prior
+
+            apply_prior(trainer.avatar, prior, body.name)
+            log(f"prior: shared networks from {prior.path} ({len(prior.subjects)} subjects)")
+        trainer.open_run(resume)
+    except BaseException:
+        if created:
+            shutil.rmtree(run_dir, ignore_errors=True)
+        raise
     record = {"subject": str(Path(subject_path).resolve()), **versions()}
     if prior is not None:
         record["prior"] = str(Path(prior.path).resolve())
     write_json_atomic(run_dir / "run.json", record)
-    subject = retarget_if_needed(subject, run_dir, retarget or DEFAULT_RETARGET, log)
-    body, options = body_for_subject(subject)
-    trainer = Trainer(config, subject, body, options, run_dir, log=log)
-    if prior is not None:
-        from .prior import apply_prior
-
-        apply_prior(trainer.avatar, prior, body.name)
-        log(f"prior: shared networks from {prior.path} ({len(prior.subjects)} subjects)")
     log(f"avatar: {trainer.avatar.num_gaussians} Gaussians on {config.device}; run directory {run_dir}")
     trainer.fit(resume=resume, progress=progress, tensorboard=tensorboard)
     avatar = run_dir / "avatar.pt"

@@ -143,6 +143,7 @@ class Trainer:
         # them) but leave the training split: their images are never sampled, flowed or searched.
         held = hold_back(self.data.train, config.optim.validation_frames)
         self.selection = Selection(held, config.optim.early_stopping_patience)
+        self._opened = False  # whether open_run accepted the run directory
         self.data.train = self.data.train[~torch.isin(self.data.train, held)]
         template = template_from_body(body, upsampled=config.model.upsampled)
         self.avatar = GaussianAvatar(template, config.model.avatar).to(self.device)
@@ -590,23 +591,9 @@ class Trainer:
         the ``tensorboard`` package: ``pip install 'monocloth_warp[tensorboard]'``).
         """
         cfg = self.config.optim
-        board = tensorboard_writer(self.run_dir / "tensorboard") if tensorboard else None
-        self.run_dir.mkdir(parents=True, exist_ok=True)
+        self.open_run(resume)
         checkpoints = self.run_dir / "checkpoints"
-        for folder in (self.run_dir, checkpoints):
-            remove_temporaries(folder, self.log)
-        write_json_atomic(self.run_dir / "config.json", json.loads(to_json(self.config)))
-        if resume and (found := load_latest(checkpoints, self.log)) is not None:
-            path, state = found
-            self.load_state(state)
-            self.log(f"resumed from {path} at step {self.step}")
-        elif self.step == 0 and latest_checkpoint(checkpoints) is not None:
-            raise UserError(
-                f"{self.run_dir}: holds the checkpoints of an earlier run; continue it with --resume "
-                "or give another run directory (--out)"
-            )
-        elif self.step == 0:
-            self.initialise_colours()
+        board = tensorboard_writer(self.run_dir / "tensorboard") if tensorboard else None
         bar = tqdm(total=cfg.steps, initial=self.step, desc="fit", dynamic_ncols=True, disable=not progress)
         start = time.perf_counter() - self.fit_seconds
         # The log holds exactly the history: a resumed run drops the rows logged after its checkpoint.
@@ -630,6 +617,31 @@ class Trainer:
         if not bool(self.avatar.cloth.any()) and cfg.decomposition_steps >= cfg.steps:
             self.decompose()
         self._keep_best()
+
+    def open_run(self, resume: bool = False) -> None:
+        """Accept the run directory (once; :meth:`fit` calls it): with ``resume`` load its newest
+        checkpoint that loads, else refuse a directory that holds checkpoints; only then create it,
+        remove temporaries an interrupted write left there and write ``config.json``. A refused run
+        (another configuration, checkpoints without ``resume``) changes nothing in the directory."""
+        if self._opened:
+            return
+        checkpoints = self.run_dir / "checkpoints"
+        if resume and (found := load_latest(checkpoints, self.log)) is not None:
+            path, state = found
+            self.load_state(state)
+            self.log(f"resumed from {path} at step {self.step}")
+        elif self.step == 0 and latest_checkpoint(checkpoints) is not None:
+            raise UserError(
+                f"{self.run_dir}: holds the checkpoints of an earlier run; continue it with --resume "
+                "or give another run directory (--out)"
+            )
+        elif self.step == 0:
+            self.initialise_colours()
+        self.run_dir.mkdir(parents=True, exist_ok=True)
+        for folder in (self.run_dir, checkpoints):
+            remove_temporaries(folder, self.log)
+        write_json_atomic(self.run_dir / "config.json", json.loads(to_json(self.config)))
+        self._opened = True
 
     def step_loss(self) -> tuple[torch.Tensor, dict[str, torch.Tensor]]:
         """The first half of one training step (as :meth:`fit` and a pretraining run it): the cloth set is

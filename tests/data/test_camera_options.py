@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import json
 import math
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -90,8 +91,8 @@ def test_cli_fit_camera_reaches_the_frames(tmp_path, fit_subject):
     frames_folder(tmp_path / "mine")
     s = fit_subject(str(tmp_path / "mine"), "--focal", "40", "--out", str(tmp_path / "run"))
     assert torch.equal(s.frames.Ks[0], _K(40.0))
-    config = json.loads((tmp_path / "run" / "run.json").read_text())
-    assert config["subject"] == str((tmp_path / "mine").resolve())
+    assert Path(s.root).resolve() == (tmp_path / "mine").resolve()
+    assert not (tmp_path / "run").exists(), "a run stopped before it was accepted leaves no folder behind"
     s = fit_subject(str(tmp_path / "mine"), "--fov", "60", "--downscale", "2", "--out", str(tmp_path / "run2"))
     assert torch.allclose(
         s.frames.Ks[0, 1, 1], torch.tensor(0.25 * H / math.tan(math.radians(30.0)), dtype=torch.float64)

@@ -47,6 +47,49 @@ def test_fit_command_runs_and_resumes(tiny_subject, tmp_path, capsys):
     assert "another configuration" in capsys.readouterr().err
 
 
+def _contents(folder: Path) -> dict[str, bytes]:
+    return {str(p.relative_to(folder)): p.read_bytes() for p in sorted(folder.rglob("*")) if p.is_file()}
+
+
+def test_a_refused_run_changes_nothing_in_the_run_folder(tiny_subject, tmp_path, capsys, monkeypatch):
+    out = tmp_path / "run"
+    base = ["fit", str(tiny_subject.root), "--preset", "fast", "--out", str(out), "-q", "--no-eval"]
+    base += ["--set", "optim.steps=4", "--set", "optim.decomposition_steps=2", "--set", "optim.checkpoint_every=2"]
+    assert main(base) == 0
+    before = _contents(out)
+    assert "config.json" in before and "run.json" in before and "checkpoints/step_0000004.pt" in before
+    other = tmp_path / "other"
+    other.mkdir()
+    for item in Path(tiny_subject.root).iterdir():  # the same subject in another folder
+        (other / item.name).symlink_to(item)
+    for args, message in (
+        ([*base, "--set", "optim.steps=9", "--resume"], "another configuration"),  # another config
+        (base, "holds the checkpoints of an earlier run"),  # again without --resume
+        ([*base, "--set", "optim.steps=9"], "holds the checkpoints of an earlier run"),
+        ([*base[:1], str(other), *base[2:]], "holds the checkpoints of an earlier run"),  # another subject
+    ):
+        assert main(args) == 2
+        assert message in capsys.readouterr().err
+        assert _contents(out) == before, f"refused {args[-2:]} changed the run folder"
+    # a fresh run refused after its folder was made (here: its body model) leaves no folder behind
+    import monocloth_warp.training.run as run
+
+    def refuse(subject):
+        raise UserError("no body for this subject")
+
+    monkeypatch.setattr(run, "body_for_subject", refuse)
+    fresh = tmp_path / "fresh"
+    assert main([*base[:5], str(fresh), *base[6:]]) == 2
+    assert "no body for this subject" in capsys.readouterr().err
+    assert not fresh.exists()
+    # and one into an existing folder keeps the folder and what was in it
+    kept = tmp_path / "kept"
+    kept.mkdir()
+    (kept / "notes.txt").write_text("mine")
+    assert main([*base[:5], str(kept), *base[6:]]) == 2
+    assert _contents(kept) == {"notes.txt": b"mine"}
+
+
 @pytest.mark.parametrize(
     "extra, message",
     [
