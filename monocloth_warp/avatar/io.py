@@ -128,8 +128,12 @@ def load_avatar(path: str | Path, device: torch.device | str = "cpu") -> tuple[G
         not read, or a malformed file (the message names the file and what is wrong).
     """
     path = Path(path)
+    if path.is_dir():
+        raise IsADirectoryError(f"{path}: a folder, not an avatar file (expected the .pt that monocloth fit writes)")
     if not path.is_file():
         raise FileNotFoundError(f"{path}: no such avatar file")
+    if path.stat().st_size == 0:
+        raise ValueError(f"{path}: an empty file, not an avatar file")
     try:
         # Tensors and plain containers only: loading an avatar file never runs code from it.
         data = torch.load(path, map_location="cpu", weights_only=True)

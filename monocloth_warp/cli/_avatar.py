@@ -8,7 +8,7 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-from ._command import checked_device, quiet_warp, user_input
+from ._command import checked_device, quiet_warp, user_input, writable_output
 
 BACKGROUNDS = {"white": (1.0, 1.0, 1.0), "black": (0.0, 0.0, 0.0)}
 POSE_HELP = "rest | canonical | MOTION.npz:FRAME | builtin:NAME:FRAME"
@@ -28,9 +28,11 @@ def add_view(p: argparse.ArgumentParser, camera_default: str, camera_help: str) 
     p.add_argument("--background", choices=sorted(BACKGROUNDS), default="white", help="colour behind the avatar")
 
 
-def open_avatar(path: Path, device: str):
-    """``(avatar, info, body)`` of an avatar file; a bad file or body reference is the user's error."""
+def open_avatar(path: Path, device: str, out: Path | None = None):
+    """``(avatar, info, body)`` of an avatar file; a bad file or body reference is the user's error.
+    The device and the output ``out`` (``--out``, when given) are checked first."""
     checked_device(device)
+    writable_output(out)
     quiet_warp()
     from monocloth_warp.avatar.io import load_avatar, load_body_of
 

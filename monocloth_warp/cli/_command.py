@@ -90,6 +90,22 @@ def checked_device(name: str, option: str = "--device"):
     return device
 
 
+def writable_output(path, option: str = "--out") -> None:
+    """Refuse, before any work, an output ``path`` whose nearest existing folder cannot be written
+    (a read-only file system, another user's folder) or that is a file where a folder is meant."""
+    from pathlib import Path
+
+    if path is None:
+        return
+    path = Path(path)
+    ancestor = path if path.exists() else next((p for p in path.parents if p.exists()), Path("."))
+    if ancestor.is_file() and ancestor != path:
+        raise UserError(f"{option} {path}: {ancestor} is a file, not a folder")
+    folder = ancestor if ancestor.is_dir() else ancestor.parent
+    if not os.access(folder, os.W_OK | os.X_OK):
+        raise UserError(f"{option} {path}: cannot write in {folder} (read-only or not yours)")
+
+
 def one_line(err: BaseException) -> str:
     """The error's message on one line (multi-line messages joined with '; ')."""
     if isinstance(err, OSError) and err.filename is not None and err.strerror:

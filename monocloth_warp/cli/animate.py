@@ -47,7 +47,7 @@ def run(args: argparse.Namespace) -> int:
         raise UserError(f"--fps: expected a positive frame rate, got {args.fps}")
     log = log_to_stderr(args.quiet)
     start = time.perf_counter()
-    avatar, info, body = open_avatar(args.avatar, args.device)
+    avatar, info, body = open_avatar(args.avatar, args.device, args.out)
 
     from monocloth_warp.avatar.animate import (
         framing_points,

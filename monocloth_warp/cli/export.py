@@ -53,7 +53,7 @@ def run(args: argparse.Namespace) -> int:
         raise UserError(f"--sh-degree: expected one of {', '.join(SH_DEGREES)}, got {args.sh_degree!r}")
     sh_degree = int(args.sh_degree)
     log = log_to_stderr(args.quiet)
-    avatar, info, body = open_avatar(args.avatar, args.device)
+    avatar, info, body = open_avatar(args.avatar, args.device, args.out)
 
     import torch
     from tqdm.auto import tqdm

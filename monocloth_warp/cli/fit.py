@@ -25,7 +25,7 @@ from pathlib import Path
 from monocloth_warp.errors import UserError
 
 from ._camera import add_camera_arguments, camera_options, check_camera_options
-from ._command import Command, checked_device, log_to_stderr, main, quiet_warp, user_input
+from ._command import Command, checked_device, log_to_stderr, main, quiet_warp, user_input, writable_output
 
 PRESETS = ("fast", "default", "paper")  # training.config.PRESETS, spelled out to keep --help light
 # monocloth_warp.avatar.rigging.CLOTH_SKINNING, spelled out: --help must not import torch (a test
@@ -180,6 +180,7 @@ def run(args: argparse.Namespace) -> int:
     torch.set_num_threads(args.threads)
     name = args.subject.name if args.subject is not None else "default"
     out = args.out or Path("runs") / f"{name}-{args.preset}"
+    writable_output(out)
     log = log_to_stderr(args.quiet)
     evaluation = None if args.no_eval else EvalConfig(fit_test_poses=args.fit_test_poses)
     result = run_fit(

@@ -21,7 +21,7 @@ import argparse
 from pathlib import Path
 
 from ._camera import add_camera_arguments
-from ._command import Command, log_to_stderr, quiet_warp, user_input
+from ._command import Command, log_to_stderr, quiet_warp, user_input, writable_output
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
@@ -64,6 +64,7 @@ def run(args: argparse.Namespace) -> int:
     from monocloth_warp.prepare import PrepareOptions, prepare_subject
     from monocloth_warp.prepare.bodyfit import BodyFitConfig
 
+    writable_output(args.out)
     quiet_warp()
     with user_input():
         fit = BodyFitConfig()

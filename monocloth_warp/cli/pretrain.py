@@ -25,7 +25,7 @@ from pathlib import Path
 
 from monocloth_warp.errors import UserError
 
-from ._command import Command, checked_device, log_to_stderr, quiet_warp, user_input
+from ._command import Command, checked_device, log_to_stderr, quiet_warp, user_input, writable_output
 from .fit import PRESETS
 
 
@@ -77,6 +77,7 @@ def run(args: argparse.Namespace) -> int:
     config = resolve(args)
     if args.threads < 1:
         raise UserError(f"--threads: expected a positive number of threads, got {args.threads}")
+    writable_output(args.out)
     quiet_warp()
     import torch
     import torch.distributed as dist

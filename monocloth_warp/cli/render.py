@@ -35,7 +35,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 def run(args: argparse.Namespace) -> int:
     log = log_to_stderr(args.quiet)
-    avatar, info, body = open_avatar(args.avatar, args.device)
+    avatar, info, body = open_avatar(args.avatar, args.device, args.out)
 
     import numpy as np
 

@@ -28,7 +28,7 @@ from typing import Any
 
 from monocloth_warp.errors import UserError
 
-from ._command import Command, checked_device, log_to_stderr, quiet_warp
+from ._command import Command, checked_device, log_to_stderr, quiet_warp, writable_output
 
 # Option → config field, for the options that map one to one.
 _FIELDS = {
@@ -190,12 +190,17 @@ def run(args: argparse.Namespace) -> int:
     if args.overwrite and args.out is None:
         raise UserError("--overwrite: only applies with --out (the cache is keyed by the configuration)")
     checked_device(args.device)
+    writable_output(args.out)
+    writable_output(args.contact_sheet, "--contact-sheet")
     quiet_warp()
     from monocloth_warp.data import contact_sheet, load_subject
     from monocloth_warp.data.default_subject import make_default_subject
 
     log = log_to_stderr(args.quiet)
-    path = make_default_subject(args.out, config, device=args.device, overwrite=args.overwrite, log=log)
+    try:
+        path = make_default_subject(args.out, config, device=args.device, overwrite=args.overwrite, log=log)
+    except FileExistsError as err:  # the library's advice names its keyword; here it is the option
+        raise FileExistsError(str(err).replace("pass overwrite=True", "pass --overwrite")) from None
     if args.contact_sheet is not None:
         contact_sheet(load_subject(path), path=args.contact_sheet)
         log(f"contact sheet: {args.contact_sheet}")

@@ -23,7 +23,7 @@ from pathlib import Path
 
 from monocloth_warp.errors import UserError
 
-from ._command import Command, checked_device, log_to_stderr, quiet_warp
+from ._command import Command, checked_device, log_to_stderr, quiet_warp, writable_output
 from .synth import FABRICS, GARMENTS, SKIN_TONES
 
 # Motions a corpus subject draws from (the built-in motions held out of training are never among them).
@@ -120,6 +120,7 @@ def run(args: argparse.Namespace) -> int:
     if unknown or not garments:
         raise UserError(f"--garments: expected names from {', '.join(GARMENTS)}, got {args.garments!r}")
     checked_device(args.device)
+    writable_output(args.out)
     quiet_warp()
     from concurrent.futures import ProcessPoolExecutor
     from multiprocessing import get_context

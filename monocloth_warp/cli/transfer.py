@@ -50,7 +50,7 @@ def run(args: argparse.Namespace) -> int:
         raise UserError(f"--out: expected a .pt avatar file name, got {args.out.name!r}")
     log = log_to_stderr(args.quiet)
     start = time.perf_counter()
-    a, info_a, _ = open_avatar(args.cloth_from, args.device)
+    a, info_a, _ = open_avatar(args.cloth_from, args.device, args.out)
     b, info_b, body_b = open_avatar(args.body_from, args.device)
     if info_a["body"]["model"] != info_b["body"]["model"]:
         raise UserError(

@@ -140,6 +140,8 @@ def load_subject(
         ValueError: for an unknown format or option.
     """
     root = Path(path)
+    if not root.exists():
+        raise FileNotFoundError(f"{root}: no such subject folder")
     if format == "auto":
         format = detect_format(root)
     if format not in FORMATS:

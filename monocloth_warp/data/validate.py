@@ -30,7 +30,7 @@ def check_cameras(Ks: np.ndarray, viewmats: np.ndarray, n: int, problems: Proble
     for name, a in (("K", Ks), ("viewmats", viewmats)):
         bad = ~np.isfinite(a).all(axis=(1, 2))
         if bad.any():
-            problems.add(file, name, f"NaN or infinite entries in entries {np.flatnonzero(bad)[:10].tolist()}")
+            problems.add(file, name, f"NaN or infinite values in frame(s) {np.flatnonzero(bad)[:10].tolist()}")
             ok = False
     if not ok:
         return False

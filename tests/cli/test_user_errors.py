@@ -93,3 +93,60 @@ def test_user_error_is_one_line_and_writes_nothing(args, message, files, capsys)
     assert message.format(tmp=files) in line, line
     assert sorted(p.name for p in files.iterdir()) == before, "a refused command wrote into the folder"
     assert not out.exists()
+
+
+# Outputs that cannot be written, refused before any work (a file in the way; a folder that refuses writes).
+OUTPUTS = [
+    ["fit", "--no-eval"],
+    ["synth"],
+    ["synth-corpus", "--count", "1"],
+    ["pretrain", "{tmp}"],
+    ["prepare", "{tmp}/clip.mp4"],
+    ["export", "{tmp}/a.pt"],
+    ["render", "{tmp}/a.pt"],
+]
+
+
+@pytest.mark.parametrize("args", OUTPUTS, ids=[a[0] for a in OUTPUTS])
+def test_an_output_that_cannot_be_written_is_refused_first(args, files, capsys, monkeypatch):
+    args = [a.format(tmp=files) for a in args]
+    (files / "clip.mp4").write_bytes(b"")
+    blocked = files / "a.pt" / "run"  # a.pt is a file
+    assert main([*args, "--out", str(blocked), "-q"]) == 2
+    line = capsys.readouterr().err.strip()
+    assert line.endswith(f"--out {blocked}: {files / 'a.pt'} is a file, not a folder"), line
+    import monocloth_warp.cli._command as command
+
+    read_only = files / "ro"
+    read_only.mkdir()
+    monkeypatch.setattr(command.os, "access", lambda path, mode: str(path) != str(read_only))
+    assert main([*args, "--out", str(read_only / "run"), "-q"]) == 2
+    line = capsys.readouterr().err.strip()
+    assert line.endswith(f"--out {read_only / 'run'}: cannot write in {read_only} (read-only or not yours)"), line
+    assert sorted(p.name for p in read_only.iterdir()) == []
+
+
+def test_messages_that_name_what_is_wrong(files, capsys):
+    cases = [
+        (["export", str(files), "--out", str(files / "x")], f"{files}: a folder, not an avatar file"),
+        (
+            ["export", str(files / "a.pt"), "--out", str(files / "x")],
+            f"{files / 'a.pt'}: an empty file, not an avatar file",
+        ),
+        (["fit", str(files / "nowhere"), "--out", str(files / "x")], f"{files / 'nowhere'}: no such subject folder"),
+        (["eval", str(files / "b.pt"), "--subject", str(files / "nowhere")], "no such avatar file"),
+    ]
+    for args, message in cases:
+        assert main([*args, "-q"]) == 2
+        line = capsys.readouterr().err.strip()
+        assert message in line, line
+    assert not (files / "x").exists()
+
+
+def test_synth_into_a_foreign_folder_names_the_option(files, capsys):
+    (files / "taken").mkdir()
+    (files / "taken" / "mine.txt").write_text("keep")
+    assert main(["synth", "--out", str(files / "taken"), "--frames", "4", "--size", "32", "-q"]) == 2
+    line = capsys.readouterr().err.strip()
+    assert "pass --overwrite to replace it" in line and "overwrite=True" not in line, line
+    assert (files / "taken" / "mine.txt").read_text() == "keep"

@@ -225,8 +225,11 @@ def test_load_subject_arguments(tmp_path, written):
         load_subject(written, format="colmap")
     with pytest.raises(ValueError, match="do not apply"):
         load_subject(written, fps=30)
-    with pytest.raises(SubjectError, match="no known layout"):
+    with pytest.raises(FileNotFoundError, match="missing: no such subject folder"):
         load_subject(tmp_path / "missing")
+    (tmp_path / "empty").mkdir()
+    with pytest.raises(SubjectError, match="no known layout"):
+        load_subject(tmp_path / "empty")
 
 
 def test_downscale_on_load(written):

@@ -115,7 +115,9 @@ def test_fit_command_too_many_validation_frames(tiny_subject, tmp_path, capsys):
 
 def test_fit_command_missing_subject(tmp_path, capsys):
     assert main(["fit", str(tmp_path / "nowhere"), "--preset", "fast", "--out", str(tmp_path / "r")]) == 2
-    assert "no known layout" in capsys.readouterr().err or "does not exist" in capsys.readouterr().err
+    err = capsys.readouterr().err
+    assert err == f"monocloth fit: error: {tmp_path / 'nowhere'}: no such subject folder\n"
+    assert not (tmp_path / "r").exists()
 
 
 def test_fit_subject_example_help():
