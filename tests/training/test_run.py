@@ -159,3 +159,36 @@ def test_fit_command_tensorboard(tiny_subject, tmp_path):
     args = ["fit", str(tiny_subject.root), "--preset", "fast", "--out", str(out), "-q", "--no-eval", "--tensorboard"]
     assert main([*args, "--set", "optim.steps=2", "--set", "optim.decomposition_steps=1"]) == 0
     assert any(p.name.startswith("events.out.tfevents") for p in (out / "tensorboard").iterdir())
+
+
+def test_kill_9_at_random_moments_then_resume_gives_the_uninterrupted_metrics(tiny_subject, tmp_path):
+    """``kill -9`` of a fit (checkpoints at every step, so kills land in checkpoint writes too, and in the
+    evaluation at the end), then ``--resume`` until it finishes: the same metrics as a fit never stopped."""
+    import random
+    import signal
+    import time
+
+    def command(out):
+        return [sys.executable, "-m", "monocloth_warp.cli", "fit", str(tiny_subject.root), "--preset", "fast",
+                "--out", str(out), "-q", "--set", "optim.steps=6", "--set", "optim.decomposition_steps=3",
+                "--set", "optim.checkpoint_every=1"]  # fmt: skip
+
+    start = time.perf_counter()
+    subprocess.run(command(tmp_path / "whole"), check=True, capture_output=True)
+    total = time.perf_counter() - start
+    want = json.loads((tmp_path / "whole" / "metrics.json").read_text())
+    rng = random.Random(0)
+    for attempt in range(3):
+        out = tmp_path / f"killed{attempt}"
+        process = subprocess.Popen(command(out), stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+        time.sleep(rng.uniform(0.4, 0.95) * total)  # past the imports: into the steps, writes or evaluation
+        process.send_signal(signal.SIGKILL)
+        process.wait()
+        resume = command(out) + (["--resume"] if (out / "checkpoints").is_dir() else [])
+        done = subprocess.run(resume, capture_output=True, text=True)
+        assert done.returncode == 0, done.stderr
+        got = json.loads((out / "metrics.json").read_text())
+        for part in ("heldout", "novel_view", "temporal", "cloth"):
+            assert got[part] == want[part], (attempt, part)
+        leftovers = [p.name for p in out.rglob("*") if ".tmp" in p.name]
+        assert leftovers == [], leftovers
