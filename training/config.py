@@ -55,9 +55,10 @@ class DataConfig:
     background: str = "white"  # white | black | random: colour the avatar and the targets are composited on
     window_seconds: float = 0.2  # Δt of CloSim's pose window {T−Δt, T, T+Δt} (the paper's 0.2 s)
     # σ in seconds of the temporal low-pass applied to the subject's stored poses, for training and
-    # evaluation alike (monocloth_warp.body.motion.smooth_poses; 0: the poses as stored). Per-frame
-    # monocular pose estimates jitter from frame to frame; clean poses lose little at a frame or two.
-    pose_smoothing: float = 0.0
+    # evaluation alike (monocloth_warp.body.motion.smooth_poses; 0: the poses as stored), or "auto":
+    # σ from the poses' own frame-to-frame jitter (monocloth_warp.body.motion.auto_smoothing; 0 for
+    # poses that do not jitter). Per-frame monocular pose estimates jitter; exact poses do not.
+    pose_smoothing: float | str = 0.0
 
     def __post_init__(self) -> None:
         from monocloth_warp.data.load import FORMATS
@@ -72,11 +73,12 @@ class DataConfig:
             f"data.background: expected white, black or random, got {self.background!r}",
         )
         _positive("data.window_seconds", self.window_seconds)
-        _positive("data.pose_smoothing", self.pose_smoothing, allow_zero=True)
-        _require(
-            self.pose_smoothing < float("inf"),
-            f"data.pose_smoothing: expected a finite standard deviation in seconds, got {self.pose_smoothing}",
-        )
+        if self.pose_smoothing != "auto":
+            _positive("data.pose_smoothing", self.pose_smoothing, allow_zero=True)
+            _require(
+                self.pose_smoothing < float("inf"),
+                f"data.pose_smoothing: expected auto or a finite σ in seconds, got {self.pose_smoothing}",
+            )
         if self.fov_deg is not None:
             _positive("data.fov_deg", self.fov_deg)
             _require(self.fov_deg < 180, f"data.fov_deg: expected a field of view below 180°, got {self.fov_deg}")
@@ -300,11 +302,13 @@ def preset(name: str) -> FitConfig:
         # Model selection (optim.validation_frames) stays off: at 192², 800 steps, 6 held-back frames
         # and the best-validating state give 25.37 dB held-out instead of 25.82 on the default subject
         # (docs/fidelity.md): the frames cost 0.22 dB and the flat validation curve keeps a step by noise.
-        # Pose smoothing (data.pose_smoothing, σ = 0.05 s): at 192², 750 steps +0.76 dB held-out on the
-        # person with the noisy-poses subject (flicker 0.149 → 0.102), +0.22 dB on the default subject as
-        # `monocloth prepare` makes it from its video, −0.02 dB (noise) with the default's exact poses.
+        # Pose smoothing (data.pose_smoothing) "auto": σ from the stored poses' own jitter. A fixed σ of
+        # 0.05 s gave +0.76 dB held-out on the person with the noisy-poses subject (flicker 0.149 →
+        # 0.102) and +0.22 dB on the default subject as `monocloth prepare` makes it from its video, but
+        # cost exact poses (tight: training frames −0.2 dB); auto leaves poses that do not jitter as
+        # they are (docs/fidelity.md).
         return FitConfig(
-            data=DataConfig(pose_smoothing=0.05),
+            data=DataConfig(pose_smoothing="auto"),
             model=ModelConfig(upsampled=False, avatar=AvatarConfig(shading=ShadingConfig(model="lambert"))),
             loss=LossConfig(stretch=0.0, bending=0.0, normal=10.0, offset=0.1),
             optim=OptimConfig(steps=800, decomposition_steps=170, lr_scale={**OptimConfig().lr_scale, "closim": 5.0}),

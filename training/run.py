@@ -192,7 +192,7 @@ def run_fit(
         evaluation = dataclasses.replace(
             evaluation,
             window_seconds=config.data.window_seconds,
-            pose_smoothing=config.data.pose_smoothing,
+            pose_smoothing=trainer.smoothing,
             closim=evaluation.closim and not ab.no_closim,
         )
         metrics = evaluate(

@@ -64,7 +64,7 @@ from .checkpoint import (
     write_json_atomic,
 )
 from .config import FitConfig, OptimConfig, from_json, to_json
-from .data import FitData
+from .data import FitData, body_poses
 from .decompose import refine_cloth_set
 from .densify import Densifier
 from .evaluate import evaluation_poses, validation_psnr
@@ -137,7 +137,7 @@ class Trainer:
         self.generator = torch.Generator().manual_seed(config.seed)
         self.body = body.to(self.device)
         self.subject = subject
-        self.smoothing = config.data.pose_smoothing  # seconds; the stored poses as every stage reads them
+        self.smoothing = self._pose_smoothing(subject)  # seconds; the stored poses as every stage reads them
         self.data = FitData.from_subject(subject, self.body, self.device, pose_smoothing=self.smoothing)
         # Held-back frames stay in the sequence (windows and the garment's simulation pass through
         # them) but leave the training split: their images are never sampled, flowed or searched.
@@ -617,6 +617,22 @@ class Trainer:
         if not bool(self.avatar.cloth.any()) and cfg.decomposition_steps >= cfg.steps:
             self.decompose()
         self._keep_best()
+
+    def _pose_smoothing(self, subject) -> float:
+        """``data.pose_smoothing`` in seconds (``auto`` resolved from the stored poses' jitter, logged)."""
+        value = self.config.data.pose_smoothing
+        if value != "auto":
+            return float(value)
+        from monocloth_warp.body.motion import auto_smoothing, pose_jitter
+
+        pose, transl = body_poses(subject, self.body)
+        sigma = auto_smoothing(pose, transl) / float(subject.fps)
+        jitter = pose_jitter(pose, transl)
+        self.log(
+            f"pose smoothing auto: stored poses jitter {jitter['rotation_noise']:.4f} rad, "
+            f"{100 * jitter['transl_noise']:.2f} cm per frame → σ = {sigma:.3f} s"
+        )
+        return sigma
 
     def open_run(self, resume: bool = False) -> None:
         """Accept the run directory (once; :meth:`fit` calls it): with ``resume`` load its newest

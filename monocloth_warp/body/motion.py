@@ -207,6 +207,58 @@ def smooth_poses(
     return mean, (coeff[..., None] * transl[index]).sum(dim=1)
 
 
+def pose_jitter(poses: torch.Tensor, transl: torch.Tensor) -> dict[str, float]:
+    """How much a pose sequence jitters from frame to frame, told apart from how fast it moves.
+
+    White noise of standard deviation ``s`` per axis adds ``6 s²`` to the mean square of the second
+    difference at any lag; smooth motion adds ``a²`` at lag 1 and ``16 a²`` at lag 2. From the two
+    lags' mean squares ``D1``, ``D2``: ``s² = (16 D1 − D2) / 90`` per axis and ``a² = (D2 − D1) / 15``.
+    Rotations in the tangent space (the joints that move at all, the median over them), translations
+    in metres. Returns ``{"rotation_noise", "rotation_accel"}`` (radians per axis, per frame²) and
+    ``{"transl_noise", "transl_accel"}`` (metres); all 0 for fewer than 5 frames.
+    """
+    _checks.tensor("poses", poses, _checks.FLOATS)
+    shapes = _checks.Shapes()
+    shapes.check("poses", poses, ("T", "J", 3, 3))
+    shapes.check("transl", transl, ("T", 3))
+    out = dict.fromkeys(("rotation_noise", "rotation_accel", "transl_noise", "transl_accel"), 0.0)
+    if poses.shape[0] < 5:
+        return out
+    p, t = poses.double(), transl.double()
+
+    def rotation(lag: int) -> torch.Tensor:  # [J]: mean over frames of |second difference|², summed over axes
+        before = roma.rotmat_to_rotvec(p[: -2 * lag].transpose(-1, -2) @ p[lag:-lag])
+        after = roma.rotmat_to_rotvec(p[lag:-lag].transpose(-1, -2) @ p[2 * lag :])
+        return ((after - before) ** 2).sum(-1).mean(0)
+
+    def translation(lag: int) -> torch.Tensor:
+        return ((t[2 * lag :] - 2 * t[lag:-lag] + t[: -2 * lag]) ** 2).sum(-1).mean()
+
+    d1, d2 = rotation(1), rotation(2)
+    moving = d1 > 1e-12
+    if bool(moving.any()):
+        out["rotation_noise"] = float(((16 * d1 - d2) / 270).clamp_min(0).sqrt()[moving].median())
+        out["rotation_accel"] = float(((d2 - d1) / 45).clamp_min(0).sqrt()[moving].median())
+    t1, t2 = translation(1), translation(2)
+    out["transl_noise"] = float(((16 * t1 - t2) / 270).clamp_min(0).sqrt())
+    out["transl_accel"] = float(((t2 - t1) / 45).clamp_min(0).sqrt())
+    return out
+
+
+def auto_smoothing(poses: torch.Tensor, transl: torch.Tensor, *, floor: float = 0.5) -> float:
+    """The temporal kernel (σ in frames) for :func:`smooth_poses` that a sequence's own jitter asks for.
+
+    With per-axis noise ``s`` and motion ``a`` (:func:`pose_jitter`, of the rotations), a Gaussian
+    local-linear filter leaves the noise's variance ``s² / (2√π σ)`` and a bias ``σ² a / 2``; their sum
+    is least at ``σ⁵ = s² / (2√π a²)``. Below ``floor`` frames the gain is negligible and 0 is
+    returned (clean poses stay exactly as stored); at most 3 frames.
+    """
+    jitter = pose_jitter(poses, transl)
+    noise, accel = jitter["rotation_noise"], max(jitter["rotation_accel"], 1e-6)
+    sigma = (noise**2 / (2 * np.sqrt(np.pi) * accel**2)) ** 0.2
+    return 0.0 if sigma < floor else float(min(sigma, 3.0))
+
+
 def _smplx_joint_names() -> tuple[str, ...]:
     from .smplx_model import SMPLX_JOINTS
 

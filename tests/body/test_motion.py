@@ -9,7 +9,7 @@ import pytest
 import roma
 import torch
 
-from monocloth_warp.body.motion import Motion, load_motion, smooth_poses
+from monocloth_warp.body.motion import Motion, auto_smoothing, load_motion, pose_jitter, smooth_poses
 from monocloth_warp.body.smplx_model import SMPLX_JOINTS
 
 
@@ -230,3 +230,35 @@ def test_smoothed_motion_and_bad_arguments():
         smooth_poses(motion.poses[..., :2], motion.transl, 1.0)
     with pytest.raises(ValueError, match="iterations"):
         smooth_poses(motion.poses, motion.transl, 1.0, iterations=0)
+
+
+def test_pose_jitter_tells_noise_from_motion_and_auto_smoothing_follows_it():
+    g = torch.Generator().manual_seed(5)
+    frames, joints = 300, 4
+    t = torch.arange(frames, dtype=torch.float64)[:, None, None] / 30.0
+    # smooth motion at 30 fps: the joints swing at about one rate (one σ suits them all; joints much
+    # faster than the others would want less), the root walks and bobs
+    rates = torch.tensor([1.0, 1.2, 0.8, 1.1], dtype=torch.float64)[None, :, None]
+    axes = torch.nn.functional.normalize(torch.randn(1, joints, 3, generator=g, dtype=torch.float64), dim=-1)
+    clean = roma.rotvec_to_rotmat(0.6 * torch.sin(2 * math.pi * rates * t) * axes)
+    walk = torch.cat([1.2 * t[:, 0], 0.03 * torch.sin(2 * math.pi * 2 * t[:, 0]), 0 * t[:, 0]], dim=1)
+    still = pose_jitter(clean, walk)
+    # a fast swing leaks a little into the noise estimate (the two lags differ beyond second order)
+    assert still["rotation_noise"] < 2e-3 and still["transl_noise"] < 1e-3 and still["rotation_accel"] > 1e-3
+    assert auto_smoothing(clean, walk) == 0.0  # exact poses are left as they are
+    noisy = clean @ roma.rotvec_to_rotmat(0.04 * torch.randn(frames, joints, 3, generator=g, dtype=torch.float64))
+    shaky = walk + 0.015 * torch.randn(frames, 3, generator=g, dtype=torch.float64)
+    found = pose_jitter(noisy, shaky)
+    assert found["rotation_noise"] == pytest.approx(0.04, rel=0.1)
+    assert found["transl_noise"] == pytest.approx(0.015, rel=0.1)
+    sigma = auto_smoothing(noisy, shaky)
+    assert 0.5 <= sigma <= 3.0
+
+    def error(s):
+        return float(_geodesic(smooth_poses(noisy, shaky, s)[0], clean).pow(2).mean().sqrt())
+
+    # the trade-off it picks is about the best of a grid (noise left against motion flattened)
+    best = min(error(s) for s in (0.5, 0.75, 1.0, 1.5, 2.0, 3.0))
+    assert error(sigma) < 1.1 * best < 0.9 * error(0.0)
+    short = pose_jitter(noisy[:4], shaky[:4])
+    assert set(short.values()) == {0.0}

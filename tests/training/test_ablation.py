@@ -97,7 +97,7 @@ def test_every_variant_resolves_to_a_valid_config_that_differs_from_full(ablatio
             (c.optim.densify.every, c.optim.densify.stop, c.optim.densify.max_added) == (100, 500, 0.25)
         ),
         "selection": lambda c: c.optim.validation_frames == 6,
-        "no_pose_smoothing": lambda c: c.data.pose_smoothing == 0 < full.data.pose_smoothing,
+        "no_pose_smoothing": lambda c: c.data.pose_smoothing == 0 and full.data.pose_smoothing == "auto",
     }
     assert set(changed) == set(ablation.VARIANTS) - {"full"}
     for name, check in changed.items():

@@ -384,3 +384,23 @@ def test_pose_smoothing_reads_the_stored_poses_low_passed_and_saves_it(tiny_subj
     for bad in (-0.1, float("nan"), float("inf")):
         with pytest.raises(ValueError, match=r"data\.pose_smoothing"):
             tiny_config(**{"data.pose_smoothing": bad})
+
+
+def test_pose_smoothing_auto_leaves_exact_poses_and_smooths_jittered_ones(tiny_subject, anny_star, tmp_path):
+    import dataclasses as dc
+
+    import roma
+
+    lines = []
+    config = tiny_config(**{"data.pose_smoothing": "auto"})
+    exact = Trainer(config, tiny_subject, anny_star, {}, tmp_path / "a", log=lines.append)
+    assert exact.smoothing == 0.0 and any(line.startswith("pose smoothing auto:") for line in lines)
+    g = torch.Generator().manual_seed(0)
+    pose = tiny_subject.poses["pose"].clone()
+    pose[:, :22] = pose[:, :22] @ roma.rotvec_to_rotmat(0.05 * torch.randn(pose.shape[0], 22, 3, generator=g)).to(pose)
+    jittered = dc.replace(tiny_subject, poses={**tiny_subject.poses, "pose": pose})
+    trainer = Trainer(config, jittered, anny_star, {}, tmp_path / "b", log=lambda s: None)
+    assert trainer.smoothing > 0
+    trainer.fit()
+    trainer.save_avatar(tmp_path / "b.pt")
+    assert load_avatar(tmp_path / "b.pt")[1]["pose_smoothing"] == trainer.smoothing
