@@ -90,9 +90,11 @@ def checked_device(name: str, option: str = "--device"):
     return device
 
 
-def writable_output(path, option: str = "--out") -> None:
+def writable_output(path, option: str = "--out", *, room_mb: float = 0.0) -> None:
     """Refuse, before any work, an output ``path`` whose nearest existing folder cannot be written
-    (a read-only file system, another user's folder) or that is a file where a folder is meant."""
+    (a read-only file system, another user's folder), that is a file where a folder is meant, or whose
+    disk has less than ``room_mb`` megabytes free (what the command will write, roughly)."""
+    import shutil
     from pathlib import Path
 
     if path is None:
@@ -104,6 +106,9 @@ def writable_output(path, option: str = "--out") -> None:
     folder = ancestor if ancestor.is_dir() else ancestor.parent
     if not os.access(folder, os.W_OK | os.X_OK):
         raise UserError(f"{option} {path}: cannot write in {folder} (read-only or not yours)")
+    free = shutil.disk_usage(folder).free / 2**20
+    if free < room_mb:
+        raise UserError(f"{option} {path}: {free:.0f} MB free on that disk; this needs about {room_mb:.0f} MB")
 
 
 def one_line(err: BaseException) -> str:

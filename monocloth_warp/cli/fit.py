@@ -180,7 +180,7 @@ def run(args: argparse.Namespace) -> int:
     torch.set_num_threads(args.threads)
     name = args.subject.name if args.subject is not None else "default"
     out = args.out or Path("runs") / f"{name}-{args.preset}"
-    writable_output(out)
+    writable_output(out, room_mb=300)  # two checkpoints, the avatar, the figures
     log = log_to_stderr(args.quiet)
     evaluation = None if args.no_eval else EvalConfig(fit_test_poses=args.fit_test_poses)
     result = run_fit(

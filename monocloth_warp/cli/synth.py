@@ -190,7 +190,7 @@ def run(args: argparse.Namespace) -> int:
     if args.overwrite and args.out is None:
         raise UserError("--overwrite: only applies with --out (the cache is keyed by the configuration)")
     checked_device(args.device)
-    writable_output(args.out)
+    writable_output(args.out, room_mb=100)
     writable_output(args.contact_sheet, "--contact-sheet")
     quiet_warp()
     from monocloth_warp.data import contact_sheet, load_subject

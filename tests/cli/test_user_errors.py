@@ -150,3 +150,15 @@ def test_synth_into_a_foreign_folder_names_the_option(files, capsys):
     line = capsys.readouterr().err.strip()
     assert "pass --overwrite to replace it" in line and "overwrite=True" not in line, line
     assert (files / "taken" / "mine.txt").read_text() == "keep"
+
+
+def test_a_disk_without_room_is_refused_before_the_fit(files, capsys, monkeypatch):
+    import shutil
+    from collections import namedtuple
+
+    usage = namedtuple("usage", "total used free")
+    monkeypatch.setattr(shutil, "disk_usage", lambda path: usage(2**30, 2**30 - 50 * 2**20, 50 * 2**20))
+    assert main(["fit", "--no-eval", "--out", str(files / "run"), "-q"]) == 2
+    line = capsys.readouterr().err.strip()
+    assert line == f"monocloth fit: error: --out {files / 'run'}: 50 MB free on that disk; this needs about 300 MB"
+    assert not (files / "run").exists()
