@@ -121,8 +121,16 @@ def one_line(err: BaseException) -> str:
     return "; ".join(line.removeprefix("- ") for line in lines if line)
 
 
+class _Parser(argparse.ArgumentParser):
+    """argparse's parser, but a bad option is one line (``PROG: error: …``, status 2) like every other
+    user error, pointing at ``--help`` instead of printing the usage."""
+
+    def error(self, message: str):
+        self.exit(USER_ERROR_STATUS, f"{self.prog}: error: {message} (see {self.prog} --help)\n")
+
+
 def build_parser(found: list[Command]) -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(
+    parser = _Parser(
         prog="monocloth",
         description="Animatable, cloth-decoupled Gaussian avatars from one monocular video.",
         epilog="Run 'monocloth <command> --help' for a command's options.",
@@ -133,7 +141,7 @@ def build_parser(found: list[Command]) -> argparse.ArgumentParser:
         action="store_true",
         help="show the traceback of any error (also MONOCLOTH_TRACEBACK=1)",
     )
-    sub = parser.add_subparsers(dest="command", metavar="<command>", required=True)
+    sub = parser.add_subparsers(dest="command", metavar="<command>", required=True, parser_class=_Parser)
     for command in found:
         p = sub.add_parser(
             command.name,

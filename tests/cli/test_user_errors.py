@@ -162,3 +162,22 @@ def test_a_disk_without_room_is_refused_before_the_fit(files, capsys, monkeypatc
     line = capsys.readouterr().err.strip()
     assert line == f"monocloth fit: error: --out {files / 'run'}: 50 MB free on that disk; this needs about 300 MB"
     assert not (files / "run").exists()
+
+
+@pytest.mark.parametrize(
+    ("args", "message"),
+    [
+        (["fit", "--threads", "x"], "monocloth fit: error: argument --threads: invalid int value: 'x'"),
+        (["fit", "--preset", "huge"], "monocloth fit: error: argument --preset: invalid choice: 'huge'"),
+        (["export", "a.pt", "--every", "x", "--out", "o"], "monocloth export: error: argument --every: invalid int"),
+        (["animate", "a.pt"], "monocloth animate: error: the following arguments are required: --motion, --out"),
+        (["nope"], "monocloth: error: argument <command>: invalid choice: 'nope'"),
+        (["fit", "--bogus"], "monocloth: error: unrecognized arguments: --bogus"),
+    ],
+)
+def test_a_bad_option_is_one_line_too(args, message, capsys):
+    with pytest.raises(SystemExit) as info:
+        main(args)
+    err = capsys.readouterr().err
+    assert info.value.code == 2 and err.count("\n") == 1 and err.startswith(message), err
+    assert "--help)" in err
