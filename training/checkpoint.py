@@ -101,6 +101,16 @@ def latest_checkpoint(directory: Path) -> Path | None:
     return found[-1] if found else None
 
 
+def refuse_earlier_run(run_dir: Path) -> None:
+    """A :class:`UserError` when ``run_dir/checkpoints`` holds checkpoints (a fit started without
+    ``--resume`` must not overwrite an earlier run)."""
+    if latest_checkpoint(Path(run_dir) / "checkpoints") is not None:
+        raise UserError(
+            f"{run_dir}: holds the checkpoints of an earlier run; continue it with --resume "
+            "or give another run directory (--out)"
+        )
+
+
 def load_checkpoint(path: Path) -> dict[str, Any]:
     """The state in checkpoint ``path``; a ``ValueError`` naming the file and why it does not load."""
     try:

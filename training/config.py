@@ -37,6 +37,10 @@ def _count(name: str, value: object, minimum: int) -> None:
     )
 
 
+# The devices a fit runs on: the CPU or a CUDA device (checked for existence by the CLI before a run).
+DEVICE_NAME = re.compile(r"cpu|cuda(:\d+)?")
+
+
 def _positive(name: str, value: object, *, allow_zero: bool = False) -> None:
     ok = isinstance(value, (int, float)) and not isinstance(value, bool) and (value >= 0 if allow_zero else value > 0)
     _require(ok, f"{name}: expected a number {'≥' if allow_zero else '>'} 0, got {value!r}")
@@ -268,7 +272,7 @@ class FitConfig:
 
     def __post_init__(self) -> None:
         _require(
-            isinstance(self.device, str) and re.fullmatch(r"cpu|cuda(:\d+)?", self.device) is not None,
+            isinstance(self.device, str) and DEVICE_NAME.fullmatch(self.device) is not None,
             f"device: expected cpu, cuda or cuda:INDEX, got {self.device!r}",
         )
 

@@ -19,7 +19,7 @@ import torch
 
 from monocloth_warp.errors import UserError
 
-from .checkpoint import latest_checkpoint, write_json_atomic
+from .checkpoint import refuse_earlier_run, write_json_atomic
 from .config import FitConfig
 from .eval_report import summary_table
 from .evaluate import EvalConfig, evaluate
@@ -162,11 +162,8 @@ def run_fit(
     # Nothing of an existing run directory changes until the trainer accepts it (open_run), and a new
     # one refused before that is removed again: a refused run leaves things as they were.
     created = not run_dir.exists()
-    if not resume and latest_checkpoint(run_dir / "checkpoints") is not None:  # before the retarget writes its cache
-        raise UserError(
-            f"{run_dir}: holds the checkpoints of an earlier run; continue it with --resume "
-            "or give another run directory (--out)"
-        )
+    if not resume:
+        refuse_earlier_run(run_dir)  # before the retarget writes its cache there
     try:
         run_dir.mkdir(parents=True, exist_ok=True)  # the retarget's cache goes there
         subject = retarget_if_needed(subject, run_dir, retarget or DEFAULT_RETARGET, log)

@@ -55,8 +55,8 @@ from monocloth_warp.metrics import load_lpips, psnr
 
 from . import losses
 from .checkpoint import (
-    latest_checkpoint,
     load_latest,
+    refuse_earlier_run,
     remove_temporaries,
     rng_state,
     save_checkpoint,
@@ -626,8 +626,8 @@ class Trainer:
         from monocloth_warp.body.motion import auto_smoothing, pose_jitter
 
         pose, transl = body_poses(subject, self.body)
-        sigma = auto_smoothing(pose, transl) / float(subject.fps)
         jitter = pose_jitter(pose, transl)
+        sigma = auto_smoothing(pose, transl, jitter=jitter) / float(subject.fps)
         self.log(
             f"pose smoothing auto: stored poses jitter {jitter['rotation_noise']:.4f} rad, "
             f"{100 * jitter['transl_noise']:.2f} cm per frame → σ = {sigma:.3f} s"
@@ -646,12 +646,8 @@ class Trainer:
             path, state = found
             self.load_state(state)
             self.log(f"resumed from {path} at step {self.step}")
-        elif self.step == 0 and latest_checkpoint(checkpoints) is not None:
-            raise UserError(
-                f"{self.run_dir}: holds the checkpoints of an earlier run; continue it with --resume "
-                "or give another run directory (--out)"
-            )
         elif self.step == 0:
+            refuse_earlier_run(self.run_dir)
             self.initialise_colours()
         self.run_dir.mkdir(parents=True, exist_ok=True)
         for folder in (self.run_dir, checkpoints):

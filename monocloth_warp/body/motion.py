@@ -245,15 +245,18 @@ def pose_jitter(poses: torch.Tensor, transl: torch.Tensor) -> dict[str, float]:
     return out
 
 
-def auto_smoothing(poses: torch.Tensor, transl: torch.Tensor, *, floor: float = 0.5) -> float:
+def auto_smoothing(
+    poses: torch.Tensor, transl: torch.Tensor, *, floor: float = 0.5, jitter: dict[str, float] | None = None
+) -> float:
     """The temporal kernel (σ in frames) for :func:`smooth_poses` that a sequence's own jitter asks for.
 
     With per-axis noise ``s`` and motion ``a`` (:func:`pose_jitter`, of the rotations), a Gaussian
     local-linear filter leaves the noise's variance ``s² / (2√π σ)`` and a bias ``σ² a / 2``; their sum
     is least at ``σ⁵ = s² / (2√π a²)``. Below ``floor`` frames the gain is negligible and 0 is
-    returned (clean poses stay exactly as stored); at most 3 frames.
+    returned (clean poses stay exactly as stored); at most 3 frames. ``jitter``: the sequence's
+    :func:`pose_jitter`, when the caller has it already.
     """
-    jitter = pose_jitter(poses, transl)
+    jitter = pose_jitter(poses, transl) if jitter is None else jitter
     noise, accel = jitter["rotation_noise"], max(jitter["rotation_accel"], 1e-6)
     sigma = (noise**2 / (2 * np.sqrt(np.pi) * accel**2)) ** 0.2
     return 0.0 if sigma < floor else float(min(sigma, 3.0))

@@ -8,7 +8,6 @@ import errno
 import importlib
 import os
 import pkgutil
-import re
 import sys
 from collections.abc import Callable, Iterator
 from dataclasses import dataclass
@@ -76,8 +75,10 @@ def checked_device(name: str, option: str = "--device"):
     to exist here; a :class:`UserError` naming ``option`` otherwise (checked before any work starts)."""
     import torch
 
+    from monocloth_warp.training.config import DEVICE_NAME
+
     text = str(name).strip()
-    if not re.fullmatch(r"cpu|cuda(:\d+)?", text):
+    if not DEVICE_NAME.fullmatch(text):
         raise UserError(f"{option}: expected cpu, cuda or cuda:INDEX, got {name!r}")
     device = torch.device(text)
     if device.type == "cuda":
