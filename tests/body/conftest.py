@@ -194,3 +194,23 @@ def smpl_dir(tmp_path_factory) -> Path:
     folder = tmp_path_factory.mktemp("smpl")
     write_synthetic_smpl(folder / "SMPL_NEUTRAL.pkl")
     return folder
+
+
+def smplx_lbs(reference, betas, pose, transl):
+    """smplx's own LBS of ``reference`` (an ``smplx.SMPL`` / ``SMPLX`` module; rotation matrices in, since
+    smplx's Rodrigues adds 1e-8 to every rotation vector; posedirs are zero in the files) → (verts, joints),
+    both moved by ``transl``."""
+    from smplx.lbs import lbs
+
+    verts, joints = lbs(
+        betas.expand(len(pose), -1),
+        pose,
+        reference.v_template,
+        reference.shapedirs,
+        reference.posedirs,
+        reference.J_regressor,
+        reference.parents,
+        reference.lbs_weights,
+        pose2rot=False,
+    )
+    return verts + transl[:, None], joints + transl[:, None]

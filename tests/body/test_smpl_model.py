@@ -12,14 +12,13 @@ import roma
 import smplx
 import torch
 from smplx.joint_names import SMPLH_JOINT_NAMES
-from smplx.lbs import lbs
 from smplx.utils import Struct
 
 from monocloth_warp.body import FACE, LEFT_HAND, RIGHT_HAND, load_body_model
 from monocloth_warp.body.rig import SEMANTIC_JOINTS
 from monocloth_warp.body.smpl_model import SMPL_JOINTS, SmplFileError
 
-from .conftest import write_synthetic_smpl
+from .conftest import smplx_lbs, write_synthetic_smpl
 
 
 def _load(path, **options):
@@ -38,29 +37,13 @@ def _random(batch: int, seed: int):
     return roma.rotvec_to_rotmat(rotvec), betas, transl
 
 
-def _smplx_lbs(reference: smplx.SMPL, betas: torch.Tensor, pose: torch.Tensor, transl: torch.Tensor):
-    """smplx's own LBS (rotation matrices in; posedirs are zero in the file) → (verts, joints)."""
-    verts, joints = lbs(
-        betas.expand(len(pose), -1),
-        pose,
-        reference.v_template,
-        reference.shapedirs,
-        reference.posedirs,
-        reference.J_regressor,
-        reference.parents,
-        reference.lbs_weights,
-        pose2rot=False,
-    )
-    return verts + transl[:, None], joints + transl[:, None]
-
-
 @pytest.mark.parametrize("suffix", [".pkl", ".npz"])
-def test_matches_smplx_lbs(suffix, tmp_path, smplx_cache, device):
+def test_matchessmplx_lbs(suffix, tmp_path, smplx_cache, device):
     """canonical='rest': our forward equals smplx's SMPL LBS for random poses, betas and transl."""
     arrays = write_synthetic_smpl(tmp_path / f"SMPL_NEUTRAL{suffix}")
     body = _load(tmp_path, canonical="rest").to(device)
     pose, betas, transl = _random(3, seed=0)
-    expected, joints = _smplx_lbs(_reference(arrays), betas, pose, transl)
+    expected, joints = smplx_lbs(_reference(arrays), betas, pose, transl)
     _, verts = body.forward(pose.to(device), betas.to(device), transl.to(device))
     torch.testing.assert_close(verts.cpu(), expected, atol=1e-10, rtol=0)
     torch.testing.assert_close(body.joints(pose.to(device), betas.to(device), transl.to(device)).cpu(), joints)
@@ -78,11 +61,11 @@ def test_betas_baked_into_templates(tmp_path, smplx_cache):
     betas = torch.linspace(-1.5, 2.0, 10, dtype=torch.float64)
     body = _load(tmp_path, canonical="rest", betas=betas)
     torch.testing.assert_close(body.default_shape, betas)
-    rest, _ = _smplx_lbs(reference, betas[None], torch.eye(3, dtype=torch.float64).expand(1, 24, 3, 3), transl[:1] * 0)
+    rest, _ = smplx_lbs(reference, betas[None], torch.eye(3, dtype=torch.float64).expand(1, 24, 3, 3), transl[:1] * 0)
     torch.testing.assert_close(body.template.verts, rest[0], atol=1e-12, rtol=0)
-    expected, _ = _smplx_lbs(reference, betas[None], pose, transl)
+    expected, _ = smplx_lbs(reference, betas[None], pose, transl)
     torch.testing.assert_close(body.forward(pose, transl=transl).verts, expected, atol=1e-10, rtol=0)
-    expected, _ = _smplx_lbs(reference, other, pose, transl)  # other betas still pose from the mean basis
+    expected, _ = smplx_lbs(reference, other, pose, transl)  # other betas still pose from the mean basis
     torch.testing.assert_close(body.forward(pose, other, transl).verts, expected, atol=1e-10, rtol=0)
 
     shaped = load_body_model("smpl", model_path=tmp_path, dtype=torch.float64, upsample_vertices=600, betas=betas)

@@ -7,12 +7,11 @@ import pytest
 import roma
 import smplx
 import torch
-from smplx.lbs import lbs
 
 from monocloth_warp.body import FACE, LEFT_HAND, RIGHT_HAND, load_body_model
 from monocloth_warp.body.smplx_model import SMPLX_JOINTS, SmplxFileError
 
-from .conftest import write_synthetic_smplx
+from .conftest import smplx_lbs, write_synthetic_smplx
 
 
 def _load(folder, **options):
@@ -33,23 +32,10 @@ def test_matches_smplx_lbs(smplx_dir, smplx_cache, device):
     reference = smplx.SMPLX(model_path=str(smplx_dir / "SMPLX_NEUTRAL.npz"), use_pca=False, dtype=torch.float64)
     rotvec, betas, transl = _random(3, seed=0)
     pose = roma.rotvec_to_rotmat(rotvec)
-    expected, joints = lbs(  # rotation matrices in: smplx's Rodrigues adds 1e-8 to every rotation vector
-        betas,
-        pose,
-        reference.v_template,
-        reference.shapedirs,
-        reference.posedirs,
-        reference.J_regressor,
-        reference.parents,
-        reference.lbs_weights,
-        pose2rot=False,
-    )
-    expected = expected + transl[:, None]
+    expected, joints = smplx_lbs(reference, betas, pose, transl)
     _, verts = body.forward(pose.to(device), betas.to(device), transl.to(device))
     torch.testing.assert_close(verts.cpu(), expected, atol=1e-10, rtol=0)
-    torch.testing.assert_close(
-        body.joints(pose.to(device), betas.to(device), transl.to(device)).cpu(), joints + transl[:, None]
-    )
+    torch.testing.assert_close(body.joints(pose.to(device), betas.to(device), transl.to(device)).cpu(), joints)
     assert body.joint_names == SMPLX_JOINTS and body.shape_names[0] == "beta0"
 
 
@@ -166,9 +152,8 @@ def test_betas_baked_into_templates(smplx_dir, smplx_cache):
     body = _load(smplx_dir, canonical="rest", betas=betas.tolist())
     torch.testing.assert_close(body.default_shape, betas)
     pose = roma.rotvec_to_rotmat(rotvec)
-    args = (reference.v_template, reference.shapedirs, reference.posedirs, reference.J_regressor)
-    expected, _ = lbs(betas.expand(2, -1), pose, *args, reference.parents, reference.lbs_weights, pose2rot=False)
-    torch.testing.assert_close(body.forward(pose, transl=transl).verts, expected + transl[:, None], atol=1e-10, rtol=0)
+    expected, _ = smplx_lbs(reference, betas, pose, transl)
+    torch.testing.assert_close(body.forward(pose, transl=transl).verts, expected, atol=1e-10, rtol=0)
     shaped = load_body_model("smplx", model_path=smplx_dir, dtype=torch.float64, upsample_vertices=600, betas=betas)
     for upsampled, tpl in ((False, shaped.template), (True, shaped.upsampled)):
         torch.testing.assert_close(tpl.verts, shaped.canonical_verts(betas[None], upsampled=upsampled)[0])
