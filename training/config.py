@@ -137,6 +137,13 @@ class LossConfig:
     bending: float = 0.1
     collision: float = 100.0
     collision_margin: float = 0.003  # metres
+    # What the collision term measures each cloth Gaussian's clearance against: "canonical" charges
+    # only what it loses below its own clearance from the body in the canonical pose (clamped to the
+    # margin), so cloth Gaussians that fitted the silhouette a little inside the body are not blown out
+    # when the cloth set is fixed, while cloth the posed legs run into is pushed out; "skinned": below
+    # where the skinned cloth is in that frame (only what CloSim's offsets take away); "body": the
+    # margin from the body itself.
+    collision_reference: str = "body"
     inertia: float = 0.01
     pose: float = 1.0  # regulariser of the per-frame pose corrections
     # Screen-space motion of the Gaussians vs the video's own optical flow (monocloth_warp.data.flow),
@@ -145,7 +152,15 @@ class LossConfig:
 
     def __post_init__(self) -> None:
         for f in dataclasses.fields(self):
-            _positive(f"loss.{f.name}", getattr(self, f.name), allow_zero=True)
+            if f.name != "collision_reference":
+                _positive(f"loss.{f.name}", getattr(self, f.name), allow_zero=True)
+        _require(
+            self.collision_reference in COLLISION_REFERENCES,
+            f"loss.collision_reference: expected one of {', '.join(COLLISION_REFERENCES)}, got {self.collision_reference!r}",
+        )
+
+
+COLLISION_REFERENCES = ("canonical", "skinned", "body")
 
 
 @dataclass(frozen=True)

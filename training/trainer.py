@@ -46,6 +46,7 @@ from monocloth_warp.data.flow import video_flow
 from monocloth_warp.errors import UserError
 from monocloth_warp.kernels import (
     body_collision_energy,
+    body_signed_distance,
     cotangent_bending_energy,
     inertia_energy,
     skin_points,
@@ -175,6 +176,7 @@ class Trainer:
         self._running: dict[str, tuple[torch.Tensor, int]] = {}  # log sums since the last row
         self.body_faces = self.body.template.faces
         self._rest: tuple[int, torch.Tensor] | None = None
+        self._clearance: tuple[torch.Tensor, torch.Tensor] | None = None
         self.flow = self._video_flow() if config.loss.flow > 0 else None
 
     # ----- set-up -----------------------------------------------------------------------------------
@@ -440,7 +442,8 @@ class Trainer:
             if not ab.no_physics:
                 terms.update(
                     self.physics(
-                        offsets, window, pose_w[:3], transl_w[:3], g.means[av.cloth_index], frame.body_verts[0]
+                        offsets, window, pose_w[:3], transl_w[:3], g.means[av.cloth_index], frame.body_verts[0],
+                        lambda: self.cloth_without_offsets(frame.bone_transforms, t),
                     )
                 )
         if not ab.no_pose_refinement:
@@ -449,11 +452,13 @@ class Trainer:
             frame_psnr = psnr(out.rgb, target, mask[..., 0]).mean()
         return terms, frame_psnr
 
-    def physics(self, offsets, window, pose_w, transl_w, posed_cloth, body_verts) -> dict[str, torch.Tensor]:
+    def physics(self, offsets, window, pose_w, transl_w, posed_cloth, body_verts, unoffset) -> dict[str, torch.Tensor]:
         """Stretch, bending, collision and inertia of the cloth Gaussians' mesh (see the cloth kernels).
 
         With a garment mesh the window's cloth positions for the inertia term are the simulated garment
         plus the offsets (as the frame is posed); otherwise the skinned rest shape plus the offsets.
+        ``unoffset()`` gives the frame's posed cloth without CloSim's offsets, the reference of the
+        collision term's clearance (``loss.collision_reference``).
         """
         cfg, av = self.config.loss, self.avatar
         rest = self.cloth_rest()
@@ -467,9 +472,19 @@ class Trainer:
         if cfg.bending > 0:
             terms["bending"] = cfg.bending * cotangent_bending_energy(rest + dx[1], faces, rest).sum()
         if cfg.collision > 0:
-            energy = body_collision_energy(
-                posed_cloth, body_verts, self.body_faces, margin=cfg.collision_margin, check_values=False
-            )
+            if cfg.collision_reference != "body":
+                if cfg.collision_reference == "skinned":
+                    with torch.no_grad():
+                        before = body_signed_distance(unoffset(), body_verts, self.body_faces, check_values=False)
+                else:
+                    before = self.cloth_clearance()
+                allowed = before.clamp(max=cfg.collision_margin)
+                distance = body_signed_distance(posed_cloth, body_verts, self.body_faces, check_values=False)
+                energy = 0.5 * (allowed - distance).clamp_min(0.0).square()
+            else:
+                energy = body_collision_energy(
+                    posed_cloth, body_verts, self.body_faces, margin=cfg.collision_margin, check_values=False
+                )
             terms["collision"] = cfg.collision * energy.sum()
         if cfg.inertia > 0:
             if self.track is not None:
@@ -484,6 +499,28 @@ class Trainer:
             dt = self.window / self.data.fps
             terms["inertia"] = cfg.inertia * inertia_energy(moving, faces, rest, dt=dt).sum()
         return terms
+
+    @torch.no_grad()
+    def cloth_without_offsets(self, bone_transforms: torch.Tensor, t: int) -> torch.Tensor:
+        """Frame ``t``'s posed cloth Gaussians ``[Nc, 3]`` as they would be without CloSim's offsets: the
+        rest shape skinned by ``bone_transforms``, or on the garment simulated to the frame."""
+        av = self.avatar
+        if self.track is not None:
+            positions = self.track[t]
+            return garment_means(positions, av.garment_rotations(positions), av.offset[av.cloth_index])
+        rest = av.canonical_positions()[av.cloth]
+        moving, _ = skin_points(rest[None], bone_transforms, av.cloth_skin_weights, av.cloth_skin_indices, check_values=False)
+        return moving[0]
+
+    @torch.no_grad()
+    def cloth_clearance(self) -> torch.Tensor:
+        """``[Nc]`` each cloth Gaussian's signed distance from the body in the canonical pose (the rest
+        shape against the body's canonical template), refreshed with :meth:`cloth_rest`."""
+        rest = self.cloth_rest()
+        if self._clearance is None or self._clearance[0] is not rest:
+            body = self.body.canonical_verts()[0].to(rest)
+            self._clearance = (rest, body_signed_distance(rest, body, self.body_faces, check_values=False))
+        return self._clearance[1]
 
     def cloth_rest(self) -> torch.Tensor:
         """The garment's rest shape for the physics terms: the canonical cloth Gaussians, refreshed every

@@ -250,6 +250,42 @@ for path in sorted(pathlib.Path(sys.argv[1]).glob("*.json")):
 PY
 }
 
+pack_prior() {  # run locally: .gpu5 (a corpus, without its evaluation meshes) and .gpu6 (body-model cache)
+    # for `prior_study`. CORPUS (default runs/prior_corpus) is made here first if missing:
+    # monocloth synth-corpus --count 8 --frames 60 --size 192 --out runs/prior_corpus
+    local corpus=${CORPUS:-runs/prior_corpus} py=${PYTHON:-.venv/bin/python}
+    [ -f "$corpus/corpus.json" ] || { echo "no corpus at $corpus"; return 1; }
+    rm -rf .gpu5 .gpu6 build/prior_corpus && mkdir -p .gpu5 .gpu6 build/prior_corpus
+    cp -r "$corpus"/. build/prior_corpus/
+    # The garment meshes are ground truth for evaluation; pretraining does not read them.
+    "$py" - build/prior_corpus <<'PY' || return 1
+import json, pathlib, shutil, sys
+for doc in pathlib.Path(sys.argv[1]).glob("subject_*/subject.json"):
+    meta = json.loads(doc.read_text())
+    meta.pop("meshes", None)
+    doc.write_text(json.dumps(meta, indent=1))
+    shutil.rmtree(doc.parent / "meshes", ignore_errors=True)
+PY
+    tar cf .gpu5/prior_corpus.tar -C build prior_corpus
+    # every body-model entry but Anny's shape basis (prepare's body fit alone reads it)
+    find "${MONOCLOTH_CACHE_DIR:-$HOME/.cache/monocloth_warp}/body" -name 'anny-*.npz' ! -name 'anny-shape-*' -exec cp {} .gpu6/ \;
+    du -sh .gpu5 .gpu6
+}
+
+prior_study() {  # the with/without-prior study (study_prior.py) on the staged corpus; PRIOR_ARGS adds options
+    body_cache
+    export PYTHONSAFEPATH=1  # its child processes too: the tree's monocloth_warp/ must not shadow the mapped one
+    [ -d /tmp/mcw_corpus/prior_corpus ] || { mkdir -p /tmp/mcw_corpus && tar xf "$STAGE"/prior_corpus.tar -C /tmp/mcw_corpus; }
+    timeout --signal=INT "${FIT_LIMIT:-86400}" python3 -P examples/benchmarks/study_prior.py --out /tmp/mcw_prior_study \
+        --corpus /tmp/mcw_corpus/prior_corpus --device cuda ${PRIOR_ARGS:-} 2>&1 | grep -v "^Module" | tail -40
+    mkdir -p "$OUT/prior_study"
+    cp /tmp/mcw_prior_study/prior_study.* "$OUT/prior_study/" 2>/dev/null
+    cp /tmp/mcw_prior_study/prior/log.jsonl "$OUT/prior_study/pretrain_log.jsonl" 2>/dev/null
+    for f in /tmp/mcw_prior_study/*/*/metrics.json; do
+        [ -f "$f" ] && { arm=$(dirname "$f"); cp "$f" "$OUT/prior_study/$(basename "$(dirname "$arm")")_$(basename "$arm").json"; }
+    done
+}
+
 while [ $# -gt 0 ]; do
     step=$1
     shift

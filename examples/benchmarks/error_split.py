@@ -3,8 +3,9 @@
 Renders a fit's frames as the evaluation does (stored poses; on training frames the fit's learned
 pose corrections, read from its last checkpoint), composites prediction and ground truth on white
 with the ground-truth mask, and splits the squared error by the subject's ground-truth labels:
-*skin* (the body label, eroded by 2 px so silhouette edges do not count), *garment* (the cloth
-classes), *other* (the person's remaining pixels: hair, the eroded rims) — RMSE and share of the
+*rim* (the person's pixels within 2 px of its silhouette), *skin* (the body label, eroded by 2 px,
+off the rim), *garment* (the cloth classes, off the rim), *other* (the person's remaining pixels:
+hair, eyes, the seams between labels) — RMSE and share of the
 error per region, and the PSNR of the whole image. Ground truth (labels) is read for this analysis
 only, never by the fit.
 
@@ -31,15 +32,17 @@ from monocloth_warp.metrics import on_background
 from monocloth_warp.training.checkpoint import latest_checkpoint, load_checkpoint
 from monocloth_warp.training.evaluate import evaluation_poses
 
-REGIONS = ("skin", "garment", "other")
+REGIONS = ("rim", "skin", "garment", "other")
 
 
 def regions(subject, labels: torch.Tensor, mask: torch.Tensor) -> dict[str, np.ndarray]:
     """``[H, W]`` bool masks of :data:`REGIONS` for one frame's labels and person mask."""
+    person = mask.numpy()
+    rim = person & ~cv2.erode(person.astype(np.uint8), np.ones((5, 5), np.uint8)).astype(bool)
     body = (labels == subject.label_map["body"]).numpy().astype(np.uint8)
-    skin = cv2.erode(body, np.ones((5, 5), np.uint8)).astype(bool)
-    garment = subject.cloth_mask(labels).numpy() & mask.numpy()
-    return {"skin": skin, "garment": garment, "other": mask.numpy() & ~skin & ~garment}
+    skin = cv2.erode(body, np.ones((5, 5), np.uint8)).astype(bool) & ~rim
+    garment = subject.cloth_mask(labels).numpy() & person & ~rim
+    return {"rim": rim, "skin": skin, "garment": garment, "other": person & ~rim & ~skin & ~garment}
 
 
 @torch.no_grad()

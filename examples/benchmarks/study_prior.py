@@ -69,52 +69,87 @@ def metrics(run_dir: Path) -> dict:
             "fit_seconds": doc.get("fit_seconds")}  # fmt: skip
 
 
+def study_subject(args, name: str, prior: Path, pretrain_seconds: float) -> dict:
+    """The four arms of one suite subject (each skipped when finished); its row, also in OUT/NAME/result.json."""
+    out = args.out
+    subject = run(cli("synth", "--preset", name, "--device", args.device, "-q"))
+    common = ["--preset", args.preset, "--device", args.device, *args.fit_args.split(), "--steps"]
+    arms = {
+        "scratch": [],
+        "prior": ["--prior", str(prior)],
+        "prior-frozen": ["--prior", str(prior), "--freeze-prior"],
+    }
+    for arm, extra in arms.items():
+        fit_unless_finished(out / name / arm, [subject, *common, str(args.steps), *extra], resume=True, quiet=True,
+                            label=f"{name} {arm}")  # fmt: skip
+    result = {arm: metrics(out / name / arm) for arm in arms}
+    per_step = result["scratch"]["fit_seconds"] / args.steps
+    budget = pretrain_seconds / args.corpus_size + result["prior"]["fit_seconds"]
+    equal_steps = max(args.steps, round(budget / per_step))
+    fit_unless_finished(out / name / "scratch-equal-time", [subject, *common, str(equal_steps)], resume=True,
+                        quiet=True, label=f"{name} equal-time")  # fmt: skip
+    result["scratch-equal-time"] = metrics(out / name / "scratch-equal-time") | {"steps": equal_steps}
+    row = {"subject": name, **result}
+    atomic_write_bytes(out / name / "result.json", json.dumps(row, indent=1).encode())
+    return row
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--out", type=Path, required=True)
+    parser.add_argument("--corpus", type=Path, help="an existing corpus folder (default: OUT/corpus, synthesised)")
     parser.add_argument("--corpus-size", type=int, default=20)
     parser.add_argument("--frames", type=int, default=90, help="frames per corpus subject")
     parser.add_argument("--size", type=int, default=256, help="corpus image size")
     parser.add_argument("--pretrain-steps", type=int, default=2000)
     parser.add_argument("--steps", type=int, default=800, help="steps of each fit (the default preset's)")
     parser.add_argument("--preset", default="default")
+    parser.add_argument("--fit-args", default="", help="more options of every fit, e.g. '--downscale 2'")
     parser.add_argument("--subjects", default=",".join(SUITE), help="held-out suite subjects")
+    parser.add_argument("--jobs", type=int, default=1, help="suite subjects fitted at once (processes)")
     parser.add_argument("--procs", type=int, default=1, help="pretraining processes (torchrun)")
-    parser.add_argument("--device", default="cpu")
+    parser.add_argument("--device", default="cpu", help="of the synthesis, the pretraining and the fits")
     args = parser.parse_args()
     out = args.out
-    corpus, prior = out / "corpus", out / "prior"
-    run(cli("synth-corpus", "--count", str(args.corpus_size), "--out", str(corpus), "--frames", str(args.frames),
-            "--size", str(args.size), "-q"))  # fmt: skip
+    prior = out / "prior"
+    if args.corpus is None:
+        corpus = out / "corpus"
+        run(cli("synth-corpus", "--count", str(args.corpus_size), "--out", str(corpus), "--frames", str(args.frames),
+                "--size", str(args.size), "--device", args.device, "-q"))  # fmt: skip
+    else:
+        corpus = args.corpus
+        args.corpus_size = len(json.loads((corpus / "corpus.json").read_text())["subjects"])
     pretrain_seconds = pretrain(args, corpus, prior)
-    common = ["--preset", args.preset, "--device", args.device, "--steps", str(args.steps)]
-    rows = []
-    for name in args.subjects.split(","):
-        subject = run(cli("synth", "--preset", name, "-q"))
-        arms = {
-            "scratch": [],
-            "prior": ["--prior", str(prior)],
-            "prior-frozen": ["--prior", str(prior), "--freeze-prior"],
-        }
-        for arm, extra in arms.items():
-            fit_unless_finished(out / name / arm, [subject, *common, *extra], resume=True, quiet=True, label=arm)
-        result = {arm: metrics(out / name / arm) for arm in arms}
-        per_step = result["scratch"]["fit_seconds"] / args.steps
-        budget = pretrain_seconds / args.corpus_size + result["prior"]["fit_seconds"]
-        equal = [subject, *common[:-1], str(max(args.steps, round(budget / per_step)))]
-        fit_unless_finished(out / name / "scratch-equal-time", equal, resume=True, quiet=True, label="equal-time")
-        result["scratch-equal-time"] = metrics(out / name / "scratch-equal-time")
-        rows.append({"subject": name, **result})
+    names = args.subjects.split(",")
+    if args.jobs > 1 and len(names) > 1:
+        # One process per subject (each a fit at a time), at most --jobs at once; their rows come back as files.
+        base = [a for a in sys.argv[1:]]
+        pending, running = list(names), []
+        while pending or running:
+            while pending and len(running) < args.jobs:
+                name = pending.pop(0)
+                child = [sys.executable, __file__, *base, "--subjects", name, "--jobs", "1"]
+                if args.corpus is None:
+                    child += ["--corpus", str(corpus)]
+                running.append(subprocess.Popen(child))
+            running[0].wait()
+            if running[0].returncode != 0:
+                raise SystemExit(f"error: {' '.join(running[0].args)} failed")
+            running.pop(0)
+        rows = [json.loads((out / name / "result.json").read_text()) for name in names]
+    else:
+        rows = [study_subject(args, name, prior, pretrain_seconds) for name in names]
     arms = ("scratch", "scratch-equal-time", "prior", "prior-frozen")
     lines = [f"# Prior study ({datetime.date.today()}, {args.device}, corpus {args.corpus_size}, "
              f"pretraining {args.pretrain_steps} steps in {pretrain_seconds:.0f} s)", "",
-             "`" + " ".join(sys.argv) + "`", "", "held-out PSNR, whole image / on the person (dB)", "",
+             "`" + " ".join(sys.argv) + "`", "", "held-out PSNR, whole image / on the person (dB); fit seconds", "",
              "| subject | " + " | ".join(arms) + " |", "|---" * (len(arms) + 1) + "|"]  # fmt: skip
     for row in rows:
-        cells = [f"{row[a]['psnr']:.2f} / {row[a]['psnr_person']:.2f}" for a in arms]
+        cells = [f"{row[a]['psnr']:.2f} / {row[a]['psnr_person']:.2f} ({row[a]['fit_seconds']:.0f} s)" for a in arms]
         lines.append(f"| {row['subject']} | " + " | ".join(cells) + " |")
-    gain = sum(r["prior"]["psnr"] - r["scratch"]["psnr"] for r in rows) / len(rows)
-    lines += ["", f"mean gain of the prior over scratch at equal steps: {gain:+.2f} dB"]
+    for arm in arms[1:]:
+        gain = sum(r[arm]["psnr_person"] - r["scratch"]["psnr_person"] for r in rows) / len(rows)
+        lines.append(f"\nmean gain on the person of {arm} over scratch: {gain:+.2f} dB")
     os.makedirs(out, exist_ok=True)
     atomic_write_bytes(out / "prior_study.md", ("\n".join(lines) + "\n").encode())
     doc = {"args": vars(args) | {"out": str(out)}, "pretrain_seconds": pretrain_seconds, "rows": rows}

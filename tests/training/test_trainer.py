@@ -14,6 +14,7 @@ from monocloth_warp.avatar.drive import drive_frame, window_indices
 from monocloth_warp.avatar.io import load_avatar
 from monocloth_warp.avatar.rigging import leg_bones
 from monocloth_warp.errors import UserError
+from monocloth_warp.kernels import body_signed_distance
 from monocloth_warp.training.config import from_json, preset, to_json, with_overrides
 from monocloth_warp.training.trainer import Trainer
 
@@ -404,3 +405,52 @@ def test_pose_smoothing_auto_leaves_exact_poses_and_smooths_jittered_ones(tiny_s
     trainer.fit()
     trainer.save_avatar(tmp_path / "b.pt")
     assert load_avatar(tmp_path / "b.pt")[1]["pose_smoothing"] == trainer.smoothing
+
+
+@pytest.mark.parametrize("shading", ["none", "lambert"])
+def test_collision_references(shading, tiny_subject, anny_star, tmp_path):
+    # loss.collision_reference: 'skinned' charges the clearance CloSim's offsets take away from the
+    # skinned cloth (0 without offsets, even where the fitted cloth sits inside the body); 'canonical'
+    # what a cloth Gaussian loses below its clearance in the canonical pose; 'body' every cloth
+    # Gaussian nearer the body than the margin.
+    config = tiny_config(**{"optim.steps": 5, "loss.collision_margin": 0.02, "model.avatar.shading.model": shading})
+    trainer = Trainer(config, tiny_subject, anny_star, {}, tmp_path / "run", log=lambda s: None)
+    trainer.fit()
+    av = trainer.avatar
+    t = int(trainer.data.train[0])
+    window = window_indices(t, 1, len(tiny_subject))
+    pose_w, transl_w = trainer.frame_poses([*window, t])
+    with torch.no_grad():
+        frame = drive_frame(av, anny_star, pose_w[:3], pose_w[3:], transl_w[3:], 0.5, use_closim=False)
+    posed = frame.gaussians.means[av.cloth_index]
+    unoffset = trainer.cloth_without_offsets(frame.bone_transforms, t)
+    torch.testing.assert_close(unoffset, posed, rtol=0, atol=1e-5)
+    # The canonical clearance is the physics terms' rest shape's signed distance from the canonical body.
+    clearance, rest = trainer.cloth_clearance(), trainer.cloth_rest()
+    expected = body_signed_distance(rest, anny_star.canonical_verts()[0], anny_star.template.faces)
+    torch.testing.assert_close(clearance, expected)
+
+    def collision(reference: str, inward: float, positions: torch.Tensor = posed) -> float:
+        trainer.config = with_overrides(config, {"loss.collision_reference": reference})
+        offsets = torch.zeros(3, posed.shape[0], 9)
+        moved = positions - inward * frame.gaussians.normals[av.cloth_index]
+        terms = trainer.physics(offsets, window, pose_w[:3], transl_w[:3], moved, frame.body_verts[0], lambda: unoffset)
+        return float(terms["collision"])
+
+    assert collision("skinned", 0.0) == 0.0
+    assert collision("skinned", 0.01) > 0.0  # pushed 1 cm into the body: charged
+    assert collision("body", 0.0) > 0.0  # a 2 cm margin from the body: the skin-tight cloth is charged
+    # In the canonical pose the cloth keeps its canonical clearance: free; 1 cm deeper: charged.
+    trainer.config = with_overrides(config, {"loss.collision_reference": "canonical"})
+    body = anny_star.canonical_verts()[0]
+    normals = torch.nn.functional.normalize(rest - body[anny_star.template.faces].mean(1).mean(0), dim=1)
+
+    def at_rest(inward: float) -> float:
+        moved = rest - inward * normals
+        zeros = torch.zeros(3, rest.shape[0], 9)
+        return float(trainer.physics(zeros, window, pose_w[:3], transl_w[:3], moved, body, lambda: rest)["collision"])
+
+    assert at_rest(0.0) == 0.0
+    assert at_rest(0.01) > 0.0
+    with pytest.raises(ValueError, match="loss.collision_reference: expected one of canonical, skinned, body"):
+        with_overrides(config, {"loss.collision_reference": "garment"})
