@@ -129,6 +129,9 @@ class LossConfig:
     normal: float = 5.0  # λ_N, λ_D, λ_S of L_geo
     depth: float = 1.0
     silhouette: float = 2.0
+    # The normal weight's fraction at the last step: it decays geometrically from λ_N when the cloth
+    # set is fixed (where the normals hold the geometry through CloSim's start) to normal_final · λ_N.
+    normal_final: float = 1.0
     temporal: float = 0.1  # λ_temp
     offset: float = 1.0  # L2 of CloSim offsets and pose-dependent body offsets
     canonical_offset: float = 0.1  # L2 of the static canonical offsets
@@ -143,7 +146,7 @@ class LossConfig:
     # when the cloth set is fixed, while cloth the posed legs run into is pushed out; "skinned": below
     # where the skinned cloth is in that frame (only what CloSim's offsets take away); "body": the
     # margin from the body itself.
-    collision_reference: str = "body"
+    collision_reference: str = "canonical"
     inertia: float = 0.01
     pose: float = 1.0  # regulariser of the per-frame pose corrections
     # Screen-space motion of the Gaussians vs the video's own optical flow (monocloth_warp.data.flow),

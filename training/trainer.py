@@ -88,8 +88,13 @@ def adam_with_schedule(groups: dict[str, list[torch.nn.Parameter]], cfg: OptimCo
 
 
 def _parsed(text: str) -> FitConfig | None:
+    """A checkpoint's configuration; one written before ``loss.collision_reference`` existed meant
+    ``body`` (so such a run resumes only with that objective), not today's default."""
     try:
-        return from_json(text)
+        doc = json.loads(text)
+        if isinstance(doc, dict) and isinstance(doc.get("loss"), dict):
+            doc["loss"].setdefault("collision_reference", "body")
+        return from_json(json.dumps(doc))
     except (ValueError, TypeError):
         return None
 
@@ -412,7 +417,8 @@ class Trainer:
         if not ab.no_geometry:
             terms["silhouette"] = cfg.silhouette * losses.silhouette_loss(out.alpha, mask)
             if data.normals is not None and cfg.normal > 0:
-                terms["normal"] = cfg.normal * losses.normal_loss(out.normal, data.normals[t : t + 1], mask)
+                weight = cfg.normal * self.normal_decay()
+                terms["normal"] = weight * losses.normal_loss(out.normal, data.normals[t : t + 1], mask)
             if data.depths is not None and cfg.depth > 0:
                 terms["depth"] = cfg.depth * losses.depth_loss(out.depth, data.depths[t : t + 1], mask)
         if motion is not None:
@@ -499,6 +505,15 @@ class Trainer:
             dt = self.window / self.data.fps
             terms["inertia"] = cfg.inertia * inertia_energy(moving, faces, rest, dt=dt).sum()
         return terms
+
+    def normal_decay(self) -> float:
+        """The normal term's weight factor at this step: 1 until the cloth set is fixed, then
+        ``loss.normal_final`` raised to the share of the remaining steps done."""
+        final, optim = self.config.loss.normal_final, self.config.optim
+        if final == 1.0 or self.step <= optim.decomposition_steps or optim.steps <= optim.decomposition_steps:
+            return 1.0
+        done = (self.step - optim.decomposition_steps) / (optim.steps - optim.decomposition_steps)
+        return final ** min(1.0, done)
 
     @torch.no_grad()
     def cloth_without_offsets(self, bone_transforms: torch.Tensor, t: int) -> torch.Tensor:

@@ -454,3 +454,26 @@ def test_collision_references(shading, tiny_subject, anny_star, tmp_path):
     assert at_rest(0.01) > 0.0
     with pytest.raises(ValueError, match="loss.collision_reference: expected one of canonical, skinned, body"):
         with_overrides(config, {"loss.collision_reference": "garment"})
+
+
+def test_normal_weight_decays_after_the_hand_over(tiny_subject, anny_star, tmp_path):
+    trainer = Trainer(tiny_config(**{"loss.normal_final": 0.01}), tiny_subject, anny_star, {}, tmp_path, log=lambda s: None)
+    factors = {}
+    for step in (0, 4, 7, 10, 12):
+        trainer.step = step
+        factors[step] = trainer.normal_decay()
+    assert factors[0] == factors[4] == 1.0
+    assert factors[7] == pytest.approx(0.1) and factors[10] == factors[12] == pytest.approx(0.01)
+    trainer.config = tiny_config()
+    trainer.step = 7
+    assert trainer.normal_decay() == 1.0
+
+
+def test_checkpoints_from_before_the_collision_reference_keep_theirs():
+    from monocloth_warp.training.trainer import _parsed
+
+    doc = json.loads(to_json(preset("default")))
+    assert doc["loss"]["collision_reference"] == "canonical"
+    del doc["loss"]["collision_reference"]
+    assert _parsed(json.dumps(doc)).loss.collision_reference == "body"
+    assert from_json(json.dumps(doc)).loss.collision_reference == "canonical"  # a user's --config: the default
