@@ -159,7 +159,8 @@ class LossConfig:
                 _positive(f"loss.{f.name}", getattr(self, f.name), allow_zero=True)
         _require(
             self.collision_reference in COLLISION_REFERENCES,
-            f"loss.collision_reference: expected one of {', '.join(COLLISION_REFERENCES)}, got {self.collision_reference!r}",
+            f"loss.collision_reference: expected one of {', '.join(COLLISION_REFERENCES)}, "
+            f"got {self.collision_reference!r}",
         )
 
 

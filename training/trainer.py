@@ -45,7 +45,6 @@ from monocloth_warp.data.files import atomic_write_bytes
 from monocloth_warp.data.flow import video_flow
 from monocloth_warp.errors import UserError
 from monocloth_warp.kernels import (
-    body_collision_energy,
     body_signed_distance,
     cotangent_bending_energy,
     inertia_energy,
@@ -448,7 +447,12 @@ class Trainer:
             if not ab.no_physics:
                 terms.update(
                     self.physics(
-                        offsets, window, pose_w[:3], transl_w[:3], g.means[av.cloth_index], frame.body_verts[0],
+                        offsets,
+                        window,
+                        pose_w[:3],
+                        transl_w[:3],
+                        g.means[av.cloth_index],
+                        frame.body_verts[0],
                         lambda: self.cloth_without_offsets(frame.bone_transforms, t),
                     )
                 )
@@ -478,20 +482,17 @@ class Trainer:
         if cfg.bending > 0:
             terms["bending"] = cfg.bending * cotangent_bending_energy(rest + dx[1], faces, rest).sum()
         if cfg.collision > 0:
-            if cfg.collision_reference != "body":
-                if cfg.collision_reference == "skinned":
-                    with torch.no_grad():
-                        before = body_signed_distance(unoffset(), body_verts, self.body_faces, check_values=False)
-                else:
-                    before = self.cloth_clearance()
+            # body_collision_energy's k/2 · max(0, margin − d)² (k = 1), with each Gaussian's margin
+            # lowered to the clearance it already had where the reference says so.
+            allowed: torch.Tensor | float = cfg.collision_margin
+            if cfg.collision_reference == "skinned":
+                with torch.no_grad():
+                    before = body_signed_distance(unoffset(), body_verts, self.body_faces, check_values=False)
                 allowed = before.clamp(max=cfg.collision_margin)
-                distance = body_signed_distance(posed_cloth, body_verts, self.body_faces, check_values=False)
-                energy = 0.5 * (allowed - distance).clamp_min(0.0).square()
-            else:
-                energy = body_collision_energy(
-                    posed_cloth, body_verts, self.body_faces, margin=cfg.collision_margin, check_values=False
-                )
-            terms["collision"] = cfg.collision * energy.sum()
+            elif cfg.collision_reference == "canonical":
+                allowed = self.cloth_clearance().clamp(max=cfg.collision_margin)
+            distance = body_signed_distance(posed_cloth, body_verts, self.body_faces, check_values=False)
+            terms["collision"] = cfg.collision * (0.5 * (allowed - distance).clamp_min(0.0).square()).sum()
         if cfg.inertia > 0:
             if self.track is not None:
                 positions = self.track[window]
@@ -524,7 +525,9 @@ class Trainer:
             positions = self.track[t]
             return garment_means(positions, av.garment_rotations(positions), av.offset[av.cloth_index])
         rest = av.canonical_positions()[av.cloth]
-        moving, _ = skin_points(rest[None], bone_transforms, av.cloth_skin_weights, av.cloth_skin_indices, check_values=False)
+        moving, _ = skin_points(
+            rest[None], bone_transforms, av.cloth_skin_weights, av.cloth_skin_indices, check_values=False
+        )
         return moving[0]
 
     @torch.no_grad()

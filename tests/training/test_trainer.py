@@ -14,7 +14,7 @@ from monocloth_warp.avatar.drive import drive_frame, window_indices
 from monocloth_warp.avatar.io import load_avatar
 from monocloth_warp.avatar.rigging import leg_bones
 from monocloth_warp.errors import UserError
-from monocloth_warp.kernels import body_signed_distance
+from monocloth_warp.kernels import body_collision_energy, body_signed_distance
 from monocloth_warp.training.config import from_json, preset, to_json, with_overrides
 from monocloth_warp.training.trainer import Trainer
 
@@ -440,6 +440,9 @@ def test_collision_references(shading, tiny_subject, anny_star, tmp_path):
     assert collision("skinned", 0.0) == 0.0
     assert collision("skinned", 0.01) > 0.0  # pushed 1 cm into the body: charged
     assert collision("body", 0.0) > 0.0  # a 2 cm margin from the body: the skin-tight cloth is charged
+    # 'body' is the collision kernel's own energy.
+    kernel = body_collision_energy(posed, frame.body_verts[0], anny_star.template.faces, margin=0.02)
+    assert collision("body", 0.0) == pytest.approx(float(config.loss.collision * kernel.sum()), rel=1e-5)
     # In the canonical pose the cloth keeps its canonical clearance: free; 1 cm deeper: charged.
     trainer.config = with_overrides(config, {"loss.collision_reference": "canonical"})
     body = anny_star.canonical_verts()[0]
@@ -452,12 +455,13 @@ def test_collision_references(shading, tiny_subject, anny_star, tmp_path):
 
     assert at_rest(0.0) == 0.0
     assert at_rest(0.01) > 0.0
-    with pytest.raises(ValueError, match="loss.collision_reference: expected one of canonical, skinned, body"):
+    with pytest.raises(ValueError, match=r"loss\.collision_reference: expected one of canonical, skinned, body"):
         with_overrides(config, {"loss.collision_reference": "garment"})
 
 
 def test_normal_weight_decays_after_the_hand_over(tiny_subject, anny_star, tmp_path):
-    trainer = Trainer(tiny_config(**{"loss.normal_final": 0.01}), tiny_subject, anny_star, {}, tmp_path, log=lambda s: None)
+    config = tiny_config(**{"loss.normal_final": 0.01})
+    trainer = Trainer(config, tiny_subject, anny_star, {}, tmp_path, log=lambda s: None)
     factors = {}
     for step in (0, 4, 7, 10, 12):
         trainer.step = step
