@@ -132,6 +132,13 @@ class LossConfig:
     # The normal weight's fraction at the last step: it decays geometrically from λ_N when the cloth
     # set is fixed (where the normals hold the geometry through CloSim's start) to normal_final · λ_N.
     normal_final: float = 1.0
+    # The normal weight's factor until the cloth set is fixed (the static phase that shapes the
+    # canonical Gaussians and trains the cloth classifier).
+    normal_initial: float = 1.0
+    # Pixels at the mask's edge the normal term skips (the mask eroded by this many pixels): there the
+    # rendered normal blends Gaussians of both sides of the silhouette and an estimator's normals are
+    # least reliable; the silhouette term owns the edge.
+    normal_rim: int = 0
     temporal: float = 0.1  # λ_temp
     offset: float = 1.0  # L2 of CloSim offsets and pose-dependent body offsets
     canonical_offset: float = 0.1  # L2 of the static canonical offsets

@@ -31,6 +31,15 @@ def normal_loss(pred: torch.Tensor, target: torch.Tensor, mask: torch.Tensor) ->
     return ((1.0 - cos) * mask).sum() / mask.sum().clamp_min(1.0)
 
 
+def erode(mask: torch.Tensor, pixels: int) -> torch.Tensor:
+    """``mask`` ``[C, H, W, 1]`` (0/1) with every pixel within ``pixels`` (Chebyshev distance) of a zero removed."""
+    if pixels <= 0:
+        return mask
+    outside = (1.0 - mask).permute(0, 3, 1, 2)
+    grown = torch.nn.functional.max_pool2d(outside, 2 * pixels + 1, stride=1, padding=pixels)
+    return (1.0 - grown).permute(0, 2, 3, 1)
+
+
 def depth_loss(pred: torch.Tensor, target: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
     """L_D = |D_pred − D_gt| averaged over masked pixels with valid (positive) ground-truth depth."""
     valid = mask * (target > 0).to(mask.dtype)

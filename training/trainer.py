@@ -417,7 +417,8 @@ class Trainer:
             terms["silhouette"] = cfg.silhouette * losses.silhouette_loss(out.alpha, mask)
             if data.normals is not None and cfg.normal > 0:
                 weight = cfg.normal * self.normal_decay()
-                terms["normal"] = weight * losses.normal_loss(out.normal, data.normals[t : t + 1], mask)
+                inner = losses.erode(mask, cfg.normal_rim) if cfg.normal_rim > 0 else mask
+                terms["normal"] = weight * losses.normal_loss(out.normal, data.normals[t : t + 1], inner)
             if data.depths is not None and cfg.depth > 0:
                 terms["depth"] = cfg.depth * losses.depth_loss(out.depth, data.depths[t : t + 1], mask)
         if motion is not None:
@@ -508,9 +509,11 @@ class Trainer:
         return terms
 
     def normal_decay(self) -> float:
-        """The normal term's weight factor at this step: 1 until the cloth set is fixed, then
-        ``loss.normal_final`` raised to the share of the remaining steps done."""
+        """The normal term's weight factor at this step: ``loss.normal_initial`` until the cloth set is
+        fixed, then ``loss.normal_final`` raised to the share of the remaining steps done."""
         final, optim = self.config.loss.normal_final, self.config.optim
+        if not self.decomposed:
+            return self.config.loss.normal_initial
         if final == 1.0 or self.step <= optim.decomposition_steps or optim.steps <= optim.decomposition_steps:
             return 1.0
         done = (self.step - optim.decomposition_steps) / (optim.steps - optim.decomposition_steps)

@@ -205,14 +205,18 @@ study() {
     # values), each with FIT_ARGS (default: 192², 750 steps, the cloth set fixed at 150, as
     # docs/fidelity.md's protocol). The subjects are generated here (monocloth synth --preset, on
     # CUDA) from the body-model cache entries staged from .gpu4 (pack_study). Resumable per fit.
+    # The device tool brings back only a few files per call: the fits' files go to $OUT/study.tar
+    # (metrics, the last log row, the comparison image and the console output of each), and the table
+    # to $OUT/study.txt.
     body_cache
-    mkdir -p "$OUT/study"
+    local keep=/tmp/mcw_study
+    mkdir -p "$keep"
     local presets
     presets=$(for entry in $STUDY; do rest=${entry#*:}; echo "${rest%%:*}"; done | sort -u)
     for preset in $presets; do
         [ -f "/tmp/mcw_subjects/$preset/subject.json" ] && continue
         python3 -P -m monocloth_warp.cli synth --preset "$preset" --device cuda --out "/tmp/mcw_subjects/$preset" -q \
-            > "$OUT/study/synth_$preset.txt" 2>&1 &
+            > "$keep/synth_$preset.txt" 2>&1 &
     done
     wait
     local args=${FIT_ARGS:---downscale 2 --set optim.steps=750 --set optim.decomposition_steps=150}  # an entry's --set comes later and wins
@@ -223,10 +227,10 @@ study() {
         [ -d "/tmp/s_$name/checkpoints" ] && resume=--resume
         timeout --signal=INT "${FIT_LIMIT:-86400}" python3 -P -m monocloth_warp.cli fit "/tmp/mcw_subjects/$preset" \
             --device cuda $args --set optim.checkpoint_every=250 "${sets[@]}" --out "/tmp/s_$name" $resume -q \
-            > "$OUT/study/$name.txt" 2>&1
-        cp "/tmp/s_$name/metrics.json" "$OUT/study/$name.json" 2>/dev/null
-        cp "/tmp/s_$name/comparison.png" "$OUT/study/$name.png" 2>/dev/null
-        tail -1 "/tmp/s_$name/log.jsonl" > "$OUT/study/$name.last.json" 2>/dev/null
+            > "$keep/$name.txt" 2>&1
+        cp "/tmp/s_$name/metrics.json" "$keep/$name.json" 2>/dev/null
+        cp "/tmp/s_$name/comparison.png" "$keep/$name.png" 2>/dev/null
+        tail -1 "/tmp/s_$name/log.jsonl" > "$keep/$name.last.json" 2>/dev/null
     }
     local running=0
     for entry in $STUDY; do
@@ -236,7 +240,8 @@ study() {
         if [ "$running" -ge "${JOBS:-4}" ]; then wait -n; running=$((running - 1)); fi
     done
     wait
-    python3 - "$OUT/study" <<'PY'
+    tar cf "$OUT/study.tar" -C "$keep" .
+    python3 - "$keep" <<'PY' | tee "$OUT/study.txt"
 import json, pathlib, sys
 for path in sorted(pathlib.Path(sys.argv[1]).glob("*.json")):
     if path.name.endswith(".last.json"):
@@ -250,25 +255,51 @@ for path in sorted(pathlib.Path(sys.argv[1]).glob("*.json")):
 PY
 }
 
-pack_prior() {  # run locally: .gpu5 (a corpus, without its evaluation meshes) and .gpu6 (body-model cache)
-    # for `prior_study`. CORPUS (default runs/prior_corpus) is made here first if missing:
+pack_prior() {  # run locally: .gpu5 (a corpus without its evaluation meshes and novel views) and .gpu6
+    # (the body-model cache) for `study` and `prior_study`. CORPUS (default runs/prior_corpus) is made here first:
     # monocloth synth-corpus --count 8 --frames 60 --size 192 --out runs/prior_corpus
+    # Each folder must stay under a call's 64 MiB: the corpus's own body-model entries go with it while
+    # they fit (PACK_MB, default 56), the rest (and every other entry but Anny's shape basis, which only
+    # prepare's body fit reads) to .gpu6.
     local corpus=${CORPUS:-runs/prior_corpus} py=${PYTHON:-.venv/bin/python}
     [ -f "$corpus/corpus.json" ] || { echo "no corpus at $corpus"; return 1; }
     rm -rf .gpu5 .gpu6 build/prior_corpus && mkdir -p .gpu5 .gpu6 build/prior_corpus
     cp -r "$corpus"/. build/prior_corpus/
-    # The garment meshes are ground truth for evaluation; pretraining does not read them.
+    # The garment meshes and the novel views are ground truth for evaluation; pretraining reads neither.
     "$py" - build/prior_corpus <<'PY' || return 1
 import json, pathlib, shutil, sys
 for doc in pathlib.Path(sys.argv[1]).glob("subject_*/subject.json"):
     meta = json.loads(doc.read_text())
     meta.pop("meshes", None)
+    meta.pop("novel_views", None)
     doc.write_text(json.dumps(meta, indent=1))
     shutil.rmtree(doc.parent / "meshes", ignore_errors=True)
+    shutil.rmtree(doc.parent / "novel", ignore_errors=True)
 PY
     tar cf .gpu5/prior_corpus.tar -C build prior_corpus
-    # every body-model entry but Anny's shape basis (prepare's body fit alone reads it)
-    find "${MONOCLOTH_CACHE_DIR:-$HOME/.cache/monocloth_warp}/body" -name 'anny-*.npz' ! -name 'anny-shape-*' -exec cp {} .gpu6/ \;
+    "$py" - build/prior_corpus .gpu5 .gpu6 "${PACK_MB:-56}" <<'PY' || return 1
+import json, pathlib, shutil, sys
+from monocloth_warp.body import cache
+from monocloth_warp.data import load_subject
+from monocloth_warp.training.run import body_for_subject
+corpus, with_corpus, rest, budget = pathlib.Path(sys.argv[1]), pathlib.Path(sys.argv[2]), pathlib.Path(sys.argv[3]), float(sys.argv[4])
+read = []
+cached = cache.cached
+cache.cached = lambda path, *a, **k: (read.append(pathlib.Path(path)), cached(path, *a, **k))[1]
+for doc in sorted(corpus.glob("subject_*/subject.json")):
+    body_for_subject(load_subject(doc.parent))
+size = sum(p.stat().st_size for p in with_corpus.iterdir()) / 2**20
+folder = cache.cache_root() / "body"
+mine = list(dict.fromkeys(read))
+for path in mine:
+    mb = path.stat().st_size / 2**20
+    target = with_corpus if size + mb <= budget else rest
+    size += mb if target is with_corpus else 0
+    shutil.copy(path, target)
+for path in folder.glob("anny-*.npz"):
+    if path not in mine and not path.name.startswith("anny-shape-"):
+        shutil.copy(path, rest)
+PY
     du -sh .gpu5 .gpu6
 }
 
@@ -278,12 +309,10 @@ prior_study() {  # the with/without-prior study (study_prior.py) on the staged c
     [ -d /tmp/mcw_corpus/prior_corpus ] || { mkdir -p /tmp/mcw_corpus && tar xf "$STAGE"/prior_corpus.tar -C /tmp/mcw_corpus; }
     timeout --signal=INT "${FIT_LIMIT:-86400}" python3 -P examples/benchmarks/study_prior.py --out /tmp/mcw_prior_study \
         --corpus /tmp/mcw_corpus/prior_corpus --device cuda ${PRIOR_ARGS:-} 2>&1 | grep -v "^Module" | tail -40
-    mkdir -p "$OUT/prior_study"
-    cp /tmp/mcw_prior_study/prior_study.* "$OUT/prior_study/" 2>/dev/null
-    cp /tmp/mcw_prior_study/prior/log.jsonl "$OUT/prior_study/pretrain_log.jsonl" 2>/dev/null
-    for f in /tmp/mcw_prior_study/*/*/metrics.json; do
-        [ -f "$f" ] && { arm=$(dirname "$f"); cp "$f" "$OUT/prior_study/$(basename "$(dirname "$arm")")_$(basename "$arm").json"; }
-    done
+    # one tarball (the device tool brings back only a few files per call): the tables, the
+    # pretraining log, every arm's metrics, log and comparison image
+    (cd /tmp/mcw_prior_study && find . \( -name metrics.json -o -name result.json -o -name 'prior_study.*' \
+        -o -name log.jsonl -o -name comparison.png \) | tar cf "$OUT/prior_study.tar" -T -)
 }
 
 while [ $# -gt 0 ]; do
