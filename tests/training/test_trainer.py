@@ -473,6 +473,49 @@ def test_normal_weight_decays_after_the_hand_over(tiny_subject, anny_star, tmp_p
     assert trainer.normal_decay() == 1.0
 
 
+def test_normal_weight_before_the_hand_over(tiny_subject, anny_star, tmp_path):
+    config = tiny_config(**{"loss.normal_initial": 0.0, "loss.normal_final": 0.01})
+    trainer = Trainer(config, tiny_subject, anny_star, {}, tmp_path, log=lambda s: None)
+    factors = {}
+    for step in (0, 3, 4, 10):
+        trainer.step = step
+        factors[step] = trainer.normal_decay()
+    assert factors[0] == factors[3] == 0.0  # the static phase: off
+    assert factors[4] == 1.0 and factors[10] == pytest.approx(0.01)  # then λ_N, decaying as before
+    with pytest.raises(ValueError, match=r"loss\.normal_initial"):
+        tiny_config(**{"loss.normal_initial": -1.0})
+
+
+def test_erode_removes_the_masks_rim():
+    from monocloth_warp.training.losses import erode
+
+    mask = torch.zeros(1, 9, 10, 1)
+    mask[:, 2:8, 1:9] = 1.0  # 6 × 8
+    assert torch.equal(erode(mask, 0), mask)
+    inner = erode(mask, 1)
+    expected = torch.zeros_like(mask)
+    expected[:, 3:7, 2:8] = 1.0
+    assert torch.equal(inner, expected)
+    assert erode(mask, 3).sum() == 0  # thinner than 2·3 + 1 pixels: nothing left
+    # An image border is not an edge of the mask.
+    full = torch.ones(1, 5, 5, 1)
+    assert torch.equal(erode(full, 2), full)
+
+
+def test_normal_rim_leaves_the_edge_to_the_silhouette(tiny_subject, anny_star, tmp_path):
+    normal_terms = []
+    for rim in (0, 1, 10_000):
+        torch.manual_seed(0)
+        trainer = Trainer(tiny_config(**{"loss.normal_rim": rim}), tiny_subject, anny_star, {}, tmp_path / str(rim),
+                          log=lambda s: None)  # fmt: skip
+        assert trainer.data.normals is not None  # the synthetic subject carries normal maps
+        normal_terms.append(float(trainer.terms()[0]["normal"]))
+    full, rim1, nothing = normal_terms
+    assert full > 0 and nothing == 0.0 and rim1 != full
+    with pytest.raises(ValueError, match=r"loss\.normal_rim"):
+        tiny_config(**{"loss.normal_rim": -2})
+
+
 def test_checkpoints_from_before_the_collision_reference_keep_theirs():
     from monocloth_warp.training.trainer import _parsed
 
