@@ -337,10 +337,14 @@ def preset(name: str) -> FitConfig:
         # 0.102) and +0.22 dB on the default subject as `monocloth prepare` makes it from its video, but
         # cost exact poses (tight: training frames −0.2 dB); auto leaves poses that do not jitter as
         # they are (docs/fidelity.md).
+        # The normal term off until the cloth set is fixed (loss.normal_initial=0): the priors' normals in
+        # the static phase cost the body-hugging `tight` subject 2.8 dB on the person at 192² (19.39 →
+        # 22.22 dB without them there), while the loose dress needs them only from CloSim's start on
+        # (default 15.75 → 15.95, noisy-poses 13.79 → 13.88; docs/fidelity.md).
         return FitConfig(
             data=DataConfig(pose_smoothing="auto"),
             model=ModelConfig(upsampled=False, avatar=AvatarConfig(shading=ShadingConfig(model="lambert"))),
-            loss=LossConfig(stretch=0.0, bending=0.0, normal=10.0, offset=0.1),
+            loss=LossConfig(stretch=0.0, bending=0.0, normal=10.0, normal_initial=0.0, offset=0.1),
             optim=OptimConfig(steps=800, decomposition_steps=170, lr_scale={**OptimConfig().lr_scale, "closim": 5.0}),
         )
     if name == "paper":
