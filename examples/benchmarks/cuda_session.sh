@@ -10,7 +10,9 @@
 #           appearance use, so that the synthetic subject and the fit run without Anny (whose own
 #           cache is 790 MB)
 #   .gpu3/  gsplat (the splatting benchmark); the cache entries of Anny's default and a heavy phenotype (bench_use)
-#   .gpu4/  every entry of the local body-model cache (~/.cache/monocloth_warp/body), so that `study`
+#   .gpu5/  a pretraining corpus (without its evaluation meshes and novel views) and as many of its
+#           body-model entries as fit (`pack_prior`), for `prior_study`
+#   .gpu6/  the rest of the local body-model cache (~/.cache/monocloth_warp/body), so that `study`
 #           can generate the suite's subjects (other phenotypes than the default) on the machine
 # `bash examples/benchmarks/cuda_session.sh pack`, run here (not on the device machine), builds the three
 # folders from PyPI and the local body-model cache (one fit or `monocloth synth` here fills that).
@@ -18,8 +20,11 @@
 #   1. carry .gpu1:  bash examples/benchmarks/cuda_session.sh stage .gpu1
 #   2. carry .gpu2:  bash examples/benchmarks/cuda_session.sh stage .gpu2 setup tests fit_gpu
 #   3. carry .gpu3:  bash examples/benchmarks/cuda_session.sh stage .gpu3 setup profile bench_splat bench_variants
+#   4. carry .gpu6:  STUDY="..." JOBS=8 bash examples/benchmarks/cuda_session.sh stage .gpu6 study
+#   5. carry .gpu5:  PRIOR_ARGS="..." bash examples/benchmarks/cuda_session.sh stage .gpu5 prior_study
 #   (fit_gpu again resumes a fit cut at 600 s; bench_small: the LBS/graph and cloth benchmarks;
-#   bench_variants: bench_splat --plain)
+#   bench_variants: bench_splat --plain). The tool brings back a few files per call: many-file
+#   results come back as one tarball.
 # Results go to $OUT (the device tool fetches that folder back).
 set -u
 OUT=${OUT:-runs/cuda_session}
@@ -204,7 +209,7 @@ study() {
     # lever: one per STUDY entry "NAME:SUBJECT_PRESET:OVERRIDES" (overrides comma-separated --set
     # values), each with FIT_ARGS (default: 192², 750 steps, the cloth set fixed at 150, as
     # docs/fidelity.md's protocol). The subjects are generated here (monocloth synth --preset, on
-    # CUDA) from the body-model cache entries staged from .gpu4 (pack_study). Resumable per fit.
+    # CUDA) from the body-model cache entries staged from .gpu6 (pack_prior). Resumable per fit.
     # The device tool brings back only a few files per call: the fits' files go to $OUT/study.tar
     # (metrics, the last log row, the comparison image and the console output of each), and the table
     # to $OUT/study.txt.
