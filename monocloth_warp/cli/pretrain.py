@@ -9,11 +9,14 @@ checkpoints/ (with optimiser and RNG state; --resume continues) and prior.pt, wh
 
 Data-parallel under torchrun (gloo on the CPU, NCCL with --device cuda, one GPU per process):
 subjects are sharded across processes and only the shared networks' gradients are all-reduced.
+With more processes than GPUs the processes share them round-robin and all-reduce through gloo
+(NCCL takes one process per GPU): a single GPU that one process leaves mostly idle then runs several.
 
 examples:
   monocloth pretrain corpus --out runs/prior --preset fast --steps 50
   torchrun --nproc-per-node 2 -m monocloth_warp.cli pretrain corpus --out runs/prior --threads 1
   torchrun --nproc-per-node 8 -m monocloth_warp.cli pretrain corpus --out runs/prior --device cuda
+  torchrun --nproc-per-node 4 -m monocloth_warp.cli pretrain corpus --out runs/prior --device cuda  # on 1 GPU
   monocloth pretrain corpus --out runs/prior --resume
 """
 
@@ -55,19 +58,30 @@ def resolve(args: argparse.Namespace):
         return with_overrides(config, overrides)
 
 
+def rank_device(device: str, local_rank: int, world_size: int, gpus: int) -> tuple[str, str]:
+    """``(device, backend)`` of one torchrun rank: on CUDA rank r takes GPU r mod ``gpus``, through
+    NCCL when every rank has a GPU of its own, gloo when ranks share one; gloo on the CPU."""
+    if not device.startswith("cuda"):
+        return device, "gloo"
+    if gpus < 1:
+        raise UserError(f"--device {device}: no CUDA device is visible to this process")
+    return f"cuda:{local_rank % gpus}", "nccl" if world_size <= gpus else "gloo"
+
+
 def _start_group(device: str) -> str:
     """Join the torchrun group when launched by torchrun (``WORLD_SIZE`` > 1); the device of this rank."""
     import torch
     import torch.distributed as dist
 
     checked_device(device)
-    if int(os.environ.get("WORLD_SIZE", "1")) <= 1:
+    world_size = int(os.environ.get("WORLD_SIZE", "1"))
+    if world_size <= 1:
         return device
-    cuda = device.startswith("cuda")
-    if cuda:
-        device = f"cuda:{int(os.environ.get('LOCAL_RANK', '0'))}"
+    gpus = torch.cuda.device_count() if device.startswith("cuda") else 0
+    device, backend = rank_device(device, int(os.environ.get("LOCAL_RANK", "0")), world_size, gpus)
+    if device.startswith("cuda"):
         torch.cuda.set_device(device)
-    dist.init_process_group(backend="nccl" if cuda else "gloo")
+    dist.init_process_group(backend=backend)
     return device
 
 

@@ -177,3 +177,17 @@ def test_two_ranks_resume_from_rank_0s_checkpoint(tiny_corpus, tmp_path):
         for key, value in a["networks"][name].items():
             assert torch.equal(b["networks"][name][key], value), f"{name}.{key}"
     assert torch.equal(a["latents"], b["latents"])
+
+
+def test_ranks_share_gpus_round_robin_through_gloo():
+    from monocloth_warp.cli.pretrain import rank_device
+
+    assert rank_device("cpu", 1, 2, 0) == ("cpu", "gloo")
+    # one GPU per rank: NCCL
+    assert [rank_device("cuda", r, 4, 4) for r in range(4)] == [(f"cuda:{r}", "nccl") for r in range(4)]
+    # four ranks on one GPU, or on two: they share them, gloo all-reduces
+    assert [rank_device("cuda", r, 4, 1) for r in range(4)] == [("cuda:0", "gloo")] * 4
+    assert [rank_device("cuda", r, 4, 2)[0] for r in range(4)] == ["cuda:0", "cuda:1", "cuda:0", "cuda:1"]
+    assert rank_device("cuda", 3, 4, 2)[1] == "gloo"
+    with pytest.raises(UserError, match="no CUDA device"):
+        rank_device("cuda", 0, 2, 0)
