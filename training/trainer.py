@@ -417,7 +417,7 @@ class Trainer:
             terms["silhouette"] = cfg.silhouette * losses.silhouette_loss(out.alpha, mask)
             if data.normals is not None and cfg.normal > 0:
                 weight = cfg.normal * self.normal_decay()
-                inner = losses.erode(mask, cfg.normal_rim) if cfg.normal_rim > 0 else mask
+                inner = losses.erode(mask, cfg.normal_rim)  # the mask itself at normal_rim 0
                 terms["normal"] = weight * losses.normal_loss(out.normal, data.normals[t : t + 1], inner)
             if data.depths is not None and cfg.depth > 0:
                 terms["depth"] = cfg.depth * losses.depth_loss(out.depth, data.depths[t : t + 1], mask)
@@ -514,7 +514,7 @@ class Trainer:
         final, optim = self.config.loss.normal_final, self.config.optim
         if not self.decomposed:
             return self.config.loss.normal_initial
-        if final == 1.0 or self.step <= optim.decomposition_steps or optim.steps <= optim.decomposition_steps:
+        if final == 1.0 or optim.steps <= optim.decomposition_steps:
             return 1.0
         done = (self.step - optim.decomposition_steps) / (optim.steps - optim.decomposition_steps)
         return final ** min(1.0, done)
