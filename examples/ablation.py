@@ -63,6 +63,7 @@ COLUMNS = [
     Column("SSIM ↑", ("heldout", "ssim"), ".4f", True),
     Column("LPIPS ↓", ("heldout", "lpips"), ".4f", False),
     Column("masked PSNR ↑", ("heldout", "psnr_masked"), ".2f", True),
+    Column("silhouette IoU ↑", ("heldout", "silhouette_iou"), ".3f", True),
     Column("novel PSNR ↑", ("novel_view", "psnr"), ".2f", True),
     Column("novel SSIM ↑", ("novel_view", "ssim"), ".4f", True),
     Column("flicker ↓", ("temporal", "flicker"), ".4f", False),

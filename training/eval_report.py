@@ -25,18 +25,18 @@ def sheet_keys(test: list[int], novel: Views | None, num_frames: int, num_novel:
 
 def write_figures(
     out_dir: Path,
-    kept: dict[tuple[str, int], tuple[torch.Tensor, torch.Tensor]],
+    kept: dict[tuple[str, int], tuple[torch.Tensor, ...]],
     keys: list[tuple[str, int]],
     subject: Subject,
     history: Sequence[dict[str, float]] | None,
     metrics: dict[str, Any],
     log: Callable[[str], None],
 ) -> None:
-    """The contact sheet of the ``kept`` (ground truth, prediction) ``[H, W, 3]`` images in the order of
-    ``keys`` and, when there is a history, the training curves with the validation PSNR of held-back
-    training frames where it was logged and the held-out PSNR (over the person's pixels, as the trainer
-    logs it) at the step whose state was evaluated (the last, or the one model selection kept).
-    Records the written files' names under ``metrics["figures"]``."""
+    """The contact sheet of the ``kept`` (ground truth, prediction[, render before the mask's compositing])
+    ``[H, W, 3]`` images in the order of ``keys`` and, when there is a history, the training curves with
+    the validation PSNR of held-back training frames where it was logged and the held-out PSNR (over the
+    person's pixels, as the trainer logs it) at the step whose state was evaluated (the last, or the one
+    model selection kept). Records the written files' names under ``metrics["figures"]``."""
     rows = []
     for kind, i in keys:
         if (kind, i) in kept:
@@ -45,8 +45,9 @@ def write_figures(
     # Rows of one sheet share a size: novel views of another size than the frames are left out.
     rows = [r for r in rows if r[0][0].shape == rows[0][0][0].shape]
     if rows:
+        raw = [r[0][2] for r in rows] if all(len(r[0]) > 2 for r in rows) else None
         comparison_sheet([r[0][0] for r in rows], [r[0][1] for r in rows], labels=[r[1] for r in rows],
-                         path=out_dir / SHEET_FILE)  # fmt: skip
+                         rendered=raw, path=out_dir / SHEET_FILE)  # fmt: skip
         metrics["figures"] = {"comparison": SHEET_FILE}
     steps = [row for row in history or () if "step" in row and "total" in row]
     if steps:
@@ -73,8 +74,8 @@ def write_figures(
 
 
 def summary_table(metrics: dict[str, Any]) -> str:
-    """A few lines for the terminal: PSNR (whole image, and over the person's pixels), SSIM and LPIPS per
-    section, then flicker and the cloth metrics."""
+    """A few lines for the terminal: PSNR (whole image, and over the person's pixels), SSIM, LPIPS and the
+    silhouette IoU per section, then flicker and the cloth metrics."""
 
     def cell(value: float | None, spec: str, width: int = 8) -> str:
         return f"{'—' if value is None else format(value, spec):>{width}}"
@@ -85,13 +86,13 @@ def summary_table(metrics: dict[str, Any]) -> str:
         "heldout_fitted_poses": "held-out, fitted poses",
         "novel_view_fitted_poses": "novel views, fitted poses",
     }
-    lines = [f"{'':27s}{'PSNR':>8s}{'masked':>8s}{'SSIM':>8s}{'LPIPS':>8s}{'n':>5s}"]
+    lines = [f"{'':27s}{'PSNR':>8s}{'masked':>8s}{'SSIM':>8s}{'LPIPS':>8s}{'IoU':>8s}{'n':>5s}"]
     for key, label in sections.items():
         if key in metrics:
             s = metrics[key]
             count = s.get("frames", s.get("views", 0))
             values = cell(s["psnr"], ".2f") + cell(s["psnr_masked"], ".2f") + cell(s["ssim"], ".4f")
-            values += cell(s["lpips"], ".4f")
+            values += cell(s["lpips"], ".4f") + cell(s.get("silhouette_iou"), ".4f")  # older files: none
             lines.append(f"{label:27s}{values}{count:5d}")
     cloth, temporal = metrics["cloth"], metrics["temporal"]
     inside = None if cloth["inside_body"] is None else 100 * cloth["inside_body"]

@@ -10,8 +10,11 @@ The protocol (the paper's Experiments section, and that of the avatar papers it 
   is on white; ground truth and prediction are both composited on a white canvas with the
   ground-truth mask (:func:`~monocloth_warp.metrics.on_background`),
   then compared over the whole image: PSNR, SSIM and LPIPS (when its weights are found locally;
-  otherwise null, with the reason); ``psnr_masked`` is the PSNR over the mask's pixels only. Values
-  are means over frames (views) of the per-image values.
+  otherwise null, with the reason); ``psnr_masked`` is the PSNR over the mask's pixels only. Since the
+  prediction is composited with the ground-truth mask, what the avatar draws outside the person
+  never counts there: ``silhouette_iou`` (:func:`~monocloth_warp.metrics.silhouette_iou`, rendered
+  opacity above 0.5 against the mask) does, and the contact sheet shows the render before the
+  compositing too. Values are means over frames (views) of the per-image values.
 * **Poses.** Held-out frames use the subject's stored poses, possibly noisy estimates: corrections
   learned for training frames never apply to them (they do apply to training frames inside a window).
   With ``fit_test_poses`` the held-out frames' poses (root translation and the body joints) are also
@@ -51,7 +54,16 @@ from monocloth_warp.avatar.garment import simulate_garment
 from monocloth_warp.body.refine import PoseCorrections, PoseFitConfig, fit_poses
 from monocloth_warp.data import Subject, Views
 from monocloth_warp.data.files import write_json
-from monocloth_warp.metrics import chamfer_distance, flicker, inside_fraction, load_lpips, on_background, psnr, ssim
+from monocloth_warp.metrics import (
+    chamfer_distance,
+    flicker,
+    inside_fraction,
+    load_lpips,
+    on_background,
+    psnr,
+    silhouette_iou,
+    ssim,
+)
 from monocloth_warp.metrics.lpips import MIN_SIZE as LPIPS_MIN_SIZE
 
 from . import losses
@@ -63,8 +75,8 @@ __all__ = ["METRICS_FILE", "EvalConfig", "evaluate", "evaluation_poses", "summar
 METRICS_FILE = "metrics.json"
 # Per image: PSNR, SSIM, LPIPS of the whole white-composited image (the protocol), and PSNR over the
 # ground-truth mask's pixels only (independent of how much of the frame the person fills; what the
-# trainer logs).
-IMAGE_METRICS = ("psnr", "psnr_masked", "ssim", "lpips")
+# trainer logs); the IoU of the rendered silhouette (opacity > 0.5) with the mask.
+IMAGE_METRICS = ("psnr", "psnr_masked", "ssim", "lpips", "silhouette_iou")
 
 
 @dataclass(frozen=True)
@@ -259,12 +271,13 @@ class _Evaluator:
         Ks = views.Ks[index].to(self.device, torch.float32)
         return render(driven.gaussians, vm, Ks, views.width, views.height, self.white, channels="rgb")
 
-    def score(self, pred: torch.Tensor, gt: torch.Tensor, masks: torch.Tensor) -> tuple[torch.Tensor, list[dict]]:
-        """The compared prediction ``[C, H, W, 3]`` and ``C`` records of :data:`IMAGE_METRICS`."""
-        if self.config.mask_prediction:
-            pred = on_background(pred, masks)
+    def score(self, out, gt: torch.Tensor, masks: torch.Tensor) -> tuple[torch.Tensor, list[dict]]:
+        """The compared prediction ``[C, H, W, 3]`` of a render ``out`` and ``C`` records of
+        :data:`IMAGE_METRICS`."""
+        pred = on_background(out.rgb, masks) if self.config.mask_prediction else out.rgb
         pred = pred.clamp(0.0, 1.0)
-        values = {"psnr": psnr(pred, gt), "psnr_masked": psnr(pred, gt, masks), "ssim": ssim(pred, gt)}
+        values = {"psnr": psnr(pred, gt), "psnr_masked": psnr(pred, gt, masks), "ssim": ssim(pred, gt),
+                  "silhouette_iou": silhouette_iou(out.alpha, masks)}  # fmt: skip
         if self.lpips is not None:
             values["lpips"] = self.lpips(pred, gt)
         records = [
@@ -304,37 +317,44 @@ class _Evaluator:
             garment = None if track is None else track[frame]
             yield frame, self.drive(frame, pose[window], pose[frame : frame + 1], transl[frame : frame + 1], garment)
 
-    def heldout(self, frame: int, driven: DrivenFrame) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, dict]:
-        """Ground truth ``[1, H, W, 3]``, mask ``[1, H, W]``, compared prediction and the record of a frame."""
+    def heldout(
+        self, frame: int, driven: DrivenFrame
+    ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, dict, torch.Tensor]:
+        """Ground truth ``[1, H, W, 3]``, mask ``[1, H, W]``, compared prediction, the record of a frame and
+        the render as it is (on white, before the compositing with the mask)."""
         gt, masks = self.ground_truth(self.subject.frames, [frame])
-        pred, (record,) = self.score(self.render(driven, self.subject.frames, [frame]).rgb, gt, masks)
-        return gt, masks, pred, {"frame": frame, "name": self.subject.frames.names[frame], **record}
+        out = self.render(driven, self.subject.frames, [frame])
+        pred, (record,) = self.score(out, gt, masks)
+        record = {"frame": frame, "name": self.subject.frames.names[frame], **record}
+        return gt, masks, pred, record, out.rgb.clamp(0.0, 1.0)
 
     @torch.no_grad()
     def run(self, pose: torch.Tensor, transl: torch.Tensor, keep: set[tuple[str, int]] | None = None):
         """Every metric with the poses ``pose [F, J, 3, 3]``, ``transl [F, 3]``, and the images ``keep``
-        names (``("frame", f)`` / ``("novel", i)`` → compared ground truth and prediction, on the CPU)."""
+        names (``("frame", f)`` / ``("novel", i)`` → compared ground truth, prediction and the render before
+        the mask's compositing, on the CPU)."""
         heldout, novel, kept = [], [], {}
         cloth: list[dict] = []
         pairs = _PairFlicker()
         test = set(self.test)
         for frame, driven in self.driven(list(test | set(self.novel_by_frame)), pose, transl):
             if frame in test:
-                gt, masks, pred, record = self.heldout(frame, driven)
+                gt, masks, pred, record, raw = self.heldout(frame, driven)
                 heldout.append(record)
                 pairs.add(frame, pred, gt, masks)
                 if keep and ("frame", frame) in keep:
-                    kept[("frame", frame)] = (gt[0].cpu(), pred[0].cpu())
+                    kept[("frame", frame)] = (gt[0].cpu(), pred[0].cpu(), raw[0].cpu())
                 if bool(self.avatar.cloth.any()):
                     cloth.append(self.cloth(frame, driven))
             index = self.novel_by_frame.get(frame, [])
             if index:
                 gt, masks = self.ground_truth(self.novel, index)
-                pred, records = self.score(self.render(driven, self.novel, index).rgb, gt, masks)
+                out = self.render(driven, self.novel, index)
+                pred, records = self.score(out, gt, masks)
                 for j, (i, record) in enumerate(zip(index, records, strict=True)):
                     novel.append({"view": self.novel.names[i], "frame": frame, **record})
                     if keep and ("novel", i) in keep:
-                        kept[("novel", i)] = (gt[j].cpu(), pred[j].cpu())
+                        kept[("novel", i)] = (gt[j].cpu(), pred[j].cpu(), out.rgb[j].clamp(0.0, 1.0).cpu())
         result = {
             "heldout": _section(heldout, "frames"),
             "novel_view": _section(novel, "views"),

@@ -46,6 +46,7 @@ COLUMNS = [
     Column("on the person", ("heldout", "psnr_masked")),
     Column("SSIM", ("heldout", "ssim"), ".4f"),
     Column("LPIPS", ("heldout", "lpips"), ".4f"),
+    Column("silhouette IoU", ("heldout", "silhouette_iou"), ".3f"),
     Column("novel-view PSNR", ("novel_view", "psnr")),
     Column("novel, on the person", ("novel_view", "psnr_masked")),
     Column("flicker", ("temporal", "flicker"), ".4f"),

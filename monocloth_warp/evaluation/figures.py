@@ -1,4 +1,5 @@
-"""Figures of a fit: a GT | ours | error contact sheet and loss / PSNR training curves (OpenCV).
+"""Figures of a fit: a GT | ours | error (| as rendered) contact sheet and loss / PSNR training curves
+(OpenCV).
 
 Both return ``[H, W, 3]`` uint8 RGB images and, given ``path``, write them as PNG atomically.
 """
@@ -19,7 +20,7 @@ from monocloth_warp.metrics import psnr
 from .plot import Series, line_plot
 
 COLORBAR_HEIGHT = 32  # pixels of the strip under the sheet that holds the error colour bar
-_COLUMNS = ("ground truth", "ours", "|error|")
+_COLUMNS = ("ground truth", "ours", "|error|", "as rendered")
 _FONT = cv2.FONT_HERSHEY_SIMPLEX
 
 
@@ -77,10 +78,11 @@ def _caption(tile: np.ndarray, text: str) -> None:
 
 
 def _colorbar(width: int, tile_w: int, vmax: float) -> np.ndarray:
+    """The strip under the sheet, its colour bar under the error column (the third)."""
     strip = np.full((COLORBAR_HEIGHT, width, 3), 255, np.uint8)
     ramp = np.repeat(np.linspace(0, 255, tile_w - 16).round().astype(np.uint8)[None], 10, axis=0)
     bar = cv2.applyColorMap(ramp, cv2.COLORMAP_INFERNO)[:, :, ::-1]
-    x0 = width - tile_w + 8
+    x0 = 2 * tile_w + 8
     strip[4:14, x0 : x0 + bar.shape[1]] = bar
     scale = 0.35
     for text, x, align in (("0", x0, 0.0), (f"{vmax:.3g}", x0 + bar.shape[1], 1.0)):
@@ -98,24 +100,32 @@ def comparison_sheet(
     *,
     labels: Sequence[str] | None = None,
     vmax: float | None = None,
+    rendered: Sequence[Frame] | np.ndarray | torch.Tensor | None = None,
     path: str | Path | None = None,
 ) -> np.ndarray:
-    """One row per frame: ground truth | ours | colour-mapped absolute error, and a colour bar.
+    """One row per frame: ground truth | ours | colour-mapped absolute error (| as rendered), and a
+    colour bar.
 
     Args:
         gt, pred: ``T`` frames ``[H, W, 3]`` each (uint8 or float in [0, 1]; arrays, tensors on any
             device, or a ``[T, H, W, 3]`` stack), the same size.
+        rendered: optional ``T`` frames of the same size in a fourth column: the prediction before
+            the protocol's compositing with the ground-truth mask, so what the avatar draws outside the
+            person shows (the error and the PSNR caption stay those of ``pred``).
         labels: ``T`` row captions (e.g. ``"frame 12"``); each row also shows its PSNR.
         vmax: error (in [0, 1] units) at the top of the colour map; default: the 99th percentile of
             all errors, so one scale serves every row.
 
     Returns:
-        ``[T·H + COLORBAR_HEIGHT, 3·W, 3]`` uint8 RGB; the tiles are the frames as given, captions
-        drawn in their top-left corners.
+        ``[T·H + COLORBAR_HEIGHT, K·W, 3]`` uint8 RGB (``K`` = 3, or 4 with ``rendered``); the tiles are
+        the frames as given, captions drawn in their top-left corners.
     """
     gt_u8, pred_u8 = _stack("gt", gt), _stack("pred", pred)
     if gt_u8.shape != pred_u8.shape:
         raise ValueError(f"gt, pred: expected frames of the same count and size, got {gt_u8.shape} and {pred_u8.shape}")
+    raw_u8 = None if rendered is None else _stack("rendered", rendered)
+    if raw_u8 is not None and raw_u8.shape != gt_u8.shape:
+        raise ValueError(f"rendered: expected frames of the count and size of gt {gt_u8.shape}, got {raw_u8.shape}")
     t, _, w, _ = gt_u8.shape
     if labels is not None and len(labels) != t:
         raise ValueError(f"labels: expected one caption per frame ({t}), got {len(labels)}")
@@ -131,8 +141,11 @@ def comparison_sheet(
         _caption(tiles[0], f"{_COLUMNS[0]}  {labels[i]}" if labels is not None else _COLUMNS[0])
         _caption(tiles[1], f"{_COLUMNS[1]}  {db[i]:.2f} dB")
         _caption(tiles[2], _COLUMNS[2])
+        if raw_u8 is not None:
+            tiles.append(raw_u8[i].copy())
+            _caption(tiles[3], _COLUMNS[3])
         rows.append(np.concatenate(tiles, axis=1))
-    sheet = np.concatenate([*rows, _colorbar(3 * w, w, vmax)], axis=0)
+    sheet = np.concatenate([*rows, _colorbar(len(tiles) * w, w, vmax)], axis=0)
     if path is not None:
         write_png(path, sheet)
     return sheet

@@ -1,7 +1,7 @@
 """Evaluation metrics: image quality, perceptual distance, geometry and temporal stability.
 
-* image — :func:`psnr` (optionally masked), :func:`ssim` (pytorch-msssim), :func:`on_background`
-  (white-canvas compositing of the evaluation protocol)
+* image — :func:`psnr` (optionally masked), :func:`ssim` (pytorch-msssim), :func:`silhouette_iou`,
+  :func:`on_background` (white-canvas compositing of the evaluation protocol)
 * lpips — :class:`LPIPS` and :func:`load_lpips`, from local weight files only (``(None, reason)`` otherwise)
 * geometry — :func:`chamfer_distance`, :func:`nearest_distances` (scipy KD-tree),
   :func:`points_inside` and :func:`inside_fraction` (Warp mesh winding number, CPU or CUDA)
@@ -9,7 +9,7 @@
 """
 
 from .geometry import chamfer_distance, inside_fraction, nearest_distances, points_inside
-from .image import PSNR_CAP_DB, on_background, psnr, ssim
+from .image import PSNR_CAP_DB, on_background, psnr, silhouette_iou, ssim
 from .lpips import LPIPS, LPIPSWeights, find_lpips_weights, load_lpips
 from .temporal import flicker
 
@@ -26,5 +26,6 @@ __all__ = [
     "on_background",
     "points_inside",
     "psnr",
+    "silhouette_iou",
     "ssim",
 ]

@@ -1,4 +1,5 @@
-"""Image metrics: PSNR (optionally masked), SSIM (pytorch-msssim) and white-background compositing.
+"""Image metrics: PSNR (optionally masked), SSIM (pytorch-msssim), silhouette IoU and white-background
+compositing.
 
 Images are float tensors in [0, 1], ``[B, 3, H, W]`` or ``[B, H, W, 3]`` (channels-last is detected
 when dimension 1 is not 3 and the last one is), or a single ``[3, H, W]`` / ``[H, W, 3]`` image,
@@ -93,6 +94,37 @@ def ssim(pred: torch.Tensor, target: torch.Tensor) -> torch.Tensor:
             f"pred: SSIM needs images of at least {SSIM_WINDOW}×{SSIM_WINDOW} pixels, got {list(pred.shape[-2:])}"
         )
     return _ssim(pred, target, data_range=1.0, size_average=False)
+
+
+def silhouette_iou(alpha: torch.Tensor, mask: torch.Tensor, threshold: float = 0.5) -> torch.Tensor:
+    """Intersection over union of a rendered silhouette and a ground-truth mask, ``[B]``.
+
+    The protocol's PSNR composites the prediction with the ground-truth mask, so whatever the avatar
+    draws outside the person (a translucent skirt wider than the real one, specks) never counts there;
+    this does: pixels where ``alpha > threshold`` against the mask's pixels.
+
+    Args:
+        alpha: ``[B, H, W]``, ``[B, H, W, 1]`` or ``[H, W]`` rendered opacity in [0, 1] (float).
+        mask: the ground truth, the same ``[B, H, W]`` or ``[H, W]`` (bool, or float thresholded at 0.5),
+            on ``alpha``'s device.
+        threshold: the opacity at which a pixel counts as covered, in (0, 1).
+
+    Returns:
+        ``[B]`` float IoU in [0, 1] in ``alpha``'s dtype; 1 where both silhouettes are empty.
+    """
+    _checks.tensor("alpha", alpha, _checks.FLOATS)
+    if not 0.0 < threshold < 1.0:
+        raise ValueError(f"threshold: expected a value in (0, 1), got {threshold}")
+    a = alpha[..., 0] if alpha.dim() == 4 and alpha.shape[-1] == 1 else alpha
+    if a.dim() == 2:
+        a = a[None]
+    if a.dim() != 3:
+        raise ValueError(f"alpha: expected [B, H, W], [B, H, W, 1] or [H, W], got shape {list(alpha.shape)}")
+    m = _masks(mask, *a.shape, a.device)
+    covered, person = a > threshold, (m > 0.5) if m.is_floating_point() else m.bool()
+    inter = (covered & person).flatten(1).sum(1).to(a.dtype)
+    union = (covered | person).flatten(1).sum(1).to(a.dtype)
+    return torch.where(union > 0, inter / union.clamp_min(1), torch.ones_like(inter))
 
 
 def on_background(image: torch.Tensor, mask: torch.Tensor, background: float = 1.0) -> torch.Tensor:

@@ -51,7 +51,10 @@ def test_suite_table_reuse_and_resume(bench, load_anny, tmp_path, capsys):
     assert result["machine"]["device"] == "cpu" and result["machine"]["cpu_count"] >= 1 and result["date"]
     assert result["git_commit"] is None or len(result["git_commit"].split("+")[0]) == 40
     md = (out / "quality.md").read_text()
-    header = "| subject | held-out PSNR | on the person | SSIM | LPIPS | novel-view PSNR | novel, on the person |"
+    header = (
+        "| subject | held-out PSNR | on the person | SSIM | LPIPS | silhouette IoU | novel-view PSNR "
+        "| novel, on the person |"
+    )
     assert header in md and result["command"] in md
     lines = [line for line in md.splitlines() if line.startswith("| tight |") or line.startswith("| noisy-poses |")]
     assert len(lines) == 2 and all(" — |" in line for line in lines)  # LPIPS: no local weights

@@ -59,6 +59,22 @@ def test_comparison_sheet_defaults_and_errors(gen):
         comparison_sheet(gt, gt, vmax=0.0)
     with pytest.raises(ValueError, match="gt: expected at least one"):
         comparison_sheet([], [])
+    with pytest.raises(ValueError, match="rendered: expected frames of the count and size"):
+        comparison_sheet(gt, gt, rendered=gt[:, :16])
+
+
+def test_comparison_sheet_rendered_column(gen):
+    t, h, w = 2, 40, 36
+    gt = np.zeros((t, h, w, 3), np.uint8)
+    pred = gt + 20
+    raw = np.full((t, h, w, 3), 200, np.uint8)
+    three = comparison_sheet(gt, pred, vmax=0.1)
+    four = comparison_sheet(gt, pred, vmax=0.1, rendered=raw)
+    assert four.shape == (t * h + COLORBAR_HEIGHT, 4 * w, 3)
+    assert np.array_equal(four[: t * h, : 3 * w], three[: t * h])  # the first three columns unchanged
+    below = slice(h // 2, h)  # under the caption
+    assert (four[below, 3 * w :] == 200).all() and (four[h + h // 2 : 2 * h, 3 * w :] == 200).all()
+    assert np.array_equal(four[t * h :, : 3 * w], three[t * h :])  # the colour bar stays under the errors
 
 
 def test_colorize_error_scale():

@@ -1,4 +1,4 @@
-"""PSNR and SSIM against scikit-image and hand-computed values; compositing; bad inputs."""
+"""PSNR and SSIM against scikit-image and hand-computed values; silhouette IoU; compositing; bad inputs."""
 
 from __future__ import annotations
 
@@ -8,7 +8,7 @@ import pytest
 import torch
 from skimage.metrics import peak_signal_noise_ratio, structural_similarity
 
-from monocloth_warp.metrics import PSNR_CAP_DB, on_background, psnr, ssim
+from monocloth_warp.metrics import PSNR_CAP_DB, on_background, psnr, silhouette_iou, ssim
 
 
 def _pair(gen, b=2, h=24, w=30, noise=0.1, dtype=torch.float64):
@@ -65,6 +65,34 @@ def test_ssim_is_differentiable(gen):
     pred.requires_grad_(True)
     (1 - ssim(pred, target)).sum().backward()
     assert pred.grad is not None and torch.isfinite(pred.grad).all() and pred.grad.abs().sum() > 0
+
+
+def test_silhouette_iou_by_hand(device):
+    mask = torch.zeros(2, 4, 6, dtype=torch.bool, device=device)
+    mask[:, 1:3, 1:4] = True  # 6 pixels
+    alpha = torch.zeros(2, 4, 6, 1, device=device)
+    alpha[0, 1:3, 1:4] = 0.9  # exact
+    alpha[1, 1:3, 2:6] = 0.7  # 8 pixels, 4 of them on the mask: IoU 4 / 10
+    alpha[1, 0, 0] = 0.5  # at the threshold: not covered
+    iou = silhouette_iou(alpha, mask)
+    assert iou.shape == (2,) and iou.device == device
+    assert torch.allclose(iou.cpu(), torch.tensor([1.0, 0.4]))
+    assert torch.allclose(silhouette_iou(alpha[..., 0], mask.float()), iou)  # [B, H, W] alpha, float mask
+    assert torch.allclose(silhouette_iou(alpha[1, ..., 0], mask[1]), iou[1:])  # one [H, W] image
+    assert silhouette_iou(alpha, mask, threshold=0.8)[1] == 0.0  # nothing of frame 1 above 0.8
+    empty = torch.zeros(1, 4, 6, device=device)
+    assert silhouette_iou(empty, empty.bool())[0] == 1.0  # both empty: nothing wrong
+
+
+def test_silhouette_iou_bad_inputs():
+    with pytest.raises(ValueError, match="threshold"):
+        silhouette_iou(torch.rand(1, 4, 4), torch.ones(1, 4, 4, dtype=torch.bool), threshold=1.0)
+    with pytest.raises(ValueError, match=r"alpha: expected \[B, H, W\]"):
+        silhouette_iou(torch.rand(1, 4, 4, 3), torch.ones(1, 4, 4, dtype=torch.bool))
+    with pytest.raises(ValueError, match=r"mask: expected \[1, 4, 4\]"):
+        silhouette_iou(torch.rand(1, 4, 4), torch.ones(1, 4, 5, dtype=torch.bool))
+    with pytest.raises(TypeError, match="alpha: expected dtype"):
+        silhouette_iou(torch.ones(1, 4, 4, dtype=torch.uint8), torch.ones(1, 4, 4, dtype=torch.bool))
 
 
 def test_on_background(device):

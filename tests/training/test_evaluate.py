@@ -14,7 +14,7 @@ import torch
 from monocloth_warp.avatar import render
 from monocloth_warp.avatar.drive import drive_frame, window_position
 from monocloth_warp.body.refine import PoseCorrections, PoseFitConfig
-from monocloth_warp.metrics import LPIPS, on_background, psnr
+from monocloth_warp.metrics import LPIPS, on_background, psnr, silhouette_iou
 from monocloth_warp.training.config import preset, with_overrides
 from monocloth_warp.training.evaluate import EvalConfig, evaluate, evaluation_poses, summary_table
 from monocloth_warp.training.trainer import Trainer
@@ -51,8 +51,10 @@ def test_metrics_file(fitted, tiny_subject, tmp_path):
         s = metrics[section]
         assert 10 < s["psnr_masked"] < s["psnr"] < 60 and 0 < s["ssim"] <= 1
         assert s["lpips"] is None or s["lpips"] >= 0
+        assert 0 < s["silhouette_iou"] <= 1
         rows = s["per_frame" if section == "heldout" else "per_view"]
         assert s["psnr"] == pytest.approx(sum(r["psnr"] for r in rows) / len(rows))
+        assert s["silhouette_iou"] == pytest.approx(sum(r["silhouette_iou"] for r in rows) / len(rows))
     unavailable = metrics["lpips_note"].startswith("LPIPS unavailable")
     assert (metrics["heldout"]["lpips"] is None) == unavailable
     assert metrics["fit_seconds"] == fitted.fit_seconds
@@ -65,6 +67,7 @@ def test_metrics_file(fitted, tiny_subject, tmp_path):
     assert "heldout_fitted_poses" not in metrics and metrics["notes"] == []
     table = summary_table(metrics)
     assert "held-out frames" in table and f"{metrics['heldout']['psnr']:.2f}" in table
+    assert f"{metrics['heldout']['silhouette_iou']:.4f}" in table
 
 
 def test_heldout_metric_is_the_shared_forward_pass_on_white(fitted, tiny_subject, tmp_path):
@@ -82,6 +85,8 @@ def test_heldout_metric_is_the_shared_forward_pass_on_white(fitted, tiny_subject
     pred = on_background(out.rgb, mask).clamp(0, 1)
     assert metrics["heldout"]["psnr"] == pytest.approx(float(psnr(pred, gt)), abs=1e-4)
     assert metrics["heldout"]["psnr_masked"] == pytest.approx(float(psnr(pred, gt, mask)), abs=1e-4)
+    # The silhouette is the render's own, before the compositing that the PSNR sees.
+    assert metrics["heldout"]["silhouette_iou"] == pytest.approx(float(silhouette_iou(out.alpha, mask)), abs=1e-6)
 
 
 def test_training_corrections_apply_to_training_frames_only(fitted, tiny_subject):
