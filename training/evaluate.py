@@ -238,14 +238,21 @@ class _Evaluator:
         return window_indices(frame, self.half_width, len(self.subject))
 
     def drive(
-        self, frame: int, window_pose: torch.Tensor, pose: torch.Tensor, transl: torch.Tensor, garment=None
+        self,
+        frame: int,
+        window_pose: torch.Tensor,
+        window_transl: torch.Tensor,
+        pose: torch.Tensor,
+        transl: torch.Tensor,
+        garment=None,
     ) -> DrivenFrame:
-        """``window_pose [3, J, 3, 3]`` around ``frame``; ``pose [1, J, 3, 3]``, ``transl [1, 3]`` its own;
-        ``garment [Vg, 3]`` the simulated garment at ``frame`` (an avatar with a garment mesh)."""
+        """``window_pose [3, J, 3, 3]``, ``window_transl [3, 3]`` around ``frame``; ``pose [1, J, 3, 3]``,
+        ``transl [1, 3]`` its own; ``garment [Vg, 3]`` the simulated garment at ``frame`` (an avatar with
+        a garment mesh)."""
         alpha = window_position(self.window(frame), frame)
         return drive_frame(
             self.avatar, self.body, window_pose, pose, transl, alpha, use_closim=self.config.closim,
-            features=self.features, garment=garment,
+            features=self.features, garment=garment, window_transl=window_transl,
         )  # fmt: skip
 
     def ground_truth(self, views: Views, index: list[int]) -> tuple[torch.Tensor, torch.Tensor]:
@@ -302,7 +309,12 @@ class _Evaluator:
         for frame in sorted(frames):
             window = self.window(frame)
             garment = None if track is None else track[frame]
-            yield frame, self.drive(frame, pose[window], pose[frame : frame + 1], transl[frame : frame + 1], garment)
+            yield (
+                frame,
+                self.drive(
+                    frame, pose[window], transl[window], pose[frame : frame + 1], transl[frame : frame + 1], garment
+                ),
+            )
 
     def heldout(self, frame: int, driven: DrivenFrame) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, dict]:
         """Ground truth ``[1, H, W, 3]``, mask ``[1, H, W]``, compared prediction and the record of a frame."""
@@ -361,8 +373,10 @@ class _Evaluator:
             for b, f in enumerate(frames):
                 # The window's other frames at their current values, as constants: each frame's pose is
                 # fitted to its own image only.
-                window = [p[b] if i == f else p[slot[i]].detach() if i in slot else pose[i] for i in self.window(f)]
-                driven = self.drive(f, torch.stack(window), p[b : b + 1], t[b : b + 1])
+                around = self.window(f)
+                window = [p[b] if i == f else p[slot[i]].detach() if i in slot else pose[i] for i in around]
+                moved = [t[b] if i == f else t[slot[i]].detach() if i in slot else transl[i] for i in around]
+                driven = self.drive(f, torch.stack(window), torch.stack(moved), p[b : b + 1], t[b : b + 1])
                 out = self.render(driven, views, [f])
                 target, mask = gt[row[f] : row[f] + 1], masks[row[f] : row[f] + 1, ..., None].float()
                 pred = on_background(out.rgb, mask[..., 0]) if cfg.mask_prediction else out.rgb

@@ -396,6 +396,7 @@ class Trainer:
             cloth_prob=prob,
             features=features,
             garment=None if self.track is None else self.track[t],
+            window_transl=transl_w[:3],
         )
         g, offsets, body_offsets = frame.gaussians, frame.offsets, frame.body_offsets
         bg = self.background()

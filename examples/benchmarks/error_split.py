@@ -55,7 +55,8 @@ def split(avatar, body, subject, pose, transl, frames: list[int], half: int, clo
     for f in frames:
         window = window_indices(f, half, len(subject))
         driven = drive_frame(avatar, body, pose[window], pose[f : f + 1], transl[f : f + 1],
-                             window_position(window, f), use_closim=closim, features=features)  # fmt: skip
+                             window_position(window, f), use_closim=closim, features=features,
+                             window_transl=transl[window])  # fmt: skip
         out = render(driven.gaussians, views.viewmats[f : f + 1].float(), views.Ks[f : f + 1].float(),
                      views.width, views.height, white, channels="rgb")  # fmt: skip
         mask = views.masks[f]

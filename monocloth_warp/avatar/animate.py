@@ -90,6 +90,7 @@ def drive_motion(
             hidden=hidden if carry_state else None,
             features=features,
             garment=None if track is None else track[t],
+            window_transl=transl[window],
         )
         hidden = frame.hidden
         yield frame

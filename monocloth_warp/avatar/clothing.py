@@ -317,6 +317,7 @@ def refit_attachment(
                 use_closim=use_closim,
                 features=features,
                 garment=None if track is None else track[t],
+                window_transl=motion.transl[window],
             )
             return frame.gaussians.means[cloth], frame.body_verts[0]
 

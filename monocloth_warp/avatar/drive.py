@@ -15,7 +15,7 @@ from dataclasses import dataclass
 
 import torch
 
-from monocloth_warp.cloth.closim import interpolate_offsets
+from monocloth_warp.cloth.closim import interpolate_offsets, root_motion_features
 
 from .model import GaussianAvatar
 from .render import PosedGaussians
@@ -50,6 +50,7 @@ def drive_frame(
     cloth_prob: torch.Tensor | None = None,
     features: torch.Tensor | None = None,
     garment: torch.Tensor | None = None,
+    window_transl: torch.Tensor | None = None,
 ) -> DrivenFrame:
     """Pose the avatar for one frame.
 
@@ -65,12 +66,23 @@ def drive_frame(
         garment: ``[Vg, 3]`` the avatar's garment mesh simulated to this frame
             (:func:`~monocloth_warp.avatar.garment.simulate_garment`), for an avatar with one; None
             skins the garment's rest shape instead.
+        window_transl: ``[3, 3]`` root translations at ``T−Δt, T, T+Δt``; needed when the avatar's
+            CloSim reads the root's motion (``root_motion``), ignored otherwise.
     """
     features = avatar.canonical_features() if features is None else features
     six = joint_features(body, torch.cat([window_pose, pose]))
     offsets, offset_t, new_hidden = None, None, hidden
     if use_closim and bool(avatar.cloth.any()):
-        offsets, new_hidden = avatar.cloth_offsets(six[:3], features, hidden)
+        root = None
+        if avatar.closim.config.root_motion:
+            if window_transl is None or window_transl.shape != (window_pose.shape[0], 3):
+                got = None if window_transl is None else list(window_transl.shape)
+                raise ValueError(
+                    f"window_transl: expected the window's root translations [{window_pose.shape[0]}, 3] "
+                    f"(the avatar's CloSim reads the root's motion), got {got}"
+                )
+            root = root_motion_features(window_pose[:, 0], window_transl.to(window_pose.dtype), centre=1)
+        offsets, new_hidden = avatar.cloth_offsets(six[:3], features, hidden, root)
         offset_t = interpolate_offsets(offsets, alpha)
     if use_body_offsets:
         body_offsets = avatar.body_offsets(six[3], features)

@@ -331,13 +331,19 @@ class GaussianAvatar(nn.Module):
     # ----- per-frame offsets -------------------------------------------------------------------------
 
     def cloth_offsets(
-        self, joint_6d: torch.Tensor, features: torch.Tensor | None = None, hidden: torch.Tensor | None = None
+        self,
+        joint_6d: torch.Tensor,
+        features: torch.Tensor | None = None,
+        hidden: torch.Tensor | None = None,
+        root: torch.Tensor | None = None,
     ) -> tuple[torch.Tensor, torch.Tensor]:
-        """CloSim on a pose window: ``joint_6d [T, P, 6]`` → offsets ``[T, Nc, 7]`` and the hidden state."""
+        """CloSim on a pose window: ``joint_6d [T, P, 6]`` (and, when CloSim reads it, the root's motion
+        ``root [T, 9]``, :func:`~monocloth_warp.cloth.closim.root_motion_features`) → offsets
+        ``[T, Nc, 7]`` and the hidden state."""
         features = self.canonical_features() if features is None else features
         index = self.cloth_index
         feat_pose = pose_features(joint_6d, self.t_feature_influence[index])
-        return self.closim(features[index], feat_pose, self.cloth_edges, hidden)
+        return self.closim(features[index], feat_pose, self.cloth_edges, hidden, root)
 
     def body_offsets(self, joint_6d: torch.Tensor, features: torch.Tensor) -> torch.Tensor:
         """Pose-dependent offsets of the non-cloth Gaussians for one frame ``[P, 6]`` → ``[N, 3]``."""

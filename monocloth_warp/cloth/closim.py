@@ -12,6 +12,12 @@ body joints as 6D rotations (21 × 6), each joint's block scaled by how strongly
 Gaussian (its skinning influence) so that the pose feature is local — a sleeve hears the elbow, a hem
 hears the knees — rather than one global vector that the GCN could not tell apart across nodes.
 
+The 21 joints are relative rotations: they do not see the body turn or travel, which is what swings
+a skirt (its inertia). With ``root_motion`` (this project's extension; the paper's input is the 126
+above) every frame of the window also gets the root's motion relative to the window's centre frame,
+in that frame's axes: its rotation (6D, zero at the centre) and its displacement (metres), the same
+9 numbers for every Gaussian (:func:`root_motion_features`).
+
 The GRU's hidden state is returned, so animation can carry it across consecutive windows.
 """
 
@@ -28,6 +34,7 @@ from monocloth_warp.kernels import GraphConv
 
 CANONICAL_FEATURES = 96
 POSE_FEATURES = 126  # 21 joints × 6D rotation
+ROOT_FEATURES = 9  # the root's rotation (6D) and displacement (3) relative to the window's centre frame
 OFFSET_CHANNELS = 7  # Δx (3), Δc (3), Δs (1)
 
 
@@ -40,6 +47,9 @@ class CloSimConfig:
     mlp_hidden: int = 128
     # Offsets start at zero and grow as training needs them; the last layer is scaled by this.
     init_scale: float = 1e-3
+    # Feed the root's motion over the window (ROOT_FEATURES more inputs; module docstring). Off is the
+    # paper's input, and what avatar files that predate the option hold.
+    root_motion: bool = False
 
 
 def pose_features(joint_6d: torch.Tensor, influence: torch.Tensor) -> torch.Tensor:
@@ -56,17 +66,45 @@ def pose_features(joint_6d: torch.Tensor, influence: torch.Tensor) -> torch.Tens
     return (influence[None, :, :, None] * six[:, None]).reshape(six.shape[0], influence.shape[0], -1)
 
 
+def root_motion_features(root_rotation: torch.Tensor, transl: torch.Tensor, centre: int) -> torch.Tensor:
+    """The root's motion over a pose window relative to its frame ``centre``: ``[T, 9]``.
+
+    Args:
+        root_rotation: ``[T, 3, 3]`` the root joint's rotation in each frame of the window (world axes).
+        transl: ``[T, 3]`` the root translation of each frame (metres, world axes).
+        centre: the frame the motion is measured from (1 for the window ``T−Δt, T, T+Δt``).
+
+    Returns:
+        Per frame ``t``: the 6D rotation of ``R_c⊤ R_t`` minus the identity's, and ``R_c⊤ (p_t − p_c)``;
+        zeros at the centre, and independent of the world frame's choice (a camera frame or a floor
+        frame give the same features).
+    """
+    if root_rotation.dim() != 3 or root_rotation.shape[1:] != (3, 3):
+        raise ValueError(f"root_rotation: expected shape [T, 3, 3], got {list(root_rotation.shape)}")
+    if transl.shape != (root_rotation.shape[0], 3):
+        raise ValueError(f"transl: expected shape [{root_rotation.shape[0]}, 3], got {list(transl.shape)}")
+    if not 0 <= centre < root_rotation.shape[0]:
+        raise ValueError(f"centre: expected a frame of the window in [0, {root_rotation.shape[0]}), got {centre}")
+    frame = root_rotation[centre].transpose(-1, -2)
+    rest = rotation_6d(torch.eye(3, dtype=root_rotation.dtype, device=root_rotation.device))
+    turn = rotation_6d(frame @ root_rotation) - rest
+    travel = (frame @ (transl - transl[centre]).unsqueeze(-1)).squeeze(-1)
+    return torch.cat([turn, travel], dim=-1)
+
+
 class CloSim(nn.Module):
     """GCN → GRU → MLP over the cloth Gaussians of one garment graph.
 
     Shapes: ``feat_cano [N, 96]``, ``feat_pose [T, N, 126]``, ``edges [E, 2]`` (indices into the N cloth
-    Gaussians) → offsets ``[T, N, 7]`` and the final hidden state ``[N, hidden]``.
+    Gaussians), with ``root_motion`` also ``root [T, 9]`` → offsets ``[T, N, 7]`` and the final hidden
+    state ``[N, hidden]``.
     """
 
     def __init__(self, config: CloSimConfig = CloSimConfig()) -> None:
         super().__init__()
         self.config = config
-        widths = [CANONICAL_FEATURES + POSE_FEATURES] + [config.hidden] * config.gcn_layers
+        inputs = CANONICAL_FEATURES + POSE_FEATURES + (ROOT_FEATURES if config.root_motion else 0)
+        widths = [inputs] + [config.hidden] * config.gcn_layers
         self.gcn = nn.ModuleList(GraphConv(a, b) for a, b in itertools.pairwise(widths))
         self.gru = nn.GRU(config.hidden, config.hidden, batch_first=True)
         self.mlp = nn.Sequential(
@@ -84,6 +122,7 @@ class CloSim(nn.Module):
         feat_pose: torch.Tensor,
         edges: torch.Tensor,
         hidden: torch.Tensor | None = None,
+        root: torch.Tensor | None = None,
     ) -> tuple[torch.Tensor, torch.Tensor]:
         num_frames, num_nodes = feat_pose.shape[:2]
         if feat_cano.shape != (num_nodes, CANONICAL_FEATURES):
@@ -92,10 +131,19 @@ class CloSim(nn.Module):
             )
         if feat_pose.dim() != 3 or feat_pose.shape[2] != POSE_FEATURES:
             raise ValueError(f"feat_pose: expected shape [T, N, {POSE_FEATURES}], got {list(feat_pose.shape)}")
+        if self.config.root_motion and (root is None or root.shape != (num_frames, ROOT_FEATURES)):
+            got = None if root is None else list(root.shape)
+            raise ValueError(f"root: expected the root's motion [{num_frames}, {ROOT_FEATURES}] (root_motion), "
+                             f"got {got}")  # fmt: skip
+        if not self.config.root_motion and root is not None:
+            raise ValueError("root: this CloSim was built without root_motion; expected None")
         if num_nodes == 0:
             empty = feat_pose.new_zeros((num_frames, 0, OFFSET_CHANNELS))
             return empty, feat_pose.new_zeros((0, self.config.hidden))
-        z = torch.cat([feat_cano.expand(num_frames, -1, -1), feat_pose], dim=-1)  # [T, N, 222]
+        parts = [feat_cano.expand(num_frames, -1, -1), feat_pose]
+        if root is not None:
+            parts.append(root[:, None].expand(-1, num_nodes, -1))
+        z = torch.cat(parts, dim=-1)  # [T, N, 222 (+ 9)]
         for i, layer in enumerate(self.gcn):
             z = layer(z, edges, check_values=False)
             if i < len(self.gcn) - 1:
