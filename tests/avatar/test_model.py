@@ -8,7 +8,7 @@ import torch
 from monocloth_warp.avatar import AvatarConfig, GaussianAvatar, render, template_from_body
 from monocloth_warp.avatar.io import VERSION, avatar_file, load_avatar
 from monocloth_warp.avatar.posing import rotate_quats, vertex_normals
-from monocloth_warp.cloth.closim import CloSimConfig
+from monocloth_warp.cloth.closim import CloSim, CloSimConfig
 
 SMALL = AvatarConfig(triplane_resolution=16, closim=CloSimConfig(hidden=8, mlp_hidden=8))
 
@@ -142,3 +142,32 @@ def test_drive_frame_with_cloth_and_hidden_state(anny_star, avatar):
     assert not torch.equal(again.offsets, frame.offsets)  # the recurrent state carries over
     lbs_only = drive_frame(avatar, anny_star, pose, pose[:1], torch.zeros(1, 3), 0.5, use_closim=False)
     assert lbs_only.offsets is None
+
+
+def test_drive_frame_feeds_the_roots_motion_to_closim(anny_star, template):
+    import dataclasses
+
+    from monocloth_warp.avatar.drive import drive_frame
+
+    torch.manual_seed(0)
+    closim = CloSimConfig(hidden=16, mlp_hidden=16, init_scale=1.0, root_motion=True)
+    avatar = GaussianAvatar(template, dataclasses.replace(SMALL, closim=closim))
+    avatar.set_cloth((avatar.t_verts[:, 1] > 0.0) & (avatar.t_verts[:, 1] < 0.3))
+    pose, still = anny_star.identity_pose(3), torch.zeros(3, 3)
+    with torch.no_grad():
+        base = drive_frame(avatar, anny_star, pose, pose[1:2], still[1:2], 0.5, window_transl=still)
+        # The whole window moved somewhere else: nothing moves relative to the centre frame.
+        shifted = drive_frame(avatar, anny_star, pose, pose[1:2], still[1:2], 0.5,
+                              window_transl=still + torch.tensor([0.3, 0.0, -1.0]))  # fmt: skip
+        steps = torch.tensor([[0.0, 0.0, -0.2], [0.0, 0.0, 0.0], [0.0, 0.0, 0.2]])
+        walking = drive_frame(avatar, anny_star, pose, pose[1:2], still[1:2], 0.5, window_transl=steps)
+    torch.testing.assert_close(shifted.offsets, base.offsets)
+    assert not torch.allclose(walking.offsets, base.offsets)
+    with pytest.raises(ValueError, match=r"window_transl: expected the window's root translations \[3, 3\]"):
+        drive_frame(avatar, anny_star, pose, pose[1:2], still[1:2], 0.5)
+    # The paper's input ignores the window's translations.
+    avatar.closim = CloSim(CloSimConfig(hidden=16, mlp_hidden=16))
+    with torch.no_grad():
+        a = drive_frame(avatar, anny_star, pose, pose[1:2], still[1:2], 0.5)
+        b = drive_frame(avatar, anny_star, pose, pose[1:2], still[1:2], 0.5, window_transl=torch.randn(3, 3))
+    torch.testing.assert_close(a.offsets, b.offsets)

@@ -6,7 +6,15 @@ import pytest
 import torch
 
 from monocloth_warp.body.kinematics import rotation_6d
-from monocloth_warp.cloth.closim import CloSim, CloSimConfig, interpolate_offsets, pose_features, split_offsets
+from monocloth_warp.cloth.closim import (
+    ROOT_FEATURES,
+    CloSim,
+    CloSimConfig,
+    interpolate_offsets,
+    pose_features,
+    root_motion_features,
+    split_offsets,
+)
 
 
 def ring_graph(n: int) -> torch.Tensor:
@@ -81,3 +89,58 @@ def test_sampling_strategy_interpolates_the_window_ends(gen):
     torch.testing.assert_close(interpolate_offsets(offsets, 0.25), 0.75 * offsets[0] + 0.25 * offsets[2])
     dx, dc, ds = split_offsets(offsets)
     assert dx.shape == (3, 5, 3) and dc.shape == (3, 5, 3) and ds.shape == (3, 5, 1)
+
+
+def turn_y(angle: float) -> torch.Tensor:
+    c, s = torch.cos(torch.tensor(angle)), torch.sin(torch.tensor(angle))
+    return torch.tensor([[c, 0.0, s], [0.0, 1.0, 0.0], [-s, 0.0, c]])
+
+
+def test_root_motion_by_hand_and_independent_of_the_world_frame(gen):
+    rot = torch.stack([turn_y(-0.2), turn_y(0.1), turn_y(0.5)])  # turning left through the window
+    transl = torch.tensor([[0.0, 0.0, -0.3], [0.1, 0.9, 0.0], [0.1, 0.9, 0.4]])
+    feat = root_motion_features(rot, transl, centre=1)
+    assert feat.shape == (3, ROOT_FEATURES) and torch.all(feat[1] == 0)
+    rest = rotation_6d(torch.eye(3))
+    torch.testing.assert_close(feat[2, :6], rotation_6d(turn_y(0.4)) - rest)  # 0.5 − 0.1 about y
+    torch.testing.assert_close(feat[0, :6], rotation_6d(turn_y(-0.3)) - rest)
+    torch.testing.assert_close(feat[2, 6:], turn_y(0.1).T @ torch.tensor([0.0, 0.0, 0.4]))  # in the centre's axes
+    # The same motion seen from another world frame (a camera's, say): the same features.
+    world = random_rotations(gen)
+    moved = root_motion_features(world @ rot, transl @ world.T + torch.tensor([1.0, -2.0, 3.0]), centre=1)
+    torch.testing.assert_close(moved, feat)
+    # A body standing still through the window hears nothing.
+    still = root_motion_features(rot[1].expand(3, 3, 3), transl[1].expand(3, 3), centre=1)
+    assert torch.allclose(still, torch.zeros_like(still), atol=1e-7)
+
+
+def test_root_motion_bad_inputs():
+    rot, transl = torch.eye(3).expand(3, 3, 3), torch.zeros(3, 3)
+    with pytest.raises(ValueError, match=r"root_rotation: expected shape \[T, 3, 3\]"):
+        root_motion_features(torch.eye(3), transl, 1)
+    with pytest.raises(ValueError, match=r"transl: expected shape \[3, 3\]"):
+        root_motion_features(rot, torch.zeros(2, 3), 1)
+    with pytest.raises(ValueError, match="centre"):
+        root_motion_features(rot, transl, 3)
+
+
+def test_closim_with_root_motion_hears_the_root(gen):
+    torch.manual_seed(0)
+    config = CloSimConfig(hidden=16, mlp_hidden=16, init_scale=1.0, root_motion=True)
+    model = CloSim(config)
+    assert model.gcn[0].in_features == 96 + 126 + ROOT_FEATURES
+    n = 10
+    feat_cano, feat_pose = torch.randn(n, 96, generator=gen), torch.randn(3, n, 126, generator=gen)
+    still = torch.zeros(3, ROOT_FEATURES)
+    turning = still.clone()
+    turning[0, :6], turning[2, :6] = -0.2, 0.2
+    turning.requires_grad_(True)
+    a, _ = model(feat_cano, feat_pose, ring_graph(n), root=still)
+    b, _ = model(feat_cano, feat_pose, ring_graph(n), root=turning)
+    assert a.shape == b.shape == (3, n, 7) and not torch.allclose(a, b)
+    b.square().sum().backward()
+    assert turning.grad is not None and turning.grad.abs().sum() > 0
+    with pytest.raises(ValueError, match=r"root: expected the root's motion \[3, 9\]"):
+        model(feat_cano, feat_pose, ring_graph(n))
+    with pytest.raises(ValueError, match="without root_motion"):
+        CloSim(CloSimConfig(hidden=16, mlp_hidden=16))(feat_cano, feat_pose, ring_graph(n), root=still)
