@@ -74,7 +74,7 @@ def drive_frame(
     offsets, offset_t, new_hidden = None, None, hidden
     if use_closim and bool(avatar.cloth.any()):
         root = None
-        if avatar.closim.config.root_motion:
+        if avatar.closim.config.reads_root:
             if window_transl is None or window_transl.shape != (window_pose.shape[0], 3):
                 got = None if window_transl is None else list(window_transl.shape)
                 raise ValueError(

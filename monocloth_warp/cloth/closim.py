@@ -18,6 +18,18 @@ above) every frame of the window also gets the root's motion relative to the win
 in that frame's axes: its rotation (6D, zero at the centre) and its displacement (metres), the same
 9 numbers for every Gaussian (:func:`root_motion_features`).
 
+Concatenated per Gaussian next to 96 canonical features, those inputs barely move CloSim: fitted to
+a video, or even regressed directly onto a swinging skirt's displacement, it learns a static offset
+(docs/fidelity.md). With ``motion_basis = K`` (this project's extension) CloSim adds a factorised
+term that learns the swing in a few hundred steps, as pose-corrective blend shapes do::
+
+    c_t  = W · GRU_m([root_t ‖ joints_t] over the window)          K numbers per frame, global
+    B[n] = GCN_b(feat_cano, E_cloth)[n]                            K × 3 per Gaussian, zero at start
+    Δx_t[n] += B[n]⊤ c_t
+
+``joints_t`` are the 21 joints' 6D rotations minus the identity's (not weighted per Gaussian): the
+motion code hears the whole body, the basis says how each Gaussian answers it.
+
 The GRU's hidden state is returned, so animation can carry it across consecutive windows.
 """
 
@@ -50,6 +62,22 @@ class CloSimConfig:
     # Feed the root's motion over the window (ROOT_FEATURES more inputs; module docstring). Off is the
     # paper's input, and what avatar files that predate the option hold.
     root_motion: bool = False
+    # K of the factorised motion term (module docstring); 0: none (the paper's CloSim, and avatar files
+    # that predate the option). motion_hidden: its window GRU's width.
+    motion_basis: int = 0
+    motion_hidden: int = 64
+
+    def __post_init__(self) -> None:
+        if self.motion_basis < 0 or self.motion_hidden < 1:
+            raise ValueError(
+                f"closim: expected motion_basis ≥ 0 and motion_hidden ≥ 1, got {self.motion_basis} and "
+                f"{self.motion_hidden}"
+            )
+
+    @property
+    def reads_root(self) -> bool:
+        """Whether CloSim takes the root's motion (``root_motion`` or the motion term)."""
+        return self.root_motion or self.motion_basis > 0
 
 
 def pose_features(joint_6d: torch.Tensor, influence: torch.Tensor) -> torch.Tensor:
@@ -115,6 +143,13 @@ class CloSim(nn.Module):
         with torch.no_grad():
             self.mlp[-1].weight.mul_(config.init_scale)
             self.mlp[-1].bias.zero_()
+        if config.motion_basis > 0:
+            k = config.motion_basis
+            self.motion_gru = nn.GRU(ROOT_FEATURES + POSE_FEATURES, config.motion_hidden, batch_first=True)
+            self.motion_code = nn.Linear(config.motion_hidden, k)
+            self.basis = nn.ModuleList([GraphConv(CANONICAL_FEATURES, config.hidden), GraphConv(config.hidden, 3 * k)])
+            with torch.no_grad():  # the term starts at zero, as the offsets do
+                self.basis[-1].weight.zero_()
 
     def forward(
         self,
@@ -123,7 +158,10 @@ class CloSim(nn.Module):
         edges: torch.Tensor,
         hidden: torch.Tensor | None = None,
         root: torch.Tensor | None = None,
+        joints: torch.Tensor | None = None,
     ) -> tuple[torch.Tensor, torch.Tensor]:
+        """``root [T, 9]`` when :attr:`CloSimConfig.reads_root`; ``joints [T, 126]`` (the joints' 6D
+        rotations minus the identity's) with the motion term."""
         num_frames, num_nodes = feat_pose.shape[:2]
         if feat_cano.shape != (num_nodes, CANONICAL_FEATURES):
             raise ValueError(
@@ -131,17 +169,21 @@ class CloSim(nn.Module):
             )
         if feat_pose.dim() != 3 or feat_pose.shape[2] != POSE_FEATURES:
             raise ValueError(f"feat_pose: expected shape [T, N, {POSE_FEATURES}], got {list(feat_pose.shape)}")
-        if self.config.root_motion and (root is None or root.shape != (num_frames, ROOT_FEATURES)):
+        config = self.config
+        if config.reads_root and (root is None or root.shape != (num_frames, ROOT_FEATURES)):
             got = None if root is None else list(root.shape)
-            raise ValueError(f"root: expected the root's motion [{num_frames}, {ROOT_FEATURES}] (root_motion), "
-                             f"got {got}")  # fmt: skip
-        if not self.config.root_motion and root is not None:
-            raise ValueError("root: this CloSim was built without root_motion; expected None")
+            raise ValueError(f"root: expected the root's motion [{num_frames}, {ROOT_FEATURES}] (root_motion or "
+                             f"motion_basis), got {got}")  # fmt: skip
+        if not config.reads_root and root is not None:
+            raise ValueError("root: this CloSim reads no root motion (root_motion off, no motion_basis); expected None")
+        if config.motion_basis and (joints is None or joints.shape != (num_frames, POSE_FEATURES)):
+            got = None if joints is None else list(joints.shape)
+            raise ValueError(f"joints: expected [{num_frames}, {POSE_FEATURES}] for the motion term, got {got}")
         if num_nodes == 0:
             empty = feat_pose.new_zeros((num_frames, 0, OFFSET_CHANNELS))
             return empty, feat_pose.new_zeros((0, self.config.hidden))
         parts = [feat_cano.expand(num_frames, -1, -1), feat_pose]
-        if root is not None:
+        if config.root_motion:
             parts.append(root[:, None].expand(-1, num_nodes, -1))
         z = torch.cat(parts, dim=-1)  # [T, N, 222 (+ 9)]
         for i, layer in enumerate(self.gcn):
@@ -151,7 +193,17 @@ class CloSim(nn.Module):
         h0 = None if hidden is None else hidden[None]
         out, h_last = self.gru(z.transpose(0, 1), h0)  # [N, T, hidden]
         offsets = self.mlp(out).transpose(0, 1)  # [T, N, 7]
+        if config.motion_basis:
+            offsets = torch.cat([offsets[..., :3] + self.motion(feat_cano, edges, root, joints), offsets[..., 3:]], -1)
         return offsets, h_last[0]
+
+    def motion(self, feat_cano: torch.Tensor, edges: torch.Tensor, root: torch.Tensor, joints: torch.Tensor):
+        """The factorised motion term ``[T, N, 3]`` (module docstring)."""
+        code, _ = self.motion_gru(torch.cat([root, joints], -1)[None])
+        code = self.motion_code(code[0])  # [T, K]
+        b = torch.relu(self.basis[0](feat_cano, edges, check_values=False))
+        b = self.basis[1](b, edges, check_values=False).reshape(feat_cano.shape[0], self.config.motion_basis, 3)
+        return torch.einsum("tk,nkc->tnc", code, b)
 
 
 def interpolate_offsets(offsets: torch.Tensor, alpha: torch.Tensor | float) -> torch.Tensor:

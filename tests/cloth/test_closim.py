@@ -142,5 +142,54 @@ def test_closim_with_root_motion_hears_the_root(gen):
     assert turning.grad is not None and turning.grad.abs().sum() > 0
     with pytest.raises(ValueError, match=r"root: expected the root's motion \[3, 9\]"):
         model(feat_cano, feat_pose, ring_graph(n))
-    with pytest.raises(ValueError, match="without root_motion"):
+    with pytest.raises(ValueError, match="reads no root motion"):
         CloSim(CloSimConfig(hidden=16, mlp_hidden=16))(feat_cano, feat_pose, ring_graph(n), root=still)
+
+
+def test_motion_basis_starts_at_zero_and_learns_a_swing(gen):
+    """A skirt-like swing that follows the root's turn: the motion term regresses it within a few hundred
+    steps (on a real fit's mesh and features the per-Gaussian inputs alone do not: docs/fidelity.md)."""
+    n, frames = 24, 40
+    edges = ring_graph(n)
+    feat_cano = 0.3 * torch.randn(n, 96, generator=gen)
+    turn = 0.3 * torch.randn(frames, 3, 9, generator=gen)  # the root's motion in each window
+    response = 0.05 * torch.randn(n, 3, generator=gen)  # how each Gaussian swings with the turn
+
+    def target(root):
+        return root[:, None, :1] * response[None]  # [3, n, 3]
+
+    def fit(config):
+        torch.manual_seed(0)
+        model = CloSim(config)
+        optimizer = torch.optim.Adam(model.parameters(), lr=3e-3)
+        zeros = torch.zeros(3, n, 126)
+        for step in range(300):
+            root = turn[step % frames]
+            out, _ = model(feat_cano, zeros, edges, root=root, joints=torch.zeros(3, 126))
+            loss = (out[..., :3] - target(root)).square().mean()
+            optimizer.zero_grad()
+            loss.backward()
+            optimizer.step()
+        with torch.no_grad():
+            err = sum(float((model(feat_cano, zeros, edges, root=r, joints=torch.zeros(3, 126))[0][..., :3]
+                             - target(r)).square().sum()) for r in turn)  # fmt: skip
+        return 1.0 - err / sum(float(target(r).square().sum()) for r in turn)
+
+    small = dict(hidden=32, mlp_hidden=32, motion_hidden=16)
+    fresh = CloSim(CloSimConfig(**small, motion_basis=4))
+    out, _ = fresh(feat_cano, torch.zeros(3, n, 126), edges, root=turn[0], joints=torch.zeros(3, 126))
+    plain, _ = fresh(feat_cano, torch.zeros(3, n, 126), edges, root=turn[1], joints=torch.zeros(3, 126))
+    torch.testing.assert_close(out, plain)  # the term is zero at the start: the root's motion changes nothing
+    assert fit(CloSimConfig(**small, motion_basis=4)) > 0.6
+
+
+def test_motion_basis_inputs_and_config():
+    model = CloSim(CloSimConfig(hidden=8, mlp_hidden=8, motion_basis=2, motion_hidden=4))
+    assert model.config.reads_root and not model.config.root_motion
+    cano, pose, edges = torch.zeros(5, 96), torch.zeros(3, 5, 126), ring_graph(5)
+    with pytest.raises(ValueError, match=r"root: expected the root's motion \[3, 9\]"):
+        model(cano, pose, edges, joints=torch.zeros(3, 126))
+    with pytest.raises(ValueError, match=r"joints: expected \[3, 126\]"):
+        model(cano, pose, edges, root=torch.zeros(3, 9))
+    with pytest.raises(ValueError, match="motion_basis ≥ 0"):
+        CloSimConfig(motion_basis=-1)
