@@ -112,6 +112,24 @@ def test_avatar_file_round_trip(tmp_path, avatar):
     assert loaded.config == avatar.config
 
 
+def test_avatar_file_round_trip_with_the_closim_extensions(tmp_path, template):
+    import dataclasses
+
+    closim = CloSimConfig(hidden=8, mlp_hidden=8, root_motion=True, motion_basis=3, motion_hidden=4)
+    avatar = GaussianAvatar(template, dataclasses.replace(SMALL, closim=closim))
+    path = tmp_path / "a.pt"
+    torch.save(avatar_file(avatar, "anny", {}, {"name": "x", "fps": 30.0}), path)
+    loaded, _ = load_avatar(path)
+    assert loaded.config.closim == closim
+    for (k, a), (_, b) in zip(avatar.state_dict().items(), loaded.state_dict().items(), strict=True):
+        assert torch.equal(a, b), k
+    # A file written before the options holds no such keys: the paper's CloSim.
+    data = torch.load(path, weights_only=False)
+    for key in ("root_motion", "motion_basis", "motion_hidden"):
+        del data["config"]["closim"][key]
+    assert CloSimConfig(**data["config"]["closim"]) == CloSimConfig(hidden=8, mlp_hidden=8)
+
+
 def test_avatar_file_errors(tmp_path, avatar):
     with pytest.raises(FileNotFoundError, match="no such avatar file"):
         load_avatar(tmp_path / "missing.pt")
