@@ -25,14 +25,14 @@ def sheet_keys(test: list[int], novel: Views | None, num_frames: int, num_novel:
 
 def write_figures(
     out_dir: Path,
-    kept: dict[tuple[str, int], tuple[torch.Tensor, ...]],
+    kept: dict[tuple[str, int], tuple[torch.Tensor, torch.Tensor, torch.Tensor]],
     keys: list[tuple[str, int]],
     subject: Subject,
     history: Sequence[dict[str, float]] | None,
     metrics: dict[str, Any],
     log: Callable[[str], None],
 ) -> None:
-    """The contact sheet of the ``kept`` (ground truth, prediction[, render before the mask's compositing])
+    """The contact sheet of the ``kept`` (ground truth, prediction, render before the mask's compositing)
     ``[H, W, 3]`` images in the order of ``keys`` and, when there is a history, the training curves with
     the validation PSNR of held-back training frames where it was logged and the held-out PSNR (over the
     person's pixels, as the trainer logs it) at the step whose state was evaluated (the last, or the one
@@ -45,9 +45,8 @@ def write_figures(
     # Rows of one sheet share a size: novel views of another size than the frames are left out.
     rows = [r for r in rows if r[0][0].shape == rows[0][0][0].shape]
     if rows:
-        raw = [r[0][2] for r in rows] if all(len(r[0]) > 2 for r in rows) else None
         comparison_sheet([r[0][0] for r in rows], [r[0][1] for r in rows], labels=[r[1] for r in rows],
-                         rendered=raw, path=out_dir / SHEET_FILE)  # fmt: skip
+                         rendered=[r[0][2] for r in rows], path=out_dir / SHEET_FILE)  # fmt: skip
         metrics["figures"] = {"comparison": SHEET_FILE}
     steps = [row for row in history or () if "step" in row and "total" in row]
     if steps:

@@ -15,8 +15,7 @@ from dataclasses import dataclass, field
 import torch
 from torch import nn
 
-from monocloth_warp.body.kinematics import rotation_6d
-from monocloth_warp.cloth.closim import CloSim, CloSimConfig, pose_features, split_offsets
+from monocloth_warp.cloth.closim import CloSim, CloSimConfig, from_rest, pose_features, split_offsets
 from monocloth_warp.kernels import edges_from_faces
 
 from .garment import garment_means, surface_rotations
@@ -344,10 +343,7 @@ class GaussianAvatar(nn.Module):
         features = self.canonical_features() if features is None else features
         index = self.cloth_index
         feat_pose = pose_features(joint_6d, self.t_feature_influence[index])
-        joints = None
-        if self.closim.config.motion_basis:
-            rest = rotation_6d(torch.eye(3, dtype=joint_6d.dtype, device=joint_6d.device))
-            joints = (joint_6d - rest).reshape(joint_6d.shape[0], -1)
+        joints = from_rest(joint_6d).reshape(joint_6d.shape[0], -1) if self.closim.config.motion_basis else None
         return self.closim(features[index], feat_pose, self.cloth_edges, hidden, root, joints)
 
     def body_offsets(self, joint_6d: torch.Tensor, features: torch.Tensor) -> torch.Tensor:

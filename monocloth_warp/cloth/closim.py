@@ -80,6 +80,11 @@ class CloSimConfig:
         return self.root_motion or self.motion_basis > 0
 
 
+def from_rest(six: torch.Tensor) -> torch.Tensor:
+    """6D rotations ``[..., 6]`` minus the identity's, so that the rest pose gives zero features."""
+    return six - rotation_6d(torch.eye(3, dtype=six.dtype, device=six.device))
+
+
 def pose_features(joint_6d: torch.Tensor, influence: torch.Tensor) -> torch.Tensor:
     """Per-Gaussian pose features ``[T, N, 6·P]`` from joint rotations and per-Gaussian joint influence.
 
@@ -88,9 +93,7 @@ def pose_features(joint_6d: torch.Tensor, influence: torch.Tensor) -> torch.Tens
             :meth:`monocloth_warp.body.BodyModel.pose_feature` returns them (reshaped).
         influence: ``[N, P]`` non-negative influence of each joint on each Gaussian (rows sum to ≤ 1).
     """
-    # The rest pose has identity rotations; subtract their 6D vector so it gives zero features.
-    rest = rotation_6d(torch.eye(3, dtype=joint_6d.dtype, device=joint_6d.device))
-    six = joint_6d - rest
+    six = from_rest(joint_6d)
     return (influence[None, :, :, None] * six[:, None]).reshape(six.shape[0], influence.shape[0], -1)
 
 
@@ -114,8 +117,7 @@ def root_motion_features(root_rotation: torch.Tensor, transl: torch.Tensor, cent
     if not 0 <= centre < root_rotation.shape[0]:
         raise ValueError(f"centre: expected a frame of the window in [0, {root_rotation.shape[0]}), got {centre}")
     frame = root_rotation[centre].transpose(-1, -2)
-    rest = rotation_6d(torch.eye(3, dtype=root_rotation.dtype, device=root_rotation.device))
-    turn = rotation_6d(frame @ root_rotation) - rest
+    turn = from_rest(rotation_6d(frame @ root_rotation))
     travel = (frame @ (transl - transl[centre]).unsqueeze(-1)).squeeze(-1)
     return torch.cat([turn, travel], dim=-1)
 
