@@ -99,8 +99,8 @@ class ModelConfig:
     upsampled: bool = True  # one Gaussian per vertex of the upsampled template (else the base mesh)
     avatar: AvatarConfig = field(default_factory=AvatarConfig)
     # How the cloth Gaussians are skinned once the cloth set is fixed: "body" (the body's weights),
-    # "hips" (leg bones handed to the pelvis: skirts, dresses) or "auto" (hips when the subject's
-    # metadata names a dress or skirt); see monocloth_warp.avatar.rigging.
+    # "hips" (leg bones handed to the pelvis: skirts, dresses) or "auto" (hips when the video's cloth
+    # labels span the gap between the thighs, as a skirt or dress does); see monocloth_warp.avatar.rigging.
     cloth_skinning: str = "auto"
     # Where the cloth Gaussians live once the cloth set is fixed: on a garment mesh of their own,
     # simulated along the motion (loose garments), or on the body template (see avatar.garment).

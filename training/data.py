@@ -12,6 +12,7 @@ from dataclasses import dataclass
 import roma
 import torch
 
+from monocloth_warp.avatar.rigging import LegGapEvidence, leg_gap_evidence
 from monocloth_warp.body.motion import smooth_poses
 from monocloth_warp.data import Subject
 from monocloth_warp.errors import UserError
@@ -191,3 +192,25 @@ class FitData:
         """Frame ``index``'s image composited on ``background [3]``: ``[1, H, W, 3]``."""
         m = self.masks[index]
         return (self.images[index] * m + background * (1 - m))[None]
+
+
+def video_leg_gap(data: FitData, body) -> LegGapEvidence:
+    """:func:`~monocloth_warp.avatar.rigging.leg_gap_evidence` over a fit's training frames: the stored
+    poses, the cameras and the cloth labels (what a real video gives; nothing of a synthetic
+    subject's record of its garment)."""
+    frames = data.train
+    if len(frames) == 0:
+        return LegGapEvidence(points=0, covered=0, frames=0)
+    with torch.no_grad():
+        pose, transl = data.pose[frames], data.transl[frames]
+        verts = torch.cat([body(pose[i : i + 32], transl=transl[i : i + 32], check_values=False).verts
+                           for i in range(0, len(frames), 32)])  # fmt: skip
+        bones = [body.data.bone(n) for n in ("left_hip", "right_hip", "left_knee", "right_knee")]
+        legs = body.joints(pose, transl=transl)[:, bones]
+        view = data.viewmats[frames].to(verts.dtype)
+
+        def camera(x: torch.Tensor) -> torch.Tensor:
+            return x @ view[:, :3, :3].transpose(1, 2) + view[:, None, :3, 3]
+
+        return leg_gap_evidence(camera(verts), camera(legs), data.Ks[frames].to(verts.dtype),
+                                data.cloth_masks[frames, ..., 0] > 0.5)  # fmt: skip

@@ -64,7 +64,7 @@ from .checkpoint import (
     write_json_atomic,
 )
 from .config import FitConfig, OptimConfig, from_json, to_json
-from .data import FitData, body_poses
+from .data import FitData, body_poses, video_leg_gap
 from .decompose import refine_cloth_set
 from .densify import Densifier
 from .evaluate import evaluation_poses, validation_psnr
@@ -152,8 +152,11 @@ class Trainer:
         self.data.train = self.data.train[~torch.isin(self.data.train, held)]
         template = template_from_body(body, upsampled=config.model.upsampled)
         self.avatar = GaussianAvatar(template, config.model.avatar).to(self.device)
-        self.cloth_skinning = resolve_cloth_skinning(config.model.cloth_skinning, subject.metadata)
-        self.cloth_layer = resolve_cloth_layer(config.model.garment.layer, subject.metadata)
+        self.leg_gap = None  # what the video shows between the legs, read when a choice is "auto"
+        if "auto" in (config.model.cloth_skinning, config.model.garment.layer):
+            self.leg_gap = video_leg_gap(self.data, self.body)
+        self.cloth_skinning = resolve_cloth_skinning(config.model.cloth_skinning, self.leg_gap)
+        self.cloth_layer = resolve_cloth_layer(config.model.garment.layer, self.leg_gap)
         self.densifier = None
         if config.optim.densify.enabled:
             if self.cloth_layer == "garment":
@@ -560,7 +563,10 @@ class Trainer:
             prob, av.t_edges, av.t_faces, protected, threshold=self.config.model.avatar.cloth_threshold
         )
         if self.cloth_layer == "garment" and bool(cloth.any()) and self.attach_garment(cloth):
-            self.log(f"cloth set fixed at step {self.step}: a garment mesh of {int(av.cloth.sum())} Gaussians")
+            self.log(
+                f"cloth set fixed at step {self.step}: a garment mesh of {int(av.cloth.sum())} Gaussians"
+                + (f"; auto: {self.leg_gap.describe()}" if self.config.model.garment.layer == "auto" else "")
+            )
             return
         if self.cloth_skinning == "hips":
             legs, root = leg_bones(self.body)
@@ -570,6 +576,7 @@ class Trainer:
         self.log(
             f"cloth set fixed at step {self.step}: {int(cloth.sum())} of {av.num_gaussians} Gaussians"
             + (", hanging from the hips (cloth_skinning 'hips')" if self.cloth_skinning == "hips" else "")
+            + (f"; auto: {self.leg_gap.describe()}" if self.config.model.cloth_skinning == "auto" else "")
         )
 
     def attach_garment(self, cloth: torch.Tensor) -> bool:

@@ -37,7 +37,7 @@ from monocloth_warp.cloth.garments import make_hanging
 from monocloth_warp.cloth.wearing import build_pose, garment_body, simulate, torso_weights
 from monocloth_warp.kernels import rasterize_gaussians, skin_points
 
-from .rigging import hip_skinning, leg_bones, loose_garment
+from .rigging import LegGapEvidence, hip_skinning, leg_bones
 from .transfer import vertex_frames
 
 CLOTH_LAYERS = ("auto", "garment", "template")
@@ -53,8 +53,8 @@ class GarmentConfig:
     Attributes:
         layer: ``"garment"`` (cloth Gaussians on a simulated garment mesh), ``"template"`` (on the
             body template, skinned; the default, which measures better held-out PSNR on the default
-            subject, see the README) or ``"auto"``: ``garment`` when the subject's metadata names a
-            dress or skirt, as :func:`~monocloth_warp.avatar.rigging.resolve_cloth_skinning` decides.
+            subject, see the README) or ``"auto"``: ``garment`` when the video shows a skirt or dress
+            (cloth between the thighs, :func:`~monocloth_warp.avatar.rigging.leg_gap_evidence`).
         spacing: target edge length of the garment mesh, metres (one cloth Gaussian per vertex).
         ease: clearance of the bodice or waistband from the body, metres.
         hem_shifts: candidate hems, metres below (negative: above) the lowest cloth Gaussian.
@@ -103,13 +103,16 @@ class GarmentConfig:
             raise ValueError(f"model.garment.settle_seconds: expected seconds in [0, 10], got {self.settle_seconds!r}")
 
 
-def resolve_cloth_layer(choice: str, metadata) -> str:
-    """``"garment"`` or ``"template"`` for a :attr:`GarmentConfig.layer` choice and a subject's metadata."""
+def resolve_cloth_layer(choice: str, evidence: LegGapEvidence | None = None) -> str:
+    """``"garment"`` or ``"template"`` for a :attr:`GarmentConfig.layer` choice; ``"auto"`` needs the
+    video's :class:`~monocloth_warp.avatar.rigging.LegGapEvidence` (a skirt or dress gets a garment)."""
     if choice not in CLOTH_LAYERS:
         raise ValueError(f"model.garment.layer: expected one of {CLOTH_LAYERS}, got {choice!r}")
     if choice != "auto":
         return choice
-    return "garment" if loose_garment(metadata) else "template"
+    if evidence is None:
+        raise ValueError("model.garment.layer 'auto': needs the video's leg-gap evidence (leg_gap_evidence)")
+    return "garment" if evidence.loose else "template"
 
 
 @dataclass(frozen=True, eq=False)

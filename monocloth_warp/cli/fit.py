@@ -79,7 +79,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         "--cloth-skinning",
         choices=CLOTH_SKINNING,
         help="body: cloth follows the body's skinning; hips: a skirt or dress hangs from the pelvis; auto "
-        "(default): hips when the subject's metadata names a dress or skirt",
+        "(default): hips when the video's cloth labels span the gap between the thighs (a skirt or dress)",
     )
     for name in ABLATIONS:
         p.add_argument(f"--{name.replace('_', '-')}", action="store_true", help=f"ablation: {name.replace('_', ' ')}")

@@ -22,6 +22,7 @@ from monocloth_warp.avatar.garment import (
     surface_rotations,
 )
 from monocloth_warp.avatar.io import avatar_file, load_avatar, save_avatar
+from monocloth_warp.avatar.rigging import LegGapEvidence
 from monocloth_warp.body import builtin_motion
 from monocloth_warp.cloth.closim import CloSimConfig
 from monocloth_warp.cloth.garments import make_hanging
@@ -109,14 +110,16 @@ def test_config_is_validated():
     assert GarmentConfig(hem_shifts=[0, 0.1]).hem_shifts == (0.0, 0.1)
 
 
-def test_cloth_layer_follows_the_subject():
-    assert resolve_cloth_layer("auto", {"garment": {"name": "dress"}}) == "garment"
-    assert resolve_cloth_layer("auto", {"garment": {"name": "skirt"}}) == "garment"
-    assert resolve_cloth_layer("auto", {"garment": {"name": "trousers"}}) == "template"
-    assert resolve_cloth_layer("auto", {}) == "template"
-    assert resolve_cloth_layer("garment", {}) == "garment"
+def test_cloth_layer_follows_the_video():
+    assert resolve_cloth_layer("auto", LegGapEvidence(40, 36, 9)) == "garment"
+    assert resolve_cloth_layer("auto", LegGapEvidence(40, 0, 9)) == "template"
+    assert resolve_cloth_layer("auto", LegGapEvidence(0, 0, 0)) == "template"
+    assert resolve_cloth_layer("garment") == "garment"
+    assert resolve_cloth_layer("template", LegGapEvidence(9, 9, 9)) == "template"
     with pytest.raises(ValueError, match="layer"):
-        resolve_cloth_layer("mesh", {})
+        resolve_cloth_layer("mesh")
+    with pytest.raises(ValueError, match="leg-gap evidence"):
+        resolve_cloth_layer("auto")
 
 
 def test_the_fit_recovers_length_and_flare_from_silhouettes(fitted):

@@ -17,6 +17,7 @@ from monocloth_warp.data.anny_appearance import anny_appearance
 from monocloth_warp.data.default_subject import subject_preset
 from monocloth_warp.data.dressing import fabric_texture, skin_texture
 from monocloth_warp.data.outfit import OUTFIT_LABELS, paint_outfit
+from monocloth_warp.training.data import FitData, video_leg_gap
 
 SMALL = {"width": 48, "height": 48, "frames": 4, "texture_size": 256, "supersample": 1, "novel_views": 1}
 TIGHT = dataclasses.replace(subject_preset("tight"), **SMALL, test_fraction=0.25)
@@ -107,11 +108,11 @@ def test_tight_subject_has_garment_labels_where_the_clothes_are(tight):
         assert (~on_shirt & ~on_trousers)[labels == BODY].mean() > 0.8
 
 
-def test_tight_metadata_keeps_the_body_skinning(tight):
-    garment = tight.metadata["garment"]
-    assert garment["name"] == "tshirt_trousers" and "dress" not in garment["name"] and "skirt" not in garment["name"]
-    assert resolve_cloth_skinning("auto", tight.metadata) == "body"
-    assert resolve_cloth_skinning("auto", {"garment": {"name": subject_preset("skirt").garment}}) == "hips"
+def test_tight_trousers_keep_the_body_skinning(tight, body):
+    assert tight.metadata["garment"]["name"] == "tshirt_trousers"  # the record, read here only to check
+    data = FitData.from_subject(tight, body, torch.device("cpu"))
+    evidence = video_leg_gap(data, body)  # what the fit reads: the video's labels between the legs
+    assert resolve_cloth_skinning("auto", evidence) == "body" and evidence.covered <= 0.2 * evidence.points
     config = tight.metadata["default_subject"]["config"]
     assert config["shadow_samples"] == 0 and config["ambient"] == TIGHT.ambient
 

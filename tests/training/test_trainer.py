@@ -230,12 +230,26 @@ def test_hips_cloth_skinning_rigs_the_garment_saves_and_resumes(tiny_subject, an
         torch.testing.assert_close(a, b, rtol=0, atol=0, msg=lambda m, k=k: f"{k}: {m}")
 
 
-def test_cloth_skinning_auto_follows_the_subject(tiny_subject, anny_star, tmp_path):
-    assert Trainer(tiny_config(), tiny_subject, anny_star, {}, tmp_path / "a", log=lambda s: None).cloth_skinning == (
-        "body"
-    )
+def test_cloth_skinning_auto_reads_the_video_not_the_record(tiny_subject, anny_star, tmp_path):
+    def trainer(subject, name):
+        return Trainer(tiny_config(), subject, anny_star, {}, tmp_path / name, log=lambda s: None)
+
+    # The tiny subject's shirt leaves the legs bare: the space between them is background.
+    plain = trainer(tiny_subject, "a")
+    assert plain.cloth_skinning == "body" and plain.leg_gap.points >= plain.leg_gap.min_points
+    assert plain.leg_gap.covered == 0
+    # A synthetic subject's record of its garment is ground truth: a fit never reads it.
     dressed = dataclasses.replace(tiny_subject, metadata={**tiny_subject.metadata, "garment": {"name": "dress"}})
-    assert Trainer(tiny_config(), dressed, anny_star, {}, tmp_path / "b", log=lambda s: None).cloth_skinning == "hips"
+    assert trainer(dressed, "b").cloth_skinning == "body"
+    # Cloth labels over the gap between the legs (a skirt's) give the hips' skinning.
+    frames = tiny_subject.frames
+    cloth = tiny_subject.label_map[tiny_subject.cloth_classes[0]]
+    skirted = dataclasses.replace(
+        tiny_subject, frames=dataclasses.replace(frames, labels=torch.full_like(frames.labels, cloth))
+    )
+    t = trainer(skirted, "c")
+    assert t.cloth_skinning == "hips" and t.leg_gap.covered == t.leg_gap.points
+    assert trainer(skirted, "d").leg_gap == t.leg_gap  # deterministic
     with pytest.raises(ValueError, match=r"model\.cloth_skinning"):
         tiny_config(**{"model.cloth_skinning": "legs"})
 
