@@ -317,7 +317,7 @@ prior_study() {  # the with/without-prior study (study_prior.py) on the staged c
     # one tarball (the device tool brings back only a few files per call): the tables, the
     # pretraining log, every arm's metrics, log and comparison image
     (cd /tmp/mcw_prior_study && find . \( -name metrics.json -o -name result.json -o -name 'prior_study.*' \
-        -o -name log.jsonl -o -name comparison.png \) | tar cf "$OUT/prior_study.tar" -T -)
+        -o -name log.jsonl -o -name comparison.png -o -path ./prior/prior.pt \) | tar cf "$OUT/prior_study.tar" -T -)
 }
 
 while [ $# -gt 0 ]; do

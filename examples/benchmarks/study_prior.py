@@ -9,7 +9,9 @@
    ``scratch`` (no prior, ``--steps``), ``prior`` (fine-tuned, ``--steps``), ``prior-frozen``
    (``--freeze-prior``, ``--steps``), and ``scratch-equal-time``: no prior, as many steps as the
    time of the prior arm's fit plus this subject's share of the pretraining's time buys
-   (pretraining seconds / corpus size + the prior fit's seconds, at the scratch fit's seconds per step).
+   (pretraining seconds / corpus size + the prior fit's seconds, at the scratch fit's seconds per step);
+   and ``prior-half`` / ``scratch-half``: fine-tuned from the prior and from scratch in half the steps
+   (does the prior reach the from-scratch PSNR in half the steps?). ``--arms`` picks a subset.
 3. A table of held-out PSNR (whole image and on the person) per subject and arm, with the mean gain,
    goes to ``OUT/prior_study.md`` and ``OUT/prior_study.json``.
 
@@ -69,26 +71,36 @@ def metrics(run_dir: Path) -> dict:
             "fit_seconds": doc.get("fit_seconds")}  # fmt: skip
 
 
+ARMS = ("scratch", "scratch-equal-time", "prior", "prior-frozen", "prior-half", "scratch-half")
+
+
 def study_subject(args, name: str, prior: Path, pretrain_seconds: float) -> dict:
-    """The four arms of one suite subject (each skipped when finished); its row, also in OUT/NAME/result.json."""
+    """The arms of one suite subject (each skipped when finished); its row, also in OUT/NAME/result.json."""
     out = args.out
     subject = run(cli("synth", "--preset", name, "--device", args.device, "-q"))
     common = ["--preset", args.preset, "--device", args.device, *args.fit_args.split(), "--steps"]
-    arms = {
-        "scratch": [],
-        "prior": ["--prior", str(prior)],
-        "prior-frozen": ["--prior", str(prior), "--freeze-prior"],
+    half = str(max(1, args.steps // 2))
+    plain = {
+        "scratch": [str(args.steps)],
+        "prior": [str(args.steps), "--prior", str(prior)],
+        "prior-frozen": [str(args.steps), "--prior", str(prior), "--freeze-prior"],
+        "prior-half": [half, "--prior", str(prior)],
+        "scratch-half": [half],
     }
-    for arm, extra in arms.items():
-        fit_unless_finished(out / name / arm, [subject, *common, str(args.steps), *extra], resume=True, quiet=True,
+    chosen = [a for a in plain if a in args.arms]
+    if "scratch-equal-time" in args.arms:  # it is priced from the scratch and prior fits
+        chosen = list(dict.fromkeys(["scratch", "prior", *chosen]))
+    for arm in chosen:
+        fit_unless_finished(out / name / arm, [subject, *common, *plain[arm]], resume=True, quiet=True,
                             label=f"{name} {arm}")  # fmt: skip
-    result = {arm: metrics(out / name / arm) for arm in arms}
-    per_step = result["scratch"]["fit_seconds"] / args.steps
-    budget = pretrain_seconds / args.corpus_size + result["prior"]["fit_seconds"]
-    equal_steps = max(args.steps, round(budget / per_step))
-    fit_unless_finished(out / name / "scratch-equal-time", [subject, *common, str(equal_steps)], resume=True,
-                        quiet=True, label=f"{name} equal-time")  # fmt: skip
-    result["scratch-equal-time"] = metrics(out / name / "scratch-equal-time") | {"steps": equal_steps}
+    result = {arm: metrics(out / name / arm) for arm in chosen}
+    if "scratch-equal-time" in args.arms:
+        per_step = result["scratch"]["fit_seconds"] / args.steps
+        budget = pretrain_seconds / args.corpus_size + result["prior"]["fit_seconds"]
+        equal_steps = max(args.steps, round(budget / per_step))
+        fit_unless_finished(out / name / "scratch-equal-time", [subject, *common, str(equal_steps)], resume=True,
+                            quiet=True, label=f"{name} equal-time")  # fmt: skip
+        result["scratch-equal-time"] = metrics(out / name / "scratch-equal-time") | {"steps": equal_steps}
     row = {"subject": name, **result}
     atomic_write_bytes(out / name / "result.json", json.dumps(row, indent=1).encode())
     return row
@@ -109,7 +121,11 @@ def main() -> None:
     parser.add_argument("--jobs", type=int, default=1, help="suite subjects fitted at once (processes)")
     parser.add_argument("--procs", type=int, default=1, help="pretraining processes (torchrun)")
     parser.add_argument("--device", default="cpu", help="of the synthesis, the pretraining and the fits")
+    parser.add_argument("--arms", default=",".join(ARMS), help=f"arms to fit (default all: {','.join(ARMS)})")
     args = parser.parse_args()
+    args.arms = tuple(a for a in args.arms.split(",") if a)
+    if not args.arms or set(args.arms) - set(ARMS):
+        parser.error(f"--arms: expected names from {', '.join(ARMS)}, got {','.join(args.arms)!r}")
     out = args.out
     prior = out / "prior"
     if args.corpus is None:
@@ -139,7 +155,7 @@ def main() -> None:
         rows = [json.loads((out / name / "result.json").read_text()) for name in names]
     else:
         rows = [study_subject(args, name, prior, pretrain_seconds) for name in names]
-    arms = ("scratch", "scratch-equal-time", "prior", "prior-frozen")
+    arms = [a for a in ARMS if all(a in r for r in rows)]
     lines = [f"# Prior study ({datetime.date.today()}, {args.device}, corpus {args.corpus_size}, "
              f"pretraining {args.pretrain_steps} steps in {pretrain_seconds:.0f} s)", "",
              "`" + " ".join(sys.argv) + "`", "", "held-out PSNR, whole image / on the person (dB); fit seconds", "",
@@ -147,9 +163,15 @@ def main() -> None:
     for row in rows:
         cells = [f"{row[a]['psnr']:.2f} / {row[a]['psnr_person']:.2f} ({row[a]['fit_seconds']:.0f} s)" for a in arms]
         lines.append(f"| {row['subject']} | " + " | ".join(cells) + " |")
-    for arm in arms[1:]:
-        gain = sum(r[arm]["psnr_person"] - r["scratch"]["psnr_person"] for r in rows) / len(rows)
-        lines.append(f"\nmean gain on the person of {arm} over scratch: {gain:+.2f} dB")
+    for arm in arms:
+        base = "scratch" if not arm.endswith("half") else "scratch-half"
+        if arm == base or base not in arms:
+            continue
+        gain = sum(r[arm]["psnr_person"] - r[base]["psnr_person"] for r in rows) / len(rows)
+        lines.append(f"\nmean gain on the person of {arm} over {base}: {gain:+.2f} dB")
+    if "prior-half" in arms and "scratch" in arms:
+        gain = sum(r["prior-half"]["psnr_person"] - r["scratch"]["psnr_person"] for r in rows) / len(rows)
+        lines.append(f"\nmean gain on the person of prior-half over scratch (twice its steps): {gain:+.2f} dB")
     os.makedirs(out, exist_ok=True)
     atomic_write_bytes(out / "prior_study.md", ("\n".join(lines) + "\n").encode())
     doc = {"args": vars(args) | {"out": str(out)}, "pretrain_seconds": pretrain_seconds, "rows": rows}
