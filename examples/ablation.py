@@ -13,6 +13,9 @@ Each variant is one ``monocloth fit`` run with an ablation flag, in its own fold
     densify       with densification and pruning, every 100 steps from 100 to 500, at most +25 % (ours;
                   off in the presets)
     selection     with model selection on 6 held-back training frames (ours; off in the presets)
+    prior         with the Stage-1 prior of ``--prior DIR`` (``monocloth pretrain``), fine-tuned: the
+                  paper's "w/o pretraining" row seen from the other side (the presets fit from scratch);
+                  run only when ``--prior`` is given
 
 and the table compares their held-out-frame and novel-view metrics (white background, the paper's
 protocol), the cloth geometry error and the fit time. The table goes to ``ablation.md`` and
@@ -23,6 +26,7 @@ not refitted; an interrupted one continues from its newest checkpoint.
     python examples/ablation.py --preset fast --out runs/ablation-fast
     python examples/ablation.py path/to/subject --device cuda --preset paper --out runs/ablation-paper
     python examples/ablation.py --full-from runs/default     # reuse a finished full run
+    python examples/ablation.py --prior runs/prior           # adds the row with the Stage-1 prior
 
 Extra ``monocloth fit`` options go after ``--``, e.g. ``-- --set optim.steps=600``.
 """
@@ -57,6 +61,7 @@ VARIANTS = {
     ),
     "selection": ("with model selection", ["--set", "optim.validation_frames=6"]),
     "no_pose_smoothing": ("w/o pose smoothing (the stored poses as they are)", ["--set", "data.pose_smoothing=0"]),
+    "prior": ("with Stage-1 pretraining (--prior, fine-tuned)", []),  # + --prior DIR (run_variant)
 }
 COLUMNS = [
     Column("PSNR ↑", ("heldout", "psnr"), ".2f", True),
@@ -87,10 +92,10 @@ def parse(argv: list[str]) -> tuple[argparse.Namespace, list[str]]:
     p.add_argument(
         "--variants",
         nargs="+",
-        default=list(VARIANTS),
         choices=list(VARIANTS),
-        help="which runs (default: all)",
+        help="which runs (default: all; prior only with --prior)",
     )
+    p.add_argument("--prior", type=Path, help="a Stage-1 prior folder (monocloth pretrain) for the prior variant")
     p.add_argument(
         "--seeds",
         nargs="+",
@@ -102,7 +107,12 @@ def parse(argv: list[str]) -> tuple[argparse.Namespace, list[str]]:
     p.add_argument("--full-from", type=Path, help="a finished full run to reuse as seed 0 (its folder is copied)")
     p.add_argument("--table-only", action="store_true", help="only tabulate the runs already finished")
     p.add_argument("-q", "--quiet", action="store_true")
-    return p.parse_args(argv), extra
+    args = p.parse_args(argv)
+    if args.variants is None:
+        args.variants = [n for n in VARIANTS if n != "prior" or args.prior is not None]
+    if "prior" in args.variants and args.prior is None:
+        p.error("--variants prior: needs --prior DIR (a folder written by monocloth pretrain)")
+    return args, extra
 
 
 def run_dir(out: Path, name: str, seed: int) -> Path:
@@ -117,7 +127,8 @@ def run_variant(name: str, seed: int, args: argparse.Namespace, extra: list[str]
         shutil.copytree(args.full_from, run, dirs_exist_ok=True)
         return run
     options = [*([args.subject] if args.subject else []), "--preset", args.preset, "--device", args.device]
-    options += [*VARIANTS[name][1], *extra, *(["--set", f"seed={seed}"] if seed != 0 else [])]
+    options += [*VARIANTS[name][1], *(["--prior", str(args.prior)] if name == "prior" else [])]
+    options += [*extra, *(["--set", f"seed={seed}"] if seed != 0 else [])]
     fit_unless_finished(run, options, resume=True, quiet=args.quiet, label=f"ablation {name}, seed {seed}")
     return run
 
