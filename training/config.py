@@ -2,7 +2,7 @@
 
 Presets (:func:`preset`): ``fast`` (a smoke run in seconds, CI), ``default`` (the CPU target: the
 default subject in ≤ 10 minutes on a 2-core machine; no stretch or bending terms, CloSim's
-learning rate, the offset L2 and the normal weight tuned for its short schedule of 800 steps, which
+learning rate, the offset L2 and the normal weight tuned for its short schedule of 400 steps, which
 generalises better than a longer one, and a shading model, see :func:`preset`)
 and ``paper`` (the paper's settings: upsampled template, isotropic Gaussians of opacity 1, full
 schedule; meant for a GPU). The resolved config is saved as JSON with every run (:func:`to_json` /
@@ -321,11 +321,12 @@ def preset(name: str) -> FitConfig:
         # CloSim at 5× the base rate, the offset L2 at 0.1 and λ_N at 10 (the paper's 5): in this short
         # schedule CloSim's offsets otherwise stay too small for the hem to reach the dress's silhouette
         # (uncovered dress pixels on held-out frames 3.6 % → 1.4 % at 192², 750 steps).
-        # 800 steps, not more: on the default subject held-out PSNR is best at 800–1,000 steps and
-        # falls with longer fits (600: 24.6 dB, 800: 25.1, 1,400: 24.2 on the CPU; 800: 25.3,
-        # 1,400: 24.5, 4,200: 24.3 on a GPU). Longer fits do not fit the training frames better (the
-        # logged training PSNR on the person ends at 15.6 dB after 800 steps, 15.5 after 1,400); the
-        # gap to held-out frames grows (0.8 → 1.6 dB).
+        # 400 steps, not more: longer fits generalise worse. With this preset's terms (shading, the
+        # normals from the hand-over on), 400 steps beat 800 on all four suite subjects, at 384² on
+        # the CPU (on the person +0.18 / +0.23 / +0.06 / +0.02 dB: default, tight, skirt, noisy-poses;
+        # novel views +0.22 / +0.38 / +0.08 / +0.36, flicker lower on all four) and at 192² on an
+        # H200 (+0.08 / +0.67 / +0.10 / +0.13), in under half the time (docs/benchmarks/quality.md).
+        # Before those terms, 800 had beaten 600 and 1,400 (24.6 / 25.1 / 24.2 dB on the CPU).
         # Shading (monocloth_warp.avatar.shading): at 192², 750 steps it gives +0.59 / +0.63 dB held-out
         # on the default subject (seeds 0 / 1) and +0.22 dB on a striped-skirt subject, with better
         # SSIM, novel views and flicker on both, for about 5% more time per step.
@@ -345,7 +346,7 @@ def preset(name: str) -> FitConfig:
             data=DataConfig(pose_smoothing="auto"),
             model=ModelConfig(upsampled=False, avatar=AvatarConfig(shading=ShadingConfig(model="lambert"))),
             loss=LossConfig(stretch=0.0, bending=0.0, normal=10.0, normal_initial=0.0, offset=0.1),
-            optim=OptimConfig(steps=800, decomposition_steps=170, lr_scale={**OptimConfig().lr_scale, "closim": 5.0}),
+            optim=OptimConfig(steps=400, decomposition_steps=170, lr_scale={**OptimConfig().lr_scale, "closim": 5.0}),
         )
     if name == "paper":
         return FitConfig(

@@ -114,7 +114,7 @@ def main() -> None:
     parser.add_argument("--frames", type=int, default=90, help="frames per corpus subject")
     parser.add_argument("--size", type=int, default=256, help="corpus image size")
     parser.add_argument("--pretrain-steps", type=int, default=2000)
-    parser.add_argument("--steps", type=int, default=800, help="steps of each fit (the default preset's)")
+    parser.add_argument("--steps", type=int, default=400, help="steps of each fit (the default preset's)")
     parser.add_argument("--preset", default="default")
     parser.add_argument("--fit-args", default="", help="more options of every fit, e.g. '--downscale 2'")
     parser.add_argument("--subjects", default=",".join(SUITE), help="held-out suite subjects")
