@@ -25,10 +25,12 @@ def cloth_loss(cloth_render: torch.Tensor, target: torch.Tensor, cloth_mask: tor
 
 
 def normal_loss(pred: torch.Tensor, target: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
-    """L_N = 1 − ⟨N_pred, N_gt⟩ averaged over masked pixels (rendered normals are renormalised)."""
+    """L_N = 1 − ⟨N_pred, N_gt⟩ averaged over masked pixels with a known prior normal (rendered normals
+    are renormalised; a prior normal of zero length means unknown, as the subject format writes it)."""
     pred_unit = torch.nn.functional.normalize(pred, dim=-1, eps=1e-6)
     cos = (pred_unit * target).sum(-1, keepdim=True)
-    return ((1.0 - cos) * mask).sum() / mask.sum().clamp_min(1.0)
+    valid = mask * (target.square().sum(-1, keepdim=True) > 0.25).to(mask.dtype)
+    return ((1.0 - cos) * valid).sum() / valid.sum().clamp_min(1.0)
 
 
 def erode(mask: torch.Tensor, pixels: int) -> torch.Tensor:
