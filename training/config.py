@@ -271,6 +271,8 @@ class OptimConfig:
             0 < self.final_lr_fraction <= 1,
             f"optim.final_lr_fraction: expected in (0, 1], got {self.final_lr_fraction!r}",
         )
+        unknown = sorted(set(self.lr_scale) - set(PARAMETER_GROUPS))
+        _require(not unknown, f"optim.lr_scale: unknown groups {unknown}; expected some of {list(PARAMETER_GROUPS)}")
         for name, scale in self.lr_scale.items():
             _positive(f"optim.lr_scale.{name}", scale, allow_zero=True)
 

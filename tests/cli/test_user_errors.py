@@ -25,6 +25,7 @@ CASES = [
     (["fit", "--set", "loss=3"], "override loss=3: loss is a section (LossConfig), not a value; set one of its fields"),
     (["fit", "--set", "optim=x"], "optim is a section (OptimConfig)"),
     (["fit", "--set", "optim.lr_scale=3"], "override optim.lr_scale=3: expected a mapping"),
+    (["fit", "--set", 'optim.lr_scale={{"clsim": 2}}'], "optim.lr_scale: unknown groups ['clsim']; expected some of"),
     (["fit", "--set", "loss.l1=abc"], "override loss.l1='abc': expected a number"),
     (["fit", "--set", "model.upsampled=3"], "override model.upsampled=3: expected true or false"),
     (
