@@ -166,6 +166,22 @@ def pytest_sessionfinish(session, exitstatus):
         json.dump(counts, f)
 
 
+# ------------------------------------------------------------------------- examples loaded as modules
+
+
+@pytest.fixture(scope="session")
+def ablation():
+    """``examples/ablation.py`` as a module (examples/ is no package)."""
+    import importlib.util
+    from pathlib import Path
+
+    path = Path(__file__).resolve().parents[1] / "examples" / "ablation.py"
+    spec = importlib.util.spec_from_file_location("ablation_example", path)
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
+
+
 # ------------------------------------------------------------------------- a fitted avatar, two bodies
 
 
