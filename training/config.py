@@ -63,6 +63,10 @@ class DataConfig:
     # σ from the poses' own frame-to-frame jitter (monocloth_warp.body.motion.auto_smoothing; 0 for
     # poses that do not jitter). Per-frame monocular pose estimates jitter; exact poses do not.
     pose_smoothing: float | str = 0.0
+    # Normal (and skin depth) priors for a subject that has no normals (NeuMan, PeopleSnapshot, a
+    # frames folder): "auto" builds them on the training frames from the stored poses' body and the
+    # masks (monocloth_warp.data.geometry_priors), "off" fits such a subject without the normal term.
+    geometry_priors: str = "auto"
 
     def __post_init__(self) -> None:
         from monocloth_warp.data.load import FORMATS
@@ -77,6 +81,10 @@ class DataConfig:
             f"data.background: expected white, black or random, got {self.background!r}",
         )
         _positive("data.window_seconds", self.window_seconds)
+        _require(
+            self.geometry_priors in ("auto", "off"),
+            f"data.geometry_priors: expected auto or off, got {self.geometry_priors!r}",
+        )
         if self.pose_smoothing != "auto":
             _positive("data.pose_smoothing", self.pose_smoothing, allow_zero=True)
             _require(

@@ -194,6 +194,34 @@ class FitData:
         return (self.images[index] * m + background * (1 - m))[None]
 
 
+def build_geometry_priors(data: FitData, body) -> int:
+    """Give ``data`` normal priors (and depth priors where it has none) on its training frames, from
+    ``body`` posed by the stored poses and the person and cloth masks
+    (:func:`~monocloth_warp.data.geometry_priors.geometry_priors`); other frames stay unknown (zero).
+    Returns how many frames got them."""
+    from monocloth_warp.data.geometry_priors import cast_body, geometry_priors
+
+    frames = data.train.tolist()
+    n, h, w = data.images.shape[:3]
+    normals = torch.zeros(n, h, w, 3)
+    depths = torch.zeros(n, h, w, 1)
+
+    def posed(i: int) -> torch.Tensor:
+        with torch.no_grad():
+            return body(data.pose[i : i + 1], transl=data.transl[i : i + 1], check_values=False).verts[0]
+
+    Ks, views = data.Ks[frames].cpu(), data.viewmats[frames].cpu()
+    masks, cloth = data.masks[frames, ..., 0].cpu() > 0.5, data.cloth_masks[frames, ..., 0].cpu() > 0.5
+    cast = cast_body(body.template.faces, map(posed, frames), Ks, views, w, h)
+    for k, i in enumerate(frames):
+        normal, depth = geometry_priors(masks[k].numpy(), cloth[k].numpy(), *next(cast))
+        normals[i], depths[i, ..., 0] = torch.from_numpy(normal), torch.from_numpy(depth)
+    data.normals = normals.to(data.images.device)
+    if data.depths is None:
+        data.depths = depths.to(data.images.device)
+    return len(frames)
+
+
 def video_leg_gap(data: FitData, body) -> LegGapEvidence:
     """:func:`~monocloth_warp.avatar.rigging.leg_gap_evidence` over a fit's training frames: the stored
     poses, the cameras and the cloth labels (what a real video gives; nothing of a synthetic

@@ -64,7 +64,7 @@ from .checkpoint import (
     write_json_atomic,
 )
 from .config import FitConfig, OptimConfig, from_json, to_json
-from .data import FitData, body_poses, video_leg_gap
+from .data import FitData, body_poses, build_geometry_priors, video_leg_gap
 from .decompose import refine_cloth_set
 from .densify import Densifier
 from .evaluate import evaluation_poses, validation_psnr
@@ -150,6 +150,13 @@ class Trainer:
         self.selection = Selection(held, config.optim.early_stopping_patience)
         self._opened = False  # whether open_run accepted the run directory
         self.data.train = self.data.train[~torch.isin(self.data.train, held)]
+        if self.data.normals is None and config.data.geometry_priors == "auto":
+            kept_depth = self.data.depths is not None
+            count = build_geometry_priors(self.data, self.body)
+            self.log(
+                f"geometry priors: the subject has no normals; normals{'' if kept_depth else ' and skin depth'} "
+                f"of {count} training frames from the posed body and the inflated silhouettes"
+            )
         template = template_from_body(body, upsampled=config.model.upsampled)
         self.avatar = GaussianAvatar(template, config.model.avatar).to(self.device)
         self.leg_gap = None  # what the video shows between the legs, read when a choice is "auto"

@@ -55,6 +55,11 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         "--poses", type=Path, metavar="FILE", help="Anny poses .npz: pose [N, 104, 3, 3], transl [N, 3], phenotype [6]"
     )
     p.add_argument("--labels", type=Path, metavar="DIR", help="label maps DIR/<frame>.png in the default label map")
+    p.add_argument(
+        "--no-geometry-priors",
+        action="store_true",
+        help="write no normal and depth priors (default: from the fitted body and the inflated silhouette)",
+    )
     p.add_argument("-q", "--quiet", action="store_true", help="no progress on stderr")
 
 
@@ -86,6 +91,7 @@ def run(args: argparse.Namespace) -> int:
             cameras_file=args.cameras,
             poses_file=args.poses,
             labels_dir=args.labels,
+            geometry_priors=not args.no_geometry_priors,
             body_fit=fit,
             overwrite=args.overwrite,
         )

@@ -1,4 +1,5 @@
-"""``monocloth prepare``: a person's own video → a monocloth subject (masks, cameras, body poses, labels).
+"""``monocloth prepare``: a person's own video → a monocloth subject (masks, cameras, body poses, labels,
+normal and depth priors).
 
 One module per stage, each replaceable by the user's files:
 
@@ -9,6 +10,8 @@ One module per stage, each replaceable by the user's files:
   camera (``--cameras``);
 * :mod:`.bodyfit` — the Anny phenotype and per-frame poses fitted to landmarks and silhouettes (``--poses``);
 * :mod:`.cloth` — cloth label maps from a skin colour model and the body's regions (``--labels``);
+* :mod:`monocloth_warp.data.geometry_priors` — normal and depth priors from the fitted body and
+  the inflated silhouette (``--no-geometry-priors``);
 * :mod:`.write` — train/test split, the subject (atomic) and a contact sheet.
 
 :func:`prepare_subject` runs them in order.

@@ -1,8 +1,9 @@
 """``prepare_subject``: a person's video (or frames folder) → a monocloth subject, stage by stage.
 
 Each stage can be replaced by the user's own files (``masks_dir``, ``cameras_file``, ``poses_file``,
-``labels_dir``, ``landmarks_file``); MediaPipe is needed only while some stage still uses its
-detections (masks, or landmarks for the body fit and the skin samples).
+``labels_dir``, ``landmarks_file``; ``geometry_priors=False`` leaves the normal and depth priors out);
+MediaPipe is needed only while some stage still uses its detections (masks, or landmarks for the body
+fit and the skin samples).
 """
 
 from __future__ import annotations
@@ -14,6 +15,8 @@ from pathlib import Path
 
 import numpy as np
 import torch
+
+from monocloth_warp.data import geometry_priors as geometry
 
 from . import camera, cloth
 from . import masks as mask_stage
@@ -42,6 +45,7 @@ class PrepareOptions:
     cameras_file: Path | None = None
     poses_file: Path | None = None
     labels_dir: Path | None = None
+    geometry_priors: bool = True
     body_fit: BodyFitConfig = field(default_factory=BodyFitConfig)
     overwrite: bool = False
 
@@ -125,7 +129,7 @@ def prepare_subject(
         done("body", "fitted to landmarks and silhouettes")
 
     shape = torch.as_tensor(phenotype, dtype=torch.float32)[None]
-    body_px = _project_body(body, pose, transl, shape, cams)
+    body_px, body_far = _project_body(body, pose, transl, shape, cams)
     regions = cloth.vertex_regions(
         body.template.skin_indices.numpy(), body.template.skin_weights.numpy(), body.joint_names
     )
@@ -140,6 +144,24 @@ def prepare_subject(
             [cloth.label_frame(images[i], masks[i], body_px[i], regions, model, opt.garment) for i in range(n)]
         )
         done("labels", f"skin colour model + body regions ({opt.garment})")
+
+    priors = None
+    if opt.geometry_priors:
+        from monocloth_warp.data.subject import DEFAULT_CLOTH_CLASSES, DEFAULT_LABEL_MAP
+
+        cloth_values = [DEFAULT_LABEL_MAP[c] for c in DEFAULT_CLOTH_CLASSES]
+
+        def posed(i: int) -> torch.Tensor:
+            with torch.no_grad():
+                return body(torch.as_tensor(pose[i : i + 1]), shape, torch.as_tensor(transl[i : i + 1]),
+                            check_values=False).verts[0]  # fmt: skip
+
+        cast = geometry.cast_body(body.template.faces, map(posed, range(n)), cams.K, cams.viewmats, w, h)
+        priors = []
+        for i in range(n):  # normals kept in float16 while the video is in memory (ample for a prior)
+            normal, depth = geometry.geometry_priors(masks[i], np.isin(labels[i], cloth_values), *next(cast))
+            priors.append((normal.astype(np.float16), depth))
+        done("geometry", "normal and depth priors from the fitted body and the inflated silhouette")
 
     splits = split_frames(names, opt.test_fraction)
     picks = sorted({round(k * (n - 1) / 3) for k in range(4)})
@@ -168,14 +190,15 @@ def prepare_subject(
     side = landmarks.arrays() if landmarks is not None else {}
     path = write_prepared(out, images=images, masks=masks, labels=labels, names=names, fps=frames.fps, K=cams.K,
                           viewmats=cams.viewmats, phenotype=phenotype, pose=pose, transl=transl, side_arrays=side,
-                          sheet=sheet, splits=splits, metadata=metadata, overwrite=opt.overwrite)  # fmt: skip
+                          priors=priors, max_depth=body_far, sheet=sheet, splits=splits, metadata=metadata,
+                          overwrite=opt.overwrite)  # fmt: skip
     done("write", str(path))
     return path
 
 
-def _project_body(body, pose: np.ndarray, transl: np.ndarray, shape: torch.Tensor, cams) -> np.ndarray:
-    """``[N, V, 2]`` pixels of the posed body's vertices in every frame."""
-    out = []
+def _project_body(body, pose: np.ndarray, transl: np.ndarray, shape: torch.Tensor, cams) -> tuple[np.ndarray, float]:
+    """``[N, V, 2]`` pixels of the posed body's vertices in every frame, and their largest camera z (metres)."""
+    out, far = [], 0.0
     with torch.no_grad():
         for start in range(0, len(pose), 16):
             sl = slice(start, start + 16)
@@ -184,7 +207,8 @@ def _project_body(body, pose: np.ndarray, transl: np.ndarray, shape: torch.Tenso
             ).verts.numpy()
             R, t = cams.viewmats[sl, :3, :3], cams.viewmats[sl, :3, 3]
             c = np.einsum("nij,nvj->nvi", R, verts) + t[:, None]
+            far = max(far, float(c[..., 2].max()))
             uv = c[..., :2] / np.maximum(c[..., 2:], 1e-3)
             K = cams.K[sl]
             out.append(np.einsum("nij,nvj->nvi", K[:, :2, :2], uv) + K[:, None, :2, 2])
-    return np.concatenate(out).astype(np.float32)
+    return np.concatenate(out).astype(np.float32), far

@@ -1,10 +1,10 @@
-"""Stages 7–8, split and write: train/test frames, the subject through
+"""Stages 8–9, split and write: train/test frames, the subject through
 :class:`~monocloth_warp.data.monocloth_writer.SubjectWriter` (atomic), and a contact sheet of overlays."""
 
 from __future__ import annotations
 
 import math
-from collections.abc import Mapping
+from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
@@ -13,7 +13,8 @@ import numpy as np
 import torch
 
 from monocloth_warp.data.contact_sheet import colorize_labels
-from monocloth_warp.data.files import write_npz, write_png
+from monocloth_warp.data.files import depth_scale_for, write_npz, write_png
+from monocloth_warp.data.geometry_priors import SOURCE as GEOMETRY_SOURCE
 from monocloth_warp.data.monocloth_writer import SubjectWriter
 from monocloth_warp.data.subject import Body
 from monocloth_warp.errors import UserError
@@ -109,22 +110,33 @@ def write_prepared(
     transl: np.ndarray,
     side_arrays: Mapping[str, np.ndarray],
     sheet: np.ndarray,
+    priors: Sequence[tuple[np.ndarray, np.ndarray]] | None = None,
+    max_depth: float = 0.0,
     splits: Mapping[str, list[str]],
     metadata: Mapping[str, Any],
     overwrite: bool = False,
 ) -> Path:
     """Write the subject (every frame with its labels; poses ``pose``/``transl``; the phenotype in
-    ``body.shape``) and, inside it, ``prepare/landmarks.npz`` and ``prepare/contact_sheet.png``;
-    all appear together when the writer moves the finished folder into place."""
+    ``body.shape``; with ``priors``, one ``(normals [H, W, 3], depth [H, W])`` per frame, the normal and
+    depth channels, the depth PNGs' scale chosen for ``max_depth`` metres) and, inside it,
+    ``prepare/landmarks.npz`` and ``prepare/contact_sheet.png``; all appear together when the writer
+    moves the finished folder into place."""
     h, w = masks.shape[1:]
     body = Body("anny", {"phenotype": torch.as_tensor(phenotype, dtype=torch.float64)})
     sources = {"labels": "monocloth prepare: skin colour model + fitted body regions"}
     if metadata.get("stages", {}).get("labels") == "user file":
         sources = {"labels": "user file (--labels)"}
-    with SubjectWriter(out, width=w, height=h, fps=fps, body=body, channels=("labels",), channel_sources=sources,
-                       overwrite=overwrite) as writer:  # fmt: skip
+    channels = ("labels",)
+    if priors is not None:
+        channels = ("labels", "normals", "depths")
+        sources |= dict.fromkeys(("normals", "depths"), f"monocloth prepare: {GEOMETRY_SOURCE}")
+    scale = depth_scale_for(max(max_depth, 1.0))
+    with SubjectWriter(out, width=w, height=h, fps=fps, body=body, channels=channels, channel_sources=sources,
+                       depth_scale=scale, overwrite=overwrite) as writer:  # fmt: skip
         for i, name in enumerate(names):
-            writer.add_frame(name, images[i], masks[i], K[i], viewmats[i], labels=labels[i])
+            normals, depth = (None, None) if priors is None else priors[i]
+            writer.add_frame(name, images[i], masks[i], K[i], viewmats[i], labels=labels[i],
+                             normals=None if normals is None else normals.astype(np.float32), depth=depth)  # fmt: skip
         write_npz(writer.tmp / SIDE_FOLDER / "landmarks.npz", dict(side_arrays))
         write_png(writer.tmp / SIDE_FOLDER / "contact_sheet.png", sheet)
         return writer.finish(

@@ -51,6 +51,34 @@ def test_every_stage_from_user_files(tiny_clip, tiny_subject, user_files, tmp_pa
     assert (out / "prepare" / "contact_sheet.png").is_file()
 
 
+def test_geometry_priors_follow_the_body_and_can_be_left_out(tiny_clip, tiny_subject, user_files, tmp_path):
+    import cv2
+
+    from monocloth_warp.data import load_subject
+    from monocloth_warp.data.geometry_priors import SOURCE
+
+    subject = load_subject(prepare_subject(tiny_clip[0], tmp_path / "s", _options(user_files)))
+    assert subject.channel_sources["normals"] == subject.channel_sources["depths"] == f"monocloth prepare: {SOURCE}"
+    views = subject.frames
+    masks, normals, depths = views.masks.numpy(), views.normals.numpy(), views.depths.numpy()
+    length = np.linalg.norm(normals, axis=-1)
+    assert np.allclose(length[masks], 1.0, atol=1e-3) and np.all(length[~masks] == 0.0)
+    # Facing the camera (the body's interpolated normals may graze past 90° at its outline).
+    assert np.mean(normals[masks][:, 2] < 0.0) > 0.99 and np.all(normals[masks][:, 2] < 0.2)
+    cloth = np.isin(views.labels.numpy(), [subject.label_map[c] for c in subject.cloth_classes])
+    assert np.all(depths[cloth] == 0.0) and np.all(depths[~masks] == 0.0)
+    skin = (depths > 0) & masks
+    assert skin.sum() > 0.1 * (masks & ~cloth).sum()
+    # On the skin the prior is the fitted body's surface: the tiny subject's own normals there (the
+    # same poses; another phenotype, frames scaled up from 48²).
+    truth = np.stack([cv2.resize(n, masks.shape[2:0:-1], interpolation=cv2.INTER_NEAREST)
+                      for n in tiny_subject.frames.normals.numpy()])  # fmt: skip
+    cos = (normals * truth).sum(-1)[skin & (np.linalg.norm(truth, axis=-1) > 0.5)]
+    assert np.median(cos) > 0.9
+    bare = load_subject(prepare_subject(tiny_clip[0], tmp_path / "t", _options(user_files, geometry_priors=False)))
+    assert bare.frames.normals is None and bare.frames.depths is None and "normals" not in bare.channel_sources
+
+
 def test_fit_runs_on_the_prepared_subject(tiny_clip, user_files, tmp_path):
     from monocloth_warp.cli import main
 

@@ -254,6 +254,38 @@ def test_cloth_skinning_auto_reads_the_video_not_the_record(tiny_subject, anny_s
         tiny_config(**{"model.cloth_skinning": "legs"})
 
 
+def test_a_subject_without_normals_gets_geometry_priors_on_its_training_frames(tiny_subject, anny_star, tmp_path):
+    bare = dataclasses.replace(
+        tiny_subject,
+        frames=dataclasses.replace(tiny_subject.frames, normals=None, depths=None),
+        channel_sources={"labels": tiny_subject.channel_sources["labels"]},
+    )
+    lines = []
+    t = Trainer(tiny_config(), bare, anny_star, {}, tmp_path / "a", log=lines.append)
+    assert any(line.startswith("geometry priors: the subject has no normals") for line in lines)
+    normals, depths, masks = t.data.normals, t.data.depths[..., 0], t.data.masks[..., 0] > 0.5
+    train = torch.zeros(len(bare), dtype=torch.bool)
+    train[t.data.train] = True
+    length = normals.norm(dim=-1)
+    assert torch.allclose(length[train][masks[train]], torch.ones(()), atol=1e-4)
+    assert (length[~masks] == 0).all() and (length[~train] == 0).all() and (depths[~train] == 0).all()
+    # The tiny subject is the same body in the same poses: on its skin the priors are its own normals
+    # and depths; on its cloth they are a guess that only has to face the camera.
+    truth_n, truth_d = tiny_subject.frames.normals, tiny_subject.frames.depths
+    skin = train[:, None, None] & (depths > 0)
+    assert skin.sum() > 0.3 * (train[:, None, None] & masks & (t.data.cloth_masks[..., 0] < 0.5)).sum()
+    assert (normals * truth_n).sum(-1)[skin].median() > 0.99
+    assert (depths - truth_d).abs()[skin].median() < 2e-3
+    assert (normals[..., 2][train[:, None, None] & masks] < 0).float().mean() > 0.98  # facing the camera
+    t.fit()  # the normal term runs on them
+    off = Trainer(tiny_config(**{"data.geometry_priors": "off"}), bare, anny_star, {}, tmp_path / "b", log=lines.append)
+    assert off.data.normals is None and off.data.depths is None
+    own = Trainer(tiny_config(), tiny_subject, anny_star, {}, tmp_path / "c", log=lambda s: None)
+    assert torch.equal(own.data.normals, tiny_subject.frames.normals)
+    with pytest.raises(ValueError, match=r"data\.geometry_priors: expected auto or off"):
+        tiny_config(**{"data.geometry_priors": "yes"})
+
+
 GARMENT = {
     "model.garment.layer": "garment",
     "model.garment.spacing": 0.06,
