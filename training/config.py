@@ -1,6 +1,6 @@
 """Configuration of a fit: one frozen dataclass per concern, composed into :class:`FitConfig`.
 
-Presets (:func:`preset`): ``fast`` (a smoke run in seconds, CI), ``default`` (the CPU target: the
+Presets (:func:`preset`): ``fast`` (a smoke run in seconds, CI), ``default`` (``FitConfig()`` itself; the CPU target: the
 default subject in ≤ 10 minutes on a 2-core machine; no stretch or bending terms, CloSim's
 learning rate, the offset L2 and the normal weight tuned for its short schedule of 400 steps, which
 generalises better than a longer one, and a shading model, see :func:`preset`)
@@ -296,12 +296,46 @@ class AblationConfig:
     no_pose_refinement: bool = False
 
 
+# The `default` preset is FitConfig()'s own value: the sections below depart from their classes'
+# defaults (the paper's settings) as follows (measurements in docs/fidelity.md and
+# docs/benchmarks/quality.md):
+# * data.pose_smoothing "auto": σ from the stored poses' own jitter, so estimated poses are
+#   low-passed (noisy-poses +0.76 dB on the person at σ = 0.05 s) and exact ones are left alone.
+# * model.upsampled off: one Gaussian per base-mesh vertex, the CPU's budget; shading "lambert": a base
+#   colour times a learned light on the posed normal (+0.6 dB held-out on the default subject, better
+#   SSIM, novel views and flicker, about 5 % more time per step).
+# * loss: no stretch or bending terms (their rest shape is the body template's skin-tight surface, so
+#   for a loose garment they penalise exactly the deformation CloSim has to produce; collision and
+#   inertia stay); λ_N = 10 (the paper's 5) and the offset L2 at 0.1, so that in a short schedule
+#   CloSim's offsets reach the garment's silhouette; the normal term only from the hand-over on
+#   (normal_initial = 0: normals in the static phase cost the body-hugging `tight` subject 2.8 dB).
+# * optim: 400 steps with the cloth set fixed at 170 (longer fits generalise worse: 400 beat 800 on all
+#   four suite subjects, in half the time) and CloSim at 5× the base learning rate. Model selection on
+#   held-back frames stays off (it cost 0.45 dB on the default subject).
+def _default_data() -> DataConfig:
+    return DataConfig(pose_smoothing="auto")
+
+
+def _default_model() -> ModelConfig:
+    return ModelConfig(upsampled=False, avatar=AvatarConfig(shading=ShadingConfig(model="lambert")))
+
+
+def _default_loss() -> LossConfig:
+    return LossConfig(stretch=0.0, bending=0.0, normal=10.0, normal_initial=0.0, offset=0.1)
+
+
+def _default_optim() -> OptimConfig:
+    return OptimConfig(steps=400, decomposition_steps=170, lr_scale={**OptimConfig().lr_scale, "closim": 5.0})
+
+
 @dataclass(frozen=True)
 class FitConfig:
-    data: DataConfig = field(default_factory=DataConfig)
-    model: ModelConfig = field(default_factory=ModelConfig)
-    loss: LossConfig = field(default_factory=LossConfig)
-    optim: OptimConfig = field(default_factory=OptimConfig)
+    """A whole fit's configuration; ``FitConfig()`` is the ``default`` preset (comment above)."""
+
+    data: DataConfig = field(default_factory=_default_data)
+    model: ModelConfig = field(default_factory=_default_model)
+    loss: LossConfig = field(default_factory=_default_loss)
+    optim: OptimConfig = field(default_factory=_default_optim)
     ablation: AblationConfig = field(default_factory=AblationConfig)
     seed: int = 0
     device: str = "cpu"
@@ -314,52 +348,22 @@ class FitConfig:
 
 
 def preset(name: str) -> FitConfig:
-    """``fast`` | ``default`` | ``paper`` (see the module docstring)."""
+    """``fast`` | ``default`` (``FitConfig()``) | ``paper`` (see the module docstring)."""
     if name == "fast":
         return FitConfig(
+            data=DataConfig(),
             model=ModelConfig(
                 upsampled=False,
                 avatar=AvatarConfig(triplane_resolution=32, closim=CloSimConfig(hidden=32, mlp_hidden=32)),
             ),
+            loss=LossConfig(),
             optim=OptimConfig(steps=12, decomposition_steps=4, checkpoint_every=6, log_every=4),
         )
     if name == "default":
-        # No stretch or bending terms: their rest shape is the canonical cloth Gaussians, i.e. the body
-        # template's skin-tight surface, so for a loose garment they penalise exactly the deformation
-        # CloSim has to produce (with them its offsets collapse to one rigid shift of the whole garment
-        # and the skirt cannot leave the thighs). Collision and inertia stay.
-        # CloSim at 5× the base rate, the offset L2 at 0.1 and λ_N at 10 (the paper's 5): in this short
-        # schedule CloSim's offsets otherwise stay too small for the hem to reach the dress's silhouette
-        # (uncovered dress pixels on held-out frames 3.6 % → 1.4 % at 192², 750 steps).
-        # 400 steps, not more: longer fits generalise worse. With this preset's terms (shading, the
-        # normals from the hand-over on), 400 steps beat 800 on all four suite subjects, at 384² on
-        # the CPU (on the person +0.18 / +0.23 / +0.06 / +0.02 dB: default, tight, skirt, noisy-poses;
-        # novel views +0.22 / +0.38 / +0.08 / +0.36, flicker lower on all four) and at 192² on an
-        # H200 (+0.08 / +0.67 / +0.10 / +0.13), in under half the time (docs/benchmarks/quality.md).
-        # Before those terms, 800 had beaten 600 and 1,400 (24.6 / 25.1 / 24.2 dB on the CPU).
-        # Shading (monocloth_warp.avatar.shading): at 192², 750 steps it gives +0.59 / +0.63 dB held-out
-        # on the default subject (seeds 0 / 1) and +0.22 dB on a striped-skirt subject, with better
-        # SSIM, novel views and flicker on both, for about 5% more time per step.
-        # Model selection (optim.validation_frames) stays off: at 192², 800 steps, 6 held-back frames
-        # and the best-validating state give 25.37 dB held-out instead of 25.82 on the default subject
-        # (docs/fidelity.md): the frames cost 0.22 dB and the flat validation curve keeps a step by noise.
-        # Pose smoothing (data.pose_smoothing) "auto": σ from the stored poses' own jitter. A fixed σ of
-        # 0.05 s gave +0.76 dB held-out on the person with the noisy-poses subject (flicker 0.149 →
-        # 0.102) and +0.22 dB on the default subject as `monocloth prepare` makes it from its video, but
-        # cost exact poses (tight: training frames −0.2 dB); auto leaves poses that do not jitter as
-        # they are (docs/fidelity.md).
-        # The normal term off until the cloth set is fixed (loss.normal_initial=0): the priors' normals in
-        # the static phase cost the body-hugging `tight` subject 2.8 dB on the person at 192² (19.39 →
-        # 22.22 dB without them there), while the loose dress needs them only from CloSim's start on
-        # (default 15.75 → 15.95, noisy-poses 13.79 → 13.88; docs/fidelity.md).
-        return FitConfig(
-            data=DataConfig(pose_smoothing="auto"),
-            model=ModelConfig(upsampled=False, avatar=AvatarConfig(shading=ShadingConfig(model="lambert"))),
-            loss=LossConfig(stretch=0.0, bending=0.0, normal=10.0, normal_initial=0.0, offset=0.1),
-            optim=OptimConfig(steps=400, decomposition_steps=170, lr_scale={**OptimConfig().lr_scale, "closim": 5.0}),
-        )
+        return FitConfig()
     if name == "paper":
         return FitConfig(
+            data=DataConfig(),
             model=ModelConfig(upsampled=True, avatar=AvatarConfig(isotropic=True, learn_opacity=False)),
             loss=LossConfig(lpips=0.1),
             optim=OptimConfig(steps=30000, decomposition_steps=3000, checkpoint_every=2000),
@@ -393,11 +397,16 @@ def _build(cls, values: dict, where: str):
             if not _fits(value, hint):
                 raise ValueError(f"{where}.{name}: expected {_type_name(hint)}, got {value!r}")
             kwargs[name] = value
+    for f in dataclasses.fields(cls):  # a section the text leaves out: its class defaults, as for a field
+        if f.name not in kwargs and dataclasses.is_dataclass(hints[f.name]):
+            kwargs[f.name] = hints[f.name]()
     return cls(**kwargs)
 
 
 def from_json(text: str) -> FitConfig:
-    """Inverse of :func:`to_json`; unknown fields are an error naming them."""
+    """Inverse of :func:`to_json`; unknown fields are an error naming them. A field (or section) the text
+    leaves out takes its class's default — what a file written before the field existed meant (a new
+    lever is off there) — not the ``default`` preset's value."""
     return _build(FitConfig, json.loads(text), "config")
 
 

@@ -133,6 +133,23 @@ def test_config_json_and_overrides():
         preset("huge")
 
 
+def test_the_bare_config_is_the_default_preset_and_a_file_fills_gaps_with_class_defaults():
+    from monocloth_warp.training.config import DataConfig, FitConfig, LossConfig, OptimConfig
+
+    assert FitConfig() == preset("default")
+    assert FitConfig().optim.steps == 400 and FitConfig().loss.stretch == 0.0
+    for name in ("fast", "default", "paper"):
+        assert from_json(to_json(preset(name))) == preset(name)
+    # What a config file leaves out is what it meant when it was written: the classes' defaults (a
+    # lever added since is off), for a missing field and for a missing section alike.
+    doc = json.loads(to_json(preset("default")))
+    del doc["loss"]["offset"], doc["data"]
+    read = from_json(json.dumps(doc))
+    assert read.loss.offset == LossConfig().offset != preset("default").loss.offset
+    assert read.data == DataConfig() != preset("default").data
+    assert read.optim == preset("default").optim != OptimConfig()
+
+
 @pytest.mark.parametrize("shading", ["none", "lambert"])
 def test_steady_steps_rebuild_no_index_plans(shading, tiny_subject, anny_star, tmp_path, monkeypatch):
     """Index plans (sort orders, CSR offsets, the body's and the shadows' BVHs, range checks) are built
