@@ -1,7 +1,7 @@
 """Configuration of a fit: one frozen dataclass per concern, composed into :class:`FitConfig`.
 
-Presets (:func:`preset`): ``fast`` (a smoke run in seconds, CI), ``default`` (``FitConfig()`` itself; the CPU target: the
-default subject in ≤ 10 minutes on a 2-core machine; no stretch or bending terms, CloSim's
+Presets (:func:`preset`): ``fast`` (a smoke run in seconds, CI), ``default`` (``FitConfig()`` itself;
+the CPU target: the default subject in ≤ 10 minutes on a 2-core machine; no stretch or bending terms, CloSim's
 learning rate, the offset L2 and the normal weight tuned for its short schedule of 400 steps, which
 generalises better than a longer one, and a shading model, see :func:`preset`)
 and ``paper`` (the paper's settings: upsampled template, isotropic Gaussians of opacity 1, full
