@@ -14,14 +14,14 @@
 #           body-model entries as fit (`pack_prior`), for `prior_study`
 #   .gpu6/  the rest of the local body-model cache (~/.cache/monocloth_warp/body), so that `study`
 #           can generate the suite's subjects (other phenotypes than the default) on the machine
-# `bash examples/benchmarks/cuda_session.sh pack`, run here (not on the device machine), builds the three
+# `bash tools/cuda_session.sh pack`, run here (not on the device machine), builds the three
 # folders from PyPI and the local body-model cache (one fit or `monocloth synth` here fills that).
 # Calls, back to back (the machine is given back after ~30 s idle; a fresh one needs 1 and 2 again):
-#   1. carry .gpu1:  bash examples/benchmarks/cuda_session.sh stage .gpu1
-#   2. carry .gpu2:  bash examples/benchmarks/cuda_session.sh stage .gpu2 setup tests fit_gpu
-#   3. carry .gpu3:  bash examples/benchmarks/cuda_session.sh stage .gpu3 setup profile bench_splat bench_variants
-#   4. carry .gpu6:  STUDY="..." JOBS=8 bash examples/benchmarks/cuda_session.sh stage .gpu6 study
-#   5. carry .gpu5:  PRIOR_ARGS="..." bash examples/benchmarks/cuda_session.sh stage .gpu5 prior_study
+#   1. carry .gpu1:  bash tools/cuda_session.sh stage .gpu1
+#   2. carry .gpu2:  bash tools/cuda_session.sh stage .gpu2 setup tests fit_gpu
+#   3. carry .gpu3:  bash tools/cuda_session.sh stage .gpu3 setup profile bench_splat bench_variants
+#   4. carry .gpu6:  STUDY="..." JOBS=8 bash tools/cuda_session.sh stage .gpu6 study
+#   5. carry .gpu5:  PRIOR_ARGS="..." bash tools/cuda_session.sh stage .gpu5 prior_study
 #   (fit_gpu again resumes a fit cut at 600 s; bench_small: the LBS/graph and cloth benchmarks;
 #   bench_variants: bench_splat --plain). The tool brings back a few files per call: many-file
 #   results come back as one tarball.
