@@ -24,9 +24,10 @@ import numpy as np
 import torch
 import warp as wp
 
+from monocloth_warp.atomic import write_png
 from monocloth_warp.cloth import BodyDescription, ClothSolverConfig, make_garment, simulate
 from monocloth_warp.cloth.garments import GARMENTS
-from monocloth_warp.cloth.preview import render_strip, save_png
+from monocloth_warp.cloth.preview import render_strip
 from monocloth_warp.kernels import body_signed_distance, skin_points
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -90,7 +91,7 @@ def main(argv: list[str] | None = None) -> int:
         [[(bodies[t], body.faces, (0.86, 0.72, 0.62)), (frames[t], garment.faces, (0.25, 0.42, 0.78))] for t in shown]
     )
     out = args.out or ROOT / "runs" / f"{args.garment}_{args.motion}.png"
-    save_png(out, strip)
+    write_png(out, strip)
     print(f"wrote {out} (frames {', '.join(str(t) for t in shown)})")
     if args.save_frames:
         npz = Path(out).with_suffix(".npz")

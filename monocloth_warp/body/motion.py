@@ -31,9 +31,9 @@ import numpy as np
 import roma
 import torch
 
+from monocloth_warp.atomic import write_npz
 from monocloth_warp.kernels import _checks
 
-from . import cache
 from .kinematics import slerp
 
 if TYPE_CHECKING:
@@ -150,7 +150,7 @@ class Motion:
 
     def save(self, path: str | Path) -> None:
         """Write the project layout (module docstring), atomically."""
-        cache.write_npz(
+        write_npz(
             Path(path),
             {
                 "poses": self.poses.detach().cpu().numpy(),
@@ -158,6 +158,7 @@ class Motion:
                 "fps": np.array(self.fps),
                 "joint_names": np.array(self.joint_names),
             },
+            compress=True,
         )
 
 

@@ -6,11 +6,8 @@ light, two-sided for cloth. Cameras follow the project convention (OpenCV: x rig
 forward; ``viewmat`` world → camera, intrinsics ``K``, pixel centres at +0.5).
 """
 
-import os
-import tempfile
 from collections.abc import Sequence
 
-import cv2
 import numpy as np
 import torch
 import warp as wp
@@ -141,21 +138,4 @@ def render_strip(
     return np.concatenate(panels, axis=1)
 
 
-def save_png(path: str | os.PathLike, image: np.ndarray) -> None:
-    """Write an RGB uint8 image as PNG atomically (temporary file, then rename)."""
-    path = os.fspath(path)
-    folder = os.path.dirname(os.path.abspath(path))
-    os.makedirs(folder, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(suffix=".png", dir=folder)
-    os.close(fd)
-    try:
-        if not cv2.imwrite(tmp, cv2.cvtColor(image, cv2.COLOR_RGB2BGR)):
-            raise OSError(f"{path}: could not encode the PNG")
-        os.replace(tmp, path)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.remove(tmp)
-        raise
-
-
-__all__ = ["intrinsics", "look_at", "render", "render_strip", "save_png"]
+__all__ = ["intrinsics", "look_at", "render", "render_strip"]

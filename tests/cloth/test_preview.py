@@ -7,7 +7,8 @@ import numpy as np
 import pytest
 import trimesh
 
-from monocloth_warp.cloth.preview import intrinsics, look_at, render, render_strip, save_png
+from monocloth_warp.atomic import write_png
+from monocloth_warp.cloth.preview import intrinsics, look_at, render, render_strip
 
 
 def test_render_puts_a_sphere_at_the_image_centre():
@@ -35,12 +36,12 @@ def test_nearer_mesh_wins_and_strip_tiles(tmp_path):
     assert strip[30, 20, 0] > strip[30, 20, 2], "the sphere in front should hide the box"
     np.testing.assert_array_equal(strip[:, :40], strip[:, 40:])
     path = tmp_path / "sub" / "strip.png"
-    save_png(path, strip)
+    write_png(path, strip)
     np.testing.assert_array_equal(cv2.cvtColor(cv2.imread(str(path)), cv2.COLOR_BGR2RGB), strip)
     assert [p.name for p in path.parent.iterdir()] == ["strip.png"]
 
 
 def test_save_png_rejects_a_bad_image(tmp_path):
     with pytest.raises((OSError, cv2.error)):
-        save_png(tmp_path / "bad.png", np.zeros((0, 0, 3), dtype=np.uint8))
+        write_png(tmp_path / "bad.png", np.zeros((0, 0, 3), dtype=np.uint8))
     assert list(tmp_path.iterdir()) == []
