@@ -1,0 +1,62 @@
+"""The study scripts of ``examples/benchmarks`` on the tiny subject: the prior variants and the step profile."""
+
+from __future__ import annotations
+
+import importlib.util
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+ROOT = Path(__file__).resolve().parents[2]
+
+
+def _script(name: str):
+    spec = importlib.util.spec_from_file_location(name, ROOT / "examples" / "benchmarks" / f"{name}.py")
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
+
+
+def test_prior_variants_replace_only_the_geometry_channels(tiny_subject, tmp_path):
+    from monocloth_warp.data import load_subject
+    from monocloth_warp.data.geometry_priors import SOURCE
+
+    script = _script("prior_variants")
+    root = tiny_subject.root
+    assert script.main([str(root), str(tmp_path / "bs"), "body-silhouette"]) == 0
+    bs = load_subject(tmp_path / "bs")
+    assert bs.channel_sources["normals"] == f"study: {SOURCE}" and bs.channel_sources["labels"] == "ground truth"
+    np.testing.assert_array_equal(bs.frames.images.numpy(), tiny_subject.frames.images.numpy())
+    masks = bs.frames.masks.numpy()
+    assert np.allclose(np.linalg.norm(bs.frames.normals.numpy(), axis=-1)[masks], 1.0, atol=1e-3)
+    # The tiny subject's body is the fit's body in the same poses: on its skin the priors are its normals.
+    skin = bs.frames.depths.numpy() > 0
+    cos = (bs.frames.normals.numpy() * tiny_subject.frames.normals.numpy()).sum(-1)[skin]
+    assert skin.any() and np.median(cos) > 0.99
+    assert script.main([str(root), str(tmp_path / "strip"), "strip"]) == 0
+    strip = load_subject(tmp_path / "strip")
+    assert strip.frames.normals is None and strip.frames.depths is None and "normals" not in strip.channel_sources
+    assert script.main([str(root), str(tmp_path / "n"), "normals-only"]) == 0
+    only = load_subject(tmp_path / "n")
+    np.testing.assert_allclose(only.frames.normals.numpy(), tiny_subject.frames.normals.numpy(), atol=1e-4)
+    assert not only.frames.depths.numpy().any()
+    with pytest.raises(FileExistsError):
+        script.main([str(root), str(tmp_path / "n"), "normals-only"])
+
+
+def test_step_profile_splits_both_phases(tiny_subject, anny_star, tmp_path, capsys):
+    script = _script("profile_step")
+    out = tmp_path / "profile.json"
+    args = [str(tiny_subject.root), "--preset", "fast", "--warmup", "1", "--steps", "2", "--json", str(out)]
+    assert script.main(args) == 0
+    table = capsys.readouterr().out
+    for stage in (*script.STAGES, "step"):
+        assert f"| {stage} |" in table
+    record = json.loads(out.read_text())
+    for phase in ("static", "dynamic"):
+        times = record[phase]
+        assert times["step"] > 0 and times["render"] > 0 and times["backward"] > 0
+        assert sum(times[k] for k in script.STAGES) == pytest.approx(times["step"], rel=0.05)
+    assert record["dynamic"]["physics"] > 0 and record["static"]["physics"] == 0
