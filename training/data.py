@@ -199,7 +199,7 @@ def build_geometry_priors(data: FitData, body) -> int:
     ``body`` posed by the stored poses and the person and cloth masks
     (:func:`~monocloth_warp.data.geometry_priors.geometry_priors`); other frames stay unknown (zero).
     Returns how many frames got them."""
-    from monocloth_warp.data.geometry_priors import cast_body, geometry_priors
+    from monocloth_warp.data.geometry_priors import frame_priors
 
     frames = data.train.tolist()
     n, h, w = data.images.shape[:3]
@@ -210,11 +210,10 @@ def build_geometry_priors(data: FitData, body) -> int:
         with torch.no_grad():
             return body(data.pose[i : i + 1], transl=data.transl[i : i + 1], check_values=False).verts[0]
 
-    Ks, views = data.Ks[frames].cpu(), data.viewmats[frames].cpu()
-    masks, cloth = data.masks[frames, ..., 0].cpu() > 0.5, data.cloth_masks[frames, ..., 0].cpu() > 0.5
-    cast = cast_body(body.template.faces, map(posed, frames), Ks, views, w, h)
-    for k, i in enumerate(frames):
-        normal, depth = geometry_priors(masks[k].numpy(), cloth[k].numpy(), *next(cast))
+    masks = (data.masks[frames, ..., 0] > 0.5).cpu().numpy()
+    cloth = (data.cloth_masks[frames, ..., 0] > 0.5).cpu().numpy()
+    priors = frame_priors(body.template.faces, map(posed, frames), data.Ks[frames], data.viewmats[frames], masks, cloth)
+    for i, (normal, depth) in zip(frames, priors, strict=True):
         normals[i], depths[i, ..., 0] = torch.from_numpy(normal), torch.from_numpy(depth)
     data.normals = normals.to(data.images.device)
     if data.depths is None:

@@ -35,7 +35,7 @@ def main(argv: list[str] | None = None) -> int:
 
     from monocloth_warp.data import load_subject
     from monocloth_warp.data.files import depth_scale_for, encode_depth, encode_normals, write_json, write_png
-    from monocloth_warp.data.geometry_priors import SOURCE, cast_body, geometry_priors
+    from monocloth_warp.data.geometry_priors import SOURCE, frame_priors
     from monocloth_warp.training.data import body_poses
     from monocloth_warp.training.run import body_for_subject
 
@@ -60,15 +60,17 @@ def main(argv: list[str] | None = None) -> int:
                 with torch.no_grad():
                     return body(pose[i : i + 1], transl=transl[i : i + 1], check_values=False).verts[0]
 
-            cast = cast_body(body.template.faces, map(posed, range(len(subject))), views.Ks, views.viewmats, w, h)
             cloth_values = [subject.label_map[c] for c in subject.cloth_classes]
+            masks = views.masks.numpy()
+            cloth = np.isin(views.labels.numpy(), cloth_values)
+            priors = frame_priors(body.template.faces, map(posed, range(len(subject))), views.Ks, views.viewmats,
+                                  masks, cloth)  # fmt: skip
             source = f"study: {SOURCE}"
         else:
             source = f"study: {args.kind} of {doc.get('channel_sources', {})}"
         for i, name in enumerate(views.names):
             if args.kind == "body-silhouette":
-                cloth = np.isin(views.labels[i].numpy(), cloth_values)
-                normals, depth = geometry_priors(views.masks[i].numpy(), cloth, *next(cast))
+                normals, depth = next(priors)
             else:
                 normals = views.normals[i].numpy() if args.kind == "normals-only" else none_n
                 depth = views.depths[i].numpy() if args.kind == "depth-only" else none_d

@@ -105,13 +105,17 @@ def geometry_priors(
     return normals.astype(np.float32), depth.astype(np.float32)
 
 
-def cast_body(faces: torch.Tensor, verts: Iterable[torch.Tensor], Ks, viewmats, width: int, height: int):
-    """Yield ``(normals, depth, hit)`` (numpy) of a body mesh (``faces [F, 3]``, one ``[V, 3]`` world
-    position set per frame) ray cast from each frame's camera (``Ks [N, 3, 3]``, ``viewmats [N, 4, 4]``), on the CPU."""
+def frame_priors(faces: torch.Tensor, verts: Iterable[torch.Tensor], Ks, viewmats, masks, cloth):
+    """Yield :func:`geometry_priors` ``(normals, depth)`` of each frame: the body mesh (``faces [F, 3]``,
+    one ``[V, 3]`` world position set per frame) ray cast on the CPU from that frame's camera
+    (``Ks [N, 3, 3]``, ``viewmats [N, 4, 4]``) against its person mask and garment pixels (``masks``,
+    ``cloth``: one ``[H, W]`` bool array per frame)."""
     from .raycast import RayCaster, RenderMesh
 
     caster = RayCaster([RenderMesh(faces=torch.as_tensor(faces).cpu(), label=1)])
-    for i, v in enumerate(verts):
+    for i, (v, mask, garment) in enumerate(zip(verts, masks, cloth, strict=True)):
+        mask = np.asarray(mask, bool)
+        height, width = mask.shape
         caster.set_vertices([torch.as_tensor(v).detach().float().cpu()])
         out = caster.render(torch.as_tensor(Ks[i]).cpu(), torch.as_tensor(viewmats[i]).cpu(), width, height)
-        yield out.normals.numpy(), out.depth.numpy(), out.mask.numpy()
+        yield geometry_priors(mask, garment, out.normals.numpy(), out.depth.numpy(), out.mask.numpy())

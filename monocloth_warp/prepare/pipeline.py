@@ -129,7 +129,8 @@ def prepare_subject(
         done("body", "fitted to landmarks and silhouettes")
 
     shape = torch.as_tensor(phenotype, dtype=torch.float32)[None]
-    body_px, body_far = _project_body(body, pose, transl, shape, cams)
+    body_verts = _posed_body(body, pose, transl, shape)
+    body_px, body_far = _project(body_verts, cams)
     regions = cloth.vertex_regions(
         body.template.skin_indices.numpy(), body.template.skin_weights.numpy(), body.joint_names
     )
@@ -151,16 +152,10 @@ def prepare_subject(
 
         cloth_values = [DEFAULT_LABEL_MAP[c] for c in DEFAULT_CLOTH_CLASSES]
 
-        def posed(i: int) -> torch.Tensor:
-            with torch.no_grad():
-                return body(torch.as_tensor(pose[i : i + 1]), shape, torch.as_tensor(transl[i : i + 1]),
-                            check_values=False).verts[0]  # fmt: skip
-
-        cast = geometry.cast_body(body.template.faces, map(posed, range(n)), cams.K, cams.viewmats, w, h)
-        priors = []
-        for i in range(n):  # normals kept in float16 while the video is in memory (ample for a prior)
-            normal, depth = geometry.geometry_priors(masks[i], np.isin(labels[i], cloth_values), *next(cast))
-            priors.append((normal.astype(np.float16), depth))
+        garments = (np.isin(labels[i], cloth_values) for i in range(n))
+        cast = geometry.frame_priors(body.template.faces, body_verts, cams.K, cams.viewmats, masks, garments)
+        # normals kept in float16 while the video is in memory (ample for a prior)
+        priors = [(normal.astype(np.float16), depth) for normal, depth in cast]
         done("geometry", "normal and depth priors from the fitted body and the inflated silhouette")
 
     splits = split_frames(names, opt.test_fraction)
@@ -196,19 +191,20 @@ def prepare_subject(
     return path
 
 
-def _project_body(body, pose: np.ndarray, transl: np.ndarray, shape: torch.Tensor, cams) -> tuple[np.ndarray, float]:
-    """``[N, V, 2]`` pixels of the posed body's vertices in every frame, and their largest camera z (metres)."""
-    out, far = [], 0.0
+def _posed_body(body, pose: np.ndarray, transl: np.ndarray, shape: torch.Tensor) -> np.ndarray:
+    """``[N, V, 3]`` world positions of the posed body's vertices in every frame."""
     with torch.no_grad():
-        for start in range(0, len(pose), 16):
-            sl = slice(start, start + 16)
-            verts = body(
-                torch.as_tensor(pose[sl]), shape, torch.as_tensor(transl[sl]), check_values=False
-            ).verts.numpy()
-            R, t = cams.viewmats[sl, :3, :3], cams.viewmats[sl, :3, 3]
-            c = np.einsum("nij,nvj->nvi", R, verts) + t[:, None]
-            far = max(far, float(c[..., 2].max()))
-            uv = c[..., :2] / np.maximum(c[..., 2:], 1e-3)
-            K = cams.K[sl]
-            out.append(np.einsum("nij,nvj->nvi", K[:, :2, :2], uv) + K[:, None, :2, 2])
-    return np.concatenate(out).astype(np.float32), far
+        return np.concatenate([
+            body(torch.as_tensor(pose[i : i + 16]), shape, torch.as_tensor(transl[i : i + 16]),
+                 check_values=False).verts.numpy()
+            for i in range(0, len(pose), 16)
+        ])  # fmt: skip
+
+
+def _project(verts: np.ndarray, cams) -> tuple[np.ndarray, float]:
+    """``[N, V, 2]`` pixels of ``verts [N, V, 3]`` in every frame, and their largest camera z (metres)."""
+    R, t = cams.viewmats[:, :3, :3], cams.viewmats[:, :3, 3]
+    c = np.einsum("nij,nvj->nvi", R, verts) + t[:, None]
+    uv = c[..., :2] / np.maximum(c[..., 2:], 1e-3)
+    px = np.einsum("nij,nvj->nvi", cams.K[:, :2, :2], uv) + cams.K[:, None, :2, 2]
+    return px.astype(np.float32), float(c[..., 2].max())
