@@ -169,17 +169,28 @@ def pytest_sessionfinish(session, exitstatus):
 # ------------------------------------------------------------------------- examples loaded as modules
 
 
-@pytest.fixture(scope="session")
-def ablation():
-    """``examples/ablation.py`` as a module (examples/ is no package)."""
+def _load_example(relative: str):
+    """``examples/<relative>`` (a script; examples/ is no package) imported as a module."""
     import importlib.util
     from pathlib import Path
 
-    path = Path(__file__).resolve().parents[1] / "examples" / "ablation.py"
-    spec = importlib.util.spec_from_file_location("ablation_example", path)
+    path = Path(__file__).resolve().parents[1] / "examples" / relative
+    spec = importlib.util.spec_from_file_location(path.stem + "_example", path)
     module = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(module)
     return module
+
+
+@pytest.fixture(scope="session")
+def load_example():
+    """The loader of example scripts as modules: ``load_example("benchmarks/bench_quality.py")``."""
+    return _load_example
+
+
+@pytest.fixture(scope="session")
+def ablation():
+    """``examples/ablation.py`` as a module."""
+    return _load_example("ablation.py")
 
 
 # ------------------------------------------------------------------------- a fitted avatar, two bodies

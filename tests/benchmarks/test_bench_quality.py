@@ -3,15 +3,12 @@
 
 from __future__ import annotations
 
-import importlib.util
 import json
-from pathlib import Path
 
 import pytest
 
 from monocloth_warp.cli import main as monocloth
 
-ROOT = Path(__file__).resolve().parents[2]
 SMALL = {"width": 32, "height": 32, "frames": 4, "garment_spacing": 0.07, "substeps": 2, "settle_seconds": 0.3}
 SMALL |= {"texture_size": 128, "supersample": 1, "novel_views": 1, "test_fraction": 0.5}
 TINY = [item for field, value in SMALL.items() for item in ("--subject-set", f"{field}={value}")]
@@ -20,13 +17,8 @@ TINY += ["--set", "optim.checkpoint_every=2", "--seed", "3", "-q"]
 
 
 @pytest.fixture(scope="module")
-def bench():
-    spec = importlib.util.spec_from_file_location(
-        "bench_quality", ROOT / "examples" / "benchmarks" / "bench_quality.py"
-    )
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    return module
+def bench(load_example):
+    return load_example("benchmarks/bench_quality.py")
 
 
 @pytest.mark.slow

@@ -2,28 +2,17 @@
 
 from __future__ import annotations
 
-import importlib.util
 import json
-from pathlib import Path
 
 import numpy as np
 import pytest
 
-ROOT = Path(__file__).resolve().parents[2]
 
-
-def _script(name: str):
-    spec = importlib.util.spec_from_file_location(name, ROOT / "examples" / "benchmarks" / f"{name}.py")
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    return module
-
-
-def test_prior_variants_replace_only_the_geometry_channels(tiny_subject, tmp_path):
+def test_prior_variants_replace_only_the_geometry_channels(load_example, tiny_subject, tmp_path):
     from monocloth_warp.data import load_subject
     from monocloth_warp.data.geometry_priors import SOURCE
 
-    script = _script("prior_variants")
+    script = load_example("benchmarks/prior_variants.py")
     root = tiny_subject.root
     assert script.main([str(root), str(tmp_path / "bs"), "body-silhouette"]) == 0
     bs = load_subject(tmp_path / "bs")
@@ -46,8 +35,8 @@ def test_prior_variants_replace_only_the_geometry_channels(tiny_subject, tmp_pat
         script.main([str(root), str(tmp_path / "n"), "normals-only"])
 
 
-def test_step_profile_splits_both_phases(tiny_subject, anny_star, tmp_path, capsys):
-    script = _script("profile_step")
+def test_step_profile_splits_both_phases(load_example, tiny_subject, anny_star, tmp_path, capsys):
+    script = load_example("benchmarks/profile_step.py")
     out = tmp_path / "profile.json"
     args = [str(tiny_subject.root), "--preset", "fast", "--warmup", "1", "--steps", "2", "--json", str(out)]
     assert script.main(args) == 0

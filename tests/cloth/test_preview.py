@@ -41,7 +41,7 @@ def test_nearer_mesh_wins_and_strip_tiles(tmp_path):
     assert [p.name for p in path.parent.iterdir()] == ["strip.png"]
 
 
-def test_save_png_rejects_a_bad_image(tmp_path):
+def test_write_png_rejects_a_bad_image(tmp_path):
     with pytest.raises((OSError, cv2.error)):
         write_png(tmp_path / "bad.png", np.zeros((0, 0, 3), dtype=np.uint8))
     assert list(tmp_path.iterdir()) == []

@@ -1,4 +1,4 @@
-"""Stage 7, geometry priors: the inflated silhouette against closed forms, and how the cues combine."""
+"""Geometry priors: the inflated silhouette against closed forms, and how the cues combine."""
 
 from __future__ import annotations
 
