@@ -12,6 +12,7 @@
 #   .gpu3/  gsplat (the splatting benchmark); the cache entries of Anny's default and a heavy phenotype (bench_use)
 #   .gpu5/  a pretraining corpus (without its evaluation meshes and novel views) and as many of its
 #           body-model entries as fit (`pack_prior`), for `prior_study`
+#   .gpu7/  subjects made by `monocloth prepare` here (`pack_prepared`), for `study` to fit on the machine
 #   .gpu6/  the rest of the local body-model cache (~/.cache/monocloth_warp/body), so that `study`
 #           can generate the suite's subjects (other phenotypes than the default) on the machine
 # `bash tools/cuda_session.sh pack`, run here (not on the device machine), builds the three
@@ -22,6 +23,8 @@
 #   3. carry .gpu3:  bash tools/cuda_session.sh stage .gpu3 setup profile bench_splat bench_variants
 #   4. carry .gpu6:  STUDY="..." JOBS=8 bash tools/cuda_session.sh stage .gpu6 study
 #   5. carry .gpu5:  PRIOR_ARGS="..." bash tools/cuda_session.sh stage .gpu5 prior_study
+#   6. carry .gpu7:  STUDY="prep:prep-tight:" bash tools/cuda_session.sh stage .gpu7 prepared study
+#      (after 4, whose .gpu6 makes the ground-truth subjects; `pack_prepared` builds .gpu7 here)
 #   (fit_gpu again resumes a fit cut at 600 s; bench_small: the LBS/graph and cloth benchmarks;
 #   bench_variants: bench_splat --plain). The tool brings back a few files per call: many-file
 #   results come back as one tarball.
@@ -140,6 +143,35 @@ profile() {
     done
 }
 
+profile_step() {  # issue 19's per-stage profile of a training step (profile_step.py) on CUDA, per PROFILE_PRESETS
+    body_cache
+    for preset in ${PROFILE_PRESETS:-default paper}; do
+        python3 -P examples/benchmarks/profile_step.py --device cuda --preset "$preset" \
+            --json "$OUT/profile_step_cuda_$preset.json" 2>&1 | grep -v "^Module" | tee -a "$OUT/profile_step_cuda.txt"
+    done
+}
+
+prepared() {  # subjects made by `monocloth prepare` here (pack_prepared), for `study` to fit by their names;
+    # NAME-bare is each without its geometry priors (hard links), whose fit builds them itself on CUDA
+    mkdir -p /tmp/mcw_subjects && tar tf "$STAGE"/prepared.tar | grep -q . && tar xf "$STAGE"/prepared.tar -C /tmp/mcw_subjects
+    python3 - /tmp/mcw_subjects <<'PY'
+import json, pathlib, shutil, subprocess, sys
+for doc in sorted(pathlib.Path(sys.argv[1]).glob("*/subject.json")):
+    bare = doc.parent.with_name(doc.parent.name + "-bare")
+    if doc.parent.name.endswith("-bare") or bare.exists() or "normals" not in json.loads(doc.read_text())["channels"]:
+        continue
+    subprocess.run(["cp", "-al", str(doc.parent), str(bare)], check=True)
+    meta = json.loads(doc.read_text())
+    meta["channels"] = [c for c in meta["channels"] if c not in ("normals", "depths")]
+    for key in ("normals", "depths"):
+        meta.get("channel_sources", {}).pop(key, None)
+    (bare / "subject.json").unlink()
+    (bare / "subject.json").write_text(json.dumps(meta, indent=1))
+    shutil.rmtree(bare / "normals"), shutil.rmtree(bare / "depth")
+    print(bare.name)
+PY
+}
+
 bench_splat() {
     MAX_JOBS=${MAX_JOBS:-16} python3 examples/benchmarks/bench_splat.py --device cuda \
         --out "$OUT/bench_splat_cuda.json" 2>&1 | tee "$OUT/bench_splat_cuda.txt" | tail -30
@@ -254,9 +286,9 @@ for path in sorted(pathlib.Path(sys.argv[1]).glob("*.json")):
     m = json.loads(path.read_text())
     last = path.with_name(path.stem + ".last.json")
     train = json.loads(last.read_text()).get("psnr", float("nan")) if last.exists() else float("nan")
-    print(f"{path.stem:28s} held-out {m['heldout']['psnr']:.2f} / {m['heldout']['psnr_masked']:.2f}  novel "
-          f"{m['novel_view']['psnr']:.2f} / {m['novel_view']['psnr_masked']:.2f}  train person {train:.2f}  "
-          f"fit {m['fit_seconds']:.0f} s")
+    pair = lambda key: " / ".join(f"{m[key][k]:.2f}" if m.get(key, {}).get(k) is not None else "-" for k in ("psnr", "psnr_masked"))
+    print(f"{path.stem:28s} held-out {pair('heldout')}  fitted poses {pair('heldout_fitted_poses')}  novel "
+          f"{pair('novel_view')}  train person {train:.2f}  fit {m['fit_seconds']:.0f} s")
 PY
 }
 
@@ -306,6 +338,14 @@ for path in folder.glob("anny-*.npz"):
         shutil.copy(path, rest)
 PY
     du -sh .gpu5 .gpu6
+}
+
+pack_prepared() {  # run locally: .gpu7, prepared subjects (PREPARED="NAME=FOLDER ...") without their overlays
+    rm -rf .gpu7 build/prepared && mkdir -p .gpu7 build/prepared
+    for entry in $PREPARED; do
+        cp -r "${entry#*=}" "build/prepared/${entry%%=*}" && rm -rf "build/prepared/${entry%%=*}/prepare"
+    done
+    tar cf .gpu7/prepared.tar -C build/prepared . && du -sh .gpu7
 }
 
 prior_study() {  # the with/without-prior study (study_prior.py) on the staged corpus; PRIOR_ARGS adds options
