@@ -27,6 +27,8 @@ low-contention scatter). The cotangent energy is linear up to a square, so its b
 Laplacian applied to the cotangent-weighted residual: a gather, with no atomics.
 """
 
+from typing import NamedTuple
+
 import torch
 import warp as wp
 from torch.autograd.function import once_differentiable
@@ -48,7 +50,18 @@ from .cloth_rest import (
 )
 
 
-def _make_kernels(s: type):
+class _ClothKernels(NamedTuple):
+    """The cloth-energy kernels of one scalar type and the vector types they take."""
+
+    vec3: type
+    mat22: type
+    stretch: wp.Kernel
+    dihedral: wp.Kernel
+    inertia: wp.Kernel
+    laplacian: wp.Kernel
+
+
+def _make_kernels(s: type) -> _ClothKernels:
     vec3 = wp.types.vector(3, s)
     mat22 = wp.types.matrix((2, 2), s)
     zero = s(0.0)
@@ -129,14 +142,9 @@ def _make_kernels(s: type):
             acc += weights[k] * x[b, neighbours[k]]
         out[b, i] = acc
 
-    return {
-        "vec3": vec3,
-        "mat22": mat22,
-        "stretch": stretch,
-        "dihedral": dihedral,
-        "inertia": inertia,
-        "laplacian": laplacian,
-    }
+    return _ClothKernels(
+        vec3=vec3, mat22=mat22, stretch=stretch, dihedral=dihedral, inertia=inertia, laplacian=laplacian
+    )
 
 
 _kernels = per_scalar(_make_kernels)
@@ -199,12 +207,12 @@ def stretch_energy(
     kern = _kernels(x.dtype)
     s = x.dtype
     (out,) = launch_autodiff(
-        kern["stretch"],
+        kern.stretch,
         (x.shape[0], faces.shape[0]),
         [
-            Arr(x, kern["vec3"]),
+            Arr(x, kern.vec3),
             Arr(_faces32(faces, rest_positions)),
-            Arr(dm_inv, kern["mat22"]),
+            Arr(dm_inv, kern.mat22),
             Arr(area),
             mu,
             lam,
@@ -248,9 +256,9 @@ def dihedral_bending_energy(
     stencils, angles, weights = rest_plan("cloth_dihedral", faces, rest_positions, build)
     kern = _kernels(x.dtype)
     (out,) = launch_autodiff(
-        kern["dihedral"],
+        kern.dihedral,
         (x.shape[0], stencils.shape[0]),
-        [Arr(x, kern["vec3"]), Arr(stencils), Arr(angles), Arr(weights), stiffness],
+        [Arr(x, kern.vec3), Arr(stencils), Arr(angles), Arr(weights), stiffness],
         [Out((x.shape[0], stencils.shape[0]), x.dtype)],
     )
     return _unbatch(out, positions)
@@ -276,15 +284,15 @@ def _apply_laplacian(x: torch.Tensor, csr: tuple) -> torch.Tensor:
     out = fresh_empty(x)
     with warp_scope(x.device) as device:
         launch(
-            kern["laplacian"],
+            kern.laplacian,
             x.shape[:2],
             [
-                to_warp(x, kern["vec3"]),
+                to_warp(x, kern.vec3),
                 to_warp(offsets),
                 to_warp(neighbours),
                 to_warp(weights),
                 to_warp(diag),
-                to_warp(out, kern["vec3"]),
+                to_warp(out, kern.vec3),
             ],
             device,
         )
@@ -388,9 +396,9 @@ def inertia_energy(
     kern = _kernels(x.dtype)
     batch, frames, num_verts = x.shape[:3]
     (out,) = launch_autodiff(
-        kern["inertia"],
+        kern.inertia,
         (batch, frames - 2, num_verts),
-        [Arr(x, kern["vec3"]), Arr(masses * density), dt, kern["vec3"](*gravity)],
+        [Arr(x, kern.vec3), Arr(masses * density), dt, kern.vec3(*gravity)],
         [Out((batch, frames - 2, num_verts), x.dtype)],
     )
     return out[0] if positions.dim() == 3 else out

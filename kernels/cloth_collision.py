@@ -17,6 +17,7 @@ Faces must be oriented outward (counter-clockwise seen from outside), as body mo
 """
 
 import functools
+from typing import NamedTuple
 
 import torch
 import warp as wp
@@ -80,7 +81,15 @@ def triangle_closest_point(s: type) -> wp.Function:
     return closest_point_barycentric
 
 
-def _make_kernels(s: type):
+class _CollisionKernels(NamedTuple):
+    """The closest-face query and signed-distance kernels of one scalar type."""
+
+    vec3: type
+    query: wp.Kernel
+    distance: wp.Kernel
+
+
+def _make_kernels(s: type) -> _CollisionKernels:
     vec3 = wp.types.vector(3, s)
     zero = s(0.0)
     half = s(0.5)
@@ -144,7 +153,7 @@ def _make_kernels(s: type):
         dist_out[b, v] = d
         energy_out[b, v] = energy
 
-    return {"vec3": vec3, "query": query, "distance": distance}
+    return _CollisionKernels(vec3=vec3, query=query, distance=distance)
 
 
 _kernels = per_scalar(_make_kernels)
@@ -182,7 +191,7 @@ def _collide(positions, body_verts, body_faces, margin, stiffness, check_values)
         _checks.finite("positions", positions)
 
     kern = _kernels(x.dtype)
-    vec3 = kern["vec3"]
+    vec3 = kern.vec3
     batch, num_verts = x.shape[:2]
     meshes = cached_meshes(body_faces, body, body_verts, winding_number=True)
     face = torch.empty((batch, num_verts), dtype=torch.int32, device=x.device)
@@ -190,7 +199,7 @@ def _collide(positions, body_verts, body_faces, margin, stiffness, check_values)
     xc = x.detach().contiguous()
     with warp_scope(x.device) as device:
         launch(
-            kern["query"],
+            kern.query,
             (batch, num_verts),
             [
                 to_warp(xc, vec3),
@@ -203,7 +212,7 @@ def _collide(positions, body_verts, body_faces, margin, stiffness, check_values)
             device,
         )
     dist, energy = launch_autodiff(
-        kern["distance"],
+        kern.distance,
         (batch, num_verts),
         [
             Arr(x, vec3),

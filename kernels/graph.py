@@ -15,6 +15,7 @@ Feature tensors are ``[N, *]``: trailing dimensions are flattened into one featu
 """
 
 import math
+from typing import NamedTuple
 
 import torch
 import warp as wp
@@ -33,7 +34,18 @@ def half_edge(edges: wp.array2d(dtype=wp.int32), h: int):
     return h, edges[h, 1]
 
 
-def _make_kernels(s: type):
+class _GraphKernels(NamedTuple):
+    """The graph-op kernels of one scalar type."""
+
+    gather: wp.Kernel
+    segment_sum: wp.Kernel
+    sym_spmm: wp.Kernel
+    sym_spmm_rows: wp.Kernel
+    edge_dots: wp.Kernel
+    row_dots: wp.Kernel
+
+
+def _make_kernels(s: type) -> _GraphKernels:
     zero = s(0.0)
 
     @wp.kernel(enable_backward=False, module="unique")
@@ -125,14 +137,14 @@ def _make_kernels(s: type):
             acc += v_out[i, d] * x[i, d]
         v_self_coef[i] = acc
 
-    return {
-        "gather": gather,
-        "segment_sum": segment_sum,
-        "sym_spmm": sym_spmm,
-        "sym_spmm_rows": sym_spmm_rows,
-        "edge_dots": edge_dots,
-        "row_dots": row_dots,
-    }
+    return _GraphKernels(
+        gather=gather,
+        segment_sum=segment_sum,
+        sym_spmm=sym_spmm,
+        sym_spmm_rows=sym_spmm_rows,
+        edge_dots=edge_dots,
+        row_dots=row_dots,
+    )
 
 
 _kernels = per_scalar(_make_kernels)
@@ -141,7 +153,7 @@ _kernels = per_scalar(_make_kernels)
 def _gather(x: torch.Tensor, index32: torch.Tensor) -> torch.Tensor:
     out = torch.empty((index32.shape[0], x.shape[1]), dtype=x.dtype, device=x.device)
     with warp_scope(x.device) as device:
-        launch(_kernels(x.dtype)["gather"], out.shape, [to_warp(x), to_warp(index32), to_warp(out)], device)
+        launch(_kernels(x.dtype).gather, out.shape, [to_warp(x), to_warp(index32), to_warp(out)], device)
     return out
 
 
@@ -149,7 +161,7 @@ def _segment_sum(src: torch.Tensor, order: torch.Tensor, offsets: torch.Tensor, 
     out = torch.empty((num_nodes, src.shape[1]), dtype=src.dtype, device=src.device)
     with warp_scope(src.device) as device:
         launch(
-            _kernels(src.dtype)["segment_sum"],
+            _kernels(src.dtype).segment_sum,
             out.shape,
             [to_warp(src), to_warp(order), to_warp(offsets), to_warp(out)],
             device,
@@ -167,8 +179,9 @@ def _spmm(x, self_coef, edge_coef, edges32, order, offsets) -> torch.Tensor:
     out = fresh_empty(x)
     rows = SPMM_LAYOUT == "rows" or (SPMM_LAYOUT is None and x.device.type == "cpu")
     with warp_scope(x.device) as device:
+        kern = _kernels(x.dtype)
         launch(
-            _kernels(x.dtype)["sym_spmm_rows" if rows else "sym_spmm"],
+            kern.sym_spmm_rows if rows else kern.sym_spmm,
             x.shape[:1] if rows else x.shape,
             [
                 to_warp(x),
@@ -232,11 +245,11 @@ class _SymSpmm(torch.autograd.Function):
         with warp_scope(x.device) as device:
             if want_self:
                 v_self = fresh_empty(self_coef)
-                launch(kern["row_dots"], x.shape[0], [to_warp(x), to_warp(v_out), to_warp(v_self)], device)
+                launch(kern.row_dots, x.shape[0], [to_warp(x), to_warp(v_out), to_warp(v_self)], device)
             if want_edge:
                 v_edge = fresh_empty(edge_coef)
                 launch(
-                    kern["edge_dots"],
+                    kern.edge_dots,
                     edge_coef.shape[0],
                     [to_warp(x), to_warp(v_out), to_warp(edges32), to_warp(v_edge)],
                     device,

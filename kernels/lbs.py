@@ -16,6 +16,8 @@ The backward pass is written by hand so that no gradient is a contended scatter:
   entries in registers, issuing one atomic add per bone it saw instead of one per entry.
 """
 
+from typing import NamedTuple
+
 import torch
 import warp as wp
 from torch.autograd.function import once_differentiable
@@ -38,7 +40,18 @@ from ._bridge import (
 _BONE_CHUNK = 32
 
 
-def _make_kernels(s: type):
+class _SkinKernels(NamedTuple):
+    """The skinning kernels of one scalar type and the vector types they take."""
+
+    vec3: type
+    mat33: type
+    forward: wp.Kernel
+    backward_points: wp.Kernel
+    backward_weights: wp.Kernel
+    backward_bones: wp.Kernel
+
+
+def _make_kernels(s: type) -> _SkinKernels:
     vec3 = wp.types.vector(3, s)
     mat33 = wp.types.matrix((3, 3), s)
     zero = s(0.0)
@@ -161,14 +174,14 @@ def _make_kernels(s: type):
             wp.atomic_add(v_lin, b, current, acc_a)
             wp.atomic_add(v_trans, b, current, acc_t)
 
-    return {
-        "vec3": vec3,
-        "mat33": mat33,
-        "forward": forward,
-        "backward_points": backward_points,
-        "backward_weights": backward_weights,
-        "backward_bones": backward_bones,
-    }
+    return _SkinKernels(
+        vec3=vec3,
+        mat33=mat33,
+        forward=forward,
+        backward_points=backward_points,
+        backward_weights=backward_weights,
+        backward_bones=backward_bones,
+    )
 
 
 _kernels = per_scalar(_make_kernels)
@@ -192,18 +205,18 @@ class _SkinPoints(torch.autograd.Function):
         blended = torch.empty((batch, num_points, 3, 3), dtype=points.dtype, device=points.device)
         with warp_scope(points.device) as device:
             launch(
-                kern["forward"],
+                kern.forward,
                 (batch, num_points),
                 [
-                    to_warp(points, kern["vec3"]),
+                    to_warp(points, kern.vec3),
                     int(points.shape[0] == batch),
-                    to_warp(lin, kern["mat33"]),
-                    to_warp(trans, kern["vec3"]),
+                    to_warp(lin, kern.mat33),
+                    to_warp(trans, kern.vec3),
                     to_warp(idx),
                     to_warp(weights),
                     int(dense),
-                    to_warp(posed, kern["vec3"]),
-                    to_warp(blended, kern["mat33"]),
+                    to_warp(posed, kern.vec3),
+                    to_warp(blended, kern.mat33),
                 ],
                 device,
             )
@@ -217,7 +230,7 @@ class _SkinPoints(torch.autograd.Function):
     def backward(ctx, v_posed, v_blended):
         points, lin, trans, weights, idx, blended = ctx.saved_tensors
         kern = _kernels(points.dtype)
-        vec3, mat33 = kern["vec3"], kern["mat33"]
+        vec3, mat33 = kern.vec3, kern.mat33
         batch, num_bones = lin.shape[:2]
         num_points, per_point = weights.shape
         points_batched = int(points.shape[0] == batch)
@@ -226,19 +239,19 @@ class _SkinPoints(torch.autograd.Function):
         want_points, want_lin, want_trans, want_weights = ctx.needs_input_grad[:4]
         v_points = v_lin = v_trans = v_weights = None
         with warp_scope(points.device) as device:
-            common = dict(posed=to_warp(v_posed, vec3), blended=to_warp(v_blended, mat33))
+            v_posed_wp, v_blended_wp = to_warp(v_posed, vec3), to_warp(v_blended, mat33)
             if want_points:
                 v_points = fresh_empty(points)
                 launch(
-                    kern["backward_points"],
+                    kern.backward_points,
                     num_points,
-                    [to_warp(blended, mat33), common["posed"], points_batched, to_warp(v_points, vec3)],
+                    [to_warp(blended, mat33), v_posed_wp, points_batched, to_warp(v_points, vec3)],
                     device,
                 )
             if want_weights:
                 v_weights = fresh_empty(weights)
                 launch(
-                    kern["backward_weights"],
+                    kern.backward_weights,
                     (num_points, per_point),
                     [
                         to_warp(points, vec3),
@@ -247,8 +260,8 @@ class _SkinPoints(torch.autograd.Function):
                         to_warp(trans, vec3),
                         to_warp(idx),
                         int(ctx.dense),
-                        common["posed"],
-                        common["blended"],
+                        v_posed_wp,
+                        v_blended_wp,
                         to_warp(v_weights),
                     ],
                     device,
@@ -262,7 +275,7 @@ class _SkinPoints(torch.autograd.Function):
                     order, _ = segment_plan(ctx.indices, num_bones)
                 chunks = -(-num_points * per_point // _BONE_CHUNK)
                 launch(
-                    kern["backward_bones"],
+                    kern.backward_bones,
                     (batch, chunks),
                     [
                         to_warp(points, vec3),
@@ -272,8 +285,8 @@ class _SkinPoints(torch.autograd.Function):
                         int(ctx.dense),
                         to_warp(order),
                         _BONE_CHUNK,
-                        common["posed"],
-                        common["blended"],
+                        v_posed_wp,
+                        v_blended_wp,
                         to_warp(v_lin, mat33),
                         to_warp(v_trans, vec3),
                     ],

@@ -10,6 +10,8 @@ The backward pass is written by hand: one thread per Gaussian loops over the cam
 coefficient nor the mean gradients need atomics; gradients reach ``means`` through ``d``.
 """
 
+from typing import NamedTuple
+
 import torch
 import warp as wp
 from torch.autograd.function import once_differentiable
@@ -32,7 +34,16 @@ C3 = (
 MAX_DEGREE = 3
 
 
-def _make_kernels(s: type):
+class _ShKernels(NamedTuple):
+    """The SH kernels of one scalar type and the vector types they take."""
+
+    vec3: type
+    mat44: type
+    forward: wp.Kernel
+    backward: wp.Kernel
+
+
+def _make_kernels(s: type) -> _ShKernels:
     vec3 = wp.types.vector(3, s)
     vec16 = wp.types.vector(16, s)
     mat44 = wp.types.matrix((4, 4), s)
@@ -159,7 +170,7 @@ def _make_kernels(s: type):
                 g_mean += (g_d - d * wp.dot(d, g_d)) / length
         v_means[n] = g_mean
 
-    return {"vec3": vec3, "mat44": mat44, "forward": forward, "backward": backward}
+    return _ShKernels(vec3=vec3, mat44=mat44, forward=forward, backward=backward)
 
 
 _kernels = per_scalar(_make_kernels)
@@ -172,12 +183,12 @@ class _ShToColor(torch.autograd.Function):
         colors = torch.empty((viewmats.shape[0], sh.shape[0], sh.shape[2]), dtype=sh.dtype, device=sh.device)
         with warp_scope(sh.device) as device:
             launch(
-                kern["forward"],
+                kern.forward,
                 (viewmats.shape[0], sh.shape[0]),
                 [
                     to_warp(sh),
-                    to_warp(means, kern["vec3"]),
-                    to_warp(viewmats, kern["mat44"]),
+                    to_warp(means, kern.vec3),
+                    to_warp(viewmats, kern.mat44),
                     num_bases,
                     to_warp(colors),
                 ],
@@ -196,17 +207,17 @@ class _ShToColor(torch.autograd.Function):
         v_means = fresh_empty(means)
         with warp_scope(sh.device) as device:
             launch(
-                kern["backward"],
+                kern.backward,
                 sh.shape[0],
                 [
                     to_warp(sh),
-                    to_warp(means, kern["vec3"]),
-                    to_warp(viewmats, kern["mat44"]),
+                    to_warp(means, kern.vec3),
+                    to_warp(viewmats, kern.mat44),
                     ctx.num_bases,
                     to_warp(colors),
                     to_warp(v_colors.contiguous()),
                     to_warp(v_sh),
-                    to_warp(v_means, kern["vec3"]),
+                    to_warp(v_means, kern.vec3),
                 ],
                 device,
             )

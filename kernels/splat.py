@@ -38,27 +38,27 @@ class _Project(torch.autograd.Function):
         records = torch.empty((num_cams, num_gauss, RECORD), **opts)
         with warp_scope(means.device) as device:
             launch(
-                kern["forward"],
+                kern.forward,
                 (num_cams, num_gauss),
                 [
-                    to_warp(means, kern["vec3"]),
-                    to_warp(quats, kern["vec4"]),
-                    to_warp(scales, kern["vec3"]),
+                    to_warp(means, kern.vec3),
+                    to_warp(quats, kern.vec4),
+                    to_warp(scales, kern.vec3),
                     to_warp(opacities),
-                    to_warp(viewmats, kern["mat44"]),
-                    to_warp(ks, kern["mat33"]),
+                    to_warp(viewmats, kern.mat44),
+                    to_warp(ks, kern.mat33),
                     width,
                     height,
                     near,
                     far,
                     tiles_x,
                     tiles_y,
-                    to_warp(means2d, kern["vec2"]),
-                    to_warp(conics, kern["vec3"]),
+                    to_warp(means2d, kern.vec2),
+                    to_warp(conics, kern.vec3),
                     to_warp(depths),
                     to_warp(radii, wp.vec2i),
                     to_warp(tile_counts),
-                    to_warp(records, kern["record"]),
+                    to_warp(records, kern.record),
                 ],
                 device,
             )
@@ -77,23 +77,23 @@ class _Project(torch.autograd.Function):
         v_scales = fresh_empty(scales)
         with warp_scope(means.device) as device:
             launch(
-                kern["backward"],
+                kern.backward,
                 means.shape[0],
                 [
-                    to_warp(means, kern["vec3"]),
-                    to_warp(quats, kern["vec4"]),
-                    to_warp(scales, kern["vec3"]),
-                    to_warp(viewmats, kern["mat44"]),
-                    to_warp(ks, kern["mat33"]),
+                    to_warp(means, kern.vec3),
+                    to_warp(quats, kern.vec4),
+                    to_warp(scales, kern.vec3),
+                    to_warp(viewmats, kern.mat44),
+                    to_warp(ks, kern.mat33),
                     *ctx.size,
                     to_warp(radii, wp.vec2i),
-                    to_warp(conics, kern["vec3"]),
-                    to_warp(v_means2d, kern["vec2"]),
-                    to_warp(v_conics, kern["vec3"]),
+                    to_warp(conics, kern.vec3),
+                    to_warp(v_means2d, kern.vec2),
+                    to_warp(v_conics, kern.vec3),
                     to_warp(v_depths),
-                    to_warp(v_means, kern["vec3"]),
-                    to_warp(v_quats, kern["vec4"]),
-                    to_warp(v_scales, kern["vec3"]),
+                    to_warp(v_means, kern.vec3),
+                    to_warp(v_quats, kern.vec4),
+                    to_warp(v_scales, kern.vec3),
                 ],
                 device,
             )
@@ -109,7 +109,7 @@ def _scene_inputs(kern, records, feats, bgs, flat_ids, tile_offsets, meta) -> li
     """The leading arguments shared by the forward and backward rasterisation kernels."""
     width, height, tiles_x, tiles_y = meta[-4:]
     return [
-        to_warp(records, kern["record"]),
+        to_warp(records, kern.record),
         to_warp(feats),
         to_warp(bgs),
         to_warp(flat_ids),
@@ -146,9 +146,9 @@ class _Rasterize(torch.autograd.Function):
         scene = (records, feats, bgs, isect.flat_ids, isect.tile_offsets)
         with warp_scope(means2d.device) as device:
             _launch_tiled(
-                kern["forward"],
-                num_cams * isect.tiles_x * isect.tiles_y * kern["forward_bands"] * blocks_per_tile,
-                kern["fwd_shape"].block_dim(is_cuda),
+                kern.forward,
+                num_cams * isect.tiles_x * isect.tiles_y * kern.forward_bands * blocks_per_tile,
+                kern.fwd_shape.block_dim(is_cuda),
                 [
                     *_scene_inputs(kern, *scene, ctx.meta),
                     to_warp(render),
@@ -177,9 +177,9 @@ class _Rasterize(torch.autograd.Function):
         v_bgs = torch.zeros(bgs.shape, dtype=bgs.dtype, device=bgs.device)
         with warp_scope(records.device) as device:
             _launch_tiled(
-                kern["backward"],
-                num_cams * tiles_x * tiles_y * kern["backward_bands"] * blocks_per_tile,
-                kern["bwd_shape"].block_dim(is_cuda),
+                kern.backward,
+                num_cams * tiles_x * tiles_y * kern.backward_bands * blocks_per_tile,
+                kern.bwd_shape.block_dim(is_cuda),
                 [
                     *_scene_inputs(kern, records, feats, bgs, flat_ids, tile_offsets, ctx.meta),
                     to_warp(depth),
@@ -188,7 +188,7 @@ class _Rasterize(torch.autograd.Function):
                     to_warp(v_render.reshape(pixels, -1)),  # autograd materialises missing cotangents as zeros
                     to_warp(v_alpha.reshape(pixels)),
                     to_warp(v_depth.reshape(pixels)),
-                    to_warp(v_records, kern["grad_record"]),
+                    to_warp(v_records, kern.grad_record),
                     to_warp(v_feats),
                     to_warp(v_bgs),
                 ],

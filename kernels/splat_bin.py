@@ -11,6 +11,7 @@ synchronisation of a rasterisation call. Memory grows with the number of interse
 """
 
 from dataclasses import dataclass
+from typing import NamedTuple
 
 import torch
 import warp as wp
@@ -19,7 +20,14 @@ from ._bridge import launch, per_scalar, to_warp, warp_scope
 from .splat_project import TILE_SIZE
 
 
-def _make_kernels(s: type):
+class _EmitKernels(NamedTuple):
+    """The intersection-emitting kernel of one scalar type and the mean's vector type."""
+
+    emit: wp.Kernel
+    vec2: type
+
+
+def _make_kernels(s: type) -> _EmitKernels:
     vec2 = wp.types.vector(2, s)
     size = s(TILE_SIZE)
 
@@ -56,7 +64,7 @@ def _make_kernels(s: type):
                 flat_ids[out] = flat
                 out += wp.int64(1)
 
-    return {"emit": emit_intersections, "vec2": vec2}
+    return _EmitKernels(emit=emit_intersections, vec2=vec2)
 
 
 _emit_kernels = per_scalar(_make_kernels)
@@ -132,10 +140,10 @@ def intersect_tiles(
         with warp_scope(device) as wp_device:
             kern = _emit_kernels(means2d.dtype)
             launch(
-                kern["emit"],
+                kern.emit,
                 (num_cams, num_gauss),
                 [
-                    to_warp(means2d.detach(), kern["vec2"]),
+                    to_warp(means2d.detach(), kern.vec2),
                     to_warp(radii, wp.vec2i),
                     to_warp(ends.reshape(num_cams, num_gauss)),
                     to_warp(depth_bits),

@@ -25,6 +25,8 @@ The backward pass is written by hand: one thread per Gaussian loops over the cam
 forward quantities and chains the vector-Jacobian products, so no gradient needs an atomic.
 """
 
+from typing import NamedTuple
+
 import warp as wp
 
 from ._bridge import per_scalar
@@ -40,7 +42,20 @@ TILE_SIZE = 16
 RECORD = 10
 
 
-def _make_kernels(s: type):
+class ProjectKernels(NamedTuple):
+    """The projection kernels of one scalar type and the vector types they take."""
+
+    vec2: type
+    vec3: type
+    vec4: type
+    mat33: type
+    mat44: type
+    record: type
+    forward: wp.Kernel
+    backward: wp.Kernel
+
+
+def _make_kernels(s: type) -> ProjectKernels:
     vec2 = wp.types.vector(2, s)
     vec3 = wp.types.vector(3, s)
     vec4 = wp.types.vector(4, s)
@@ -261,16 +276,16 @@ def _make_kernels(s: type):
         v_quats[n] = (g_q - q * wp.dot(q, g_q)) / wp.length(raw)
         v_means[n] = g_mean
 
-    return {
-        "vec2": vec2,
-        "vec3": vec3,
-        "vec4": vec4,
-        "mat33": mat33,
-        "mat44": mat44,
-        "record": record,
-        "forward": project_forward,
-        "backward": project_backward,
-    }
+    return ProjectKernels(
+        vec2=vec2,
+        vec3=vec3,
+        vec4=vec4,
+        mat33=mat33,
+        mat44=mat44,
+        record=record,
+        forward=project_forward,
+        backward=project_backward,
+    )
 
 
 kernels = per_scalar(_make_kernels)

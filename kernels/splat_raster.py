@@ -46,6 +46,7 @@ accumulators stay in registers), wider features as several chunks, each recomput
 
 import functools
 from dataclasses import dataclass
+from typing import NamedTuple
 
 import warp as wp
 
@@ -141,8 +142,22 @@ def channel_width(num_channels: int) -> int:
     return CHANNEL_WIDTHS[-1]
 
 
+class RasterKernels(NamedTuple):
+    """The compositing kernels of one scalar type, channel width and pair of launch shapes."""
+
+    record: type
+    grad_record: type
+    forward: wp.Kernel
+    backward: wp.Kernel
+    #: Blocks per tile and channel chunk: the tile's rows split into bands of ``rows`` rows.
+    forward_bands: int
+    backward_bands: int
+    fwd_shape: LaunchShape
+    bwd_shape: LaunchShape
+
+
 @functools.cache
-def _make_kernels(s: type, k: int, fwd: LaunchShape, bwd: LaunchShape):
+def _make_kernels(s: type, k: int, fwd: LaunchShape, bwd: LaunchShape) -> RasterKernels:
     vec_k = wp.types.vector(k, s)
     vec4 = wp.types.vector(4, s)
     record = wp.types.vector(RECORD, s)
@@ -660,17 +675,19 @@ def _make_kernels(s: type, k: int, fwd: LaunchShape, bwd: LaunchShape):
                                         wp.atomic_add(v_records, ids[j], sum_rec)
                                         add_k(v_features, row, chunk, sum_feat)
 
-    return {
-        "record": record,
-        "grad_record": grad_record,
-        "forward": rasterize_forward,
-        "backward": rasterize_backward,
-        "forward_bands": f_bands,
-        "backward_bands": b_bands,
-    }
+    return RasterKernels(
+        record=record,
+        grad_record=grad_record,
+        forward=rasterize_forward,
+        backward=rasterize_backward,
+        forward_bands=f_bands,
+        backward_bands=b_bands,
+        fwd_shape=fwd,
+        bwd_shape=bwd,
+    )
 
 
-def kernels(dtype, k: int, is_cuda: bool) -> dict:
+def kernels(dtype, k: int, is_cuda: bool) -> RasterKernels:
     """The forward/backward rasterisation kernels for a torch dtype, channel width and device kind."""
     fwd, bwd = (FORWARD_CUDA, BACKWARD_CUDA) if is_cuda else (FORWARD_CPU, BACKWARD_CPU)
     for name, shape in (("forward", fwd), ("backward", bwd)):
@@ -678,4 +695,4 @@ def kernels(dtype, k: int, is_cuda: bool) -> dict:
             raise ValueError(f"the {name} launch shape {shape}: native_sums needs the pixel-major order")
     if bwd.native_sums and bwd.block_dim(True) % 32:
         raise ValueError(f"the backward's native warp sums need rows × 16 to be a multiple of 32, got {bwd}")
-    return _make_kernels(warp_scalar(dtype), k, fwd, bwd) | {"fwd_shape": fwd, "bwd_shape": bwd}
+    return _make_kernels(warp_scalar(dtype), k, fwd, bwd)
