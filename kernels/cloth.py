@@ -71,13 +71,13 @@ def _make_kernels(s: type) -> _ClothKernels:
 
     @wp.kernel(module="unique")
     def stretch(
-        x: wp.array2d(dtype=vec3),  # [B, V]
-        faces: wp.array2d(dtype=wp.int32),  # [F, 3]
-        dm_inv: wp.array(dtype=mat22),  # [F]
-        area: wp.array(dtype=s),  # [F]
+        x: wp.array2d[vec3],  # [B, V]
+        faces: wp.array2d[wp.int32],  # [F, 3]
+        dm_inv: wp.array[mat22],  # [F]
+        area: wp.array[s],  # [F]
         mu: s,
         lam: s,
-        out: wp.array2d(dtype=s),  # [B, F]
+        out: wp.array2d[s],  # [B, F]
     ):
         b, f = wp.tid()
         x0 = x[b, faces[f, 0]]
@@ -94,12 +94,12 @@ def _make_kernels(s: type) -> _ClothKernels:
 
     @wp.kernel(module="unique")
     def dihedral(
-        x: wp.array2d(dtype=vec3),  # [B, V]
-        stencils: wp.array2d(dtype=wp.int32),  # [S, 4]
-        rest_angle: wp.array(dtype=s),  # [S]
-        weight: wp.array(dtype=s),  # [S]
+        x: wp.array2d[vec3],  # [B, V]
+        stencils: wp.array2d[wp.int32],  # [S, 4]
+        rest_angle: wp.array[s],  # [S]
+        weight: wp.array[s],  # [S]
         stiffness: s,
-        out: wp.array2d(dtype=s),  # [B, S]
+        out: wp.array2d[s],  # [B, S]
     ):
         b, e = wp.tid()
         xi = x[b, stencils[e, 0]]
@@ -117,11 +117,11 @@ def _make_kernels(s: type) -> _ClothKernels:
 
     @wp.kernel(module="unique")
     def inertia(
-        x: wp.array3d(dtype=vec3),  # [B, T, V]
-        mass: wp.array(dtype=s),  # [V]
+        x: wp.array3d[vec3],  # [B, T, V]
+        mass: wp.array[s],  # [V]
         dt: s,
         gravity: vec3,
-        out: wp.array3d(dtype=s),  # [B, T - 2, V]
+        out: wp.array3d[s],  # [B, T - 2, V]
     ):
         b, t, v = wp.tid()
         r = x[b, t + 2, v] - two * x[b, t + 1, v] + x[b, t, v] - (dt * dt) * gravity
@@ -129,12 +129,12 @@ def _make_kernels(s: type) -> _ClothKernels:
 
     @wp.kernel(enable_backward=False, module="unique")
     def laplacian(
-        x: wp.array2d(dtype=vec3),  # [B, V]
-        offsets: wp.array(dtype=wp.int32),  # [V + 1]
-        neighbours: wp.array(dtype=wp.int32),  # [N]
-        weights: wp.array(dtype=s),  # [N]
-        diag: wp.array(dtype=s),  # [V]
-        out: wp.array2d(dtype=vec3),  # [B, V]
+        x: wp.array2d[vec3],  # [B, V]
+        offsets: wp.array[wp.int32],  # [V + 1]
+        neighbours: wp.array[wp.int32],  # [N]
+        weights: wp.array[s],  # [N]
+        diag: wp.array[s],  # [V]
+        out: wp.array2d[vec3],  # [B, V]
     ):
         b, i = wp.tid()
         acc = diag[i] * x[b, i]

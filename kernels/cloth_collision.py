@@ -99,12 +99,12 @@ def _make_kernels(s: type) -> _CollisionKernels:
 
     @wp.kernel(enable_backward=False, module="unique")
     def query(
-        x: wp.array2d(dtype=vec3),  # [B, V]
-        mesh_ids: wp.array(dtype=wp.uint64),  # [Bm]
+        x: wp.array2d[vec3],  # [B, V]
+        mesh_ids: wp.array[wp.uint64],  # [Bm]
         mesh_batched: int,
         max_dist: float,
-        face: wp.array2d(dtype=wp.int32),  # [B, V]
-        sign: wp.array2d(dtype=s),  # [B, V]
+        face: wp.array2d[wp.int32],  # [B, V]
+        sign: wp.array2d[s],  # [B, V]
     ):
         b, v = wp.tid()
         q = wp.mesh_query_point_sign_winding_number(mesh_ids[b * mesh_batched], wp.vec3(x[b, v]), max_dist, 2.0, 0.5)
@@ -117,17 +117,17 @@ def _make_kernels(s: type) -> _CollisionKernels:
 
     @wp.kernel(module="unique")
     def distance(
-        x: wp.array2d(dtype=vec3),  # [B, V]
-        body: wp.array2d(dtype=vec3),  # [Bb, Vb]
+        x: wp.array2d[vec3],  # [B, V]
+        body: wp.array2d[vec3],  # [Bb, Vb]
         body_batched: int,
-        body_faces: wp.array2d(dtype=wp.int32),  # [Fb, 3]
-        face: wp.array2d(dtype=wp.int32),  # [B, V]
-        sign: wp.array2d(dtype=s),  # [B, V]
+        body_faces: wp.array2d[wp.int32],  # [Fb, 3]
+        face: wp.array2d[wp.int32],  # [B, V]
+        sign: wp.array2d[s],  # [B, V]
         far: s,
         margin: s,
         stiffness: s,
-        dist_out: wp.array2d(dtype=s),  # [B, V]
-        energy_out: wp.array2d(dtype=s),  # [B, V]
+        dist_out: wp.array2d[s],  # [B, V]
+        energy_out: wp.array2d[s],  # [B, V]
     ):
         b, v = wp.tid()
         f = face[b, v]

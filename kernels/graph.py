@@ -26,7 +26,7 @@ from ._bridge import PLANS, checked_index_range, fresh_empty, launch, per_scalar
 
 
 @wp.func
-def half_edge(edges: wp.array2d(dtype=wp.int32), h: int):
+def half_edge(edges: wp.array2d[wp.int32], h: int):
     """Edge row and far end of half-edge ``h``: ``h < E`` runs ``edges[h, 0] → edges[h, 1]``, ``h ≥ E`` back."""
     num_edges = edges.shape[0]
     if h >= num_edges:
@@ -50,19 +50,19 @@ def _make_kernels(s: type) -> _GraphKernels:
 
     @wp.kernel(enable_backward=False, module="unique")
     def gather(
-        x: wp.array2d(dtype=s),  # [N, D]
-        index: wp.array(dtype=wp.int32),  # [M]
-        out: wp.array2d(dtype=s),  # [M, D]
+        x: wp.array2d[s],  # [N, D]
+        index: wp.array[wp.int32],  # [M]
+        out: wp.array2d[s],  # [M, D]
     ):
         m, d = wp.tid()
         out[m, d] = x[index[m], d]
 
     @wp.kernel(enable_backward=False, module="unique")
     def segment_sum(
-        src: wp.array2d(dtype=s),  # [M, D]
-        order: wp.array(dtype=wp.int32),  # [M] rows of src sorted by destination
-        offsets: wp.array(dtype=wp.int32),  # [N + 1]
-        out: wp.array2d(dtype=s),  # [N, D]
+        src: wp.array2d[s],  # [M, D]
+        order: wp.array[wp.int32],  # [M] rows of src sorted by destination
+        offsets: wp.array[wp.int32],  # [N + 1]
+        out: wp.array2d[s],  # [N, D]
     ):
         n, d = wp.tid()
         acc = zero
@@ -72,13 +72,13 @@ def _make_kernels(s: type) -> _GraphKernels:
 
     @wp.kernel(enable_backward=False, module="unique")
     def sym_spmm(
-        x: wp.array2d(dtype=s),  # [N, D]
-        self_coef: wp.array(dtype=s),  # [N]
-        edge_coef: wp.array(dtype=s),  # [E]
-        edges: wp.array2d(dtype=wp.int32),  # [E, 2]
-        order: wp.array(dtype=wp.int32),  # [2E] half-edges sorted by source
-        offsets: wp.array(dtype=wp.int32),  # [N + 1]
-        out: wp.array2d(dtype=s),  # [N, D]
+        x: wp.array2d[s],  # [N, D]
+        self_coef: wp.array[s],  # [N]
+        edge_coef: wp.array[s],  # [E]
+        edges: wp.array2d[wp.int32],  # [E, 2]
+        order: wp.array[wp.int32],  # [2E] half-edges sorted by source
+        offsets: wp.array[wp.int32],  # [N + 1]
+        out: wp.array2d[s],  # [N, D]
     ):
         i, d = wp.tid()
         acc = self_coef[i] * x[i, d]
@@ -89,13 +89,13 @@ def _make_kernels(s: type) -> _GraphKernels:
 
     @wp.kernel(enable_backward=False, module="unique")
     def sym_spmm_rows(
-        x: wp.array2d(dtype=s),  # [N, D]
-        self_coef: wp.array(dtype=s),  # [N]
-        edge_coef: wp.array(dtype=s),  # [E]
-        edges: wp.array2d(dtype=wp.int32),  # [E, 2]
-        order: wp.array(dtype=wp.int32),  # [2E] half-edges sorted by source
-        offsets: wp.array(dtype=wp.int32),  # [N + 1]
-        out: wp.array2d(dtype=s),  # [N, D]
+        x: wp.array2d[s],  # [N, D]
+        self_coef: wp.array[s],  # [N]
+        edge_coef: wp.array[s],  # [E]
+        edges: wp.array2d[wp.int32],  # [E, 2]
+        order: wp.array[wp.int32],  # [2E] half-edges sorted by source
+        offsets: wp.array[wp.int32],  # [N + 1]
+        out: wp.array2d[s],  # [N, D]
     ):
         # The same sums as sym_spmm, one thread per row: the CPU backend runs threads one after the
         # other, so decoding each half-edge once per row (not once per row and feature) and walking
@@ -112,10 +112,10 @@ def _make_kernels(s: type) -> _GraphKernels:
 
     @wp.kernel(enable_backward=False, module="unique")
     def edge_dots(
-        x: wp.array2d(dtype=s),
-        v_out: wp.array2d(dtype=s),
-        edges: wp.array2d(dtype=wp.int32),
-        v_edge_coef: wp.array(dtype=s),  # [E]
+        x: wp.array2d[s],
+        v_out: wp.array2d[s],
+        edges: wp.array2d[wp.int32],
+        v_edge_coef: wp.array[s],  # [E]
     ):
         e = wp.tid()
         a = edges[e, 0]
@@ -127,9 +127,9 @@ def _make_kernels(s: type) -> _GraphKernels:
 
     @wp.kernel(enable_backward=False, module="unique")
     def row_dots(
-        x: wp.array2d(dtype=s),
-        v_out: wp.array2d(dtype=s),
-        v_self_coef: wp.array(dtype=s),  # [N]
+        x: wp.array2d[s],
+        v_out: wp.array2d[s],
+        v_self_coef: wp.array[s],  # [N]
     ):
         i = wp.tid()
         acc = zero

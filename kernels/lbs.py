@@ -58,15 +58,15 @@ def _make_kernels(s: type) -> _SkinKernels:
 
     @wp.kernel(enable_backward=False, module="unique")
     def forward(
-        points: wp.array2d(dtype=vec3),  # [B or 1, N]
+        points: wp.array2d[vec3],  # [B or 1, N]
         points_batched: int,
-        lin: wp.array2d(dtype=mat33),  # [B, J]
-        trans: wp.array2d(dtype=vec3),  # [B, J]
-        indices: wp.array2d(dtype=wp.int32),  # [N, K] (unused when dense)
-        weights: wp.array2d(dtype=s),  # [N, K] or [N, J] when dense
+        lin: wp.array2d[mat33],  # [B, J]
+        trans: wp.array2d[vec3],  # [B, J]
+        indices: wp.array2d[wp.int32],  # [N, K] (unused when dense)
+        weights: wp.array2d[s],  # [N, K] or [N, J] when dense
         dense: int,
-        posed: wp.array2d(dtype=vec3),  # [B, N]
-        blended: wp.array2d(dtype=mat33),  # [B, N]
+        posed: wp.array2d[vec3],  # [B, N]
+        blended: wp.array2d[mat33],  # [B, N]
     ):
         b, n = wp.tid()
         a = mat33()
@@ -84,10 +84,10 @@ def _make_kernels(s: type) -> _SkinKernels:
 
     @wp.kernel(enable_backward=False, module="unique")
     def backward_points(
-        blended: wp.array2d(dtype=mat33),  # [B, N]
-        v_posed: wp.array2d(dtype=vec3),  # [B, N]
+        blended: wp.array2d[mat33],  # [B, N]
+        v_posed: wp.array2d[vec3],  # [B, N]
         points_batched: int,
-        v_points: wp.array2d(dtype=vec3),  # [B or 1, N]
+        v_points: wp.array2d[vec3],  # [B or 1, N]
     ):
         n = wp.tid()
         acc = vec3()
@@ -102,15 +102,15 @@ def _make_kernels(s: type) -> _SkinKernels:
 
     @wp.kernel(enable_backward=False, module="unique")
     def backward_weights(
-        points: wp.array2d(dtype=vec3),
+        points: wp.array2d[vec3],
         points_batched: int,
-        lin: wp.array2d(dtype=mat33),
-        trans: wp.array2d(dtype=vec3),
-        indices: wp.array2d(dtype=wp.int32),
+        lin: wp.array2d[mat33],
+        trans: wp.array2d[vec3],
+        indices: wp.array2d[wp.int32],
         dense: int,
-        v_posed: wp.array2d(dtype=vec3),  # [B, N]
-        v_blended: wp.array2d(dtype=mat33),  # [B, N]
-        v_weights: wp.array2d(dtype=s),  # [N, K]
+        v_posed: wp.array2d[vec3],  # [B, N]
+        v_blended: wp.array2d[mat33],  # [B, N]
+        v_weights: wp.array2d[s],  # [N, K]
     ):
         n, k = wp.tid()
         j = k
@@ -124,17 +124,17 @@ def _make_kernels(s: type) -> _SkinKernels:
 
     @wp.kernel(enable_backward=False, module="unique")
     def backward_bones(
-        points: wp.array2d(dtype=vec3),
+        points: wp.array2d[vec3],
         points_batched: int,
-        indices: wp.array2d(dtype=wp.int32),
-        weights: wp.array2d(dtype=s),
+        indices: wp.array2d[wp.int32],
+        weights: wp.array2d[s],
         dense: int,
-        order: wp.array(dtype=wp.int32),  # [N*K] entries sorted by bone (unused when dense)
+        order: wp.array[wp.int32],  # [N*K] entries sorted by bone (unused when dense)
         chunk: int,
-        v_posed: wp.array2d(dtype=vec3),
-        v_blended: wp.array2d(dtype=mat33),
-        v_lin: wp.array2d(dtype=mat33),  # [B, J], accumulated
-        v_trans: wp.array2d(dtype=vec3),  # [B, J], accumulated
+        v_posed: wp.array2d[vec3],
+        v_blended: wp.array2d[mat33],
+        v_lin: wp.array2d[mat33],  # [B, J], accumulated
+        v_trans: wp.array2d[vec3],  # [B, J], accumulated
     ):
         b, c = wp.tid()
         num_points = weights.shape[0]

@@ -126,11 +126,11 @@ def _make_kernels(s: type) -> _ShKernels:
 
     @wp.kernel(enable_backward=False, module="unique")
     def forward(
-        sh: wp.array3d(dtype=s),  # [N, B, D]
-        means: wp.array(dtype=vec3),  # [N]
-        viewmats: wp.array(dtype=mat44),  # [C]
+        sh: wp.array3d[s],  # [N, B, D]
+        means: wp.array[vec3],  # [N]
+        viewmats: wp.array[mat44],  # [C]
         num_bases: int,
-        colors: wp.array3d(dtype=s),  # [C, N, D] out
+        colors: wp.array3d[s],  # [C, N, D] out
     ):
         c, n = wp.tid()
         y = basis(wp.normalize(offset(viewmats[c], means[n])))
@@ -142,14 +142,14 @@ def _make_kernels(s: type) -> _ShKernels:
 
     @wp.kernel(enable_backward=False, module="unique")
     def backward(
-        sh: wp.array3d(dtype=s),
-        means: wp.array(dtype=vec3),
-        viewmats: wp.array(dtype=mat44),
+        sh: wp.array3d[s],
+        means: wp.array[vec3],
+        viewmats: wp.array[mat44],
         num_bases: int,
-        colors: wp.array3d(dtype=s),  # [C, N, D] from the forward pass
-        v_colors: wp.array3d(dtype=s),  # [C, N, D]
-        v_sh: wp.array3d(dtype=s),  # [N, B, D] out, zero-initialised
-        v_means: wp.array(dtype=vec3),  # [N] out
+        colors: wp.array3d[s],  # [C, N, D] from the forward pass
+        v_colors: wp.array3d[s],  # [C, N, D]
+        v_sh: wp.array3d[s],  # [N, B, D] out, zero-initialised
+        v_means: wp.array[vec3],  # [N] out
     ):
         n = wp.tid()
         g_mean = vec3()

@@ -33,14 +33,14 @@ def _make_kernels(s: type) -> _EmitKernels:
 
     @wp.kernel(enable_backward=False, module="unique")
     def emit_intersections(
-        means2d: wp.array2d(dtype=vec2),  # [C, N] pixel means from the projection
-        radii: wp.array2d(dtype=wp.vec2i),  # [C, N]
-        ends: wp.array2d(dtype=wp.int64),  # [C, N] inclusive prefix sum of the tile counts
-        depth_bits: wp.array2d(dtype=wp.int32),  # [C, N] bit patterns of the float32 depths
+        means2d: wp.array2d[vec2],  # [C, N] pixel means from the projection
+        radii: wp.array2d[wp.vec2i],  # [C, N]
+        ends: wp.array2d[wp.int64],  # [C, N] inclusive prefix sum of the tile counts
+        depth_bits: wp.array2d[wp.int32],  # [C, N] bit patterns of the float32 depths
         tiles_x: int,
         tiles_y: int,
-        keys: wp.array(dtype=wp.int64),  # [M] out: (camera · tiles + tile) << 32 | depth bits
-        flat_ids: wp.array(dtype=wp.int32),  # [M] out: camera · N + Gaussian
+        keys: wp.array[wp.int64],  # [M] out: (camera · tiles + tile) << 32 | depth bits
+        flat_ids: wp.array[wp.int32],  # [M] out: camera · N + Gaussian
     ):
         c, n = wp.tid()
         r = radii[c, n]
@@ -72,9 +72,9 @@ _emit_kernels = per_scalar(_make_kernels)
 
 @wp.kernel(enable_backward=False, module="unique")
 def _tile_ranges(
-    keys: wp.array(dtype=wp.int64),  # [M] sorted
+    keys: wp.array[wp.int64],  # [M] sorted
     count: int,
-    offsets: wp.array(dtype=wp.int32),  # [C·T + 1] out: first entry of each tile, M at the end
+    offsets: wp.array[wp.int32],  # [C·T + 1] out: first entry of each tile, M at the end
 ):
     t = wp.tid()
     lo = int(0)

@@ -130,24 +130,24 @@ def _make_kernels(s: type) -> ProjectKernels:
 
     @wp.kernel(enable_backward=False, module="unique")
     def project_forward(
-        means: wp.array(dtype=vec3),  # [N]
-        quats: wp.array(dtype=vec4),  # [N] wxyz, any norm
-        scales: wp.array(dtype=vec3),  # [N]
-        opacities: wp.array(dtype=s),  # [N]
-        viewmats: wp.array(dtype=mat44),  # [C]
-        ks: wp.array(dtype=mat33),  # [C]
+        means: wp.array[vec3],  # [N]
+        quats: wp.array[vec4],  # [N] wxyz, any norm
+        scales: wp.array[vec3],  # [N]
+        opacities: wp.array[s],  # [N]
+        viewmats: wp.array[mat44],  # [C]
+        ks: wp.array[mat33],  # [C]
         width: int,
         height: int,
         near: s,
         far: s,
         tiles_x: int,
         tiles_y: int,
-        means2d: wp.array2d(dtype=vec2),  # [C, N] out
-        conics: wp.array2d(dtype=vec3),  # [C, N] out
-        depths: wp.array2d(dtype=s),  # [C, N] out
-        radii: wp.array2d(dtype=wp.vec2i),  # [C, N] out
-        tile_counts: wp.array2d(dtype=wp.int32),  # [C, N] out
-        records: wp.array2d(dtype=record),  # [C, N] out, the rasteriser's copy (see RECORD)
+        means2d: wp.array2d[vec2],  # [C, N] out
+        conics: wp.array2d[vec3],  # [C, N] out
+        depths: wp.array2d[s],  # [C, N] out
+        radii: wp.array2d[wp.vec2i],  # [C, N] out
+        tile_counts: wp.array2d[wp.int32],  # [C, N] out
+        records: wp.array2d[record],  # [C, N] out, the rasteriser's copy (see RECORD)
     ):
         c, n = wp.tid()
         means2d[c, n] = vec2()
@@ -197,21 +197,21 @@ def _make_kernels(s: type) -> ProjectKernels:
 
     @wp.kernel(enable_backward=False, module="unique")
     def project_backward(
-        means: wp.array(dtype=vec3),
-        quats: wp.array(dtype=vec4),
-        scales: wp.array(dtype=vec3),
-        viewmats: wp.array(dtype=mat44),
-        ks: wp.array(dtype=mat33),
+        means: wp.array[vec3],
+        quats: wp.array[vec4],
+        scales: wp.array[vec3],
+        viewmats: wp.array[mat44],
+        ks: wp.array[mat33],
         width: int,
         height: int,
-        radii: wp.array2d(dtype=wp.vec2i),  # [C, N] from the forward pass
-        conics: wp.array2d(dtype=vec3),  # [C, N] from the forward pass
-        v_means2d: wp.array2d(dtype=vec2),  # [C, N]
-        v_conics: wp.array2d(dtype=vec3),  # [C, N]
-        v_depths: wp.array2d(dtype=s),  # [C, N]
-        v_means: wp.array(dtype=vec3),  # [N] out
-        v_quats: wp.array(dtype=vec4),  # [N] out
-        v_scales: wp.array(dtype=vec3),  # [N] out
+        radii: wp.array2d[wp.vec2i],  # [C, N] from the forward pass
+        conics: wp.array2d[vec3],  # [C, N] from the forward pass
+        v_means2d: wp.array2d[vec2],  # [C, N]
+        v_conics: wp.array2d[vec3],  # [C, N]
+        v_depths: wp.array2d[s],  # [C, N]
+        v_means: wp.array[vec3],  # [N] out
+        v_quats: wp.array[vec4],  # [N] out
+        v_scales: wp.array[vec3],  # [N] out
     ):
         n = wp.tid()
         raw = quats[n]

@@ -191,7 +191,7 @@ def _make_kernels(s: type, k: int, fwd: LaunchShape, bwd: LaunchShape) -> Raster
     def lane_sum_k(v: vec_k) -> vec_k: ...
 
     @wp.func
-    def load_k(a: wp.array2d(dtype=s), row: int, chunk: int) -> vec_k:
+    def load_k(a: wp.array2d[s], row: int, chunk: int) -> vec_k:
         # channels chunk·K … chunk·K + K − 1 of a row, zero past the last channel
         v = vec_k()
         for c in range(k):
@@ -200,13 +200,13 @@ def _make_kernels(s: type, k: int, fwd: LaunchShape, bwd: LaunchShape) -> Raster
         return v
 
     @wp.func
-    def store_k(a: wp.array2d(dtype=s), row: int, chunk: int, v: vec_k):
+    def store_k(a: wp.array2d[s], row: int, chunk: int, v: vec_k):
         for c in range(k):
             if chunk * k + c < a.shape[1]:
                 a[row, chunk * k + c] = v[c]
 
     @wp.func
-    def add_k(a: wp.array2d(dtype=s), row: int, chunk: int, v: vec_k):
+    def add_k(a: wp.array2d[s], row: int, chunk: int, v: vec_k):
         for c in range(k):
             if chunk * k + c < a.shape[1]:
                 wp.atomic_add(a, row, chunk * k + c, v[c])
@@ -307,11 +307,11 @@ def _make_kernels(s: type, k: int, fwd: LaunchShape, bwd: LaunchShape) -> Raster
 
     @wp.func
     def store_pixel(
-        out_render: wp.array2d(dtype=s),
-        out_alpha: wp.array(dtype=s),
-        out_depth: wp.array(dtype=s),
-        out_trans: wp.array(dtype=s),
-        out_last: wp.array(dtype=wp.int32),
+        out_render: wp.array2d[s],
+        out_alpha: wp.array[s],
+        out_depth: wp.array[s],
+        out_trans: wp.array[s],
+        out_last: wp.array[wp.int32],
         i: int,
         chunk: int,
         acc: vec_k,
@@ -330,20 +330,20 @@ def _make_kernels(s: type, k: int, fwd: LaunchShape, bwd: LaunchShape) -> Raster
 
     @wp.kernel(enable_backward=False, module="unique", module_options={"fast_math": fwd.fast_math})
     def rasterize_forward(
-        records: wp.array(dtype=record),  # [C·N]
-        features: wp.array2d(dtype=s),  # [N, D]
-        backgrounds: wp.array2d(dtype=s),  # [C, D]
-        flat_ids: wp.array(dtype=wp.int32),  # [M] sorted intersections
-        tile_offsets: wp.array(dtype=wp.int32),  # [C·T + 1]
+        records: wp.array[record],  # [C·N]
+        features: wp.array2d[s],  # [N, D]
+        backgrounds: wp.array2d[s],  # [C, D]
+        flat_ids: wp.array[wp.int32],  # [M] sorted intersections
+        tile_offsets: wp.array[wp.int32],  # [C·T + 1]
         width: int,
         height: int,
         tiles_x: int,
         tiles_per_cam: int,
-        out_render: wp.array2d(dtype=s),  # [C·H·W, D] out
-        out_alpha: wp.array(dtype=s),  # [C·H·W] out, 1 − T
-        out_depth: wp.array(dtype=s),  # [C·H·W] out, Σ w z / max(alpha, ε)
-        out_trans: wp.array(dtype=s),  # [C·H·W] out, T
-        out_last: wp.array(dtype=wp.int32),  # [C·H·W] out, index of the last contributor
+        out_render: wp.array2d[s],  # [C·H·W, D] out
+        out_alpha: wp.array[s],  # [C·H·W] out, 1 − T
+        out_depth: wp.array[s],  # [C·H·W] out, Σ w z / max(alpha, ε)
+        out_trans: wp.array[s],  # [C·H·W] out, T
+        out_last: wp.array[wp.int32],  # [C·H·W] out, index of the last contributor
     ):
         block, lane = wp.tid()
         threads = wp.block_dim()
@@ -479,24 +479,24 @@ def _make_kernels(s: type, k: int, fwd: LaunchShape, bwd: LaunchShape) -> Raster
 
     @wp.kernel(enable_backward=False, module="unique", module_options={"fast_math": bwd.fast_math})
     def rasterize_backward(
-        records: wp.array(dtype=record),  # [C·N]
-        features: wp.array2d(dtype=s),  # [N, D]
-        backgrounds: wp.array2d(dtype=s),  # [C, D]
-        flat_ids: wp.array(dtype=wp.int32),  # [M]
-        tile_offsets: wp.array(dtype=wp.int32),  # [C·T + 1]
+        records: wp.array[record],  # [C·N]
+        features: wp.array2d[s],  # [N, D]
+        backgrounds: wp.array2d[s],  # [C, D]
+        flat_ids: wp.array[wp.int32],  # [M]
+        tile_offsets: wp.array[wp.int32],  # [C·T + 1]
         width: int,
         height: int,
         tiles_x: int,
         tiles_per_cam: int,
-        out_depth: wp.array(dtype=s),  # [C·H·W] depth from the forward pass
-        out_trans: wp.array(dtype=s),  # [C·H·W] T from the forward pass
-        out_last: wp.array(dtype=wp.int32),  # [C·H·W] last contributor from the forward pass
-        v_render: wp.array2d(dtype=s),  # [C·H·W, D] cotangent of the render
-        v_alpha: wp.array(dtype=s),  # [C·H·W] cotangent of alpha
-        v_depth: wp.array(dtype=s),  # [C·H·W] cotangent of depth
-        v_records: wp.array(dtype=grad_record),  # [C·N] out, accumulated
-        v_features: wp.array2d(dtype=s),  # [N, D] out, accumulated
-        v_backgrounds: wp.array2d(dtype=s),  # [C, D] out, accumulated
+        out_depth: wp.array[s],  # [C·H·W] depth from the forward pass
+        out_trans: wp.array[s],  # [C·H·W] T from the forward pass
+        out_last: wp.array[wp.int32],  # [C·H·W] last contributor from the forward pass
+        v_render: wp.array2d[s],  # [C·H·W, D] cotangent of the render
+        v_alpha: wp.array[s],  # [C·H·W] cotangent of alpha
+        v_depth: wp.array[s],  # [C·H·W] cotangent of depth
+        v_records: wp.array[grad_record],  # [C·N] out, accumulated
+        v_features: wp.array2d[s],  # [N, D] out, accumulated
+        v_backgrounds: wp.array2d[s],  # [C, D] out, accumulated
     ):
         block, lane = wp.tid()
         threads = wp.block_dim()

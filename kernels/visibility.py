@@ -30,10 +30,10 @@ from ._meshes import cached_meshes
 @wp.kernel(enable_backward=False)
 def _visibility(
     mesh: wp.uint64,
-    origins: wp.array(dtype=wp.vec3),  # [N]
-    directions: wp.array(dtype=wp.vec3),  # [K], unit
+    origins: wp.array[wp.vec3],  # [N]
+    directions: wp.array[wp.vec3],  # [K], unit
     max_distance: float,
-    escaped: wp.array(dtype=wp.int32),  # [N] rays that hit nothing
+    escaped: wp.array[wp.int32],  # [N] rays that hit nothing
 ):
     n = wp.tid()
     count = int(0)
