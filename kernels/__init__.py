@@ -16,6 +16,10 @@ Families:
     visibility — :func:`ray_visibility` (share of rays from points that escape a mesh: shadows),
              :func:`cone_directions`
 
+Building blocks, public for the rest of the project and for new ops: :mod:`.checks` (argument
+validation with messages that name the argument) and :mod:`.bridge` (devices, torch's CUDA stream,
+zero-copy array aliasing, launches, per-dtype kernel caches). Underscore modules are private.
+
 This package imports nothing from the rest of monocloth_warp.
 """
 

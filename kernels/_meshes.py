@@ -13,7 +13,8 @@ import weakref
 import torch
 import warp as wp
 
-from ._bridge import PLANS, warp_scope
+from ._index_plans import PLANS
+from .bridge import warp_scope
 
 
 class CachedMeshes:

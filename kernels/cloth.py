@@ -22,7 +22,7 @@ of the same dtype and device. Rest-state quantities are built once per (faces, r
   incremental potential.
 
 Body collision lives in ``cloth_collision.py``. Stretch, dihedral bending and inertia are one kernel
-each, differentiated by Warp's automatic adjoint (``_tape``: each thread reads 3–4 vertices, a
+each, differentiated by Warp's automatic adjoint (``_autodiff``: each thread reads 3–4 vertices, a
 low-contention scatter). The cotangent energy is linear up to a square, so its backward is the same
 Laplacian applied to the cotangent-weighted residual: a gather, with no atomics.
 """
@@ -33,9 +33,9 @@ import torch
 import warp as wp
 from torch.autograd.function import once_differentiable
 
-from . import _checks
-from ._bridge import fresh_empty, launch, per_scalar, to_warp, warp_scope
-from ._tape import Arr, Out, launch_autodiff
+from . import checks
+from ._autodiff import Arr, Out, launch_autodiff
+from .bridge import fresh_empty, launch, per_scalar, to_warp, warp_scope
 from .cloth_rest import (
     bending_stencils,
     check_mesh,
@@ -150,9 +150,9 @@ def _make_kernels(s: type) -> _ClothKernels:
 _kernels = per_scalar(_make_kernels)
 
 
-def _batched_positions(positions: torch.Tensor, shapes: _checks.Shapes, name: str = "positions") -> torch.Tensor:
+def _batched_positions(positions: torch.Tensor, shapes: checks.Shapes, name: str = "positions") -> torch.Tensor:
     """Validate ``[V, 3]`` or ``[B, V, 3]`` against the bound V; returns a ``[B, V, 3]`` view."""
-    _checks.tensor(name, positions, _checks.FLOATS)
+    checks.tensor(name, positions, checks.FLOATS)
     if positions.dim() == 2:
         shapes.check(name, positions, ("V", 3))
         return positions.unsqueeze(0)
@@ -163,8 +163,8 @@ def _batched_positions(positions: torch.Tensor, shapes: _checks.Shapes, name: st
 def _check_common(positions: torch.Tensor, faces: torch.Tensor, rest_positions: torch.Tensor) -> torch.Tensor:
     shapes = check_mesh(faces, rest_positions)
     x = _batched_positions(positions, shapes)
-    _checks.same_dtype("positions", positions, rest_positions=rest_positions)
-    _checks.same_device("positions", positions, faces=faces, rest_positions=rest_positions)
+    checks.same_dtype("positions", positions, rest_positions=rest_positions)
+    checks.same_device("positions", positions, faces=faces, rest_positions=rest_positions)
     return x
 
 
@@ -376,7 +376,7 @@ def inertia_energy(
         differentiable w.r.t. ``positions``.
     """
     shapes = check_mesh(faces, rest_positions)
-    _checks.tensor("positions", positions, _checks.FLOATS)
+    checks.tensor("positions", positions, checks.FLOATS)
     if positions.dim() == 3:
         shapes.check("positions", positions, ("T", "V", 3))
         x = positions.unsqueeze(0)
@@ -385,8 +385,8 @@ def inertia_energy(
         x = positions
     if shapes["T"] < 3:
         raise ValueError(f"positions: expected a window of at least 3 frames, got T={shapes['T']}")
-    _checks.same_dtype("positions", positions, rest_positions=rest_positions)
-    _checks.same_device("positions", positions, faces=faces, rest_positions=rest_positions)
+    checks.same_dtype("positions", positions, rest_positions=rest_positions)
+    checks.same_device("positions", positions, faces=faces, rest_positions=rest_positions)
     dt = check_positive("dt", dt)
     density = check_positive("density", density)
     if len(gravity) != 3:

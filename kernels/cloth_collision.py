@@ -22,10 +22,11 @@ from typing import NamedTuple
 import torch
 import warp as wp
 
-from . import _checks
-from ._bridge import checked_index_range, launch, per_scalar, to_warp, warp_scope
+from . import checks
+from ._autodiff import Arr, Out, launch_autodiff
+from ._index_plans import checked_index_range
 from ._meshes import cached_meshes
-from ._tape import Arr, Out, launch_autodiff
+from .bridge import launch, per_scalar, to_warp, warp_scope
 from .cloth_rest import check_positive
 
 # Queries look this far for the closest face, so that points deep inside the body still find it.
@@ -160,12 +161,12 @@ _kernels = per_scalar(_make_kernels)
 
 
 def _collide(positions, body_verts, body_faces, margin, stiffness, check_values):
-    _checks.tensor("positions", positions, _checks.FLOATS)
-    _checks.tensor("body_verts", body_verts, _checks.FLOATS)
-    _checks.tensor("body_faces", body_faces, _checks.INTS)
-    _checks.same_dtype("positions", positions, body_verts=body_verts)
-    _checks.same_device("positions", positions, body_verts=body_verts, body_faces=body_faces)
-    shapes = _checks.Shapes()
+    checks.tensor("positions", positions, checks.FLOATS)
+    checks.tensor("body_verts", body_verts, checks.FLOATS)
+    checks.tensor("body_faces", body_faces, checks.INTS)
+    checks.same_dtype("positions", positions, body_verts=body_verts)
+    checks.same_device("positions", positions, body_verts=body_verts, body_faces=body_faces)
+    shapes = checks.Shapes()
     if positions.dim() == 2:
         shapes.check("positions", positions, ("V", 3))
         x = positions.unsqueeze(0)
@@ -187,8 +188,8 @@ def _collide(positions, body_verts, body_faces, margin, stiffness, check_values)
     margin = check_positive("margin", margin, allow_zero=True)
     stiffness = check_positive("stiffness", stiffness, allow_zero=True)
     if check_values:
-        _checks.finite("body_verts", body_verts)
-        _checks.finite("positions", positions)
+        checks.finite("body_verts", body_verts)
+        checks.finite("positions", positions)
 
     kern = _kernels(x.dtype)
     vec3 = kern.vec3

@@ -2,8 +2,8 @@
 
 Everything here depends only on ``faces`` and ``rest_positions`` — fixed over a training run or a
 simulation — so it is built once per (faces, rest) pair and memoised (keyed on both tensors' identity
-and version counters, like the index plans in ``_bridge``). Rest quantities are constants: the energies
-are differentiable w.r.t. the deformed positions, not the rest state.
+and version counters, like the index plans in ``_index_plans``). Rest quantities are constants: the
+energies are differentiable w.r.t. the deformed positions, not the rest state.
 
 A rest state is either a 3-D rest mesh ``[V, 3]`` or a flat 2-D pattern ``[V, 2]`` (UV or sewing
 pattern coordinates, rest curvature zero).
@@ -19,8 +19,8 @@ from typing import Any
 
 import torch
 
-from . import _checks
-from ._bridge import PLANS, checked_index_range
+from . import checks
+from ._index_plans import PLANS, checked_index_range
 
 
 def rest_plan(tag: str, faces: torch.Tensor, rest: torch.Tensor, build: Callable[[], Any]) -> Any:
@@ -34,13 +34,13 @@ def rest_plan(tag: str, faces: torch.Tensor, rest: torch.Tensor, build: Callable
 
 
 def check_mesh(
-    faces: torch.Tensor, rest_positions: torch.Tensor, *, dtypes=_checks.FLOATS, shapes: _checks.Shapes | None = None
-) -> _checks.Shapes:
+    faces: torch.Tensor, rest_positions: torch.Tensor, *, dtypes=checks.FLOATS, shapes: checks.Shapes | None = None
+) -> checks.Shapes:
     """Validate ``faces [F, 3]`` and ``rest_positions [V, 3] or [V, 2]``; returns the bound shapes (V, F)."""
-    _checks.tensor("faces", faces, _checks.INTS)
-    _checks.tensor("rest_positions", rest_positions, dtypes)
-    _checks.same_device("rest_positions", rest_positions, faces=faces)
-    shapes = shapes or _checks.Shapes()
+    checks.tensor("faces", faces, checks.INTS)
+    checks.tensor("rest_positions", rest_positions, dtypes)
+    checks.same_device("rest_positions", rest_positions, faces=faces)
+    shapes = shapes or checks.Shapes()
     shapes.check("faces", faces, ("F", 3))
     if rest_positions.dim() != 2 or rest_positions.shape[1] not in (2, 3):
         raise ValueError(f"rest_positions: expected shape [V, 3] or [V, 2], got {list(rest_positions.shape)}")
@@ -115,8 +115,8 @@ def bending_stencils(faces: torch.Tensor) -> torch.Tensor:
     Raises:
         ValueError: for an edge shared by more than two faces or two faces with opposite orientations.
     """
-    _checks.tensor("faces", faces, _checks.INTS)
-    _checks.Shapes().check("faces", faces, ("F", 3))
+    checks.tensor("faces", faces, checks.INTS)
+    checks.Shapes().check("faces", faces, ("F", 3))
     f = faces.long()
     src = f.reshape(-1)
     dst = f[:, [1, 2, 0]].reshape(-1)

@@ -21,8 +21,9 @@ import torch
 import warp as wp
 from torch.autograd.function import once_differentiable
 
-from . import _checks
-from ._bridge import PLANS, checked_index_range, fresh_empty, launch, per_scalar, segment_plan, to_warp, warp_scope
+from . import checks
+from ._index_plans import PLANS, checked_index_range, segment_plan
+from .bridge import fresh_empty, launch, per_scalar, to_warp, warp_scope
 
 
 @wp.func
@@ -258,15 +259,15 @@ class _SymSpmm(torch.autograd.Function):
 
 
 def _rows(name: str, x: torch.Tensor) -> torch.Tensor:
-    _checks.tensor(name, x, _checks.FLOATS)
+    checks.tensor(name, x, checks.FLOATS)
     if x.dim() == 0:
         raise ValueError(f"{name}: expected a tensor of shape [N, *], got a scalar")
     return x.reshape(x.shape[0], math.prod(x.shape[1:]))
 
 
 def _index(name: str, index: torch.Tensor, upper: int, what: str) -> torch.Tensor:
-    _checks.tensor(name, index, _checks.INTS)
-    _checks.Shapes().check(name, index, ("M",))
+    checks.tensor(name, index, checks.INTS)
+    checks.Shapes().check(name, index, ("M",))
     checked_index_range(name, index, upper, what)
     return PLANS.get("int32", index, (), lambda: index.to(torch.int32).contiguous())
 
@@ -283,7 +284,7 @@ def gather_rows(x: torch.Tensor, index: torch.Tensor) -> torch.Tensor:
         ``[M, *]``, same dtype and device as ``x``.
     """
     rows = _rows("x", x)
-    _checks.same_device("x", x, index=index)
+    checks.same_device("x", x, index=index)
     index32 = _index("index", index, x.shape[0], "rows in x")
     out = _GatherRows.apply(rows, index32, x.shape[0])
     return out.reshape(index.shape[0], *x.shape[1:])
@@ -302,10 +303,10 @@ def scatter_add_rows(src: torch.Tensor, index: torch.Tensor, num_nodes: int) -> 
         ``[num_nodes, *]``, differentiable w.r.t. ``src``.
     """
     rows = _rows("src", src)
-    _checks.same_device("src", src, index=index)
+    checks.same_device("src", src, index=index)
     if not isinstance(num_nodes, int) or isinstance(num_nodes, bool) or num_nodes < 0:
         raise ValueError(f"num_nodes: expected a non-negative int, got {num_nodes!r}")
-    _checks.Shapes(M=src.shape[0]).check("index", index, ("M",))
+    checks.Shapes(M=src.shape[0]).check("index", index, ("M",))
     index32 = _index("index", index, num_nodes, "output rows (num_nodes)")
     out = _ScatterAddRows.apply(rows, index32, num_nodes)
     return out.reshape(num_nodes, *src.shape[1:])
@@ -315,7 +316,7 @@ def _half_edge_plan(edges: torch.Tensor, num_nodes: int):
     """Validated int32 edges, their endpoints as int64, and the CSR of half-edges by source."""
 
     def build():
-        _checks.index_range("edges", edges, num_nodes, "nodes in x")
+        checks.index_range("edges", edges, num_nodes, "nodes in x")
         loops = int((edges[:, 0] == edges[:, 1]).sum()) if edges.numel() else 0
         if loops:
             raise ValueError(f"edges: expected no self-loops (gcn_aggregate adds the identity), found {loops}")
@@ -350,17 +351,17 @@ def gcn_aggregate(
         ``[N, *]``, differentiable w.r.t. ``x`` and ``edge_weight``.
     """
     rows = _rows("x", x)
-    _checks.tensor("edges", edges, _checks.INTS)
-    _checks.same_device("x", x, edges=edges, edge_weight=edge_weight)
-    shapes = _checks.Shapes()
+    checks.tensor("edges", edges, checks.INTS)
+    checks.same_device("x", x, edges=edges, edge_weight=edge_weight)
+    shapes = checks.Shapes()
     shapes.check("edges", edges, ("E", 2))
     num_nodes = x.shape[0]
     if edge_weight is not None:
-        _checks.tensor("edge_weight", edge_weight, _checks.FLOATS)
-        _checks.same_dtype("x", x, edge_weight=edge_weight)
+        checks.tensor("edge_weight", edge_weight, checks.FLOATS)
+        checks.same_dtype("x", x, edge_weight=edge_weight)
         shapes.check("edge_weight", edge_weight, ("E",))
     if check_values and edge_weight is not None:
-        _checks.finite("edge_weight", edge_weight)
+        checks.finite("edge_weight", edge_weight)
         if edges.shape[0] and float(edge_weight.detach().min()) < 0:
             raise ValueError("edge_weight: expected non-negative weights (they enter D^-1/2)")
 
@@ -383,8 +384,8 @@ def edges_from_faces(faces: torch.Tensor) -> torch.Tensor:
     Returns:
         ``[E, 2]`` int64 on the device of ``faces``.
     """
-    _checks.tensor("faces", faces, _checks.INTS)
-    _checks.Shapes().check("faces", faces, ("F", 3))
+    checks.tensor("faces", faces, checks.INTS)
+    checks.Shapes().check("faces", faces, ("F", 3))
     if faces.numel() and int(faces.min()) < 0:
         raise ValueError("faces: expected non-negative vertex indices")
     f = faces.long()

@@ -22,18 +22,9 @@ import torch
 import warp as wp
 from torch.autograd.function import once_differentiable
 
-from . import _checks
-from ._bridge import (
-    PLANS,
-    checked_index_range,
-    fresh_empty,
-    fresh_zeros,
-    launch,
-    per_scalar,
-    segment_plan,
-    to_warp,
-    warp_scope,
-)
+from . import checks
+from ._index_plans import PLANS, checked_index_range, segment_plan
+from .bridge import fresh_empty, fresh_zeros, launch, per_scalar, to_warp, warp_scope
 
 # Entries reduced by one thread in the bone-gradient kernel: long enough to cut atomics ~32×,
 # short enough to keep tens of thousands of threads in flight on a GPU.
@@ -320,14 +311,14 @@ def skin_points(
         canonical directions (and covariance factors) to posed ones. Same dtype and device as
         ``points``; gradients flow to points, bone transforms and weights.
     """
-    _checks.tensor("points", points, _checks.FLOATS)
-    _checks.tensor("bone_transforms", bone_transforms, _checks.FLOATS)
-    _checks.tensor("skin_weights", skin_weights, _checks.FLOATS)
-    _checks.same_dtype("points", points, bone_transforms=bone_transforms, skin_weights=skin_weights)
-    _checks.same_device(
+    checks.tensor("points", points, checks.FLOATS)
+    checks.tensor("bone_transforms", bone_transforms, checks.FLOATS)
+    checks.tensor("skin_weights", skin_weights, checks.FLOATS)
+    checks.same_dtype("points", points, bone_transforms=bone_transforms, skin_weights=skin_weights)
+    checks.same_device(
         "points", points, bone_transforms=bone_transforms, skin_weights=skin_weights, skin_indices=skin_indices
     )
-    shapes = _checks.Shapes()
+    shapes = checks.Shapes()
     shapes.check("bone_transforms", bone_transforms, ("B", "J", 4, 4))
     if points.dim() == 2:
         shapes.check("points", points, ("N", 3))
@@ -336,11 +327,11 @@ def skin_points(
     if skin_indices is None:
         shapes.check("skin_weights", skin_weights, ("N", "J"))
     else:
-        _checks.tensor("skin_indices", skin_indices, _checks.INTS)
+        checks.tensor("skin_indices", skin_indices, checks.INTS)
         shapes.check("skin_weights", skin_weights, ("N", "K"))
         shapes.check("skin_indices", skin_indices, ("N", "K"))
     if check_values:
-        _checks.finite("skin_weights", skin_weights)
+        checks.finite("skin_weights", skin_weights)
     if skin_indices is not None:
         checked_index_range("skin_indices", skin_indices, shapes["J"], "bones in bone_transforms")
 

@@ -16,8 +16,8 @@ import torch
 import warp as wp
 from torch.autograd.function import once_differentiable
 
-from . import _checks
-from ._bridge import fresh_empty, fresh_zeros, launch, per_scalar, to_warp, warp_scope
+from . import checks
+from .bridge import fresh_empty, fresh_zeros, launch, per_scalar, to_warp, warp_scope
 
 C0 = 0.28209479177387814
 C1 = 0.4886025119029199
@@ -239,12 +239,12 @@ def sh_to_color(sh: torch.Tensor, means: torch.Tensor, viewmats: torch.Tensor, d
         ``[C, N, D]`` colours ``max(0, 0.5 + Σ_k Y_k(dir) · sh[:, k])``, same dtype and device as ``sh``;
         gradients flow to ``sh`` and ``means``.
     """
-    _checks.tensor("sh", sh, _checks.FLOATS)
-    _checks.tensor("means", means, _checks.FLOATS)
-    _checks.tensor("viewmats", viewmats, _checks.FLOATS)
-    _checks.same_dtype("sh", sh, means=means, viewmats=viewmats)
-    _checks.same_device("sh", sh, means=means, viewmats=viewmats)
-    shapes = _checks.Shapes()
+    checks.tensor("sh", sh, checks.FLOATS)
+    checks.tensor("means", means, checks.FLOATS)
+    checks.tensor("viewmats", viewmats, checks.FLOATS)
+    checks.same_dtype("sh", sh, means=means, viewmats=viewmats)
+    checks.same_device("sh", sh, means=means, viewmats=viewmats)
+    shapes = checks.Shapes()
     shapes.check("sh", sh, ("N", "B", "D"))
     shapes.check("means", means, ("N", 3))
     shapes.check("viewmats", viewmats, ("C", 4, 4))

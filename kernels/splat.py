@@ -14,8 +14,8 @@ import torch
 import warp as wp
 from torch.autograd.function import once_differentiable
 
-from . import _checks
-from ._bridge import fresh_empty, launch, to_warp, warp_scope
+from . import checks
+from .bridge import fresh_empty, launch, to_warp, warp_scope
 from .splat_bin import Intersections, intersect_tiles, tile_grid
 from .splat_project import RECORD
 from .splat_project import kernels as project_kernels
@@ -212,15 +212,15 @@ class _Rasterize(torch.autograd.Function):
 
 def _validate(means, quats, scales, opacities, features, viewmats, ks, width, height, backgrounds, near, far):
     for name, t in dict(means=means, quats=quats, scales=scales, opacities=opacities, features=features).items():
-        _checks.tensor(name, t, _checks.FLOATS)
-    _checks.tensor("viewmats", viewmats, _checks.FLOATS)
-    _checks.tensor("Ks", ks, _checks.FLOATS)
+        checks.tensor(name, t, checks.FLOATS)
+    checks.tensor("viewmats", viewmats, checks.FLOATS)
+    checks.tensor("Ks", ks, checks.FLOATS)
     if backgrounds is not None:
-        _checks.tensor("backgrounds", backgrounds, _checks.FLOATS)
+        checks.tensor("backgrounds", backgrounds, checks.FLOATS)
     others = dict(quats=quats, scales=scales, opacities=opacities, features=features, viewmats=viewmats, Ks=ks)
-    _checks.same_dtype("means", means, **others, backgrounds=backgrounds)
-    _checks.same_device("means", means, **others, backgrounds=backgrounds)
-    shapes = _checks.Shapes()
+    checks.same_dtype("means", means, **others, backgrounds=backgrounds)
+    checks.same_device("means", means, **others, backgrounds=backgrounds)
+    shapes = checks.Shapes()
     shapes.check("means", means, ("N", 3))
     shapes.check("quats", quats, ("N", 4))
     shapes.check("scales", scales, ("N", 3))

@@ -16,7 +16,7 @@ from typing import NamedTuple
 import torch
 import warp as wp
 
-from ._bridge import launch, per_scalar, to_warp, warp_scope
+from .bridge import launch, per_scalar, to_warp, warp_scope
 from .splat_project import TILE_SIZE
 
 

@@ -29,7 +29,7 @@ from typing import NamedTuple
 
 import warp as wp
 
-from ._bridge import per_scalar
+from .bridge import per_scalar
 
 #: Low-pass filter added to the diagonal of every 2D covariance (px²).
 EPS2D = 0.3

@@ -50,7 +50,7 @@ from typing import NamedTuple
 
 import warp as wp
 
-from ._bridge import warp_scalar
+from .bridge import warp_scalar
 from .splat_project import ALPHA_THRESHOLD, RECORD, TILE_SIZE
 
 #: Largest α one Gaussian may reach (3DGS; gsplat uses 0.999).

@@ -22,9 +22,10 @@ import math
 import torch
 import warp as wp
 
-from . import _checks
-from ._bridge import checked_index_range, launch, to_warp, warp_scope
+from . import checks
+from ._index_plans import checked_index_range
 from ._meshes import cached_meshes
+from .bridge import launch, to_warp, warp_scope
 
 
 @wp.kernel(enable_backward=False)
@@ -96,13 +97,13 @@ def ray_visibility(
     Returns:
         ``[N]`` visibilities in [0, 1] (multiples of 1/K), ``origins``' dtype and device, no gradient.
     """
-    _checks.tensor("origins", origins, _checks.FLOATS)
-    _checks.tensor("directions", directions, _checks.FLOATS)
-    _checks.tensor("verts", verts, _checks.FLOATS)
-    _checks.tensor("faces", faces, _checks.INTS)
-    _checks.same_dtype("origins", origins, directions=directions, verts=verts)
-    _checks.same_device("origins", origins, directions=directions, verts=verts, faces=faces)
-    shapes = _checks.Shapes()
+    checks.tensor("origins", origins, checks.FLOATS)
+    checks.tensor("directions", directions, checks.FLOATS)
+    checks.tensor("verts", verts, checks.FLOATS)
+    checks.tensor("faces", faces, checks.INTS)
+    checks.same_dtype("origins", origins, directions=directions, verts=verts)
+    checks.same_device("origins", origins, directions=directions, verts=verts, faces=faces)
+    shapes = checks.Shapes()
     shapes.check("origins", origins, ("N", 3))
     shapes.check("directions", directions, ("K", 3))
     shapes.check("verts", verts, ("V", 3))
@@ -113,9 +114,9 @@ def ray_visibility(
         raise ValueError(f"max_distance: expected a distance > 0, got {max_distance}")
     checked_index_range("faces", faces, shapes["V"], "vertices in verts")
     if check_values:
-        _checks.finite("origins", origins)
-        _checks.finite("directions", directions)
-        _checks.finite("verts", verts)
+        checks.finite("origins", origins)
+        checks.finite("directions", directions)
+        checks.finite("verts", verts)
         if bool((directions.detach().norm(dim=1) == 0).any()):
             raise ValueError("directions: expected non-zero vectors, found a zero direction")
     if shapes["F"] == 0:

@@ -38,7 +38,7 @@ import math
 
 import torch
 
-from monocloth_warp.kernels import _checks, body_signed_distance, cotangent_bending_energy, stretch_energy
+from monocloth_warp.kernels import body_signed_distance, checks, cotangent_bending_energy, stretch_energy
 
 from .posing import vertex_normals
 
@@ -240,22 +240,22 @@ def bind_points(
 def _check_transfer_inputs(verts_a, verts_b, faces, positions_a, cloth_mask) -> torch.Tensor:
     """Validate :func:`bind_cloth`'s inputs; returns the cloth vertex indices ``[M]``."""
     for name, t in (("verts_a", verts_a), ("verts_b", verts_b), ("positions_a", positions_a)):
-        _checks.tensor(name, t, _checks.FLOATS)
-    _checks.tensor("faces", faces, _checks.INTS)
+        checks.tensor(name, t, checks.FLOATS)
+    checks.tensor("faces", faces, checks.INTS)
     if not isinstance(cloth_mask, torch.Tensor) or cloth_mask.dtype != torch.bool:
         raise TypeError(f"cloth_mask: expected a bool tensor, got {getattr(cloth_mask, 'dtype', type(cloth_mask))}")
-    shapes = _checks.Shapes()
+    shapes = checks.Shapes()
     shapes.check("verts_a", verts_a, ("N", 3))
     shapes.check("verts_b", verts_b, ("N", 3))
     shapes.check("positions_a", positions_a, ("N", 3))
     shapes.check("cloth_mask", cloth_mask, ("N",))
     shapes.check("faces", faces, ("F", 3))
-    _checks.same_dtype("verts_a", verts_a, verts_b=verts_b, positions_a=positions_a)
+    checks.same_dtype("verts_a", verts_a, verts_b=verts_b, positions_a=positions_a)
     others = {"verts_b": verts_b, "positions_a": positions_a, "faces": faces, "cloth_mask": cloth_mask}
-    _checks.same_device("verts_a", verts_a, **others)
-    _checks.index_range("faces", faces, shapes["N"], "template vertices")
+    checks.same_device("verts_a", verts_a, **others)
+    checks.index_range("faces", faces, shapes["N"], "template vertices")
     for name, t in (("verts_a", verts_a), ("verts_b", verts_b), ("positions_a", positions_a)):
-        _checks.finite(name, t)
+        checks.finite(name, t)
     indices = torch.nonzero(cloth_mask).flatten()
     if indices.numel() == 0:
         raise ValueError("cloth_mask: selects no Gaussian; there is no cloth to transfer")
@@ -307,15 +307,15 @@ def resolve_penetrations(
     Returns:
         ``[M, 3]`` resolved positions (detached) and the :class:`PenetrationReport`.
     """
-    _checks.tensor("positions", positions, _checks.FLOATS)
-    _checks.tensor("faces", faces, _checks.INTS)
-    shapes = _checks.Shapes()
+    checks.tensor("positions", positions, checks.FLOATS)
+    checks.tensor("faces", faces, checks.INTS)
+    shapes = checks.Shapes()
     shapes.check("positions", positions, ("M", 3))
     shapes.check("faces", faces, ("Fc", 3))
-    _checks.same_device("positions", positions, faces=faces)
+    checks.same_device("positions", positions, faces=faces)
     if shapes["M"] == 0:
         raise ValueError("positions: expected at least one cloth point, got M=0")
-    _checks.index_range("faces", faces, shapes["M"], "cloth points in positions")
+    checks.index_range("faces", faces, shapes["M"], "cloth points in positions")
     rest = positions.detach()
     faces = _usable_faces(faces.long(), rest)
     dist_before = body_signed_distance(rest, body_verts, body_faces)  # validates the body

@@ -24,7 +24,7 @@ from typing import NamedTuple
 import numpy as np
 import torch
 
-from monocloth_warp.kernels import _checks, skin_points
+from monocloth_warp.kernels import checks, skin_points
 
 from . import parts
 from .kinematics import Skeleton, relative_bone_transforms, rotation_6d
@@ -132,7 +132,7 @@ class BodyModel:
         device: torch.device | str = "cpu",
         dtype: torch.dtype = torch.float32,
     ) -> None:
-        if dtype not in _checks.FLOATS:
+        if dtype not in checks.FLOATS:
             raise TypeError(f"dtype: expected torch.float32 or torch.float64, got {dtype}")
         self._data, self._assets, self._shape_space = data, assets, shape_space
         # A concrete device ("cuda" → "cuda:0"), so it compares equal to the device of tensors made on it.
@@ -214,7 +214,7 @@ class BodyModel:
         pose = self.identity_pose(batch)
         for name, rot in rotations.items():
             j = self.joint_index(name)
-            _checks.tensor(f"rotations[{name!r}]", rot, _checks.FLOATS)
+            checks.tensor(f"rotations[{name!r}]", rot, checks.FLOATS)
             if rot.shape[-2:] != (3, 3) or rot.dim() not in (2, 3):
                 raise ValueError(f"rotations[{name!r}]: expected [3, 3] or [B, 3, 3], got {list(rot.shape)}")
             pose[:, j] = rot.to(self.device, self.dtype)
@@ -284,7 +284,7 @@ class BodyModel:
 
     def canonical_verts(self, shape: torch.Tensor | None = None, *, upsampled: bool = False) -> torch.Tensor:
         """The canonical template of a shape, ``[B, V, 3]`` (``[1, V, 3]`` for the default)."""
-        batch = 1 if shape is None else _checks.tensor("shape", shape, _checks.FLOATS).shape[0]
+        batch = 1 if shape is None else checks.tensor("shape", shape, checks.FLOATS).shape[0]
         _, shape, _ = self._check(self.identity_pose(batch), shape, None, True)
         verts = self._shaped(shape, upsampled)[2]
         return verts[None] if verts.dim() == 2 else verts
@@ -353,18 +353,18 @@ class BodyModel:
     def _check(
         self, pose: torch.Tensor, shape: torch.Tensor | None, transl: torch.Tensor | None, check_values: bool
     ) -> tuple[torch.Tensor, torch.Tensor | None, torch.Tensor | None]:
-        _checks.tensor("pose", pose, _checks.FLOATS)
+        checks.tensor("pose", pose, checks.FLOATS)
         if pose.dim() == 3 and pose.shape[-1] == 3 and pose.shape[-2] == self.num_joints:
             raise ValueError(
                 f"pose: expected [B, {self.num_joints}, 3, 3] rotation matrices, got {list(pose.shape)} "
                 "(axis-angle? convert with roma.rotvec_to_rotmat)"
             )
-        shapes = _checks.Shapes(J=self.num_joints, S=len(self.shape_names))
+        shapes = checks.Shapes(J=self.num_joints, S=len(self.shape_names))
         shapes.check("pose", pose, ("B", "J", 3, 3))
         for name, t in (("pose", pose), ("shape", shape), ("transl", transl)):
             if t is None:
                 continue
-            _checks.tensor(name, t, _checks.FLOATS)
+            checks.tensor(name, t, checks.FLOATS)
             if t.dtype != self.dtype or t.device != self.device:
                 raise TypeError(
                     f"{name}: expected {str(self.dtype).replace('torch.', '')} on {self.device} like the body model, "
@@ -383,7 +383,7 @@ class BodyModel:
         if check_values:
             for name, t in (("pose", pose), ("shape", shape), ("transl", transl)):
                 if t is not None:
-                    _checks.finite(name, t)
+                    checks.finite(name, t)
             _check_rotations(pose)
             if shape is not None and self.shape_bounds is not None:
                 _check_bounds(shape, self.shape_names, self.shape_bounds)

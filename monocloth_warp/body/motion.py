@@ -32,7 +32,7 @@ import roma
 import torch
 
 from monocloth_warp.atomic import write_npz
-from monocloth_warp.kernels import _checks
+from monocloth_warp.kernels import checks
 
 from .kinematics import slerp
 
@@ -61,21 +61,21 @@ class Motion:
     name: str = "motion"
 
     def __post_init__(self) -> None:
-        _checks.tensor("poses", self.poses, _checks.FLOATS)
-        _checks.tensor("transl", self.transl, _checks.FLOATS)
-        shapes = _checks.Shapes(J=len(self.joint_names))
+        checks.tensor("poses", self.poses, checks.FLOATS)
+        checks.tensor("transl", self.transl, checks.FLOATS)
+        shapes = checks.Shapes(J=len(self.joint_names))
         shapes.check("poses", self.poses, ("T", "J", 3, 3))
         shapes.check("transl", self.transl, ("T", 3))
-        _checks.same_dtype("poses", self.poses, transl=self.transl)
-        _checks.same_device("poses", self.poses, transl=self.transl)
+        checks.same_dtype("poses", self.poses, transl=self.transl)
+        checks.same_device("poses", self.poses, transl=self.transl)
         if shapes["T"] < 1:
             raise ValueError(f"motion {self.name!r}: expected at least one frame")
         if not (np.isfinite(self.fps) and self.fps > 0):
             raise ValueError(f"fps: expected a positive frame rate, got {self.fps}")
         if len(set(self.joint_names)) != len(self.joint_names):
             raise ValueError(f"joint_names: duplicate names in motion {self.name!r}")
-        _checks.finite("poses", self.poses)
-        _checks.finite("transl", self.transl)
+        checks.finite("poses", self.poses)
+        checks.finite("transl", self.transl)
         eye = torch.eye(3, dtype=self.poses.dtype, device=self.poses.device)
         error = (self.poses.transpose(-1, -2) @ self.poses - eye).abs().amax()
         if float(error) > _ROTATION_TOLERANCE or bool((torch.linalg.det(self.poses) <= 0).any()):
@@ -97,7 +97,7 @@ class Motion:
 
     def sample(self, times: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         """Poses ``[N, J, 3, 3]`` and translations ``[N, 3]`` at ``times [N]`` seconds in ``[0, duration]``."""
-        _checks.tensor("times", times, _checks.FLOATS)
+        checks.tensor("times", times, checks.FLOATS)
         if times.dim() != 1:
             raise ValueError(f"times: expected a 1-D tensor of seconds, got shape {list(times.shape)}")
         times = times.to(self.poses.device, self.poses.dtype)
@@ -178,9 +178,9 @@ def smooth_poses(
     ``sigma_frames = 0`` returns the inputs unchanged. Per-frame pose estimates of a monocular video
     jitter from frame to frame: this is the temporal filter such pipelines apply before use.
     """
-    _checks.tensor("poses", poses, _checks.FLOATS)
-    _checks.tensor("transl", transl, _checks.FLOATS)
-    shapes = _checks.Shapes()
+    checks.tensor("poses", poses, checks.FLOATS)
+    checks.tensor("transl", transl, checks.FLOATS)
+    shapes = checks.Shapes()
     shapes.check("poses", poses, ("T", "J", 3, 3))
     shapes.check("transl", transl, ("T", 3))
     if not (np.isfinite(sigma_frames) and sigma_frames >= 0):
@@ -218,8 +218,8 @@ def pose_jitter(poses: torch.Tensor, transl: torch.Tensor) -> dict[str, float]:
     in metres. Returns ``{"rotation_noise", "rotation_accel"}`` (radians per axis, per frame²) and
     ``{"transl_noise", "transl_accel"}`` (metres); all 0 for fewer than 5 frames.
     """
-    _checks.tensor("poses", poses, _checks.FLOATS)
-    shapes = _checks.Shapes()
+    checks.tensor("poses", poses, checks.FLOATS)
+    shapes = checks.Shapes()
     shapes.check("poses", poses, ("T", "J", 3, 3))
     shapes.check("transl", transl, ("T", 3))
     out = dict.fromkeys(("rotation_noise", "rotation_accel", "transl_noise", "transl_accel"), 0.0)

@@ -26,7 +26,7 @@ import roma
 import torch
 from torch import nn
 
-from monocloth_warp.kernels import _checks
+from monocloth_warp.kernels import checks
 
 from .base import BodyModel, _check_rotations
 from .rig import SEMANTIC_JOINTS
@@ -61,25 +61,25 @@ class PoseCorrections(nn.Module):
         translation_scale: float = 0.1,
     ) -> None:
         super().__init__()
-        _checks.tensor("pose", pose, _checks.FLOATS)
-        _checks.tensor("transl", transl, _checks.FLOATS)
-        shapes = _checks.Shapes()
+        checks.tensor("pose", pose, checks.FLOATS)
+        checks.tensor("transl", transl, checks.FLOATS)
+        shapes = checks.Shapes()
         shapes.check("pose", pose, ("F", "J", 3, 3))
         shapes.check("transl", transl, ("F", 3))
-        _checks.same_dtype("pose", pose, transl=transl)
-        _checks.same_device("pose", pose, transl=transl)
+        checks.same_dtype("pose", pose, transl=transl)
+        checks.same_device("pose", pose, transl=transl)
         if shapes["F"] == 0:
             raise ValueError("pose: expected at least one frame, got F=0")
-        _checks.finite("pose", pose)
-        _checks.finite("transl", transl)
+        checks.finite("pose", pose)
+        checks.finite("transl", transl)
         _check_rotations(pose)
         if not translation_scale > 0:
             raise ValueError(f"translation_scale: expected a positive length in metres, got {translation_scale}")
         num_joints = shapes["J"]
         index = torch.arange(num_joints) if joints is None else torch.as_tensor(joints)
-        if index.dim() != 1 or index.numel() == 0 or index.dtype not in _checks.INTS:
+        if index.dim() != 1 or index.numel() == 0 or index.dtype not in checks.INTS:
             raise ValueError(f"joints: expected a non-empty 1-D list of joint indices, got {joints!r}")
-        _checks.index_range("joints", index, num_joints, "joints in pose")
+        checks.index_range("joints", index, num_joints, "joints in pose")
         if index.unique().numel() != index.numel():
             raise ValueError(f"joints: expected unique joint indices, got {index.tolist()}")
         self.translation_scale = float(translation_scale)
@@ -132,13 +132,13 @@ class PoseCorrections(nn.Module):
         if frame_indices is None:
             return torch.arange(self.num_frames, device=self.rotations.device)
         index = frame_indices if isinstance(frame_indices, torch.Tensor) else torch.as_tensor(frame_indices)
-        if index.dtype not in _checks.INTS:
+        if index.dtype not in checks.INTS:
             raise TypeError(f"frame_indices: expected integer frame indices, got dtype {index.dtype}")
         if index.dim() == 0:
             index = index[None]
         if index.dim() != 1:
             raise ValueError(f"frame_indices: expected a 1-D tensor of frame indices, got shape {list(index.shape)}")
-        _checks.index_range("frame_indices", index, self.num_frames, "frames in these corrections")
+        checks.index_range("frame_indices", index, self.num_frames, "frames in these corrections")
         return index.to(device=self.rotations.device, dtype=torch.int64)
 
     def forward(self, frame_indices: FrameIndices = None) -> tuple[torch.Tensor, torch.Tensor]:

@@ -32,7 +32,7 @@ import numpy as np
 import roma
 import torch
 
-from monocloth_warp.kernels import _checks
+from monocloth_warp.kernels import checks
 
 from .base import BodyModel
 from .rig import SEMANTIC_JOINTS, SEMANTIC_PARENTS
@@ -83,8 +83,8 @@ def _smallest_rotation(a: np.ndarray, b: np.ndarray) -> np.ndarray:
 def smpl_rotvecs(global_orient: torch.Tensor, body_pose: torch.Tensor) -> torch.Tensor:
     """``[N, K, 3]`` axis-angle vectors of SMPL / SMPL-X parameters (``global_orient [N, 3]`` and
     ``body_pose [N, 3 (K - 1)]``, or already ``[N, K - 1, 3]``), with ``K`` 22, 24 (SMPL) or 55."""
-    _checks.tensor("global_orient", global_orient, _checks.FLOATS)
-    _checks.tensor("body_pose", body_pose, _checks.FLOATS)
+    checks.tensor("global_orient", global_orient, checks.FLOATS)
+    checks.tensor("body_pose", body_pose, checks.FLOATS)
     n = global_orient.shape[0] if global_orient.dim() else 0
     if global_orient.dim() != 2 or global_orient.shape[1] != 3:
         raise ValueError(f"global_orient: expected [N, 3] axis-angle vectors, got {list(global_orient.shape)}")
@@ -175,7 +175,7 @@ class SmplRetarget:
         """
         world = self.world_rotations(rotvec)
         if root is not None:
-            _checks.tensor("root", root, _checks.FLOATS)
+            checks.tensor("root", root, checks.FLOATS)
             if root.shape != (rotvec.shape[0], 3, 3):
                 raise ValueError(f"root: expected [{rotvec.shape[0]}, 3, 3] rotations, got {list(root.shape)}")
             world = root[:, None].to(world) @ world
@@ -192,7 +192,7 @@ class SmplRetarget:
         Uses the same correspondence: ``G_j = W_segment(j) · C_jᵀ``, so ``to_body(from_body(pose))``
         reproduces the segment bones' world rotations of ``pose``.
         """
-        _checks.tensor("pose", pose, _checks.FLOATS)
+        checks.tensor("pose", pose, checks.FLOATS)
         if pose.dim() != 4 or pose.shape[1:] != (self.num_joints, 3, 3):
             raise ValueError(f"pose: expected [N, {self.num_joints}, 3, 3], got {list(pose.shape)}")
         world = self.skeleton.world_rotations(pose)[:, self._segments.to(pose.device)]
@@ -206,11 +206,11 @@ class SmplRetarget:
 
 def check_rotvec(rotvec: torch.Tensor) -> torch.Tensor:
     """``rotvec`` after checking it is a finite float ``[N, K, 3]`` with ``K`` 22, 24 or 55."""
-    _checks.tensor("rotvec", rotvec, _checks.FLOATS)
+    checks.tensor("rotvec", rotvec, checks.FLOATS)
     if rotvec.dim() != 3 or rotvec.shape[-1] != 3 or rotvec.shape[1] not in LAYOUTS:
         raise ValueError(
             f"rotvec: expected [N, K, 3] axis-angle with K = 22 (body), 24 (SMPL) or 55 (SMPL-X), "
             f"got {list(rotvec.shape)}"
         )
-    _checks.finite("rotvec", rotvec)
+    checks.finite("rotvec", rotvec)
     return rotvec

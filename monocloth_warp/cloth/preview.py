@@ -12,7 +12,7 @@ import numpy as np
 import torch
 import warp as wp
 
-from monocloth_warp.kernels._bridge import warp_device
+from monocloth_warp.kernels.bridge import warp_device
 
 # A mesh to draw: vertices [V, 3], faces [F, 3], RGB colour in [0, 1].
 Drawable = tuple[np.ndarray | torch.Tensor, np.ndarray | torch.Tensor, Sequence[float]]

@@ -34,7 +34,7 @@ import torch
 import warp as wp
 
 from monocloth_warp.kernels import bending_stencils, edges_from_faces, lumped_masses
-from monocloth_warp.kernels._bridge import warp_scope
+from monocloth_warp.kernels.bridge import warp_scope
 from monocloth_warp.kernels.cloth_rest import dihedral_rest
 
 from . import _xpbd_kernels as xk

@@ -21,7 +21,7 @@ import numpy as np
 import torch
 import warp as wp
 
-from monocloth_warp.kernels._bridge import launch, to_warp, warp_scope
+from monocloth_warp.kernels.bridge import launch, to_warp, warp_scope
 
 _GAMMA = 2.2
 _INV_GAMMA = wp.constant(1.0 / _GAMMA)

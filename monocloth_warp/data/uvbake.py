@@ -14,7 +14,7 @@ import numpy as np
 import torch
 import warp as wp
 
-from monocloth_warp.kernels._bridge import launch, to_warp, warp_scope
+from monocloth_warp.kernels.bridge import launch, to_warp, warp_scope
 
 
 @wp.kernel(enable_backward=False)

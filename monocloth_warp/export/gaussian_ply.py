@@ -40,7 +40,7 @@ import torch
 from plyfile import PlyData, PlyElement, PlyParseError
 
 from monocloth_warp.data.files import atomic_output
-from monocloth_warp.kernels import _checks
+from monocloth_warp.kernels import checks
 from monocloth_warp.kernels.sh import C0, MAX_DEGREE
 
 DEFAULT_SH_DEGREE = MAX_DEGREE  # the original 3DGS layout: 45 f_rest properties
@@ -133,12 +133,12 @@ def write_gaussian_ply(
     named = {"means": means, "quats": quats, "scales": scales, "opacities": opacities}
     named["colors" if sh is None else "sh"] = colors if sh is None else sh
     for name, t in named.items():
-        _checks.tensor(name, t, _checks.FLOATS)
-        _checks.finite(name, t)
-    _checks.same_device("means", means, **named)
+        checks.tensor(name, t, checks.FLOATS)
+        checks.finite(name, t)
+    checks.same_device("means", means, **named)
     if opacities.dim() == 2 and opacities.shape[1] == 1:
         opacities = opacities[:, 0]
-    shapes = _checks.Shapes()
+    shapes = checks.Shapes()
     shapes.check("means", means, ("N", 3))
     shapes.check("quats", quats, ("N", 4))
     shapes.check("scales", scales, ("N", 3))

@@ -14,7 +14,7 @@ import torch
 import trimesh
 
 from monocloth_warp.data.files import atomic_write_bytes
-from monocloth_warp.kernels import _checks
+from monocloth_warp.kernels import checks
 
 FORMATS = (".ply", ".obj")
 
@@ -54,13 +54,13 @@ def write_mesh(
     path = Path(path)
     if path.suffix.lower() not in FORMATS:
         raise ValueError(f"path: expected a {' or '.join(FORMATS)} file name, got {path.name!r}")
-    _checks.tensor("verts", verts, _checks.FLOATS)
-    _checks.tensor("faces", faces, _checks.INTS)
-    shapes = _checks.Shapes()
+    checks.tensor("verts", verts, checks.FLOATS)
+    checks.tensor("faces", faces, checks.INTS)
+    shapes = checks.Shapes()
     shapes.check("verts", verts, ("V", 3))
     shapes.check("faces", faces, ("F", 3))
-    _checks.finite("verts", verts)
-    _checks.index_range("faces", faces, shapes["V"], "vertices in verts")
+    checks.finite("verts", verts)
+    checks.index_range("faces", faces, shapes["V"], "vertices in verts")
     mesh = trimesh.Trimesh(
         vertices=verts.detach().cpu().double().numpy(),
         faces=faces.detach().cpu().numpy(),
@@ -88,11 +88,11 @@ def submesh(
         order, the faces whose three vertices are all kept (renumbered), and each kept vertex's index
         in ``verts`` (int64).
     """
-    _checks.tensor("faces", faces, _checks.INTS)
+    checks.tensor("faces", faces, checks.INTS)
     if not isinstance(keep, torch.Tensor) or keep.dtype != torch.bool or keep.shape != verts.shape[:1]:
         got = f"{keep.dtype} {list(keep.shape)}" if isinstance(keep, torch.Tensor) else type(keep).__name__
         raise ValueError(f"keep: expected a bool tensor of shape [{verts.shape[0]}], got {got}")
-    _checks.same_device("verts", verts, faces=faces, keep=keep)
+    checks.same_device("verts", verts, faces=faces, keep=keep)
     index = torch.nonzero(keep).reshape(-1)
     new_id = torch.full((verts.shape[0],), -1, dtype=torch.int64, device=verts.device)
     new_id[index] = torch.arange(index.numel(), device=verts.device)

@@ -11,8 +11,8 @@ import torch
 import warp as wp
 from scipy.spatial import cKDTree
 
-from monocloth_warp.kernels import _checks
-from monocloth_warp.kernels._bridge import launch, to_warp, warp_scope
+from monocloth_warp.kernels import checks
+from monocloth_warp.kernels.bridge import launch, to_warp, warp_scope
 
 ArrayLike = torch.Tensor | np.ndarray | Sequence[Sequence[float]]
 
@@ -71,19 +71,19 @@ def points_inside(points: torch.Tensor, verts: torch.Tensor, faces: torch.Tensor
         [N] bool on ``points``' device. The winding number degrades gracefully on meshes with small
         holes (eye or mouth openings of a body model). Runs on CPU or CUDA (Warp, float32 geometry).
     """
-    _checks.tensor("points", points, _checks.FLOATS)
-    _checks.tensor("verts", verts, _checks.FLOATS)
-    _checks.tensor("faces", faces, _checks.INTS)
-    _checks.same_device("points", points, verts=verts, faces=faces)
-    shapes = _checks.Shapes()
+    checks.tensor("points", points, checks.FLOATS)
+    checks.tensor("verts", verts, checks.FLOATS)
+    checks.tensor("faces", faces, checks.INTS)
+    checks.same_device("points", points, verts=verts, faces=faces)
+    shapes = checks.Shapes()
     shapes.check("points", points, ("N", 3))
     shapes.check("verts", verts, ("V", 3))
     shapes.check("faces", faces, ("F", 3))
     if shapes["F"] == 0:
         raise ValueError("faces: expected at least one triangle, got none")
-    _checks.index_range("faces", faces, shapes["V"], "vertices in verts")
-    _checks.finite("verts", verts)
-    _checks.finite("points", points)
+    checks.index_range("faces", faces, shapes["V"], "vertices in verts")
+    checks.finite("verts", verts)
+    checks.finite("points", points)
     inside = torch.zeros(shapes["N"], dtype=torch.int32, device=points.device)
     if shapes["N"] == 0:
         return inside.bool()

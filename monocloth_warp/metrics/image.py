@@ -14,7 +14,7 @@ from __future__ import annotations
 import torch
 from pytorch_msssim import ssim as _ssim
 
-from monocloth_warp.kernels import _checks
+from monocloth_warp.kernels import checks
 
 PSNR_CAP_DB = 120.0  # PSNR of identical images (MSE clamped to 1e-12), so averages stay finite
 SSIM_WINDOW = 11  # Gaussian window of SSIM (σ = 1.5), as in Wang et al. 2004 and every 3DGS paper
@@ -22,7 +22,7 @@ SSIM_WINDOW = 11  # Gaussian window of SSIM (σ = 1.5), as in Wang et al. 2004 a
 
 def channels_first(name: str, img: torch.Tensor) -> torch.Tensor:
     """``img`` as ``[B, 3, H, W]``: adds a batch dimension to a single image, moves channels-last."""
-    _checks.tensor(name, img, _checks.FLOATS)
+    checks.tensor(name, img, checks.FLOATS)
     if img.dim() == 3:
         img = img[None]
     if img.dim() != 4:
@@ -38,8 +38,8 @@ def _pair(pred: torch.Tensor, target: torch.Tensor) -> tuple[torch.Tensor, torch
     pred, target = channels_first("pred", pred), channels_first("target", target)
     if pred.shape != target.shape:
         raise ValueError(f"pred, target: expected the same shape, got {list(pred.shape)} and {list(target.shape)}")
-    _checks.same_dtype("pred", pred, target=target)
-    _checks.same_device("pred", pred, target=target)
+    checks.same_dtype("pred", pred, target=target)
+    checks.same_device("pred", pred, target=target)
     return pred, target
 
 
@@ -112,7 +112,7 @@ def silhouette_iou(alpha: torch.Tensor, mask: torch.Tensor, threshold: float = 0
     Returns:
         ``[B]`` float IoU in [0, 1] in ``alpha``'s dtype; 1 where both silhouettes are empty.
     """
-    _checks.tensor("alpha", alpha, _checks.FLOATS)
+    checks.tensor("alpha", alpha, checks.FLOATS)
     if not 0.0 < threshold < 1.0:
         raise ValueError(f"threshold: expected a value in (0, 1), got {threshold}")
     a = alpha[..., 0] if alpha.dim() == 4 and alpha.shape[-1] == 1 else alpha
@@ -138,12 +138,12 @@ def on_background(image: torch.Tensor, mask: torch.Tensor, background: float = 1
     Returns:
         ``[..., H, W, 3]`` in ``image``'s dtype and device.
     """
-    _checks.tensor("image", image, _checks.FLOATS)
+    checks.tensor("image", image, checks.FLOATS)
     if image.dim() < 3 or image.shape[-1] != 3:
         raise ValueError(f"image: expected [..., H, W, 3], got shape {list(image.shape)}")
     if not isinstance(mask, torch.Tensor) or tuple(mask.shape) != tuple(image.shape[:-1]):
         got = list(mask.shape) if isinstance(mask, torch.Tensor) else type(mask).__name__
         raise ValueError(f"mask: expected shape {list(image.shape[:-1])} (image without channels), got {got}")
-    _checks.same_device("image", image, mask=mask)
+    checks.same_device("image", image, mask=mask)
     alpha = mask.to(image.dtype)[..., None]
     return alpha * image + (1.0 - alpha) * background

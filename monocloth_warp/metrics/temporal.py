@@ -17,7 +17,7 @@ from __future__ import annotations
 
 import torch
 
-from monocloth_warp.kernels import _checks
+from monocloth_warp.kernels import checks
 
 
 def flicker(
@@ -35,11 +35,11 @@ def flicker(
     Returns:
         A scalar (``"mean"``) or ``[T − 1]`` tensor in the inputs' dtype and device.
     """
-    _checks.tensor("pred", pred, _checks.FLOATS)
-    _checks.tensor("gt", gt, _checks.FLOATS)
-    _checks.same_dtype("pred", pred, gt=gt)
-    _checks.same_device("pred", pred, gt=gt)
-    shapes = _checks.Shapes()
+    checks.tensor("pred", pred, checks.FLOATS)
+    checks.tensor("gt", gt, checks.FLOATS)
+    checks.same_dtype("pred", pred, gt=gt)
+    checks.same_device("pred", pred, gt=gt)
+    shapes = checks.Shapes()
     shapes.check("pred", pred, ("T", "H", "W", "C"))
     shapes.check("gt", gt, ("T", "H", "W", "C"))
     if shapes["T"] < 2:
@@ -53,7 +53,7 @@ def flicker(
         if not isinstance(mask, torch.Tensor):
             raise TypeError(f"mask: expected a torch.Tensor, got {type(mask).__name__}")
         shapes.check("mask", mask, ("T", "H", "W"))
-        _checks.same_device("pred", pred, mask=mask)
+        checks.same_device("pred", pred, mask=mask)
         m = mask.to(diff.dtype)
         weight = torch.maximum(m[1:], m[:-1])
     total, count = (diff * weight).flatten(1).sum(1), weight.flatten(1).sum(1)

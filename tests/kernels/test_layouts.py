@@ -95,7 +95,7 @@ def test_cloth_energies(energy, device, gen):
 def test_a_device_without_an_index_is_the_current_one(device):
     # torch.device("cuda") has no index: ops (and `--device cuda` on the command line) must run on
     # torch's current CUDA device instead of failing inside Warp's device lookup.
-    from monocloth_warp.kernels._bridge import warp_device
+    from monocloth_warp.kernels.bridge import warp_device
 
     bare = torch.device(device.type)
     assert warp_device(bare) == warp_device(torch.device(device.type, 0) if device.type == "cuda" else device)

@@ -154,18 +154,18 @@ def test_the_bare_config_is_the_default_preset_and_a_file_fills_gaps_with_class_
 def test_steady_steps_rebuild_no_index_plans(shading, tiny_subject, anny_star, tmp_path, monkeypatch):
     """Index plans (sort orders, CSR offsets, the body's and the shadows' BVHs, range checks) are built
     once per run: a plan cache too small for one step's plans would rebuild all of them every step."""
-    from monocloth_warp.kernels import _bridge
+    from monocloth_warp.kernels import bridge
 
     config = tiny_config(**{"optim.steps": 6, "model.avatar.shading.model": shading})
     trainer = Trainer(config, tiny_subject, anny_star, {}, tmp_path, log=lambda s: None)
     trainer.fit()  # through the decomposition (step 4) and two steps with the cloth set
     builds = []
-    real_get = _bridge.IndexPlanCache.get
+    real_get = bridge.IndexPlanCache.get
 
     def counting_get(self, tag, index, extra, build):
         return real_get(self, tag, index, extra, lambda: builds.append(tag) or build())
 
-    monkeypatch.setattr(_bridge.IndexPlanCache, "get", counting_get)
+    monkeypatch.setattr(bridge.IndexPlanCache, "get", counting_get)
     trainer.config = tiny_config(**{"optim.steps": 9, "model.avatar.shading.model": shading})
     trainer.fit()
     assert trainer.step == 9 and builds == []

@@ -1,7 +1,10 @@
 """Argument validation with messages that name the argument, what it is and what was expected.
 
+Public: the toolkit's ops validate with it, and so do the rest of the project's public functions
+(body models, metrics, export), so that every error reads the same way.
+
 Shape checks are free. Value checks read the data back and so synchronise with the device: index
-ranges are checked once per index tensor (memoized in ``_bridge``), because a bad index would read
+ranges are checked once per index tensor (memoized in ``_index_plans``), because a bad index would read
 outside an array inside a kernel; float checks (finite weights) run unless the public op is called
 with ``check_values=False``, which hot loops use once their inputs have been validated.
 """
@@ -75,6 +78,7 @@ def tensor(name: str, t: object, dtypes: Sequence[torch.dtype]) -> torch.Tensor:
 
 
 def same_dtype(reference: str, ref: torch.Tensor, **others: torch.Tensor | None) -> None:
+    """Require every tensor of ``others`` (None skipped) to have the dtype of ``ref``, named ``reference``."""
     for name, t in others.items():
         if t is not None and t.dtype != ref.dtype:
             raise TypeError(
@@ -84,12 +88,14 @@ def same_dtype(reference: str, ref: torch.Tensor, **others: torch.Tensor | None)
 
 
 def same_device(reference: str, ref: torch.Tensor, **others: torch.Tensor | None) -> None:
+    """Require every tensor of ``others`` (None skipped) to be on the device of ``ref``, named ``reference``."""
     for name, t in others.items():
         if t is not None and t.device != ref.device:
             raise ValueError(f"{name}: expected a tensor on {ref.device} like {reference}, got one on {t.device}")
 
 
 def finite(name: str, t: torch.Tensor) -> None:
+    """Require ``t`` to hold no NaN or infinite value (reads it back: a device sync)."""
     t = t.detach()
     if t.numel() and not bool(torch.isfinite(t).all()):
         bad = int((~torch.isfinite(t)).sum())
@@ -103,3 +109,6 @@ def index_range(name: str, t: torch.Tensor, upper: int, what: str) -> None:
     lo, hi = int(t.min()), int(t.max())
     if lo < 0 or hi >= upper:
         raise ValueError(f"{name}: expected indices in [0, {upper}) ({upper} {what}), got values in [{lo}, {hi}]")
+
+
+__all__ = ["FLOATS", "INTS", "Dim", "Shapes", "finite", "index_range", "same_device", "same_dtype", "tensor"]

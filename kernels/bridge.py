@@ -1,4 +1,7 @@
-"""Plumbing shared by every Warp ↔ torch bridge in this package.
+"""Plumbing of a Warp ↔ torch bridge: devices, streams, array aliasing, launches, kernel caches.
+
+Public: every op in ``monocloth_warp.kernels`` is built on it, and so is the project's own Warp
+code outside the toolkit (ray casting, UV baking, geometry metrics, the XPBD solver).
 
 Conventions (every op in ``monocloth_warp.kernels`` follows them):
 
@@ -18,8 +21,6 @@ from typing import Any
 
 import torch
 import warp as wp
-
-from . import _checks
 
 _WARP_SCALAR = {torch.float32: wp.float32, torch.float64: wp.float64}
 
@@ -143,31 +144,14 @@ class IndexPlanCache:
         return value
 
 
-PLANS = IndexPlanCache()
-
-
-def checked_index_range(name: str, index: torch.Tensor, upper: int, what: str) -> None:
-    """Check ``0 <= index < upper`` once per index tensor (a device sync the first time only).
-
-    Out-of-range indices would read or write outside an array inside a kernel, so index tensors are
-    always checked; the memo keeps that off the hot path.
-    """
-    PLANS.get("range", index, (upper,), lambda: _checks.index_range(name, index, upper, what) or True)
-
-
-def segment_plan(index: torch.Tensor, num_segments: int) -> tuple[torch.Tensor, torch.Tensor]:
-    """Group the entries of a 1-D index tensor by value, on the index's device, without host sync.
-
-    Returns ``order [M] int32`` (entries sorted by segment, stable) and ``offsets [S+1] int32`` so that
-    the entries of segment ``s`` are ``order[offsets[s]:offsets[s+1]]``. The caller guarantees
-    ``0 <= index < num_segments``.
-    """
-
-    def build() -> tuple[torch.Tensor, torch.Tensor]:
-        flat = index.reshape(-1)
-        sorted_values, order = torch.sort(flat, stable=True)
-        bounds = torch.arange(num_segments + 1, device=flat.device, dtype=sorted_values.dtype)
-        offsets = torch.searchsorted(sorted_values, bounds)
-        return order.to(torch.int32), offsets.to(torch.int32)
-
-    return PLANS.get("segment", index, (num_segments,), build)
+__all__ = [
+    "IndexPlanCache",
+    "fresh_empty",
+    "fresh_zeros",
+    "launch",
+    "per_scalar",
+    "to_warp",
+    "warp_device",
+    "warp_scalar",
+    "warp_scope",
+]

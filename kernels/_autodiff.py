@@ -1,10 +1,9 @@
 """One Warp kernel launch as a torch autograd op, differentiated by Warp's automatic adjoint.
 
-This is the smallest possible Warp tape: one recorded launch, replayed backward as the kernel's
-generated adjoint (``wp.launch(..., adjoint=True)``) with the torch cotangents as output adjoints.
-Replaying the launch directly rather than through a ``wp.Tape`` keeps it free of per-call Python
-bookkeeping, and every backward gets fresh zero gradient buffers, so repeated backward calls
-(``retain_graph=True``) are exact and nothing the caller owns is ever zeroed or aliased.
+No ``wp.Tape`` is involved: the backward launches the kernel's generated adjoint directly
+(``wp.launch(..., adjoint=True)``) with the torch cotangents as output adjoints, which keeps it free
+of per-call tape bookkeeping. Every backward gets fresh zero gradient buffers, so repeated backward
+calls (``retain_graph=True``) are exact and nothing the caller owns is ever zeroed or aliased.
 
 When to use it rather than a hand-written backward (``lbs.py``, ``graph.py``):
 
@@ -35,7 +34,7 @@ import torch
 import warp as wp
 from torch.autograd.function import once_differentiable
 
-from ._bridge import fresh_zeros, launch, to_warp, warp_scope
+from .bridge import fresh_zeros, launch, to_warp, warp_scope
 
 
 class Arr(NamedTuple):
