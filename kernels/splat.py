@@ -17,7 +17,7 @@ from torch.autograd.function import once_differentiable
 from . import checks
 from .bridge import fresh_empty, launch, to_warp, warp_scope
 from .splat_bin import Intersections, intersect_tiles, tile_grid
-from .splat_project import RECORD
+from .splat_project import CONIC_A, CONIC_C, DEPTH, MEAN_X, MEAN_Y, OPACITY, RECORD
 from .splat_project import kernels as project_kernels
 from .splat_raster import GRAD_RECORD, channel_width
 from .splat_raster import kernels as raster_kernels
@@ -197,10 +197,10 @@ class _Rasterize(torch.autograd.Function):
         v_records = v_records.reshape(num_cams, num_gauss, GRAD_RECORD)
         v_bg = v_bgs if ctx.has_background and ctx.needs_input_grad[5] else None
         return (
-            v_records[..., 0:2],
-            v_records[..., 2:5],
-            v_records[..., 6],
-            v_records[..., 5].sum(0),
+            v_records[..., MEAN_X : MEAN_Y + 1],
+            v_records[..., CONIC_A : CONIC_C + 1],
+            v_records[..., DEPTH],
+            v_records[..., OPACITY].sum(0),
             v_feats,
             v_bg,
             None,

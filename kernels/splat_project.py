@@ -37,8 +37,14 @@ EPS2D = 0.3
 ALPHA_THRESHOLD = 1.0 / 255.0
 #: Side of the square screen tiles (px).
 TILE_SIZE = 16
-#: What the rasteriser reads of one projected Gaussian in one camera, written by the projection:
-#: mean2d (2), conic (3), opacity, depth, radii (2), pad.
+#: What the rasteriser reads of one projected Gaussian in one camera, written by the projection: a
+#: vector of RECORD scalars, read by slot: mean2d, conic (a, b, c), opacity, camera z, the box's
+#: half-width and half-height (px), one slot of padding.
+MEAN_X, MEAN_Y = 0, 1
+CONIC_A, CONIC_B, CONIC_C = 2, 3, 4
+OPACITY = 5
+DEPTH = 6
+RADIUS_X, RADIUS_Y = 7, 8
 RECORD = 10
 
 
@@ -187,7 +193,7 @@ def _make_kernels(s: type) -> ProjectKernels:
         conics[c, n] = conic
         depths[c, n] = z
         radii[c, n] = wp.vec2i(int(rx), int(ry))
-        records[c, n] = record(mx, my, conic[0], conic[1], conic[2], opacity, z, rx, ry, zero)
+        records[c, n] = record(mx, my, conic[0], conic[1], conic[2], opacity, z, rx, ry, zero)  # slot order above
         # Tiles whose pixel centres can fall inside the box (the upper bound is inclusive, hence +1).
         x0 = wp.clamp(int(wp.floor((mx - rx) / tile)), 0, tiles_x)
         x1 = wp.clamp(int(wp.floor((mx + rx) / tile)) + 1, 0, tiles_x)

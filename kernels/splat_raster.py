@@ -51,7 +51,20 @@ from typing import NamedTuple
 import warp as wp
 
 from .bridge import warp_scalar
-from .splat_project import ALPHA_THRESHOLD, RECORD, TILE_SIZE
+from .splat_project import (
+    ALPHA_THRESHOLD,
+    CONIC_A,
+    CONIC_B,
+    CONIC_C,
+    DEPTH,
+    MEAN_X,
+    MEAN_Y,
+    OPACITY,
+    RADIUS_X,
+    RADIUS_Y,
+    RECORD,
+    TILE_SIZE,
+)
 
 #: Largest α one Gaussian may reach (3DGS; gsplat uses 0.999).
 ALPHA_MAX = 0.99
@@ -59,7 +72,9 @@ ALPHA_MAX = 0.99
 TRANSMITTANCE_MIN = 1e-4
 #: The expected depth divides by ``max(alpha, DEPTH_ALPHA_MIN)``.
 DEPTH_ALPHA_MIN = 1e-10
-#: Gradient record: mean2d (2), conic (3), opacity, depth, and the number of pixels reached.
+#: Gradient record: the record's first slots (mean2d, conic, opacity, depth: the same slot numbers),
+#: then the number of pixels the Gaussian reached.
+GRAD_COUNT = 7
 GRAD_RECORD = 8
 #: Channel widths compiled; wider features are split into chunks of the widest.
 CHANNEL_WIDTHS = (4, 8)
@@ -213,7 +228,7 @@ def _make_kernels(s: type, k: int, fwd: LaunchShape, bwd: LaunchShape) -> Raster
 
     @wp.func
     def sigma_at(r: record, dx: s, dy: s) -> s:
-        return half * (r[2] * dx * dx + r[4] * dy * dy) + r[3] * dx * dy
+        return half * (r[CONIC_A] * dx * dx + r[CONIC_C] * dy * dy) + r[CONIC_B] * dx * dy
 
     @wp.func
     def alpha_of(opacity: s, sigma: s) -> s:
@@ -225,21 +240,23 @@ def _make_kernels(s: type, k: int, fwd: LaunchShape, bwd: LaunchShape) -> Raster
 
     @wp.func
     def sigma_cut(r: record) -> s:
-        return wp.log(r[5] / alpha_min) + sigma_margin
+        return wp.log(r[OPACITY] / alpha_min) + sigma_margin
 
     @wp.func
     def row_span(r: record, lo: int, hi: int) -> wp.vec2i:
-        # Rows lo..hi whose pixel centres lie within the box's half-height r[8] plus half a pixel;
+        # Rows lo..hi whose pixel centres lie within the box's half-height plus half a pixel;
         # empty when first > last. Clamped as floats so that far-away boxes cannot overflow.
-        first = wp.max(wp.ceil(r[1] - r[8] - one), s(lo))
-        last = wp.min(wp.floor(r[1] + r[8]), s(hi))
+        first = wp.max(wp.ceil(r[MEAN_Y] - r[RADIUS_Y] - one), s(lo))
+        last = wp.min(wp.floor(r[MEAN_Y] + r[RADIUS_Y]), s(hi))
         return wp.vec2i(int(first), int(last))
 
     @wp.func
     def chord(r: record, cut: s) -> vec4:
         # per Gaussian: 2 a cut, det = a c − b², b / a, 1 / a (a, b, c the conic)
-        inv_a = one / r[2]
-        return vec4(s(2.0) * r[2] * cut, r[2] * r[4] - r[3] * r[3], r[3] * inv_a, inv_a)
+        inv_a = one / r[CONIC_A]
+        return vec4(
+            s(2.0) * r[CONIC_A] * cut, r[CONIC_A] * r[CONIC_C] - r[CONIC_B] * r[CONIC_B], r[CONIC_B] * inv_a, inv_a
+        )
 
     @wp.func
     def column_span(r: record, e: vec4, dy: s, lo: int, hi: int) -> wp.vec2i:
@@ -247,8 +264,8 @@ def _make_kernels(s: type, k: int, fwd: LaunchShape, bwd: LaunchShape) -> Raster
         # mean_x + b dy / a ± sqrt(2 a cut − det dy²) / a of the ellipse, grown by half a pixel plus
         # 1e-3 of the box's half-width (far beyond the rounding of the chord, whose error grows like
         # sqrt(ulp) · half-width near the ellipse's top and bottom).
-        centre = r[0] + e[2] * dy - half
-        reach = wp.sqrt(wp.max(e[0] - e[1] * dy * dy, zero)) * e[3] + half + s(1e-3) * r[7]
+        centre = r[MEAN_X] + e[2] * dy - half
+        reach = wp.sqrt(wp.max(e[0] - e[1] * dy * dy, zero)) * e[3] + half + s(1e-3) * r[RADIUS_X]
         first = wp.max(wp.ceil(centre - reach), s(lo))
         last = wp.min(wp.floor(centre + reach), s(hi))
         return wp.vec2i(int(first), int(last))
@@ -285,17 +302,17 @@ def _make_kernels(s: type, k: int, fwd: LaunchShape, bwd: LaunchShape) -> Raster
         trans = trans * ra
         w = alpha * trans
         v_al = wp.dot(v_c, trans * f - ra * suffix)
-        v_al += v_z * (trans * r[6] - ra * suffix_z) + v_a * trans_final * ra
+        v_al += v_z * (trans * r[DEPTH] - ra * suffix_z) + v_a * trans_final * ra
         suffix += w * f
-        suffix_z += w * r[6]
+        suffix_z += w * r[DEPTH]
         v_sig = zero
         v_op = zero
-        if r[5] * vis <= alpha_max:
+        if r[OPACITY] * vis <= alpha_max:
             v_sig = -alpha * v_al
             v_op = vis * v_al
         g_rec = grad_record(
-            v_sig * (r[2] * dx + r[3] * dy),
-            v_sig * (r[3] * dx + r[4] * dy),
+            v_sig * (r[CONIC_A] * dx + r[CONIC_B] * dy),
+            v_sig * (r[CONIC_B] * dx + r[CONIC_C] * dy),
             half * dx * dx * v_sig,
             dx * dy * v_sig,
             half * dy * dy * v_sig,
@@ -398,17 +415,17 @@ def _make_kernels(s: type, k: int, fwd: LaunchShape, bwd: LaunchShape) -> Raster
                     for py in range(ys[0], ys[1] + 1):
                         if row_live[py - y0] == 0:
                             continue
-                        dy = r[1] - (s(py) + half)
+                        dy = r[MEAN_Y] - (s(py) + half)
                         xs = column_span(r, e, dy, x0, x0 + cols - 1)
                         for px in range(xs[0], xs[1] + 1):
                             q = (py - y0) * tile + px - x0
                             if done_t[q] != 0:
                                 continue
-                            dx = r[0] - (s(px) + half)
+                            dx = r[MEAN_X] - (s(px) + half)
                             sigma = sigma_at(r, dx, dy)
                             if sigma > cut:
                                 continue
-                            alpha = alpha_of(r[5], sigma)
+                            alpha = alpha_of(r[OPACITY], sigma)
                             if alpha == zero:
                                 continue
                             trans = trans_t[q]
@@ -420,7 +437,7 @@ def _make_kernels(s: type, k: int, fwd: LaunchShape, bwd: LaunchShape) -> Raster
                                 continue
                             w = alpha * trans
                             acc_t[q] = acc_t[q] + w * f
-                            depth_t[q] = depth_t[q] + w * r[6]
+                            depth_t[q] = depth_t[q] + w * r[DEPTH]
                             last_t[q] = j
                             trans_t[q] = next_trans
                 for q in range(rows * tile):
@@ -452,7 +469,7 @@ def _make_kernels(s: type, k: int, fwd: LaunchShape, bwd: LaunchShape) -> Raster
                     if done == 0:
                         for j in range(wp.min(f_batch, end - base)):
                             r = batch[j]
-                            alpha = alpha_of(r[5], sigma_at(r, r[0] - pxf, r[1] - pyf))
+                            alpha = alpha_of(r[OPACITY], sigma_at(r, r[MEAN_X] - pxf, r[MEAN_Y] - pyf))
                             if alpha == zero:
                                 continue
                             next_trans = trans * (one - alpha)
@@ -461,7 +478,7 @@ def _make_kernels(s: type, k: int, fwd: LaunchShape, bwd: LaunchShape) -> Raster
                                 break
                             w = alpha * trans
                             acc += w * load_k(features, ids[j] - cam * num_gauss, chunk)
-                            depth += w * r[6]
+                            depth += w * r[DEPTH]
                             last = base + j
                             trans = next_trans
                     # every pixel of the block finished: stop loading (the vote is uniform over the block)
@@ -571,18 +588,18 @@ def _make_kernels(s: type, k: int, fwd: LaunchShape, bwd: LaunchShape) -> Raster
                 for py in range(ys[0], ys[1] + 1):
                     if j > row_top[py - y0]:
                         continue
-                    dy = r[1] - (s(py) + half)
+                    dy = r[MEAN_Y] - (s(py) + half)
                     xs = column_span(r, e, dy, x0, x0 + cols - 1)
                     for px in range(xs[0], xs[1] + 1):
                         q = (py - y0) * tile + px - x0
                         if j > last_t[q]:
                             continue
-                        dx = r[0] - (s(px) + half)
+                        dx = r[MEAN_X] - (s(px) + half)
                         sigma = sigma_at(r, dx, dy)
                         if sigma > cut:
                             continue
                         vis = wp.exp(-sigma)
-                        alpha = wp.min(alpha_max, r[5] * vis)
+                        alpha = wp.min(alpha_max, r[OPACITY] * vis)
                         if sigma < zero or alpha < alpha_min:
                             continue
                         trans, suffix, suffix_z, g_rec, g_feat = pixel_grads(
@@ -594,7 +611,7 @@ def _make_kernels(s: type, k: int, fwd: LaunchShape, bwd: LaunchShape) -> Raster
                         suffix_z_t[q] = suffix_z
                         sum_rec += g_rec
                         sum_feat += g_feat
-                if sum_rec[GRAD_RECORD - 1] > zero:
+                if sum_rec[GRAD_COUNT] > zero:
                     wp.atomic_add(v_records, gid, sum_rec)
                     add_k(v_features, row, chunk, sum_feat)
         else:
@@ -637,19 +654,19 @@ def _make_kernels(s: type, k: int, fwd: LaunchShape, bwd: LaunchShape) -> Raster
                     for jj in range(count):
                         j = count - 1 - jj
                         r = batch[j]
-                        near_x = wp.clamp(r[0], x_lo, x_hi)
-                        near_y = wp.clamp(r[1], y_lo, y_hi)
-                        if wp.abs(r[0] - near_x) <= r[7] and wp.abs(r[1] - near_y) <= r[8]:
+                        near_x = wp.clamp(r[MEAN_X], x_lo, x_hi)
+                        near_y = wp.clamp(r[MEAN_Y], y_lo, y_hi)
+                        if wp.abs(r[MEAN_X] - near_x) <= r[RADIUS_X] and wp.abs(r[MEAN_Y] - near_y) <= r[RADIUS_Y]:
                             g_rec = grad_record()
                             g_feat = vec_k()
                             row = ids[j] - cam * num_gauss
                             hit = int(0)
                             if inside and base + j <= last:
-                                dx = r[0] - pxf
-                                dy = r[1] - pyf
+                                dx = r[MEAN_X] - pxf
+                                dy = r[MEAN_Y] - pyf
                                 sigma = sigma_at(r, dx, dy)
                                 vis = wp.exp(-sigma)
-                                alpha = wp.min(alpha_max, r[5] * vis)
+                                alpha = wp.min(alpha_max, r[OPACITY] * vis)
                                 if sigma >= zero and alpha >= alpha_min:
                                     hit = 1
                                     trans, suffix, suffix_z, g_rec, g_feat = pixel_grads(
@@ -669,7 +686,7 @@ def _make_kernels(s: type, k: int, fwd: LaunchShape, bwd: LaunchShape) -> Raster
                                 # Sum over the block's pixels, then one global add per Gaussian and block;
                                 # skip Gaussians that reached no pixel here (the sum is broadcast: uniform).
                                 sum_rec = wp.tile_sum(wp.tile(g_rec, preserve_type=True))[0]
-                                if sum_rec[GRAD_RECORD - 1] > zero:
+                                if sum_rec[GRAD_COUNT] > zero:
                                     sum_feat = wp.tile_sum(wp.tile(g_feat, preserve_type=True))[0]
                                     if lane == 0:
                                         wp.atomic_add(v_records, ids[j], sum_rec)
