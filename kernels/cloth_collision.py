@@ -16,8 +16,7 @@ back unchanged.
 Faces must be oriented outward (counter-clockwise seen from outside), as body models are.
 """
 
-import functools
-from typing import NamedTuple
+from typing import Any, NamedTuple
 
 import torch
 import warp as wp
@@ -33,53 +32,47 @@ from .cloth_rest import check_positive
 _MAX_DIST = 1.0e6
 
 
-@functools.cache
-def triangle_closest_point(s: type) -> wp.Function:
-    """``closest_point_barycentric(a, b, c, p) -> w``: barycentric weights of the point of triangle abc closest to p.
+@wp.func
+def closest_point_barycentric(a: Any, b: Any, c: Any, p: Any):
+    """Barycentric weights of the point of triangle abc closest to p (any Warp float vec3 type).
 
-    Ericson's region tests (Real-Time Collision Detection, 5.1.5), for the Warp scalar type ``s``.
+    Ericson's region tests (Real-Time Collision Detection, 5.1.5).
     """
-    vec3 = wp.types.vector(3, s)
-    zero = s(0.0)
-    one = s(1.0)
-
-    @wp.func
-    def closest_point_barycentric(a: vec3, b: vec3, c: vec3, p: vec3) -> vec3:
-        ab = b - a
-        ac = c - a
-        ap = p - a
-        d1 = wp.dot(ab, ap)
-        d2 = wp.dot(ac, ap)
-        bp = p - b
-        d3 = wp.dot(ab, bp)
-        d4 = wp.dot(ac, bp)
-        cp = p - c
-        d5 = wp.dot(ab, cp)
-        d6 = wp.dot(ac, cp)
-        vc = d1 * d4 - d3 * d2
-        vb = d5 * d2 - d1 * d6
-        va = d3 * d6 - d5 * d4
-        if d1 <= zero and d2 <= zero:
-            return vec3(one, zero, zero)
-        if d3 >= zero and d4 <= d3:
-            return vec3(zero, one, zero)
-        if vc <= zero and d1 >= zero and d3 <= zero:
-            v = d1 / (d1 - d3)
-            return vec3(one - v, v, zero)
-        if d6 >= zero and d5 <= d6:
-            return vec3(zero, zero, one)
-        if vb <= zero and d2 >= zero and d6 <= zero:
-            w = d2 / (d2 - d6)
-            return vec3(one - w, zero, w)
-        if va <= zero and (d4 - d3) >= zero and (d5 - d6) >= zero:
-            w = (d4 - d3) / ((d4 - d3) + (d5 - d6))
-            return vec3(zero, one - w, w)
-        denom = one / (va + vb + vc)
-        v = vb * denom
-        w = vc * denom
-        return vec3(one - v - w, v, w)
-
-    return closest_point_barycentric
+    zero = a.dtype(0.0)
+    one = a.dtype(1.0)
+    ab = b - a
+    ac = c - a
+    ap = p - a
+    d1 = wp.dot(ab, ap)
+    d2 = wp.dot(ac, ap)
+    bp = p - b
+    d3 = wp.dot(ab, bp)
+    d4 = wp.dot(ac, bp)
+    cp = p - c
+    d5 = wp.dot(ab, cp)
+    d6 = wp.dot(ac, cp)
+    vc = d1 * d4 - d3 * d2
+    vb = d5 * d2 - d1 * d6
+    va = d3 * d6 - d5 * d4
+    if d1 <= zero and d2 <= zero:
+        return wp.vector(one, zero, zero)
+    if d3 >= zero and d4 <= d3:
+        return wp.vector(zero, one, zero)
+    if vc <= zero and d1 >= zero and d3 <= zero:
+        v = d1 / (d1 - d3)
+        return wp.vector(one - v, v, zero)
+    if d6 >= zero and d5 <= d6:
+        return wp.vector(zero, zero, one)
+    if vb <= zero and d2 >= zero and d6 <= zero:
+        w = d2 / (d2 - d6)
+        return wp.vector(one - w, zero, w)
+    if va <= zero and (d4 - d3) >= zero and (d5 - d6) >= zero:
+        w = (d4 - d3) / ((d4 - d3) + (d5 - d6))
+        return wp.vector(zero, one - w, w)
+    denom = one / (va + vb + vc)
+    v = vb * denom
+    w = vc * denom
+    return wp.vector(one - v - w, v, w)
 
 
 class _CollisionKernels(NamedTuple):
@@ -96,7 +89,6 @@ def _make_kernels(s: type) -> _CollisionKernels:
     half = s(0.5)
     # Below this squared distance (relative to the face's squared size) the normal gives the direction.
     eps = s(1e-8) if s == wp.float32 else s(1e-16)
-    closest = triangle_closest_point(s)
 
     @wp.kernel(enable_backward=False, module="unique")
     def query(
@@ -139,7 +131,7 @@ def _make_kernels(s: type) -> _CollisionKernels:
             ab = body[bb, body_faces[f, 1]]
             ac = body[bb, body_faces[f, 2]]
             p = x[b, v]
-            w = closest(a, ab, ac, p)
+            w = closest_point_barycentric(a, ab, ac, p)
             delta = p - (w[0] * a + w[1] * ab + w[2] * ac)
             n = wp.cross(ab - a, ac - a)
             dist_sq = wp.dot(delta, delta)
@@ -283,4 +275,4 @@ def body_collision_energy(
     return _collide(positions, body_verts, body_faces, margin, stiffness, check_values)[1]
 
 
-__all__ = ["body_collision_energy", "body_signed_distance", "triangle_closest_point"]
+__all__ = ["body_collision_energy", "body_signed_distance", "closest_point_barycentric"]

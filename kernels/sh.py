@@ -10,7 +10,7 @@ The backward pass is written by hand: one thread per Gaussian loops over the cam
 coefficient nor the mean gradients need atomics; gradients reach ``means`` through ``d``.
 """
 
-from typing import NamedTuple
+from typing import Any, NamedTuple
 
 import torch
 import warp as wp
@@ -34,6 +34,116 @@ C3 = (
 MAX_DEGREE = 3
 
 
+@wp.func
+def offset(view: Any, mean: Any):
+    """mean − camera centre, with the centre −Rᵀ t of the 4×4 view matrix."""
+    t = wp.vector(view[0, 3], view[1, 3], view[2, 3])
+    return wp.vector(
+        mean[0] + view[0, 0] * t[0] + view[1, 0] * t[1] + view[2, 0] * t[2],
+        mean[1] + view[0, 1] * t[0] + view[1, 1] * t[1] + view[2, 1] * t[2],
+        mean[2] + view[0, 2] * t[0] + view[1, 2] * t[1] + view[2, 2] * t[2],
+    )
+
+
+@wp.func
+def basis(d: Any):
+    """The 16 real SH basis values at the unit direction d (degree ≤ 3)."""
+    x, y, z = d[0], d[1], d[2]
+    c0 = type(x)(C0)
+    c1 = type(x)(C1)
+    c20 = type(x)(wp.static(C2[0]))
+    c21 = type(x)(wp.static(C2[1]))
+    c22 = type(x)(wp.static(C2[2]))
+    c23 = type(x)(wp.static(C2[3]))
+    c24 = type(x)(wp.static(C2[4]))
+    c30 = type(x)(wp.static(C3[0]))
+    c31 = type(x)(wp.static(C3[1]))
+    c32 = type(x)(wp.static(C3[2]))
+    c33 = type(x)(wp.static(C3[3]))
+    c34 = type(x)(wp.static(C3[4]))
+    c35 = type(x)(wp.static(C3[5]))
+    c36 = type(x)(wp.static(C3[6]))
+    two = type(x)(2.0)
+    three = type(x)(3.0)
+    four = type(x)(4.0)
+    xx, yy, zz = x * x, y * y, z * z
+    return wp.vector(
+        c0,
+        -c1 * y,
+        c1 * z,
+        -c1 * x,
+        c20 * x * y,
+        c21 * y * z,
+        c22 * (two * zz - xx - yy),
+        c23 * x * z,
+        c24 * (xx - yy),
+        c30 * y * (three * xx - yy),
+        c31 * x * y * z,
+        c32 * y * (four * zz - xx - yy),
+        c33 * z * (two * zz - three * xx - three * yy),
+        c34 * x * (four * zz - xx - yy),
+        c35 * z * (xx - yy),
+        c36 * x * (xx - three * yy),
+    )
+
+
+@wp.func
+def basis_vjp(d: Any, g: Any):
+    """Σ_k g_k ∇Y_k(d), treating x, y, z as independent."""
+    x, y, z = d[0], d[1], d[2]
+    c1 = type(x)(C1)
+    c20 = type(x)(wp.static(C2[0]))
+    c21 = type(x)(wp.static(C2[1]))
+    c22 = type(x)(wp.static(C2[2]))
+    c23 = type(x)(wp.static(C2[3]))
+    c24 = type(x)(wp.static(C2[4]))
+    c30 = type(x)(wp.static(C3[0]))
+    c31 = type(x)(wp.static(C3[1]))
+    c32 = type(x)(wp.static(C3[2]))
+    c33 = type(x)(wp.static(C3[3]))
+    c34 = type(x)(wp.static(C3[4]))
+    c35 = type(x)(wp.static(C3[5]))
+    c36 = type(x)(wp.static(C3[6]))
+    two = type(x)(2.0)
+    three = type(x)(3.0)
+    four = type(x)(4.0)
+    six = type(x)(6.0)
+    eight = type(x)(8.0)
+    xx, yy, zz = x * x, y * y, z * z
+    gx = -c1 * g[3]
+    gy = -c1 * g[1]
+    gz = c1 * g[2]
+    gx += c20 * y * g[4] - two * c22 * x * g[6] + c23 * z * g[7] + two * c24 * x * g[8]
+    gy += c20 * x * g[4] + c21 * z * g[5] - two * c22 * y * g[6] - two * c24 * y * g[8]
+    gz += c21 * y * g[5] + four * c22 * z * g[6] + c23 * x * g[7]
+    gx += (
+        six * c30 * x * y * g[9]
+        + c31 * y * z * g[10]
+        - two * c32 * x * y * g[11]
+        - six * c33 * x * z * g[12]
+        + c34 * (four * zz - three * xx - yy) * g[13]
+        + two * c35 * x * z * g[14]
+        + three * c36 * (xx - yy) * g[15]
+    )
+    gy += (
+        three * c30 * (xx - yy) * g[9]
+        + c31 * x * z * g[10]
+        + c32 * (four * zz - xx - three * yy) * g[11]
+        - six * c33 * y * z * g[12]
+        - two * c34 * x * y * g[13]
+        - two * c35 * y * z * g[14]
+        - six * c36 * x * y * g[15]
+    )
+    gz += (
+        c31 * x * y * g[10]
+        + eight * c32 * y * z * g[11]
+        + c33 * (six * zz - three * xx - three * yy) * g[12]
+        + eight * c34 * x * z * g[13]
+        + c35 * (xx - yy) * g[14]
+    )
+    return wp.vector(gx, gy, gz)
+
+
 class _ShKernels(NamedTuple):
     """The SH kernels of one scalar type and the vector types they take."""
 
@@ -49,80 +159,6 @@ def _make_kernels(s: type) -> _ShKernels:
     mat44 = wp.types.matrix((4, 4), s)
     zero = s(0.0)
     half = s(0.5)
-    c0, c1 = s(C0), s(C1)
-    c20, c21, c22, c23, c24 = (s(v) for v in C2)
-    c30, c31, c32, c33, c34, c35, c36 = (s(v) for v in C3)
-
-    @wp.func
-    def offset(view: mat44, mean: vec3) -> vec3:
-        # mean − camera centre, with the centre −Rᵀ t
-        t = vec3(view[0, 3], view[1, 3], view[2, 3])
-        return vec3(
-            mean[0] + view[0, 0] * t[0] + view[1, 0] * t[1] + view[2, 0] * t[2],
-            mean[1] + view[0, 1] * t[0] + view[1, 1] * t[1] + view[2, 1] * t[2],
-            mean[2] + view[0, 2] * t[0] + view[1, 2] * t[1] + view[2, 2] * t[2],
-        )
-
-    @wp.func
-    def basis(d: vec3) -> vec16:
-        x, y, z = d[0], d[1], d[2]
-        xx, yy, zz = x * x, y * y, z * z
-        return vec16(
-            c0,
-            -c1 * y,
-            c1 * z,
-            -c1 * x,
-            c20 * x * y,
-            c21 * y * z,
-            c22 * (s(2.0) * zz - xx - yy),
-            c23 * x * z,
-            c24 * (xx - yy),
-            c30 * y * (s(3.0) * xx - yy),
-            c31 * x * y * z,
-            c32 * y * (s(4.0) * zz - xx - yy),
-            c33 * z * (s(2.0) * zz - s(3.0) * xx - s(3.0) * yy),
-            c34 * x * (s(4.0) * zz - xx - yy),
-            c35 * z * (xx - yy),
-            c36 * x * (xx - s(3.0) * yy),
-        )
-
-    @wp.func
-    def basis_vjp(d: vec3, g: vec16) -> vec3:
-        # Σ_k g_k ∇Y_k(d), treating x, y, z as independent
-        x, y, z = d[0], d[1], d[2]
-        xx, yy, zz = x * x, y * y, z * z
-        gx = -c1 * g[3]
-        gy = -c1 * g[1]
-        gz = c1 * g[2]
-        gx += c20 * y * g[4] - s(2.0) * c22 * x * g[6] + c23 * z * g[7] + s(2.0) * c24 * x * g[8]
-        gy += c20 * x * g[4] + c21 * z * g[5] - s(2.0) * c22 * y * g[6] - s(2.0) * c24 * y * g[8]
-        gz += c21 * y * g[5] + s(4.0) * c22 * z * g[6] + c23 * x * g[7]
-        gx += (
-            s(6.0) * c30 * x * y * g[9]
-            + c31 * y * z * g[10]
-            - s(2.0) * c32 * x * y * g[11]
-            - s(6.0) * c33 * x * z * g[12]
-            + c34 * (s(4.0) * zz - s(3.0) * xx - yy) * g[13]
-            + s(2.0) * c35 * x * z * g[14]
-            + s(3.0) * c36 * (xx - yy) * g[15]
-        )
-        gy += (
-            s(3.0) * c30 * (xx - yy) * g[9]
-            + c31 * x * z * g[10]
-            + c32 * (s(4.0) * zz - xx - s(3.0) * yy) * g[11]
-            - s(6.0) * c33 * y * z * g[12]
-            - s(2.0) * c34 * x * y * g[13]
-            - s(2.0) * c35 * y * z * g[14]
-            - s(6.0) * c36 * x * y * g[15]
-        )
-        gz += (
-            c31 * x * y * g[10]
-            + s(8.0) * c32 * y * z * g[11]
-            + c33 * (s(6.0) * zz - s(3.0) * xx - s(3.0) * yy) * g[12]
-            + s(8.0) * c34 * x * z * g[13]
-            + c35 * (xx - yy) * g[14]
-        )
-        return vec3(gx, gy, gz)
 
     @wp.kernel(enable_backward=False, module="unique")
     def forward(

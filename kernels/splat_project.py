@@ -25,7 +25,7 @@ The backward pass is written by hand: one thread per Gaussian loops over the cam
 forward quantities and chains the vector-Jacobian products, so no gradient needs an atomic.
 """
 
-from typing import NamedTuple
+from typing import Any, NamedTuple
 
 import warp as wp
 
@@ -48,6 +48,84 @@ RADIUS_X, RADIUS_Y = 7, 8
 RECORD = 10
 
 
+@wp.func
+def rotation(q: Any):
+    """The rotation matrix of a unit quaternion (w, x, y, z)."""
+    w, x, y, z = q[0], q[1], q[2], q[3]
+    one = type(w)(1.0)
+    two = type(w)(2.0)
+    return wp.matrix(
+        one - two * (y * y + z * z),
+        two * (x * y - w * z),
+        two * (x * z + w * y),
+        two * (x * y + w * z),
+        one - two * (x * x + z * z),
+        two * (y * z - w * x),
+        two * (x * z - w * y),
+        two * (y * z + w * x),
+        one - two * (x * x + y * y),
+        shape=(3, 3),
+    )
+
+
+@wp.func
+def rotation_vjp(q: Any, g: Any):
+    """The gradient w.r.t. the unit quaternion ``q`` of ``<g, R(q)>``."""
+    w, x, y, z = q[0], q[1], q[2], q[3]
+    two = type(w)(2.0)
+    four = type(w)(4.0)
+    gw = two * (x * (g[2, 1] - g[1, 2]) + y * (g[0, 2] - g[2, 0]) + z * (g[1, 0] - g[0, 1]))
+    gx = two * (y * (g[0, 1] + g[1, 0]) + z * (g[0, 2] + g[2, 0]) + w * (g[2, 1] - g[1, 2])) - four * x * (
+        g[1, 1] + g[2, 2]
+    )
+    gy = two * (x * (g[0, 1] + g[1, 0]) + z * (g[1, 2] + g[2, 1]) + w * (g[0, 2] - g[2, 0])) - four * y * (
+        g[0, 0] + g[2, 2]
+    )
+    gz = two * (x * (g[0, 2] + g[2, 0]) + y * (g[1, 2] + g[2, 1]) + w * (g[1, 0] - g[0, 1])) - four * z * (
+        g[0, 0] + g[1, 1]
+    )
+    return wp.vector(gw, gx, gy, gz)
+
+
+@wp.func
+def camera_rotation(view: Any):
+    """The rotation block of a 4×4 view matrix."""
+    return wp.matrix(
+        view[0, 0],
+        view[0, 1],
+        view[0, 2],
+        view[1, 0],
+        view[1, 1],
+        view[1, 2],
+        view[2, 0],
+        view[2, 1],
+        view[2, 2],
+        shape=(3, 3),
+    )
+
+
+@wp.func
+def guard_limits(k: Any, width: int, height: int):
+    """(lim_x_neg, lim_x_pos, lim_y_neg, lim_y_pos) of the clamped x/z and y/z, for intrinsics ``k``."""
+    fx, fy, cx, cy = k[0, 0], k[1, 1], k[0, 2], k[1, 2]
+    wf = type(fx)(width)
+    hf = type(fx)(height)
+    tan_x = type(fx)(0.5) * wf / fx
+    tan_y = type(fx)(0.5) * hf / fy
+    m = type(fx)(0.3)
+    return wp.vector(cx / fx + m * tan_x, (wf - cx) / fx + m * tan_x, cy / fy + m * tan_y, (hf - cy) / fy + m * tan_y)
+
+
+@wp.func
+def jacobian(p: Any, k: Any, lim: Any):
+    """The pinhole Jacobian at camera point ``p``, its x/z and y/z clamped to the guard band ``lim``."""
+    z = p[2]
+    zero = type(z)(0.0)
+    uc = wp.clamp(p[0] / z, -lim[0], lim[1])
+    vc = wp.clamp(p[1] / z, -lim[2], lim[3])
+    return wp.matrix(k[0, 0] / z, zero, -k[0, 0] * uc / z, zero, k[1, 1] / z, -k[1, 1] * vc / z, shape=(2, 3))
+
+
 class ProjectKernels(NamedTuple):
     """The projection kernels of one scalar type and the vector types they take."""
 
@@ -62,6 +140,7 @@ class ProjectKernels(NamedTuple):
 
 
 def _make_kernels(s: type) -> ProjectKernels:
+    # The kernels take arrays of the scalar type s (a kernel's array arguments cannot be generic).
     vec2 = wp.types.vector(2, s)
     vec3 = wp.types.vector(3, s)
     vec4 = wp.types.vector(4, s)
@@ -71,68 +150,11 @@ def _make_kernels(s: type) -> ProjectKernels:
     mat44 = wp.types.matrix((4, 4), s)
     record = wp.types.vector(RECORD, s)
     zero = s(0.0)
-    one = s(1.0)
     two = s(2.0)
     half = s(0.5)
     eps2d = s(EPS2D)
     alpha_threshold = s(ALPHA_THRESHOLD)
     tile = s(TILE_SIZE)
-
-    @wp.func
-    def rotation(q: vec4) -> mat33:
-        # q is unit, (w, x, y, z)
-        w, x, y, z = q[0], q[1], q[2], q[3]
-        return mat33(
-            one - two * (y * y + z * z),
-            two * (x * y - w * z),
-            two * (x * z + w * y),
-            two * (x * y + w * z),
-            one - two * (x * x + z * z),
-            two * (y * z - w * x),
-            two * (x * z - w * y),
-            two * (y * z + w * x),
-            one - two * (x * x + y * y),
-        )
-
-    @wp.func
-    def rotation_vjp(q: vec4, g: mat33) -> vec4:
-        # gradient w.r.t. the unit quaternion of <g, R(q)>
-        w, x, y, z = q[0], q[1], q[2], q[3]
-        gw = two * (x * (g[2, 1] - g[1, 2]) + y * (g[0, 2] - g[2, 0]) + z * (g[1, 0] - g[0, 1]))
-        gx = two * (y * (g[0, 1] + g[1, 0]) + z * (g[0, 2] + g[2, 0]) + w * (g[2, 1] - g[1, 2])) - s(4.0) * x * (
-            g[1, 1] + g[2, 2]
-        )
-        gy = two * (x * (g[0, 1] + g[1, 0]) + z * (g[1, 2] + g[2, 1]) + w * (g[0, 2] - g[2, 0])) - s(4.0) * y * (
-            g[0, 0] + g[2, 2]
-        )
-        gz = two * (x * (g[0, 2] + g[2, 0]) + y * (g[1, 2] + g[2, 1]) + w * (g[1, 0] - g[0, 1])) - s(4.0) * z * (
-            g[0, 0] + g[1, 1]
-        )
-        return vec4(gw, gx, gy, gz)
-
-    @wp.func
-    def camera_rotation(view: mat44) -> mat33:
-        return mat33(
-            view[0, 0], view[0, 1], view[0, 2], view[1, 0], view[1, 1], view[1, 2], view[2, 0], view[2, 1], view[2, 2]
-        )
-
-    @wp.func
-    def guard_limits(k: mat33, width: int, height: int) -> vec4:
-        # (lim_x_neg, lim_x_pos, lim_y_neg, lim_y_pos) of the clamped x/z and y/z
-        fx, fy, cx, cy = k[0, 0], k[1, 1], k[0, 2], k[1, 2]
-        wf = s(width)
-        hf = s(height)
-        tan_x = half * wf / fx
-        tan_y = half * hf / fy
-        m = s(0.3)
-        return vec4(cx / fx + m * tan_x, (wf - cx) / fx + m * tan_x, cy / fy + m * tan_y, (hf - cy) / fy + m * tan_y)
-
-    @wp.func
-    def jacobian(p: vec3, k: mat33, lim: vec4) -> mat23:
-        z = p[2]
-        uc = wp.clamp(p[0] / z, -lim[0], lim[1])
-        vc = wp.clamp(p[1] / z, -lim[2], lim[3])
-        return mat23(k[0, 0] / z, zero, -k[0, 0] * uc / z, zero, k[1, 1] / z, -k[1, 1] * vc / z)
 
     @wp.kernel(enable_backward=False, module="unique")
     def project_forward(

@@ -7,9 +7,7 @@ no atomics. See :mod:`monocloth_warp.cloth.solver` for the algorithm.
 
 import warp as wp
 
-from monocloth_warp.kernels.cloth_collision import triangle_closest_point
-
-_closest = triangle_closest_point(wp.float32)
+from monocloth_warp.kernels.cloth_collision import closest_point_barycentric as _closest
 
 
 @wp.kernel
