@@ -46,7 +46,7 @@ accumulators stay in registers), wider features as several chunks, each recomput
 
 import functools
 from dataclasses import dataclass
-from typing import NamedTuple
+from typing import Any, NamedTuple
 
 import warp as wp
 
@@ -157,48 +157,159 @@ def channel_width(num_channels: int) -> int:
     return CHANNEL_WIDTHS[-1]
 
 
-class RasterKernels(NamedTuple):
-    """The compositing kernels of one scalar type, channel width and pair of launch shapes."""
+# CUDA's warp vote and the block-wide count of nonzero flags (no shared memory, no barrier of
+# Warp's); on the CPU a block is one thread, and these are that thread's own flag.
+@wp.func_native(_LANE_ANY)
+def lane_any(flag: int) -> int: ...
 
-    record: type
-    grad_record: type
-    forward: wp.Kernel
-    backward: wp.Kernel
-    #: Blocks per tile and channel chunk: the tile's rows split into bands of ``rows`` rows.
-    forward_bands: int
-    backward_bands: int
-    fwd_shape: LaunchShape
-    bwd_shape: LaunchShape
+
+@wp.func_native(_BLOCK_COUNT)
+def block_count(flag: int) -> int: ...
+
+
+# The per-pair arithmetic shared by both loop orders and both passes, generic over the scalar type
+# (records are vectors of RECORD scalars). Constants are written r.dtype(c) / type(x)(c): Warp
+# emits them as literals of the instantiated type, the values the factories' s(c) gave.
+
+
+@wp.func
+def sigma_at(r: Any, dx: Any, dy: Any):
+    """σ of the pixel at offset (dx, dy) from the Gaussian's mean."""
+    return type(dx)(0.5) * (r[CONIC_A] * dx * dx + r[CONIC_C] * dy * dy) + r[CONIC_B] * dx * dy
+
+
+@wp.func
+def alpha_of(opacity: Any, sigma: Any):
+    """α of a pair, or 0 where the rules skip it (an accepted α is at least 1/255)."""
+    zero = type(sigma)(0.0)
+    alpha = wp.min(type(sigma)(ALPHA_MAX), opacity * wp.exp(-sigma))
+    if sigma < zero or alpha < type(sigma)(ALPHA_THRESHOLD):
+        return zero
+    return alpha
+
+
+@wp.func
+def sigma_cut(r: Any):
+    """The σ beyond which a pixel's α is below 1/255 by SIGMA_MARGIN."""
+    return wp.log(r[OPACITY] / r.dtype(ALPHA_THRESHOLD)) + r.dtype(SIGMA_MARGIN)
+
+
+@wp.func
+def row_span(r: Any, lo: int, hi: int):
+    """Rows lo..hi whose pixel centres lie within the box's half-height plus half a pixel.
+
+    Empty when first > last. Clamped as floats so that far-away boxes cannot overflow.
+    """
+    first = wp.max(wp.ceil(r[MEAN_Y] - r[RADIUS_Y] - r.dtype(1.0)), r.dtype(lo))
+    last = wp.min(wp.floor(r[MEAN_Y] + r[RADIUS_Y]), r.dtype(hi))
+    return wp.vec2i(int(first), int(last))
+
+
+@wp.func
+def chord(r: Any, cut: Any):
+    """Per Gaussian: 2 a cut, det = a c − b², b / a, 1 / a (a, b, c the conic)."""
+    inv_a = r.dtype(1.0) / r[CONIC_A]
+    return wp.vector(
+        r.dtype(2.0) * r[CONIC_A] * cut, r[CONIC_A] * r[CONIC_C] - r[CONIC_B] * r[CONIC_B], r[CONIC_B] * inv_a, inv_a
+    )
+
+
+@wp.func
+def column_span(r: Any, e: Any, dy: Any, lo: int, hi: int):
+    """Columns lo..hi of the row at offset dy whose pixel centres may have σ ≤ cut (``e = chord(r, cut)``).
+
+    The chord mean_x + b dy / a ± sqrt(2 a cut − det dy²) / a of the ellipse, grown by half a pixel
+    plus 1e-3 of the box's half-width (far beyond the rounding of the chord, whose error grows like
+    sqrt(ulp) · half-width near the ellipse's top and bottom).
+    """
+    half = r.dtype(0.5)
+    centre = r[MEAN_X] + e[2] * dy - half
+    reach = wp.sqrt(wp.max(e[0] - e[1] * dy * dy, r.dtype(0.0))) * e[3] + half + r.dtype(1e-3) * r[RADIUS_X]
+    first = wp.max(wp.ceil(centre - reach), r.dtype(lo))
+    last = wp.min(wp.floor(centre + reach), r.dtype(hi))
+    return wp.vec2i(int(first), int(last))
+
+
+@wp.func
+def output_cotangents(trans: Any, depth: Any, v_alpha: Any, v_depth: Any):
+    """Cotangents of 1 − T and of Z = Σ w z, from those of alpha = 1 − T and depth = Z / max(alpha, ε)."""
+    depth_alpha_min = type(trans)(DEPTH_ALPHA_MIN)
+    alpha = type(trans)(1.0) - trans
+    alpha_c = wp.max(alpha, depth_alpha_min)
+    v_a = v_alpha
+    if alpha >= depth_alpha_min:
+        v_a = v_alpha - v_depth * (depth / alpha_c)
+    return v_a, v_depth / alpha_c
+
+
+@wp.func
+def pixel_grads(
+    r: Any,
+    f: Any,
+    dx: Any,
+    dy: Any,
+    vis: Any,
+    alpha: Any,
+    v_c: Any,
+    v_a: Any,
+    v_z: Any,
+    trans_final: Any,
+    trans: Any,
+    suffix: Any,
+    suffix_z: Any,
+):
+    """One pixel's step back over a Gaussian it composited (α = min(0.99, opacity · vis)).
+
+    Returns the pixel's new (T, S, S_z), the Gaussian's gradient record and its feature gradient.
+    """
+    one = type(dx)(1.0)
+    half = type(dx)(0.5)
+    ra = one / (one - alpha)
+    trans = trans * ra
+    w = alpha * trans
+    v_al = wp.dot(v_c, trans * f - ra * suffix)
+    v_al += v_z * (trans * r[DEPTH] - ra * suffix_z) + v_a * trans_final * ra
+    suffix += w * f
+    suffix_z += w * r[DEPTH]
+    v_sig = type(dx)(0.0)
+    v_op = type(dx)(0.0)
+    if r[OPACITY] * vis <= type(dx)(ALPHA_MAX):
+        v_sig = -alpha * v_al
+        v_op = vis * v_al
+    g_rec = wp.vector(
+        v_sig * (r[CONIC_A] * dx + r[CONIC_B] * dy),
+        v_sig * (r[CONIC_B] * dx + r[CONIC_C] * dy),
+        half * dx * dx * v_sig,
+        dx * dy * v_sig,
+        half * dy * dy * v_sig,
+        v_op,
+        w * v_z,
+        one,  # counts the pixels this Gaussian reached (slot GRAD_COUNT)
+    )
+    return trans, suffix, suffix_z, g_rec, w * v_c
+
+
+class _ChannelFuncs(NamedTuple):
+    """The helpers of one scalar type and channel width K: a pixel's K channels and their sums."""
+
+    vec_k: type
+    load_k: wp.Function
+    add_k: wp.Function
+    lane_sum_k: wp.Function
+    lane_sum_record: wp.Function
+    store_pixel: wp.Function
 
 
 @functools.cache
-def _make_kernels(s: type, k: int, fwd: LaunchShape, bwd: LaunchShape) -> RasterKernels:
+def _channel_funcs(s: type, k: int) -> _ChannelFuncs:
+    # K is a compile-time constant: the channel loops unroll and vec_k is built from it; the native
+    # sums' C++ snippets loop over a fixed length, so they are declared with concrete vector types.
     vec_k = wp.types.vector(k, s)
-    vec4 = wp.types.vector(4, s)
-    record = wp.types.vector(RECORD, s)
     grad_record = wp.types.vector(GRAD_RECORD, s)
-    zero = s(0.0)
     one = s(1.0)
-    half = s(0.5)
-    alpha_max = s(ALPHA_MAX)
-    alpha_min = s(ALPHA_THRESHOLD)
-    trans_min = s(TRANSMITTANCE_MIN)
     depth_alpha_min = s(DEPTH_ALPHA_MIN)
-    sigma_margin = s(SIGMA_MARGIN)
-    tile = TILE_SIZE
-    f_rows, f_batch, f_pixels, f_bands = fwd.rows, fwd.batch, TILE_SIZE * fwd.rows, TILE_SIZE // fwd.rows
-    b_rows, b_batch, b_pixels, b_bands = bwd.rows, bwd.batch, TILE_SIZE * bwd.rows, TILE_SIZE // bwd.rows
-    f_native, b_native = fwd.native_sums, bwd.native_sums
 
-    # CUDA's warp vote and butterfly sums (every lane ends with the warp's sum; no shared memory, no
-    # barrier) and the block-wide count of nonzero flags; on the CPU a block is one thread, and these
-    # are that thread's own values.
-    @wp.func_native(_LANE_ANY)
-    def lane_any(flag: int) -> int: ...
-
-    @wp.func_native(_BLOCK_COUNT)
-    def block_count(flag: int) -> int: ...
-
+    # CUDA's butterfly sums over a warp: every lane ends with the warp's sum (a no-op on the CPU).
     @wp.func_native(_lane_sum_snippet(GRAD_RECORD))
     def lane_sum_record(v: grad_record) -> grad_record: ...
 
@@ -226,102 +337,7 @@ def _make_kernels(s: type, k: int, fwd: LaunchShape, bwd: LaunchShape) -> Raster
             if chunk * k + c < a.shape[1]:
                 wp.atomic_add(a, row, chunk * k + c, v[c])
 
-    @wp.func
-    def sigma_at(r: record, dx: s, dy: s) -> s:
-        return half * (r[CONIC_A] * dx * dx + r[CONIC_C] * dy * dy) + r[CONIC_B] * dx * dy
-
-    @wp.func
-    def alpha_of(opacity: s, sigma: s) -> s:
-        # α of a pair, or 0 where the rules skip it (an accepted α is at least 1/255)
-        alpha = wp.min(alpha_max, opacity * wp.exp(-sigma))
-        if sigma < zero or alpha < alpha_min:
-            return zero
-        return alpha
-
-    @wp.func
-    def sigma_cut(r: record) -> s:
-        return wp.log(r[OPACITY] / alpha_min) + sigma_margin
-
-    @wp.func
-    def row_span(r: record, lo: int, hi: int) -> wp.vec2i:
-        # Rows lo..hi whose pixel centres lie within the box's half-height plus half a pixel;
-        # empty when first > last. Clamped as floats so that far-away boxes cannot overflow.
-        first = wp.max(wp.ceil(r[MEAN_Y] - r[RADIUS_Y] - one), s(lo))
-        last = wp.min(wp.floor(r[MEAN_Y] + r[RADIUS_Y]), s(hi))
-        return wp.vec2i(int(first), int(last))
-
-    @wp.func
-    def chord(r: record, cut: s) -> vec4:
-        # per Gaussian: 2 a cut, det = a c − b², b / a, 1 / a (a, b, c the conic)
-        inv_a = one / r[CONIC_A]
-        return vec4(
-            s(2.0) * r[CONIC_A] * cut, r[CONIC_A] * r[CONIC_C] - r[CONIC_B] * r[CONIC_B], r[CONIC_B] * inv_a, inv_a
-        )
-
-    @wp.func
-    def column_span(r: record, e: vec4, dy: s, lo: int, hi: int) -> wp.vec2i:
-        # Columns lo..hi of the row at offset dy whose pixel centres may have σ ≤ cut: the chord
-        # mean_x + b dy / a ± sqrt(2 a cut − det dy²) / a of the ellipse, grown by half a pixel plus
-        # 1e-3 of the box's half-width (far beyond the rounding of the chord, whose error grows like
-        # sqrt(ulp) · half-width near the ellipse's top and bottom).
-        centre = r[MEAN_X] + e[2] * dy - half
-        reach = wp.sqrt(wp.max(e[0] - e[1] * dy * dy, zero)) * e[3] + half + s(1e-3) * r[RADIUS_X]
-        first = wp.max(wp.ceil(centre - reach), s(lo))
-        last = wp.min(wp.floor(centre + reach), s(hi))
-        return wp.vec2i(int(first), int(last))
-
-    @wp.func
-    def output_cotangents(trans: s, depth: s, v_alpha: s, v_depth: s):
-        # cotangents of 1 − T and of Z = Σ w z, from those of alpha = 1 − T and depth = Z / max(alpha, ε)
-        alpha = one - trans
-        alpha_c = wp.max(alpha, depth_alpha_min)
-        v_a = v_alpha
-        if alpha >= depth_alpha_min:
-            v_a = v_alpha - v_depth * (depth / alpha_c)
-        return v_a, v_depth / alpha_c
-
-    @wp.func
-    def pixel_grads(
-        r: record,
-        f: vec_k,
-        dx: s,
-        dy: s,
-        vis: s,
-        alpha: s,
-        v_c: vec_k,
-        v_a: s,
-        v_z: s,
-        trans_final: s,
-        trans: s,
-        suffix: vec_k,
-        suffix_z: s,
-    ):
-        # One pixel's step back over a Gaussian it composited (α = min(0.99, opacity · vis)): the
-        # pixel's new (T, S, S_z), the Gaussian's gradient record and its feature gradient.
-        ra = one / (one - alpha)
-        trans = trans * ra
-        w = alpha * trans
-        v_al = wp.dot(v_c, trans * f - ra * suffix)
-        v_al += v_z * (trans * r[DEPTH] - ra * suffix_z) + v_a * trans_final * ra
-        suffix += w * f
-        suffix_z += w * r[DEPTH]
-        v_sig = zero
-        v_op = zero
-        if r[OPACITY] * vis <= alpha_max:
-            v_sig = -alpha * v_al
-            v_op = vis * v_al
-        g_rec = grad_record(
-            v_sig * (r[CONIC_A] * dx + r[CONIC_B] * dy),
-            v_sig * (r[CONIC_B] * dx + r[CONIC_C] * dy),
-            half * dx * dx * v_sig,
-            dx * dy * v_sig,
-            half * dy * dy * v_sig,
-            v_op,
-            w * v_z,
-            one,  # counts the pixels this Gaussian reached
-        )
-        return trans, suffix, suffix_z, g_rec, w * v_c
-
+    # Here because it stores K channels with store_k.
     @wp.func
     def store_pixel(
         out_render: wp.array2d[s],
@@ -344,6 +360,23 @@ def _make_kernels(s: type, k: int, fwd: LaunchShape, bwd: LaunchShape) -> Raster
             out_depth[i] = depth / wp.max(alpha, depth_alpha_min)
             out_trans[i] = trans
             out_last[i] = wp.int32(last)
+
+    return _ChannelFuncs(vec_k, load_k, add_k, lane_sum_k, lane_sum_record, store_pixel)
+
+
+@functools.cache
+def _forward_kernel(s: type, k: int, fwd: LaunchShape) -> wp.Kernel:
+    # The launch shape's loop order, rows and batch are compile-time constants of the kernel.
+    ch = _channel_funcs(s, k)
+    vec_k, load_k, store_pixel = ch.vec_k, ch.load_k, ch.store_pixel
+    record = wp.types.vector(RECORD, s)
+    zero = s(0.0)
+    one = s(1.0)
+    half = s(0.5)
+    trans_min = s(TRANSMITTANCE_MIN)
+    tile = TILE_SIZE
+    f_rows, f_batch, f_pixels, f_bands = fwd.rows, fwd.batch, TILE_SIZE * fwd.rows, TILE_SIZE // fwd.rows
+    f_native = fwd.native_sums
 
     @wp.kernel(enable_backward=False, module="unique", module_options={"fast_math": fwd.fast_math})
     def rasterize_forward(
@@ -493,6 +526,26 @@ def _make_kernels(s: type, k: int, fwd: LaunchShape, bwd: LaunchShape) -> Raster
                     store_pixel(
                         out_render, out_alpha, out_depth, out_trans, out_last, i, chunk, acc, bg, depth, trans, last
                     )
+
+    return rasterize_forward
+
+
+@functools.cache
+def _backward_kernel(s: type, k: int, bwd: LaunchShape) -> wp.Kernel:
+    # The launch shape's loop order, rows and batch are compile-time constants of the kernel.
+    ch = _channel_funcs(s, k)
+    vec_k, load_k, add_k = ch.vec_k, ch.load_k, ch.add_k
+    lane_sum_k, lane_sum_record = ch.lane_sum_k, ch.lane_sum_record
+    record = wp.types.vector(RECORD, s)
+    grad_record = wp.types.vector(GRAD_RECORD, s)
+    zero = s(0.0)
+    one = s(1.0)
+    half = s(0.5)
+    alpha_max = s(ALPHA_MAX)
+    alpha_min = s(ALPHA_THRESHOLD)
+    tile = TILE_SIZE
+    b_rows, b_batch, b_pixels, b_bands = bwd.rows, bwd.batch, TILE_SIZE * bwd.rows, TILE_SIZE // bwd.rows
+    b_native = bwd.native_sums
 
     @wp.kernel(enable_backward=False, module="unique", module_options={"fast_math": bwd.fast_math})
     def rasterize_backward(
@@ -692,13 +745,32 @@ def _make_kernels(s: type, k: int, fwd: LaunchShape, bwd: LaunchShape) -> Raster
                                         wp.atomic_add(v_records, ids[j], sum_rec)
                                         add_k(v_features, row, chunk, sum_feat)
 
+    return rasterize_backward
+
+
+class RasterKernels(NamedTuple):
+    """The compositing kernels of one scalar type, channel width and pair of launch shapes."""
+
+    record: type
+    grad_record: type
+    forward: wp.Kernel
+    backward: wp.Kernel
+    #: Blocks per tile and channel chunk: the tile's rows split into bands of ``rows`` rows.
+    forward_bands: int
+    backward_bands: int
+    fwd_shape: LaunchShape
+    bwd_shape: LaunchShape
+
+
+@functools.cache
+def _make_kernels(s: type, k: int, fwd: LaunchShape, bwd: LaunchShape) -> RasterKernels:
     return RasterKernels(
-        record=record,
-        grad_record=grad_record,
-        forward=rasterize_forward,
-        backward=rasterize_backward,
-        forward_bands=f_bands,
-        backward_bands=b_bands,
+        record=wp.types.vector(RECORD, s),
+        grad_record=wp.types.vector(GRAD_RECORD, s),
+        forward=_forward_kernel(s, k, fwd),
+        backward=_backward_kernel(s, k, bwd),
+        forward_bands=TILE_SIZE // fwd.rows,
+        backward_bands=TILE_SIZE // bwd.rows,
         fwd_shape=fwd,
         bwd_shape=bwd,
     )
