@@ -233,7 +233,7 @@ def test_collision_shared_body_broadcasts(gen):
     torch.testing.assert_close(shared, K.body_signed_distance(cloth, body.expand(3, -1, -1), body_faces))
 
 
-def test_tape_bridge_no_grad_noncontiguous_and_repeated_backward(gen):
+def test_autodiff_launch_no_grad_noncontiguous_and_repeated_backward(gen):
     rest, faces = _grid(4, gen)
     x = _deformed(rest, gen)
     with torch.no_grad():
