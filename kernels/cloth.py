@@ -22,18 +22,20 @@ of the same dtype and device. Rest-state quantities are built once per (faces, r
   incremental potential.
 
 Body collision lives in ``cloth_collision.py``. Stretch, dihedral bending and inertia are one kernel
-each, differentiated by Warp's automatic adjoint (``_tape``: each thread reads 3–4 vertices, a
+each, differentiated by Warp's automatic adjoint (``_autodiff``: each thread reads 3–4 vertices, a
 low-contention scatter). The cotangent energy is linear up to a square, so its backward is the same
 Laplacian applied to the cotangent-weighted residual: a gather, with no atomics.
 """
+
+from typing import NamedTuple
 
 import torch
 import warp as wp
 from torch.autograd.function import once_differentiable
 
-from . import _checks
-from ._bridge import fresh_empty, launch, per_scalar, to_warp, warp_scope
-from ._tape import Arr, Out, launch_autodiff
+from . import checks
+from ._autodiff import Arr, Out, launch_autodiff
+from .bridge import fresh_empty, launch, per_scalar, to_warp, warp_scope
 from .cloth_rest import (
     bending_stencils,
     check_mesh,
@@ -48,7 +50,18 @@ from .cloth_rest import (
 )
 
 
-def _make_kernels(s: type):
+class _ClothKernels(NamedTuple):
+    """The cloth-energy kernels of one scalar type and the vector types they take."""
+
+    vec3: type
+    mat22: type
+    stretch: wp.Kernel
+    dihedral: wp.Kernel
+    inertia: wp.Kernel
+    laplacian: wp.Kernel
+
+
+def _make_kernels(s: type) -> _ClothKernels:
     vec3 = wp.types.vector(3, s)
     mat22 = wp.types.matrix((2, 2), s)
     zero = s(0.0)
@@ -58,13 +71,13 @@ def _make_kernels(s: type):
 
     @wp.kernel(module="unique")
     def stretch(
-        x: wp.array2d(dtype=vec3),  # [B, V]
-        faces: wp.array2d(dtype=wp.int32),  # [F, 3]
-        dm_inv: wp.array(dtype=mat22),  # [F]
-        area: wp.array(dtype=s),  # [F]
+        x: wp.array2d[vec3],  # [B, V]
+        faces: wp.array2d[wp.int32],  # [F, 3]
+        dm_inv: wp.array[mat22],  # [F]
+        area: wp.array[s],  # [F]
         mu: s,
         lam: s,
-        out: wp.array2d(dtype=s),  # [B, F]
+        out: wp.array2d[s],  # [B, F]
     ):
         b, f = wp.tid()
         x0 = x[b, faces[f, 0]]
@@ -81,12 +94,12 @@ def _make_kernels(s: type):
 
     @wp.kernel(module="unique")
     def dihedral(
-        x: wp.array2d(dtype=vec3),  # [B, V]
-        stencils: wp.array2d(dtype=wp.int32),  # [S, 4]
-        rest_angle: wp.array(dtype=s),  # [S]
-        weight: wp.array(dtype=s),  # [S]
+        x: wp.array2d[vec3],  # [B, V]
+        stencils: wp.array2d[wp.int32],  # [S, 4]
+        rest_angle: wp.array[s],  # [S]
+        weight: wp.array[s],  # [S]
         stiffness: s,
-        out: wp.array2d(dtype=s),  # [B, S]
+        out: wp.array2d[s],  # [B, S]
     ):
         b, e = wp.tid()
         xi = x[b, stencils[e, 0]]
@@ -104,11 +117,11 @@ def _make_kernels(s: type):
 
     @wp.kernel(module="unique")
     def inertia(
-        x: wp.array3d(dtype=vec3),  # [B, T, V]
-        mass: wp.array(dtype=s),  # [V]
+        x: wp.array3d[vec3],  # [B, T, V]
+        mass: wp.array[s],  # [V]
         dt: s,
         gravity: vec3,
-        out: wp.array3d(dtype=s),  # [B, T - 2, V]
+        out: wp.array3d[s],  # [B, T - 2, V]
     ):
         b, t, v = wp.tid()
         r = x[b, t + 2, v] - two * x[b, t + 1, v] + x[b, t, v] - (dt * dt) * gravity
@@ -116,12 +129,12 @@ def _make_kernels(s: type):
 
     @wp.kernel(enable_backward=False, module="unique")
     def laplacian(
-        x: wp.array2d(dtype=vec3),  # [B, V]
-        offsets: wp.array(dtype=wp.int32),  # [V + 1]
-        neighbours: wp.array(dtype=wp.int32),  # [N]
-        weights: wp.array(dtype=s),  # [N]
-        diag: wp.array(dtype=s),  # [V]
-        out: wp.array2d(dtype=vec3),  # [B, V]
+        x: wp.array2d[vec3],  # [B, V]
+        offsets: wp.array[wp.int32],  # [V + 1]
+        neighbours: wp.array[wp.int32],  # [N]
+        weights: wp.array[s],  # [N]
+        diag: wp.array[s],  # [V]
+        out: wp.array2d[vec3],  # [B, V]
     ):
         b, i = wp.tid()
         acc = diag[i] * x[b, i]
@@ -129,22 +142,17 @@ def _make_kernels(s: type):
             acc += weights[k] * x[b, neighbours[k]]
         out[b, i] = acc
 
-    return {
-        "vec3": vec3,
-        "mat22": mat22,
-        "stretch": stretch,
-        "dihedral": dihedral,
-        "inertia": inertia,
-        "laplacian": laplacian,
-    }
+    return _ClothKernels(
+        vec3=vec3, mat22=mat22, stretch=stretch, dihedral=dihedral, inertia=inertia, laplacian=laplacian
+    )
 
 
 _kernels = per_scalar(_make_kernels)
 
 
-def _batched_positions(positions: torch.Tensor, shapes: _checks.Shapes, name: str = "positions") -> torch.Tensor:
+def _batched_positions(positions: torch.Tensor, shapes: checks.Shapes, name: str = "positions") -> torch.Tensor:
     """Validate ``[V, 3]`` or ``[B, V, 3]`` against the bound V; returns a ``[B, V, 3]`` view."""
-    _checks.tensor(name, positions, _checks.FLOATS)
+    checks.tensor(name, positions, checks.FLOATS)
     if positions.dim() == 2:
         shapes.check(name, positions, ("V", 3))
         return positions.unsqueeze(0)
@@ -155,8 +163,8 @@ def _batched_positions(positions: torch.Tensor, shapes: _checks.Shapes, name: st
 def _check_common(positions: torch.Tensor, faces: torch.Tensor, rest_positions: torch.Tensor) -> torch.Tensor:
     shapes = check_mesh(faces, rest_positions)
     x = _batched_positions(positions, shapes)
-    _checks.same_dtype("positions", positions, rest_positions=rest_positions)
-    _checks.same_device("positions", positions, faces=faces, rest_positions=rest_positions)
+    checks.same_dtype("positions", positions, rest_positions=rest_positions)
+    checks.same_device("positions", positions, faces=faces, rest_positions=rest_positions)
     return x
 
 
@@ -199,12 +207,12 @@ def stretch_energy(
     kern = _kernels(x.dtype)
     s = x.dtype
     (out,) = launch_autodiff(
-        kern["stretch"],
+        kern.stretch,
         (x.shape[0], faces.shape[0]),
         [
-            Arr(x, kern["vec3"]),
+            Arr(x, kern.vec3),
             Arr(_faces32(faces, rest_positions)),
-            Arr(dm_inv, kern["mat22"]),
+            Arr(dm_inv, kern.mat22),
             Arr(area),
             mu,
             lam,
@@ -248,9 +256,9 @@ def dihedral_bending_energy(
     stencils, angles, weights = rest_plan("cloth_dihedral", faces, rest_positions, build)
     kern = _kernels(x.dtype)
     (out,) = launch_autodiff(
-        kern["dihedral"],
+        kern.dihedral,
         (x.shape[0], stencils.shape[0]),
-        [Arr(x, kern["vec3"]), Arr(stencils), Arr(angles), Arr(weights), stiffness],
+        [Arr(x, kern.vec3), Arr(stencils), Arr(angles), Arr(weights), stiffness],
         [Out((x.shape[0], stencils.shape[0]), x.dtype)],
     )
     return _unbatch(out, positions)
@@ -276,15 +284,15 @@ def _apply_laplacian(x: torch.Tensor, csr: tuple) -> torch.Tensor:
     out = fresh_empty(x)
     with warp_scope(x.device) as device:
         launch(
-            kern["laplacian"],
+            kern.laplacian,
             x.shape[:2],
             [
-                to_warp(x, kern["vec3"]),
+                to_warp(x, kern.vec3),
                 to_warp(offsets),
                 to_warp(neighbours),
                 to_warp(weights),
                 to_warp(diag),
-                to_warp(out, kern["vec3"]),
+                to_warp(out, kern.vec3),
             ],
             device,
         )
@@ -368,7 +376,7 @@ def inertia_energy(
         differentiable w.r.t. ``positions``.
     """
     shapes = check_mesh(faces, rest_positions)
-    _checks.tensor("positions", positions, _checks.FLOATS)
+    checks.tensor("positions", positions, checks.FLOATS)
     if positions.dim() == 3:
         shapes.check("positions", positions, ("T", "V", 3))
         x = positions.unsqueeze(0)
@@ -377,8 +385,8 @@ def inertia_energy(
         x = positions
     if shapes["T"] < 3:
         raise ValueError(f"positions: expected a window of at least 3 frames, got T={shapes['T']}")
-    _checks.same_dtype("positions", positions, rest_positions=rest_positions)
-    _checks.same_device("positions", positions, faces=faces, rest_positions=rest_positions)
+    checks.same_dtype("positions", positions, rest_positions=rest_positions)
+    checks.same_device("positions", positions, faces=faces, rest_positions=rest_positions)
     dt = check_positive("dt", dt)
     density = check_positive("density", density)
     if len(gravity) != 3:
@@ -388,9 +396,9 @@ def inertia_energy(
     kern = _kernels(x.dtype)
     batch, frames, num_verts = x.shape[:3]
     (out,) = launch_autodiff(
-        kern["inertia"],
+        kern.inertia,
         (batch, frames - 2, num_verts),
-        [Arr(x, kern["vec3"]), Arr(masses * density), dt, kern["vec3"](*gravity)],
+        [Arr(x, kern.vec3), Arr(masses * density), dt, kern.vec3(*gravity)],
         [Out((batch, frames - 2, num_verts), x.dtype)],
     )
     return out[0] if positions.dim() == 3 else out

@@ -16,86 +16,88 @@ back unchanged.
 Faces must be oriented outward (counter-clockwise seen from outside), as body models are.
 """
 
-import functools
+from typing import Any, NamedTuple
 
 import torch
 import warp as wp
 
-from . import _checks
-from ._bridge import checked_index_range, launch, per_scalar, to_warp, warp_scope
+from . import checks
+from ._autodiff import Arr, Out, launch_autodiff
+from ._index_plans import checked_index_range
 from ._meshes import cached_meshes
-from ._tape import Arr, Out, launch_autodiff
+from .bridge import launch, per_scalar, to_warp, warp_scope
 from .cloth_rest import check_positive
 
 # Queries look this far for the closest face, so that points deep inside the body still find it.
 _MAX_DIST = 1.0e6
 
 
-@functools.cache
-def triangle_closest_point(s: type) -> wp.Function:
-    """``closest_point_barycentric(a, b, c, p) -> w``: barycentric weights of the point of triangle abc closest to p.
+@wp.func
+def closest_point_barycentric(a: Any, b: Any, c: Any, p: Any):
+    """Barycentric weights of the point of triangle abc closest to p (any Warp float vec3 type).
 
-    Ericson's region tests (Real-Time Collision Detection, 5.1.5), for the Warp scalar type ``s``.
+    Ericson's region tests (Real-Time Collision Detection, 5.1.5).
     """
-    vec3 = wp.types.vector(3, s)
-    zero = s(0.0)
-    one = s(1.0)
-
-    @wp.func
-    def closest_point_barycentric(a: vec3, b: vec3, c: vec3, p: vec3) -> vec3:
-        ab = b - a
-        ac = c - a
-        ap = p - a
-        d1 = wp.dot(ab, ap)
-        d2 = wp.dot(ac, ap)
-        bp = p - b
-        d3 = wp.dot(ab, bp)
-        d4 = wp.dot(ac, bp)
-        cp = p - c
-        d5 = wp.dot(ab, cp)
-        d6 = wp.dot(ac, cp)
-        vc = d1 * d4 - d3 * d2
-        vb = d5 * d2 - d1 * d6
-        va = d3 * d6 - d5 * d4
-        if d1 <= zero and d2 <= zero:
-            return vec3(one, zero, zero)
-        if d3 >= zero and d4 <= d3:
-            return vec3(zero, one, zero)
-        if vc <= zero and d1 >= zero and d3 <= zero:
-            v = d1 / (d1 - d3)
-            return vec3(one - v, v, zero)
-        if d6 >= zero and d5 <= d6:
-            return vec3(zero, zero, one)
-        if vb <= zero and d2 >= zero and d6 <= zero:
-            w = d2 / (d2 - d6)
-            return vec3(one - w, zero, w)
-        if va <= zero and (d4 - d3) >= zero and (d5 - d6) >= zero:
-            w = (d4 - d3) / ((d4 - d3) + (d5 - d6))
-            return vec3(zero, one - w, w)
-        denom = one / (va + vb + vc)
-        v = vb * denom
-        w = vc * denom
-        return vec3(one - v - w, v, w)
-
-    return closest_point_barycentric
+    zero = a.dtype(0.0)
+    one = a.dtype(1.0)
+    ab = b - a
+    ac = c - a
+    ap = p - a
+    d1 = wp.dot(ab, ap)
+    d2 = wp.dot(ac, ap)
+    bp = p - b
+    d3 = wp.dot(ab, bp)
+    d4 = wp.dot(ac, bp)
+    cp = p - c
+    d5 = wp.dot(ab, cp)
+    d6 = wp.dot(ac, cp)
+    vc = d1 * d4 - d3 * d2
+    vb = d5 * d2 - d1 * d6
+    va = d3 * d6 - d5 * d4
+    if d1 <= zero and d2 <= zero:
+        return wp.vector(one, zero, zero)
+    if d3 >= zero and d4 <= d3:
+        return wp.vector(zero, one, zero)
+    if vc <= zero and d1 >= zero and d3 <= zero:
+        v = d1 / (d1 - d3)
+        return wp.vector(one - v, v, zero)
+    if d6 >= zero and d5 <= d6:
+        return wp.vector(zero, zero, one)
+    if vb <= zero and d2 >= zero and d6 <= zero:
+        w = d2 / (d2 - d6)
+        return wp.vector(one - w, zero, w)
+    if va <= zero and (d4 - d3) >= zero and (d5 - d6) >= zero:
+        w = (d4 - d3) / ((d4 - d3) + (d5 - d6))
+        return wp.vector(zero, one - w, w)
+    denom = one / (va + vb + vc)
+    v = vb * denom
+    w = vc * denom
+    return wp.vector(one - v - w, v, w)
 
 
-def _make_kernels(s: type):
+class _CollisionKernels(NamedTuple):
+    """The closest-face query and signed-distance kernels of one scalar type."""
+
+    vec3: type
+    query: wp.Kernel
+    distance: wp.Kernel
+
+
+def _make_kernels(s: type) -> _CollisionKernels:
     vec3 = wp.types.vector(3, s)
     zero = s(0.0)
     half = s(0.5)
     # Below this squared distance (relative to the face's squared size) the normal gives the direction.
     eps = s(1e-8) if s == wp.float32 else s(1e-16)
-    closest = triangle_closest_point(s)
 
     @wp.kernel(enable_backward=False, module="unique")
     def query(
-        x: wp.array2d(dtype=vec3),  # [B, V]
-        mesh_ids: wp.array(dtype=wp.uint64),  # [Bm]
+        x: wp.array2d[vec3],  # [B, V]
+        mesh_ids: wp.array[wp.uint64],  # [Bm]
         mesh_batched: int,
         max_dist: float,
-        face: wp.array2d(dtype=wp.int32),  # [B, V]
-        sign: wp.array2d(dtype=s),  # [B, V]
+        face: wp.array2d[wp.int32],  # [B, V]
+        sign: wp.array2d[s],  # [B, V]
     ):
         b, v = wp.tid()
         q = wp.mesh_query_point_sign_winding_number(mesh_ids[b * mesh_batched], wp.vec3(x[b, v]), max_dist, 2.0, 0.5)
@@ -108,17 +110,17 @@ def _make_kernels(s: type):
 
     @wp.kernel(module="unique")
     def distance(
-        x: wp.array2d(dtype=vec3),  # [B, V]
-        body: wp.array2d(dtype=vec3),  # [Bb, Vb]
+        x: wp.array2d[vec3],  # [B, V]
+        body: wp.array2d[vec3],  # [Bb, Vb]
         body_batched: int,
-        body_faces: wp.array2d(dtype=wp.int32),  # [Fb, 3]
-        face: wp.array2d(dtype=wp.int32),  # [B, V]
-        sign: wp.array2d(dtype=s),  # [B, V]
+        body_faces: wp.array2d[wp.int32],  # [Fb, 3]
+        face: wp.array2d[wp.int32],  # [B, V]
+        sign: wp.array2d[s],  # [B, V]
         far: s,
         margin: s,
         stiffness: s,
-        dist_out: wp.array2d(dtype=s),  # [B, V]
-        energy_out: wp.array2d(dtype=s),  # [B, V]
+        dist_out: wp.array2d[s],  # [B, V]
+        energy_out: wp.array2d[s],  # [B, V]
     ):
         b, v = wp.tid()
         f = face[b, v]
@@ -129,7 +131,7 @@ def _make_kernels(s: type):
             ab = body[bb, body_faces[f, 1]]
             ac = body[bb, body_faces[f, 2]]
             p = x[b, v]
-            w = closest(a, ab, ac, p)
+            w = closest_point_barycentric(a, ab, ac, p)
             delta = p - (w[0] * a + w[1] * ab + w[2] * ac)
             n = wp.cross(ab - a, ac - a)
             dist_sq = wp.dot(delta, delta)
@@ -144,19 +146,19 @@ def _make_kernels(s: type):
         dist_out[b, v] = d
         energy_out[b, v] = energy
 
-    return {"vec3": vec3, "query": query, "distance": distance}
+    return _CollisionKernels(vec3=vec3, query=query, distance=distance)
 
 
 _kernels = per_scalar(_make_kernels)
 
 
 def _collide(positions, body_verts, body_faces, margin, stiffness, check_values):
-    _checks.tensor("positions", positions, _checks.FLOATS)
-    _checks.tensor("body_verts", body_verts, _checks.FLOATS)
-    _checks.tensor("body_faces", body_faces, _checks.INTS)
-    _checks.same_dtype("positions", positions, body_verts=body_verts)
-    _checks.same_device("positions", positions, body_verts=body_verts, body_faces=body_faces)
-    shapes = _checks.Shapes()
+    checks.tensor("positions", positions, checks.FLOATS)
+    checks.tensor("body_verts", body_verts, checks.FLOATS)
+    checks.tensor("body_faces", body_faces, checks.INTS)
+    checks.same_dtype("positions", positions, body_verts=body_verts)
+    checks.same_device("positions", positions, body_verts=body_verts, body_faces=body_faces)
+    shapes = checks.Shapes()
     if positions.dim() == 2:
         shapes.check("positions", positions, ("V", 3))
         x = positions.unsqueeze(0)
@@ -178,11 +180,11 @@ def _collide(positions, body_verts, body_faces, margin, stiffness, check_values)
     margin = check_positive("margin", margin, allow_zero=True)
     stiffness = check_positive("stiffness", stiffness, allow_zero=True)
     if check_values:
-        _checks.finite("body_verts", body_verts)
-        _checks.finite("positions", positions)
+        checks.finite("body_verts", body_verts)
+        checks.finite("positions", positions)
 
     kern = _kernels(x.dtype)
-    vec3 = kern["vec3"]
+    vec3 = kern.vec3
     batch, num_verts = x.shape[:2]
     meshes = cached_meshes(body_faces, body, body_verts, winding_number=True)
     face = torch.empty((batch, num_verts), dtype=torch.int32, device=x.device)
@@ -190,7 +192,7 @@ def _collide(positions, body_verts, body_faces, margin, stiffness, check_values)
     xc = x.detach().contiguous()
     with warp_scope(x.device) as device:
         launch(
-            kern["query"],
+            kern.query,
             (batch, num_verts),
             [
                 to_warp(xc, vec3),
@@ -203,7 +205,7 @@ def _collide(positions, body_verts, body_faces, margin, stiffness, check_values)
             device,
         )
     dist, energy = launch_autodiff(
-        kern["distance"],
+        kern.distance,
         (batch, num_verts),
         [
             Arr(x, vec3),
@@ -273,4 +275,4 @@ def body_collision_energy(
     return _collide(positions, body_verts, body_faces, margin, stiffness, check_values)[1]
 
 
-__all__ = ["body_collision_energy", "body_signed_distance", "triangle_closest_point"]
+__all__ = ["body_collision_energy", "body_signed_distance", "closest_point_barycentric"]

@@ -15,17 +15,19 @@ Feature tensors are ``[N, *]``: trailing dimensions are flattened into one featu
 """
 
 import math
+from typing import NamedTuple
 
 import torch
 import warp as wp
 from torch.autograd.function import once_differentiable
 
-from . import _checks
-from ._bridge import PLANS, checked_index_range, fresh_empty, launch, per_scalar, segment_plan, to_warp, warp_scope
+from . import checks
+from ._index_plans import PLANS, checked_index_range, segment_plan
+from .bridge import fresh_empty, launch, per_scalar, to_warp, warp_scope
 
 
 @wp.func
-def half_edge(edges: wp.array2d(dtype=wp.int32), h: int):
+def half_edge(edges: wp.array2d[wp.int32], h: int):
     """Edge row and far end of half-edge ``h``: ``h < E`` runs ``edges[h, 0] → edges[h, 1]``, ``h ≥ E`` back."""
     num_edges = edges.shape[0]
     if h >= num_edges:
@@ -33,24 +35,35 @@ def half_edge(edges: wp.array2d(dtype=wp.int32), h: int):
     return h, edges[h, 1]
 
 
-def _make_kernels(s: type):
+class _GraphKernels(NamedTuple):
+    """The graph-op kernels of one scalar type."""
+
+    gather: wp.Kernel
+    segment_sum: wp.Kernel
+    sym_spmm: wp.Kernel
+    sym_spmm_rows: wp.Kernel
+    edge_dots: wp.Kernel
+    row_dots: wp.Kernel
+
+
+def _make_kernels(s: type) -> _GraphKernels:
     zero = s(0.0)
 
     @wp.kernel(enable_backward=False, module="unique")
     def gather(
-        x: wp.array2d(dtype=s),  # [N, D]
-        index: wp.array(dtype=wp.int32),  # [M]
-        out: wp.array2d(dtype=s),  # [M, D]
+        x: wp.array2d[s],  # [N, D]
+        index: wp.array[wp.int32],  # [M]
+        out: wp.array2d[s],  # [M, D]
     ):
         m, d = wp.tid()
         out[m, d] = x[index[m], d]
 
     @wp.kernel(enable_backward=False, module="unique")
     def segment_sum(
-        src: wp.array2d(dtype=s),  # [M, D]
-        order: wp.array(dtype=wp.int32),  # [M] rows of src sorted by destination
-        offsets: wp.array(dtype=wp.int32),  # [N + 1]
-        out: wp.array2d(dtype=s),  # [N, D]
+        src: wp.array2d[s],  # [M, D]
+        order: wp.array[wp.int32],  # [M] rows of src sorted by destination
+        offsets: wp.array[wp.int32],  # [N + 1]
+        out: wp.array2d[s],  # [N, D]
     ):
         n, d = wp.tid()
         acc = zero
@@ -60,13 +73,13 @@ def _make_kernels(s: type):
 
     @wp.kernel(enable_backward=False, module="unique")
     def sym_spmm(
-        x: wp.array2d(dtype=s),  # [N, D]
-        self_coef: wp.array(dtype=s),  # [N]
-        edge_coef: wp.array(dtype=s),  # [E]
-        edges: wp.array2d(dtype=wp.int32),  # [E, 2]
-        order: wp.array(dtype=wp.int32),  # [2E] half-edges sorted by source
-        offsets: wp.array(dtype=wp.int32),  # [N + 1]
-        out: wp.array2d(dtype=s),  # [N, D]
+        x: wp.array2d[s],  # [N, D]
+        self_coef: wp.array[s],  # [N]
+        edge_coef: wp.array[s],  # [E]
+        edges: wp.array2d[wp.int32],  # [E, 2]
+        order: wp.array[wp.int32],  # [2E] half-edges sorted by source
+        offsets: wp.array[wp.int32],  # [N + 1]
+        out: wp.array2d[s],  # [N, D]
     ):
         i, d = wp.tid()
         acc = self_coef[i] * x[i, d]
@@ -77,13 +90,13 @@ def _make_kernels(s: type):
 
     @wp.kernel(enable_backward=False, module="unique")
     def sym_spmm_rows(
-        x: wp.array2d(dtype=s),  # [N, D]
-        self_coef: wp.array(dtype=s),  # [N]
-        edge_coef: wp.array(dtype=s),  # [E]
-        edges: wp.array2d(dtype=wp.int32),  # [E, 2]
-        order: wp.array(dtype=wp.int32),  # [2E] half-edges sorted by source
-        offsets: wp.array(dtype=wp.int32),  # [N + 1]
-        out: wp.array2d(dtype=s),  # [N, D]
+        x: wp.array2d[s],  # [N, D]
+        self_coef: wp.array[s],  # [N]
+        edge_coef: wp.array[s],  # [E]
+        edges: wp.array2d[wp.int32],  # [E, 2]
+        order: wp.array[wp.int32],  # [2E] half-edges sorted by source
+        offsets: wp.array[wp.int32],  # [N + 1]
+        out: wp.array2d[s],  # [N, D]
     ):
         # The same sums as sym_spmm, one thread per row: the CPU backend runs threads one after the
         # other, so decoding each half-edge once per row (not once per row and feature) and walking
@@ -100,10 +113,10 @@ def _make_kernels(s: type):
 
     @wp.kernel(enable_backward=False, module="unique")
     def edge_dots(
-        x: wp.array2d(dtype=s),
-        v_out: wp.array2d(dtype=s),
-        edges: wp.array2d(dtype=wp.int32),
-        v_edge_coef: wp.array(dtype=s),  # [E]
+        x: wp.array2d[s],
+        v_out: wp.array2d[s],
+        edges: wp.array2d[wp.int32],
+        v_edge_coef: wp.array[s],  # [E]
     ):
         e = wp.tid()
         a = edges[e, 0]
@@ -115,9 +128,9 @@ def _make_kernels(s: type):
 
     @wp.kernel(enable_backward=False, module="unique")
     def row_dots(
-        x: wp.array2d(dtype=s),
-        v_out: wp.array2d(dtype=s),
-        v_self_coef: wp.array(dtype=s),  # [N]
+        x: wp.array2d[s],
+        v_out: wp.array2d[s],
+        v_self_coef: wp.array[s],  # [N]
     ):
         i = wp.tid()
         acc = zero
@@ -125,14 +138,14 @@ def _make_kernels(s: type):
             acc += v_out[i, d] * x[i, d]
         v_self_coef[i] = acc
 
-    return {
-        "gather": gather,
-        "segment_sum": segment_sum,
-        "sym_spmm": sym_spmm,
-        "sym_spmm_rows": sym_spmm_rows,
-        "edge_dots": edge_dots,
-        "row_dots": row_dots,
-    }
+    return _GraphKernels(
+        gather=gather,
+        segment_sum=segment_sum,
+        sym_spmm=sym_spmm,
+        sym_spmm_rows=sym_spmm_rows,
+        edge_dots=edge_dots,
+        row_dots=row_dots,
+    )
 
 
 _kernels = per_scalar(_make_kernels)
@@ -141,7 +154,7 @@ _kernels = per_scalar(_make_kernels)
 def _gather(x: torch.Tensor, index32: torch.Tensor) -> torch.Tensor:
     out = torch.empty((index32.shape[0], x.shape[1]), dtype=x.dtype, device=x.device)
     with warp_scope(x.device) as device:
-        launch(_kernels(x.dtype)["gather"], out.shape, [to_warp(x), to_warp(index32), to_warp(out)], device)
+        launch(_kernels(x.dtype).gather, out.shape, [to_warp(x), to_warp(index32), to_warp(out)], device)
     return out
 
 
@@ -149,7 +162,7 @@ def _segment_sum(src: torch.Tensor, order: torch.Tensor, offsets: torch.Tensor, 
     out = torch.empty((num_nodes, src.shape[1]), dtype=src.dtype, device=src.device)
     with warp_scope(src.device) as device:
         launch(
-            _kernels(src.dtype)["segment_sum"],
+            _kernels(src.dtype).segment_sum,
             out.shape,
             [to_warp(src), to_warp(order), to_warp(offsets), to_warp(out)],
             device,
@@ -167,8 +180,9 @@ def _spmm(x, self_coef, edge_coef, edges32, order, offsets) -> torch.Tensor:
     out = fresh_empty(x)
     rows = SPMM_LAYOUT == "rows" or (SPMM_LAYOUT is None and x.device.type == "cpu")
     with warp_scope(x.device) as device:
+        kern = _kernels(x.dtype)
         launch(
-            _kernels(x.dtype)["sym_spmm_rows" if rows else "sym_spmm"],
+            kern.sym_spmm_rows if rows else kern.sym_spmm,
             x.shape[:1] if rows else x.shape,
             [
                 to_warp(x),
@@ -232,11 +246,11 @@ class _SymSpmm(torch.autograd.Function):
         with warp_scope(x.device) as device:
             if want_self:
                 v_self = fresh_empty(self_coef)
-                launch(kern["row_dots"], x.shape[0], [to_warp(x), to_warp(v_out), to_warp(v_self)], device)
+                launch(kern.row_dots, x.shape[0], [to_warp(x), to_warp(v_out), to_warp(v_self)], device)
             if want_edge:
                 v_edge = fresh_empty(edge_coef)
                 launch(
-                    kern["edge_dots"],
+                    kern.edge_dots,
                     edge_coef.shape[0],
                     [to_warp(x), to_warp(v_out), to_warp(edges32), to_warp(v_edge)],
                     device,
@@ -245,15 +259,15 @@ class _SymSpmm(torch.autograd.Function):
 
 
 def _rows(name: str, x: torch.Tensor) -> torch.Tensor:
-    _checks.tensor(name, x, _checks.FLOATS)
+    checks.tensor(name, x, checks.FLOATS)
     if x.dim() == 0:
         raise ValueError(f"{name}: expected a tensor of shape [N, *], got a scalar")
     return x.reshape(x.shape[0], math.prod(x.shape[1:]))
 
 
 def _index(name: str, index: torch.Tensor, upper: int, what: str) -> torch.Tensor:
-    _checks.tensor(name, index, _checks.INTS)
-    _checks.Shapes().check(name, index, ("M",))
+    checks.tensor(name, index, checks.INTS)
+    checks.Shapes().check(name, index, ("M",))
     checked_index_range(name, index, upper, what)
     return PLANS.get("int32", index, (), lambda: index.to(torch.int32).contiguous())
 
@@ -270,7 +284,7 @@ def gather_rows(x: torch.Tensor, index: torch.Tensor) -> torch.Tensor:
         ``[M, *]``, same dtype and device as ``x``.
     """
     rows = _rows("x", x)
-    _checks.same_device("x", x, index=index)
+    checks.same_device("x", x, index=index)
     index32 = _index("index", index, x.shape[0], "rows in x")
     out = _GatherRows.apply(rows, index32, x.shape[0])
     return out.reshape(index.shape[0], *x.shape[1:])
@@ -289,10 +303,10 @@ def scatter_add_rows(src: torch.Tensor, index: torch.Tensor, num_nodes: int) -> 
         ``[num_nodes, *]``, differentiable w.r.t. ``src``.
     """
     rows = _rows("src", src)
-    _checks.same_device("src", src, index=index)
+    checks.same_device("src", src, index=index)
     if not isinstance(num_nodes, int) or isinstance(num_nodes, bool) or num_nodes < 0:
         raise ValueError(f"num_nodes: expected a non-negative int, got {num_nodes!r}")
-    _checks.Shapes(M=src.shape[0]).check("index", index, ("M",))
+    checks.Shapes(M=src.shape[0]).check("index", index, ("M",))
     index32 = _index("index", index, num_nodes, "output rows (num_nodes)")
     out = _ScatterAddRows.apply(rows, index32, num_nodes)
     return out.reshape(num_nodes, *src.shape[1:])
@@ -302,7 +316,7 @@ def _half_edge_plan(edges: torch.Tensor, num_nodes: int):
     """Validated int32 edges, their endpoints as int64, and the CSR of half-edges by source."""
 
     def build():
-        _checks.index_range("edges", edges, num_nodes, "nodes in x")
+        checks.index_range("edges", edges, num_nodes, "nodes in x")
         loops = int((edges[:, 0] == edges[:, 1]).sum()) if edges.numel() else 0
         if loops:
             raise ValueError(f"edges: expected no self-loops (gcn_aggregate adds the identity), found {loops}")
@@ -337,17 +351,17 @@ def gcn_aggregate(
         ``[N, *]``, differentiable w.r.t. ``x`` and ``edge_weight``.
     """
     rows = _rows("x", x)
-    _checks.tensor("edges", edges, _checks.INTS)
-    _checks.same_device("x", x, edges=edges, edge_weight=edge_weight)
-    shapes = _checks.Shapes()
+    checks.tensor("edges", edges, checks.INTS)
+    checks.same_device("x", x, edges=edges, edge_weight=edge_weight)
+    shapes = checks.Shapes()
     shapes.check("edges", edges, ("E", 2))
     num_nodes = x.shape[0]
     if edge_weight is not None:
-        _checks.tensor("edge_weight", edge_weight, _checks.FLOATS)
-        _checks.same_dtype("x", x, edge_weight=edge_weight)
+        checks.tensor("edge_weight", edge_weight, checks.FLOATS)
+        checks.same_dtype("x", x, edge_weight=edge_weight)
         shapes.check("edge_weight", edge_weight, ("E",))
     if check_values and edge_weight is not None:
-        _checks.finite("edge_weight", edge_weight)
+        checks.finite("edge_weight", edge_weight)
         if edges.shape[0] and float(edge_weight.detach().min()) < 0:
             raise ValueError("edge_weight: expected non-negative weights (they enter D^-1/2)")
 
@@ -370,8 +384,8 @@ def edges_from_faces(faces: torch.Tensor) -> torch.Tensor:
     Returns:
         ``[E, 2]`` int64 on the device of ``faces``.
     """
-    _checks.tensor("faces", faces, _checks.INTS)
-    _checks.Shapes().check("faces", faces, ("F", 3))
+    checks.tensor("faces", faces, checks.INTS)
+    checks.Shapes().check("faces", faces, ("F", 3))
     if faces.numel() and int(faces.min()) < 0:
         raise ValueError("faces: expected non-negative vertex indices")
     f = faces.long()

@@ -16,44 +16,48 @@ The backward pass is written by hand so that no gradient is a contended scatter:
   entries in registers, issuing one atomic add per bone it saw instead of one per entry.
 """
 
+from typing import NamedTuple
+
 import torch
 import warp as wp
 from torch.autograd.function import once_differentiable
 
-from . import _checks
-from ._bridge import (
-    PLANS,
-    checked_index_range,
-    fresh_empty,
-    fresh_zeros,
-    launch,
-    per_scalar,
-    segment_plan,
-    to_warp,
-    warp_scope,
-)
+from . import checks
+from ._index_plans import PLANS, checked_index_range, segment_plan
+from .bridge import fresh_empty, fresh_zeros, launch, per_scalar, to_warp, warp_scope
 
 # Entries reduced by one thread in the bone-gradient kernel: long enough to cut atomics ~32×,
 # short enough to keep tens of thousands of threads in flight on a GPU.
 _BONE_CHUNK = 32
 
 
-def _make_kernels(s: type):
+class _SkinKernels(NamedTuple):
+    """The skinning kernels of one scalar type and the vector types they take."""
+
+    vec3: type
+    mat33: type
+    forward: wp.Kernel
+    backward_points: wp.Kernel
+    backward_weights: wp.Kernel
+    backward_bones: wp.Kernel
+
+
+def _make_kernels(s: type) -> _SkinKernels:
     vec3 = wp.types.vector(3, s)
     mat33 = wp.types.matrix((3, 3), s)
     zero = s(0.0)
 
     @wp.kernel(enable_backward=False, module="unique")
     def forward(
-        points: wp.array2d(dtype=vec3),  # [B or 1, N]
+        points: wp.array2d[vec3],  # [B or 1, N]
         points_batched: int,
-        lin: wp.array2d(dtype=mat33),  # [B, J]
-        trans: wp.array2d(dtype=vec3),  # [B, J]
-        indices: wp.array2d(dtype=wp.int32),  # [N, K] (unused when dense)
-        weights: wp.array2d(dtype=s),  # [N, K] or [N, J] when dense
+        lin: wp.array2d[mat33],  # [B, J]
+        trans: wp.array2d[vec3],  # [B, J]
+        indices: wp.array2d[wp.int32],  # [N, K] (unused when dense)
+        weights: wp.array2d[s],  # [N, K] or [N, J] when dense
         dense: int,
-        posed: wp.array2d(dtype=vec3),  # [B, N]
-        blended: wp.array2d(dtype=mat33),  # [B, N]
+        posed: wp.array2d[vec3],  # [B, N]
+        blended: wp.array2d[mat33],  # [B, N]
     ):
         b, n = wp.tid()
         a = mat33()
@@ -71,10 +75,10 @@ def _make_kernels(s: type):
 
     @wp.kernel(enable_backward=False, module="unique")
     def backward_points(
-        blended: wp.array2d(dtype=mat33),  # [B, N]
-        v_posed: wp.array2d(dtype=vec3),  # [B, N]
+        blended: wp.array2d[mat33],  # [B, N]
+        v_posed: wp.array2d[vec3],  # [B, N]
         points_batched: int,
-        v_points: wp.array2d(dtype=vec3),  # [B or 1, N]
+        v_points: wp.array2d[vec3],  # [B or 1, N]
     ):
         n = wp.tid()
         acc = vec3()
@@ -89,15 +93,15 @@ def _make_kernels(s: type):
 
     @wp.kernel(enable_backward=False, module="unique")
     def backward_weights(
-        points: wp.array2d(dtype=vec3),
+        points: wp.array2d[vec3],
         points_batched: int,
-        lin: wp.array2d(dtype=mat33),
-        trans: wp.array2d(dtype=vec3),
-        indices: wp.array2d(dtype=wp.int32),
+        lin: wp.array2d[mat33],
+        trans: wp.array2d[vec3],
+        indices: wp.array2d[wp.int32],
         dense: int,
-        v_posed: wp.array2d(dtype=vec3),  # [B, N]
-        v_blended: wp.array2d(dtype=mat33),  # [B, N]
-        v_weights: wp.array2d(dtype=s),  # [N, K]
+        v_posed: wp.array2d[vec3],  # [B, N]
+        v_blended: wp.array2d[mat33],  # [B, N]
+        v_weights: wp.array2d[s],  # [N, K]
     ):
         n, k = wp.tid()
         j = k
@@ -111,17 +115,17 @@ def _make_kernels(s: type):
 
     @wp.kernel(enable_backward=False, module="unique")
     def backward_bones(
-        points: wp.array2d(dtype=vec3),
+        points: wp.array2d[vec3],
         points_batched: int,
-        indices: wp.array2d(dtype=wp.int32),
-        weights: wp.array2d(dtype=s),
+        indices: wp.array2d[wp.int32],
+        weights: wp.array2d[s],
         dense: int,
-        order: wp.array(dtype=wp.int32),  # [N*K] entries sorted by bone (unused when dense)
+        order: wp.array[wp.int32],  # [N*K] entries sorted by bone (unused when dense)
         chunk: int,
-        v_posed: wp.array2d(dtype=vec3),
-        v_blended: wp.array2d(dtype=mat33),
-        v_lin: wp.array2d(dtype=mat33),  # [B, J], accumulated
-        v_trans: wp.array2d(dtype=vec3),  # [B, J], accumulated
+        v_posed: wp.array2d[vec3],
+        v_blended: wp.array2d[mat33],
+        v_lin: wp.array2d[mat33],  # [B, J], accumulated
+        v_trans: wp.array2d[vec3],  # [B, J], accumulated
     ):
         b, c = wp.tid()
         num_points = weights.shape[0]
@@ -161,14 +165,14 @@ def _make_kernels(s: type):
             wp.atomic_add(v_lin, b, current, acc_a)
             wp.atomic_add(v_trans, b, current, acc_t)
 
-    return {
-        "vec3": vec3,
-        "mat33": mat33,
-        "forward": forward,
-        "backward_points": backward_points,
-        "backward_weights": backward_weights,
-        "backward_bones": backward_bones,
-    }
+    return _SkinKernels(
+        vec3=vec3,
+        mat33=mat33,
+        forward=forward,
+        backward_points=backward_points,
+        backward_weights=backward_weights,
+        backward_bones=backward_bones,
+    )
 
 
 _kernels = per_scalar(_make_kernels)
@@ -192,18 +196,18 @@ class _SkinPoints(torch.autograd.Function):
         blended = torch.empty((batch, num_points, 3, 3), dtype=points.dtype, device=points.device)
         with warp_scope(points.device) as device:
             launch(
-                kern["forward"],
+                kern.forward,
                 (batch, num_points),
                 [
-                    to_warp(points, kern["vec3"]),
+                    to_warp(points, kern.vec3),
                     int(points.shape[0] == batch),
-                    to_warp(lin, kern["mat33"]),
-                    to_warp(trans, kern["vec3"]),
+                    to_warp(lin, kern.mat33),
+                    to_warp(trans, kern.vec3),
                     to_warp(idx),
                     to_warp(weights),
                     int(dense),
-                    to_warp(posed, kern["vec3"]),
-                    to_warp(blended, kern["mat33"]),
+                    to_warp(posed, kern.vec3),
+                    to_warp(blended, kern.mat33),
                 ],
                 device,
             )
@@ -217,7 +221,7 @@ class _SkinPoints(torch.autograd.Function):
     def backward(ctx, v_posed, v_blended):
         points, lin, trans, weights, idx, blended = ctx.saved_tensors
         kern = _kernels(points.dtype)
-        vec3, mat33 = kern["vec3"], kern["mat33"]
+        vec3, mat33 = kern.vec3, kern.mat33
         batch, num_bones = lin.shape[:2]
         num_points, per_point = weights.shape
         points_batched = int(points.shape[0] == batch)
@@ -226,19 +230,19 @@ class _SkinPoints(torch.autograd.Function):
         want_points, want_lin, want_trans, want_weights = ctx.needs_input_grad[:4]
         v_points = v_lin = v_trans = v_weights = None
         with warp_scope(points.device) as device:
-            common = dict(posed=to_warp(v_posed, vec3), blended=to_warp(v_blended, mat33))
+            v_posed_wp, v_blended_wp = to_warp(v_posed, vec3), to_warp(v_blended, mat33)
             if want_points:
                 v_points = fresh_empty(points)
                 launch(
-                    kern["backward_points"],
+                    kern.backward_points,
                     num_points,
-                    [to_warp(blended, mat33), common["posed"], points_batched, to_warp(v_points, vec3)],
+                    [to_warp(blended, mat33), v_posed_wp, points_batched, to_warp(v_points, vec3)],
                     device,
                 )
             if want_weights:
                 v_weights = fresh_empty(weights)
                 launch(
-                    kern["backward_weights"],
+                    kern.backward_weights,
                     (num_points, per_point),
                     [
                         to_warp(points, vec3),
@@ -247,8 +251,8 @@ class _SkinPoints(torch.autograd.Function):
                         to_warp(trans, vec3),
                         to_warp(idx),
                         int(ctx.dense),
-                        common["posed"],
-                        common["blended"],
+                        v_posed_wp,
+                        v_blended_wp,
                         to_warp(v_weights),
                     ],
                     device,
@@ -262,7 +266,7 @@ class _SkinPoints(torch.autograd.Function):
                     order, _ = segment_plan(ctx.indices, num_bones)
                 chunks = -(-num_points * per_point // _BONE_CHUNK)
                 launch(
-                    kern["backward_bones"],
+                    kern.backward_bones,
                     (batch, chunks),
                     [
                         to_warp(points, vec3),
@@ -272,8 +276,8 @@ class _SkinPoints(torch.autograd.Function):
                         int(ctx.dense),
                         to_warp(order),
                         _BONE_CHUNK,
-                        common["posed"],
-                        common["blended"],
+                        v_posed_wp,
+                        v_blended_wp,
                         to_warp(v_lin, mat33),
                         to_warp(v_trans, vec3),
                     ],
@@ -307,14 +311,14 @@ def skin_points(
         canonical directions (and covariance factors) to posed ones. Same dtype and device as
         ``points``; gradients flow to points, bone transforms and weights.
     """
-    _checks.tensor("points", points, _checks.FLOATS)
-    _checks.tensor("bone_transforms", bone_transforms, _checks.FLOATS)
-    _checks.tensor("skin_weights", skin_weights, _checks.FLOATS)
-    _checks.same_dtype("points", points, bone_transforms=bone_transforms, skin_weights=skin_weights)
-    _checks.same_device(
+    checks.tensor("points", points, checks.FLOATS)
+    checks.tensor("bone_transforms", bone_transforms, checks.FLOATS)
+    checks.tensor("skin_weights", skin_weights, checks.FLOATS)
+    checks.same_dtype("points", points, bone_transforms=bone_transforms, skin_weights=skin_weights)
+    checks.same_device(
         "points", points, bone_transforms=bone_transforms, skin_weights=skin_weights, skin_indices=skin_indices
     )
-    shapes = _checks.Shapes()
+    shapes = checks.Shapes()
     shapes.check("bone_transforms", bone_transforms, ("B", "J", 4, 4))
     if points.dim() == 2:
         shapes.check("points", points, ("N", 3))
@@ -323,11 +327,11 @@ def skin_points(
     if skin_indices is None:
         shapes.check("skin_weights", skin_weights, ("N", "J"))
     else:
-        _checks.tensor("skin_indices", skin_indices, _checks.INTS)
+        checks.tensor("skin_indices", skin_indices, checks.INTS)
         shapes.check("skin_weights", skin_weights, ("N", "K"))
         shapes.check("skin_indices", skin_indices, ("N", "K"))
     if check_values:
-        _checks.finite("skin_weights", skin_weights)
+        checks.finite("skin_weights", skin_weights)
     if skin_indices is not None:
         checked_index_range("skin_indices", skin_indices, shapes["J"], "bones in bone_transforms")
 

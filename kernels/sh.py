@@ -10,12 +10,14 @@ The backward pass is written by hand: one thread per Gaussian loops over the cam
 coefficient nor the mean gradients need atomics; gradients reach ``means`` through ``d``.
 """
 
+from typing import Any, NamedTuple
+
 import torch
 import warp as wp
 from torch.autograd.function import once_differentiable
 
-from . import _checks
-from ._bridge import fresh_empty, fresh_zeros, launch, per_scalar, to_warp, warp_scope
+from . import checks
+from .bridge import fresh_empty, fresh_zeros, launch, per_scalar, to_warp, warp_scope
 
 C0 = 0.28209479177387814
 C1 = 0.4886025119029199
@@ -32,94 +34,139 @@ C3 = (
 MAX_DEGREE = 3
 
 
-def _make_kernels(s: type):
+@wp.func
+def offset(view: Any, mean: Any):
+    """mean − camera centre, with the centre −Rᵀ t of the 4×4 view matrix."""
+    t = wp.vector(view[0, 3], view[1, 3], view[2, 3])
+    return wp.vector(
+        mean[0] + view[0, 0] * t[0] + view[1, 0] * t[1] + view[2, 0] * t[2],
+        mean[1] + view[0, 1] * t[0] + view[1, 1] * t[1] + view[2, 1] * t[2],
+        mean[2] + view[0, 2] * t[0] + view[1, 2] * t[1] + view[2, 2] * t[2],
+    )
+
+
+@wp.func
+def basis(d: Any):
+    """The 16 real SH basis values at the unit direction d (degree ≤ 3)."""
+    x, y, z = d[0], d[1], d[2]
+    c0 = type(x)(C0)
+    c1 = type(x)(C1)
+    c20 = type(x)(wp.static(C2[0]))
+    c21 = type(x)(wp.static(C2[1]))
+    c22 = type(x)(wp.static(C2[2]))
+    c23 = type(x)(wp.static(C2[3]))
+    c24 = type(x)(wp.static(C2[4]))
+    c30 = type(x)(wp.static(C3[0]))
+    c31 = type(x)(wp.static(C3[1]))
+    c32 = type(x)(wp.static(C3[2]))
+    c33 = type(x)(wp.static(C3[3]))
+    c34 = type(x)(wp.static(C3[4]))
+    c35 = type(x)(wp.static(C3[5]))
+    c36 = type(x)(wp.static(C3[6]))
+    two = type(x)(2.0)
+    three = type(x)(3.0)
+    four = type(x)(4.0)
+    xx, yy, zz = x * x, y * y, z * z
+    return wp.vector(
+        c0,
+        -c1 * y,
+        c1 * z,
+        -c1 * x,
+        c20 * x * y,
+        c21 * y * z,
+        c22 * (two * zz - xx - yy),
+        c23 * x * z,
+        c24 * (xx - yy),
+        c30 * y * (three * xx - yy),
+        c31 * x * y * z,
+        c32 * y * (four * zz - xx - yy),
+        c33 * z * (two * zz - three * xx - three * yy),
+        c34 * x * (four * zz - xx - yy),
+        c35 * z * (xx - yy),
+        c36 * x * (xx - three * yy),
+    )
+
+
+@wp.func
+def basis_vjp(d: Any, g: Any):
+    """Σ_k g_k ∇Y_k(d), treating x, y, z as independent."""
+    x, y, z = d[0], d[1], d[2]
+    c1 = type(x)(C1)
+    c20 = type(x)(wp.static(C2[0]))
+    c21 = type(x)(wp.static(C2[1]))
+    c22 = type(x)(wp.static(C2[2]))
+    c23 = type(x)(wp.static(C2[3]))
+    c24 = type(x)(wp.static(C2[4]))
+    c30 = type(x)(wp.static(C3[0]))
+    c31 = type(x)(wp.static(C3[1]))
+    c32 = type(x)(wp.static(C3[2]))
+    c33 = type(x)(wp.static(C3[3]))
+    c34 = type(x)(wp.static(C3[4]))
+    c35 = type(x)(wp.static(C3[5]))
+    c36 = type(x)(wp.static(C3[6]))
+    two = type(x)(2.0)
+    three = type(x)(3.0)
+    four = type(x)(4.0)
+    six = type(x)(6.0)
+    eight = type(x)(8.0)
+    xx, yy, zz = x * x, y * y, z * z
+    gx = -c1 * g[3]
+    gy = -c1 * g[1]
+    gz = c1 * g[2]
+    gx += c20 * y * g[4] - two * c22 * x * g[6] + c23 * z * g[7] + two * c24 * x * g[8]
+    gy += c20 * x * g[4] + c21 * z * g[5] - two * c22 * y * g[6] - two * c24 * y * g[8]
+    gz += c21 * y * g[5] + four * c22 * z * g[6] + c23 * x * g[7]
+    gx += (
+        six * c30 * x * y * g[9]
+        + c31 * y * z * g[10]
+        - two * c32 * x * y * g[11]
+        - six * c33 * x * z * g[12]
+        + c34 * (four * zz - three * xx - yy) * g[13]
+        + two * c35 * x * z * g[14]
+        + three * c36 * (xx - yy) * g[15]
+    )
+    gy += (
+        three * c30 * (xx - yy) * g[9]
+        + c31 * x * z * g[10]
+        + c32 * (four * zz - xx - three * yy) * g[11]
+        - six * c33 * y * z * g[12]
+        - two * c34 * x * y * g[13]
+        - two * c35 * y * z * g[14]
+        - six * c36 * x * y * g[15]
+    )
+    gz += (
+        c31 * x * y * g[10]
+        + eight * c32 * y * z * g[11]
+        + c33 * (six * zz - three * xx - three * yy) * g[12]
+        + eight * c34 * x * z * g[13]
+        + c35 * (xx - yy) * g[14]
+    )
+    return wp.vector(gx, gy, gz)
+
+
+class _ShKernels(NamedTuple):
+    """The SH kernels of one scalar type and the vector types they take."""
+
+    vec3: type
+    mat44: type
+    forward: wp.Kernel
+    backward: wp.Kernel
+
+
+def _make_kernels(s: type) -> _ShKernels:
     vec3 = wp.types.vector(3, s)
     vec16 = wp.types.vector(16, s)
     mat44 = wp.types.matrix((4, 4), s)
     zero = s(0.0)
     half = s(0.5)
-    c0, c1 = s(C0), s(C1)
-    c20, c21, c22, c23, c24 = (s(v) for v in C2)
-    c30, c31, c32, c33, c34, c35, c36 = (s(v) for v in C3)
-
-    @wp.func
-    def offset(view: mat44, mean: vec3) -> vec3:
-        # mean − camera centre, with the centre −Rᵀ t
-        t = vec3(view[0, 3], view[1, 3], view[2, 3])
-        return vec3(
-            mean[0] + view[0, 0] * t[0] + view[1, 0] * t[1] + view[2, 0] * t[2],
-            mean[1] + view[0, 1] * t[0] + view[1, 1] * t[1] + view[2, 1] * t[2],
-            mean[2] + view[0, 2] * t[0] + view[1, 2] * t[1] + view[2, 2] * t[2],
-        )
-
-    @wp.func
-    def basis(d: vec3) -> vec16:
-        x, y, z = d[0], d[1], d[2]
-        xx, yy, zz = x * x, y * y, z * z
-        return vec16(
-            c0,
-            -c1 * y,
-            c1 * z,
-            -c1 * x,
-            c20 * x * y,
-            c21 * y * z,
-            c22 * (s(2.0) * zz - xx - yy),
-            c23 * x * z,
-            c24 * (xx - yy),
-            c30 * y * (s(3.0) * xx - yy),
-            c31 * x * y * z,
-            c32 * y * (s(4.0) * zz - xx - yy),
-            c33 * z * (s(2.0) * zz - s(3.0) * xx - s(3.0) * yy),
-            c34 * x * (s(4.0) * zz - xx - yy),
-            c35 * z * (xx - yy),
-            c36 * x * (xx - s(3.0) * yy),
-        )
-
-    @wp.func
-    def basis_vjp(d: vec3, g: vec16) -> vec3:
-        # Σ_k g_k ∇Y_k(d), treating x, y, z as independent
-        x, y, z = d[0], d[1], d[2]
-        xx, yy, zz = x * x, y * y, z * z
-        gx = -c1 * g[3]
-        gy = -c1 * g[1]
-        gz = c1 * g[2]
-        gx += c20 * y * g[4] - s(2.0) * c22 * x * g[6] + c23 * z * g[7] + s(2.0) * c24 * x * g[8]
-        gy += c20 * x * g[4] + c21 * z * g[5] - s(2.0) * c22 * y * g[6] - s(2.0) * c24 * y * g[8]
-        gz += c21 * y * g[5] + s(4.0) * c22 * z * g[6] + c23 * x * g[7]
-        gx += (
-            s(6.0) * c30 * x * y * g[9]
-            + c31 * y * z * g[10]
-            - s(2.0) * c32 * x * y * g[11]
-            - s(6.0) * c33 * x * z * g[12]
-            + c34 * (s(4.0) * zz - s(3.0) * xx - yy) * g[13]
-            + s(2.0) * c35 * x * z * g[14]
-            + s(3.0) * c36 * (xx - yy) * g[15]
-        )
-        gy += (
-            s(3.0) * c30 * (xx - yy) * g[9]
-            + c31 * x * z * g[10]
-            + c32 * (s(4.0) * zz - xx - s(3.0) * yy) * g[11]
-            - s(6.0) * c33 * y * z * g[12]
-            - s(2.0) * c34 * x * y * g[13]
-            - s(2.0) * c35 * y * z * g[14]
-            - s(6.0) * c36 * x * y * g[15]
-        )
-        gz += (
-            c31 * x * y * g[10]
-            + s(8.0) * c32 * y * z * g[11]
-            + c33 * (s(6.0) * zz - s(3.0) * xx - s(3.0) * yy) * g[12]
-            + s(8.0) * c34 * x * z * g[13]
-            + c35 * (xx - yy) * g[14]
-        )
-        return vec3(gx, gy, gz)
 
     @wp.kernel(enable_backward=False, module="unique")
     def forward(
-        sh: wp.array3d(dtype=s),  # [N, B, D]
-        means: wp.array(dtype=vec3),  # [N]
-        viewmats: wp.array(dtype=mat44),  # [C]
+        sh: wp.array3d[s],  # [N, B, D]
+        means: wp.array[vec3],  # [N]
+        viewmats: wp.array[mat44],  # [C]
         num_bases: int,
-        colors: wp.array3d(dtype=s),  # [C, N, D] out
+        colors: wp.array3d[s],  # [C, N, D] out
     ):
         c, n = wp.tid()
         y = basis(wp.normalize(offset(viewmats[c], means[n])))
@@ -131,14 +178,14 @@ def _make_kernels(s: type):
 
     @wp.kernel(enable_backward=False, module="unique")
     def backward(
-        sh: wp.array3d(dtype=s),
-        means: wp.array(dtype=vec3),
-        viewmats: wp.array(dtype=mat44),
+        sh: wp.array3d[s],
+        means: wp.array[vec3],
+        viewmats: wp.array[mat44],
         num_bases: int,
-        colors: wp.array3d(dtype=s),  # [C, N, D] from the forward pass
-        v_colors: wp.array3d(dtype=s),  # [C, N, D]
-        v_sh: wp.array3d(dtype=s),  # [N, B, D] out, zero-initialised
-        v_means: wp.array(dtype=vec3),  # [N] out
+        colors: wp.array3d[s],  # [C, N, D] from the forward pass
+        v_colors: wp.array3d[s],  # [C, N, D]
+        v_sh: wp.array3d[s],  # [N, B, D] out, zero-initialised
+        v_means: wp.array[vec3],  # [N] out
     ):
         n = wp.tid()
         g_mean = vec3()
@@ -159,7 +206,7 @@ def _make_kernels(s: type):
                 g_mean += (g_d - d * wp.dot(d, g_d)) / length
         v_means[n] = g_mean
 
-    return {"vec3": vec3, "mat44": mat44, "forward": forward, "backward": backward}
+    return _ShKernels(vec3=vec3, mat44=mat44, forward=forward, backward=backward)
 
 
 _kernels = per_scalar(_make_kernels)
@@ -172,12 +219,12 @@ class _ShToColor(torch.autograd.Function):
         colors = torch.empty((viewmats.shape[0], sh.shape[0], sh.shape[2]), dtype=sh.dtype, device=sh.device)
         with warp_scope(sh.device) as device:
             launch(
-                kern["forward"],
+                kern.forward,
                 (viewmats.shape[0], sh.shape[0]),
                 [
                     to_warp(sh),
-                    to_warp(means, kern["vec3"]),
-                    to_warp(viewmats, kern["mat44"]),
+                    to_warp(means, kern.vec3),
+                    to_warp(viewmats, kern.mat44),
                     num_bases,
                     to_warp(colors),
                 ],
@@ -196,17 +243,17 @@ class _ShToColor(torch.autograd.Function):
         v_means = fresh_empty(means)
         with warp_scope(sh.device) as device:
             launch(
-                kern["backward"],
+                kern.backward,
                 sh.shape[0],
                 [
                     to_warp(sh),
-                    to_warp(means, kern["vec3"]),
-                    to_warp(viewmats, kern["mat44"]),
+                    to_warp(means, kern.vec3),
+                    to_warp(viewmats, kern.mat44),
                     ctx.num_bases,
                     to_warp(colors),
                     to_warp(v_colors.contiguous()),
                     to_warp(v_sh),
-                    to_warp(v_means, kern["vec3"]),
+                    to_warp(v_means, kern.vec3),
                 ],
                 device,
             )
@@ -228,12 +275,12 @@ def sh_to_color(sh: torch.Tensor, means: torch.Tensor, viewmats: torch.Tensor, d
         ``[C, N, D]`` colours ``max(0, 0.5 + Σ_k Y_k(dir) · sh[:, k])``, same dtype and device as ``sh``;
         gradients flow to ``sh`` and ``means``.
     """
-    _checks.tensor("sh", sh, _checks.FLOATS)
-    _checks.tensor("means", means, _checks.FLOATS)
-    _checks.tensor("viewmats", viewmats, _checks.FLOATS)
-    _checks.same_dtype("sh", sh, means=means, viewmats=viewmats)
-    _checks.same_device("sh", sh, means=means, viewmats=viewmats)
-    shapes = _checks.Shapes()
+    checks.tensor("sh", sh, checks.FLOATS)
+    checks.tensor("means", means, checks.FLOATS)
+    checks.tensor("viewmats", viewmats, checks.FLOATS)
+    checks.same_dtype("sh", sh, means=means, viewmats=viewmats)
+    checks.same_device("sh", sh, means=means, viewmats=viewmats)
+    shapes = checks.Shapes()
     shapes.check("sh", sh, ("N", "B", "D"))
     shapes.check("means", means, ("N", 3))
     shapes.check("viewmats", viewmats, ("C", 4, 4))

@@ -11,28 +11,36 @@ synchronisation of a rasterisation call. Memory grows with the number of interse
 """
 
 from dataclasses import dataclass
+from typing import NamedTuple
 
 import torch
 import warp as wp
 
-from ._bridge import launch, per_scalar, to_warp, warp_scope
+from .bridge import launch, per_scalar, to_warp, warp_scope
 from .splat_project import TILE_SIZE
 
 
-def _make_kernels(s: type):
+class _EmitKernels(NamedTuple):
+    """The intersection-emitting kernel of one scalar type and the mean's vector type."""
+
+    emit: wp.Kernel
+    vec2: type
+
+
+def _make_kernels(s: type) -> _EmitKernels:
     vec2 = wp.types.vector(2, s)
     size = s(TILE_SIZE)
 
     @wp.kernel(enable_backward=False, module="unique")
     def emit_intersections(
-        means2d: wp.array2d(dtype=vec2),  # [C, N] pixel means from the projection
-        radii: wp.array2d(dtype=wp.vec2i),  # [C, N]
-        ends: wp.array2d(dtype=wp.int64),  # [C, N] inclusive prefix sum of the tile counts
-        depth_bits: wp.array2d(dtype=wp.int32),  # [C, N] bit patterns of the float32 depths
+        means2d: wp.array2d[vec2],  # [C, N] pixel means from the projection
+        radii: wp.array2d[wp.vec2i],  # [C, N]
+        ends: wp.array2d[wp.int64],  # [C, N] inclusive prefix sum of the tile counts
+        depth_bits: wp.array2d[wp.int32],  # [C, N] bit patterns of the float32 depths
         tiles_x: int,
         tiles_y: int,
-        keys: wp.array(dtype=wp.int64),  # [M] out: (camera · tiles + tile) << 32 | depth bits
-        flat_ids: wp.array(dtype=wp.int32),  # [M] out: camera · N + Gaussian
+        keys: wp.array[wp.int64],  # [M] out: (camera · tiles + tile) << 32 | depth bits
+        flat_ids: wp.array[wp.int32],  # [M] out: camera · N + Gaussian
     ):
         c, n = wp.tid()
         r = radii[c, n]
@@ -56,7 +64,7 @@ def _make_kernels(s: type):
                 flat_ids[out] = flat
                 out += wp.int64(1)
 
-    return {"emit": emit_intersections, "vec2": vec2}
+    return _EmitKernels(emit=emit_intersections, vec2=vec2)
 
 
 _emit_kernels = per_scalar(_make_kernels)
@@ -64,9 +72,9 @@ _emit_kernels = per_scalar(_make_kernels)
 
 @wp.kernel(enable_backward=False, module="unique")
 def _tile_ranges(
-    keys: wp.array(dtype=wp.int64),  # [M] sorted
+    keys: wp.array[wp.int64],  # [M] sorted
     count: int,
-    offsets: wp.array(dtype=wp.int32),  # [C·T + 1] out: first entry of each tile, M at the end
+    offsets: wp.array[wp.int32],  # [C·T + 1] out: first entry of each tile, M at the end
 ):
     t = wp.tid()
     lo = int(0)
@@ -132,10 +140,10 @@ def intersect_tiles(
         with warp_scope(device) as wp_device:
             kern = _emit_kernels(means2d.dtype)
             launch(
-                kern["emit"],
+                kern.emit,
                 (num_cams, num_gauss),
                 [
-                    to_warp(means2d.detach(), kern["vec2"]),
+                    to_warp(means2d.detach(), kern.vec2),
                     to_warp(radii, wp.vec2i),
                     to_warp(ends.reshape(num_cams, num_gauss)),
                     to_warp(depth_bits),

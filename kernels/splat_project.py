@@ -25,9 +25,11 @@ The backward pass is written by hand: one thread per Gaussian loops over the cam
 forward quantities and chains the vector-Jacobian products, so no gradient needs an atomic.
 """
 
+from typing import Any, NamedTuple
+
 import warp as wp
 
-from ._bridge import per_scalar
+from .bridge import per_scalar
 
 #: Low-pass filter added to the diagonal of every 2D covariance (px²).
 EPS2D = 0.3
@@ -35,12 +37,110 @@ EPS2D = 0.3
 ALPHA_THRESHOLD = 1.0 / 255.0
 #: Side of the square screen tiles (px).
 TILE_SIZE = 16
-#: What the rasteriser reads of one projected Gaussian in one camera, written by the projection:
-#: mean2d (2), conic (3), opacity, depth, radii (2), pad.
+#: What the rasteriser reads of one projected Gaussian in one camera, written by the projection: a
+#: vector of RECORD scalars, read by slot: mean2d, conic (a, b, c), opacity, camera z, the box's
+#: half-width and half-height (px), one slot of padding.
+MEAN_X, MEAN_Y = 0, 1
+CONIC_A, CONIC_B, CONIC_C = 2, 3, 4
+OPACITY = 5
+DEPTH = 6
+RADIUS_X, RADIUS_Y = 7, 8
 RECORD = 10
 
 
-def _make_kernels(s: type):
+@wp.func
+def rotation(q: Any):
+    """The rotation matrix of a unit quaternion (w, x, y, z)."""
+    w, x, y, z = q[0], q[1], q[2], q[3]
+    one = type(w)(1.0)
+    two = type(w)(2.0)
+    return wp.matrix(
+        one - two * (y * y + z * z),
+        two * (x * y - w * z),
+        two * (x * z + w * y),
+        two * (x * y + w * z),
+        one - two * (x * x + z * z),
+        two * (y * z - w * x),
+        two * (x * z - w * y),
+        two * (y * z + w * x),
+        one - two * (x * x + y * y),
+        shape=(3, 3),
+    )
+
+
+@wp.func
+def rotation_vjp(q: Any, g: Any):
+    """The gradient w.r.t. the unit quaternion ``q`` of ``<g, R(q)>``."""
+    w, x, y, z = q[0], q[1], q[2], q[3]
+    two = type(w)(2.0)
+    four = type(w)(4.0)
+    gw = two * (x * (g[2, 1] - g[1, 2]) + y * (g[0, 2] - g[2, 0]) + z * (g[1, 0] - g[0, 1]))
+    gx = two * (y * (g[0, 1] + g[1, 0]) + z * (g[0, 2] + g[2, 0]) + w * (g[2, 1] - g[1, 2])) - four * x * (
+        g[1, 1] + g[2, 2]
+    )
+    gy = two * (x * (g[0, 1] + g[1, 0]) + z * (g[1, 2] + g[2, 1]) + w * (g[0, 2] - g[2, 0])) - four * y * (
+        g[0, 0] + g[2, 2]
+    )
+    gz = two * (x * (g[0, 2] + g[2, 0]) + y * (g[1, 2] + g[2, 1]) + w * (g[1, 0] - g[0, 1])) - four * z * (
+        g[0, 0] + g[1, 1]
+    )
+    return wp.vector(gw, gx, gy, gz)
+
+
+@wp.func
+def camera_rotation(view: Any):
+    """The rotation block of a 4×4 view matrix."""
+    return wp.matrix(
+        view[0, 0],
+        view[0, 1],
+        view[0, 2],
+        view[1, 0],
+        view[1, 1],
+        view[1, 2],
+        view[2, 0],
+        view[2, 1],
+        view[2, 2],
+        shape=(3, 3),
+    )
+
+
+@wp.func
+def guard_limits(k: Any, width: int, height: int):
+    """(lim_x_neg, lim_x_pos, lim_y_neg, lim_y_pos) of the clamped x/z and y/z, for intrinsics ``k``."""
+    fx, fy, cx, cy = k[0, 0], k[1, 1], k[0, 2], k[1, 2]
+    wf = type(fx)(width)
+    hf = type(fx)(height)
+    tan_x = type(fx)(0.5) * wf / fx
+    tan_y = type(fx)(0.5) * hf / fy
+    m = type(fx)(0.3)
+    return wp.vector(cx / fx + m * tan_x, (wf - cx) / fx + m * tan_x, cy / fy + m * tan_y, (hf - cy) / fy + m * tan_y)
+
+
+@wp.func
+def jacobian(p: Any, k: Any, lim: Any):
+    """The pinhole Jacobian at camera point ``p``, its x/z and y/z clamped to the guard band ``lim``."""
+    z = p[2]
+    zero = type(z)(0.0)
+    uc = wp.clamp(p[0] / z, -lim[0], lim[1])
+    vc = wp.clamp(p[1] / z, -lim[2], lim[3])
+    return wp.matrix(k[0, 0] / z, zero, -k[0, 0] * uc / z, zero, k[1, 1] / z, -k[1, 1] * vc / z, shape=(2, 3))
+
+
+class ProjectKernels(NamedTuple):
+    """The projection kernels of one scalar type and the vector types they take."""
+
+    vec2: type
+    vec3: type
+    vec4: type
+    mat33: type
+    mat44: type
+    record: type
+    forward: wp.Kernel
+    backward: wp.Kernel
+
+
+def _make_kernels(s: type) -> ProjectKernels:
+    # The kernels take arrays of the scalar type s (a kernel's array arguments cannot be generic).
     vec2 = wp.types.vector(2, s)
     vec3 = wp.types.vector(3, s)
     vec4 = wp.types.vector(4, s)
@@ -50,89 +150,32 @@ def _make_kernels(s: type):
     mat44 = wp.types.matrix((4, 4), s)
     record = wp.types.vector(RECORD, s)
     zero = s(0.0)
-    one = s(1.0)
     two = s(2.0)
     half = s(0.5)
     eps2d = s(EPS2D)
     alpha_threshold = s(ALPHA_THRESHOLD)
     tile = s(TILE_SIZE)
 
-    @wp.func
-    def rotation(q: vec4) -> mat33:
-        # q is unit, (w, x, y, z)
-        w, x, y, z = q[0], q[1], q[2], q[3]
-        return mat33(
-            one - two * (y * y + z * z),
-            two * (x * y - w * z),
-            two * (x * z + w * y),
-            two * (x * y + w * z),
-            one - two * (x * x + z * z),
-            two * (y * z - w * x),
-            two * (x * z - w * y),
-            two * (y * z + w * x),
-            one - two * (x * x + y * y),
-        )
-
-    @wp.func
-    def rotation_vjp(q: vec4, g: mat33) -> vec4:
-        # gradient w.r.t. the unit quaternion of <g, R(q)>
-        w, x, y, z = q[0], q[1], q[2], q[3]
-        gw = two * (x * (g[2, 1] - g[1, 2]) + y * (g[0, 2] - g[2, 0]) + z * (g[1, 0] - g[0, 1]))
-        gx = two * (y * (g[0, 1] + g[1, 0]) + z * (g[0, 2] + g[2, 0]) + w * (g[2, 1] - g[1, 2])) - s(4.0) * x * (
-            g[1, 1] + g[2, 2]
-        )
-        gy = two * (x * (g[0, 1] + g[1, 0]) + z * (g[1, 2] + g[2, 1]) + w * (g[0, 2] - g[2, 0])) - s(4.0) * y * (
-            g[0, 0] + g[2, 2]
-        )
-        gz = two * (x * (g[0, 2] + g[2, 0]) + y * (g[1, 2] + g[2, 1]) + w * (g[1, 0] - g[0, 1])) - s(4.0) * z * (
-            g[0, 0] + g[1, 1]
-        )
-        return vec4(gw, gx, gy, gz)
-
-    @wp.func
-    def camera_rotation(view: mat44) -> mat33:
-        return mat33(
-            view[0, 0], view[0, 1], view[0, 2], view[1, 0], view[1, 1], view[1, 2], view[2, 0], view[2, 1], view[2, 2]
-        )
-
-    @wp.func
-    def guard_limits(k: mat33, width: int, height: int) -> vec4:
-        # (lim_x_neg, lim_x_pos, lim_y_neg, lim_y_pos) of the clamped x/z and y/z
-        fx, fy, cx, cy = k[0, 0], k[1, 1], k[0, 2], k[1, 2]
-        wf = s(width)
-        hf = s(height)
-        tan_x = half * wf / fx
-        tan_y = half * hf / fy
-        m = s(0.3)
-        return vec4(cx / fx + m * tan_x, (wf - cx) / fx + m * tan_x, cy / fy + m * tan_y, (hf - cy) / fy + m * tan_y)
-
-    @wp.func
-    def jacobian(p: vec3, k: mat33, lim: vec4) -> mat23:
-        z = p[2]
-        uc = wp.clamp(p[0] / z, -lim[0], lim[1])
-        vc = wp.clamp(p[1] / z, -lim[2], lim[3])
-        return mat23(k[0, 0] / z, zero, -k[0, 0] * uc / z, zero, k[1, 1] / z, -k[1, 1] * vc / z)
-
     @wp.kernel(enable_backward=False, module="unique")
     def project_forward(
-        means: wp.array(dtype=vec3),  # [N]
-        quats: wp.array(dtype=vec4),  # [N] wxyz, any norm
-        scales: wp.array(dtype=vec3),  # [N]
-        opacities: wp.array(dtype=s),  # [N]
-        viewmats: wp.array(dtype=mat44),  # [C]
-        ks: wp.array(dtype=mat33),  # [C]
+        means: wp.array[vec3],  # [N]
+        quats: wp.array[vec4],  # [N] wxyz, any norm
+        scales: wp.array[vec3],  # [N]
+        opacities: wp.array[s],  # [N]
+        viewmats: wp.array[mat44],  # [C]
+        ks: wp.array[mat33],  # [C]
         width: int,
         height: int,
         near: s,
         far: s,
         tiles_x: int,
         tiles_y: int,
-        means2d: wp.array2d(dtype=vec2),  # [C, N] out
-        conics: wp.array2d(dtype=vec3),  # [C, N] out
-        depths: wp.array2d(dtype=s),  # [C, N] out
-        radii: wp.array2d(dtype=wp.vec2i),  # [C, N] out
-        tile_counts: wp.array2d(dtype=wp.int32),  # [C, N] out
-        records: wp.array2d(dtype=record),  # [C, N] out, the rasteriser's copy (see RECORD)
+        means2d: wp.array2d[vec2],  # [C, N] out
+        conics: wp.array2d[vec3],  # [C, N] out
+        depths: wp.array2d[s],  # [C, N] out
+        radii: wp.array2d[wp.vec2i],  # [C, N] out
+        tile_counts: wp.array2d[wp.int32],  # [C, N] out
+        records: wp.array2d[record],  # [C, N] out, the rasteriser's copy (see RECORD)
     ):
         c, n = wp.tid()
         means2d[c, n] = vec2()
@@ -172,7 +215,7 @@ def _make_kernels(s: type):
         conics[c, n] = conic
         depths[c, n] = z
         radii[c, n] = wp.vec2i(int(rx), int(ry))
-        records[c, n] = record(mx, my, conic[0], conic[1], conic[2], opacity, z, rx, ry, zero)
+        records[c, n] = record(mx, my, conic[0], conic[1], conic[2], opacity, z, rx, ry, zero)  # slot order above
         # Tiles whose pixel centres can fall inside the box (the upper bound is inclusive, hence +1).
         x0 = wp.clamp(int(wp.floor((mx - rx) / tile)), 0, tiles_x)
         x1 = wp.clamp(int(wp.floor((mx + rx) / tile)) + 1, 0, tiles_x)
@@ -182,21 +225,21 @@ def _make_kernels(s: type):
 
     @wp.kernel(enable_backward=False, module="unique")
     def project_backward(
-        means: wp.array(dtype=vec3),
-        quats: wp.array(dtype=vec4),
-        scales: wp.array(dtype=vec3),
-        viewmats: wp.array(dtype=mat44),
-        ks: wp.array(dtype=mat33),
+        means: wp.array[vec3],
+        quats: wp.array[vec4],
+        scales: wp.array[vec3],
+        viewmats: wp.array[mat44],
+        ks: wp.array[mat33],
         width: int,
         height: int,
-        radii: wp.array2d(dtype=wp.vec2i),  # [C, N] from the forward pass
-        conics: wp.array2d(dtype=vec3),  # [C, N] from the forward pass
-        v_means2d: wp.array2d(dtype=vec2),  # [C, N]
-        v_conics: wp.array2d(dtype=vec3),  # [C, N]
-        v_depths: wp.array2d(dtype=s),  # [C, N]
-        v_means: wp.array(dtype=vec3),  # [N] out
-        v_quats: wp.array(dtype=vec4),  # [N] out
-        v_scales: wp.array(dtype=vec3),  # [N] out
+        radii: wp.array2d[wp.vec2i],  # [C, N] from the forward pass
+        conics: wp.array2d[vec3],  # [C, N] from the forward pass
+        v_means2d: wp.array2d[vec2],  # [C, N]
+        v_conics: wp.array2d[vec3],  # [C, N]
+        v_depths: wp.array2d[s],  # [C, N]
+        v_means: wp.array[vec3],  # [N] out
+        v_quats: wp.array[vec4],  # [N] out
+        v_scales: wp.array[vec3],  # [N] out
     ):
         n = wp.tid()
         raw = quats[n]
@@ -261,16 +304,16 @@ def _make_kernels(s: type):
         v_quats[n] = (g_q - q * wp.dot(q, g_q)) / wp.length(raw)
         v_means[n] = g_mean
 
-    return {
-        "vec2": vec2,
-        "vec3": vec3,
-        "vec4": vec4,
-        "mat33": mat33,
-        "mat44": mat44,
-        "record": record,
-        "forward": project_forward,
-        "backward": project_backward,
-    }
+    return ProjectKernels(
+        vec2=vec2,
+        vec3=vec3,
+        vec4=vec4,
+        mat33=mat33,
+        mat44=mat44,
+        record=record,
+        forward=project_forward,
+        backward=project_backward,
+    )
 
 
 kernels = per_scalar(_make_kernels)
