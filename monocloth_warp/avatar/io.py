@@ -139,11 +139,19 @@ def load_avatar(path: str | Path, device: torch.device | str = "cpu") -> tuple[G
         data = torch.load(path, map_location="cpu", weights_only=True)
     except Exception as err:
         raise ValueError(f"{path}: not an avatar file ({err})") from None
+    return avatar_from_data(data, device, source=str(path))
+
+
+def avatar_from_data(
+    data: dict[str, Any], device: torch.device | str = "cpu", *, source: str = "avatar"
+) -> tuple[GaussianAvatar, dict[str, Any]]:
+    """The avatar and information of an :func:`avatar_file` dictionary (read from a file, or a live
+    fit's snapshot), as :func:`load_avatar` returns them; ``source`` names it in errors (a ``ValueError``)."""
     if not isinstance(data, dict) or data.get("format") != FORMAT:
-        raise ValueError(f"{path}: not a monocloth avatar file (no format '{FORMAT}')")
+        raise ValueError(f"{source}: not a monocloth avatar file (no format '{FORMAT}')")
     version = data.get("version")
     if version not in SUPPORTED:
-        raise ValueError(f"{path}: avatar file version {version}; this monocloth_warp reads versions {SUPPORTED}")
+        raise ValueError(f"{source}: avatar file version {version}; this monocloth_warp reads versions {SUPPORTED}")
     try:
         data = _upgrade(data)
         avatar = GaussianAvatar(AvatarTemplate.from_state(data["template"]), _config(data["config"]))
@@ -153,7 +161,7 @@ def load_avatar(path: str | Path, device: torch.device | str = "cpu") -> tuple[G
         smoothing = float(data.get("pose_smoothing", 0.0))
         info = {"body": data["body"], "subject": data["subject"], "version": version, "pose_smoothing": smoothing}
     except (KeyError, TypeError, RuntimeError, ValueError) as err:
-        raise ValueError(f"{path}: malformed avatar file ({err})") from None
+        raise ValueError(f"{source}: malformed avatar file ({err})") from None
     info["window_seconds"] = DEFAULT_WINDOW_SECONDS if window is None else float(window)
     info["closim"] = True if closim is None else bool(closim)
     return avatar.to(device), info

@@ -1,0 +1,380 @@
+"""The avatar viewer: a fitted avatar as Gaussian splats in the browser, on a timeline.
+
+Scene: one splat node per part (body, face, hands, cloth; each toggled), the posed skeleton and,
+with a subject, its training cameras as frustums (a click jumps to the frame). GUI: the timeline
+(the subject's frames or any motion ``monocloth animate`` takes, play/pause, frame rate), colour or
+the cloth probability as a colour map, viser's splats or the project's rasteriser (its image from
+the browser's camera as the background), and with a subject the video frame beside our render from
+that frame's camera. A live fit (:mod:`.live`) swaps in each new snapshot with :meth:`set_avatar`.
+
+Threads: viser calls the GUI callbacks on its own threads; frames are posed on the cache's worker,
+renders on :class:`~._viser.LatestJobs`; one lock keeps the heavy computations one at a time.
+"""
+
+from __future__ import annotations
+
+import threading
+import time
+from collections.abc import Callable
+
+import numpy as np
+import torch
+
+from monocloth_warp.avatar.model import GaussianAvatar
+from monocloth_warp.avatar.render import render
+
+from ._viser import LatestJobs
+from .cameras import intrinsics, pose_of_viewmat, vertical_fov, viewmat_of_pose
+from .frames import FrameCache, FramePoser, Sequence, subject_sequence
+from .splats import GROUPS, SplatFrame, cloth_colormap, part_groups, rgba_words
+
+SUBJECT_FRAMES = "the subject's frames"
+SPLATS, RASTERISER = "viser splats", "monocloth rasteriser"
+COLOUR, CLOTH_PROB = "colour", "cloth probability"
+MAX_FRUSTUMS = 60
+
+
+class AvatarViewer:
+    """Serve ``avatar`` (on ``body``, ``info`` from :func:`~monocloth_warp.avatar.io.load_avatar`) on ``server``.
+
+    Args:
+        motions: ``name → Sequence`` factories the timeline offers (the CLI's built-in motions and
+            ``--motion``); the first is shown, after the subject's frames when there is a subject.
+        subject: the video it was fitted to, for its frames, cameras and the side-by-side view.
+        transfer: a function ``path → (avatar, info)`` for the clothing-transfer preview (a second
+            avatar's garment on this one), or None to leave that panel out.
+        log: progress lines.
+    """
+
+    def __init__(
+        self,
+        server,
+        avatar: GaussianAvatar,
+        body,
+        info: dict,
+        *,
+        motions: dict[str, Callable[[], Sequence]],
+        subject=None,
+        transfer: Callable[[str], tuple[GaussianAvatar, dict]] | None = None,
+        log: Callable[[str], None] = lambda line: None,
+        max_frames: int | None = None,
+    ) -> None:
+        self.server, self.body, self.subject, self.log = server, body, subject, log
+        self.lock = threading.Lock()
+        self.max_frames = max_frames
+        self.motions = dict(motions)
+        if subject is not None:
+            self.motions = {SUBJECT_FRAMES: lambda: subject_sequence(subject, body, info["pose_smoothing"]), **motions}
+        self.errors: list[BaseException] = []
+        self.renders = LatestJobs(self._report)
+        self.handles: dict[str, object] = {}
+        self._shown: tuple[int, int] | None = None  # (generation, frame) on screen
+        self._posed_cache: tuple[tuple[int, int], object] | None = None
+        self._generation = 0
+        self._build_gui(transfer)
+        self.avatar, self.info = avatar, info
+        self.sequence = self._load_sequence(next(iter(self.motions)))
+        self.gui_frame.max = max(1, self.sequence.num_frames - 1)
+        self.poser = self._poser()
+        self.cache = FrameCache(self.poser, self.sequence.num_frames, self._on_ready)
+        self._restyle()
+        self._add_cameras()
+        self.cache.start()
+        self.show(0)
+        server.on_client_connect(self._on_connect)
+        self._playing = threading.Event()
+        self._closed = threading.Event()
+        threading.Thread(target=self._play, name="monocloth-viewer-play", daemon=True).start()
+
+    # ----- state ------------------------------------------------------------------------------------
+
+    def _report(self, err: BaseException) -> None:
+        self.errors.append(err)
+        self.log(f"viewer: {type(err).__name__}: {err}")
+        self.gui_status.content = f"**error:** {type(err).__name__}: {err}"
+
+    def _load_sequence(self, name: str) -> Sequence:
+        sequence = self.motions[name]()
+        if self.max_frames is not None and sequence.num_frames > self.max_frames:
+            n = self.max_frames
+            views = None if sequence.views is None else sequence.views[:n]
+            sequence = Sequence(sequence.name, sequence.poses[:n], sequence.transl[:n], sequence.fps, views)
+        return sequence
+
+    def _poser(self) -> FramePoser:
+        closim = self.info["closim"]
+        return FramePoser(self.avatar, self.body, self.sequence, self.info["window_seconds"], closim, self.lock)
+
+    def set_avatar(self, avatar: GaussianAvatar, info: dict) -> None:
+        """Show another avatar (a live fit's newer snapshot, a transfer's result) on the same timeline."""
+        with self.lock:
+            self.avatar, self.info = avatar, info
+            self._generation += 1
+            self.poser = self._poser()
+        self._restyle()
+        self.cache.reset(self.poser, self.sequence.num_frames)
+        self.cache.focus(self.frame)
+        self._refresh_images()
+
+    def set_motion(self, name: str) -> None:
+        """Put motion ``name`` (a key of the viewer's motions) on the timeline."""
+        sequence = self._load_sequence(name)
+        with self.lock:
+            self.sequence = sequence
+            self._generation += 1
+            self.poser = self._poser()
+        frame = min(self.frame, sequence.num_frames - 1)
+        self.cache.reset(self.poser, sequence.num_frames)
+        self.cache.focus(frame)
+        self.gui_frame.max = max(1, sequence.num_frames - 1)
+        self.gui_frame.value = frame
+        if self.gui_video is not None:
+            self.gui_video.visible = sequence.views is not None
+
+    def _restyle(self) -> None:
+        """What depends on the avatar but not the frame: the groups' cloth-probability colour words."""
+        with self.lock, torch.no_grad():
+            groups = part_groups(self.avatar.t_parts, self.avatar.cloth)
+            prob = torch.sigmoid(self.avatar.cloth_logits()).float().cpu().numpy()
+            opacity = self.avatar.opacities().float().cpu().numpy()
+        self.cloth_prob = prob
+        self.groups = groups
+        words = rgba_words(cloth_colormap(prob), opacity)
+        self.prob_words = {name: words[index] for name, index in groups.items()}
+
+    @property
+    def frame(self) -> int:
+        return int(self.gui_frame.value)
+
+    # ----- GUI --------------------------------------------------------------------------------------
+
+    def _build_gui(self, transfer) -> None:
+        gui = self.server.gui
+        gui.configure_theme(control_width="large")
+        self.gui_status = gui.add_markdown("posing …")
+        with gui.add_folder("Timeline"):
+            self.gui_motion = gui.add_dropdown("motion", tuple(self.motions), initial_value=next(iter(self.motions)))
+            self.gui_frame = gui.add_slider("frame", min=0, max=1, step=1, initial_value=0)
+            self.gui_play = gui.add_checkbox("play", initial_value=False)
+            self.gui_fps = gui.add_slider("fps", min=1, max=60, step=1, initial_value=30)
+        with gui.add_folder("Show"):
+            self.gui_groups = {name: gui.add_checkbox(name, initial_value=True) for name in GROUPS}
+            self.gui_skeleton = gui.add_checkbox("skeleton", initial_value=True)
+            self.gui_cameras = gui.add_checkbox("training cameras", initial_value=True)
+            self.gui_colour = gui.add_dropdown("colour", (COLOUR, CLOTH_PROB), initial_value=COLOUR)
+            self.gui_renderer = gui.add_dropdown("renderer", (SPLATS, RASTERISER), initial_value=SPLATS)
+            self.gui_raster_height = gui.add_slider("raster height", min=128, max=1024, step=32, initial_value=384)
+        self.gui_video = None
+        if self.subject is not None:
+            with gui.add_folder("Video"):
+                views = self.subject.frames
+                blank = np.zeros((views.height, 2 * views.width, 3), dtype=np.uint8)
+                self.gui_video = gui.add_image(blank, label="the video frame | ours from its camera")
+        if transfer is not None:
+            with gui.add_folder("Clothing transfer"):
+                self.gui_cloth_from = gui.add_text("garment from", initial_value="")
+                button = gui.add_button("wear it")
+                reset = gui.add_button("own garment")
+            button.on_click(lambda _: self.renders.submit("transfer", lambda: self._transfer(transfer)))
+            reset.on_click(lambda _: self.renders.submit("transfer", self._own_garment))
+        self.gui_motion.on_update(lambda _: self.set_motion(self.gui_motion.value))
+        self.gui_frame.on_update(lambda _: self.show(self.frame))
+        self.gui_play.on_update(lambda _: self._playing.set() if self.gui_play.value else self._playing.clear())
+        for box in (*self.gui_groups.values(), self.gui_colour, self.gui_renderer):
+            box.on_update(lambda _: self._restage())
+        self.gui_skeleton.on_update(lambda _: self._set_visible("skeleton", self.gui_skeleton.value))
+        self.gui_cameras.on_update(lambda _: self._set_cameras_visible(self.gui_cameras.value))
+        self.gui_raster_height.on_update(lambda _: self._refresh_images())
+
+    def _transfer(self, transfer) -> None:
+        path = self.gui_cloth_from.value.strip()
+        self.gui_status.content = f"transferring the garment of {path} …"
+        if not hasattr(self, "_own"):
+            self._own = (self.avatar, self.info)
+        avatar, info = transfer(path)
+        self.set_avatar(avatar, info)
+
+    def _own_garment(self) -> None:
+        if hasattr(self, "_own"):
+            self.set_avatar(*self._own)
+
+    # ----- scene ------------------------------------------------------------------------------------
+
+    def _add_cameras(self) -> None:
+        self.frustums = []
+        if self.subject is None:
+            return
+        views = self.subject.split("train") if "train" in self.subject.splits else self.subject.frames
+        picks = np.unique(np.linspace(0, len(views) - 1, min(MAX_FRUSTUMS, len(views))).round().astype(int))
+        fov = vertical_fov(views.Ks[0].numpy(), views.height)
+        for i in picks:
+            wxyz, position = pose_of_viewmat(views.viewmats[i].numpy())
+            handle = self.server.scene.add_camera_frustum(
+                f"/cameras/{views.names[i]}", fov=fov, aspect=views.width / views.height, scale=0.12,
+                thickness=0.004, color=(60, 60, 200), wxyz=wxyz, position=position,
+            )  # fmt: skip
+            frame = int(views.frame_index[i])
+            handle.on_click(lambda _, frame=frame: self._jump(frame))
+            self.frustums.append(handle)
+
+    def _jump(self, frame: int) -> None:
+        if self.motions and self.gui_motion.value != SUBJECT_FRAMES and SUBJECT_FRAMES in self.motions:
+            self.gui_motion.value = SUBJECT_FRAMES
+        self.gui_frame.value = min(frame, int(self.gui_frame.max))
+
+    def _set_cameras_visible(self, visible: bool) -> None:
+        for handle in self.frustums:
+            handle.visible = visible
+
+    def _set_visible(self, name: str, visible: bool) -> None:
+        if name in self.handles:
+            self.handles[name].visible = visible
+
+    def _on_ready(self, t: int) -> None:
+        ready, count = self.cache.ready, self.cache.count
+        self.gui_status.content = f"posed {ready}/{count} frames of *{self.sequence.name}*"
+        if t == self.frame and self._shown != (self._generation, t):
+            self.show(t)
+
+    def show(self, t: int) -> None:
+        """Put frame ``t`` on screen (once it is posed: the cache is asked for it first)."""
+        t = min(t, self.cache.count - 1)
+        frame = self.cache.get(t)
+        if frame is None:
+            self.cache.focus(t)
+            return
+        self._stage(frame)
+        self._shown = (self._generation, t)
+        self._refresh_images()
+
+    def _restage(self) -> None:
+        frame = None if self._shown is None else self.cache.get(self._shown[1])
+        if frame is not None:
+            self._stage(frame)
+        self._refresh_images()
+
+    def _stage(self, frame: SplatFrame) -> None:
+        """Hand viser the frame's buffers (the splat nodes' only per-frame work) and skeleton."""
+        splats = self.gui_renderer.value == SPLATS
+        prob = self.gui_colour.value == CLOTH_PROB
+        scene = self.server.scene
+        for name, buffer in frame.buffers.items():
+            if not len(buffer):
+                continue
+            if prob:
+                buffer = buffer.copy()
+                buffer[:, 7] = self.prob_words[name]
+            visible = splats and self.gui_groups[name].value
+            handle = self.handles.get(name)
+            if handle is None:
+                counts = np.zeros((len(buffer), 1))
+                handle = scene.add_gaussian_splats(
+                    f"/avatar/{name}", centers=np.zeros((len(buffer), 3)), covariances=np.zeros((len(buffer), 3, 3)),
+                    rgbs=np.zeros((len(buffer), 3)), opacities=counts,
+                )  # fmt: skip
+                self.handles[name] = handle
+            handle.buffer = buffer
+            handle.visible = visible
+        self._stage_skeleton(frame.joints)
+
+    def _stage_skeleton(self, joints: np.ndarray) -> None:
+        parents = np.asarray(self.body.parents)
+        child = np.flatnonzero(parents >= 0)
+        segments = np.stack([joints[parents[child]], joints[child]], axis=1)
+        handle = self.handles.get("skeleton")
+        if handle is None:
+            self.handles["skeleton"] = self.server.scene.add_line_segments(
+                "/skeleton", points=segments, colors=(255, 140, 0), thickness=0.006,
+                visible=self.gui_skeleton.value,
+            )  # fmt: skip
+        else:
+            handle.points = segments
+
+    # ----- our rasteriser ---------------------------------------------------------------------------
+
+    def _posed(self, t: int):
+        """Frame ``t``'s posed Gaussians with the GUI's parts and colouring (the last one kept)."""
+        key = (self._generation, t)
+        if self._posed_cache is None or self._posed_cache[0] != key:
+            with self.lock:
+                gaussians = self.poser.driven(t).gaussians
+            self._posed_cache = (key, gaussians)
+        gaussians = self._posed_cache[1]
+        if self.gui_colour.value == CLOTH_PROB:
+            colors = torch.from_numpy(cloth_colormap(self.cloth_prob)).to(gaussians.colors)
+            gaussians = type(gaussians)(**{**gaussians.__dict__, "colors": colors})
+        keep = [self.groups[name] for name in GROUPS if self.gui_groups[name].value]
+        index = torch.from_numpy(np.concatenate(keep) if keep else np.zeros(0, dtype=np.int64))
+        return gaussians.subset(index.to(gaussians.means.device))
+
+    def rasterise(self, t: int, viewmat: np.ndarray, K: np.ndarray, width: int, height: int) -> np.ndarray:
+        """Our render of frame ``t`` from one camera, ``uint8 [H, W, 3]`` on white."""
+        gaussians = self._posed(t)
+        device = gaussians.means.device
+        vm = torch.as_tensor(viewmat, dtype=torch.float32, device=device)[None]
+        Ks = torch.as_tensor(K, dtype=torch.float32, device=device)[None]
+        white = torch.ones(3, device=device)
+        with self.lock, torch.no_grad():
+            out = render(gaussians, vm, Ks, width, height, white, channels="rgb")
+        return (out.rgb[0].clamp(0, 1) * 255).round().byte().cpu().numpy()
+
+    def _refresh_images(self) -> None:
+        """Re-render what shows our rasteriser: each client's background, the video panel."""
+        if self._shown is None:
+            return
+        t = self._shown[1]
+        for client in self.server.get_clients().values():
+            if self.gui_renderer.value == RASTERISER:
+                self.renders.submit(("client", client.client_id), lambda c=client: self._render_client(c, t))
+            else:
+                client.scene.set_background_image(None)
+        if self.gui_video is not None and self.sequence.views is not None:
+            self.renders.submit("video", lambda: self._render_video(t))
+
+    def _render_client(self, client, t: int) -> None:
+        camera = client.camera
+        height = int(self.gui_raster_height.value)
+        width = max(1, round(height * camera.aspect))
+        viewmat = viewmat_of_pose(camera.wxyz, camera.position)
+        image = self.rasterise(t, viewmat, intrinsics(camera.fov, width, height), width, height)
+        if self.gui_renderer.value == RASTERISER:
+            client.scene.set_background_image(image, format="jpeg")
+
+    def _render_video(self, t: int) -> None:
+        view = int(self.sequence.views[t])
+        views = self.subject.frames
+        if view < 0:
+            return
+        ours = self.rasterise(t, views.viewmats[view].numpy(), views.Ks[view].numpy(), views.width, views.height)
+        self.gui_video.image = np.concatenate([views.images[view].numpy(), ours], axis=1)
+
+    def _on_connect(self, client) -> None:
+        """Start a new browser at the subject's first camera (else in front of the avatar)."""
+        if self.subject is not None:
+            views = self.subject.frames
+            wxyz, position = pose_of_viewmat(views.viewmats[0].numpy())
+            client.camera.fov = vertical_fov(views.Ks[0].numpy(), views.height)
+            client.camera.wxyz, client.camera.position = wxyz, position
+        else:
+            centre = self.avatar.canonical_positions().detach().mean(0).cpu().numpy().astype(np.float64)
+            client.camera.position = centre + np.array([0.0, 0.2, 3.0])
+            client.camera.look_at = centre
+        client.camera.on_update(lambda _: self._refresh_images() if self.gui_renderer.value == RASTERISER else None)
+
+    # ----- playback ---------------------------------------------------------------------------------
+
+    def _play(self) -> None:
+        while not self._closed.is_set():
+            if not self._playing.wait(timeout=0.5):
+                continue
+            start = time.perf_counter()
+            count = self.cache.count
+            nxt = (self.frame + 1) % max(1, count)
+            if self.cache.get(nxt) is not None:
+                self.gui_frame.value = nxt
+            time.sleep(max(0.0, 1.0 / float(self.gui_fps.value) - (time.perf_counter() - start)))
+
+    def close(self) -> None:
+        self._closed.set()
+        self.cache.stop()
+        self.renders.stop()

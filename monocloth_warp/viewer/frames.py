@@ -1,0 +1,193 @@
+"""The viewer's timeline: a pose sequence, the avatar posed at each of its frames, and a cache.
+
+Every frame is driven on its own through :func:`~monocloth_warp.avatar.drive.drive_frame`, the
+forward pass training and evaluation use (LBS + CloSim on the window ``[t−Δ, t, t+Δ]``, offsets
+at the frame's place in it, CloSim's state from zero), so any frame can be posed first: the one
+on screen, then the rest. An avatar with a garment mesh has its garment simulated along the whole
+sequence once, before the first frame. :class:`FrameCache` poses and packs frames on a background
+thread and keeps them, so that stepping or playing the timeline only hands over packed buffers.
+"""
+
+from __future__ import annotations
+
+import threading
+from collections.abc import Callable
+from dataclasses import dataclass
+
+import torch
+
+from monocloth_warp.avatar.drive import drive_frame, window_half_width, window_indices, window_position
+from monocloth_warp.avatar.model import GaussianAvatar
+
+from .splats import SplatFrame, part_groups, splat_frame
+
+
+@dataclass(frozen=True)
+class Sequence:
+    """Poses of a timeline: ``poses [T, J, 3, 3]`` and ``transl [T, 3]`` on the body's joints and
+    device, at ``fps``; ``views [T]`` the subject's view index of each frame (int64, −1 where the
+    subject has none), or None for a motion that is not the subject's."""
+
+    name: str
+    poses: torch.Tensor
+    transl: torch.Tensor
+    fps: float
+    views: torch.Tensor | None = None
+
+    @property
+    def num_frames(self) -> int:
+        return self.poses.shape[0]
+
+
+def subject_sequence(subject, body, smoothing: float = 0.0) -> Sequence:
+    """The subject's own frames as a timeline: its stored poses as evaluation reads them (low-passed
+    by ``smoothing`` seconds, the fit's ``pose_smoothing``), each frame with its first view."""
+    from monocloth_warp.training.evaluate import evaluation_poses
+
+    poses, transl = evaluation_poses(subject, body, body.device, smoothing=smoothing)
+    views = torch.full((len(subject),), -1, dtype=torch.int64)
+    index = subject.frames.frame_index
+    for view in range(len(index) - 1, -1, -1):  # backwards: the first view of a frame wins
+        views[int(index[view])] = view
+    return Sequence(subject.name, poses, transl, float(subject.fps), views)
+
+
+class FramePoser:
+    """The avatar posed at any frame of a sequence (one :class:`SplatFrame`), and its posed skeleton.
+
+    ``window_seconds`` is CloSim's half-width Δt (the avatar file's), ``use_closim`` False poses the
+    garment by skinning only. Calls hold ``lock`` (shared with the viewer's renders: one heavy
+    computation at a time) and run under ``torch.no_grad``.
+    """
+
+    def __init__(
+        self,
+        avatar: GaussianAvatar,
+        body,
+        sequence: Sequence,
+        window_seconds: float,
+        use_closim: bool = True,
+        lock: threading.Lock | None = None,
+    ) -> None:
+        self.avatar, self.body, self.sequence = avatar, body, sequence
+        self.half_width = window_half_width(window_seconds, sequence.fps)
+        self.use_closim = use_closim
+        self.lock = lock or threading.Lock()
+        self.groups = part_groups(avatar.t_parts, avatar.cloth)
+        self._features: torch.Tensor | None = None
+        self._track: torch.Tensor | None = None
+
+    @torch.no_grad()
+    def driven(self, t: int):
+        """The :class:`~monocloth_warp.avatar.drive.DrivenFrame` of frame ``t``."""
+        seq = self.sequence
+        if self._features is None:
+            self._features = self.avatar.canonical_features()
+            if self.avatar.has_garment:
+                from monocloth_warp.avatar.garment import simulate_garment
+
+                self._track = simulate_garment(self.avatar, self.body, seq.poses, seq.transl, seq.fps)
+        window = window_indices(t, self.half_width, seq.num_frames)
+        return drive_frame(
+            self.avatar, self.body, seq.poses[window], seq.poses[t : t + 1], seq.transl[t : t + 1],
+            window_position(window, t), use_closim=self.use_closim, features=self._features,
+            garment=None if self._track is None else self._track[t], window_transl=seq.transl[window],
+        )  # fmt: skip
+
+    def __call__(self, t: int) -> SplatFrame:
+        with self.lock, torch.no_grad():
+            driven = self.driven(t)
+            joints = self.body.joints(self.sequence.poses[t : t + 1], transl=self.sequence.transl[t : t + 1])[0]
+            return splat_frame(driven.gaussians, self.groups, joints)
+
+
+class FrameCache:
+    """Frames of a timeline, posed on a background thread in the order the viewer asks for them.
+
+    ``make(t)`` poses frame ``t`` (a :class:`FramePoser`); ``on_ready(t)`` is called (on the worker
+    thread) once frame ``t`` is cached. :meth:`focus` moves the frame the worker poses next (then it
+    goes on forward, wrapping round, until every frame is cached). :meth:`reset` swaps in a new
+    ``make`` (another motion, a newer snapshot of a live fit) and drops what was cached.
+    """
+
+    def __init__(self, make: Callable[[int], SplatFrame], count: int, on_ready: Callable[[int], None] | None = None):
+        self._cond = threading.Condition()
+        self._on_ready = on_ready
+        self._stopped = False
+        self._thread: threading.Thread | None = None
+        self.error: BaseException | None = None  # what stopped the worker, if anything did
+        self.reset(make, count)
+
+    def reset(self, make: Callable[[int], SplatFrame], count: int) -> None:
+        with self._cond:
+            self._make, self.count = make, count
+            self._frames: dict[int, SplatFrame] = {}
+            self._next = 0
+            self._generation = getattr(self, "_generation", 0) + 1
+            self._cond.notify_all()
+
+    def start(self) -> FrameCache:
+        if self._thread is None:
+            self._thread = threading.Thread(target=self._work, name="monocloth-viewer-frames", daemon=True)
+            self._thread.start()
+        return self
+
+    def stop(self) -> None:
+        with self._cond:
+            self._stopped = True
+            self._cond.notify_all()
+        if self._thread is not None:
+            self._thread.join(timeout=30)
+
+    def get(self, t: int) -> SplatFrame | None:
+        with self._cond:
+            return self._frames.get(t)
+
+    def focus(self, t: int) -> None:
+        with self._cond:
+            self._next = t % max(1, self.count)
+            self._cond.notify_all()
+
+    @property
+    def ready(self) -> int:
+        with self._cond:
+            return len(self._frames)
+
+    def wait(self, t: int, timeout: float | None = None) -> SplatFrame | None:
+        """Frame ``t`` once it is cached (asking for it first), or None after ``timeout`` seconds."""
+        self.focus(t)
+        with self._cond:
+            self._cond.wait_for(lambda: t in self._frames or self.error is not None, timeout)
+            return self._frames.get(t)
+
+    def _pending(self) -> tuple[int, int, Callable[[int], SplatFrame]] | None:
+        """The next frame to pose, from the focus on (call with the condition held)."""
+        for k in range(self.count):
+            t = (self._next + k) % self.count
+            if t not in self._frames:
+                return t, self._generation, self._make
+        return None
+
+    def _work(self) -> None:
+        while True:
+            with self._cond:
+                self._cond.wait_for(lambda: self._stopped or self._pending() is not None)
+                if self._stopped:
+                    return
+                t, generation, make = self._pending()
+            try:
+                frame = make(t)
+            except BaseException as err:  # reported by the viewer; the thread must not die silently
+                with self._cond:
+                    self.error = err
+                    self._cond.notify_all()
+                return
+            with self._cond:
+                if generation != self._generation:
+                    continue  # posed for a timeline that has been replaced meanwhile
+                self._frames[t] = frame
+                if self._next == t:
+                    self._next = (t + 1) % self.count
+                self._cond.notify_all()
+            if self._on_ready is not None:
+                self._on_ready(t)
