@@ -55,8 +55,8 @@ def view_avatar(
     video beside our render). ``motions``: motion specs shown first on the timeline.
     """
     require_viser()
-    from monocloth_warp.avatar.io import load_avatar, load_body_of
     from monocloth_warp.avatar.clothing import transfer_avatar
+    from monocloth_warp.avatar.io import load_avatar, load_body_of
     from monocloth_warp.errors import UserError
 
     from .avatar_view import AvatarViewer

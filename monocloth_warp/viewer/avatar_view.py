@@ -24,7 +24,7 @@ from monocloth_warp.avatar.model import GaussianAvatar
 from monocloth_warp.avatar.render import render
 
 from ._viser import LatestJobs
-from .cameras import intrinsics, pose_of_viewmat, vertical_fov, viewmat_of_pose
+from .cameras import intrinsics, pose_of_viewmat, quat_to_matrix, vertical_fov, viewmat_of_pose
 from .frames import FrameCache, FramePoser, Sequence, subject_sequence
 from .splats import GROUPS, SplatFrame, cloth_colormap, part_groups, rgba_words
 
@@ -32,6 +32,7 @@ SUBJECT_FRAMES = "the subject's frames"
 SPLATS, RASTERISER = "viser splats", "monocloth rasteriser"
 COLOUR, CLOTH_PROB = "colour", "cloth probability"
 MAX_FRUSTUMS = 60
+BACK_OFF = 0.8  # metres behind the first training camera that a browser starts
 
 
 class AvatarViewer:
@@ -71,12 +72,13 @@ class AvatarViewer:
         self._shown: tuple[int, int] | None = None  # (generation, frame) on screen
         self._posed_cache: tuple[tuple[int, int], object] | None = None
         self._generation = 0
+        self._transfer, self._own = transfer, None
         self._build_gui(transfer)
         self.avatar, self.info = avatar, info
         self.sequence = self._load_sequence(next(iter(self.motions)))
         self.gui_frame.max = max(1, self.sequence.num_frames - 1)
         self.poser = self._poser()
-        self.cache = FrameCache(self.poser, self.sequence.num_frames, self._on_ready)
+        self.cache = FrameCache(self.poser, self.sequence.num_frames, self._on_ready, self._report)
         self._restyle()
         self._add_cameras()
         self.cache.start()
@@ -114,6 +116,7 @@ class AvatarViewer:
         self._restyle()
         self.cache.reset(self.poser, self.sequence.num_frames)
         self.cache.focus(self.frame)
+        self.cache.start()
         self._refresh_images()
 
     def set_motion(self, name: str) -> None:
@@ -126,6 +129,7 @@ class AvatarViewer:
         frame = min(self.frame, sequence.num_frames - 1)
         self.cache.reset(self.poser, sequence.num_frames)
         self.cache.focus(frame)
+        self.cache.start()
         self.gui_frame.max = max(1, sequence.num_frames - 1)
         self.gui_frame.value = frame
         if self.gui_video is not None:
@@ -175,8 +179,8 @@ class AvatarViewer:
                 self.gui_cloth_from = gui.add_text("garment from", initial_value="")
                 button = gui.add_button("wear it")
                 reset = gui.add_button("own garment")
-            button.on_click(lambda _: self.renders.submit("transfer", lambda: self._transfer(transfer)))
-            reset.on_click(lambda _: self.renders.submit("transfer", self._own_garment))
+            button.on_click(lambda _: self.renders.submit("transfer", lambda: self.wear(self.gui_cloth_from.value)))
+            reset.on_click(lambda _: self.renders.submit("transfer", self.own_garment))
         self.gui_motion.on_update(lambda _: self.set_motion(self.gui_motion.value))
         self.gui_frame.on_update(lambda _: self.show(self.frame))
         self.gui_play.on_update(lambda _: self._playing.set() if self.gui_play.value else self._playing.clear())
@@ -186,17 +190,19 @@ class AvatarViewer:
         self.gui_cameras.on_update(lambda _: self._set_cameras_visible(self.gui_cameras.value))
         self.gui_raster_height.on_update(lambda _: self._refresh_images())
 
-    def _transfer(self, transfer) -> None:
-        path = self.gui_cloth_from.value.strip()
+    def wear(self, path: str) -> None:
+        """Preview this avatar wearing the garment of the avatar file ``path`` (the transfer panel)."""
+        path = path.strip()
         self.gui_status.content = f"transferring the garment of {path} …"
-        if not hasattr(self, "_own"):
+        if self._own is None:
             self._own = (self.avatar, self.info)
-        avatar, info = transfer(path)
-        self.set_avatar(avatar, info)
+        self.set_avatar(*self._transfer(path))
 
-    def _own_garment(self) -> None:
-        if hasattr(self, "_own"):
+    def own_garment(self) -> None:
+        """Back to the avatar's own garment after :meth:`wear`."""
+        if self._own is not None:
             self.set_avatar(*self._own)
+            self._own = None
 
     # ----- scene ------------------------------------------------------------------------------------
 
@@ -210,8 +216,8 @@ class AvatarViewer:
         for i in picks:
             wxyz, position = pose_of_viewmat(views.viewmats[i].numpy())
             handle = self.server.scene.add_camera_frustum(
-                f"/cameras/{views.names[i]}", fov=fov, aspect=views.width / views.height, scale=0.12,
-                thickness=0.004, color=(60, 60, 200), wxyz=wxyz, position=position,
+                f"/cameras/{views.names[i]}", fov=fov, aspect=views.width / views.height, scale=0.08,
+                thickness=0.002, color=(60, 60, 200), wxyz=wxyz, position=position,
             )  # fmt: skip
             frame = int(views.frame_index[i])
             handle.on_click(lambda _, frame=frame: self._jump(frame))
@@ -354,7 +360,9 @@ class AvatarViewer:
             views = self.subject.frames
             wxyz, position = pose_of_viewmat(views.viewmats[0].numpy())
             client.camera.fov = vertical_fov(views.Ks[0].numpy(), views.height)
-            client.camera.wxyz, client.camera.position = wxyz, position
+            # Backed off along the view axis: the first frustum (and its neighbours) stay in front.
+            back = quat_to_matrix(wxyz)[:, 2] * BACK_OFF
+            client.camera.wxyz, client.camera.position = wxyz, position - back
         else:
             centre = self.avatar.canonical_positions().detach().mean(0).cpu().numpy().astype(np.float64)
             client.camera.position = centre + np.array([0.0, 0.2, 3.0])

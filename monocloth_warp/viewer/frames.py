@@ -105,29 +105,36 @@ class FrameCache:
     """Frames of a timeline, posed on a background thread in the order the viewer asks for them.
 
     ``make(t)`` poses frame ``t`` (a :class:`FramePoser`); ``on_ready(t)`` is called (on the worker
-    thread) once frame ``t`` is cached. :meth:`focus` moves the frame the worker poses next (then it
+    thread) once frame ``t`` is cached, ``on_error(err)`` when posing fails (the worker then stops). :meth:`focus` moves the frame the worker poses next (then it
     goes on forward, wrapping round, until every frame is cached). :meth:`reset` swaps in a new
     ``make`` (another motion, a newer snapshot of a live fit) and drops what was cached.
     """
 
-    def __init__(self, make: Callable[[int], SplatFrame], count: int, on_ready: Callable[[int], None] | None = None):
+    def __init__(
+        self,
+        make: Callable[[int], SplatFrame],
+        count: int,
+        on_ready: Callable[[int], None] | None = None,
+        on_error: Callable[[BaseException], None] | None = None,
+    ):
         self._cond = threading.Condition()
-        self._on_ready = on_ready
+        self._on_ready, self._on_error = on_ready, on_error
         self._stopped = False
         self._thread: threading.Thread | None = None
-        self.error: BaseException | None = None  # what stopped the worker, if anything did
         self.reset(make, count)
 
     def reset(self, make: Callable[[int], SplatFrame], count: int) -> None:
+        """Pose frames with ``make`` from now on (``count`` of them); :meth:`start` again after a failure."""
         with self._cond:
             self._make, self.count = make, count
             self._frames: dict[int, SplatFrame] = {}
             self._next = 0
+            self.error = None
             self._generation = getattr(self, "_generation", 0) + 1
             self._cond.notify_all()
 
     def start(self) -> FrameCache:
-        if self._thread is None:
+        if self._thread is None or not self._thread.is_alive():  # a failed frame ended the last one
             self._thread = threading.Thread(target=self._work, name="monocloth-viewer-frames", daemon=True)
             self._thread.start()
         return self
@@ -181,6 +188,8 @@ class FrameCache:
                 with self._cond:
                     self.error = err
                     self._cond.notify_all()
+                if self._on_error is not None:
+                    self._on_error(err)
                 return
             with self._cond:
                 if generation != self._generation:
