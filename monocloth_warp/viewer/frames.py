@@ -105,9 +105,10 @@ class FrameCache:
     """Frames of a timeline, posed on a background thread in the order the viewer asks for them.
 
     ``make(t)`` poses frame ``t`` (a :class:`FramePoser`); ``on_ready(t)`` is called (on the worker
-    thread) once frame ``t`` is cached, ``on_error(err)`` when posing fails (the worker then stops). :meth:`focus` moves the frame the worker poses next (then it
-    goes on forward, wrapping round, until every frame is cached). :meth:`reset` swaps in a new
-    ``make`` (another motion, a newer snapshot of a live fit) and drops what was cached.
+    thread) once frame ``t`` is cached, ``on_error(err)`` when posing fails (the worker then stops).
+    :meth:`focus` moves the frame the worker poses next (then it goes on forward, wrapping round,
+    until every frame is cached). :meth:`reset` swaps in a new ``make`` (another motion, a newer
+    snapshot of a live fit) and drops what was cached.
     """
 
     def __init__(

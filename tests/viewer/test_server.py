@@ -11,12 +11,12 @@ import torch
 
 pytest.importorskip("viser", reason="the viewer extra (viser) is not installed: pip install -e '.[viewer]'")
 
-from viser_client import splat_counts  # noqa: E402
+from viser_client import splat_counts
 
-from monocloth_warp.avatar.io import load_avatar  # noqa: E402
-from monocloth_warp.viewer import view_avatar  # noqa: E402
-from monocloth_warp.viewer.avatar_view import CLOTH_PROB, RASTERISER, SUBJECT_FRAMES  # noqa: E402
-from monocloth_warp.viewer.splats import GROUPS, part_groups  # noqa: E402
+from monocloth_warp.avatar.io import load_avatar
+from monocloth_warp.viewer import view_avatar
+from monocloth_warp.viewer.avatar_view import CLOTH_PROB, RASTERISER, SUBJECT_FRAMES
+from monocloth_warp.viewer.splats import part_groups
 
 
 @pytest.fixture(scope="module")
