@@ -298,7 +298,7 @@ class AvatarViewer:
 
     # ----- our rasteriser ---------------------------------------------------------------------------
 
-    def _posed(self, t: int):
+    def posed(self, t: int):
         """Frame ``t``'s posed Gaussians with the GUI's parts and colouring (the last one kept)."""
         key = (self._generation, t)
         if self._posed_cache is None or self._posed_cache[0] != key:
@@ -315,7 +315,7 @@ class AvatarViewer:
 
     def rasterise(self, t: int, viewmat: np.ndarray, K: np.ndarray, width: int, height: int) -> np.ndarray:
         """Our render of frame ``t`` from one camera, ``uint8 [H, W, 3]`` on white."""
-        gaussians = self._posed(t)
+        gaussians = self.posed(t)
         device = gaussians.means.device
         vm = torch.as_tensor(viewmat, dtype=torch.float32, device=device)[None]
         Ks = torch.as_tensor(K, dtype=torch.float32, device=device)[None]
