@@ -127,6 +127,7 @@ def run_fit(
     tensorboard: bool = False,
     retarget: RetargetConfig | None = None,
     prior=None,
+    on_step: Callable | None = None,
 ) -> FitResult:
     """Fit an avatar; returns the run directory, the avatar file and the trainer (for evaluation).
 
@@ -143,6 +144,7 @@ def run_fit(
             (:func:`retarget_if_needed`); None: :data:`DEFAULT_RETARGET`.
         prior: a pretrained :class:`~.prior.Prior` to start the shared networks from (``config`` made
             by :func:`~.prior.prior_config`); None: a fit from scratch.
+        on_step: called with the trainer after every training step (:meth:`Trainer.fit`), e.g. a live viewer.
     """
     from monocloth_warp.data import load_subject
     from monocloth_warp.data.default_subject import DefaultSubjectConfig, make_default_subject
@@ -184,7 +186,7 @@ def run_fit(
         record["prior"] = str(Path(prior.path).resolve())
     write_json_atomic(run_dir / "run.json", record)
     log(f"avatar: {trainer.avatar.num_gaussians} Gaussians on {config.device}; run directory {run_dir}")
-    trainer.fit(resume=resume, progress=progress, tensorboard=tensorboard)
+    trainer.fit(resume=resume, progress=progress, tensorboard=tensorboard, on_step=on_step)
     avatar = run_dir / "avatar.pt"
     trainer.save_avatar(avatar)
     log(f"avatar written to {avatar} ({trainer.fit_seconds:.0f} s of fitting)")

@@ -656,12 +656,20 @@ class Trainer:
 
     # ----- loop -------------------------------------------------------------------------------------
 
-    def fit(self, resume: bool = False, progress: bool = True, tensorboard: bool = False) -> None:
+    def fit(
+        self,
+        resume: bool = False,
+        progress: bool = True,
+        tensorboard: bool = False,
+        on_step: Callable[[Trainer], None] | None = None,
+    ) -> None:
         """Train to ``optim.steps`` (or an early stop), checkpointing on the way; ``progress`` shows a bar
         on stderr. With held-back validation frames the trainer ends with the best-validation state.
 
         ``tensorboard`` also writes every logged row as scalars under ``run_dir/tensorboard`` (needs
-        the ``tensorboard`` package: ``pip install 'monocloth_warp[tensorboard]'``).
+        the ``tensorboard`` package: ``pip install 'monocloth_warp[tensorboard]'``). ``on_step(trainer)``
+        runs after every step (a live viewer's snapshot, :class:`monocloth_warp.viewer.live.LiveFit`);
+        its time is left out of ``fit_seconds``.
         """
         cfg = self.config.optim
         self.open_run(resume)
@@ -677,6 +685,10 @@ class Trainer:
             self.optimizer.zero_grad(set_to_none=True)
             total.backward()
             self.finish_step(values)
+            if on_step is not None:
+                paused = time.perf_counter()
+                on_step(self)
+                start += time.perf_counter() - paused
             self.fit_seconds = time.perf_counter() - start
             validated = self.validate_if_due()
             if validated or self.step % cfg.log_every == 0 or self.step == cfg.steps:
@@ -864,11 +876,15 @@ class Trainer:
         self._rest = None if rest is None else (rest[0], rest[1].to(self.device))
         self.selection.load(state.get("selection"))
 
-    def save_avatar(self, path: Path) -> None:
+    def avatar_data(self) -> dict:
+        """The avatar file's dictionary of the avatar as it stands (:func:`avatar_file`; its tensors are
+        the avatar's own on the CPU, not copies)."""
         ab = self.config.ablation
         window_seconds = 0.0 if ab.no_temporal else self.config.data.window_seconds
         subject = {"name": self.subject.name, "fps": self.data.fps}
-        data = avatar_file(self.avatar, self.body.name, self.body_options, subject,
+        return avatar_file(self.avatar, self.body.name, self.body_options, subject,
                            window_seconds=window_seconds, closim=not ab.no_closim,
                            pose_smoothing=self.smoothing)  # fmt: skip
-        save_avatar(path, data)
+
+    def save_avatar(self, path: Path) -> None:
+        save_avatar(path, self.avatar_data())

@@ -19,6 +19,7 @@ from __future__ import annotations
 import argparse
 import json
 import sys
+import time
 from collections.abc import Sequence
 from pathlib import Path
 
@@ -71,6 +72,15 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         action="store_true",
         help="also log losses and PSNR for TensorBoard (OUT/tensorboard; needs the tensorboard package)",
     )
+    p.add_argument(
+        "--viewer",
+        nargs="?",
+        type=int,
+        const=10,
+        metavar="N",
+        help="watch the fit in the browser, updated every N steps (default 10; needs the viewer extra)",
+    )
+    p.add_argument("--viewer-port", type=int, default=8080, metavar="P", help="the viewer's port (default 8080)")
     p.add_argument("--device", default=None, help="cpu (default) or cuda[:i]")
     p.add_argument("--steps", type=int, help="training steps (shorthand for --set optim.steps=N)")
     p.add_argument("--downscale", type=int, help="shrink the subject's images by this integer factor")
@@ -166,7 +176,6 @@ def run(args: argparse.Namespace) -> int:
     import torch
 
     from monocloth_warp.training.evaluate import EvalConfig
-    from monocloth_warp.training.run import run_fit
 
     prior = None
     if args.prior is not None:
@@ -182,7 +191,33 @@ def run(args: argparse.Namespace) -> int:
     out = args.out or Path("runs") / f"{name}-{args.preset}"
     writable_output(out, room_mb=300)  # two checkpoints, the avatar, the figures
     log = log_to_stderr(args.quiet)
+    live = _live_viewer(args, log)
     evaluation = None if args.no_eval else EvalConfig(fit_test_poses=args.fit_test_poses)
+    try:
+        result = _fit(args, config, out, evaluation, prior, log, live)
+    finally:
+        if live is not None:
+            live.close()
+    print(result.avatar)
+    return 0
+
+
+def _live_viewer(args: argparse.Namespace, log):
+    """The live viewer of ``--viewer N`` (started before the fit; its address on stderr), or None."""
+    if args.viewer is None:
+        return None
+    if args.viewer < 1:
+        raise UserError(f"--viewer: expected an update every N ≥ 1 steps, got {args.viewer}")
+    from monocloth_warp.viewer.live import LiveFit
+
+    live = LiveFit(args.viewer, port=args.viewer_port, log=log)
+    log(f"viewer: {live.url} (updated every {args.viewer} steps)")
+    return live
+
+
+def _fit(args, config, out, evaluation, prior, log, live):
+    from monocloth_warp.training.run import run_fit
+
     result = run_fit(
         args.subject,
         config,
@@ -193,9 +228,16 @@ def run(args: argparse.Namespace) -> int:
         progress=not args.quiet,
         tensorboard=args.tensorboard,
         prior=prior,
+        on_step=live,
     )
-    print(result.avatar)
-    return 0
+    if live is not None and sys.stdin.isatty():  # an interactive run keeps the viewer up; a script goes on
+        log(f"fit done; the viewer at {live.url} shows the last snapshot until Ctrl-C")
+        try:
+            while True:
+                time.sleep(3600)
+        except KeyboardInterrupt:
+            pass
+    return result
 
 
 def fit_unless_finished(run: Path, options: Sequence[str], *, resume: bool, quiet: bool, label: str) -> bool:
