@@ -7,10 +7,10 @@ import torch
 
 pytest.importorskip("viser", reason="the viewer extra (viser) is not installed: pip install -e '.[viewer]'")
 
-from monocloth_warp.cli import main  # noqa: E402
-from monocloth_warp.training.config import preset, with_overrides  # noqa: E402
-from monocloth_warp.training.trainer import Trainer  # noqa: E402
-from monocloth_warp.viewer.live import LiveFit, cloned  # noqa: E402
+from monocloth_warp.cli import main
+from monocloth_warp.training.config import preset, with_overrides
+from monocloth_warp.training.trainer import Trainer
+from monocloth_warp.viewer.live import LiveFit, cloned
 
 
 def test_snapshots_are_copies():
