@@ -61,7 +61,8 @@ class AvatarViewer:
         max_frames: int | None = None,
     ) -> None:
         self.server, self.body, self.subject, self.log = server, body, subject, log
-        self.lock = threading.Lock()
+        self.lock = threading.Lock()  # one heavy computation (posing, rendering) at a time
+        self._staging = threading.Lock()  # one thread at a time hands frames to viser
         self.max_frames = max_frames
         self.motions = dict(motions)
         if subject is not None:
@@ -249,14 +250,16 @@ class AvatarViewer:
         if frame is None:
             self.cache.focus(t)
             return
-        self._stage(frame)
-        self._shown = (self._generation, t)
+        with self._staging:  # the GUI's threads and the cache's worker both put frames on screen
+            self._stage(frame)
+            self._shown = (self._generation, t)
         self._refresh_images()
 
     def _restage(self) -> None:
-        frame = None if self._shown is None else self.cache.get(self._shown[1])
-        if frame is not None:
-            self._stage(frame)
+        with self._staging:
+            frame = None if self._shown is None else self.cache.get(self._shown[1])
+            if frame is not None:
+                self._stage(frame)
         self._refresh_images()
 
     def _stage(self, frame: SplatFrame) -> None:
@@ -355,18 +358,20 @@ class AvatarViewer:
         self.gui_video.image = np.concatenate([views.images[view].numpy(), ours], axis=1)
 
     def _on_connect(self, client) -> None:
-        """Start a new browser at the subject's first camera (else in front of the avatar)."""
+        """Start a new browser looking at the avatar: from above and behind the subject's first camera
+        (its frustum then stays out of the way), else from the front."""
+        shown = self.cache.get(self.frame)
+        target = shown.joints[0] if shown is not None else self.sequence.transl[0].cpu().numpy()
+        target = np.asarray(target, dtype=np.float64)
         if self.subject is not None:
             views = self.subject.frames
             wxyz, position = pose_of_viewmat(views.viewmats[0].numpy())
             client.camera.fov = vertical_fov(views.Ks[0].numpy(), views.height)
-            # Backed off along the view axis: the first frustum (and its neighbours) stay in front.
-            back = quat_to_matrix(wxyz)[:, 2] * BACK_OFF
-            client.camera.wxyz, client.camera.position = wxyz, position - back
+            eye = position - quat_to_matrix(wxyz)[:, 2] * BACK_OFF + np.array([0.0, 0.5 * BACK_OFF, 0.0])
         else:
-            centre = self.avatar.canonical_positions().detach().mean(0).cpu().numpy().astype(np.float64)
-            client.camera.position = centre + np.array([0.0, 0.2, 3.0])
-            client.camera.look_at = centre
+            eye = target + np.array([0.0, 0.3, 3.0])
+        client.camera.position = eye
+        client.camera.look_at = target
         client.camera.on_update(lambda _: self._refresh_images() if self.gui_renderer.value == RASTERISER else None)
 
     # ----- playback ---------------------------------------------------------------------------------
