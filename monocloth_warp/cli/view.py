@@ -56,7 +56,7 @@ def run(args: argparse.Namespace) -> int:
     checked_device(args.device)
     quiet_warp()
     log = log_to_stderr(args.quiet)
-    from monocloth_warp.viewer import view_avatar, view_subject
+    from monocloth_warp.viewer import stop_server, view_avatar, view_subject
 
     with user_input():
         if args.path.is_dir():
@@ -77,7 +77,7 @@ def run(args: argparse.Namespace) -> int:
         pass
     finally:
         viewer.close()
-        server.stop()
+        stop_server(server)
     return 0
 
 

@@ -6,6 +6,8 @@
 
 The posing and packing (:mod:`.frames`, :mod:`.splats`, :mod:`.cameras`) import no viser; the
 rest import it through :func:`~._viser.require_viser`, which names the extra when it is missing.
+In the layering the viewer sits with the CLI: it uses the library and ``monocloth_warp.training``
+(evaluation's poses, the trainer's hook), and nothing below it imports the viewer.
 """
 
 from __future__ import annotations
@@ -13,9 +15,9 @@ from __future__ import annotations
 from collections.abc import Callable
 from pathlib import Path
 
-from ._viser import INSTALL, require_viser, start_server
+from ._viser import INSTALL, require_viser, start_server, stop_server
 
-__all__ = ["INSTALL", "motion_sequences", "require_viser", "start_server", "view_avatar", "view_subject"]
+__all__ = ["INSTALL", "motion_sequences", "require_viser", "start_server", "stop_server", "view_avatar", "view_subject"]
 
 
 def motion_sequences(body, extra: list[str] = ()) -> dict:

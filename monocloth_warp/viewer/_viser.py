@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import contextlib
+import sys
 import threading
 from collections.abc import Callable
 
@@ -20,11 +22,19 @@ def require_viser():
 
 
 def start_server(host: str, port: int):
-    """A viser server on ``host:port`` (0: a free port; a busy one: the next free one), quiet."""
+    """A viser server on ``host:port`` (0: a free port; a busy one: the next free one). viser prints its
+    address panel on stdout whatever ``verbose`` says; it goes to stderr, where progress belongs."""
     viser = require_viser()
-    server = viser.ViserServer(host=host, port=port, verbose=False)
+    with contextlib.redirect_stdout(sys.stderr):
+        server = viser.ViserServer(host=host, port=port, verbose=False)
     server.scene.set_up_direction("+y")  # the project's frame: y up, the body facing +z
     return server
+
+
+def stop_server(server) -> None:
+    """Stop a server (its "Server stopped" line on stderr too)."""
+    with contextlib.redirect_stdout(sys.stderr):
+        server.stop()
 
 
 class LatestJobs:

@@ -16,7 +16,7 @@ from typing import Any
 
 import torch
 
-from ._viser import require_viser, start_server
+from ._viser import require_viser, start_server, stop_server
 
 
 def cloned(value: Any) -> Any:
@@ -108,4 +108,4 @@ class LiveFit:
         self._thread.join(timeout=60)
         if self.viewer is not None:
             self.viewer.close()
-        self.server.stop()
+        stop_server(self.server)
