@@ -49,3 +49,11 @@ def test_a_fit_feeds_the_viewer_every_n_steps(tiny_subject, anny_star, tmp_path)
 def test_viewer_option_errors(capsys, tmp_path):
     assert main(["fit", "--viewer", "0", "--out", str(tmp_path / "run")]) == 2
     assert "--viewer: expected an update every N ≥ 1 steps, got 0" in capsys.readouterr().err
+
+
+def test_fit_with_the_viewer_option(tiny_subject, tmp_path, capsys):
+    run = tmp_path / "run"
+    argv = ["fit", str(tiny_subject.root), "--preset", "fast", "--steps", "2", "--viewer", "1", "--viewer-port", "0"]
+    assert main([*argv, "--no-eval", "--out", str(run), "-q"]) == 0
+    assert (run / "avatar.pt").is_file()
+    assert capsys.readouterr().out.strip() == str(run / "avatar.pt")  # stdin is no terminal: it does not wait
