@@ -20,7 +20,7 @@ underscore is a subcommand, found at start-up; it defines a ``COMMAND``::
 
 Adding a subcommand (fit, eval, animate, render, transfer, export, bench) is adding that one file;
 nothing else changes. ``order`` places it in ``monocloth --help`` (synth 10, fit 20, eval 30,
-animate 40, render 50, transfer 60, export 70, bench 80). Keep module-level imports light (argparse,
+animate 40, render 50, transfer 60, export 70, view 75, bench 80). Keep module-level imports light (argparse,
 pathlib, this package) so ``monocloth --help`` stays instant; import torch, Warp and the library
 inside ``run``.
 
