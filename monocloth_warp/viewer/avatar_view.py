@@ -268,18 +268,20 @@ class AvatarViewer:
         prob = self.gui_colour.value == CLOTH_PROB
         scene = self.server.scene
         for name, buffer in frame.buffers.items():
-            if not len(buffer):
+            if not len(buffer):  # a part this avatar lacks (no cloth set yet in a live fit's first steps)
+                if name in self.handles:
+                    self.handles[name].visible = False
                 continue
-            if prob:
+            if prob and len(self.prob_words[name]) == len(buffer):  # (a frame of the previous snapshot: as it is)
                 buffer = buffer.copy()
                 buffer[:, 7] = self.prob_words[name]
             visible = splats and self.gui_groups[name].value
             handle = self.handles.get(name)
-            if handle is None:
-                counts = np.zeros((len(buffer), 1))
+            if handle is None:  # an empty node of the right size; the packed buffer goes in below
+                n = len(buffer)
                 handle = scene.add_gaussian_splats(
-                    f"/avatar/{name}", centers=np.zeros((len(buffer), 3)), covariances=np.zeros((len(buffer), 3, 3)),
-                    rgbs=np.zeros((len(buffer), 3)), opacities=counts,
+                    f"/avatar/{name}", centers=np.zeros((n, 3)), covariances=np.zeros((n, 3, 3)), rgbs=np.zeros((n, 3)),
+                    opacities=np.zeros((n, 1)),
                 )  # fmt: skip
                 self.handles[name] = handle
             handle.buffer = buffer
