@@ -6,7 +6,7 @@ garment on the lower body: timings do not depend on fitted values) is served by
 timeline, and a websocket client connected that reads everything the server sends. Measured in one run:
 
 * posing: frames per second of the cache's worker (CloSim + LBS + shading, then the covariances and
-  the packing into viser's buffers), once per frame;
+  the packing into viser's buffers), once per frame; one frame's drive and packing timed apart;
 * timeline: updates per second of stepping the timeline over cached frames (the frame slider moved,
   as a browser or the play button moves it: every part's buffer and the skeleton handed to viser),
   and the updates per second the client received over the same seconds.
@@ -35,6 +35,7 @@ from monocloth_warp.body import load_body_model
 from monocloth_warp.data.files import atomic_write_bytes
 from monocloth_warp.viewer import motion_sequences, require_viser, start_server
 from monocloth_warp.viewer.avatar_view import AvatarViewer
+from monocloth_warp.viewer.splats import splat_frame
 
 MOTION = "builtin:walk"
 
@@ -88,6 +89,12 @@ def main() -> int:
         if viewer.cache.wait(t, timeout=600) is None:
             raise SystemExit(f"frame {t} was not posed: {viewer.cache.error}")
     posing = args.frames / (time.perf_counter() - start)
+    with torch.no_grad():  # one frame's share: the forward pass, then the packing for viser
+        t0 = time.perf_counter()
+        driven = viewer.poser.driven(0)
+        t1 = time.perf_counter()
+        splat_frame(driven.gaussians, viewer.poser.groups, driven.bone_transforms[0, :, :3, 3])
+        drive_ms, pack_ms = 1000 * (t1 - t0), 1000 * (time.perf_counter() - t1)
 
     stop, received = threading.Event(), []
     client = threading.Thread(target=drain, args=(f"ws://127.0.0.1:{server.get_port()}", stop, received))
@@ -112,13 +119,15 @@ def main() -> int:
         "device": {"cpu": platform.processor() or platform.machine(), "threads": args.threads,
                    "torch": torch.__version__, "warp": wp.__version__},
         "posing_frames_per_s": posing,
+        "drive_ms": drive_ms,
+        "pack_ms": pack_ms,
         "timeline_updates_per_s": steps / elapsed,
         "client_updates_per_s": len(arrived) / elapsed,
     }  # fmt: skip
     print(f"{avatar.num_gaussians} Gaussians, {args.frames} frames of {MOTION}, {args.threads} torch thread(s)")
-    print("| posing frames/s | timeline updates/s | received by the client/s |")
-    print("|---|---|---|")
-    print(f"| {posing:.2f} | {steps / elapsed:.1f} | {len(arrived) / elapsed:.1f} |")
+    print("| posing frames/s | of a frame: drive ms | pack ms | timeline updates/s | received by the client/s |")
+    print("|---|---|---|---|---|")
+    print(f"| {posing:.2f} | {drive_ms:.0f} | {pack_ms:.0f} | {steps / elapsed:.1f} | {len(arrived) / elapsed:.1f} |")
     args.json.parent.mkdir(parents=True, exist_ok=True)
     atomic_write_bytes(args.json, json.dumps(result, indent=2).encode())
     print(args.json)
