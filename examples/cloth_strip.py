@@ -23,13 +23,14 @@ import warp as wp
 
 from monocloth_warp.body import load_body_model
 from monocloth_warp.cloth import ClothSolverConfig
-from monocloth_warp.data import RayCaster, RenderMesh, Shading, intrinsics_from_fov, look_at
-from monocloth_warp.data.anny_appearance import anny_appearance
-from monocloth_warp.data.choreography import named_motion
-from monocloth_warp.data.default_subject import DefaultSubjectConfig
-from monocloth_warp.data.dressing import dress, fabric_texture, simulate, skin_texture
+from monocloth_warp.data import intrinsics_from_fov, look_at
 from monocloth_warp.data.files import write_png
 from monocloth_warp.kernels import body_signed_distance
+from monocloth_warp.kernels.raycast import RayCaster, RenderMesh, Shading
+from monocloth_warp.synth.anny_appearance import anny_appearance
+from monocloth_warp.synth.choreography import named_motion
+from monocloth_warp.synth.default_subject import DefaultSubjectConfig
+from monocloth_warp.synth.dressing import dress, fabric_texture, simulate, skin_texture
 
 
 def main(argv: list[str] | None = None) -> int:

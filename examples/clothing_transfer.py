@@ -38,16 +38,16 @@ from monocloth_warp.avatar.animate import (
     render_views,
     subject_targets,
     truncate,
-    window_half_width,
 )
 from monocloth_warp.avatar.clothing import RefitConfig, refit_attachment, transfer_avatar
+from monocloth_warp.avatar.drive import window_half_width
 from monocloth_warp.avatar.io import avatar_file, load_avatar, load_body_of, save_avatar
 from monocloth_warp.avatar.views import CameraSpec, spec_cameras
 from monocloth_warp.body import load_body_model
 from monocloth_warp.data import load_subject
-from monocloth_warp.data.default_subject import DefaultSubjectConfig, make_default_subject
 from monocloth_warp.data.files import atomic_write_bytes, write_png
 from monocloth_warp.export import to_uint8_frame, write_video
+from monocloth_warp.synth.default_subject import DefaultSubjectConfig, make_default_subject
 from monocloth_warp.training.config import preset, with_overrides
 from monocloth_warp.training.trainer import Trainer
 

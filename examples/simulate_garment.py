@@ -27,8 +27,8 @@ import warp as wp
 from monocloth_warp.atomic import write_png
 from monocloth_warp.cloth import BodyDescription, ClothSolverConfig, make_garment, simulate
 from monocloth_warp.cloth.garments import GARMENTS
-from monocloth_warp.cloth.preview import render_strip
 from monocloth_warp.kernels import body_signed_distance, skin_points
+from monocloth_warp.synth.preview import render_strip
 
 ROOT = Path(__file__).resolve().parents[1]
 

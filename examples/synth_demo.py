@@ -20,19 +20,11 @@ import numpy as np
 import torch
 import warp as wp
 
-from monocloth_warp.data import (
-    Body,
-    CameraPath,
-    Shading,
-    SynthConfig,
-    SynthMesh,
-    contact_sheet,
-    load_subject,
-    synthesize_subject,
-    textures,
-)
-from monocloth_warp.data.shapes import tube
-from monocloth_warp.data.uvbake import uv_positions
+from monocloth_warp.data import Body, CameraPath, contact_sheet, load_subject
+from monocloth_warp.kernels.raycast import Shading
+from monocloth_warp.kernels.uvbake import uv_positions
+from monocloth_warp.synth import SynthConfig, SynthMesh, synthesize_subject, textures
+from monocloth_warp.synth.shapes import tube
 
 HEAD_Y, HEAD_R = 1.58, 0.1
 

@@ -125,7 +125,7 @@ def tiny_subject(anny_star, tmp_path_factory):
     from monocloth_warp.data import load_subject
     from monocloth_warp.data.cameras import CameraPath
     from monocloth_warp.data.subject import Body
-    from monocloth_warp.data.synth import SynthConfig, SynthMesh, synthesize_subject
+    from monocloth_warp.synth.scene import SynthConfig, SynthMesh, synthesize_subject
 
     body = anny_star
     motion = builtin_motion("turn_and_swing", body, duration=TINY_FRAMES / 30)

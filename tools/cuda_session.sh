@@ -68,8 +68,8 @@ import shutil, sys
 sys.path.insert(0, "examples/benchmarks")
 from bench_animate import HEAVY
 from monocloth_warp.body import cache, load_body_model
-from monocloth_warp.data import anny_appearance
-from monocloth_warp.data.default_subject import DEFAULT_PHENOTYPE
+from monocloth_warp.synth import anny_appearance
+from monocloth_warp.synth.default_subject import DEFAULT_PHENOTYPE
 read = []
 cached = cache.cached
 cache.cached = lambda path, *a, **k: (read.append(path), cached(path, *a, **k))[1]
@@ -119,7 +119,7 @@ setup() {
 
 tests() {
     # -P: the tree's own monocloth_warp/ (without kernels/) must not shadow the mapped package.
-    python3 -P -m pytest -q -p no:cacheprovider tests/kernels tests/cloth tests/data/test_raycast.py -k cuda \
+    python3 -P -m pytest -q -p no:cacheprovider tests/kernels tests/cloth -k cuda \
         --junitxml="$OUT/junit_cuda.xml" 2>&1 | tee "$OUT/pytest_cuda.txt" | tail -25
 }
 
@@ -218,7 +218,7 @@ quality() {
     # more steps buy; each is resumable (checkpoints every 400 steps) and bounded by FIT_LIMIT.
     body_cache
     local subject
-    subject=$(python3 -P -c "from monocloth_warp.data.default_subject import make_default_subject as m; print(m(device='cuda'))" | tail -1) || return 1  # Warp prints to stdout too
+    subject=$(python3 -P -c "from monocloth_warp.synth.default_subject import make_default_subject as m; print(m(device='cuda'))" | tail -1) || return 1  # Warp prints to stdout too
     mkdir -p "$OUT/quality"
     for entry in ${QUALITY:-base:default:}; do
         local name=${entry%%:*} rest=${entry#*:}

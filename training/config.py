@@ -18,11 +18,11 @@ import types
 import typing
 from dataclasses import dataclass, field
 
+from monocloth_warp.avatar.closim import CloSimConfig
 from monocloth_warp.avatar.garment import GarmentConfig
 from monocloth_warp.avatar.model import AvatarConfig
 from monocloth_warp.avatar.rigging import CLOTH_SKINNING
 from monocloth_warp.avatar.shading import ShadingConfig
-from monocloth_warp.cloth.closim import CloSimConfig
 
 
 def _require(ok: bool, message: str) -> None:

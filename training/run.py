@@ -145,7 +145,7 @@ def run_fit(
             by :func:`~.prior.prior_config`); None: a fit from scratch.
     """
     from monocloth_warp.data import load_subject
-    from monocloth_warp.data.default_subject import DefaultSubjectConfig, make_default_subject
+    from monocloth_warp.synth.default_subject import DefaultSubjectConfig, make_default_subject
 
     run_dir = Path(run_dir)
     if subject_path is None:

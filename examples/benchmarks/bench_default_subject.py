@@ -23,8 +23,8 @@ from pathlib import Path
 import torch
 import warp as wp
 
-from monocloth_warp.data import DefaultSubjectConfig, make_default_subject
 from monocloth_warp.data.files import atomic_write_bytes
+from monocloth_warp.synth import DefaultSubjectConfig, make_default_subject
 
 STAGES = ("body and motion", "garment", "cloth", "textures", "render")
 

@@ -1,6 +1,6 @@
 """Fit quality across the subject suite: every named synthetic subject fitted with one preset, one table.
 
-Each subject of the suite (``monocloth_warp.data.default_subject.SUBJECT_PRESETS``: default — the
+Each subject of the suite (``monocloth_warp.synth.default_subject.SUBJECT_PRESETS``: default — the
 loose floral dress under hard light; tight — a printed t-shirt and jeans painted on, soft light;
 skirt — a striped skirt, another body, an orbiting camera; noisy-poses — the default with perturbed
 stored poses) is generated (cached, as ``monocloth synth --preset NAME`` does), then fitted with
@@ -34,10 +34,10 @@ import sys
 from pathlib import Path
 
 from monocloth_warp.cli.fit import PRESETS, fit_unless_finished
-from monocloth_warp.data.default_subject import SUBJECT_PRESETS, make_default_subject, subject_preset
 from monocloth_warp.data.files import atomic_write_bytes
 from monocloth_warp.errors import UserError
 from monocloth_warp.evaluation.tables import Column, common_settings, fit_settings, markdown_table, row, write_table
+from monocloth_warp.synth.default_subject import SUBJECT_PRESETS, make_default_subject, subject_preset
 
 ROOT = Path(__file__).resolve().parents[2]
 RECORD = "bench_quality.json"  # in each run folder: the load average around its fit

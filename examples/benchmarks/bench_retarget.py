@@ -42,7 +42,7 @@ from monocloth_warp.training.retarget import RetargetConfig, fit_retarget, initi
 def tiny_subject(folder: Path, body) -> Path:
     """10 frames of ``turn_and_swing`` at 48×48, the body alone, rendered by the ray caster."""
     from monocloth_warp.data.cameras import CameraPath
-    from monocloth_warp.data.synth import SynthConfig, SynthMesh, synthesize_subject
+    from monocloth_warp.synth.scene import SynthConfig, SynthMesh, synthesize_subject
 
     motion = builtin_motion("turn_and_swing", body, duration=10 / 30)
     pose, transl = motion.poses[:10], motion.transl[:10]
@@ -138,7 +138,7 @@ def main(argv: list[str] | None = None) -> int:
             if name == "tiny":
                 path = tiny_subject(Path(tmp), body)
             elif name == "default":
-                from monocloth_warp.data.default_subject import make_default_subject
+                from monocloth_warp.synth.default_subject import make_default_subject
 
                 path = make_default_subject(log=lambda s: None)
             else:

@@ -112,7 +112,7 @@ def main(argv: list[str] | None = None) -> int:
     from monocloth_warp.avatar.model import GaussianAvatar
     from monocloth_warp.cli.fit import configured
     from monocloth_warp.data import load_subject
-    from monocloth_warp.data.default_subject import make_default_subject
+    from monocloth_warp.synth.default_subject import make_default_subject
     from monocloth_warp.training.config import with_overrides
     from monocloth_warp.training.run import body_for_subject, versions
 

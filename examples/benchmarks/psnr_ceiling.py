@@ -23,9 +23,10 @@ import cv2
 import numpy as np
 import torch
 
-from monocloth_warp.data import default_subject_path, load_subject
+from monocloth_warp.data import load_subject
 from monocloth_warp.data.files import atomic_write_bytes
 from monocloth_warp.metrics.image import psnr
+from monocloth_warp.synth import default_subject_path
 
 BLURS = (1.0, 2.0, 3.0, 5.0)
 SHIFTS = (1, 2, 3)

@@ -21,21 +21,11 @@ from pathlib import Path
 import torch
 import warp as wp
 
-from monocloth_warp.data import (
-    Body,
-    CameraPath,
-    RayCaster,
-    RenderMesh,
-    Shading,
-    SynthConfig,
-    SynthMesh,
-    intrinsics_from_fov,
-    look_at,
-    synthesize_subject,
-    textures,
-)
+from monocloth_warp.data import Body, CameraPath, intrinsics_from_fov, look_at
 from monocloth_warp.data.files import atomic_write_bytes
-from monocloth_warp.data.shapes import tube
+from monocloth_warp.kernels.raycast import RayCaster, RenderMesh, Shading
+from monocloth_warp.synth import SynthConfig, SynthMesh, synthesize_subject, textures
+from monocloth_warp.synth.shapes import tube
 
 
 def scene(frames: int) -> list[SynthMesh]:

@@ -15,7 +15,7 @@ from dataclasses import dataclass
 
 import torch
 
-from monocloth_warp.cloth.closim import interpolate_offsets, root_motion_features
+from monocloth_warp.avatar.closim import interpolate_offsets, root_motion_features
 
 from .model import GaussianAvatar
 from .render import PosedGaussians
@@ -113,7 +113,7 @@ def window_indices(frame: int, half_width: int, num_frames: int) -> list[int]:
 
 def window_position(window: list[int], frame: int) -> float:
     """``α`` of ``frame`` in ``window = [lo, T, hi]``: ``(frame − lo) / (hi − lo)``, the weight of
-    :func:`~monocloth_warp.cloth.closim.interpolate_offsets`. 0.5 at the centre of a full window;
+    :func:`~monocloth_warp.avatar.closim.interpolate_offsets`. 0.5 at the centre of a full window;
     a window clamped at the sequence's ends puts ``T`` at 0 or 1 (where its own pose is); 0 when
     ``lo == hi`` (single-frame input, where every ``α`` gives the same offsets)."""
     lo, hi = window[0], window[-1]

@@ -34,7 +34,7 @@ from typing import Any
 
 import torch
 
-from monocloth_warp.cloth.closim import CloSimConfig
+from monocloth_warp.avatar.closim import CloSimConfig
 from monocloth_warp.data.files import atomic_output
 from monocloth_warp.errors import UserError
 

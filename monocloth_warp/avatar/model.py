@@ -15,7 +15,7 @@ from dataclasses import dataclass, field
 import torch
 from torch import nn
 
-from monocloth_warp.cloth.closim import CloSim, CloSimConfig, from_rest, pose_features, split_offsets
+from monocloth_warp.avatar.closim import CloSim, CloSimConfig, from_rest, pose_features, split_offsets
 from monocloth_warp.kernels import edges_from_faces
 
 from .garment import garment_means, surface_rotations
@@ -338,7 +338,7 @@ class GaussianAvatar(nn.Module):
         root: torch.Tensor | None = None,
     ) -> tuple[torch.Tensor, torch.Tensor]:
         """CloSim on a pose window: ``joint_6d [T, P, 6]`` (and, when CloSim reads it, the root's motion
-        ``root [T, 9]``, :func:`~monocloth_warp.cloth.closim.root_motion_features`) → offsets
+        ``root [T, 9]``, :func:`~monocloth_warp.avatar.closim.root_motion_features`) → offsets
         ``[T, Nc, 7]`` and the hidden state."""
         features = self.canonical_features() if features is None else features
         index = self.cloth_index

@@ -154,7 +154,7 @@ def _file_config(path: Path, fields: set[str]) -> dict[str, Any]:
 
 def resolve(args: argparse.Namespace):
     """The :class:`~monocloth_warp.data.DefaultSubjectConfig` the options describe."""
-    from monocloth_warp.data.default_subject import DefaultSubjectConfig, subject_preset
+    from monocloth_warp.synth.default_subject import DefaultSubjectConfig, subject_preset
 
     fields = {f.name for f in dataclasses.fields(DefaultSubjectConfig)}
     try:
@@ -194,7 +194,7 @@ def run(args: argparse.Namespace) -> int:
     writable_output(args.contact_sheet, "--contact-sheet")
     quiet_warp()
     from monocloth_warp.data import contact_sheet, load_subject
-    from monocloth_warp.data.default_subject import make_default_subject
+    from monocloth_warp.synth.default_subject import make_default_subject
 
     log = log_to_stderr(args.quiet)
     try:

@@ -56,8 +56,8 @@ def subject_config(index: int, seed: int, *, garments, frames: int, size: int, n
     field drawn, in a fixed order, from ``numpy.random.default_rng([seed, index])``."""
     import numpy as np
 
-    from monocloth_warp.data.choreography import SEQUENCES
-    from monocloth_warp.data.default_subject import DefaultSubjectConfig
+    from monocloth_warp.synth.choreography import SEQUENCES
+    from monocloth_warp.synth.default_subject import DefaultSubjectConfig
 
     rng = np.random.default_rng([seed, index])
     phenotype = (
@@ -101,7 +101,7 @@ def make_subject(path: Path, config, device: str) -> str:
     quiet_warp()
     import torch
 
-    from monocloth_warp.data.default_subject import make_default_subject
+    from monocloth_warp.synth.default_subject import make_default_subject
 
     torch.set_num_threads(1)
     for partial in path.parent.glob(f".{path.name}.*.partial"):  # left by a killed run
@@ -125,8 +125,8 @@ def run(args: argparse.Namespace) -> int:
     from concurrent.futures import ProcessPoolExecutor
     from multiprocessing import get_context
 
-    from monocloth_warp.data.default_subject import _holds
     from monocloth_warp.data.files import atomic_write_bytes
+    from monocloth_warp.synth.default_subject import _holds
 
     log = log_to_stderr(args.quiet)
     options = dict(garments=garments, frames=args.frames, size=args.size, novel_views=args.novel_views,

@@ -1,8 +1,9 @@
-"""Cloth: the learned cloth module (CloSim) and cloth physics — procedural garments, an XPBD cloth
-solver against a moving body, smoothness checks.
+"""Cloth physics: procedural garments, an XPBD cloth solver against a moving body, smoothness checks.
 
-* :mod:`.closim` — :class:`CloSim`: the GCN + GRU + MLP that predicts per-frame offsets of the
-  avatar's cloth Gaussians (the paper's cloth simulation module).
+The synthetic-video studio (:mod:`monocloth_warp.synth`) dresses its subjects with these, and the
+avatar's garment layer (:mod:`monocloth_warp.avatar.garment`) builds and drapes its garment with
+them, which is why they sit below both. The learned cloth module (CloSim) is part of the avatar:
+:mod:`monocloth_warp.avatar.closim`.
 
 * :mod:`.garments` — garment templates (skirt, dress, shorts, trousers, T-shirt) built around a
   canonical body described by :class:`BodyDescription`, with UVs, borrowed skinning weights and
@@ -10,12 +11,11 @@ solver against a moving body, smoothness checks.
 * :mod:`.solver` — :class:`ClothSolver` / :func:`simulate`: XPBD with substeps, stretch, bending,
   gravity, damping, body contact with friction, pinned attachments; CPU and CUDA, deterministic.
 * :mod:`.smoothness` — :func:`cloth_smoothness_report`, libigl cotangent Dirichlet/bending energies.
-* :mod:`.preview` — a Warp ray caster for PNG strips of simulated frames.
+* :mod:`.wearing` — a garment on an articulated body: its pose, the body it collides with, the simulation.
 
 The differentiable cloth energies used as training losses live in :mod:`monocloth_warp.kernels`.
 """
 
-from .closim import CloSim, CloSimConfig
 from .garments import (
     BodyDescription,
     BodyLandmarks,
@@ -33,8 +33,6 @@ from .solver import ClothSolver, ClothSolverConfig, simulate
 __all__ = [
     "BodyDescription",
     "BodyLandmarks",
-    "CloSim",
-    "CloSimConfig",
     "ClothSolver",
     "ClothSolverConfig",
     "Garment",

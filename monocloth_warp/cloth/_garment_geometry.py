@@ -171,7 +171,7 @@ def distance_to_segment(points: np.ndarray, a: np.ndarray, b: np.ndarray) -> np.
     return np.linalg.norm(points - (a + t[:, None] * ab), axis=1)
 
 
-class Body:
+class BodySections:
     """Numpy view of a :class:`BodyDescription` with region masks for cross sections."""
 
     def __init__(self, body: BodyDescription) -> None:

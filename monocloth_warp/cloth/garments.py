@@ -180,7 +180,7 @@ def make_hanging(
     going down, and widening by ``flare`` per metre below the hips. Rings at or above ``pin_above``
     are pinned (they follow the body by skinning); at least the top ring is.
     """
-    b = geo.Body(body)
+    b = geo.BodySections(body)
     lm = b.lm
     up = np.array([0.0, 1.0, 0.0])
     heights = np.linspace(top, hem, geo.count(top - hem, spacing))
@@ -211,7 +211,7 @@ def make_skirt(
         ease: clearance from the body at the waist and hips, metres.
         spacing: target edge length, metres.
     """
-    lm = geo.Body(body).lm
+    lm = geo.BodySections(body).lm
     ankle = 0.5 * (lm["ankle_left"][1] + lm["ankle_right"][1])
     top = lm.waist[1]
     hem = top - length * (top - ankle)
@@ -244,7 +244,7 @@ def make_dress(
         ease: clearance from the body along the bodice, metres.
         spacing: target edge length, metres (0.01 gives about 10k vertices on an adult body).
     """
-    lm = geo.Body(body).lm
+    lm = geo.BodySections(body).lm
     ankle = 0.5 * (lm["ankle_left"][1] + lm["ankle_right"][1])
     waist = lm.waist[1]
     shoulder = 0.5 * (lm["shoulder_left"][1] + lm["shoulder_right"][1])
@@ -275,7 +275,7 @@ def make_trousers(
         ease: clearance from the body, metres.
         spacing: target edge length, metres.
     """
-    b = geo.Body(body)
+    b = geo.BodySections(body)
     lm = b.lm
     up = np.array([0.0, 1.0, 0.0])
     top = lm.waist[1]
@@ -341,7 +341,7 @@ def make_tshirt(body: BodyDescription, *, ease: float = 0.02, sleeve: float = 0.
         sleeve: sleeve length as a fraction of the shoulder-to-elbow length.
         spacing: target edge length, metres.
     """
-    b = geo.Body(body)
+    b = geo.BodySections(body)
     lm = b.lm
     up = np.array([0.0, 1.0, 0.0])
     shoulder_y = 0.5 * (lm["shoulder_left"][1] + lm["shoulder_right"][1])

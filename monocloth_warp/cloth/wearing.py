@@ -1,7 +1,7 @@
 """A garment worn by a body model: the body described for the garment builders, the pose garments are
 built in, the garment's skinning, and its simulation by the XPBD solver along a motion.
 
-Shared by the synthetic-video studio (:mod:`monocloth_warp.data.dressing`, which dresses a body for a
+Shared by the synthetic-video studio (:mod:`monocloth_warp.synth.dressing`, which dresses a body for a
 video) and by the avatar (:mod:`monocloth_warp.avatar.garment`, whose fitted garment is simulated
 over the video's motion and over any new one):
 

@@ -5,7 +5,7 @@ a monocular estimator (Sapiens), whose weights this offline package cannot ship.
 has gives two cues instead (``monocloth prepare`` writes them as a subject's channels; a fit builds
 them for a subject without normals, ``data.geometry_priors``):
 
-* **the fitted body**, ray cast from each frame's camera (:class:`~monocloth_warp.data.raycast.RayCaster`):
+* **the fitted body**, ray cast from each frame's camera (:class:`~monocloth_warp.kernels.raycast.RayCaster`):
   its normals and depth are the surface wherever the person shows skin (or clothes that hug it);
 * **the silhouette, inflated** (:func:`inflate`): a height field over the person mask whose
   horizontal and vertical cross-sections are round — exact for a cylinder seen side-on, so a skirt,
@@ -110,7 +110,7 @@ def frame_priors(faces: torch.Tensor, verts: Iterable[torch.Tensor], Ks, viewmat
     one ``[V, 3]`` world position set per frame) ray cast on the CPU from that frame's camera
     (``Ks [N, 3, 3]``, ``viewmats [N, 4, 4]``) against its person mask and garment pixels (``masks``,
     ``cloth``: one ``[H, W]`` bool array per frame)."""
-    from .raycast import RayCaster, RenderMesh
+    from monocloth_warp.kernels.raycast import RayCaster, RenderMesh
 
     caster = RayCaster([RenderMesh(faces=torch.as_tensor(faces).cpu(), label=1)])
     for i, (v, mask, garment) in enumerate(zip(verts, masks, cloth, strict=True)):

@@ -10,6 +10,7 @@ import torch
 
 from monocloth_warp.avatar import AvatarConfig, GaussianAvatar, template_from_body
 from monocloth_warp.avatar.animate import drive_motion
+from monocloth_warp.avatar.closim import CloSimConfig
 from monocloth_warp.avatar.clothing import transfer_avatar, without_garment
 from monocloth_warp.avatar.garment import (
     PHYSICS,
@@ -24,7 +25,6 @@ from monocloth_warp.avatar.garment import (
 from monocloth_warp.avatar.io import avatar_file, load_avatar, save_avatar
 from monocloth_warp.avatar.rigging import LegGapEvidence
 from monocloth_warp.body import builtin_motion
-from monocloth_warp.cloth.closim import CloSimConfig
 from monocloth_warp.cloth.garments import make_hanging
 from monocloth_warp.cloth.wearing import build_pose, garment_body
 from monocloth_warp.kernels import body_signed_distance, rasterize_gaussians, skin_points

@@ -7,6 +7,7 @@ import pytest
 import torch
 
 from monocloth_warp.avatar import AvatarConfig, GaussianAvatar, template_from_body
+from monocloth_warp.avatar.closim import CloSimConfig
 from monocloth_warp.avatar.io import (
     DEFAULT_WINDOW_SECONDS,
     VERSION,
@@ -15,7 +16,6 @@ from monocloth_warp.avatar.io import (
     load_body_of,
     save_avatar,
 )
-from monocloth_warp.cloth.closim import CloSimConfig
 from monocloth_warp.errors import UserError
 
 SMALL = AvatarConfig(triplane_resolution=16, closim=CloSimConfig(hidden=8, mlp_hidden=8))

@@ -6,9 +6,9 @@ import pytest
 import torch
 
 from monocloth_warp.avatar import AvatarConfig, GaussianAvatar, render, template_from_body
+from monocloth_warp.avatar.closim import CloSim, CloSimConfig
 from monocloth_warp.avatar.io import VERSION, avatar_file, load_avatar
 from monocloth_warp.avatar.posing import rotate_quats, vertex_normals
-from monocloth_warp.cloth.closim import CloSim, CloSimConfig
 
 SMALL = AvatarConfig(triplane_resolution=16, closim=CloSimConfig(hidden=8, mlp_hidden=8))
 

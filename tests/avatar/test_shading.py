@@ -9,10 +9,10 @@ import pytest
 import torch
 
 from monocloth_warp.avatar import AvatarConfig, GaussianAvatar, template_from_body
+from monocloth_warp.avatar.closim import CloSimConfig
 from monocloth_warp.avatar.io import avatar_file, load_avatar, save_avatar
 from monocloth_warp.avatar.shading import Shading, ShadingConfig, estimate_light, occluder_faces
 from monocloth_warp.avatar.template import AvatarTemplate
-from monocloth_warp.cloth.closim import CloSimConfig
 
 LAMBERT = ShadingConfig(model="lambert")
 

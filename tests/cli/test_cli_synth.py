@@ -9,10 +9,10 @@ from test_cli import monocloth
 
 from monocloth_warp.cli import main, synth
 from monocloth_warp.data import load_subject
-from monocloth_warp.data.choreography import motion_names
-from monocloth_warp.data.default_subject import CAMERAS, GARMENT_LABELS, SUBJECT_PRESETS
-from monocloth_warp.data.dressing import FABRICS
-from monocloth_warp.data.textures import SKIN_TONES
+from monocloth_warp.synth.choreography import motion_names
+from monocloth_warp.synth.default_subject import CAMERAS, GARMENT_LABELS, SUBJECT_PRESETS
+from monocloth_warp.synth.dressing import FABRICS
+from monocloth_warp.synth.textures import SKIN_TONES
 
 TINY = ["--size", "48", "--frames", "6", "--spacing", "0.07", "--substeps", "2", "--texture-size", "128"]
 TINY += ["--supersample", "1", "--shadows", "0", "--novel-views", "2"]

@@ -8,19 +8,10 @@ import numpy as np
 import pytest
 import torch
 
-from monocloth_warp.data import (
-    Body,
-    CameraPath,
-    Shading,
-    SynthConfig,
-    SynthMesh,
-    contact_sheet,
-    held_out_frames,
-    load_subject,
-    synthesize_subject,
-    textures,
-)
-from monocloth_warp.data.shapes import tube
+from monocloth_warp.data import Body, CameraPath, contact_sheet, load_subject
+from monocloth_warp.kernels.raycast import Shading
+from monocloth_warp.synth import SynthConfig, SynthMesh, held_out_frames, synthesize_subject, textures
+from monocloth_warp.synth.shapes import tube
 
 N, RADIUS, TOP = 6, 0.15, 1.6
 
@@ -76,7 +67,7 @@ def test_round_trip_of_every_field(generated):
     for m in meshes:
         assert torch.equal(s.meshes[m.name].verts, m.verts) and torch.equal(s.meshes[m.name].faces, m.faces)
         assert s.meshes[m.name].label == m.label
-    assert s.metadata["scene"] == "tube" and s.metadata["generator"] == "monocloth_warp.data.synth"
+    assert s.metadata["scene"] == "tube" and s.metadata["generator"] == "monocloth_warp.synth.scene"
     v = s.frames
     assert set(v.labels.unique().tolist()) == {0, 1, 4}
     assert torch.equal(v.masks, v.labels > 0) and torch.equal(v.masks, v.depths > 0)

@@ -1,4 +1,4 @@
-"""Clothes painted onto the body (``data/outfit.py``): the regions on the template, the label texture,
+"""Clothes painted onto the body (``synth/outfit.py``): the regions on the template, the label texture,
 and the ``tight`` subject generated tiny — garment labels where the clothes are, skin elsewhere."""
 
 from __future__ import annotations
@@ -12,11 +12,12 @@ from scipy.spatial import cKDTree
 
 from monocloth_warp.avatar.rigging import resolve_cloth_skinning
 from monocloth_warp.body.parts import FACE, LEFT_HAND
-from monocloth_warp.data import DEFAULT_LABEL_MAP, load_subject, make_default_subject
-from monocloth_warp.data.anny_appearance import anny_appearance
-from monocloth_warp.data.default_subject import subject_preset
-from monocloth_warp.data.dressing import fabric_texture, skin_texture
-from monocloth_warp.data.outfit import OUTFIT_LABELS, paint_outfit
+from monocloth_warp.data import DEFAULT_LABEL_MAP, load_subject
+from monocloth_warp.synth import make_default_subject
+from monocloth_warp.synth.anny_appearance import anny_appearance
+from monocloth_warp.synth.default_subject import subject_preset
+from monocloth_warp.synth.dressing import fabric_texture, skin_texture
+from monocloth_warp.synth.outfit import OUTFIT_LABELS, paint_outfit
 from monocloth_warp.training.data import FitData, video_leg_gap
 
 SMALL = {"width": 48, "height": 48, "frames": 4, "texture_size": 256, "supersample": 1, "novel_views": 1}

@@ -32,10 +32,11 @@ import cv2
 import numpy as np
 
 from monocloth_warp.body import BodyModel
+from monocloth_warp.kernels.uvbake import uv_positions
 
 from . import textures
 from .anny_appearance import AnnyAppearance
-from .uvbake import dilate, uv_positions
+from .textures import dilate
 
 OUTFIT_LABELS = ("body", "upper_garment", "lower_garment", "shoes")  # what paint_outfit labels texels with
 _LIMBS = ("torso", "arm.L", "arm.R", "leg.L", "leg.R")

@@ -18,11 +18,11 @@ from typing import Any
 import numpy as np
 import torch
 
-from .cameras import CameraPath, camera_path, novel_view_cameras
-from .files import depth_scale_for
-from .monocloth_writer import SubjectWriter
-from .raycast import RayCaster, RenderMesh, RenderOutput, Shading
-from .subject import DEFAULT_CLOTH_CLASSES, DEFAULT_LABEL_MAP, Body
+from monocloth_warp.data.cameras import CameraPath, camera_path, novel_view_cameras
+from monocloth_warp.data.files import depth_scale_for
+from monocloth_warp.data.monocloth_writer import SubjectWriter
+from monocloth_warp.data.subject import DEFAULT_CLOTH_CLASSES, DEFAULT_LABEL_MAP, Body
+from monocloth_warp.kernels.raycast import RayCaster, RayCastOutput, RenderMesh, Shading
 
 
 @dataclass(frozen=True)
@@ -101,7 +101,7 @@ def _to_uint8(rgb: torch.Tensor) -> np.ndarray:
     return (np.clip(rgb.cpu().numpy(), 0.0, 1.0) * 255.0 + 0.5).astype(np.uint8)
 
 
-def _view(out: RenderOutput) -> dict[str, Any]:
+def _view(out: RayCastOutput) -> dict[str, Any]:
     return {
         "image": _to_uint8(out.rgb),
         "mask": out.mask.cpu().numpy(),
@@ -243,7 +243,7 @@ def synthesize_subject(
                 progress(i + 1, n)
         splits = {"train": [names[i] for i in range(n) if i not in test_set], "test": [names[i] for i in test]}
         doc: dict[str, Any] = {
-            "generator": "monocloth_warp.data.synth",
+            "generator": "monocloth_warp.synth.scene",
             "shading": {
                 "light_dir": list(config.shading.light_dir),
                 "ambient": config.shading.ambient,

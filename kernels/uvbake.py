@@ -9,12 +9,11 @@ UV convention: u to the right, v up; texel (row j, column i) has its centre at
 u = (i + 0.5) / W, v = 1 − (j + 0.5) / H.
 """
 
-import cv2
 import numpy as np
 import torch
 import warp as wp
 
-from monocloth_warp.kernels._bridge import launch, to_warp, warp_scope
+from ._bridge import launch, to_warp, warp_scope
 
 
 @wp.kernel(enable_backward=False)
@@ -88,21 +87,3 @@ def uv_positions(
             wd,
         )  # fmt: skip
     return pos.numpy(), cover.numpy().astype(bool)
-
-
-def dilate(texture: np.ndarray, covered: np.ndarray, pixels: int = 4) -> np.ndarray:
-    """Extend a texture ``pixels`` texels beyond its covered area (so bilinear lookups at UV seams
-    do not mix in the background); [H, W, C] float, covered [H, W] bool."""
-    out, have = texture.copy(), covered.copy()
-    kernel = np.ones((3, 3), np.float32)
-    for _ in range(pixels):
-        weight = cv2.filter2D(have.astype(np.float32), -1, kernel, borderType=cv2.BORDER_CONSTANT)
-        total = cv2.filter2D(
-            np.where(have[..., None], out, 0.0).astype(np.float32), -1, kernel, borderType=cv2.BORDER_CONSTANT
-        )
-        grow = (~have) & (weight > 0)
-        if total.ndim == 2:
-            total = total[..., None]
-        out[grow] = (total[grow] / weight[grow][:, None]).reshape(out[grow].shape)
-        have = have | grow
-    return out

@@ -24,10 +24,10 @@ import torch
 from monocloth_warp.body import BodyModel
 from monocloth_warp.cloth import Garment, make_garment
 from monocloth_warp.cloth.wearing import build_pose, garment_body, simulate, torso_weights
+from monocloth_warp.kernels.uvbake import uv_positions
 
 from . import textures
 from .anny_appearance import AnnyAppearance, fingertips, head_frame
-from .uvbake import uv_positions
 
 FABRICS = ("floral", "stripes", "checks")
 

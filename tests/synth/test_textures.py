@@ -5,9 +5,10 @@ from __future__ import annotations
 import numpy as np
 import torch
 
-from monocloth_warp.data import textures
-from monocloth_warp.data.shapes import tube
-from monocloth_warp.data.uvbake import dilate, uv_positions
+from monocloth_warp.kernels.uvbake import uv_positions
+from monocloth_warp.synth import textures
+from monocloth_warp.synth.shapes import tube
+from monocloth_warp.synth.textures import dilate
 
 
 def test_fabrics_and_skin_are_deterministic_and_in_range():

@@ -6,7 +6,8 @@ import numpy as np
 import pytest
 import torch
 
-from monocloth_warp.data import RayCaster, RenderMesh, Shading, intrinsics_from_fov, look_at
+from monocloth_warp.data import intrinsics_from_fov, look_at
+from monocloth_warp.kernels.raycast import RayCaster, RenderMesh, Shading
 
 S = 48
 QUAD_FACES = torch.tensor([[0, 1, 2], [0, 2, 3]])

@@ -3,7 +3,7 @@
 Every function is deterministic (seeded) and returns float32 sRGB images [H, W, 3] in [0, 1] (or
 paints into one in place). Fabrics tile seamlessly when their period divides the size. Face and hand
 detail is placed by 3D position: bake the body's UV layout with
-:func:`monocloth_warp.data.uvbake.uv_positions` and pass the texel positions with a head frame or
+:func:`monocloth_warp.kernels.uvbake.uv_positions` and pass the texel positions with a head frame or
 fingertip positions, so features land where they belong whatever the UV layout.
 """
 
@@ -15,7 +15,7 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 
-from .uvbake import dilate, uv_positions
+from monocloth_warp.kernels.uvbake import uv_positions
 
 Color = Sequence[float]
 
@@ -342,3 +342,21 @@ def body_texture(
     if fingertips is not None:
         paint_hands(tex, positions, covered, fingertips, finger_dirs, nail_normals)
     return dilate(tex, covered, 4)
+
+
+def dilate(texture: np.ndarray, covered: np.ndarray, pixels: int = 4) -> np.ndarray:
+    """Extend a texture ``pixels`` texels beyond its covered area (so bilinear lookups at UV seams
+    do not mix in the background); [H, W, C] float, covered [H, W] bool."""
+    out, have = texture.copy(), covered.copy()
+    kernel = np.ones((3, 3), np.float32)
+    for _ in range(pixels):
+        weight = cv2.filter2D(have.astype(np.float32), -1, kernel, borderType=cv2.BORDER_CONSTANT)
+        total = cv2.filter2D(
+            np.where(have[..., None], out, 0.0).astype(np.float32), -1, kernel, borderType=cv2.BORDER_CONSTANT
+        )
+        grow = (~have) & (weight > 0)
+        if total.ndim == 2:
+            total = total[..., None]
+        out[grow] = (total[grow] / weight[grow][:, None]).reshape(out[grow].shape)
+        have = have | grow
+    return out

@@ -49,16 +49,16 @@ import torch
 from monocloth_warp.body import BodyModel, anny_model, cache, load_body_model
 from monocloth_warp.body.rig import SEMANTIC_JOINTS
 from monocloth_warp.cloth import ClothSolverConfig
+from monocloth_warp.data.cameras import CameraPath, camera_path
+from monocloth_warp.data.subject import DEFAULT_LABEL_MAP, Body
+from monocloth_warp.kernels.raycast import Shading
 
 from . import textures
 from .anny_appearance import anny_appearance
-from .cameras import CameraPath, camera_path
 from .choreography import SEQUENCES, motion_names, named_motion
 from .dressing import FABRICS, dress, fabric_texture, simulate, skin_texture
 from .outfit import paint_outfit
-from .raycast import Shading
-from .subject import DEFAULT_LABEL_MAP, Body
-from .synth import SynthConfig, SynthMesh, synthesize_subject
+from .scene import SynthConfig, SynthMesh, synthesize_subject
 
 # Bump whenever a change here changes the subject written for the same config (cache key).
 GENERATOR_VERSION = 1
@@ -343,7 +343,7 @@ _POSE_KEYS = {
 
 def _metadata(config, body, garment: dict, motion, distance) -> dict:
     return {
-        "generator": "monocloth_warp.data.default_subject",
+        "generator": "monocloth_warp.synth.default_subject",
         "default_subject": {"key": config.key(), "version": GENERATOR_VERSION, "config": dataclasses.asdict(config)},
         "body_model": {
             "name": "anny",

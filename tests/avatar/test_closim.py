@@ -5,8 +5,7 @@ from __future__ import annotations
 import pytest
 import torch
 
-from monocloth_warp.body.kinematics import rotation_6d
-from monocloth_warp.cloth.closim import (
+from monocloth_warp.avatar.closim import (
     ROOT_FEATURES,
     CloSim,
     CloSimConfig,
@@ -15,6 +14,7 @@ from monocloth_warp.cloth.closim import (
     root_motion_features,
     split_offsets,
 )
+from monocloth_warp.body.kinematics import rotation_6d
 
 
 def ring_graph(n: int) -> torch.Tensor:

@@ -15,18 +15,19 @@ import pytest
 import torch
 
 from monocloth_warp.body import anny_model, cache, load_body_model
-from monocloth_warp.data import DefaultSubjectConfig, default_subject_path, load_subject, make_default_subject
-from monocloth_warp.data.anny_appearance import anny_appearance, fingertips, head_frame
-from monocloth_warp.data.choreography import SEQUENCES, Segment, compose, motion_names, named_motion
-from monocloth_warp.data.default_subject import (
+from monocloth_warp.data import load_subject
+from monocloth_warp.kernels import body_signed_distance
+from monocloth_warp.synth import DefaultSubjectConfig, default_subject_path, make_default_subject
+from monocloth_warp.synth.anny_appearance import anny_appearance, fingertips, head_frame
+from monocloth_warp.synth.choreography import SEQUENCES, Segment, compose, motion_names, named_motion
+from monocloth_warp.synth.default_subject import (
     GARMENT_LABELS,
     GENERATOR_VERSION,
     SUBJECT_PRESETS,
     _noisy,
     subject_preset,
 )
-from monocloth_warp.data.dressing import dress
-from monocloth_warp.kernels import body_signed_distance
+from monocloth_warp.synth.dressing import dress
 
 TINY = DefaultSubjectConfig(
     width=64,

@@ -21,7 +21,7 @@ import numpy as np
 import torch
 import warp as wp
 
-from monocloth_warp.kernels._bridge import launch, to_warp, warp_scope
+from ._bridge import launch, to_warp, warp_scope
 
 _GAMMA = 2.2
 _INV_GAMMA = wp.constant(1.0 / _GAMMA)
@@ -80,7 +80,7 @@ class RenderMesh:
 
 
 @dataclass(frozen=True)
-class RenderOutput:
+class RayCastOutput:
     """Per-pixel results of :meth:`RayCaster.render`, on the caster's device.
 
     rgb [H, W, 3] float32 sRGB in [0, 1]; mask [H, W] bool; labels [H, W] uint8; depth [H, W]
@@ -442,7 +442,7 @@ class RayCaster:
 
     def render(
         self, K: torch.Tensor, viewmat: torch.Tensor, width: int, height: int, shading: Shading = Shading()
-    ) -> RenderOutput:
+    ) -> RayCastOutput:
         """Render the meshes at their current positions (see :meth:`set_vertices`) from one camera.
 
         Args:
@@ -509,7 +509,7 @@ class RayCaster:
                 ],
                 device=wd,
             )
-        return RenderOutput(
+        return RayCastOutput(
             rgb=rgb,
             mask=mesh >= 0,
             labels=labels.to(torch.uint8),

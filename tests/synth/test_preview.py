@@ -1,4 +1,4 @@
-"""The preview ray caster: meshes land where the camera says, strips tile, PNGs are written atomically."""
+"""The preview: meshes land where the camera says, the nearer mesh wins, strips tile, PNGs are written atomically."""
 
 from __future__ import annotations
 
@@ -8,13 +8,14 @@ import pytest
 import trimesh
 
 from monocloth_warp.atomic import write_png
-from monocloth_warp.cloth.preview import intrinsics, look_at, render, render_strip
+from monocloth_warp.data.cameras import intrinsics_from_fov, look_at
+from monocloth_warp.synth.preview import render, render_strip
 
 
 def test_render_puts_a_sphere_at_the_image_centre():
     sphere = trimesh.creation.icosphere(subdivisions=2, radius=0.2)
     view = look_at((0.0, 0.0, 2.0), (0.0, 0.0, 0.0))
-    image = render([(sphere.vertices, sphere.faces, (1.0, 0.0, 0.0))], view, intrinsics(64, 48), 64, 48)
+    image = render([(sphere.vertices, sphere.faces, (1.0, 0.0, 0.0))], view, intrinsics_from_fov(35.0, 64, 48), 64, 48)
     assert image.shape == (48, 64, 3) and image.dtype == np.uint8
     rgb = image.astype(np.int32)
     red = rgb[..., 0] > rgb[..., 1] + 40
