@@ -14,9 +14,7 @@ from __future__ import annotations
 
 import argparse
 import importlib.util
-import os
 import sys
-import tempfile
 import time
 from pathlib import Path
 
@@ -24,7 +22,7 @@ import numpy as np
 import torch
 import warp as wp
 
-from monocloth_warp.atomic import write_png
+from monocloth_warp.atomic import write_npz, write_png
 from monocloth_warp.cloth import BodyDescription, ClothSolverConfig, make_garment, simulate
 from monocloth_warp.cloth.garments import GARMENTS
 from monocloth_warp.kernels import body_signed_distance, skin_points
@@ -95,18 +93,15 @@ def main(argv: list[str] | None = None) -> int:
     print(f"wrote {out} (frames {', '.join(str(t) for t in shown)})")
     if args.save_frames:
         npz = Path(out).with_suffix(".npz")
-        fd, tmp = tempfile.mkstemp(dir=npz.parent, suffix=".npz")
-        os.close(fd)
-        np.savez_compressed(
-            tmp,
-            garment=frames.numpy(),
-            garment_faces=garment.faces.numpy(),
-            body=bodies.numpy(),
-            body_faces=body.faces.numpy(),
-            uvs=garment.uvs.numpy(),
-            uv_faces=garment.uv_faces.numpy(),
-        )
-        os.replace(tmp, npz)
+        arrays = {
+            "garment": frames.numpy(),
+            "garment_faces": garment.faces.numpy(),
+            "body": bodies.numpy(),
+            "body_faces": body.faces.numpy(),
+            "uvs": garment.uvs.numpy(),
+            "uv_faces": garment.uv_faces.numpy(),
+        }
+        write_npz(npz, arrays, compress=True)
         print(f"wrote {npz}")
     return 0
 

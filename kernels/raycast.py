@@ -305,9 +305,15 @@ def _normalize(normals: wp.array(dtype=wp.vec3)):
         normals[v] = n / length
 
 
-def vertex_normals(verts: torch.Tensor, faces: torch.Tensor) -> torch.Tensor:
+def _shading_normals(verts: torch.Tensor, faces: torch.Tensor) -> torch.Tensor:
     """[V, 3] float32 area-weighted unit vertex normals (verts [V, 3] float32, faces [F, 3] int), on
-    the device of ``verts``; vertices in no triangle get zero."""
+    the device of ``verts``; vertices in no triangle get zero.
+
+    The shading normals of the caster, recomputed at every refit on its device. The package's
+    :func:`~monocloth_warp.avatar.posing.vertex_normals` (torch, batched, differentiable) sums the
+    face normals in another order and differs in the last bit, which would change every synthetic
+    subject rendered so far; hence this private twin.
+    """
     points = verts.to(torch.float32).contiguous()
     flat = faces.to(device=points.device, dtype=torch.int32).reshape(-1).contiguous()
     normals = torch.zeros_like(points)
@@ -431,7 +437,7 @@ class RayCaster:
             start += nv
         if not bool(torch.isfinite(self._points.sum())):  # one reduction: NaN and inf propagate
             raise ValueError("verts: NaN or infinite positions")
-        self._normals = vertex_normals(self._points, self._faces32)
+        self._normals = _shading_normals(self._points, self._faces32)
         with warp_scope(self.device):
             if self._mesh is None:
                 self._mesh = wp.Mesh(

@@ -34,11 +34,12 @@ import dataclasses
 import torch
 
 from monocloth_warp.errors import UserError
-from monocloth_warp.kernels import body_collision_energy, body_signed_distance, stretch_energy
+from monocloth_warp.kernels import body_collision_energy, body_signed_distance
 
 from .drive import drive_frame, window_half_width, window_indices, window_position
 from .garment import AvatarGarment, simulate_garment
 from .model import GaussianAvatar
+from .physics import GarmentPhysics
 from .posing import rotate_quats
 from .template import AvatarTemplate
 from .transfer import (
@@ -331,8 +332,8 @@ def refit_attachment(
         steps = config.steps if bool((before < config.margin).any()) and track is None else 0
         if steps:
             offset.requires_grad_(True)
-            p = rest[faces]
-            inv_sq = 1.0 / (p - p.roll(1, dims=1)).norm(dim=-1).mean().square() if faces.numel() else 1.0
+            physics = GarmentPhysics(faces, rest)
+            inv_sq = physics.inverse_square_edge if faces.numel() else 1.0
             optimizer = PointAdam(offset, config.lr)
             mask = cloth[:, None].to(offset.dtype)
             for step in range(steps):
@@ -344,7 +345,7 @@ def refit_attachment(
                     )
                     total = total + config.collision_weight * inv_sq * energy.sum()
                     if faces.numel() and config.stretch_weight > 0:
-                        total = total + config.stretch_weight * inv_sq * stretch_energy(points, faces, rest).sum()
+                        total = total + config.stretch_weight * inv_sq * physics.stretch(points)
                 (grad,) = torch.autograd.grad(total, offset)
                 offset.grad = grad * mask
                 optimizer.step(1.0 - step / steps)

@@ -38,8 +38,9 @@ import math
 
 import torch
 
-from monocloth_warp.kernels import _checks, body_signed_distance, cotangent_bending_energy, stretch_energy
+from monocloth_warp.kernels import _checks, body_signed_distance
 
+from .physics import GarmentPhysics, collision_penalty
 from .posing import vertex_normals
 
 OFFSET_SCALINGS = ("none", "normal", "all")
@@ -354,18 +355,13 @@ def _usable_faces(faces: torch.Tensor, rest: torch.Tensor) -> torch.Tensor:
 
 def _descend(rest, dist_rest, faces, body_verts, body_faces, config: TransferConfig) -> torch.Tensor:
     margin = config.margin
+    physics = GarmentPhysics(faces, rest)
     if faces.numel():
-        p = rest[faces]
-        length = (p - p.roll(1, dims=1)).norm(dim=-1).mean()
+        inv_sq = physics.inverse_square_edge
         # The cotangent energy needs every point it sees to lie in a face: give it those that do.
-        in_face = torch.zeros(rest.shape[0], dtype=torch.bool, device=rest.device)
-        in_face[faces.reshape(-1)] = True
-        bend_points = torch.nonzero(in_face).flatten()
-        bend_faces = (torch.cumsum(in_face.long(), 0) - 1)[faces]
-        bend_rest = rest[bend_points]
+        bend_points, bending = physics.in_faces()
     else:
-        length = torch.tensor(margin, dtype=rest.dtype, device=rest.device)
-    inv_sq = 1.0 / length.square()
+        inv_sq = 1.0 / torch.tensor(margin, dtype=rest.dtype, device=rest.device).square()
     x = rest.clone().requires_grad_(True)
     optimizer = PointAdam(x, config.lr)
     # Each point's last measured distance and where it was measured (the Lipschitz bound's anchor).
@@ -380,11 +376,10 @@ def _descend(rest, dist_rest, faces, body_verts, body_faces, config: TransferCon
             dist = body_signed_distance(x[near], body_verts, body_faces, check_values=False)
             anchor_dist[near] = dist.detach()
             anchor[near] = x.detach()[near]
-            terms.append(config.collision_weight * 0.5 * inv_sq * (margin - dist).clamp_min(0).square().sum())
+            terms.append(config.collision_weight * inv_sq * collision_penalty(dist, margin))
         if faces.numel():
-            terms.append(config.stretch_weight * inv_sq * stretch_energy(x, faces, rest).sum())
-            bend = cotangent_bending_energy(x[bend_points], bend_faces, bend_rest)
-            terms.append(config.bending_weight * bend.sum())
+            terms.append(config.stretch_weight * inv_sq * physics.stretch(x))
+            terms.append(config.bending_weight * bending.bending(x[bend_points]))
         if not terms:
             break
         sum(terms).backward()

@@ -20,14 +20,14 @@ import json
 from pathlib import Path
 
 import numpy as np
-import torch
 
+from .assemble import assemble_subject
 from .cameras import intrinsics_from_focal, intrinsics_from_fov
 from .errors import Problems
 from .files import find_file, read_image, read_mask
 from .monocloth_reader import read_npz
-from .priors import Priors, read_priors
-from .subject import Body, Subject, Views
+from .priors import Priors
+from .subject import Body, Subject
 from .validate import check_cameras, check_poses, split_indices
 
 IMAGE_EXTENSIONS = (".png", ".jpg", ".jpeg")
@@ -106,25 +106,16 @@ def read_frames(
             splits_doc = {}
     splits = split_indices(splits_doc, stems, problems, root / "splits.json")
 
-    extra, sources = read_priors(priors or Priors.find(root), stems, (w, h), problems)
-    problems.raise_if_any()
-    frames = Views(
-        names=tuple(stems),
-        frame_index=torch.arange(n),
-        images=torch.from_numpy(images),
-        masks=torch.from_numpy(masks),
-        Ks=torch.from_numpy(Ks),
-        viewmats=torch.from_numpy(viewmats),
-        **extra,
-    )
-    return Subject(
+    return assemble_subject(
         name=root.name,
         source="frames",
         root=root,
         fps=fps,
-        frames=frames,
-        poses={k: torch.from_numpy(np.asarray(v, np.float64)) for k, v in poses.items()},
+        stems=stems,
+        views={"images": images, "masks": masks, "Ks": Ks, "viewmats": viewmats},
+        poses={k: np.asarray(v, np.float64) for k, v in poses.items()},
         body=Body(model),
-        splits={k: torch.from_numpy(v) for k, v in splits.items()},
-        channel_sources=sources,
+        splits=splits,
+        priors=priors or Priors.find(root),
+        problems=problems,
     )

@@ -25,11 +25,12 @@ from pathlib import Path
 import numpy as np
 import torch
 
+from .assemble import assemble_subject
 from .colmap import read_cameras_txt, read_images_txt
 from .errors import Problems
 from .files import find_file, read_image, read_mask
-from .priors import Priors, read_priors
-from .subject import Body, Subject, Views
+from .priors import Priors
+from .subject import Body, Subject
 from .validate import check_cameras, check_poses
 
 
@@ -157,26 +158,18 @@ def read_neuman(root: str | Path, *, fps: float = 30.0, priors: Priors | None = 
     elif set(splits.get("train", [])) & set(splits.get("test", [])):
         problems.add(root / "test_split.txt", "", "shares images with train_split.txt")
 
-    extra, sources = read_priors(priors or Priors.find(root), stems, size, problems)
-    problems.raise_if_any()
-    frames = Views(
-        names=tuple(stems),
-        frame_index=torch.arange(n),
-        images=torch.from_numpy(images),
-        masks=torch.from_numpy(masks),
-        Ks=torch.from_numpy(Ks),
-        viewmats=torch.from_numpy(viewmats),
-        **extra,
-    )
-    return Subject(
+    return assemble_subject(
         name=root.name,
         source="neuman",
         root=root,
         fps=fps,
-        frames=frames,
-        poses={k: torch.from_numpy(v) for k, v in poses.items()},
-        body=Body("smpl", {"betas": torch.from_numpy(poses["betas"].mean(0))}),
-        splits={k: torch.from_numpy(v) for k, v in splits.items()},
-        channel_sources=sources,
+        stems=stems,
+        views={"images": images, "masks": masks, "Ks": Ks, "viewmats": viewmats},
+        poses=poses,
+        # Without poses a problem was recorded, and assemble_subject raises it.
+        body=Body("smpl", {"betas": torch.from_numpy(poses["betas"].mean(0))} if poses else {}),
+        splits=splits,
+        priors=priors or Priors.find(root),
+        problems=problems,
         metadata={"smpl_file": smpl_path.name},
     )

@@ -35,12 +35,13 @@ from pathlib import Path
 import numpy as np
 import torch
 
+from .assemble import assemble_subject
 from .errors import Problems
 from .files import read_image, read_mask
 from .monocloth_reader import read_npz
 from .peoplesnapshot_original import is_release, read_release
-from .priors import Priors, read_priors
-from .subject import Body, Subject, Views
+from .priors import Priors
+from .subject import Body, Subject
 from .validate import check_cameras, check_poses
 
 # Anim-NeRF / InstantAvatar frame ranges: (train start, stop, step), (test start, stop, step).
@@ -156,25 +157,19 @@ def read_peoplesnapshot(
     split_index, left_out = _positions(frames, numbers, stride, problems, root)
     if left_out:
         metadata["split_frames_left_out"] = left_out
-    size = (views["images"].shape[2], views["images"].shape[1])
-    extra, sources = read_priors(priors or Priors.find(root), names, size, problems)
-    problems.raise_if_any()
     gender = next((g for g in ("female", "male") if root.name.startswith(f"{g}-")), "neutral")
-    return Subject(
+    return assemble_subject(
         name=root.name,
         source="peoplesnapshot",
         root=root,
         fps=fps,
-        frames=Views(
-            names=tuple(names),
-            frame_index=torch.arange(n),
-            **{k: torch.from_numpy(v) for k, v in views.items()},
-            **extra,
-        ),
-        poses={k: torch.from_numpy(np.ascontiguousarray(v)) for k, v in poses.items()},
+        stems=names,
+        views=views,
+        poses=poses,
         body=Body("smpl", {"betas": torch.from_numpy(betas)}, gender=gender),
-        splits={k: torch.from_numpy(v) for k, v in split_index.items()},
-        channel_sources=sources,
+        splits=split_index,
+        priors=priors or Priors.find(root),
+        problems=problems,
         metadata=metadata,
     )
 

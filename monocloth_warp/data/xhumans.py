@@ -27,11 +27,12 @@ import cv2
 import numpy as np
 import torch
 
+from .assemble import assemble_subject
 from .errors import Problems
 from .files import read_image
 from .monocloth_reader import read_npz
-from .priors import Priors, read_priors
-from .subject import Body, Subject, Views
+from .priors import Priors
+from .subject import Body, Subject
 from .validate import check_cameras, check_poses
 
 SMPLX_KEYS = {
@@ -132,30 +133,23 @@ def read_xhumans(root: str | Path, *, fps: float = 30.0, priors: Priors | None =
     gender_file = subject_dir / "gender.txt"
     gender = gender_file.read_text().strip() if gender_file.is_file() else "neutral"
     stems = [images_by_frame[k].stem for k in numbers]
-    extra, sources = read_priors(priors or Priors.find(root), stems, (w, h), problems)
-    problems.raise_if_any()
     split = root.parent.name if root.parent.name in ("train", "test") else "train"
-    frames = Views(
-        names=tuple(stems),
-        frame_index=torch.arange(n),
-        images=torch.from_numpy(images),
-        masks=torch.from_numpy(masks),
-        Ks=torch.from_numpy(Ks),
-        viewmats=torch.from_numpy(extrinsic),
-        depths=extra.pop("depths", torch.from_numpy(depths)),
-        **extra,
-    )
-    sources.setdefault("depths", "ground truth (rendered from the X-Humans scan)")
-    return Subject(
+    return assemble_subject(
         name=f"{subject_dir.name}-{root.name}",
         source="xhumans",
         root=root,
         fps=fps,
-        frames=frames,
-        poses={k: torch.from_numpy(v) for k, v in poses.items()},
+        stems=stems,
+        views={"images": images, "masks": masks, "Ks": Ks, "viewmats": extrinsic},
+        poses=poses,
+        # Without finite betas a problem was recorded, and assemble_subject raises it.
         body=Body(
-            "smplx", {"betas": torch.from_numpy(betas)}, gender=gender if gender in ("male", "female") else "neutral"
+            "smplx",
+            {} if betas is None else {"betas": torch.from_numpy(betas)},
+            gender=gender if gender in ("male", "female") else "neutral",
         ),
-        splits={split: torch.arange(n)},
-        channel_sources=sources,
+        splits={split: np.arange(n)},
+        priors=priors or Priors.find(root),
+        problems=problems,
+        ground_truth={"depths": (depths, "ground truth (rendered from the X-Humans scan)")},
     )
