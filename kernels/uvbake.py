@@ -2,7 +2,7 @@
 
 :func:`uv_positions` rasterises a mesh's UV layout (a Warp kernel, one thread per triangle) and
 returns, for every texel, the 3D point of the mesh that maps to it. Procedural functions of 3D
-position (eyes on the head, nails on the fingertips; see ``textures``) then paint at texture
+position (eyes on the head, nails on the fingertips; see :mod:`monocloth_warp.synth.textures`) then paint at texture
 resolution, independent of how finely the mesh is tessellated.
 
 UV convention: u to the right, v up; texel (row j, column i) has its centre at

@@ -37,6 +37,7 @@ from monocloth_warp.avatar.garment import (
     simulate_garment,
 )
 from monocloth_warp.avatar.io import avatar_file, save_avatar
+from monocloth_warp.avatar.physics import GarmentPhysics, collision_penalty
 from monocloth_warp.avatar.rigging import hip_skinning, leg_bones, resolve_cloth_skinning
 from monocloth_warp.avatar.shading import LIGHT_FRAMES, estimate_light
 from monocloth_warp.body.refine import PoseCorrections
@@ -44,13 +45,7 @@ from monocloth_warp.data import Subject
 from monocloth_warp.data.files import atomic_write_bytes
 from monocloth_warp.data.flow import video_flow
 from monocloth_warp.errors import UserError
-from monocloth_warp.kernels import (
-    body_signed_distance,
-    cotangent_bending_energy,
-    inertia_energy,
-    skin_points,
-    stretch_energy,
-)
+from monocloth_warp.kernels import body_signed_distance, skin_points
 from monocloth_warp.metrics import load_lpips, psnr
 
 from . import losses
@@ -484,15 +479,15 @@ class Trainer:
         """
         cfg, av = self.config.loss, self.avatar
         rest = self.cloth_rest()
-        faces = av.cloth_faces
+        physics = GarmentPhysics(av.cloth_faces, rest)
         terms = {}
-        if faces.shape[0] == 0:
+        if physics.faces.shape[0] == 0:
             return terms
         dx = offsets[..., :3]
         if cfg.stretch > 0:
-            terms["stretch"] = cfg.stretch * stretch_energy(posed_cloth, faces, rest).sum()
+            terms["stretch"] = cfg.stretch * physics.stretch(posed_cloth)
         if cfg.bending > 0:
-            terms["bending"] = cfg.bending * cotangent_bending_energy(rest + dx[1], faces, rest).sum()
+            terms["bending"] = cfg.bending * physics.bending(rest + dx[1])
         if cfg.collision > 0:
             # body_collision_energy's k/2 · max(0, margin − d)² (k = 1), with each Gaussian's margin
             # lowered to the clearance it already had where the reference says so.
@@ -504,7 +499,7 @@ class Trainer:
             elif cfg.collision_reference == "canonical":
                 allowed = self.cloth_clearance().clamp(max=cfg.collision_margin)
             distance = body_signed_distance(posed_cloth, body_verts, self.body_faces, check_values=False)
-            terms["collision"] = cfg.collision * (0.5 * (allowed - distance).clamp_min(0.0).square()).sum()
+            terms["collision"] = cfg.collision * collision_penalty(distance, allowed)
         if cfg.inertia > 0:
             if self.track is not None:
                 positions = self.track[window]
@@ -516,7 +511,7 @@ class Trainer:
                     rest[None] + dx, bt, av.cloth_skin_weights, av.cloth_skin_indices, check_values=False
                 )
             dt = self.window / self.data.fps
-            terms["inertia"] = cfg.inertia * inertia_energy(moving, faces, rest, dt=dt).sum()
+            terms["inertia"] = cfg.inertia * physics.inertia(moving, dt)
         return terms
 
     def normal_decay(self) -> float:

@@ -1,6 +1,6 @@
 """Generation time of the default subject, stage by stage, on each device asked for, side by side.
 
-Generates the subject of a :class:`~monocloth_warp.data.DefaultSubjectConfig` (default: the full
+Generates the subject of a :class:`~monocloth_warp.synth.DefaultSubjectConfig` (default: the full
 embedded default subject) into a temporary folder once per device — the cache is not used — and
 times its stages from the generator's own log (body and motion, garment, cloth simulation,
 textures, rendering and writing), then the cache hit. Prints a table and writes JSON.

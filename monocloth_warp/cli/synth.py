@@ -3,7 +3,7 @@
 Without options this builds the embedded default subject (cached under $MONOCLOTH_CACHE_DIR,
 default ~/.cache/monocloth_warp; instant the second time) and prints its folder. --preset starts
 from a named subject of the suite instead (default, tight, skirt, noisy-poses; see
-docs/subject_format.md). Options change the configuration (monocloth_warp.data.DefaultSubjectConfig);
+docs/subject_format.md). Options change the configuration (monocloth_warp.synth.DefaultSubjectConfig);
 --config reads fields from JSON (field names as keys) over the preset's, and options given on the
 command line override both.
 
@@ -153,7 +153,7 @@ def _file_config(path: Path, fields: set[str]) -> dict[str, Any]:
 
 
 def resolve(args: argparse.Namespace):
-    """The :class:`~monocloth_warp.data.DefaultSubjectConfig` the options describe."""
+    """The :class:`~monocloth_warp.synth.DefaultSubjectConfig` the options describe."""
     from monocloth_warp.synth.default_subject import DefaultSubjectConfig, subject_preset
 
     fields = {f.name for f in dataclasses.fields(DefaultSubjectConfig)}

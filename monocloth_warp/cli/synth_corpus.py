@@ -52,7 +52,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 
 def subject_config(index: int, seed: int, *, garments, frames: int, size: int, novel_views: int, quick: bool):
-    """The :class:`~monocloth_warp.data.DefaultSubjectConfig` of corpus subject ``index``: every varied
+    """The :class:`~monocloth_warp.synth.DefaultSubjectConfig` of corpus subject ``index``: every varied
     field drawn, in a fixed order, from ``numpy.random.default_rng([seed, index])``."""
     import numpy as np
 

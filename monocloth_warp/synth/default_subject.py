@@ -12,7 +12,7 @@
    and shoes, labelled per texel);
 4. procedural textures (:mod:`.textures`): skin with a face, hair and nails painted by 3D
    position, and a printed fabric;
-5. rendered by the independent ray caster and written by :func:`~.synth.synthesize_subject`: RGB,
+5. rendered by the independent ray caster and written by :func:`~.scene.synthesize_subject`: RGB,
    mask, cloth labels, depth, normals, GT meshes (``body``, ``garment``), cameras, poses, a
    train/test split by frame (the last frames are held-out poses) and novel views of test frames.
 
@@ -115,7 +115,7 @@ class DefaultSubjectConfig:
             few shadow samples, and noise in the images is something no fit can reproduce);
             texture_size: body texture height, texels.
         ambient, light: linear intensities of the unshadowed ambient term and of the directional
-            light (:class:`~.raycast.Shading`); a larger ambient share is a softer light.
+            light (:class:`~monocloth_warp.kernels.raycast.Shading`); a larger ambient share is a softer light.
         test_fraction: share of frames held out at the end; novel_views: cameras per test frame.
     """
 

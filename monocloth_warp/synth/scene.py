@@ -2,8 +2,8 @@
 
 :func:`synthesize_subject` takes per-frame meshes (e.g. a posed body and a simulated garment, each
 with faces, UVs, texture and label) and a camera path, ray-casts every frame with the independent
-renderer (``raycast``), and writes a subject in the monocloth format with full ground truth: RGB,
-person mask, cloth labels, depth, normals, GT meshes, cameras, the poses passed through, a
+renderer (:mod:`monocloth_warp.kernels.raycast`), and writes a subject in the monocloth format with
+full ground truth: RGB, person mask, cloth labels, depth, normals, GT meshes, cameras, the poses passed through, a
 train/test split by frame (held-out poses) and novel-view cameras around every test frame. It is
 deterministic: the same inputs write the same files.
 """
@@ -34,9 +34,10 @@ class SynthMesh:
         label: the label-map class it is (``"body"``, ``"full_garment"``, …).
         verts: [N, V, 3] float world positions per frame (metres, y up).
         faces: [F, 3] int triangles.
-        texture, uvs, uv_faces, vertex_colors: appearance, as in :class:`~.raycast.RenderMesh`.
+        texture, uvs, uv_faces, vertex_colors: appearance, as in :class:`~monocloth_warp.kernels.raycast.RenderMesh`.
         label_texture: [Hl, Wl] label-map values per texel of the UV layout, written instead of
-            ``label`` where the mesh is seen (clothes painted onto a body); see :class:`~.raycast.RenderMesh`.
+            ``label`` where the mesh is seen (clothes painted onto a body); see
+            :class:`~monocloth_warp.kernels.raycast.RenderMesh`.
         save: write the per-frame GT mesh.
         render: ray-cast it (False: a ground-truth mesh only, e.g. the body's faces under clothes
             painted onto it).
