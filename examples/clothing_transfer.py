@@ -5,8 +5,9 @@
    striped skirt, each turning and swinging its arms in front of an orbiting camera (cached after
    the first run).
 2. Fits an avatar to each, briefly (the ``default`` preset cut to ``--steps`` steps).
-3. Moves anna's dress onto ben's body (:func:`monocloth_warp.avatar.clothing.transfer_avatar`),
-   refits the garment–body attachment over a few poses (:func:`~monocloth_warp.avatar.clothing.refit_attachment`)
+3. Moves anna's dress onto ben's body (:func:`monocloth_warp.avatar.clothing_transfer.transfer_avatar`),
+   refits the garment–body attachment over a few poses
+   (:func:`~monocloth_warp.avatar.clothing_transfer.refit_attachment`)
    and saves the new avatar.
 4. Writes ``transfer.png`` (anna | ben | ben in anna's dress, from the front and from behind at
    135°) and ``transfer.mp4`` (the three doing jumping jacks, a motion none was fitted to).
@@ -39,7 +40,7 @@ from monocloth_warp.avatar.animate import (
     subject_targets,
     truncate,
 )
-from monocloth_warp.avatar.clothing import RefitConfig, refit_attachment, transfer_avatar
+from monocloth_warp.avatar.clothing_transfer import RefitConfig, refit_attachment, transfer_avatar
 from monocloth_warp.avatar.drive import window_half_width
 from monocloth_warp.avatar.io import avatar_file, load_avatar, load_body_of, save_avatar
 from monocloth_warp.avatar.views import CameraSpec, spec_cameras

@@ -19,9 +19,9 @@ import typing
 from dataclasses import dataclass, field
 
 from monocloth_warp.avatar.closim import CloSimConfig
+from monocloth_warp.avatar.cloth_skinning import CLOTH_SKINNING
 from monocloth_warp.avatar.garment import GarmentConfig
 from monocloth_warp.avatar.model import AvatarConfig
-from monocloth_warp.avatar.rigging import CLOTH_SKINNING
 from monocloth_warp.avatar.shading import ShadingConfig
 
 
@@ -108,7 +108,7 @@ class ModelConfig:
     avatar: AvatarConfig = field(default_factory=AvatarConfig)
     # How the cloth Gaussians are skinned once the cloth set is fixed: "body" (the body's weights),
     # "hips" (leg bones handed to the pelvis: skirts, dresses) or "auto" (hips when the video's cloth
-    # labels span the gap between the thighs, as a skirt or dress does); see monocloth_warp.avatar.rigging.
+    # labels span the gap between the thighs, as a skirt or dress does); see monocloth_warp.avatar.cloth_skinning.
     cloth_skinning: str = "auto"
     # Where the cloth Gaussians live once the cloth set is fixed: on a garment mesh of their own,
     # simulated along the motion (loose garments), or on the body template (see avatar.garment).

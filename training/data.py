@@ -12,7 +12,7 @@ from dataclasses import dataclass
 import roma
 import torch
 
-from monocloth_warp.avatar.rigging import LegGapEvidence, leg_gap_evidence
+from monocloth_warp.avatar.cloth_skinning import LegGapEvidence, leg_gap_evidence
 from monocloth_warp.body.motion import smooth_poses
 from monocloth_warp.data import Subject
 from monocloth_warp.errors import UserError
@@ -222,7 +222,7 @@ def build_geometry_priors(data: FitData, body) -> int:
 
 
 def video_leg_gap(data: FitData, body) -> LegGapEvidence:
-    """:func:`~monocloth_warp.avatar.rigging.leg_gap_evidence` over a fit's training frames: the stored
+    """:func:`~monocloth_warp.avatar.cloth_skinning.leg_gap_evidence` over a fit's training frames: the stored
     poses, the cameras and the cloth labels (what a real video gives; nothing of a synthetic
     subject's record of its garment)."""
     frames = data.train

@@ -28,6 +28,7 @@ from tqdm.auto import tqdm
 
 from monocloth_warp.avatar import GaussianAvatar, render, template_from_body
 from monocloth_warp.avatar.closim import interpolate_offsets
+from monocloth_warp.avatar.cloth_skinning import hip_skinning, leg_bones, resolve_cloth_skinning
 from monocloth_warp.avatar.drive import drive_frame, window_half_width, window_indices, window_position
 from monocloth_warp.avatar.garment import (
     SearchMotion,
@@ -38,7 +39,6 @@ from monocloth_warp.avatar.garment import (
 )
 from monocloth_warp.avatar.io import avatar_file, save_avatar
 from monocloth_warp.avatar.physics import GarmentPhysics, collision_penalty
-from monocloth_warp.avatar.rigging import hip_skinning, leg_bones, resolve_cloth_skinning
 from monocloth_warp.avatar.shading import LIGHT_FRAMES, estimate_light
 from monocloth_warp.body.refine import PoseCorrections
 from monocloth_warp.data import Subject

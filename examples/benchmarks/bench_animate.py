@@ -8,8 +8,8 @@ avatars are freshly initialised). Per template, side by side in one run:
   frame's window with the state carried, body offsets, LBS), and the same with ``carry_state=False``
   (the ratio should be ~1: carrying the state costs nothing);
 * render: ms per frame of splatting the driven frame at ``--size``; the share of a frame spent in drive;
-* transfer: seconds of :func:`~monocloth_warp.avatar.clothing.transfer_avatar` onto a heavier body
-  and per step of :func:`~monocloth_warp.avatar.clothing.refit_attachment` (4 poses).
+* transfer: seconds of :func:`~monocloth_warp.avatar.clothing_transfer.transfer_avatar` onto a heavier body
+  and per step of :func:`~monocloth_warp.avatar.clothing_transfer.refit_attachment` (4 poses).
 
     python examples/benchmarks/bench_animate.py [--device cpu|cuda] [--frames 20] [--size 512] [--json PATH]
 
@@ -30,7 +30,7 @@ import warp as wp
 
 from monocloth_warp.avatar import AvatarConfig, GaussianAvatar, template_from_body
 from monocloth_warp.avatar.animate import drive_motion, framing_points, render_views, subject_targets, truncate
-from monocloth_warp.avatar.clothing import RefitConfig, refit_attachment, transfer_avatar
+from monocloth_warp.avatar.clothing_transfer import RefitConfig, refit_attachment, transfer_avatar
 from monocloth_warp.avatar.views import CameraSpec, spec_cameras
 from monocloth_warp.body import builtin_motion, load_body_model
 from monocloth_warp.data.files import atomic_write_bytes

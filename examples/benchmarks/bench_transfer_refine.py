@@ -1,6 +1,6 @@
 """Benchmark clothing transfer and pose refinement on the upsampled Anny template (the avatar's).
 
-Clothing transfer (``monocloth_warp.avatar.transfer``): a fitted-looking top (torso, shoulders and
+Clothing transfer (``monocloth_warp.avatar.cloth_binding``): a fitted-looking top (torso, shoulders and
 upper arms of the default body, 6 mm off the skin with smooth bumps of ±8 mm, so a few patches sit
 inside it) moves onto other phenotypes. Per target body: the share of cloth points inside the body
 if A's positions were copied as they are, before (after binding) and after the resolution; the
@@ -29,7 +29,13 @@ import roma
 import torch
 import warp as wp
 
-from monocloth_warp.avatar.transfer import TransferConfig, bind_cloth, cloth_faces, resolve_penetrations, vertex_normals
+from monocloth_warp.avatar.cloth_binding import (
+    TransferConfig,
+    bind_cloth,
+    cloth_faces,
+    resolve_penetrations,
+    vertex_normals,
+)
 from monocloth_warp.body import PoseCorrections, PoseFitConfig, fit_poses, load_body_model
 from monocloth_warp.body.rig import SEMANTIC_JOINTS
 from monocloth_warp.data.files import atomic_write_bytes

@@ -37,8 +37,8 @@ from monocloth_warp.cloth.garments import make_hanging
 from monocloth_warp.cloth.wearing import build_pose, garment_body, simulate, torso_weights
 from monocloth_warp.kernels import rasterize_gaussians, skin_points
 
-from .rigging import LegGapEvidence, hip_skinning, leg_bones
-from .transfer import vertex_frames
+from .cloth_binding import vertex_frames
+from .cloth_skinning import LegGapEvidence, hip_skinning, leg_bones
 
 CLOTH_LAYERS = ("auto", "garment", "template")
 # What the avatar stores to simulate its garment, in this order: ClothSolverConfig fields (the
@@ -54,7 +54,7 @@ class GarmentConfig:
         layer: ``"garment"`` (cloth Gaussians on a simulated garment mesh), ``"template"`` (on the
             body template, skinned; the default, which measures better held-out PSNR on the default
             subject, see the README) or ``"auto"``: ``garment`` when the video shows a skirt or dress
-            (cloth between the thighs, :func:`~monocloth_warp.avatar.rigging.leg_gap_evidence`).
+            (cloth between the thighs, :func:`~monocloth_warp.avatar.cloth_skinning.leg_gap_evidence`).
         spacing: target edge length of the garment mesh, metres (one cloth Gaussian per vertex).
         ease: clearance of the bodice or waistband from the body, metres.
         hem_shifts: candidate hems, metres below (negative: above) the lowest cloth Gaussian.
@@ -105,7 +105,7 @@ class GarmentConfig:
 
 def resolve_cloth_layer(choice: str, evidence: LegGapEvidence | None = None) -> str:
     """``"garment"`` or ``"template"`` for a :attr:`GarmentConfig.layer` choice; ``"auto"`` needs the
-    video's :class:`~monocloth_warp.avatar.rigging.LegGapEvidence` (a skirt or dress gets a garment)."""
+    video's :class:`~monocloth_warp.avatar.cloth_skinning.LegGapEvidence` (a skirt or dress gets a garment)."""
     if choice not in CLOTH_LAYERS:
         raise ValueError(f"model.garment.layer: expected one of {CLOTH_LAYERS}, got {choice!r}")
     if choice != "auto":
@@ -378,7 +378,7 @@ def simulate_mesh(
 
 def surface_rotations(rest: torch.Tensor, posed: torch.Tensor, faces: torch.Tensor, neighbours: torch.Tensor):
     """``[..., V, 3, 3]`` rotations taking each vertex's local surface frame
-    (:func:`~monocloth_warp.avatar.transfer.vertex_frames`) at ``rest [V, 3]`` to ``posed [..., V, 3]``."""
+    (:func:`~monocloth_warp.avatar.cloth_binding.vertex_frames`) at ``rest [V, 3]`` to ``posed [..., V, 3]``."""
     return vertex_frames(posed, faces, neighbours) @ vertex_frames(rest, faces, neighbours).transpose(-1, -2)
 
 

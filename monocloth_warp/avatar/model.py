@@ -18,12 +18,12 @@ from torch import nn
 from monocloth_warp.avatar.closim import CloSim, CloSimConfig, from_rest, pose_features, split_offsets
 from monocloth_warp.kernels import edges_from_faces
 
+from .cloth_binding import reference_neighbours
 from .garment import garment_means, surface_rotations
 from .posing import pose_gaussians, rotate_quats, vertex_normals
 from .render import PosedGaussians
 from .shading import Shading, ShadingConfig
 from .template import PARTS, AvatarTemplate
-from .transfer import reference_neighbours
 from .triplane import LatentDecoder, Triplane
 
 
@@ -238,7 +238,7 @@ class GaussianAvatar(nn.Module):
         self._resize_to(state_dict, prefix)
         super()._load_from_state_dict(state_dict, prefix, *args, **kwargs)
         # The garment's skinning is derived from the template's, which the state may change (a garment
-        # hung from the hips, see monocloth_warp.avatar.rigging).
+        # hung from the hips, see monocloth_warp.avatar.cloth_skinning).
         self._derive_cloth()
         self._derive_garment()
 

@@ -2,8 +2,8 @@
 
 One :class:`GarmentPhysics` per cloth mesh (faces and rest shape) serves the three places that move
 cloth points under physics: the fit's physics-informed loss terms (``training/trainer.py``), the
-clothing transfer's penetration descent (:func:`~.transfer.resolve_penetrations`) and the posed
-refit of a transferred garment (:func:`~.clothing.refit_attachment`). Each term is the summed energy
+clothing transfer's penetration descent (:func:`~.cloth_binding.resolve_penetrations`) and the posed
+refit of a transferred garment (:func:`~.clothing_transfer.refit_attachment`). Each term is the summed energy
 of the cloth kernels (:mod:`monocloth_warp.kernels`); the callers weight them (and make them
 dimensionless with :attr:`GarmentPhysics.inverse_square_edge` where they mix them with distances).
 

@@ -11,7 +11,7 @@ Conventions (every loader and backend):
 * Pose: ``[B, J, 3, 3]`` per-joint rotations relative to the backend's rest pose, in the parent's
   rest-aligned frame (SMPL's convention), ``pose[:, 0]`` the root orientation; plus ``transl [B, 3]``
   (:mod:`~monocloth_warp.body.kinematics`).
-* Templates are in the canonical pose (a "star" by default, :mod:`~monocloth_warp.body.template`);
+* Templates are in the canonical pose (a "star" by default, :mod:`~monocloth_warp.body.canonical`);
   ``bone_transforms`` map canonical → posed.
 * Part labels: :data:`~monocloth_warp.body.parts.PART_NAMES` (body, face, left hand, right hand).
 * Motions: :mod:`~monocloth_warp.body.motion` (files, slerp resampling) and
@@ -23,6 +23,7 @@ Conventions (every loader and backend):
 
 from .base import BodyModel, BodyOutput, ShapeSpace, Template
 from .builtin_motions import builtin_motion, list_motions
+from .canonical import CanonicalPose
 from .kinematics import rotation_6d, slerp
 from .loader import TemplateOptions, load_body_model
 from .motion import Motion, load_motion
@@ -30,7 +31,6 @@ from .parts import BODY, FACE, LEFT_HAND, PART_NAMES, RIGHT_HAND
 from .refine import FittedPoses, PoseCorrections, PoseFitConfig, fit_poses
 from .retarget import SmplRetarget
 from .rig import BODY_JOINTS, BodyData
-from .template import CanonicalPose
 
 __all__ = [
     "BODY",

@@ -27,9 +27,9 @@ import torch
 from monocloth_warp.kernels import _checks, skin_points
 
 from . import parts
+from .canonical import operator_from_assets
 from .kinematics import Skeleton, relative_bone_transforms, rotation_6d
 from .rig import BODY_JOINTS, SEMANTIC_PARENTS, BodyData, ShapeBasis
-from .template import operator_from_assets
 
 # Largest |RᵀR - I| entry accepted for a rotation matrix: loose enough for float32 round-off,
 # tight enough to catch axis-angle vectors, Euler angles or scaled matrices passed by mistake.

@@ -25,9 +25,9 @@ from typing import TYPE_CHECKING
 
 import torch
 
+from .canonical import arm_elevation
 from .kinematics import axis_rotation
 from .motion import Motion
-from .template import arm_elevation
 
 if TYPE_CHECKING:
     from .base import BodyModel

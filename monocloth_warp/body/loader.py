@@ -18,8 +18,8 @@ import torch
 
 from . import anny_model, cache, smpl_family, smpl_model, smplx_model
 from .base import BodyModel, ShapeSpace
+from .canonical import CanonicalPose, build_assets
 from .rig import BodyData, ShapeBasis
-from .template import CanonicalPose, build_assets
 
 
 @dataclasses.dataclass(frozen=True)

@@ -28,7 +28,7 @@ from ._camera import add_camera_arguments, camera_options, check_camera_options
 from ._command import Command, checked_device, log_to_stderr, main, quiet_warp, user_input, writable_output
 
 PRESETS = ("fast", "default", "paper")  # training.config.PRESETS, spelled out to keep --help light
-# monocloth_warp.avatar.rigging.CLOTH_SKINNING, spelled out: --help must not import torch (a test
+# monocloth_warp.avatar.cloth_skinning.CLOTH_SKINNING, spelled out: --help must not import torch (a test
 # keeps the two equal).
 CLOTH_SKINNING = ("auto", "body", "hips")
 ABLATIONS = ("no_closim", "no_temporal", "no_geometry", "no_physics", "no_pose_refinement")

@@ -58,9 +58,9 @@ def run(args: argparse.Namespace) -> int:
             f"{args.body_from} {info_b['body']['model']!r}; clothing transfer needs the same body model"
         )
 
-    from monocloth_warp.avatar.clothing import RefitConfig, refit_attachment, transfer_avatar
+    from monocloth_warp.avatar.cloth_binding import TransferConfig
+    from monocloth_warp.avatar.clothing_transfer import RefitConfig, refit_attachment, transfer_avatar
     from monocloth_warp.avatar.io import avatar_file, save_avatar
-    from monocloth_warp.avatar.transfer import TransferConfig
 
     with user_input():
         config = TransferConfig(offset_scaling=args.offset_scaling, margin=args.margin)

@@ -25,8 +25,8 @@ import torch
 from scipy.spatial import cKDTree
 
 from monocloth_warp.body import BodyModel, slerp
+from monocloth_warp.body.canonical import CanonicalPose, canonical_pose
 from monocloth_warp.body.parts import region_from_weights
-from monocloth_warp.body.template import CanonicalPose, canonical_pose
 
 from .garments import BodyDescription, BodyLandmarks, Garment
 from .solver import ClothSolver, ClothSolverConfig

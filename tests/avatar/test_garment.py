@@ -11,7 +11,8 @@ import torch
 from monocloth_warp.avatar import AvatarConfig, GaussianAvatar, template_from_body
 from monocloth_warp.avatar.animate import drive_motion
 from monocloth_warp.avatar.closim import CloSimConfig
-from monocloth_warp.avatar.clothing import transfer_avatar, without_garment
+from monocloth_warp.avatar.cloth_skinning import LegGapEvidence
+from monocloth_warp.avatar.clothing_transfer import transfer_avatar, without_garment
 from monocloth_warp.avatar.garment import (
     PHYSICS,
     GarmentConfig,
@@ -23,7 +24,6 @@ from monocloth_warp.avatar.garment import (
     surface_rotations,
 )
 from monocloth_warp.avatar.io import avatar_file, load_avatar, save_avatar
-from monocloth_warp.avatar.rigging import LegGapEvidence
 from monocloth_warp.body import builtin_motion
 from monocloth_warp.cloth.garments import make_hanging
 from monocloth_warp.cloth.wearing import build_pose, garment_body

@@ -10,7 +10,7 @@ import pytest
 import torch
 from scipy.spatial import cKDTree
 
-from monocloth_warp.avatar.rigging import resolve_cloth_skinning
+from monocloth_warp.avatar.cloth_skinning import resolve_cloth_skinning
 from monocloth_warp.body.parts import FACE, LEFT_HAND
 from monocloth_warp.data import DEFAULT_LABEL_MAP, load_subject
 from monocloth_warp.synth import make_default_subject

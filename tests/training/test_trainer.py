@@ -10,9 +10,9 @@ import pytest
 import torch
 
 from monocloth_warp.avatar import render
+from monocloth_warp.avatar.cloth_skinning import leg_bones
 from monocloth_warp.avatar.drive import drive_frame, window_indices
 from monocloth_warp.avatar.io import load_avatar
-from monocloth_warp.avatar.rigging import leg_bones
 from monocloth_warp.errors import UserError
 from monocloth_warp.kernels import body_collision_energy, body_signed_distance
 from monocloth_warp.training.config import from_json, preset, to_json, with_overrides

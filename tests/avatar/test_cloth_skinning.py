@@ -5,7 +5,7 @@ from __future__ import annotations
 import pytest
 import torch
 
-from monocloth_warp.avatar.rigging import (
+from monocloth_warp.avatar.cloth_skinning import (
     CLOTH_SKINNING,
     LegGapEvidence,
     hip_skinning,

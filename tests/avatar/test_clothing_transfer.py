@@ -6,13 +6,13 @@ import pytest
 import torch
 
 from monocloth_warp.avatar import GaussianAvatar, template_from_body
-from monocloth_warp.avatar.clothing import RefitConfig, check_compatible, refit_attachment, transfer_avatar
+from monocloth_warp.avatar.cloth_binding import TransferConfig, vertex_frames
+from monocloth_warp.avatar.cloth_skinning import hip_skinning, leg_bones
+from monocloth_warp.avatar.clothing_transfer import RefitConfig, check_compatible, refit_attachment, transfer_avatar
 from monocloth_warp.avatar.drive import drive_frame
 from monocloth_warp.avatar.io import avatar_file, load_avatar, save_avatar
 from monocloth_warp.avatar.posing import rotate_quats, vertex_normals
-from monocloth_warp.avatar.rigging import hip_skinning, leg_bones
 from monocloth_warp.avatar.shading import ShadingConfig
-from monocloth_warp.avatar.transfer import TransferConfig, vertex_frames
 from monocloth_warp.body import builtin_motion
 from monocloth_warp.errors import UserError
 

@@ -1,4 +1,5 @@
-"""Clothing transfer between two avatars on the same body template: the geometric core.
+"""Cloth points carried from one body to another of the same template: the geometric core of
+clothing transfer (:mod:`.clothing_transfer` builds the new avatar with it).
 
 Both avatars carry one Gaussian per template vertex, so cloth Gaussian ``n`` of avatar A and vertex
 ``n`` of avatar B correspond (direct binding). Transfer runs in canonical space, in two stages:

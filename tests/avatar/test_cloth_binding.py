@@ -7,7 +7,7 @@ import roma
 import torch
 import trimesh
 
-from monocloth_warp.avatar.transfer import (
+from monocloth_warp.avatar.cloth_binding import (
     TransferConfig,
     bind_cloth,
     cloth_faces,

@@ -5,7 +5,7 @@ share a template (same body model and mesh: Gaussian ``n`` of A ↔ Gaussian ``n
 
 * **Template and body**: B's — its canonical mesh, skinning and graph; C is posed with B's body model.
 * **Gaussians**: on A's cloth set, A's Gaussians moved onto B's body by
-  :func:`~.transfer.transfer_cloth` (offsets carried in local vertex frames, then B's body pushed out
+  :func:`~.cloth_binding.transfer_cloth` (offsets carried in local vertex frames, then B's body pushed out
   of the garment), their orientations turned by the same frame change (``F_B F_Aᵀ`` per vertex),
   colours, scales and opacities copied; everywhere else, B's Gaussians.
 * **Cloth set**: the union of A's and B's. Where B's own garment reaches beyond A's (B's long
@@ -36,13 +36,7 @@ import torch
 from monocloth_warp.errors import UserError
 from monocloth_warp.kernels import body_collision_energy, body_signed_distance
 
-from .drive import drive_frame, window_half_width, window_indices, window_position
-from .garment import AvatarGarment, simulate_garment
-from .model import GaussianAvatar
-from .physics import GarmentPhysics
-from .posing import rotate_quats
-from .template import AvatarTemplate
-from .transfer import (
+from .cloth_binding import (
     PointAdam,
     TransferConfig,
     TransferResult,
@@ -52,6 +46,12 @@ from .transfer import (
     transfer_cloth,
     vertex_frames,
 )
+from .drive import drive_frame, window_half_width, window_indices, window_position
+from .garment import AvatarGarment, simulate_garment
+from .model import GaussianAvatar
+from .physics import GarmentPhysics
+from .posing import rotate_quats
+from .template import AvatarTemplate
 
 # Settings that change what a Gaussian's parameters mean: A's and B's must agree.
 _SHARED_SETTINGS = ("isotropic", "learn_opacity", "triplane_channels")
@@ -68,7 +68,7 @@ class RefitConfig:
         lr: the largest move of a point per step (metres), decayed linearly to 0, so no point moves
             more than about ``lr · steps / 2``.
         collision_weight / stretch_weight: weights of the two energies, made dimensionless by the
-            garment's mean edge length like :func:`~.transfer.resolve_penetrations`'.
+            garment's mean edge length like :func:`~.cloth_binding.resolve_penetrations`'.
     """
 
     steps: int = 20
@@ -186,11 +186,11 @@ def transfer_avatar(
     Args:
         cloth_from: avatar A, whose cloth Gaussians and CloSim move. body_from: avatar B (C's body,
             template and body model). Same device.
-        config: binding and canonical penetration resolution (:class:`~.transfer.TransferConfig`;
+        config: binding and canonical penetration resolution (:class:`~.cloth_binding.TransferConfig`;
             default: its defaults).
 
     Returns:
-        C (on B's device, B's config with A's CloSim sizes) and the :class:`~.transfer.TransferResult`
+        C (on B's device, B's config with A's CloSim sizes) and the :class:`~.cloth_binding.TransferResult`
         of A's cloth Gaussians (positions on B, penetration report).
     """
     check_compatible(cloth_from, body_from)
