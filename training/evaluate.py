@@ -54,6 +54,7 @@ from monocloth_warp.avatar.garment import simulate_garment
 from monocloth_warp.body.refine import PoseCorrections, PoseFitConfig, fit_poses
 from monocloth_warp.data import Subject, Views
 from monocloth_warp.data.files import write_json
+from monocloth_warp.evaluation.report import sheet_keys, summary_table, write_figures
 from monocloth_warp.metrics import (
     chamfer_distance,
     flicker,
@@ -68,7 +69,6 @@ from monocloth_warp.metrics.lpips import MIN_SIZE as LPIPS_MIN_SIZE
 
 from . import losses
 from .data import body_poses
-from .eval_report import sheet_keys, summary_table, write_figures
 
 __all__ = ["METRICS_FILE", "EvalConfig", "evaluate", "evaluation_poses", "summary_table", "validation_psnr"]
 

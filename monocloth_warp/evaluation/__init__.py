@@ -7,6 +7,9 @@ tables of finished fits.
 * tables — :class:`~.tables.Column`, :func:`~.tables.markdown_table` and helpers: tables of finished
   fits read from their ``metrics.json`` and ``config.json`` (``examples/ablation.py``,
   ``examples/benchmarks/bench_quality.py``)
+* report — what one evaluation shows: the contact sheet's rows (:func:`~.report.sheet_keys`), its
+  figures (:func:`~.report.write_figures`) and the terminal table (:func:`~.report.summary_table`);
+  the protocol that measures it is ``monocloth_warp.training.evaluate``
 
 Independent of the training code: it draws (and tabulates) what it is given. The metrics themselves
 live in :mod:`monocloth_warp.metrics`.

@@ -10,7 +10,8 @@ import numpy as np
 import torch
 
 from monocloth_warp.data import Subject, Views
-from monocloth_warp.evaluation import comparison_sheet, training_curves
+
+from .figures import comparison_sheet, training_curves
 
 SHEET_FILE, CURVES_FILE = "comparison.png", "curves.png"
 
