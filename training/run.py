@@ -18,10 +18,10 @@ from pathlib import Path
 import torch
 
 from monocloth_warp.errors import UserError
+from monocloth_warp.evaluation.report import summary_table
 
 from .checkpoint import refuse_earlier_run, write_json_atomic
 from .config import FitConfig
-from .eval_report import summary_table
 from .evaluate import EvalConfig, evaluate
 from .retarget import CACHE_FILE, SMPL_MODELS, RetargetConfig, metric_subject, retarget_subject
 from .trainer import Trainer
@@ -147,7 +147,7 @@ def run_fit(
         on_step: called with the trainer after every training step (:meth:`Trainer.fit`), e.g. a live viewer.
     """
     from monocloth_warp.data import load_subject
-    from monocloth_warp.data.default_subject import DefaultSubjectConfig, make_default_subject
+    from monocloth_warp.synth.default_subject import DefaultSubjectConfig, make_default_subject
 
     run_dir = Path(run_dir)
     if subject_path is None:

@@ -1,6 +1,6 @@
 """Generation time of the default subject, stage by stage, on each device asked for, side by side.
 
-Generates the subject of a :class:`~monocloth_warp.data.DefaultSubjectConfig` (default: the full
+Generates the subject of a :class:`~monocloth_warp.synth.DefaultSubjectConfig` (default: the full
 embedded default subject) into a temporary folder once per device — the cache is not used — and
 times its stages from the generator's own log (body and motion, garment, cloth simulation,
 textures, rendering and writing), then the cache hit. Prints a table and writes JSON.
@@ -23,8 +23,8 @@ from pathlib import Path
 import torch
 import warp as wp
 
-from monocloth_warp.data import DefaultSubjectConfig, make_default_subject
 from monocloth_warp.data.files import atomic_write_bytes
+from monocloth_warp.synth import DefaultSubjectConfig, make_default_subject
 
 STAGES = ("body and motion", "garment", "cloth", "textures", "render")
 

@@ -15,15 +15,15 @@ from dataclasses import dataclass, field
 import torch
 from torch import nn
 
-from monocloth_warp.cloth.closim import CloSim, CloSimConfig, from_rest, pose_features, split_offsets
+from monocloth_warp.avatar.closim import CloSim, CloSimConfig, from_rest, pose_features, split_offsets
 from monocloth_warp.kernels import edges_from_faces
 
+from .cloth_binding import reference_neighbours
 from .garment import garment_means, surface_rotations
 from .posing import pose_gaussians, rotate_quats, vertex_normals
 from .render import PosedGaussians
 from .shading import Shading, ShadingConfig
 from .template import PARTS, AvatarTemplate
-from .transfer import reference_neighbours
 from .triplane import LatentDecoder, Triplane
 
 
@@ -238,7 +238,7 @@ class GaussianAvatar(nn.Module):
         self._resize_to(state_dict, prefix)
         super()._load_from_state_dict(state_dict, prefix, *args, **kwargs)
         # The garment's skinning is derived from the template's, which the state may change (a garment
-        # hung from the hips, see monocloth_warp.avatar.rigging).
+        # hung from the hips, see monocloth_warp.avatar.cloth_skinning).
         self._derive_cloth()
         self._derive_garment()
 
@@ -338,7 +338,7 @@ class GaussianAvatar(nn.Module):
         root: torch.Tensor | None = None,
     ) -> tuple[torch.Tensor, torch.Tensor]:
         """CloSim on a pose window: ``joint_6d [T, P, 6]`` (and, when CloSim reads it, the root's motion
-        ``root [T, 9]``, :func:`~monocloth_warp.cloth.closim.root_motion_features`) → offsets
+        ``root [T, 9]``, :func:`~monocloth_warp.avatar.closim.root_motion_features`) → offsets
         ``[T, Nc, 7]`` and the hidden state."""
         features = self.canonical_features() if features is None else features
         index = self.cloth_index

@@ -1,7 +1,7 @@
 """A garment worn by a body model: the body described for the garment builders, the pose garments are
 built in, the garment's skinning, and its simulation by the XPBD solver along a motion.
 
-Shared by the synthetic-video studio (:mod:`monocloth_warp.data.dressing`, which dresses a body for a
+Shared by the synthetic-video studio (:mod:`monocloth_warp.synth.dressing`, which dresses a body for a
 video) and by the avatar (:mod:`monocloth_warp.avatar.garment`, whose fitted garment is simulated
 over the video's motion and over any new one):
 
@@ -25,8 +25,8 @@ import torch
 from scipy.spatial import cKDTree
 
 from monocloth_warp.body import BodyModel, slerp
+from monocloth_warp.body.canonical import CanonicalPose, canonical_pose
 from monocloth_warp.body.parts import region_from_weights
-from monocloth_warp.body.template import CanonicalPose, canonical_pose
 
 from .garments import BodyDescription, BodyLandmarks, Garment
 from .solver import ClothSolver, ClothSolverConfig

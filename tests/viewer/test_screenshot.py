@@ -46,9 +46,15 @@ def test_the_browser_draws_the_avatar_on_its_mask(tiny_avatar_path, tiny_subject
         width, height = SIZE * views.width, SIZE * views.height
         wxyz, position = pose_of_viewmat(views.viewmats[0].numpy())
         fov = vertical_fov(views.Ks[0].numpy(), views.height)
-        time.sleep(3.0)  # the scene's backlog reaches the page
-        shot = client.get_render(height, width, wxyz=wxyz, position=position, fov=fov, transport_format="png",
-                                 timeout=180)  # fmt: skip
+        # The scene's backlog reaches the page after a while (longer on a loaded machine): render
+        # until something is drawn, or give the last (blank) render to the assertions below.
+        deadline = time.monotonic() + 120
+        while True:
+            time.sleep(3.0)
+            shot = client.get_render(height, width, wxyz=wxyz, position=position, fov=fov, transport_format="png",
+                                     timeout=180)  # fmt: skip
+            if (shot[..., 3] > 127).mean() > 0.01 or time.monotonic() > deadline:
+                break
     finally:
         if browser is not None:
             browser.terminate()

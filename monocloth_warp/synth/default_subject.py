@@ -12,7 +12,7 @@
    and shoes, labelled per texel);
 4. procedural textures (:mod:`.textures`): skin with a face, hair and nails painted by 3D
    position, and a printed fabric;
-5. rendered by the independent ray caster and written by :func:`~.synth.synthesize_subject`: RGB,
+5. rendered by the independent ray caster and written by :func:`~.scene.synthesize_subject`: RGB,
    mask, cloth labels, depth, normals, GT meshes (``body``, ``garment``), cameras, poses, a
    train/test split by frame (the last frames are held-out poses) and novel views of test frames.
 
@@ -49,16 +49,16 @@ import torch
 from monocloth_warp.body import BodyModel, anny_model, cache, load_body_model
 from monocloth_warp.body.rig import SEMANTIC_JOINTS
 from monocloth_warp.cloth import ClothSolverConfig
+from monocloth_warp.data.cameras import CameraPath, camera_path
+from monocloth_warp.data.subject import DEFAULT_LABEL_MAP, Body
+from monocloth_warp.kernels.raycast import Shading
 
 from . import textures
 from .anny_appearance import anny_appearance
-from .cameras import CameraPath, camera_path
 from .choreography import SEQUENCES, motion_names, named_motion
 from .dressing import FABRICS, dress, fabric_texture, simulate, skin_texture
 from .outfit import paint_outfit
-from .raycast import Shading
-from .subject import DEFAULT_LABEL_MAP, Body
-from .synth import SynthConfig, SynthMesh, synthesize_subject
+from .scene import SynthConfig, SynthMesh, synthesize_subject
 
 # Bump whenever a change here changes the subject written for the same config (cache key).
 GENERATOR_VERSION = 1
@@ -115,7 +115,7 @@ class DefaultSubjectConfig:
             few shadow samples, and noise in the images is something no fit can reproduce);
             texture_size: body texture height, texels.
         ambient, light: linear intensities of the unshadowed ambient term and of the directional
-            light (:class:`~.raycast.Shading`); a larger ambient share is a softer light.
+            light (:class:`~monocloth_warp.kernels.raycast.Shading`); a larger ambient share is a softer light.
         test_fraction: share of frames held out at the end; novel_views: cameras per test frame.
     """
 
@@ -343,7 +343,7 @@ _POSE_KEYS = {
 
 def _metadata(config, body, garment: dict, motion, distance) -> dict:
     return {
-        "generator": "monocloth_warp.data.default_subject",
+        "generator": "monocloth_warp.synth.default_subject",
         "default_subject": {"key": config.key(), "version": GENERATOR_VERSION, "config": dataclasses.asdict(config)},
         "body_model": {
             "name": "anny",

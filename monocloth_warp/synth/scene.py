@@ -2,8 +2,8 @@
 
 :func:`synthesize_subject` takes per-frame meshes (e.g. a posed body and a simulated garment, each
 with faces, UVs, texture and label) and a camera path, ray-casts every frame with the independent
-renderer (``raycast``), and writes a subject in the monocloth format with full ground truth: RGB,
-person mask, cloth labels, depth, normals, GT meshes, cameras, the poses passed through, a
+renderer (:mod:`monocloth_warp.kernels.raycast`), and writes a subject in the monocloth format with
+full ground truth: RGB, person mask, cloth labels, depth, normals, GT meshes, cameras, the poses passed through, a
 train/test split by frame (held-out poses) and novel-view cameras around every test frame. It is
 deterministic: the same inputs write the same files.
 """
@@ -18,11 +18,11 @@ from typing import Any
 import numpy as np
 import torch
 
-from .cameras import CameraPath, camera_path, novel_view_cameras
-from .files import depth_scale_for
-from .monocloth_writer import SubjectWriter
-from .raycast import RayCaster, RenderMesh, RenderOutput, Shading
-from .subject import DEFAULT_CLOTH_CLASSES, DEFAULT_LABEL_MAP, Body
+from monocloth_warp.data.cameras import CameraPath, camera_path, novel_view_cameras
+from monocloth_warp.data.files import depth_scale_for
+from monocloth_warp.data.monocloth_writer import SubjectWriter
+from monocloth_warp.data.subject import DEFAULT_CLOTH_CLASSES, DEFAULT_LABEL_MAP, Body
+from monocloth_warp.kernels.raycast import RayCaster, RayCastOutput, RenderMesh, Shading
 
 
 @dataclass(frozen=True)
@@ -34,9 +34,10 @@ class SynthMesh:
         label: the label-map class it is (``"body"``, ``"full_garment"``, …).
         verts: [N, V, 3] float world positions per frame (metres, y up).
         faces: [F, 3] int triangles.
-        texture, uvs, uv_faces, vertex_colors: appearance, as in :class:`~.raycast.RenderMesh`.
+        texture, uvs, uv_faces, vertex_colors: appearance, as in :class:`~monocloth_warp.kernels.raycast.RenderMesh`.
         label_texture: [Hl, Wl] label-map values per texel of the UV layout, written instead of
-            ``label`` where the mesh is seen (clothes painted onto a body); see :class:`~.raycast.RenderMesh`.
+            ``label`` where the mesh is seen (clothes painted onto a body); see
+            :class:`~monocloth_warp.kernels.raycast.RenderMesh`.
         save: write the per-frame GT mesh.
         render: ray-cast it (False: a ground-truth mesh only, e.g. the body's faces under clothes
             painted onto it).
@@ -101,7 +102,7 @@ def _to_uint8(rgb: torch.Tensor) -> np.ndarray:
     return (np.clip(rgb.cpu().numpy(), 0.0, 1.0) * 255.0 + 0.5).astype(np.uint8)
 
 
-def _view(out: RenderOutput) -> dict[str, Any]:
+def _view(out: RayCastOutput) -> dict[str, Any]:
     return {
         "image": _to_uint8(out.rgb),
         "mask": out.mask.cpu().numpy(),
@@ -243,7 +244,7 @@ def synthesize_subject(
                 progress(i + 1, n)
         splits = {"train": [names[i] for i in range(n) if i not in test_set], "test": [names[i] for i in test]}
         doc: dict[str, Any] = {
-            "generator": "monocloth_warp.data.synth",
+            "generator": "monocloth_warp.synth.scene",
             "shading": {
                 "light_dir": list(config.shading.light_dir),
                 "ambient": config.shading.ambient,
