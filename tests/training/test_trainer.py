@@ -420,7 +420,7 @@ def test_l2_term_is_the_weighted_mean_squared_error_and_trains(tiny_subject, ann
     out = render(driven.gaussians, frame.viewmats[t : t + 1], frame.Ks[t : t + 1], frame.width, frame.height, bg)
     expected = 3.0 * (out.rgb - frame.target(t, bg)).square().mean()
     assert float(terms["l2"].detach()) == pytest.approx(float(expected.detach()), rel=1e-4)
-    assert float(terms["l1"]) == 0.0
+    assert float(terms["l1"].detach()) == 0.0
     trainer.fit()
     first = sum(row["l2"] for row in trainer.history[:5]) / 5
     last = sum(row["l2"] for row in trainer.history[-5:]) / 5
