@@ -10,37 +10,21 @@ from __future__ import annotations
 import math
 
 import numpy as np
+import roma
+import torch
+
+from monocloth_warp.data.cameras import intrinsics_from_fov
 
 
 def quat_to_matrix(wxyz: np.ndarray) -> np.ndarray:
     """The rotation ``[3, 3]`` of a quaternion (wxyz, normalised here)."""
-    w, x, y, z = np.asarray(wxyz, dtype=np.float64) / np.linalg.norm(wxyz)
-    return np.array(
-        [
-            [1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)],
-            [2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)],
-            [2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)],
-        ]
-    )
+    q = torch.as_tensor(np.asarray(wxyz, dtype=np.float64) / np.linalg.norm(wxyz))
+    return roma.unitquat_to_rotmat(q.roll(-1)).numpy()  # roma's quaternions are xyzw
 
 
 def matrix_to_quat(rot: np.ndarray) -> np.ndarray:
-    """The unit quaternion (wxyz, w ≥ 0) of a rotation ``[3, 3]`` (Shepperd's method)."""
-    m = np.asarray(rot, dtype=np.float64)
-    trace = np.trace(m)
-    if trace > 0:
-        s = 2.0 * math.sqrt(trace + 1.0)
-        q = [0.25 * s, (m[2, 1] - m[1, 2]) / s, (m[0, 2] - m[2, 0]) / s, (m[1, 0] - m[0, 1]) / s]
-    else:
-        i = int(np.argmax(np.diag(m)))
-        j, k = (i + 1) % 3, (i + 2) % 3
-        s = 2.0 * math.sqrt(1.0 + m[i, i] - m[j, j] - m[k, k])
-        q = [0.0] * 4
-        q[0] = (m[k, j] - m[j, k]) / s
-        q[1 + i] = 0.25 * s
-        q[1 + j] = (m[j, i] + m[i, j]) / s
-        q[1 + k] = (m[k, i] + m[i, k]) / s
-    q = np.array(q)
+    """The unit quaternion (wxyz, w ≥ 0) of a rotation ``[3, 3]``."""
+    q = roma.rotmat_to_unitquat(torch.as_tensor(np.asarray(rot, dtype=np.float64))).roll(1).numpy()
     return q if q[0] >= 0 else -q
 
 
@@ -62,10 +46,8 @@ def pose_of_viewmat(viewmat: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
 
 
 def intrinsics(fov: float, width: int, height: int) -> np.ndarray:
-    """``K [3, 3]`` of a pinhole camera with vertical field of view ``fov`` (radians), square pixels,
-    the principal point at the image centre."""
-    focal = 0.5 * height / math.tan(0.5 * fov)
-    return np.array([[focal, 0.0, 0.5 * width], [0.0, focal, 0.5 * height], [0.0, 0.0, 1.0]])
+    """``K [3, 3]`` of a centred pinhole camera with vertical field of view ``fov`` (radians) and square pixels."""
+    return intrinsics_from_fov(math.degrees(fov), width, height).numpy()
 
 
 def vertical_fov(K: np.ndarray, height: int) -> float:

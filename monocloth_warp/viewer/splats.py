@@ -14,6 +14,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
+import roma
 import torch
 
 from monocloth_warp.avatar.render import PosedGaussians
@@ -32,15 +33,7 @@ def covariances(quats: torch.Tensor, scales: torch.Tensor) -> torch.Tensor:
         raise ValueError(f"quats: expected [N, 4] (wxyz), got {list(quats.shape)}")
     if scales.shape != (quats.shape[0], 3):
         raise ValueError(f"scales: expected [{quats.shape[0]}, 3], got {list(scales.shape)}")
-    w, x, y, z = torch.nn.functional.normalize(quats, dim=1).unbind(1)
-    rot = torch.stack(
-        [
-            1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y),
-            2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x),
-            2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y),
-        ],
-        dim=1,
-    ).reshape(-1, 3, 3)  # fmt: skip
+    rot = roma.unitquat_to_rotmat(torch.nn.functional.normalize(quats, dim=1).roll(-1, dims=1))  # xyzw
     scaled = rot * scales[:, None, :]
     return scaled @ scaled.transpose(1, 2)
 
