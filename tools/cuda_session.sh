@@ -153,21 +153,22 @@ profile_step() {  # issue 19's per-stage profile of a training step (profile_ste
 
 prepared() {  # subjects made by `monocloth prepare` here (pack_prepared), for `study` to fit by their names;
     # NAME-bare is each without its geometry priors (hard links), whose fit builds them itself on CUDA
-    mkdir -p /tmp/mcw_subjects && tar tf "$STAGE"/prepared.tar | grep -q . && tar xf "$STAGE"/prepared.tar -C /tmp/mcw_subjects
+    mkdir -p /tmp/mcw_subjects && tar xf "$STAGE"/prepared.tar -C /tmp/mcw_subjects || return 1
     python3 - /tmp/mcw_subjects <<'PY'
 import json, pathlib, shutil, subprocess, sys
 for doc in sorted(pathlib.Path(sys.argv[1]).glob("*/subject.json")):
     bare = doc.parent.with_name(doc.parent.name + "-bare")
-    if doc.parent.name.endswith("-bare") or bare.exists() or "normals" not in json.loads(doc.read_text())["channels"]:
+    meta = json.loads(doc.read_text())
+    if doc.parent.name.endswith("-bare") or bare.exists() or "normals" not in meta["channels"]:
         continue
     subprocess.run(["cp", "-al", str(doc.parent), str(bare)], check=True)
-    meta = json.loads(doc.read_text())
     meta["channels"] = [c for c in meta["channels"] if c not in ("normals", "depths")]
     for key in ("normals", "depths"):
         meta.get("channel_sources", {}).pop(key, None)
-    (bare / "subject.json").unlink()
+    (bare / "subject.json").unlink()  # a hard link to the original's: replaced, not written through
     (bare / "subject.json").write_text(json.dumps(meta, indent=1))
-    shutil.rmtree(bare / "normals"), shutil.rmtree(bare / "depth")
+    shutil.rmtree(bare / "normals")
+    shutil.rmtree(bare / "depth")
     print(bare.name)
 PY
 }
