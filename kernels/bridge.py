@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import contextlib
 import functools
+import threading
 from collections.abc import Callable, Iterator, Sequence
 from typing import Any
 
@@ -23,6 +24,10 @@ import torch
 import warp as wp
 
 _WARP_SCALAR = {torch.float32: wp.float32, torch.float64: wp.float64}
+
+
+# Held by every op around its Warp work (see warp_scope).
+WARP_LOCK = threading.RLock()
 
 
 @functools.cache
@@ -62,14 +67,20 @@ def _warp_stream(device: torch.device) -> wp.Stream:
 
 @contextlib.contextmanager
 def warp_scope(device: torch.device) -> Iterator[wp.context.Device]:
-    """Make ``device`` Warp's current device and, on CUDA, torch's current stream its stream."""
+    """Make ``device`` Warp's current device and, on CUDA, torch's current stream its stream.
+
+    One thread at a time: Warp's current device and stream are process-wide, and its CPU launches
+    (module loading included) are not safe from several threads at once, so every op's Warp work
+    holds one process-wide lock (reentrant: ops nest). A program that calls the kernels from
+    several threads (the viewer's workers beside a fit) is then serialised here, not crashed."""
     wp_device = warp_device(device)
-    if wp_device.is_cuda:
-        with wp.ScopedDevice(wp_device), wp.ScopedStream(_warp_stream(device), sync_enter=False):
-            yield wp_device
-    else:
-        with wp.ScopedDevice(wp_device):
-            yield wp_device
+    with WARP_LOCK:
+        if wp_device.is_cuda:
+            with wp.ScopedDevice(wp_device), wp.ScopedStream(_warp_stream(device), sync_enter=False):
+                yield wp_device
+        else:
+            with wp.ScopedDevice(wp_device):
+                yield wp_device
 
 
 def to_warp(t: torch.Tensor, dtype: type | None = None) -> Any:
@@ -102,7 +113,8 @@ def launch(kernel: wp.Kernel, dim: int | Sequence[int], inputs: list, device: wp
     dims = (dim,) if isinstance(dim, int) else tuple(dim)
     if any(d == 0 for d in dims):
         return
-    wp.launch(kernel, dim=dims, inputs=inputs, device=device, record_tape=False)
+    with WARP_LOCK:
+        wp.launch(kernel, dim=dims, inputs=inputs, device=device, record_tape=False)
 
 
 def per_scalar(factory: Callable[[type], Any]) -> Callable[[torch.dtype], Any]:
@@ -145,6 +157,7 @@ class IndexPlanCache:
 
 
 __all__ = [
+    "WARP_LOCK",
     "IndexPlanCache",
     "fresh_empty",
     "fresh_zeros",
