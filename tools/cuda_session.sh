@@ -349,6 +349,16 @@ pack_prepared() {  # run locally: .gpu7, prepared subjects (PREPARED="NAME=FOLDE
     tar cf .gpu7/prepared.tar -C build/prepared . && du -sh .gpu7
 }
 
+bench_pretrain() {  # pretraining throughput on this machine's CPU cores, 1 against PROCS gloo processes (staged .gpu5 corpus)
+    body_cache
+    export PYTHONSAFEPATH=1
+    [ -d /tmp/mcw_corpus/prior_corpus ] || { mkdir -p /tmp/mcw_corpus && tar xf "$STAGE"/prior_corpus.tar -C /tmp/mcw_corpus; }
+    for procs in ${PROCS:-2 4}; do
+        python3 -P examples/benchmarks/bench_pretrain.py --corpus /tmp/mcw_corpus/prior_corpus --subjects 8 \
+            --steps "${STEPS:-12}" --warmup 2 --procs "$procs" --json "$OUT/bench_pretrain_cpu_p$procs.json" 2>&1 | grep -v "^Module" | tail -6
+    done
+}
+
 prior_study() {  # the with/without-prior study (study_prior.py) on the staged corpus; PRIOR_ARGS adds options
     body_cache
     export PYTHONSAFEPATH=1  # its child processes too: the tree's monocloth_warp/ must not shadow the mapped one
