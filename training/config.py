@@ -455,7 +455,11 @@ def _check_type(dotted: str, value: object, hint, where: str = "override") -> No
 
 
 def with_overrides(config: FitConfig, overrides: dict[str, object]) -> FitConfig:
-    """Replace nested fields by dotted name, e.g. ``{"optim.steps": 100, "loss.lpips": 0.0}``."""
+    """Replace nested fields by dotted name, e.g. ``{"optim.steps": 100, "loss.lpips": 0.0}``.
+
+    An entry of a mapping field is named by its key: ``{"optim.lr_scale.pose": 5.0}`` changes that
+    one scale and keeps the others.
+    """
     for dotted, value in overrides.items():
         path = dotted.split(".")
         chain = [config]
@@ -463,11 +467,19 @@ def with_overrides(config: FitConfig, overrides: dict[str, object]) -> FitConfig
             if not hasattr(chain[-1], part):
                 raise ValueError(f"override {dotted!r}: no field {part!r}")
             chain.append(getattr(chain[-1], part))
-        if not dataclasses.is_dataclass(chain[-1]) or path[-1] not in {f.name for f in dataclasses.fields(chain[-1])}:
-            raise ValueError(f"override {dotted!r}: no field {path[-1]!r}")
-        _check_type(dotted, value, typing.get_type_hints(type(chain[-1]))[path[-1]])
-        new = dataclasses.replace(chain[-1], **{path[-1]: value})
+        if isinstance(chain[-1], dict) and len(chain) >= 2:
+            owner, field = chain[-2], path[-2]
+            _check_type(dotted, value, typing.get_args(typing.get_type_hints(type(owner))[field])[1])
+            new = {**chain[-1], path[-1]: value}
+        else:
+            section = chain[-1]
+            if not dataclasses.is_dataclass(section) or path[-1] not in {f.name for f in dataclasses.fields(section)}:
+                raise ValueError(f"override {dotted!r}: no field {path[-1]!r}")
+            _check_type(dotted, value, typing.get_type_hints(type(chain[-1]))[path[-1]])
+            new = dataclasses.replace(chain[-1], **{path[-1]: value})
         for parent, part in zip(reversed(chain[:-1]), reversed(path[:-1]), strict=True):
+            if isinstance(parent, dict):
+                raise ValueError(f"override {dotted!r}: {part!r} is an entry of a mapping, not a section")
             new = dataclasses.replace(parent, **{part: new})
         config = new
     return config

@@ -131,6 +131,13 @@ def test_config_json_and_overrides():
         from_json(json.dumps({"bogus": 1}))
     with pytest.raises(ValueError, match="preset: expected"):
         preset("huge")
+    # One entry of a mapping field, the others kept; its value type and its key are checked.
+    scaled = with_overrides(config, {"optim.lr_scale.pose": 5.0})
+    assert scaled.optim.lr_scale == {**config.optim.lr_scale, "pose": 5.0}
+    with pytest.raises(ValueError, match="expected a number"):
+        with_overrides(config, {"optim.lr_scale.pose": "fast"})
+    with pytest.raises(ValueError, match=r"unknown groups \['posture'\]"):
+        with_overrides(config, {"optim.lr_scale.posture": 5.0})
 
 
 def test_the_bare_config_is_the_default_preset_and_a_file_fills_gaps_with_class_defaults():
