@@ -30,7 +30,7 @@ LAYERS: dict[str, int] = {
     "synth": 4,  # the synthetic-video studio
     "prepare": 4,  # a person's own video → a subject
     "export": 5,
-    "evaluation": 6,
+    "evaluation": 6,  # the evaluation protocol, its figures and tables: the fit imports it, not the reverse
     "training": 7,
     "viewer": 8,  # the browser viewer (it may watch a fit)
     "cli": 9,
@@ -129,6 +129,12 @@ def test_every_package_is_in_the_table():
         ("monocloth_warp.body.fake", "import monocloth_warp.cloth.solver\n", False, ["cloth"]),
         ("monocloth_warp.avatar.fake", "from monocloth_warp.synth.scene import SynthMesh\n", False, ["synth"]),
         ("monocloth_warp.training", "from ..cli import main\n", True, ["cli"]),
+        (
+            "monocloth_warp.evaluation.protocol",
+            "from monocloth_warp.training.losses import cloth_loss\n",
+            False,
+            ["training"],
+        ),
         ("monocloth_warp.training.fake", "from monocloth_warp.nowhere import x\n", False, ["not in the layer table"]),
         # Allowed: downward, within the package, relative within the package.
         (

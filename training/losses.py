@@ -2,21 +2,14 @@
 
 All functions take channels-last renders as the rasterizer returns them (``[C, H, W, D]``) and return
 scalar tensors; masks are ``[C, H, W, 1]`` floats in [0, 1]. Physics terms live in
-``monocloth_warp.kernels`` (cloth energies) and are weighted by the trainer.
+``monocloth_warp.kernels`` (cloth energies) and are weighted by the trainer; the L1 + SSIM and silhouette
+terms are ``monocloth_warp.metrics``' ``rgb_loss`` and ``silhouette_loss`` (the evaluation's test-time
+pose fit minimises them too).
 """
 
 from __future__ import annotations
 
 import torch
-
-from monocloth_warp.metrics import ssim
-
-
-def rgb_loss(pred: torch.Tensor, target: torch.Tensor, ssim_weight: float) -> tuple[torch.Tensor, torch.Tensor]:
-    """``(L1, 1 − SSIM)`` between ``[C, H, W, 3]`` images in [0, 1]."""
-    l1 = (pred - target).abs().mean()
-    dssim = 1.0 - ssim(pred, target).mean() if ssim_weight > 0 else pred.new_zeros(())
-    return l1, dssim
 
 
 def cloth_loss(cloth_render: torch.Tensor, target: torch.Tensor, cloth_mask: torch.Tensor) -> torch.Tensor:
@@ -46,11 +39,6 @@ def depth_loss(pred: torch.Tensor, target: torch.Tensor, mask: torch.Tensor) -> 
     """L_D = |D_pred − D_gt| averaged over masked pixels with valid (positive) ground-truth depth."""
     valid = mask * (target > 0).to(mask.dtype)
     return ((pred - target).abs() * valid).sum() / valid.sum().clamp_min(1.0)
-
-
-def silhouette_loss(alpha: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
-    """L_S = ‖S_pred − S_gt‖² averaged over pixels."""
-    return (alpha - mask).square().mean()
 
 
 def temporal_loss(offsets: torch.Tensor) -> torch.Tensor:

@@ -18,11 +18,11 @@ from pathlib import Path
 import torch
 
 from monocloth_warp.errors import UserError
+from monocloth_warp.evaluation.protocol import EvalConfig, evaluate
 from monocloth_warp.evaluation.report import summary_table
 
 from .checkpoint import refuse_earlier_run, write_json_atomic
 from .config import FitConfig
-from .evaluate import EvalConfig, evaluate
 from .retarget import CACHE_FILE, SMPL_MODELS, RetargetConfig, metric_subject, retarget_subject
 from .trainer import Trainer
 

@@ -44,9 +44,11 @@ from monocloth_warp.body.refine import PoseCorrections
 from monocloth_warp.data import Subject
 from monocloth_warp.data.files import atomic_write_bytes
 from monocloth_warp.data.flow import video_flow
+from monocloth_warp.data.poses import body_poses
 from monocloth_warp.errors import UserError
+from monocloth_warp.evaluation.protocol import evaluation_poses, validation_psnr
 from monocloth_warp.kernels import body_signed_distance, skin_points
-from monocloth_warp.metrics import load_lpips, psnr
+from monocloth_warp.metrics import load_lpips, psnr, rgb_loss, silhouette_loss
 
 from . import losses
 from .checkpoint import (
@@ -59,10 +61,9 @@ from .checkpoint import (
     write_json_atomic,
 )
 from .config import FitConfig, OptimConfig, from_json, to_json
-from .data import FitData, body_poses, build_geometry_priors, video_leg_gap
+from .data import FitData, build_geometry_priors, video_leg_gap
 from .decompose import refine_cloth_set
 from .densify import Densifier
-from .evaluate import evaluation_poses, validation_psnr
 from .validation import SELECTION_FILE, Selection, hold_back
 
 BACKGROUNDS = {"white": (1.0, 1.0, 1.0), "black": (0.0, 0.0, 0.0)}
@@ -413,14 +414,14 @@ class Trainer:
         mask, cloth_mask = data.masks[t : t + 1], data.cloth_masks[t : t + 1]
 
         terms: dict[str, torch.Tensor] = {}
-        l1, dssim = losses.rgb_loss(out.rgb, target, cfg.ssim)
+        l1, dssim = rgb_loss(out.rgb, target, cfg.ssim)
         terms["l1"], terms["ssim"] = cfg.l1 * l1, cfg.ssim * dssim
         if cfg.l2 > 0:
             terms["l2"] = cfg.l2 * (out.rgb - target).square().mean()
         if self.lpips is not None:
             terms["lpips"] = cfg.lpips * self.lpips(out.rgb, target).mean()
         if not ab.no_geometry:
-            terms["silhouette"] = cfg.silhouette * losses.silhouette_loss(out.alpha, mask)
+            terms["silhouette"] = cfg.silhouette * silhouette_loss(out.alpha, mask)
             if data.normals is not None and cfg.normal > 0:
                 weight = cfg.normal * self.normal_decay()
                 inner = losses.erode(mask, cfg.normal_rim)  # the mask itself at normal_rim 0

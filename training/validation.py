@@ -4,7 +4,7 @@ Longer fits generalise worse (the ``default`` preset's notes in :mod:`.config`),
 back ``optim.validation_frames`` of its training frames (:func:`hold_back`): their images never
 enter the fit, and every ``optim.validate_every`` steps once the cloth set is fixed the trainer
 renders them exactly as evaluation renders held-out frames
-(:func:`~monocloth_warp.training.evaluate.validation_psnr`: stored poses, the pose window, white
+(:func:`~monocloth_warp.evaluation.protocol.validation_psnr`: stored poses, the pose window, white
 background, PSNR over the person's pixels). :class:`Selection` keeps the validation history and the
 best state in memory (avatar and pose corrections); the fit ends with that state, and stops early
 after ``optim.early_stopping_patience`` validations without a gain (0: never).

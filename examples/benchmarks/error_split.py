@@ -28,9 +28,9 @@ from monocloth_warp.avatar.io import load_avatar, load_body_of
 from monocloth_warp.body.refine import PoseCorrections
 from monocloth_warp.data import load_subject
 from monocloth_warp.data.files import atomic_write_bytes
+from monocloth_warp.evaluation.protocol import evaluation_poses
 from monocloth_warp.metrics import on_background
 from monocloth_warp.training.checkpoint import latest_checkpoint, load_checkpoint
-from monocloth_warp.training.evaluate import evaluation_poses
 
 REGIONS = ("rim", "skin", "garment", "other")
 

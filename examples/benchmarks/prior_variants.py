@@ -36,7 +36,7 @@ def main(argv: list[str] | None = None) -> int:
     from monocloth_warp.data import load_subject
     from monocloth_warp.data.files import depth_scale_for, encode_depth, encode_normals, write_json, write_png
     from monocloth_warp.data.geometry_priors import SOURCE, frame_priors
-    from monocloth_warp.training.data import body_poses
+    from monocloth_warp.data.poses import body_poses
     from monocloth_warp.training.run import body_for_subject
 
     subject = load_subject(args.subject)

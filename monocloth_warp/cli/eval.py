@@ -67,7 +67,8 @@ def run(args: argparse.Namespace) -> int:
     from monocloth_warp.body import load_body_model
     from monocloth_warp.body.refine import PoseFitConfig
     from monocloth_warp.data import load_subject
-    from monocloth_warp.training.evaluate import EvalConfig, evaluate, evaluation_poses, summary_table
+    from monocloth_warp.evaluation.protocol import EvalConfig, evaluate, evaluation_poses
+    from monocloth_warp.evaluation.report import summary_table
     from monocloth_warp.training.retarget import subject_for_avatar
 
     log = log_to_stderr(args.quiet)

@@ -175,7 +175,7 @@ def run(args: argparse.Namespace) -> int:
     quiet_warp()
     import torch
 
-    from monocloth_warp.training.evaluate import EvalConfig
+    from monocloth_warp.evaluation.protocol import EvalConfig
 
     prior = None
     if args.prior is not None:

@@ -7,6 +7,8 @@
   (``docs/subject_format.md``).
 * ``cameras``: pinhole intrinsics, ``look_at`` and camera paths in the project's convention;
   :func:`contact_sheet` tiles a subject into one picture.
+* ``poses``: :func:`~.poses.body_poses`, a subject's poses in a body model's form (the fit, the
+  evaluation and the viewer read them so; not imported here, it loads the body package).
 
 Synthetic subjects (the default subject, the studio that renders them) are :mod:`monocloth_warp.synth`.
 

@@ -1,6 +1,10 @@
-"""Evaluation figures and tables: contact sheets of renders against ground truth, training curves, and
-tables of finished fits.
+"""Evaluation of fitted avatars: the protocol, and its figures and tables (contact sheets of renders
+against ground truth, training curves, tables of finished fits).
 
+* protocol — :func:`~.protocol.evaluate` (held-out frames, novel views, flicker, cloth geometry and
+  optional test-time pose fitting into ``metrics.json``), :class:`~.protocol.EvalConfig`,
+  :func:`~.protocol.evaluation_poses` and :func:`~.protocol.validation_psnr` (the fit's model
+  selection); not imported here, so that the figures and tables load without the avatar code
 * figures — :func:`comparison_sheet` (GT | ours | error heat map per frame), :func:`training_curves`
   (loss on a log axis and PSNR against step), :func:`colorize_error`
 * plot — :func:`line_plot`, a small OpenCV line-chart renderer (axes, ticks, labels, legend, log scale)
@@ -8,11 +12,10 @@ tables of finished fits.
   fits read from their ``metrics.json`` and ``config.json`` (``examples/ablation.py``,
   ``examples/benchmarks/bench_quality.py``)
 * report — what one evaluation shows: the contact sheet's rows (:func:`~.report.sheet_keys`), its
-  figures (:func:`~.report.write_figures`) and the terminal table (:func:`~.report.summary_table`);
-  the protocol that measures it is ``monocloth_warp.training.evaluate``
+  figures (:func:`~.report.write_figures`) and the terminal table (:func:`~.report.summary_table`)
 
-Independent of the training code: it draws (and tabulates) what it is given. The metrics themselves
-live in :mod:`monocloth_warp.metrics`.
+Below the training code: the fit imports the protocol for its end-of-run evaluation and model
+selection, never the other way round. The metrics themselves live in :mod:`monocloth_warp.metrics`.
 """
 
 from .figures import COLORBAR_HEIGHT, colorize_error, comparison_sheet, training_curves

@@ -1,7 +1,8 @@
 """Evaluation metrics: image quality, perceptual distance, geometry and temporal stability.
 
 * image — :func:`psnr` (optionally masked), :func:`ssim` (pytorch-msssim), :func:`silhouette_iou`,
-  :func:`on_background` (white-canvas compositing of the evaluation protocol)
+  :func:`on_background` (white-canvas compositing of the evaluation protocol); :func:`rgb_loss` and
+  :func:`silhouette_loss`, the image terms that the fit and the evaluation's test-time pose fit minimise
 * lpips — :class:`LPIPS` and :func:`load_lpips`, from local weight files only (``(None, reason)`` otherwise)
 * geometry — :func:`chamfer_distance`, :func:`nearest_distances` (scipy KD-tree),
   :func:`points_inside` and :func:`inside_fraction` (Warp mesh winding number, CPU or CUDA)
@@ -9,7 +10,7 @@
 """
 
 from .geometry import chamfer_distance, inside_fraction, nearest_distances, points_inside
-from .image import PSNR_CAP_DB, on_background, psnr, silhouette_iou, ssim
+from .image import PSNR_CAP_DB, on_background, psnr, rgb_loss, silhouette_iou, silhouette_loss, ssim
 from .lpips import LPIPS, LPIPSWeights, find_lpips_weights, load_lpips
 from .temporal import flicker
 
@@ -26,6 +27,8 @@ __all__ = [
     "on_background",
     "points_inside",
     "psnr",
+    "rgb_loss",
     "silhouette_iou",
+    "silhouette_loss",
     "ssim",
 ]

@@ -1,5 +1,6 @@
 """Image metrics: PSNR (optionally masked), SSIM (pytorch-msssim), silhouette IoU and white-background
-compositing.
+compositing; and the two image terms that both the fit's objective and the evaluation's test-time
+pose fit minimise, :func:`rgb_loss` (L1, 1 − SSIM) and :func:`silhouette_loss`.
 
 Images are float tensors in [0, 1], ``[B, 3, H, W]`` or ``[B, H, W, 3]`` (channels-last is detected
 when dimension 1 is not 3 and the last one is), or a single ``[3, H, W]`` / ``[H, W, 3]`` image,
@@ -94,6 +95,18 @@ def ssim(pred: torch.Tensor, target: torch.Tensor) -> torch.Tensor:
             f"pred: SSIM needs images of at least {SSIM_WINDOW}×{SSIM_WINDOW} pixels, got {list(pred.shape[-2:])}"
         )
     return _ssim(pred, target, data_range=1.0, size_average=False)
+
+
+def rgb_loss(pred: torch.Tensor, target: torch.Tensor, ssim_weight: float) -> tuple[torch.Tensor, torch.Tensor]:
+    """``(L1, 1 − SSIM)`` between ``[C, H, W, 3]`` images in [0, 1]."""
+    l1 = (pred - target).abs().mean()
+    dssim = 1.0 - ssim(pred, target).mean() if ssim_weight > 0 else pred.new_zeros(())
+    return l1, dssim
+
+
+def silhouette_loss(alpha: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
+    """L_S = ‖S_pred − S_gt‖² averaged over pixels."""
+    return (alpha - mask).square().mean()
 
 
 def silhouette_iou(alpha: torch.Tensor, mask: torch.Tensor, threshold: float = 0.5) -> torch.Tensor:

@@ -42,7 +42,7 @@ class Sequence:
 def subject_sequence(subject, body, smoothing: float = 0.0) -> Sequence:
     """The subject's own frames as a timeline: its stored poses as evaluation reads them (low-passed
     by ``smoothing`` seconds, the fit's ``pose_smoothing``), each frame with its first view."""
-    from monocloth_warp.training.evaluate import evaluation_poses
+    from monocloth_warp.evaluation.protocol import evaluation_poses
 
     poses, transl = evaluation_poses(subject, body, body.device, smoothing=smoothing)
     views = torch.full((len(subject),), -1, dtype=torch.int64)

@@ -59,7 +59,7 @@ class SubjectViewer:
     def _body(self, device: str):
         """The subject's body model and its poses ``(pose [T, J, 3, 3], transl [T, 3])``, or ``(None, None)``
         when its body model cannot be loaded here (SMPL files absent): the rest still shows."""
-        from monocloth_warp.training.data import body_poses
+        from monocloth_warp.data.poses import body_poses
         from monocloth_warp.training.run import body_for_subject
 
         try:

@@ -27,8 +27,8 @@ from monocloth_warp.body import load_body_model  # noqa: E402
 from monocloth_warp.body.smpl_model import SmplFileError  # noqa: E402
 from monocloth_warp.cli import main  # noqa: E402
 from monocloth_warp.data import Body, load_subject  # noqa: E402
+from monocloth_warp.data.poses import body_poses  # noqa: E402
 from monocloth_warp.errors import UserError  # noqa: E402
-from monocloth_warp.training.data import body_poses  # noqa: E402
 from monocloth_warp.training.run import body_for_subject  # noqa: E402
 
 BETAS = torch.linspace(-1.0, 1.0, 10, dtype=torch.float64)

@@ -431,7 +431,7 @@ def test_l2_term_is_the_weighted_mean_squared_error_and_trains(tiny_subject, ann
 
 def test_pose_smoothing_reads_the_stored_poses_low_passed_and_saves_it(tiny_subject, anny_star, tmp_path):
     from monocloth_warp.body.motion import smooth_poses
-    from monocloth_warp.training.data import body_poses
+    from monocloth_warp.data.poses import body_poses
 
     config = tiny_config(**{"data.pose_smoothing": 0.1, "optim.steps": 2})
     trainer = Trainer(config, tiny_subject, anny_star, {}, tmp_path / "run", log=lambda s: None)

@@ -11,9 +11,9 @@ import torch
 from test_trainer import GARMENT, crash_and_resume, tiny_config
 
 from monocloth_warp.errors import UserError
+from monocloth_warp.evaluation.protocol import EvalConfig, evaluate
 from monocloth_warp.training.checkpoint import list_checkpoints
 from monocloth_warp.training.config import OptimConfig, with_overrides
-from monocloth_warp.training.evaluate import EvalConfig, evaluate
 from monocloth_warp.training.trainer import Trainer
 from monocloth_warp.training.validation import SELECTION_FILE, Selection, hold_back
 

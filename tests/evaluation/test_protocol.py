@@ -14,9 +14,10 @@ import torch
 from monocloth_warp.avatar import render
 from monocloth_warp.avatar.drive import drive_frame, window_position
 from monocloth_warp.body.refine import PoseCorrections, PoseFitConfig
+from monocloth_warp.evaluation.protocol import EvalConfig, evaluate, evaluation_poses
+from monocloth_warp.evaluation.report import summary_table
 from monocloth_warp.metrics import LPIPS, on_background, psnr, silhouette_iou
 from monocloth_warp.training.config import preset, with_overrides
-from monocloth_warp.training.evaluate import EvalConfig, evaluate, evaluation_poses, summary_table
 from monocloth_warp.training.trainer import Trainer
 
 QUIET = {"log": lambda _line: None}

@@ -31,6 +31,10 @@ The protocol (the paper's Experiments section, and that of the avatar papers it 
 
 Outputs in ``out_dir``: ``metrics.json`` (written atomically), ``comparison.png`` (GT | ours | error of
 a few held-out frames and novel views) and ``curves.png`` (loss and PSNR against step, from the history).
+
+It sits below the training code: the fit calls :func:`evaluate` at its end, and its model selection
+scores held-back frames with :func:`validation_psnr`; ``monocloth eval`` calls :func:`evaluate` on an
+avatar file.
 """
 
 from __future__ import annotations
@@ -54,7 +58,7 @@ from monocloth_warp.avatar.garment import simulate_garment
 from monocloth_warp.body.refine import PoseCorrections, PoseFitConfig, fit_poses
 from monocloth_warp.data import Subject, Views
 from monocloth_warp.data.files import write_json
-from monocloth_warp.evaluation.report import sheet_keys, summary_table, write_figures
+from monocloth_warp.data.poses import body_poses
 from monocloth_warp.metrics import (
     chamfer_distance,
     flicker,
@@ -62,15 +66,16 @@ from monocloth_warp.metrics import (
     load_lpips,
     on_background,
     psnr,
+    rgb_loss,
     silhouette_iou,
+    silhouette_loss,
     ssim,
 )
 from monocloth_warp.metrics.lpips import MIN_SIZE as LPIPS_MIN_SIZE
 
-from . import losses
-from .data import body_poses
+from .report import sheet_keys, write_figures
 
-__all__ = ["METRICS_FILE", "EvalConfig", "evaluate", "evaluation_poses", "summary_table", "validation_psnr"]
+__all__ = ["METRICS_FILE", "EvalConfig", "evaluate", "evaluation_poses", "validation_psnr"]
 
 METRICS_FILE = "metrics.json"
 # Per image: PSNR, SSIM, LPIPS of the whole white-composited image (the protocol), and PSNR over the
@@ -143,7 +148,7 @@ def evaluation_poses(
 ) -> tuple[torch.Tensor, torch.Tensor]:
     """``(pose [F, J, 3, 3], transl [F, 3])`` of every frame as evaluation drives them, on ``device``.
 
-    The subject's stored poses (:func:`~monocloth_warp.training.data.body_poses`, low-passed by
+    The subject's stored poses (:func:`~monocloth_warp.data.poses.body_poses`, low-passed by
     ``smoothing`` seconds as the fit's ``data.pose_smoothing`` did), with ``corrections``
     (learned in training, one row per frame of the subject) applied to the frames ``corrected``
     (int64 ``[K]``; default the subject's training split) only.
@@ -400,8 +405,8 @@ class _Evaluator:
                 out = self.render(driven, views, [f])
                 target, mask = gt[row[f] : row[f] + 1], masks[row[f] : row[f] + 1, ..., None].float()
                 pred = on_background(out.rgb, mask[..., 0]) if cfg.mask_prediction else out.rgb
-                l1, dssim = losses.rgb_loss(pred, target, cfg.fit_ssim)
-                sil = losses.silhouette_loss(out.alpha, mask)
+                l1, dssim = rgb_loss(pred, target, cfg.fit_ssim)
+                sil = silhouette_loss(out.alpha, mask)
                 total = total + cfg.fit_l1 * l1 + cfg.fit_ssim * dssim + cfg.fit_silhouette * sil
             return total / len(frames)
 
