@@ -1,17 +1,22 @@
 """Benchmark the viewer's timeline: how fast the posed splats of an avatar update in the browser.
 
 The avatar (an avatar file, or by default a fresh upsampled Anny avatar of 54,848 Gaussians with a
-garment on the lower body: timings do not depend on fitted values) is served by
-:class:`~monocloth_warp.viewer.avatar_view.AvatarViewer` on a free port with a built-in motion on the
-timeline, and a websocket client connected that reads everything the server sends. Measured in one run:
+garment on the lower body: timings do not depend on fitted values) is posed on a built-in motion.
+Measured in one run:
 
-* posing: frames per second of the cache's worker (CloSim + LBS + shading, then the covariances and
-  the packing into viser's buffers), once per frame; one frame's drive and packing timed apart;
-* timeline: updates per second of stepping the timeline over cached frames (the frame slider moved,
-  as a browser or the play button moves it: every part's buffer and the skeleton handed to viser),
-  and the updates per second the client received over the same seconds.
+* uncached posing, side by side: frames per second of posing and packing frames one after another
+  as the timeline asks for them, the old way (each frame through ``drive_frame``, then quaternion
+  covariances and the packing: what the viewer did before ``SequenceDriver``) and the viewer's
+  :class:`~monocloth_warp.viewer.frames.FramePoser` (a fresh one: its first frame, then the rest
+  in order); the old path's frames are timed half before and half after the new one's, against drift;
+* the viewer: :class:`~monocloth_warp.viewer.avatar_view.AvatarViewer` served on a free port with a
+  websocket client connected that reads everything the server sends; the seconds its cache takes to
+  pose every frame, then updates per second of stepping the timeline over cached frames (the frame
+  slider moved, as a browser or the play button moves it: every part's buffer and the skeleton handed
+  to viser), and the updates per second the client received over the same seconds.
 
-    python examples/benchmarks/bench_viewer.py [--avatar PATH] [--frames 30] [--seconds 5] [--json PATH]
+    python examples/benchmarks/bench_viewer.py [--avatar PATH] [--frames 30] [--old-frames 4] [--seconds 5]
+        [--threads 1] [--json PATH]
 
 Needs the viewer extra (pip install -e '.[viewer]'). Prints a table and writes JSON.
 """
@@ -20,6 +25,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import platform
 import sys
 import threading
@@ -30,11 +36,13 @@ import torch
 import warp as wp
 
 from monocloth_warp.avatar import AvatarConfig, GaussianAvatar, template_from_body
+from monocloth_warp.avatar.drive import drive_frame, window_indices, window_position
 from monocloth_warp.avatar.io import load_avatar, load_body_of
 from monocloth_warp.body import load_body_model
 from monocloth_warp.data.files import atomic_write_bytes
 from monocloth_warp.viewer import motion_sequences, require_viser, start_server
 from monocloth_warp.viewer.avatar_view import AvatarViewer
+from monocloth_warp.viewer.frames import FramePoser, Sequence
 from monocloth_warp.viewer.splats import splat_frame
 
 MOTION = "builtin:walk"
@@ -66,10 +74,57 @@ def drain(url: str, stop: threading.Event, received: list[float]) -> None:
                 received.append(time.perf_counter())
 
 
+def old_frame(poser: FramePoser, features: torch.Tensor, t: int):
+    """Frame ``t`` as the viewer posed it before :class:`SequenceDriver`: ``drive_frame`` on its window,
+    then the splats packed from its quaternions."""
+    seq = poser.sequence
+    window = window_indices(t, poser.half_width, seq.num_frames)
+    with torch.no_grad():
+        driven = drive_frame(
+            poser.avatar, poser.body, seq.poses[window], seq.poses[t : t + 1], seq.transl[t : t + 1],
+            window_position(window, t), use_closim=poser.use_closim, features=features,
+            garment=poser.garment(t), window_transl=seq.transl[window],
+        )  # fmt: skip
+        joints = poser.body.joints(seq.poses[t : t + 1], transl=seq.transl[t : t + 1])[0]
+        return splat_frame(driven.gaussians, poser.groups, joints)
+
+
+def uncached_posing(avatar, body, info, frames: int, old_frames: int) -> dict:
+    """Frames per second of the old and the new posing, one frame after another (module docstring)."""
+    sequence = motion_sequences(body, [MOTION])[MOTION]()
+    sequence = Sequence(sequence.name, sequence.poses[:frames], sequence.transl[:frames], sequence.fps)
+    poser = FramePoser(avatar, body, sequence, info["window_seconds"], info["closim"])
+    start = time.perf_counter()
+    poser(0)
+    first = time.perf_counter() - start
+    with torch.no_grad():
+        features = avatar.canonical_features()
+
+    def old(ts) -> float:
+        start = time.perf_counter()
+        for t in ts:
+            old_frame(poser, features, t)
+        return time.perf_counter() - start
+
+    half = old_frames // 2
+    old_seconds = old(range(1, 1 + half))
+    start = time.perf_counter()
+    for t in range(1, frames):
+        poser(t)
+    new_seconds = time.perf_counter() - start
+    old_seconds += old(range(1 + half, 1 + old_frames))
+    return {
+        "old_frames_per_s": old_frames / old_seconds,
+        "new_frames_per_s": (frames - 1) / new_seconds,
+        "new_first_frame_s": first,
+    }
+
+
 def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--avatar", type=Path, help="an avatar file (default: a fresh upsampled avatar)")
     parser.add_argument("--frames", type=int, default=30, help="frames of the motion on the timeline")
+    parser.add_argument("--old-frames", type=int, default=4, help="frames posed the old way (slow)")
     parser.add_argument("--seconds", type=float, default=5.0, help="how long to step the timeline")
     parser.add_argument("--threads", type=int, default=1, help="torch threads")
     parser.add_argument("--json", type=Path, default=Path("runs/bench_viewer.json"))
@@ -82,19 +137,14 @@ def main() -> int:
         avatar, body = avatar.eval(), load_body_of(info)
     else:
         avatar, info, body = fresh_avatar()
+    uncached = uncached_posing(avatar, body, info, args.frames, args.old_frames)
     server = start_server("127.0.0.1", 0)
     start = time.perf_counter()
     viewer = AvatarViewer(server, avatar, body, info, motions=motion_sequences(body, [MOTION]), max_frames=args.frames)
     for t in range(args.frames):
         if viewer.cache.wait(t, timeout=600) is None:
             raise SystemExit(f"frame {t} was not posed: {viewer.cache.error}")
-    posing = args.frames / (time.perf_counter() - start)
-    with torch.no_grad():  # one frame's share: the forward pass, then the packing for viser
-        t0 = time.perf_counter()
-        driven = viewer.poser.driven(0)
-        t1 = time.perf_counter()
-        splat_frame(driven.gaussians, viewer.poser.groups, driven.bone_transforms[0, :, :3, 3])
-        drive_ms, pack_ms = 1000 * (t1 - t0), 1000 * (time.perf_counter() - t1)
+    cache_seconds = time.perf_counter() - start
 
     stop, received = threading.Event(), []
     client = threading.Thread(target=drain, args=(f"ws://127.0.0.1:{server.get_port()}", stop, received))
@@ -117,17 +167,19 @@ def main() -> int:
         "workload": {"gaussians": avatar.num_gaussians, "cloth": int(avatar.cloth.sum()), "motion": MOTION,
                      "frames": args.frames, "seconds": args.seconds, "avatar": str(args.avatar or "fresh upsampled")},
         "device": {"cpu": platform.processor() or platform.machine(), "threads": args.threads,
-                   "torch": torch.__version__, "warp": wp.__version__},
-        "posing_frames_per_s": posing,
-        "drive_ms": drive_ms,
-        "pack_ms": pack_ms,
+                   "torch": torch.__version__, "warp": wp.__version__, "load_average": os.getloadavg()},
+        **uncached,
+        "cache_seconds": cache_seconds,
         "timeline_updates_per_s": steps / elapsed,
         "client_updates_per_s": len(arrived) / elapsed,
     }  # fmt: skip
     print(f"{avatar.num_gaussians} Gaussians, {args.frames} frames of {MOTION}, {args.threads} torch thread(s)")
-    print("| posing frames/s | of a frame: drive ms | pack ms | timeline updates/s | received by the client/s |")
-    print("|---|---|---|---|---|")
-    print(f"| {posing:.2f} | {drive_ms:.0f} | {pack_ms:.0f} | {steps / elapsed:.1f} | {len(arrived) / elapsed:.1f} |")
+    print("| posing frames/s, old | new | speed-up | new: first frame s | viewer: all frames cached s "
+          "| timeline updates/s | received by the client/s |")  # fmt: skip
+    print("|---|---|---|---|---|---|---|")
+    print(f"| {uncached['old_frames_per_s']:.2f} | {uncached['new_frames_per_s']:.2f} "
+          f"| {uncached['new_frames_per_s'] / uncached['old_frames_per_s']:.1f}× | {uncached['new_first_frame_s']:.2f} "
+          f"| {cache_seconds:.1f} | {steps / elapsed:.1f} | {len(arrived) / elapsed:.1f} |")  # fmt: skip
     args.json.parent.mkdir(parents=True, exist_ok=True)
     atomic_write_bytes(args.json, json.dumps(result, indent=2).encode())
     print(args.json)

@@ -307,8 +307,7 @@ class AvatarViewer:
         """Frame ``t``'s posed Gaussians with the GUI's parts and colouring (the last one kept)."""
         key = (self._generation, t)
         if self._posed_cache is None or self._posed_cache[0] != key:
-            with self.lock:
-                gaussians = self.poser.driven(t).gaussians
+            gaussians = self.poser.gaussians(t)
             self._posed_cache = (key, gaussians)
         gaussians = self._posed_cache[1]
         if self.gui_colour.value == CLOTH_PROB:

@@ -1,11 +1,15 @@
 """The viewer's timeline: a pose sequence, the avatar posed at each of its frames, and a cache.
 
-Every frame is driven on its own through :func:`~monocloth_warp.avatar.drive.drive_frame`, the
-forward pass training and evaluation use (LBS + CloSim on the window ``[t−Δ, t, t+Δ]``, offsets
-at the frame's place in it, CloSim's state from zero), so any frame can be posed first: the one
-on screen, then the rest. An avatar with a garment mesh has its garment simulated along the whole
-sequence once, before the first frame. :class:`FrameCache` poses and packs frames on a background
-thread and keeps them, so that stepping or playing the timeline only hands over packed buffers.
+Every frame is posed as :func:`~monocloth_warp.avatar.drive.drive_frame` poses it, the forward pass
+training and evaluation use (LBS + CloSim on the window ``[t−Δ, t, t+Δ]``, offsets at the frame's
+place in it, CloSim's state from zero), so any frame can be posed first: the one on screen, then
+the rest. The offsets come from a :class:`~monocloth_warp.avatar.drive_frames.SequenceDriver`,
+which does the work that frames share once (CloSim's canonical terms, each pose's GRU inputs for
+the windows that hold it), and the splats skip what the browser does not draw (quaternions,
+normals): their covariances come straight from the skinning. An avatar with a garment mesh has its
+garment simulated along the whole sequence once, before the first frame. :class:`FrameCache` poses
+and packs frames on a background thread and keeps them, so that stepping or playing the timeline
+only hands over packed buffers.
 """
 
 from __future__ import annotations
@@ -14,12 +18,18 @@ import threading
 from collections.abc import Callable
 from dataclasses import dataclass
 
+import roma
 import torch
 
-from monocloth_warp.avatar.drive import drive_frame, window_half_width, window_indices, window_position
+from monocloth_warp.avatar.drive import window_half_width
+from monocloth_warp.avatar.drive_frames import FrameOffsets, SequenceDriver
+from monocloth_warp.avatar.garment import garment_means, simulate_garment
 from monocloth_warp.avatar.model import GaussianAvatar
+from monocloth_warp.avatar.posing import posed_rotations
+from monocloth_warp.avatar.render import PosedGaussians
+from monocloth_warp.kernels import skin_points
 
-from .splats import SplatFrame, part_groups, splat_frame
+from .splats import SplatFrame, packed_frame, part_groups, rotated_covariances
 
 
 @dataclass(frozen=True)
@@ -57,7 +67,8 @@ class FramePoser:
 
     ``window_seconds`` is CloSim's half-width Δt (the avatar file's), ``use_closim`` False poses the
     garment by skinning only. Calls hold ``lock`` (shared with the viewer's renders: one heavy
-    computation at a time) and run under ``torch.no_grad``.
+    computation at a time) and run under ``torch.no_grad``. Frames asked for in order (playing the
+    timeline, the cache going forward) share the most work.
     """
 
     def __init__(
@@ -74,31 +85,86 @@ class FramePoser:
         self.use_closim = use_closim
         self.lock = lock or threading.Lock()
         self.groups = part_groups(avatar.t_parts, avatar.cloth)
-        self._features: torch.Tensor | None = None
+        self._driver: SequenceDriver | None = None
         self._track: torch.Tensor | None = None
+        self._canonical: torch.Tensor | None = None  # the canonical rotations of anisotropic Gaussians
 
-    @torch.no_grad()
-    def driven(self, t: int):
-        """The :class:`~monocloth_warp.avatar.drive.DrivenFrame` of frame ``t``."""
-        seq = self.sequence
-        if self._features is None:
-            self._features = self.avatar.canonical_features()
-            if self.avatar.has_garment:
-                from monocloth_warp.avatar.garment import simulate_garment
+    @property
+    def driver(self) -> SequenceDriver:
+        """The sequence's :class:`~monocloth_warp.avatar.drive_frames.SequenceDriver` (made on first use,
+        after the garment's simulation for an avatar with one)."""
+        if self._driver is None:
+            seq = self.sequence
+            with torch.no_grad():
+                if self.avatar.has_garment:
+                    self._track = simulate_garment(self.avatar, self.body, seq.poses, seq.transl, seq.fps)
+                self._driver = SequenceDriver(
+                    self.avatar, self.body, seq.poses, seq.transl, self.half_width, use_closim=self.use_closim
+                )
+                self._joints = self.body.joints(seq.poses, transl=seq.transl)  # [T, J, 3], one call for all
+        return self._driver
 
-                self._track = simulate_garment(self.avatar, self.body, seq.poses, seq.transl, seq.fps)
-        window = window_indices(t, self.half_width, seq.num_frames)
-        return drive_frame(
-            self.avatar, self.body, seq.poses[window], seq.poses[t : t + 1], seq.transl[t : t + 1],
-            window_position(window, t), use_closim=self.use_closim, features=self._features,
-            garment=None if self._track is None else self._track[t], window_transl=seq.transl[window],
-        )  # fmt: skip
+    def garment(self, t: int) -> torch.Tensor | None:
+        """``[Vg, 3]`` the simulated garment in frame ``t`` (once :attr:`driver` is made), or None."""
+        return None if self._track is None else self._track[t]
+
+    def gaussians(self, t: int) -> PosedGaussians:
+        """Frame ``t``'s :class:`~monocloth_warp.avatar.render.PosedGaussians`, as ``drive_frame`` gives them."""
+        with self.lock, torch.no_grad():
+            driver = self.driver
+            return driver.gaussians(t, self.garment(t))
 
     def __call__(self, t: int) -> SplatFrame:
         with self.lock, torch.no_grad():
-            driven = self.driven(t)
-            joints = self.body.joints(self.sequence.poses[t : t + 1], transl=self.sequence.transl[t : t + 1])[0]
-            return splat_frame(driven.gaussians, self.groups, joints)
+            (offsets,) = self.driver.offsets([t])
+            if self._canonical is None and self.avatar.log_scale.shape[1] > 1:
+                self._canonical = canonical_rotations(self.avatar)
+            means, covs, colors = posed_splats(self.avatar, offsets, self.garment(t), self._canonical)
+            return packed_frame(means, covs, colors, self.avatar.opacities(), self.groups, self._joints[t])
+
+
+def posed_splats(
+    avatar: GaussianAvatar,
+    frame: FrameOffsets,
+    garment: torch.Tensor | None = None,
+    canonical: torch.Tensor | None = None,
+) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    """What the browser draws of one frame: ``means [N, 3]``, world covariances ``[N, 3, 3]`` and colours
+    ``[N, 3]``, equal to those of :meth:`GaussianAvatar.posed <monocloth_warp.avatar.model.GaussianAvatar.posed>`
+    with the same offsets (and simulated ``garment [Vg, 3]``), whose steps this follows, without the
+    quaternions and normals it makes for the rasteriser: a covariance is ``R_b R_q S² R_qᵀ R_bᵀ`` with
+    ``R_b`` the skinning's rotation and ``R_q`` the canonical one, and ``S² = s² I`` for isotropic
+    Gaussians, whom no rotation changes. ``canonical [N, 3, 3]``: :func:`canonical_rotations`, if the
+    caller keeps them."""
+    means_c, colors, scales = avatar.canonical_frame(frame.cloth, frame.body)
+    posed, blended = skin_points(
+        means_c, frame.bone_transforms, avatar.t_skin_weights, avatar.t_skin_indices, check_values=False
+    )
+    means = posed[0]
+    rotations = None
+    if avatar.log_scale.shape[1] > 1:  # anisotropic
+        canonical = canonical_rotations(avatar) if canonical is None else canonical
+        # Column-major, the columns that Gram–Schmidt normalises are contiguous (twice as fast).
+        blended = blended[0].transpose(-1, -2).contiguous().transpose(-1, -2)
+        rotations = posed_rotations(blended) @ canonical
+    if garment is not None and avatar.has_garment:
+        rows = avatar.garment_index
+        surface = avatar.garment_rotations(garment)
+        means = means.index_copy(0, rows, garment_means(garment, surface, means_c[rows] - avatar.t_verts[rows]))
+        if rotations is not None:
+            rotations = rotations.index_copy(0, rows, surface @ canonical[rows])
+    if avatar.shading is not None:
+        colors = avatar.shading(colors, means, frame.bone_transforms, avatar.template, avatar.cloth)
+    if rotations is None:
+        covs = torch.diag_embed(scales.square())
+    else:
+        covs = rotated_covariances(rotations, scales)
+    return means, covs, colors
+
+
+def canonical_rotations(avatar: GaussianAvatar) -> torch.Tensor:
+    """``[N, 3, 3]`` the rotations of the avatar's canonical Gaussians (its wxyz ``rotation``, normalised)."""
+    return roma.unitquat_to_rotmat(roma.quat_wxyz_to_xyzw(torch.nn.functional.normalize(avatar.rotation, dim=1)))
 
 
 class FrameCache:

@@ -34,8 +34,13 @@ def covariances(quats: torch.Tensor, scales: torch.Tensor) -> torch.Tensor:
     if scales.shape != (quats.shape[0], 3):
         raise ValueError(f"scales: expected [{quats.shape[0]}, 3], got {list(scales.shape)}")
     rot = roma.unitquat_to_rotmat(torch.nn.functional.normalize(quats, dim=1).roll(-1, dims=1))  # xyzw
-    scaled = rot * scales[:, None, :]
-    return scaled @ scaled.transpose(1, 2)
+    return rotated_covariances(rot, scales)
+
+
+def rotated_covariances(rotations: torch.Tensor, scales: torch.Tensor) -> torch.Tensor:
+    """``R diag(s²) Rᵀ`` ``[..., 3, 3]`` of rotations ``[..., 3, 3]`` and linear ``scales [..., 3]``."""
+    scaled = rotations * scales[..., None, :]
+    return scaled @ scaled.transpose(-1, -2)
 
 
 def to_uint8(values: np.ndarray) -> np.ndarray:
@@ -99,12 +104,24 @@ class SplatFrame:
 def splat_frame(gaussians: PosedGaussians, groups: dict[str, np.ndarray], joints: torch.Tensor) -> SplatFrame:
     """Pack posed ``gaussians`` (world frame) into one buffer per group (``groups`` from :func:`part_groups`);
     ``joints [J, 3]`` the posed skeleton."""
-    covs = covariances(gaussians.quats.float(), gaussians.scales.float()).cpu().numpy()
-    buffer = pack_splats(
-        gaussians.means.float().cpu().numpy(),
-        covs,
-        gaussians.colors.float().cpu().numpy(),
-        gaussians.opacities.float().cpu().numpy(),
-    )
+    covs = covariances(gaussians.quats.float(), gaussians.scales.float())
+    return packed_frame(gaussians.means, covs, gaussians.colors, gaussians.opacities, groups, joints)
+
+
+@torch.no_grad()
+def packed_frame(
+    means: torch.Tensor,  # [N, 3] world
+    covs: torch.Tensor,  # [N, 3, 3] world covariances
+    colors: torch.Tensor,  # [N, 3] in [0, 1]
+    opacities: torch.Tensor,  # [N] in [0, 1]
+    groups: dict[str, np.ndarray],
+    joints: torch.Tensor,  # [J, 3]
+) -> SplatFrame:
+    """One buffer per group (``groups`` from :func:`part_groups`) of posed Gaussians, and the skeleton."""
+
+    def host(x: torch.Tensor) -> np.ndarray:
+        return x.detach().float().cpu().numpy()
+
+    buffer = pack_splats(host(means), host(covs), host(colors), host(opacities))
     buffers = {name: buffer[index] for name, index in groups.items()}
-    return SplatFrame(buffers, joints.detach().float().cpu().numpy())
+    return SplatFrame(buffers, host(joints))

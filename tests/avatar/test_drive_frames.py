@@ -1,0 +1,115 @@
+"""SequenceDriver: any frames of a pose sequence driven as drive_frame drives each, in any order,
+for every shape of CloSim (GCN depths, the root's motion, the motion term) and without it."""
+
+from __future__ import annotations
+
+import pytest
+import torch
+
+from monocloth_warp.avatar import AvatarConfig, GaussianAvatar
+from monocloth_warp.avatar.animate import truncate
+from monocloth_warp.avatar.closim import CloSimConfig
+from monocloth_warp.avatar.drive import drive_frame, window_indices, window_position
+from monocloth_warp.avatar.drive_frames import SequenceDriver, _normalised_adjacency
+from monocloth_warp.body import builtin_motion
+from monocloth_warp.kernels import gcn_aggregate
+
+HALF_WIDTH = 2
+
+
+@pytest.fixture(scope="module")
+def motion(anny_star):
+    return truncate(builtin_motion("jumping_jacks", anny_star), 7)
+
+
+def small_avatar(template, closim: CloSimConfig, **config) -> GaussianAvatar:
+    """A fresh avatar with a lower-body cloth set and offsets well above round-off."""
+    torch.manual_seed(0)
+    avatar = GaussianAvatar(template, AvatarConfig(triplane_resolution=16, closim=closim, **config))
+    y = avatar.t_verts[:, 1]
+    avatar.set_cloth((y < 0.1) & (y > -0.7) & (avatar.t_parts == 0))
+    with torch.no_grad():
+        avatar.triplane.planes.normal_(0.0, 0.5)
+        avatar.closim.mlp[-1].weight.mul_(300.0)
+        avatar.body_mlp[-1].weight.mul_(300.0)
+        if closim.motion_basis:
+            avatar.closim.basis[-1].weight.normal_(0.0, 0.01)
+    return avatar.eval()
+
+
+def expected(avatar, body, motion, t: int, half_width: int = HALF_WIDTH, **options):
+    window = window_indices(t, half_width, motion.num_frames)
+    return drive_frame(
+        avatar, body, motion.poses[window], motion.poses[t : t + 1], motion.transl[t : t + 1],
+        window_position(window, t), window_transl=motion.transl[window], **options,
+    )  # fmt: skip
+
+
+def assert_same_gaussians(got, want) -> None:
+    for name in ("means", "scales", "colors", "opacities", "cloth_prob"):
+        torch.testing.assert_close(getattr(got, name), getattr(want, name), rtol=1e-5, atol=1e-6, msg=name)
+    sign = (got.quats * want.quats).sum(1, keepdim=True).sign()  # q and −q are one rotation
+    torch.testing.assert_close(got.quats * sign, want.quats, rtol=1e-5, atol=1e-6)
+    torch.testing.assert_close(got.normals, want.normals, rtol=0, atol=1e-3)
+
+
+CLOSIMS = {
+    "paper": CloSimConfig(hidden=16, mlp_hidden=16),
+    "one layer": CloSimConfig(hidden=16, mlp_hidden=16, gcn_layers=1),
+    "three layers": CloSimConfig(hidden=16, mlp_hidden=16, gcn_layers=3),
+    "root motion": CloSimConfig(hidden=16, mlp_hidden=16, root_motion=True),
+    "motion basis": CloSimConfig(hidden=16, mlp_hidden=16, motion_basis=2, motion_hidden=8),
+}
+
+
+@pytest.mark.parametrize("closim", CLOSIMS.values(), ids=CLOSIMS.keys())
+def test_frames_are_drive_frames_in_any_order(template, anny_star, motion, closim):
+    avatar = small_avatar(template, closim)
+    with torch.no_grad():
+        want = [expected(avatar, anny_star, motion, t) for t in range(motion.num_frames)]
+    assert want[3].offsets.abs().max() > 1e-3  # the comparison is not between zeros
+    for keep, order in ((32, range(motion.num_frames)), (1, [3, 0, 6, 1, 5, 2, 4])):
+        driver = SequenceDriver(avatar, anny_star, motion.poses, motion.transl, HALF_WIDTH, keep=keep)
+        frames = driver.offsets(order)
+        assert [frame.frame for frame in frames] == list(order)
+        for frame in frames:
+            ref = want[frame.frame]
+            alpha = window_position(window_indices(frame.frame, HALF_WIDTH, motion.num_frames), frame.frame)
+            cloth = torch.lerp(ref.offsets[0], ref.offsets[-1], torch.tensor(alpha))
+            torch.testing.assert_close(frame.cloth, cloth, rtol=1e-4, atol=1e-6)
+            torch.testing.assert_close(frame.body, ref.body_offsets, rtol=1e-4, atol=1e-6)
+            torch.testing.assert_close(frame.bone_transforms, ref.bone_transforms, rtol=0, atol=0)
+        assert len(driver._inputs) <= max(keep, 3)
+    for t in (0, 4, 6):
+        assert_same_gaussians(driver.gaussians(t), want[t].gaussians)
+
+
+@pytest.mark.parametrize("half_width", [0, 1, 9])
+def test_isotropic_without_closim_or_body_offsets_and_any_window(template, anny_star, motion, half_width):
+    avatar = small_avatar(template, CLOSIMS["paper"], isotropic=True, learn_opacity=False)
+    for options in ({}, {"use_closim": False}, {"use_body_offsets": False}):
+        driver = SequenceDriver(avatar, anny_star, motion.poses, motion.transl, half_width, **options)
+        for t in (0, 3, 6):
+            with torch.no_grad():
+                want = expected(avatar, anny_star, motion, t, half_width, **options).gaussians
+            assert_same_gaussians(driver.gaussians(t), want)
+
+
+def test_the_adjacency_is_gcn_aggregates(template):
+    avatar = small_avatar(template, CLOSIMS["paper"])
+    edges, n = avatar.cloth_edges, int(avatar.cloth.sum())
+    x = torch.randn(n, 5, generator=torch.Generator().manual_seed(0))
+    got = _normalised_adjacency(edges, n, x) @ x
+    torch.testing.assert_close(got, gcn_aggregate(x, edges), rtol=1e-5, atol=1e-6)
+
+
+def test_shapes_and_frames_are_checked(template, anny_star, motion):
+    avatar = small_avatar(template, CLOSIMS["paper"])
+    with pytest.raises(ValueError, match="poses"):
+        SequenceDriver(avatar, anny_star, motion.poses[:, :3], motion.transl, 1)
+    with pytest.raises(ValueError, match="transl"):
+        SequenceDriver(avatar, anny_star, motion.poses, motion.transl[:2], 1)
+    driver = SequenceDriver(avatar, anny_star, motion.poses, motion.transl, 1)
+    with pytest.raises(ValueError, match="frames"):
+        driver.offsets([7])
+    assert driver.offsets([]) == []
