@@ -52,6 +52,14 @@ def _bias(layer) -> torch.Tensor | float:
     return 0.0 if layer.bias is None else layer.bias
 
 
+def _sparse(dense: torch.Tensor) -> torch.Tensor:
+    """``dense [R, C]`` as a CSR matrix: a Gaussian hears one or two of the 21 pose joints, and a
+    product with the CSR form of its influence is twice as fast."""
+    with warnings.catch_warnings():  # torch calls its CSR layout beta; matrix products with it are not
+        warnings.filterwarnings("ignore", "Sparse CSR tensor support is in beta", UserWarning)
+        return dense.to_sparse_csr()
+
+
 def _normalised_adjacency(edges: torch.Tensor, num_nodes: int, like: torch.Tensor) -> torch.Tensor:
     """:func:`~monocloth_warp.kernels.gcn_aggregate`'s ``Â = D^-1/2 (A + I) D^-1/2`` as a sparse CSR
     matrix ``[N, N]`` (dtype and device of ``like``): one product with it is a fifth of the kernel's time
@@ -64,10 +72,7 @@ def _normalised_adjacency(edges: torch.Tensor, num_nodes: int, like: torch.Tenso
     diagonal = torch.arange(num_nodes, device=edges.device)
     index = torch.stack([torch.cat([src, dst, diagonal]), torch.cat([dst, src, diagonal])])
     values = torch.cat([coef, coef, 1.0 / degree])
-    matrix = torch.sparse_coo_tensor(index, values, (num_nodes, num_nodes), check_invariants=True).coalesce()
-    with warnings.catch_warnings():  # torch calls its CSR layout beta; matrix products with it are not
-        warnings.filterwarnings("ignore", "Sparse CSR tensor support is in beta", UserWarning)
-        return matrix.to_sparse_csr()
+    return _sparse(torch.sparse_coo_tensor(index, values, (num_nodes, num_nodes), check_invariants=True).coalesce())
 
 
 class SequenceDriver:
@@ -123,7 +128,7 @@ class SequenceDriver:
             return
         first = avatar.body_mlp[0]
         self._body_base = F.linear(self.features[self._body_rows], first.weight[:, :width], first.bias)  # [Nb, 64]
-        self._body_influence = avatar.t_feature_influence[self._body_rows]  # [Nb, P]
+        self._body_influence = _sparse(avatar.t_feature_influence[self._body_rows])  # [Nb, P]
         self._body_weight = first.weight[:, width:].reshape(first.out_features, -1, 6)  # [64, P, 6]
         self._body_rest = avatar.body_mlp[1:]  # the MLP after its first layer
 
@@ -136,7 +141,7 @@ class SequenceDriver:
         # The first layer (any GraphConv is Â X W + b, whichever order it multiplies in) split in two.
         base = self._adjacency @ (self.features[index] @ first.weight[:width])
         self._gcn_base = base + _bias(first)
-        self._gcn_influence = self._adjacency @ influence  # [Nc, P]
+        self._gcn_influence = _sparse(self._adjacency @ influence)  # [Nc, P]
         self._gcn_weight = first.weight[width:].reshape(influence.shape[1], 6, -1)  # [P, 6, hidden]
         # The GRU's gates r, z, n (torch.nn.GRU's order) one tensor each: elementwise work on a third of
         # a row is twice as slow as on a tensor of its own. The last GraphConv's weight and bias are
