@@ -24,7 +24,6 @@ window, as :func:`~.drive.drive_frame` runs them (only the body offsets are shar
 from __future__ import annotations
 
 import warnings
-from collections import OrderedDict
 from collections.abc import Sequence
 from dataclasses import dataclass
 
@@ -83,8 +82,9 @@ class SequenceDriver:
         poses: ``[T, J, 3, 3]`` the sequence's rotations; transl: ``[T, 3]`` metres.
         half_width: CloSim's window half-width Δ in frames (:func:`~.drive.window_half_width`).
         use_closim, use_body_offsets: as for :func:`~.drive.drive_frame`.
-        keep: how many poses' GRU inputs are kept for the windows that follow (each ``[Nc, 3·hidden]``
-            float32; more than ``2Δ`` plus the frames asked for at once gains nothing).
+        keep: how many poses' GRU inputs are kept for the windows that follow (each ``3 × [Nc, hidden]``
+            float32, 13 MB for 8,460 cloth Gaussians); default ``2Δ + 1``, what frames asked for in
+            order need (a pose is in the windows of the frames ``Δ`` before it to ``Δ`` after it).
 
     Nothing here records gradients: it is for showing and rendering frames.
     """
@@ -99,18 +99,19 @@ class SequenceDriver:
         *,
         use_closim: bool = True,
         use_body_offsets: bool = True,
-        keep: int = 32,
+        keep: int | None = None,
     ) -> None:
         if poses.dim() != 4 or poses.shape[1:] != (body.num_joints, 3, 3):
             raise ValueError(f"poses: expected [T, {body.num_joints}, 3, 3], got {list(poses.shape)}")
         if transl.shape != (poses.shape[0], 3):
             raise ValueError(f"transl: expected [{poses.shape[0]}, 3], got {list(transl.shape)}")
         self.avatar, self.body, self.poses, self.transl = avatar, body, poses, transl
-        self.half_width, self.keep = half_width, keep
+        self.half_width = half_width
+        self.keep = 2 * half_width + 1 if keep is None else keep
         self.num_frames = poses.shape[0]
         self.use_closim = use_closim and bool(avatar.cloth.any())
         self.use_body_offsets = use_body_offsets and avatar.config.body_offsets
-        self._inputs: OrderedDict[int, torch.Tensor] = OrderedDict()  # pose → the GRU's input projection
+        self._inputs: dict[int, tuple[torch.Tensor, ...]] = {}  # pose → the GRU's input projections
         with torch.no_grad():
             self.features = avatar.canonical_features()
             self._six = joint_features(body, poses)  # [T, P, 6]
@@ -159,9 +160,10 @@ class SequenceDriver:
 
     # ----- per pose -----------------------------------------------------------------------------------
 
-    def _gru_inputs(self, poses: list[int]) -> list[tuple[torch.Tensor, ...]]:
-        """The GRU's input projections of poses ``poses``, three ``[Nc, hidden]`` each (gates r, z, n;
-        the hidden biases of r and z added); kept ones are reused."""
+    def _gru_inputs(self, poses: list[int], frame: int) -> list[tuple[torch.Tensor, ...]]:
+        """The GRU's input projections of poses ``poses`` (the window of ``frame``), three ``[Nc, hidden]``
+        each (gates r, z, n; the hidden biases of r and z added). Kept ones are reused; the kept poses
+        farthest from ``frame`` go first, so that frames asked for in order compute each pose once."""
         missing = [u for u in dict.fromkeys(poses) if u not in self._inputs]
         adjacency, layers = self._adjacency, self.avatar.closim.gcn
         for u in missing:  # one pose at a time: the products stay the size that runs fastest
@@ -172,11 +174,10 @@ class SequenceDriver:
             if len(layers) > 1:
                 z = adjacency @ torch.relu(z)  # the last layer's aggregation (its weight is folded)
             self._inputs[u] = tuple(torch.addmm(b, z, w) for w, b in zip(self._w_in, self._b_in, strict=True))
-        for u in poses:
-            self._inputs.move_to_end(u)
-        while len(self._inputs) > max(self.keep, len(set(poses))):
-            self._inputs.popitem(last=False)
-        return [self._inputs[u] for u in poses]
+        window = [self._inputs[u] for u in poses]
+        for u in sorted(self._inputs, key=lambda u: abs(u - frame))[self.keep :]:
+            del self._inputs[u]
+        return window
 
     def _gru_step(self, gi: tuple[torch.Tensor, ...], h: torch.Tensor | None) -> torch.Tensor:
         """One step of ``torch.nn.GRU`` from the input projections ``gi`` (:meth:`_gru_inputs`) and the
@@ -201,7 +202,7 @@ class SequenceDriver:
             root = root_motion_features(self.poses[window, 0], self.transl[window].to(self.poses.dtype), centre=1)
             offsets, _ = avatar.cloth_offsets(self._six[window], self.features, None, root)
             return interpolate_offsets(offsets, alpha)
-        first, middle, last = self._gru_inputs(window)
+        first, middle, last = self._gru_inputs(window, t)
         h1 = self._gru_step(first, None)
         h3 = self._gru_step(last, self._gru_step(middle, h1))
         mlp = avatar.closim.mlp

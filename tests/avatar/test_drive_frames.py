@@ -113,3 +113,23 @@ def test_shapes_and_frames_are_checked(template, anny_star, motion):
     with pytest.raises(ValueError, match="frames"):
         driver.offsets([7])
     assert driver.offsets([]) == []
+
+
+def test_frames_in_order_compute_each_pose_once(template, anny_star, monkeypatch):
+    avatar = small_avatar(template, CLOSIMS["paper"])
+    motion = truncate(builtin_motion("walk", anny_star), 20)
+    computed: list[int] = []
+    project = torch.addmm
+
+    def counted(bias, z, weight, *args, **kwargs):  # the r-gate input projection: one per pose
+        if weight is driver._w_in[0]:
+            computed.append(1)
+        return project(bias, z, weight, *args, **kwargs)
+
+    for order in (range(20), range(19, -1, -1)):
+        driver = SequenceDriver(avatar, anny_star, motion.poses, motion.transl, 4)
+        computed.clear()
+        monkeypatch.setattr(torch, "addmm", counted)
+        driver.offsets(order)
+        monkeypatch.undo()
+        assert len(computed) == 20 and len(driver._inputs) == driver.keep == 9
