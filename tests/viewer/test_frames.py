@@ -11,11 +11,13 @@ from monocloth_warp.avatar import AvatarConfig, GaussianAvatar
 from monocloth_warp.avatar.animate import truncate
 from monocloth_warp.avatar.drive import drive_frame, window_indices, window_position
 from monocloth_warp.avatar.drive_frames import SequenceDriver
+from monocloth_warp.avatar.garment import AvatarGarment, physics_tensor
 from monocloth_warp.avatar.shading import ShadingConfig
 from monocloth_warp.avatar.template import template_from_body
 from monocloth_warp.body import builtin_motion
-from monocloth_warp.viewer.frames import FramePoser, Sequence
-from monocloth_warp.viewer.splats import splat_frame
+from monocloth_warp.cloth import ClothSolverConfig
+from monocloth_warp.viewer.frames import FramePoser, Sequence, canonical_rotations, posed_splats
+from monocloth_warp.viewer.splats import covariances, splat_frame
 
 
 def unpack(buffer: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -81,6 +83,43 @@ def test_the_poser_packs_what_drive_frame_poses(anny_star, sequence, config):
     want, _ = reference(poser, 4)
     for name in ("means", "quats", "scales", "colors", "opacities"):
         torch.testing.assert_close(getattr(got, name), getattr(want, name), rtol=1e-5, atol=1e-6)
+
+
+def test_posed_splats_ride_a_garment_mesh(anny_star, sequence):
+    """An avatar with a garment mesh (here the template's lower-body band lifted off the skin, moved
+    rigidly as a simulation might have moved it): the same splats as ``GaussianAvatar.posed``."""
+    torch.manual_seed(0)
+    template = template_from_body(anny_star, upsampled=False)
+    avatar = GaussianAvatar(template, AvatarConfig(triplane_resolution=16))
+    y = avatar.t_verts[:, 1]
+    band = (y < 0.1) & (y > -0.7) & (avatar.t_parts == 0)
+    avatar.set_cloth(band)
+    rows = torch.nonzero(band)[:, 0]
+    index = torch.full((avatar.num_gaussians,), -1, dtype=torch.int64)
+    index[rows] = torch.arange(rows.numel())
+    faces = index[template.faces[band[template.faces].all(1)]]
+    garment = AvatarGarment(
+        template.verts[rows] * torch.tensor([1.05, 1.0, 1.05]), faces, torch.arange(10),
+        template.skin_indices[rows], template.skin_weights[rows], template.feature_influence[rows],
+        physics_tensor(ClothSolverConfig(), 0.5),
+    )  # fmt: skip
+    avatar.attach_garment(garment)
+    with torch.no_grad():
+        avatar.rotation.normal_()
+        avatar.offset.normal_(0.0, 0.01)
+        avatar.closim.mlp[-1].weight.mul_(300.0)
+    rest = avatar.t_verts[avatar.garment_index]
+    turn = torch.linalg.matrix_exp(torch.tensor([[0.0, -0.3, 0.2], [0.3, 0.0, -0.1], [-0.2, 0.1, 0.0]]))
+    moved = rest @ turn.T + torch.tensor([0.1, 0.2, -0.3])
+    driver = SequenceDriver(avatar.eval(), anny_star, sequence.poses, sequence.transl, 2)
+    (frame,) = driver.offsets([3])
+    with torch.no_grad():
+        means, covs, colors = posed_splats(avatar, frame, moved, canonical_rotations(avatar))
+        want = avatar.posed(frame.bone_transforms, frame.cloth, frame.body, None, moved)
+    torch.testing.assert_close(means, want.means, rtol=0, atol=1e-6)
+    torch.testing.assert_close(covs, covariances(want.quats, want.scales), rtol=1e-4, atol=1e-9)
+    torch.testing.assert_close(colors, want.colors)
+    assert (means[avatar.garment_index] - moved).norm(dim=1).max() < 0.1  # on the moved mesh
 
 
 def test_the_timeline_shows_drive_frames_through_the_sequence_driver(tiny_avatar_path, monkeypatch):
