@@ -86,7 +86,8 @@ class SequenceDriver:
             float32, 13 MB for 8,460 cloth Gaussians); default ``2Δ + 1``, what frames asked for in
             order need (a pose is in the windows of the frames ``Δ`` before it to ``Δ`` after it).
 
-    Nothing here records gradients: it is for showing and rendering frames.
+    Nothing here records gradients: it is for showing and rendering frames. The avatar's weights are
+    read when the driver is made (a changed avatar needs a new driver: the viewer makes one per snapshot).
     """
 
     def __init__(
