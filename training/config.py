@@ -258,6 +258,10 @@ class OptimConfig:
     validation_frames: int = 0
     validate_every: int = 50
     early_stopping_patience: int = 0
+    # Frames between the knots of the per-frame pose corrections (monocloth_warp.body.refine, its
+    # knot_spacing): 1 learns one correction per frame; s > 1 learns corrections every s frames,
+    # interpolated between, so that each is informed by every frame around it.
+    pose_knots: int = 1
     densify: DensifyConfig = field(default_factory=DensifyConfig)
     # Parameter groups (PARAMETER_GROUPS) that take no gradient and stay as they start: a fit from a
     # pretrained prior with its shared networks frozen (monocloth fit --prior --freeze-prior).
@@ -274,6 +278,7 @@ class OptimConfig:
         _count("optim.decomposition_steps", self.decomposition_steps, 0)
         _count("optim.checkpoint_every", self.checkpoint_every, 1)
         _count("optim.log_every", self.log_every, 1)
+        _count("optim.pose_knots", self.pose_knots, 1)
         _positive("optim.lr", self.lr)
         _require(
             0 < self.final_lr_fraction <= 1,

@@ -169,7 +169,9 @@ class Trainer:
                 )
             self.densifier = Densifier(config.optim.densify, self.avatar.num_gaussians, config.optim.steps, self.device)
         self.track: torch.Tensor | None = None  # [F, Vg, 3] the garment simulated over every frame
-        self.corrections = PoseCorrections.for_body(self.body, self.data.pose, self.data.transl)
+        self.corrections = PoseCorrections.for_body(
+            self.body, self.data.pose, self.data.transl, knot_spacing=config.optim.pose_knots
+        )
         for name in config.optim.frozen:
             for p in self.parameter_groups()[name]:
                 p.requires_grad_(False)

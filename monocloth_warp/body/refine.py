@@ -44,11 +44,18 @@ class PoseCorrections(nn.Module):
             :meth:`for_body` picks them by name.
         translation: learn the root translation correction (False keeps ``transl`` as given).
         translation_scale: metres that weigh like one radian in :meth:`regularizer`.
+        knot_spacing: frames between the knots of the corrections (1: one correction per frame). With
+            ``s > 1`` the parameters are ``M = ⌈(F − 1) / s⌉ + 1`` knots at frames ``0, s, 2s, …`` and
+            a frame's correction is the linear interpolation of its two knots (``δ`` and ``τ`` alike):
+            a correction that varies slowly over time, which every frame between two knots informs.
+            Frames are in time order. :func:`fit_poses` needs one correction per frame.
 
     Attributes:
-        rotations: ``[F, K, 3]`` parameter, the axis-angle corrections ``δ`` (radians).
-        translations: ``[F, 3]`` parameter, ``τ`` (metres); frozen when ``translation`` is False.
+        rotations: ``[M, K, 3]`` parameter, the axis-angle corrections ``δ`` (radians) of the knots
+            (``M = F`` with ``knot_spacing`` 1).
+        translations: ``[M, 3]`` parameter, ``τ`` (metres); frozen when ``translation`` is False.
         base_pose / base_transl / joint_indices: buffers holding the estimates and corrected joints.
+        basis: ``[F, M]`` buffer, each frame's interpolation weights of the knots (None with spacing 1).
     """
 
     def __init__(
@@ -59,6 +66,7 @@ class PoseCorrections(nn.Module):
         *,
         translation: bool = True,
         translation_scale: float = 0.1,
+        knot_spacing: int = 1,
     ) -> None:
         super().__init__()
         checks.tensor("pose", pose, checks.FLOATS)
@@ -82,13 +90,20 @@ class PoseCorrections(nn.Module):
         checks.index_range("joints", index, num_joints, "joints in pose")
         if index.unique().numel() != index.numel():
             raise ValueError(f"joints: expected unique joint indices, got {index.tolist()}")
+        if isinstance(knot_spacing, bool) or not isinstance(knot_spacing, int) or knot_spacing < 1:
+            raise ValueError(f"knot_spacing: expected a whole number of frames >= 1, got {knot_spacing!r}")
         self.translation_scale = float(translation_scale)
+        self.knot_spacing = knot_spacing
         self.register_buffer("base_pose", pose.detach().clone())
         self.register_buffer("base_transl", transl.detach().clone())
         self.register_buffer("joint_indices", index.to(device=pose.device, dtype=torch.int64))
-        zeros = torch.zeros((shapes["F"], index.numel(), 3), dtype=pose.dtype, device=pose.device)
+        basis = None if knot_spacing == 1 else knot_basis(shapes["F"], knot_spacing).to(pose)
+        self.register_buffer("basis", basis)
+        knots = shapes["F"] if basis is None else basis.shape[1]
+        zeros = torch.zeros((knots, index.numel(), 3), dtype=pose.dtype, device=pose.device)
         self.rotations = nn.Parameter(zeros)
-        self.translations = nn.Parameter(torch.zeros_like(transl), requires_grad=translation)
+        self.translations = nn.Parameter(torch.zeros((knots, 3), dtype=pose.dtype, device=pose.device),
+                                         requires_grad=translation)  # fmt: skip
 
     @classmethod
     def for_body(
@@ -122,7 +137,13 @@ class PoseCorrections(nn.Module):
 
     @property
     def num_frames(self) -> int:
-        return self.rotations.shape[0]
+        return self.base_pose.shape[0]
+
+    def frame_corrections(self) -> tuple[torch.Tensor, torch.Tensor]:
+        """Every frame's ``δ [F, K, 3]`` and ``τ [F, 3]`` (the parameters themselves with spacing 1)."""
+        if self.basis is None:
+            return self.rotations, self.translations
+        return torch.einsum("fm,mkc->fkc", self.basis, self.rotations), self.basis @ self.translations
 
     def check_frames(self, frame_indices: FrameIndices) -> torch.Tensor:
         """``[B]`` int64 frame indices on this module's device, validated (None: all frames).
@@ -144,7 +165,11 @@ class PoseCorrections(nn.Module):
     def forward(self, frame_indices: FrameIndices = None) -> tuple[torch.Tensor, torch.Tensor]:
         """Corrected ``pose [B, J, 3, 3]`` and ``transl [B, 3]`` of frames (None: all ``F``), differentiable."""
         index = self.check_frames(frame_indices)
-        return self.compose(index, self.rotations[index], self.translations[index])
+        if self.basis is None:
+            return self.compose(index, self.rotations[index], self.translations[index])
+        weights = self.basis[index]
+        rotations = torch.einsum("bm,mkc->bkc", weights, self.rotations)
+        return self.compose(index, rotations, weights @ self.translations)
 
     def compose(
         self, index: torch.Tensor, rotations: torch.Tensor, translations: torch.Tensor
@@ -167,13 +192,29 @@ class PoseCorrections(nn.Module):
         ``Σ_f |c[f + 1] − c[f]|² / F``, the squared differences of consecutive frames.
         """
         index = self.check_frames(frame_indices)
-        return _penalty(self.rotations, self.translations, index, self.translation_scale, 1.0, smoothness)
+        rotations, translations = self.frame_corrections()
+        return _penalty(rotations, translations, index, self.translation_scale, 1.0, smoothness)
 
     def extra_repr(self) -> str:
+        knots = "" if self.basis is None else f", knots={self.rotations.shape[0]} (every {self.knot_spacing} frames)"
         return (
             f"frames={self.num_frames}, joints={self.joint_indices.numel()}/{self.base_pose.shape[1]}, "
-            f"translation={self.translations.requires_grad}"
+            f"translation={self.translations.requires_grad}{knots}"
         )
+
+
+def knot_basis(frames: int, spacing: int) -> torch.Tensor:
+    """``[frames, M]`` float64 weights of linear interpolation between knots every ``spacing`` frames
+    (knots at ``0, spacing, 2·spacing, …``, the last at or after frame ``frames − 1``); rows sum to 1."""
+    knots = -(-(frames - 1) // spacing) + 1 if frames > 1 else 1
+    position = torch.arange(frames, dtype=torch.float64) / spacing
+    left = position.floor().long().clamp(max=knots - 1)
+    frac = position - left
+    basis = torch.zeros((frames, knots), dtype=torch.float64)
+    basis[torch.arange(frames), left] = 1.0 - frac
+    right = (left + 1).clamp(max=knots - 1)
+    basis[torch.arange(frames), right] += frac
+    return basis
 
 
 def _penalty(
@@ -274,6 +315,11 @@ def fit_poses(
     Returns:
         :class:`FittedPoses` ``(pose, transl, losses)``.
     """
+    if corrections.basis is not None:
+        raise ValueError(
+            f"corrections: fit_poses fits one correction per frame; these have knots every "
+            f"{corrections.knot_spacing} frames (build them with knot_spacing=1)"
+        )
     index = corrections.check_frames(frame_indices)
     if index.numel() == 0:
         raise ValueError("frame_indices: expected at least one frame to fit")

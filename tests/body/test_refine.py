@@ -7,7 +7,7 @@ import roma
 import torch
 
 from monocloth_warp.body import rig
-from monocloth_warp.body.refine import FittedPoses, PoseCorrections, PoseFitConfig, fit_poses
+from monocloth_warp.body.refine import FittedPoses, PoseCorrections, PoseFitConfig, fit_poses, knot_basis
 
 
 def random_poses(frames: int, joints: int, gen: torch.Generator, scale: float = 0.4, dtype=torch.float32):
@@ -73,6 +73,56 @@ def test_gradcheck_of_corrected_pose(gen):
     rot.requires_grad_(True)
     tra.requires_grad_(True)
     assert torch.autograd.gradcheck(lambda r, t: corrections.compose(index, r, t), (rot, tra))
+
+
+def test_knot_basis_interpolates_linearly_between_knots():
+    basis = knot_basis(10, 4)  # knots at frames 0, 4, 8, 12
+    assert basis.shape == (10, 4) and torch.allclose(basis.sum(1), torch.ones(10, dtype=torch.float64))
+    assert torch.equal(basis[[0, 4, 8]], torch.eye(4, dtype=torch.float64)[:3])
+    assert basis[6].tolist() == [0.0, 0.5, 0.5, 0.0] and basis[9].tolist() == [0.0, 0.0, 0.75, 0.25]
+    assert knot_basis(9, 4).shape == (9, 3) and knot_basis(1, 4).tolist() == [[1.0]]
+    assert torch.equal(knot_basis(5, 1), torch.eye(5, dtype=torch.float64))
+
+
+def test_knotted_corrections_interpolate_and_train_their_two_knots(device, gen):
+    pose, transl = random_poses(10, 6, gen, dtype=torch.float64)
+    corrections = PoseCorrections(pose.to(device), transl.to(device), [1, 4], knot_spacing=4)
+    assert corrections.rotations.shape == (4, 2, 3) and corrections.translations.shape == (4, 3)
+    assert corrections.num_frames == 10
+    knots = 0.2 * torch.randn(4, 2, 3, generator=gen, dtype=torch.float64)
+    shifts = torch.randn(4, 3, generator=gen, dtype=torch.float64)
+    with torch.no_grad():
+        corrections.rotations.copy_(knots)
+        corrections.translations.copy_(shifts)
+    # Frame 6 lies half-way between the knots of frames 4 and 8: the same as a per-frame correction
+    # that holds the knots' mean.
+    per_frame = PoseCorrections(pose.to(device), transl.to(device), [1, 4])
+    with torch.no_grad():
+        per_frame.rotations[6] = (knots[1] + knots[2]) / 2
+        per_frame.translations[6] = (shifts[1] + shifts[2]) / 2
+    for got, want in zip(corrections([6]), per_frame([6]), strict=True):
+        torch.testing.assert_close(got, want)
+    # A knot frame takes its knot's correction alone.
+    with torch.no_grad():
+        per_frame.rotations[4], per_frame.translations[4] = knots[1], shifts[1]
+    for got, want in zip(corrections([4]), per_frame([4]), strict=True):
+        torch.testing.assert_close(got, want)
+    # Gradients of one frame reach its two knots and no other; the regularizer sees every frame's value.
+    p, t = corrections([6])
+    (p.sum() + t.sum()).backward()
+    touched = corrections.rotations.grad.abs().sum((1, 2)) > 0
+    assert touched.tolist() == [False, True, True, False]
+    rotations, translations = corrections.frame_corrections()
+    assert rotations.shape == (10, 2, 3) and translations.shape == (10, 3)
+    expected = (rotations.square().sum((-1, -2)) + (translations / 0.1).square().sum(-1)).mean()
+    torch.testing.assert_close(corrections.regularizer(), expected)
+    assert "knots=4 (every 4 frames)" in repr(corrections)
+    # Test-time fitting fits one correction per frame.
+    with pytest.raises(ValueError, match="knots every 4 frames"):
+        fit_poses(corrections, lambda pose, transl, index: pose.sum(), [0])
+    for bad in (0, 2.5, True):
+        with pytest.raises(ValueError, match="knot_spacing"):
+            PoseCorrections(pose, transl, knot_spacing=bad)
 
 
 def test_root_correction_turns_the_body_about_the_root(anny):

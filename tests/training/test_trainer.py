@@ -80,6 +80,18 @@ def test_resume_continues_exactly(tiny_subject, anny_star, tmp_path):
     assert [row["total"] for row in logged] == [row["total"] for row in straight.history]
 
 
+def test_knotted_pose_corrections_train_and_resume(tiny_subject, anny_star, tmp_path):
+    config = tiny_config(**{"optim.pose_knots": 3})
+    straight = Trainer(config, tiny_subject, anny_star, {}, tmp_path / "a", log=lambda s: None)
+    straight.fit()
+    knots = straight.corrections.rotations
+    assert knots.shape[0] == -(-(len(tiny_subject) - 1) // 3) + 1 and knots.abs().max() > 0
+    resumed = crash_and_resume(config, tiny_subject, anny_star, tmp_path / "b")
+    torch.testing.assert_close(resumed.corrections.rotations, knots, rtol=0, atol=0)
+    with pytest.raises(ValueError, match=r"optim\.pose_knots"):
+        tiny_config(**{"optim.pose_knots": 0})
+
+
 def test_fresh_run_refuses_a_directory_with_checkpoints(tiny_subject, anny_star, tmp_path):
     Trainer(tiny_config(**{"optim.steps": 5}), tiny_subject, anny_star, {}, tmp_path, log=lambda s: None).fit()
     before = (tmp_path / "checkpoints" / "step_0000005.pt").read_bytes()
