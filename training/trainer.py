@@ -426,8 +426,11 @@ class Trainer:
             terms["silhouette"] = cfg.silhouette * silhouette_loss(out.alpha, mask)
             if data.normals is not None and cfg.normal > 0:
                 weight = cfg.normal * self.normal_decay()
-                inner = losses.erode(mask, cfg.normal_rim)  # the mask itself at normal_rim 0
-                terms["normal"] = weight * losses.normal_loss(out.normal, data.normals[t : t + 1], inner)
+                if weight > 0:
+                    inner = losses.erode(mask, cfg.normal_rim)  # the mask itself at normal_rim 0
+                    terms["normal"] = weight * losses.normal_loss(out.normal, data.normals[t : t + 1], inner)
+                else:  # off until the hand-over (normal_initial 0): the same zero, no graph to run back through
+                    terms["normal"] = torch.zeros((), device=self.device)
             if data.depths is not None and cfg.depth > 0:
                 terms["depth"] = cfg.depth * losses.depth_loss(out.depth, data.depths[t : t + 1], mask)
         if motion is not None:
