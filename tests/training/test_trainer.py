@@ -591,7 +591,7 @@ def test_normal_rim_leaves_the_edge_to_the_silhouette(tiny_subject, anny_star, t
         trainer = Trainer(tiny_config(**{"loss.normal_rim": rim}), tiny_subject, anny_star, {}, tmp_path / str(rim),
                           log=lambda s: None)  # fmt: skip
         assert trainer.data.normals is not None  # the synthetic subject carries normal maps
-        normal_terms.append(float(trainer.terms()[0]["normal"]))
+        normal_terms.append(float(trainer.terms()[0]["normal"].detach()))
     full, rim1, nothing = normal_terms
     assert full > 0 and nothing == 0.0 and rim1 != full
     with pytest.raises(ValueError, match=r"loss\.normal_rim"):
