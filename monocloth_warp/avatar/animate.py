@@ -25,7 +25,7 @@ import torch
 from monocloth_warp.body import Motion, builtin_motion, list_motions, load_motion
 from monocloth_warp.errors import UserError
 
-from .drive import DrivenFrame, drive_frame, window_indices, window_position
+from .drive import DrivenFrame, check_sequence, drive_frame, window_indices, window_position
 from .garment import simulate_garment
 from .model import GaussianAvatar
 from .render import PosedGaussians, render
@@ -64,10 +64,7 @@ def drive_motion(
     Gradients flow as in training (a refit may use them); wrap the loop in ``torch.no_grad()`` to render.
     The garment's simulation carries none.
     """
-    if poses.dim() != 4 or poses.shape[1:] != (body.num_joints, 3, 3):
-        raise ValueError(f"poses: expected [T, {body.num_joints}, 3, 3], got {list(poses.shape)}")
-    if transl.shape != (poses.shape[0], 3):
-        raise ValueError(f"transl: expected [{poses.shape[0]}, 3], got {list(transl.shape)}")
+    check_sequence(body, poses, transl)
     num_frames = poses.shape[0]
     count = num_frames if stop is None else min(stop, num_frames)
     track = None

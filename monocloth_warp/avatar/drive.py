@@ -93,6 +93,15 @@ def drive_frame(
     return DrivenFrame(gaussians, offsets, body_offsets, bone_transforms, body_verts, new_hidden)
 
 
+def check_sequence(body, poses: torch.Tensor, transl: torch.Tensor) -> None:
+    """Raise ``ValueError`` unless ``poses [T, J, 3, 3]`` (``J`` the body's joints) and ``transl [T, 3]``
+    make one pose sequence."""
+    if poses.dim() != 4 or poses.shape[1:] != (body.num_joints, 3, 3):
+        raise ValueError(f"poses: expected [T, {body.num_joints}, 3, 3], got {list(poses.shape)}")
+    if transl.shape != (poses.shape[0], 3):
+        raise ValueError(f"transl: expected [{poses.shape[0]}, 3], got {list(transl.shape)}")
+
+
 def window_half_width(seconds: float, fps: float) -> int:
     """CloSim's window half-width Δ in frames for Δt = ``seconds`` at ``fps`` (0 s: single-frame windows).
 

@@ -32,7 +32,7 @@ from torch.nn import functional as F
 
 from monocloth_warp.avatar.closim import from_rest, interpolate_offsets, root_motion_features
 
-from .drive import joint_features, window_indices, window_position
+from .drive import check_sequence, joint_features, window_indices, window_position
 from .model import GaussianAvatar
 from .render import PosedGaussians
 
@@ -102,10 +102,7 @@ class SequenceDriver:
         use_body_offsets: bool = True,
         keep: int | None = None,
     ) -> None:
-        if poses.dim() != 4 or poses.shape[1:] != (body.num_joints, 3, 3):
-            raise ValueError(f"poses: expected [T, {body.num_joints}, 3, 3], got {list(poses.shape)}")
-        if transl.shape != (poses.shape[0], 3):
-            raise ValueError(f"transl: expected [{poses.shape[0]}, 3], got {list(transl.shape)}")
+        check_sequence(body, poses, transl)
         self.avatar, self.body, self.poses, self.transl = avatar, body, poses, transl
         self.half_width = half_width
         self.keep = 2 * half_width + 1 if keep is None else keep
