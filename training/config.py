@@ -472,16 +472,16 @@ def with_overrides(config: FitConfig, overrides: dict[str, object]) -> FitConfig
             if not hasattr(chain[-1], part):
                 raise ValueError(f"override {dotted!r}: no field {part!r}")
             chain.append(getattr(chain[-1], part))
-        if isinstance(chain[-1], dict) and len(chain) >= 2:
-            owner, field = chain[-2], path[-2]
-            _check_type(dotted, value, typing.get_args(typing.get_type_hints(type(owner))[field])[1])
-            new = {**chain[-1], path[-1]: value}
+        target = chain[-1]
+        if isinstance(target, dict) and len(chain) >= 2:  # an entry of a mapping field: its value type
+            mapping_hint = typing.get_type_hints(type(chain[-2]))[path[-2]]
+            _check_type(dotted, value, typing.get_args(mapping_hint)[1])
+            new = {**target, path[-1]: value}
         else:
-            section = chain[-1]
-            if not dataclasses.is_dataclass(section) or path[-1] not in {f.name for f in dataclasses.fields(section)}:
+            if not dataclasses.is_dataclass(target) or path[-1] not in {f.name for f in dataclasses.fields(target)}:
                 raise ValueError(f"override {dotted!r}: no field {path[-1]!r}")
-            _check_type(dotted, value, typing.get_type_hints(type(chain[-1]))[path[-1]])
-            new = dataclasses.replace(chain[-1], **{path[-1]: value})
+            _check_type(dotted, value, typing.get_type_hints(type(target))[path[-1]])
+            new = dataclasses.replace(target, **{path[-1]: value})
         for parent, part in zip(reversed(chain[:-1]), reversed(path[:-1]), strict=True):
             if isinstance(parent, dict):
                 raise ValueError(f"override {dotted!r}: {part!r} is an entry of a mapping, not a section")

@@ -165,11 +165,8 @@ class PoseCorrections(nn.Module):
     def forward(self, frame_indices: FrameIndices = None) -> tuple[torch.Tensor, torch.Tensor]:
         """Corrected ``pose [B, J, 3, 3]`` and ``transl [B, 3]`` of frames (None: all ``F``), differentiable."""
         index = self.check_frames(frame_indices)
-        if self.basis is None:
-            return self.compose(index, self.rotations[index], self.translations[index])
-        weights = self.basis[index]
-        rotations = torch.einsum("bm,mkc->bkc", weights, self.rotations)
-        return self.compose(index, rotations, weights @ self.translations)
+        rotations, translations = self.frame_corrections()
+        return self.compose(index, rotations[index], translations[index])
 
     def compose(
         self, index: torch.Tensor, rotations: torch.Tensor, translations: torch.Tensor
@@ -206,7 +203,7 @@ class PoseCorrections(nn.Module):
 def knot_basis(frames: int, spacing: int) -> torch.Tensor:
     """``[frames, M]`` float64 weights of linear interpolation between knots every ``spacing`` frames
     (knots at ``0, spacing, 2·spacing, …``, the last at or after frame ``frames − 1``); rows sum to 1."""
-    knots = -(-(frames - 1) // spacing) + 1 if frames > 1 else 1
+    knots = -(-(frames - 1) // spacing) + 1  # ⌈(frames − 1) / spacing⌉ + 1
     position = torch.arange(frames, dtype=torch.float64) / spacing
     left = position.floor().long().clamp(max=knots - 1)
     frac = position - left
