@@ -349,10 +349,14 @@ pack_prepared() {  # run locally: .gpu7, prepared subjects (PREPARED="NAME=FOLDE
     tar cf .gpu7/prepared.tar -C build/prepared . && du -sh .gpu7
 }
 
+prior_corpus() {  # the staged .gpu5 corpus, unpacked once into /tmp/mcw_corpus/prior_corpus
+    [ -d /tmp/mcw_corpus/prior_corpus ] || { mkdir -p /tmp/mcw_corpus && tar xf "$STAGE"/prior_corpus.tar -C /tmp/mcw_corpus; }
+}
+
 bench_pretrain() {  # pretraining throughput on this machine's CPU cores, 1 against PROCS gloo processes (staged .gpu5 corpus)
     body_cache
     export PYTHONSAFEPATH=1
-    [ -d /tmp/mcw_corpus/prior_corpus ] || { mkdir -p /tmp/mcw_corpus && tar xf "$STAGE"/prior_corpus.tar -C /tmp/mcw_corpus; }
+    prior_corpus
     for procs in ${PROCS:-2 4}; do
         python3 -P examples/benchmarks/bench_pretrain.py --corpus /tmp/mcw_corpus/prior_corpus --subjects 8 \
             --steps "${STEPS:-12}" --warmup 2 --procs "$procs" --json "$OUT/bench_pretrain_cpu_p$procs.json" 2>&1 | grep -v "^Module" | tail -6
@@ -362,7 +366,7 @@ bench_pretrain() {  # pretraining throughput on this machine's CPU cores, 1 agai
 prior_study() {  # the with/without-prior study (study_prior.py) on the staged corpus; PRIOR_ARGS adds options
     body_cache
     export PYTHONSAFEPATH=1  # its child processes too: the tree's monocloth_warp/ must not shadow the mapped one
-    [ -d /tmp/mcw_corpus/prior_corpus ] || { mkdir -p /tmp/mcw_corpus && tar xf "$STAGE"/prior_corpus.tar -C /tmp/mcw_corpus; }
+    prior_corpus
     timeout --signal=INT "${FIT_LIMIT:-86400}" python3 -P examples/benchmarks/study_prior.py --out /tmp/mcw_prior_study \
         --corpus /tmp/mcw_corpus/prior_corpus --device cuda ${PRIOR_ARGS:-} 2>&1 | grep -v "^Module" | tail -40
     # one tarball (the device tool brings back only a few files per call): the tables, the
