@@ -18,7 +18,6 @@ import threading
 from collections.abc import Callable
 from dataclasses import dataclass
 
-import roma
 import torch
 
 from monocloth_warp.avatar.drive import window_half_width
@@ -29,7 +28,7 @@ from monocloth_warp.avatar.posing import posed_rotations
 from monocloth_warp.avatar.render import PosedGaussians
 from monocloth_warp.kernels import skin_points
 
-from .splats import SplatFrame, packed_frame, part_groups, rotated_covariances
+from .splats import SplatFrame, packed_frame, part_groups, quat_rotations, rotated_covariances
 
 
 @dataclass(frozen=True)
@@ -164,7 +163,7 @@ def posed_splats(
 
 def canonical_rotations(avatar: GaussianAvatar) -> torch.Tensor:
     """``[N, 3, 3]`` the rotations of the avatar's canonical Gaussians (its wxyz ``rotation``, normalised)."""
-    return roma.unitquat_to_rotmat(roma.quat_wxyz_to_xyzw(torch.nn.functional.normalize(avatar.rotation, dim=1)))
+    return quat_rotations(avatar.rotation)
 
 
 class FrameCache:

@@ -33,8 +33,12 @@ def covariances(quats: torch.Tensor, scales: torch.Tensor) -> torch.Tensor:
         raise ValueError(f"quats: expected [N, 4] (wxyz), got {list(quats.shape)}")
     if scales.shape != (quats.shape[0], 3):
         raise ValueError(f"scales: expected [{quats.shape[0]}, 3], got {list(scales.shape)}")
-    rot = roma.unitquat_to_rotmat(torch.nn.functional.normalize(quats, dim=1).roll(-1, dims=1))  # xyzw
-    return rotated_covariances(rot, scales)
+    return rotated_covariances(quat_rotations(quats), scales)
+
+
+def quat_rotations(quats: torch.Tensor) -> torch.Tensor:
+    """``[N, 3, 3]`` rotation matrices of wxyz quaternions ``[N, 4]`` (normalised here)."""
+    return roma.unitquat_to_rotmat(roma.quat_wxyz_to_xyzw(torch.nn.functional.normalize(quats, dim=1)))
 
 
 def rotated_covariances(rotations: torch.Tensor, scales: torch.Tensor) -> torch.Tensor:
