@@ -16,7 +16,10 @@ again for every frame although it depends on the avatar alone, or on one pose of
 * From a zero state the GRU's first step needs no hidden projection.
 
 What is left per frame is the GRU's two hidden projections, CloSim's MLP at the window's two ends and
-the skinning. CloSims that read the root's motion (``root_motion``, ``motion_basis``) see it relative
+the skinning. The MLP's last layer is linear, so it runs once, on the lerp of its hidden layer at the
+two ends. On the CPU the dense products go through oneDNN with the activation fused (:func:`_linear`),
+and ``tanh`` is ``2σ(2x) − 1`` (:func:`_tanh_`): torch's own CPU ``tanh`` is several times slower than
+its sigmoid. CloSims that read the root's motion (``root_motion``, ``motion_basis``) see it relative
 to each window's centre frame, so their inputs differ from window to window: they run window by
 window, as :func:`~.drive.drive_frame` runs them (only the body offsets are shared).
 """
@@ -49,6 +52,29 @@ class FrameOffsets:
 
 def _bias(layer) -> torch.Tensor | float:
     return 0.0 if layer.bias is None else layer.bias
+
+
+def _linear(x: torch.Tensor, weight: torch.Tensor, bias: torch.Tensor | None, activation: str = "none") -> torch.Tensor:
+    """``activation(x @ weight.T + bias)`` for ``x [R, C]``, ``weight [O, C]``, ``bias [O]`` or None;
+    ``activation`` is ``"none"``, ``"relu"`` or ``"sigmoid"``.
+
+    float32 on the CPU goes through oneDNN's matrix product with the activation fused
+    (``torch.ops.mkldnn._linear_pointwise``, what ``torch.compile`` lowers CPU linear layers to):
+    2–2.5× ``torch.addmm`` (MKL) on this project's AMD CPUs for ``[5,655, 128] × [128, 128]``, the
+    shape of CloSim's products (docs/performance.md). Elsewhere ``F.linear``."""
+    if x.device.type == "cpu" and x.dtype == torch.float32 and _ONEDNN:
+        return torch.ops.mkldnn._linear_pointwise(x, weight, bias, activation, [], "")
+    y = F.linear(x, weight, bias)
+    return y if activation == "none" else getattr(torch, activation)(y)
+
+
+_ONEDNN = torch.backends.mkldnn.is_available() and hasattr(torch.ops.mkldnn, "_linear_pointwise")
+
+
+def _tanh_(x: torch.Tensor) -> torch.Tensor:
+    """``tanh`` in place as ``2σ(2x) − 1`` (within 2e-7 of torch's ``tanh`` in float32, a quarter of
+    its time on the CPU)."""
+    return x.mul_(2.0).sigmoid_().mul_(2.0).sub_(1.0)
 
 
 def _sparse(dense: torch.Tensor) -> torch.Tensor:
@@ -129,7 +155,8 @@ class SequenceDriver:
         self._body_base = F.linear(self.features[self._body_rows], first.weight[:, :width], first.bias)  # [Nb, 64]
         self._body_influence = _sparse(avatar.t_feature_influence[self._body_rows])  # [Nb, P]
         self._body_weight = first.weight[:, width:].reshape(first.out_features, -1, 6)  # [64, P, 6]
-        self._body_rest = avatar.body_mlp[1:]  # the MLP after its first layer
+        last = avatar.body_mlp[-1]  # Linear, ReLU, Linear (model.py)
+        self._body_last = (last.weight.contiguous(), last.bias)
 
     def _prepare_closim(self) -> None:
         avatar, closim = self.avatar, self.avatar.closim
@@ -142,25 +169,27 @@ class SequenceDriver:
         self._gcn_base = base + _bias(first)
         self._gcn_influence = _sparse(self._adjacency @ influence)  # [Nc, P]
         self._gcn_weight = first.weight[width:].reshape(influence.shape[1], 6, -1)  # [P, 6, hidden]
-        # The GRU's gates r, z, n (torch.nn.GRU's order) one tensor each: elementwise work on a third of
-        # a row is twice as slow as on a tensor of its own. The last GraphConv's weight and bias are
-        # folded into the input projections, and the hidden biases of r and z into theirs.
+        # The GRU's input projections of a pose are one [Nc, 3·hidden] product (gates r, z, n in
+        # torch.nn.GRU's order), the last GraphConv's weight and bias folded in, and the hidden
+        # biases of r and z too; the hidden projections are one product with only n's bias left.
         gru, hidden = closim.gru, closim.config.hidden
-        w_ih, w_hh = gru.weight_ih_l0.split(hidden), gru.weight_hh_l0.split(hidden)
-        b_ih, b_hh = gru.bias_ih_l0.split(hidden), gru.bias_hh_l0.split(hidden)
+        w_ih, b_ih, b_hh = gru.weight_ih_l0, gru.bias_ih_l0, gru.bias_hh_l0
         folded = len(closim.gcn) > 1
-        self._w_in = [(last.weight @ w.t() if folded else w.t()).contiguous() for w in w_ih]
-        carried = folded and last.bias is not None
-        self._b_in = [b + last.bias @ w.t() if carried else b.clone() for w, b in zip(w_ih, b_ih, strict=True)]
-        self._b_in[0], self._b_in[1] = self._b_in[0] + b_hh[0], self._b_in[1] + b_hh[1]
-        self._w_hh = [w.t() for w in w_hh]
-        self._b_hn = b_hh[2]
+        self._w_in = (w_ih @ last.weight.t() if folded else w_ih).contiguous()  # [3 hidden, hidden]
+        b_in = b_ih + w_ih @ last.bias if folded and last.bias is not None else b_ih.clone()
+        b_in[: 2 * hidden] += b_hh[: 2 * hidden]
+        self._b_in = b_in
+        self._w_hh = gru.weight_hh_l0.contiguous()  # [3 hidden, hidden]
+        self._b_hh = torch.cat([torch.zeros_like(b_hh[: 2 * hidden]), b_hh[2 * hidden :]])
+        self._b_hn = b_hh[2 * hidden :]
+        first, last = closim.mlp[0], closim.mlp[-1]  # Linear, ReLU, Linear (closim.py)
+        self._mlp = (first.weight.contiguous(), first.bias, last.weight.contiguous(), last.bias)
 
     # ----- per pose -----------------------------------------------------------------------------------
 
-    def _gru_inputs(self, poses: list[int], frame: int) -> list[tuple[torch.Tensor, ...]]:
-        """The GRU's input projections of poses ``poses`` (the window of ``frame``), three ``[Nc, hidden]``
-        each (gates r, z, n; the hidden biases of r and z added). Kept ones are reused; the kept poses
+    def _gru_inputs(self, poses: list[int], frame: int) -> list[torch.Tensor]:
+        """The GRU's input projections ``[Nc, 3·hidden]`` of poses ``poses`` (the window of ``frame``;
+        gates r, z, n, the hidden biases of r and z added). Kept ones are reused; the kept poses
         farthest from ``frame`` go first, so that frames asked for in order compute each pose once."""
         missing = [u for u in dict.fromkeys(poses) if u not in self._inputs]
         adjacency, layers = self._adjacency, self.avatar.closim.gcn
@@ -168,28 +197,27 @@ class SequenceDriver:
             m = torch.einsum("pk,pko->po", from_rest(self._six[u]), self._gcn_weight)  # [P, hidden]
             z = torch.addmm(self._gcn_base, self._gcn_influence, m)
             for layer in layers[1:-1]:
-                z = adjacency @ torch.relu(z) @ layer.weight + _bias(layer)
+                z = adjacency @ torch.relu_(z) @ layer.weight + _bias(layer)
             if len(layers) > 1:
-                z = adjacency @ torch.relu(z)  # the last layer's aggregation (its weight is folded)
-            self._inputs[u] = tuple(torch.addmm(b, z, w) for w, b in zip(self._w_in, self._b_in, strict=True))
+                z = adjacency @ torch.relu_(z)  # the last layer's aggregation (its weight is folded)
+            self._inputs[u] = _linear(z, self._w_in, self._b_in)
         window = [self._inputs[u] for u in poses]
         for u in sorted(self._inputs, key=lambda u: abs(u - frame))[self.keep :]:
             del self._inputs[u]
         return window
 
-    def _gru_step(self, gi: tuple[torch.Tensor, ...], h: torch.Tensor | None) -> torch.Tensor:
+    def _gru_step(self, gi: torch.Tensor, h: torch.Tensor | None) -> torch.Tensor:
         """One step of ``torch.nn.GRU`` from the input projections ``gi`` (:meth:`_gru_inputs`) and the
         state ``h [Nc, hidden]`` (None: zero)."""
-        i_r, i_z, i_n = gi
+        hidden = h.shape[1] if h is not None else gi.shape[1] // 3
         if h is None:
-            r, z = torch.sigmoid(i_r), torch.sigmoid(i_z)
-            n = torch.addcmul(i_n, r, self._b_hn).tanh_()
-            return torch.addcmul(n, z, n, value=-1.0)  # (1 − z) n
-        w_r, w_z, w_n = self._w_hh
-        r = torch.addmm(i_r, h, w_r).sigmoid_()
-        z = torch.addmm(i_z, h, w_z).sigmoid_()
-        n = torch.addcmul(i_n, r, torch.addmm(self._b_hn, h, w_n)).tanh_()
-        return torch.lerp(n, h, z)  # (1 − z) n + z h
+            rz = gi[:, : 2 * hidden].sigmoid()
+            n = _tanh_(torch.addcmul(gi[:, 2 * hidden :], rz[:, :hidden], self._b_hn))
+            return torch.addcmul(n, rz[:, hidden:], n, value=-1.0)  # (1 − z) n
+        gh = _linear(h, self._w_hh, self._b_hh)  # [Nc, 3 hidden]
+        rz = gh[:, : 2 * hidden].add_(gi[:, : 2 * hidden]).sigmoid_()
+        n = _tanh_(torch.addcmul(gi[:, 2 * hidden :], rz[:, :hidden], gh[:, 2 * hidden :]))
+        return torch.lerp(n, h, rz[:, hidden:])  # (1 − z) n + z h
 
     def _cloth_offsets(self, t: int) -> torch.Tensor:
         """``[Nc, 7]`` CloSim's offsets of frame ``t`` (its window from a zero state, at its α)."""
@@ -202,9 +230,12 @@ class SequenceDriver:
             return interpolate_offsets(offsets, alpha)
         first, middle, last = self._gru_inputs(window, t)
         h1 = self._gru_step(first, None)
-        h3 = self._gru_step(last, self._gru_step(middle, h1))
-        mlp = avatar.closim.mlp
-        return interpolate_offsets(torch.stack([mlp(h1), mlp(h3)]), alpha)  # the window's first and last frames
+        w1, b1, w2, b2 = self._mlp
+        a = _linear(h1, w1, b1, "relu")
+        if alpha:  # the MLP's hidden layer at the window's two ends, interpolated before its last (linear) layer
+            h3 = self._gru_step(last, self._gru_step(middle, h1))
+            a = torch.lerp(a, _linear(h3, w1, b1, "relu"), alpha)
+        return _linear(a, w2, b2)
 
     def _body_offsets(self, t: int) -> torch.Tensor:
         """``[N, 3]`` the pose-dependent offsets of the non-cloth Gaussians in frame ``t``."""
@@ -212,8 +243,8 @@ class SequenceDriver:
         out = self.features.new_zeros((avatar.num_gaussians, 3))
         if self.use_body_offsets and self._body_rows.numel():
             m = torch.einsum("pk,opk->po", from_rest(self._six[t]), self._body_weight)  # [P, 64]
-            hidden = torch.addmm(self._body_base, self._body_influence, m)
-            out[self._body_rows] = self._body_rest(hidden)
+            hidden = torch.addmm(self._body_base, self._body_influence, m).relu_()
+            out.index_copy_(0, self._body_rows, _linear(hidden, *self._body_last))
         return out
 
     # ----- frames -------------------------------------------------------------------------------------

@@ -144,7 +144,7 @@ class AvatarViewer:
             opacity = self.avatar.opacities().float().cpu().numpy()
         self.cloth_prob = prob
         self.groups = groups
-        words = rgba_words(cloth_colormap(prob), opacity)
+        words = rgba_words(torch.from_numpy(cloth_colormap(prob)), torch.from_numpy(opacity)).numpy().view(np.uint32)
         self.prob_words = {name: words[index] for name, index in groups.items()}
 
     @property

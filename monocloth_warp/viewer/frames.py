@@ -24,11 +24,18 @@ from monocloth_warp.avatar.drive import window_half_width
 from monocloth_warp.avatar.drive_frames import FrameOffsets, SequenceDriver
 from monocloth_warp.avatar.garment import garment_means, simulate_garment
 from monocloth_warp.avatar.model import GaussianAvatar
-from monocloth_warp.avatar.posing import posed_rotations
 from monocloth_warp.avatar.render import PosedGaussians
 from monocloth_warp.kernels import skin_points
 
-from .splats import SplatFrame, packed_frame, part_groups, quat_rotations, rotated_covariances
+from .splats import (
+    SplatFrame,
+    packed_frame,
+    part_groups,
+    quat_rotations,
+    rotated_covariances,
+    skinned_covariances,
+    triangles,
+)
 
 
 @dataclass(frozen=True)
@@ -128,11 +135,12 @@ def posed_splats(
     garment: torch.Tensor | None = None,
     canonical: torch.Tensor | None = None,
 ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
-    """What the browser draws of one frame: ``means [N, 3]``, world covariances ``[N, 3, 3]`` and colours
-    ``[N, 3]``, equal to those of :meth:`GaussianAvatar.posed <monocloth_warp.avatar.model.GaussianAvatar.posed>`
-    with the same offsets (and simulated ``garment [Vg, 3]``), whose steps this follows, without the
-    quaternions and normals it makes for the rasteriser: a covariance is ``R_b R_q S² R_qᵀ R_bᵀ`` with
-    ``R_b`` the skinning's rotation and ``R_q`` the canonical one, and ``S² = s² I`` for isotropic
+    """What the browser draws of one frame: ``means [N, 3]``, world covariance triangles ``[N, 6]``
+    (:func:`~.splats.triangles`) and colours ``[N, 3]``, equal to those of
+    :meth:`GaussianAvatar.posed <monocloth_warp.avatar.model.GaussianAvatar.posed>` with the same offsets
+    (and simulated ``garment [Vg, 3]``), whose steps this follows, without the quaternions and normals it
+    makes for the rasteriser: a covariance is ``R_b R_q S² R_qᵀ R_bᵀ`` with ``R_b`` the skinning's rotation
+    and ``R_q`` the canonical one (:func:`~.splats.skinned_covariances`), and ``S² = s² I`` for isotropic
     Gaussians, whom no rotation changes. ``canonical [N, 3, 3]``: :func:`canonical_rotations`, if the
     caller keeps them."""
     means_c, colors, scales = avatar.canonical_frame(frame.cloth, frame.body)
@@ -140,24 +148,22 @@ def posed_splats(
         means_c, frame.bone_transforms, avatar.t_skin_weights, avatar.t_skin_indices, check_values=False
     )
     means = posed[0]
-    rotations = None
-    if avatar.log_scale.shape[1] > 1:  # anisotropic
+    anisotropic = avatar.log_scale.shape[1] > 1
+    if anisotropic:
         canonical = canonical_rotations(avatar) if canonical is None else canonical
-        # Column-major, the columns that Gram–Schmidt normalises are contiguous (twice as fast).
-        blended = blended[0].transpose(-1, -2).contiguous().transpose(-1, -2)
-        rotations = posed_rotations(blended) @ canonical
+        covs = skinned_covariances(blended[0], canonical, scales)
+    else:
+        covs = torch.zeros((scales.shape[0], 6), dtype=torch.float32, device=scales.device)
+        covs[:, [0, 3, 5]] = scales.float().square()
     if garment is not None and avatar.has_garment:
         rows = avatar.garment_index
         surface = avatar.garment_rotations(garment)
         means = means.index_copy(0, rows, garment_means(garment, surface, means_c[rows] - avatar.t_verts[rows]))
-        if rotations is not None:
-            rotations = rotations.index_copy(0, rows, surface @ canonical[rows])
+        if anisotropic:
+            on_garment = triangles(rotated_covariances(surface @ canonical[rows], scales[rows]))
+            covs = covs.index_copy(0, rows, on_garment.float())
     if avatar.shading is not None:
         colors = avatar.shading(colors, means, frame.bone_transforms, avatar.template, avatar.cloth)
-    if rotations is None:
-        covs = torch.diag_embed(scales.square())
-    else:
-        covs = rotated_covariances(rotations, scales)
     return means, covs, colors
 
 

@@ -10,6 +10,7 @@ from monocloth_warp.avatar import AvatarConfig, GaussianAvatar
 from monocloth_warp.avatar.animate import truncate
 from monocloth_warp.avatar.closim import CloSimConfig
 from monocloth_warp.avatar.drive import drive_frame, window_indices, window_position
+from monocloth_warp.avatar import drive_frames
 from monocloth_warp.avatar.drive_frames import SequenceDriver, _normalised_adjacency
 from monocloth_warp.body import builtin_motion
 from monocloth_warp.kernels import gcn_aggregate
@@ -119,17 +120,17 @@ def test_frames_in_order_compute_each_pose_once(template, anny_star, monkeypatch
     avatar = small_avatar(template, CLOSIMS["paper"])
     motion = truncate(builtin_motion("walk", anny_star), 20)
     computed: list[int] = []
-    project = torch.addmm
+    project = drive_frames._linear
 
-    def counted(bias, z, weight, *args, **kwargs):  # the r-gate input projection: one per pose
-        if weight is driver._w_in[0]:
+    def counted(x, weight, *args):  # the input projections: one per pose
+        if weight is driver._w_in:
             computed.append(1)
-        return project(bias, z, weight, *args, **kwargs)
+        return project(x, weight, *args)
 
     for order in (range(20), range(19, -1, -1)):
         driver = SequenceDriver(avatar, anny_star, motion.poses, motion.transl, 4)
         computed.clear()
-        monkeypatch.setattr(torch, "addmm", counted)
+        monkeypatch.setattr(drive_frames, "_linear", counted)
         driver.offsets(order)
         monkeypatch.undo()
         assert len(computed) == 20 and len(driver._inputs) == driver.keep == 9

@@ -17,7 +17,7 @@ from monocloth_warp.avatar.template import template_from_body
 from monocloth_warp.body import builtin_motion
 from monocloth_warp.cloth import ClothSolverConfig
 from monocloth_warp.viewer.frames import FramePoser, Sequence, canonical_rotations, posed_splats
-from monocloth_warp.viewer.splats import covariances, splat_frame
+from monocloth_warp.viewer.splats import covariances, splat_frame, triangles
 
 
 def unpack(buffer: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -117,7 +117,7 @@ def test_posed_splats_ride_a_garment_mesh(anny_star, sequence):
         means, covs, colors = posed_splats(avatar, frame, moved, canonical_rotations(avatar))
         want = avatar.posed(frame.bone_transforms, frame.cloth, frame.body, None, moved)
     torch.testing.assert_close(means, want.means, rtol=0, atol=1e-6)
-    torch.testing.assert_close(covs, covariances(want.quats, want.scales), rtol=1e-4, atol=1e-9)
+    torch.testing.assert_close(covs, triangles(covariances(want.quats, want.scales)), rtol=1e-4, atol=1e-9)
     torch.testing.assert_close(colors, want.colors)
     assert (means[avatar.garment_index] - moved).norm(dim=1).max() < 0.1  # on the moved mesh
 

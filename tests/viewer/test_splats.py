@@ -9,6 +9,7 @@ import numpy as np
 import pytest
 import torch
 
+from monocloth_warp.avatar.posing import posed_rotations
 from monocloth_warp.avatar.template import PARTS
 from monocloth_warp.viewer.cameras import (
     intrinsics,
@@ -19,7 +20,17 @@ from monocloth_warp.viewer.cameras import (
     viewmat_of_pose,
 )
 from monocloth_warp.viewer.frames import FrameCache
-from monocloth_warp.viewer.splats import GROUPS, cloth_colormap, covariances, pack_splats, part_groups
+from monocloth_warp.viewer.splats import (
+    GROUPS,
+    cloth_colormap,
+    covariances,
+    pack_splats,
+    part_groups,
+    quat_rotations,
+    rotated_covariances,
+    skinned_covariances,
+    triangles,
+)
 
 
 def random_gaussians(n: int, seed: int = 0):
@@ -45,17 +56,33 @@ def test_covariances_are_rotated_squared_scales():
 
 def test_packing_matches_visers_own():
     viser = pytest.importorskip("viser", reason="the viewer extra (viser) is not installed")
-    means, quats, scales, rgbs, opacities = random_gaussians(64)
-    covs = covariances(quats, scales).numpy()
-    ours = pack_splats(means.numpy(), covs, rgbs.numpy(), opacities.numpy())
+    means, quats, scales, rgbs, opacities = random_gaussians(256)
+    means, covs = means.float(), covariances(quats, scales).float()  # the viewer's float32
+    covs[:8] *= 1e-3  # float16 subnormals, as small Gaussians give
+    ours = pack_splats(means, triangles(covs), rgbs, opacities).numpy().view(np.uint32)
     server = viser.ViserServer(host="127.0.0.1", port=0, verbose=False)
     try:
         handle = server.scene.add_gaussian_splats(
-            "/g", centers=means.numpy(), covariances=covs, rgbs=rgbs.numpy(), opacities=opacities.numpy()[:, None]
-        )
+            "/g", centers=means.numpy(), covariances=covs.numpy(), rgbs=rgbs.numpy(),
+            opacities=opacities.numpy()[:, None],
+        )  # fmt: skip
         np.testing.assert_array_equal(ours, handle.buffer)
     finally:
         server.stop()
+
+
+def test_skinned_covariances_are_the_posed_rotations_covariances():
+    _, quats, scales, _, _ = random_gaussians(300, seed=1)
+    g = torch.Generator().manual_seed(2)
+    rigid = quat_rotations(torch.randn(300, 4, generator=g))
+    blended = rigid * (1 + 0.2 * torch.rand(300, 1, 3, generator=g)) + 0.05 * torch.randn(300, 3, 3, generator=g)
+    canonical = quat_rotations(quats.float())
+    got = skinned_covariances(blended, canonical, scales.float())
+    want = triangles(rotated_covariances(posed_rotations(blended) @ canonical, scales.float()))
+    torch.testing.assert_close(got, want, rtol=1e-5, atol=1e-9)
+    assert skinned_covariances(blended[:0], canonical[:0], scales[:0]).shape == (0, 6)
+    with pytest.raises(ValueError, match="blended, canonical, scales"):
+        skinned_covariances(blended, canonical, scales[:, :1])
 
 
 def test_part_groups_split_every_gaussian_once():
