@@ -18,10 +18,13 @@ again for every frame although it depends on the avatar alone, or on one pose of
 What is left per frame is the GRU's two hidden projections, CloSim's MLP at the window's two ends and
 the skinning. The MLP's last layer is linear, so it runs once, on the lerp of its hidden layer at the
 two ends. On the CPU the dense products go through oneDNN with the activation fused (:func:`_linear`),
-and ``tanh`` is ``2σ(2x) − 1`` (:func:`_tanh_`): torch's own CPU ``tanh`` is several times slower than
-its sigmoid. CloSims that read the root's motion (``root_motion``, ``motion_basis``) see it relative
-to each window's centre frame, so their inputs differ from window to window: they run window by
-window, as :func:`~.drive.drive_frame` runs them (only the body offsets are shared).
+and ``tanh`` is ``2σ(2x) − 1`` (:func:`_tanh_of_double_`): torch's own CPU ``tanh`` is several times
+slower than its sigmoid. The bone transforms and joints of every frame come from one forward
+kinematics of the sequence, without skinning the body's mesh.
+
+CloSims that read the root's motion (``root_motion``, ``motion_basis``) see it relative to each
+window's centre frame, so their inputs differ from window to window: they run window by window, as
+:func:`~.drive.drive_frame` runs them (only the body offsets are shared).
 """
 
 from __future__ import annotations
@@ -34,6 +37,7 @@ import torch
 from torch.nn import functional as F
 
 from monocloth_warp.avatar.closim import from_rest, interpolate_offsets, root_motion_features
+from monocloth_warp.body.kinematics import relative_bone_transforms
 
 from .drive import check_sequence, joint_features, window_indices, window_position
 from .model import GaussianAvatar
@@ -58,11 +62,12 @@ def _linear(x: torch.Tensor, weight: torch.Tensor, bias: torch.Tensor | None, ac
     """``activation(x @ weight.T + bias)`` for ``x [R, C]``, ``weight [O, C]``, ``bias [O]`` or None;
     ``activation`` is ``"none"``, ``"relu"`` or ``"sigmoid"``.
 
-    float32 on the CPU goes through oneDNN's matrix product with the activation fused
-    (``torch.ops.mkldnn._linear_pointwise``, what ``torch.compile`` lowers CPU linear layers to):
+    float32 on the CPU with 32 outputs or more goes through oneDNN's matrix product with the activation
+    fused (``torch.ops.mkldnn._linear_pointwise``, what ``torch.compile`` lowers CPU linear layers to):
     2–2.5× ``torch.addmm`` (MKL) on this project's AMD CPUs for ``[5,655, 128] × [128, 128]``, the
-    shape of CloSim's products (docs/performance.md). Elsewhere ``F.linear``."""
-    if x.device.type == "cpu" and x.dtype == torch.float32 and _ONEDNN:
+    shape of CloSim's products (docs/performance.md). Narrower products (the MLPs' last layers, 3 or 7
+    outputs) and other devices take ``F.linear``, twice as fast there."""
+    if x.device.type == "cpu" and x.dtype == torch.float32 and weight.shape[0] >= 32 and _ONEDNN:
         return torch.ops.mkldnn._linear_pointwise(x, weight, bias, activation, [], "")
     y = F.linear(x, weight, bias)
     return y if activation == "none" else getattr(torch, activation)(y)
@@ -71,10 +76,11 @@ def _linear(x: torch.Tensor, weight: torch.Tensor, bias: torch.Tensor | None, ac
 _ONEDNN = torch.backends.mkldnn.is_available() and hasattr(torch.ops.mkldnn, "_linear_pointwise")
 
 
-def _tanh_(x: torch.Tensor) -> torch.Tensor:
-    """``tanh`` in place as ``2σ(2x) − 1`` (within 2e-7 of torch's ``tanh`` in float32, a quarter of
-    its time on the CPU)."""
-    return x.mul_(2.0).sigmoid_().mul_(2.0).sub_(1.0)
+def _tanh_of_double_(x: torch.Tensor) -> torch.Tensor:
+    """``tanh(x / 2)`` in place, as ``2σ(x) − 1``: within 2e-7 of torch's ``tanh`` in float32 and a
+    quarter of its time on the CPU. The GRU's n gate is computed doubled (its weights and biases times
+    2, which changes no bit of the products) so that no pass halves it."""
+    return x.sigmoid_().mul_(2.0).sub_(1.0)
 
 
 def _sparse(dense: torch.Tensor) -> torch.Tensor:
@@ -139,6 +145,10 @@ class SequenceDriver:
         with torch.no_grad():
             self.features = avatar.canonical_features()
             self._six = joint_features(body, poses)  # [T, P, 6]
+            # body.forward's bone transforms (the default shape), without its posed mesh.
+            rot, self.joints = body.skeleton.forward_kinematics(poses, body.rest_joints, transl)  # [T, J, 3]
+            self._bone_transforms = relative_bone_transforms(rot, self.joints, body.canonical_rotations,
+                                                             body.canonical_joints)  # fmt: skip
             self._prepare_body()
             self.windowed = self.use_closim and avatar.closim.config.reads_root
             if self.use_closim and not self.windowed:
@@ -172,16 +182,19 @@ class SequenceDriver:
         # The GRU's input projections of a pose are one [Nc, 3·hidden] product (gates r, z, n in
         # torch.nn.GRU's order), the last GraphConv's weight and bias folded in, and the hidden
         # biases of r and z too; the hidden projections are one product with only n's bias left.
+        # The n gate's rows are doubled (_tanh_of_double_).
         gru, hidden = closim.gru, closim.config.hidden
         w_ih, b_ih, b_hh = gru.weight_ih_l0, gru.bias_ih_l0, gru.bias_hh_l0
+        double = torch.ones(3 * hidden, 1, dtype=w_ih.dtype, device=w_ih.device)
+        double[2 * hidden :] = 2.0
         folded = len(closim.gcn) > 1
-        self._w_in = (w_ih @ last.weight.t() if folded else w_ih).contiguous()  # [3 hidden, hidden]
+        self._w_in = (w_ih @ last.weight.t() if folded else w_ih) * double  # [3 hidden, hidden]
         b_in = b_ih + w_ih @ last.bias if folded and last.bias is not None else b_ih.clone()
         b_in[: 2 * hidden] += b_hh[: 2 * hidden]
-        self._b_in = b_in
-        self._w_hh = gru.weight_hh_l0.contiguous()  # [3 hidden, hidden]
-        self._b_hh = torch.cat([torch.zeros_like(b_hh[: 2 * hidden]), b_hh[2 * hidden :]])
-        self._b_hn = b_hh[2 * hidden :]
+        self._b_in = b_in * double[:, 0]
+        self._w_hh = gru.weight_hh_l0 * double  # [3 hidden, hidden]
+        self._b_hn = 2.0 * b_hh[2 * hidden :]
+        self._b_hh = torch.cat([torch.zeros_like(b_hh[: 2 * hidden]), self._b_hn])
         first, last = closim.mlp[0], closim.mlp[-1]  # Linear, ReLU, Linear (closim.py)
         self._mlp = (first.weight.contiguous(), first.bias, last.weight.contiguous(), last.bias)
 
@@ -212,11 +225,11 @@ class SequenceDriver:
         hidden = h.shape[1] if h is not None else gi.shape[1] // 3
         if h is None:
             rz = gi[:, : 2 * hidden].sigmoid()
-            n = _tanh_(torch.addcmul(gi[:, 2 * hidden :], rz[:, :hidden], self._b_hn))
+            n = _tanh_of_double_(torch.addcmul(gi[:, 2 * hidden :], rz[:, :hidden], self._b_hn))
             return torch.addcmul(n, rz[:, hidden:], n, value=-1.0)  # (1 − z) n
         gh = _linear(h, self._w_hh, self._b_hh)  # [Nc, 3 hidden]
         rz = gh[:, : 2 * hidden].add_(gi[:, : 2 * hidden]).sigmoid_()
-        n = _tanh_(torch.addcmul(gi[:, 2 * hidden :], rz[:, :hidden], gh[:, 2 * hidden :]))
+        n = _tanh_of_double_(torch.addcmul(gi[:, 2 * hidden :], rz[:, :hidden], gh[:, 2 * hidden :]))
         return torch.lerp(n, h, rz[:, hidden:])  # (1 − z) n + z h
 
     def _cloth_offsets(self, t: int) -> torch.Tensor:
@@ -258,15 +271,14 @@ class SequenceDriver:
             raise ValueError(f"frames: expected indices in [0, {self.num_frames}), got {frames}")
         if not frames:
             return []
-        bone_transforms, _ = self.body.forward(self.poses[frames], transl=self.transl[frames], check_values=False)
         return [
             FrameOffsets(
                 t,
                 self._cloth_offsets(t) if self.use_closim else None,
                 self._body_offsets(t),
-                bone_transforms[i : i + 1],
+                self._bone_transforms[t : t + 1],
             )
-            for i, t in enumerate(frames)
+            for t in frames
         ]
 
     @torch.no_grad()

@@ -107,7 +107,6 @@ class FramePoser:
                 self._driver = SequenceDriver(
                     self.avatar, self.body, seq.poses, seq.transl, self.half_width, use_closim=self.use_closim
                 )
-                self._joints = self.body.joints(seq.poses, transl=seq.transl)  # [T, J, 3], one call for all
         return self._driver
 
     def garment(self, t: int) -> torch.Tensor | None:
@@ -126,7 +125,7 @@ class FramePoser:
             if self._canonical is None and self.avatar.log_scale.shape[1] > 1:
                 self._canonical = canonical_rotations(self.avatar)
             means, covs, colors = posed_splats(self.avatar, offsets, self.garment(t), self._canonical)
-            return packed_frame(means, covs, colors, self.avatar.opacities(), self.groups, self._joints[t])
+            return packed_frame(means, covs, colors, self.avatar.opacities(), self.groups, self.driver.joints[t])
 
 
 def posed_splats(

@@ -6,11 +6,10 @@ from __future__ import annotations
 import pytest
 import torch
 
-from monocloth_warp.avatar import AvatarConfig, GaussianAvatar
+from monocloth_warp.avatar import AvatarConfig, GaussianAvatar, drive_frames
 from monocloth_warp.avatar.animate import truncate
 from monocloth_warp.avatar.closim import CloSimConfig
 from monocloth_warp.avatar.drive import drive_frame, window_indices, window_position
-from monocloth_warp.avatar import drive_frames
 from monocloth_warp.avatar.drive_frames import SequenceDriver, _normalised_adjacency
 from monocloth_warp.body import builtin_motion
 from monocloth_warp.kernels import gcn_aggregate
