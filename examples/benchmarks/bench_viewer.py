@@ -1,22 +1,26 @@
 """Benchmark the viewer's timeline: how fast the posed splats of an avatar update in the browser.
 
 The avatar (an avatar file, or by default a fresh upsampled Anny avatar of 54,848 Gaussians with a
-garment on the lower body: timings do not depend on fitted values) is posed on a built-in motion.
-Measured in one run:
+garment on the lower body: timings do not depend on fitted values, only on the sizes) is posed on a
+built-in motion. ``--like paper`` makes the fresh avatar as the ``paper`` preset fits it: isotropic,
+opacity 1, and a larger cloth set (8,402 Gaussians; a 30-step ``paper`` fit of the default subject
+decomposed 8,460). Measured in one run:
 
 * uncached posing, side by side: frames per second of posing and packing frames one after another
+  (of wall time, and of the posing thread's CPU time: what a core to itself would give, roughly)
   as the timeline asks for them, the old way (each frame through ``drive_frame``, then quaternion
   covariances and the packing: what the viewer did before ``SequenceDriver``) and the viewer's
   :class:`~monocloth_warp.viewer.frames.FramePoser` (a fresh one: its first frame, then the rest
-  in order); the old path's frames are timed half before and half after the new one's, against drift;
+  in order); the old path's frames are timed half before and half after the new one's, against drift,
+  and the new path's median frame is reported beside its rate;
 * the viewer: :class:`~monocloth_warp.viewer.avatar_view.AvatarViewer` served on a free port with a
   websocket client connected that reads everything the server sends; the seconds its cache takes to
   pose every frame, then updates per second of stepping the timeline over cached frames (the frame
   slider moved, as a browser or the play button moves it: every part's buffer and the skeleton handed
   to viser), and the updates per second the client received over the same seconds.
 
-    python examples/benchmarks/bench_viewer.py [--avatar PATH] [--frames 30] [--old-frames 4] [--seconds 5]
-        [--threads 1] [--json PATH]
+    python examples/benchmarks/bench_viewer.py [--avatar PATH | --like upsampled|paper] [--frames 30]
+        [--old-frames 4] [--seconds 5] [--threads 1] [--json PATH]
 
 Needs the viewer extra (pip install -e '.[viewer]'). Prints a table and writes JSON.
 """
@@ -27,6 +31,7 @@ import argparse
 import json
 import os
 import platform
+import statistics
 import sys
 import threading
 import time
@@ -48,12 +53,19 @@ from monocloth_warp.viewer.splats import splat_frame
 MOTION = "builtin:walk"
 
 
-def fresh_avatar():
+LIKE = {  # the fresh avatar's config and the top of its cloth band (metres, the template's y)
+    "upsampled": (AvatarConfig(), 0.1),
+    "paper": (AvatarConfig(isotropic=True, learn_opacity=False), 0.3),
+}
+
+
+def fresh_avatar(like: str = "upsampled"):
     body = load_body_model("anny")
     torch.manual_seed(0)
-    avatar = GaussianAvatar(template_from_body(body, upsampled=True), AvatarConfig())
+    config, top = LIKE[like]
+    avatar = GaussianAvatar(template_from_body(body, upsampled=True), config)
     y = avatar.t_verts[:, 1]
-    avatar.set_cloth((y < 0.1) & (y > -0.7) & (avatar.t_parts == 0))
+    avatar.set_cloth((y < top) & (y > -0.7) & (avatar.t_parts == 0))
     info = {"window_seconds": 0.2, "closim": True, "pose_smoothing": 0.0, "body": {"model": "anny", "options": {}}}
     return avatar.eval(), info, body
 
@@ -100,22 +112,31 @@ def uncached_posing(avatar, body, info, frames: int, old_frames: int) -> dict:
     with torch.no_grad():
         features = avatar.canonical_features()
 
-    def old(ts) -> float:
-        start = time.perf_counter()
+    def timed(pose, ts) -> tuple[list[float], list[float]]:
+        """Each frame's wall seconds and this thread's CPU seconds (the share of a core the machine's
+        other jobs left it shows as their ratio)."""
+        wall, cpu = [], []
         for t in ts:
-            old_frame(poser, features, t)
-        return time.perf_counter() - start
+            start, start_cpu = time.perf_counter(), time.thread_time()
+            pose(t)
+            wall.append(time.perf_counter() - start)
+            cpu.append(time.thread_time() - start_cpu)
+        return wall, cpu
+
+    def old(t):
+        return old_frame(poser, features, t)
 
     half = old_frames // 2
-    old_seconds = old(range(1, 1 + half))
-    start = time.perf_counter()
-    for t in range(1, frames):
-        poser(t)
-    new_seconds = time.perf_counter() - start
-    old_seconds += old(range(1 + half, 1 + old_frames))
+    old_wall, old_cpu = timed(old, range(1, 1 + half))
+    wall, cpu = timed(poser, range(1, frames))
+    more_wall, more_cpu = timed(old, range(1 + half, 1 + old_frames))
+    old_wall, old_cpu = old_wall + more_wall, old_cpu + more_cpu
     return {
-        "old_frames_per_s": old_frames / old_seconds,
-        "new_frames_per_s": (frames - 1) / new_seconds,
+        "old_frames_per_s": len(old_wall) / sum(old_wall),
+        "old_frames_per_cpu_s": len(old_cpu) / sum(old_cpu),
+        "new_frames_per_s": len(wall) / sum(wall),
+        "new_frames_per_cpu_s": len(cpu) / sum(cpu),
+        "new_median_frame_ms": 1e3 * statistics.median(wall),
         "new_first_frame_s": first,
     }
 
@@ -123,6 +144,7 @@ def uncached_posing(avatar, body, info, frames: int, old_frames: int) -> dict:
 def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--avatar", type=Path, help="an avatar file (default: a fresh upsampled avatar)")
+    parser.add_argument("--like", choices=tuple(LIKE), default="upsampled", help="the fresh avatar's kind")
     parser.add_argument("--frames", type=int, default=30, help="frames of the motion on the timeline")
     parser.add_argument("--old-frames", type=int, default=4, help="frames posed the old way (slow)")
     parser.add_argument("--seconds", type=float, default=5.0, help="how long to step the timeline")
@@ -136,7 +158,7 @@ def main() -> int:
         avatar, info = load_avatar(args.avatar)
         avatar, body = avatar.eval(), load_body_of(info)
     else:
-        avatar, info, body = fresh_avatar()
+        avatar, info, body = fresh_avatar(args.like)
     uncached = uncached_posing(avatar, body, info, args.frames, args.old_frames)
     server = start_server("127.0.0.1", 0)
     start = time.perf_counter()
@@ -165,7 +187,8 @@ def main() -> int:
 
     result = {
         "workload": {"gaussians": avatar.num_gaussians, "cloth": int(avatar.cloth.sum()), "motion": MOTION,
-                     "frames": args.frames, "seconds": args.seconds, "avatar": str(args.avatar or "fresh upsampled")},
+                     "frames": args.frames, "seconds": args.seconds,
+                     "avatar": str(args.avatar or f"fresh, like {args.like}")},
         "device": {"cpu": platform.processor() or platform.machine(), "threads": args.threads,
                    "torch": torch.__version__, "warp": wp.__version__, "load_average": os.getloadavg()},
         **uncached,
@@ -174,12 +197,18 @@ def main() -> int:
         "client_updates_per_s": len(arrived) / elapsed,
     }  # fmt: skip
     print(f"{avatar.num_gaussians} Gaussians, {args.frames} frames of {MOTION}, {args.threads} torch thread(s)")
-    print("| posing frames/s, old | new | speed-up | new: first frame s | viewer: all frames cached s "
-          "| timeline updates/s | received by the client/s |")  # fmt: skip
-    print("|---|---|---|---|---|---|---|")
-    print(f"| {uncached['old_frames_per_s']:.2f} | {uncached['new_frames_per_s']:.2f} "
-          f"| {uncached['new_frames_per_s'] / uncached['old_frames_per_s']:.1f}× | {uncached['new_first_frame_s']:.2f} "
-          f"| {cache_seconds:.1f} | {steps / elapsed:.1f} | {len(arrived) / elapsed:.1f} |")  # fmt: skip
+    u = uncached
+    speed_up = u["new_frames_per_s"] / u["old_frames_per_s"]
+    print(
+        "| posing frames/s, old | new | speed-up | per CPU-second, old | new | new: median frame ms "
+        "| first frame s | viewer: all frames cached s | timeline updates/s | received by the client/s |"
+    )
+    print("|---|---|---|---|---|---|---|---|---|---|")
+    print(
+        f"| {u['old_frames_per_s']:.2f} | {u['new_frames_per_s']:.2f} | {speed_up:.1f}× "
+        f"| {u['old_frames_per_cpu_s']:.2f} | {u['new_frames_per_cpu_s']:.2f} | {u['new_median_frame_ms']:.1f} "
+        f"| {u['new_first_frame_s']:.2f} | {cache_seconds:.1f} | {steps / elapsed:.1f} | {len(arrived) / elapsed:.1f} |"
+    )
     args.json.parent.mkdir(parents=True, exist_ok=True)
     atomic_write_bytes(args.json, json.dumps(result, indent=2).encode())
     print(args.json)

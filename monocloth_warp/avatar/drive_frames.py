@@ -167,6 +167,9 @@ class SequenceDriver:
         self._body_weight = first.weight[:, width:].reshape(first.out_features, -1, 6)  # [64, P, 6]
         last = avatar.body_mlp[-1]  # Linear, ReLU, Linear (model.py)
         self._body_last = (last.weight.contiguous(), last.bias)
+        # The hidden layer's memory, kept: a fresh [Nb, 64] a frame (12.6 MB for 49,193 Gaussians)
+        # is a fresh mapping from the allocator, whose page faults cost more than the product.
+        self._body_hidden = torch.empty_like(self._body_base)
 
     def _prepare_closim(self) -> None:
         avatar, closim = self.avatar, self.avatar.closim
@@ -256,7 +259,7 @@ class SequenceDriver:
         out = self.features.new_zeros((avatar.num_gaussians, 3))
         if self.use_body_offsets and self._body_rows.numel():
             m = torch.einsum("pk,opk->po", from_rest(self._six[t]), self._body_weight)  # [P, 64]
-            hidden = torch.addmm(self._body_base, self._body_influence, m).relu_()
+            hidden = torch.addmm(self._body_base, self._body_influence, m, out=self._body_hidden).relu_()
             out.index_copy_(0, self._body_rows, _linear(hidden, *self._body_last))
         return out
 
