@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import pytest
 import torch
+from torch.nn import functional as F
 
 from monocloth_warp.avatar import AvatarConfig, GaussianAvatar, drive_frames
 from monocloth_warp.avatar.animate import truncate
@@ -93,6 +94,27 @@ def test_isotropic_without_closim_or_body_offsets_and_any_window(template, anny_
             with torch.no_grad():
                 want = expected(avatar, anny_star, motion, t, half_width, **options).gaussians
             assert_same_gaussians(driver.gaussians(t), want)
+
+
+@pytest.mark.parametrize("dtype", [torch.float32, torch.float64])
+@pytest.mark.parametrize("activation", ["none", "relu", "sigmoid"])
+@pytest.mark.parametrize("outputs", [7, 384])  # F.linear, and oneDNN in float32 on the CPU
+def test_linear_is_a_linear_layer(activation, outputs, dtype):
+    g = torch.Generator().manual_seed(0)
+    x = torch.randn(300, 128, generator=g, dtype=dtype)
+    weight, bias = (
+        torch.randn(outputs, 128, generator=g, dtype=dtype) / 8,
+        torch.randn(outputs, generator=g, dtype=dtype),
+    )
+    want = F.linear(x, weight, bias)
+    want = want if activation == "none" else getattr(torch, activation)(want)
+    torch.testing.assert_close(drive_frames._linear(x, weight, bias, activation), want, rtol=1e-5, atol=1e-6)
+    torch.testing.assert_close(drive_frames._linear(x[:, :64], weight[:, :64], None), x[:, :64] @ weight[:, :64].T)
+
+
+def test_tanh_of_double_is_tanh_of_half():
+    x = torch.linspace(-30.0, 30.0, 100_001)
+    torch.testing.assert_close(drive_frames._tanh_of_double_(2.0 * x), torch.tanh(x), rtol=0, atol=2.5e-7)
 
 
 def test_the_adjacency_is_gcn_aggregates(template):
