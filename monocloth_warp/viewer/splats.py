@@ -115,8 +115,9 @@ def pack_splats(means: torch.Tensor, covs: torch.Tensor, rgbs: torch.Tensor, opa
     of ``means [N, 3]``, covariance triangles ``covs [N, 6]`` (:func:`triangles`), ``rgbs [N, 3]`` and
     ``opacities [N]`` in [0, 1]. Floats are rounded through float32 (the buffer's covariances are float16)."""
     n = means.shape[0]
-    buffer = torch.zeros((n, 8), dtype=torch.int32, device=means.device)
+    buffer = torch.empty((n, 8), dtype=torch.int32, device=means.device)
     buffer.view(torch.float32)[:, 0:3] = means
+    buffer[:, 3] = 0  # the reserved word
     buffer.view(torch.float16)[:, 8:14] = covs.float()
     buffer[:, 7] = rgba_words(rgbs, opacities)
     return buffer
