@@ -74,6 +74,7 @@ def _linear(x: torch.Tensor, weight: torch.Tensor, bias: torch.Tensor | None, ac
 
 
 _ONEDNN = torch.backends.mkldnn.is_available() and hasattr(torch.ops.mkldnn, "_linear_pointwise")
+_BLOCK_ROWS = 3000  # the most cloth Gaussians one block of CloSim's GRU and MLP takes (SequenceDriver)
 
 
 def _tanh_of_double_(x: torch.Tensor) -> torch.Tensor:
@@ -141,7 +142,7 @@ class SequenceDriver:
         self.num_frames = poses.shape[0]
         self.use_closim = use_closim and bool(avatar.cloth.any())
         self.use_body_offsets = use_body_offsets and avatar.config.body_offsets
-        self._inputs: dict[int, tuple[torch.Tensor, ...]] = {}  # pose → the GRU's input projections
+        self._inputs: dict[int, tuple[torch.Tensor, ...]] = {}  # pose → the GRU's input projections, by block
         with torch.no_grad():
             self.features = avatar.canonical_features()
             self._six = joint_features(body, poses)  # [T, P, 6]
@@ -200,13 +201,20 @@ class SequenceDriver:
         self._b_hh = torch.cat([torch.zeros_like(b_hh[: 2 * hidden]), self._b_hn])
         first, last = closim.mlp[0], closim.mlp[-1]  # Linear, ReLU, Linear (closim.py)
         self._mlp = (first.weight.contiguous(), first.bias, last.weight.contiguous(), last.bias)
+        # Past the GCN every cloth Gaussian's GRU and MLP are its own: they run over blocks of rows.
+        # For 8,402 cloth Gaussians three blocks take half the time of one on this project's CPUs
+        # (docs/performance.md); for 5,655, two take a little less.
+        count = -(-index.numel() // _BLOCK_ROWS)  # (a CloSim is driven only with a cloth set)
+        size = -(-index.numel() // count)
+        self._blocks = [slice(i, i + size) for i in range(0, index.numel(), size)]
 
     # ----- per pose -----------------------------------------------------------------------------------
 
-    def _gru_inputs(self, poses: list[int], frame: int) -> list[torch.Tensor]:
-        """The GRU's input projections ``[Nc, 3·hidden]`` of poses ``poses`` (the window of ``frame``;
-        gates r, z, n, the hidden biases of r and z added). Kept ones are reused; the kept poses
-        farthest from ``frame`` go first, so that frames asked for in order compute each pose once."""
+    def _gru_inputs(self, poses: list[int], frame: int) -> list[tuple[torch.Tensor, ...]]:
+        """The GRU's input projections of poses ``poses`` (the window of ``frame``; gates r, z, n, the
+        hidden biases of r and z added), each a ``[rows, 3·hidden]`` tensor per block of rows. Kept ones
+        are reused; the kept poses farthest from ``frame`` go first, so that frames asked for in order
+        compute each pose once."""
         missing = [u for u in dict.fromkeys(poses) if u not in self._inputs]
         adjacency, layers = self._adjacency, self.avatar.closim.gcn
         for u in missing:  # one pose at a time: the products stay the size that runs fastest
@@ -216,7 +224,7 @@ class SequenceDriver:
                 z = adjacency @ torch.relu_(z) @ layer.weight + _bias(layer)
             if len(layers) > 1:
                 z = adjacency @ torch.relu_(z)  # the last layer's aggregation (its weight is folded)
-            self._inputs[u] = _linear(z, self._w_in, self._b_in)
+            self._inputs[u] = tuple(_linear(z[rows], self._w_in, self._b_in) for rows in self._blocks)
         window = [self._inputs[u] for u in poses]
         for u in sorted(self._inputs, key=lambda u: abs(u - frame))[self.keep :]:
             del self._inputs[u]
@@ -244,14 +252,16 @@ class SequenceDriver:
             root = root_motion_features(self.poses[window, 0], self.transl[window].to(self.poses.dtype), centre=1)
             offsets, _ = avatar.cloth_offsets(self._six[window], self.features, None, root)
             return interpolate_offsets(offsets, alpha)
-        first, middle, last = self._gru_inputs(window, t)
-        h1 = self._gru_step(first, None)
         w1, b1, w2, b2 = self._mlp
-        a = _linear(h1, w1, b1, "relu")
-        if alpha:  # the MLP's hidden layer at the window's two ends, interpolated before its last (linear) layer
-            h3 = self._gru_step(last, self._gru_step(middle, h1))
-            a = torch.lerp(a, _linear(h3, w1, b1, "relu"), alpha)
-        return _linear(a, w2, b2)
+        out = []
+        for first, middle, last in zip(*self._gru_inputs(window, t), strict=True):  # block by block
+            h1 = self._gru_step(first, None)
+            a = _linear(h1, w1, b1, "relu")
+            if alpha:  # the MLP's hidden layer at the window's two ends, lerped before its last (linear) layer
+                h3 = self._gru_step(last, self._gru_step(middle, h1))
+                a = torch.lerp(a, _linear(h3, w1, b1, "relu"), alpha)
+            out.append(_linear(a, w2, b2))
+        return torch.cat(out)
 
     def _body_offsets(self, t: int) -> torch.Tensor:
         """``[N, 3]`` the pose-dependent offsets of the non-cloth Gaussians in frame ``t``."""

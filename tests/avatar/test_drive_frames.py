@@ -85,6 +85,16 @@ def test_frames_are_drive_frames_in_any_order(template, anny_star, motion, closi
         assert_same_gaussians(driver.gaussians(t), want[t].gaussians)
 
 
+def test_blocks_of_rows_are_one_block(template, anny_star, motion, monkeypatch):
+    avatar = small_avatar(template, CLOSIMS["paper"])
+    whole = SequenceDriver(avatar, anny_star, motion.poses, motion.transl, HALF_WIDTH).offsets(range(7))
+    monkeypatch.setattr(drive_frames, "_BLOCK_ROWS", 97)
+    driver = SequenceDriver(avatar, anny_star, motion.poses, motion.transl, HALF_WIDTH)
+    assert len(driver._blocks) == -(-int(avatar.cloth.sum()) // 97) > 2
+    for got, want in zip(driver.offsets(range(7)), whole, strict=True):
+        torch.testing.assert_close(got.cloth, want.cloth, rtol=1e-5, atol=1e-7)
+
+
 @pytest.mark.parametrize("half_width", [0, 1, 9])
 def test_isotropic_without_closim_or_body_offsets_and_any_window(template, anny_star, motion, half_width):
     avatar = small_avatar(template, CLOSIMS["paper"], isotropic=True, learn_opacity=False)
