@@ -183,22 +183,23 @@ class SequenceDriver:
         self._gcn_base = base + _bias(first)
         self._gcn_influence = _sparse(self._adjacency @ influence)  # [Nc, P]
         self._gcn_weight = first.weight[width:].reshape(influence.shape[1], 6, -1)  # [P, 6, hidden]
-        # The GRU's input projections of a pose are one [Nc, 3·hidden] product (gates r, z, n in
-        # torch.nn.GRU's order), the last GraphConv's weight and bias folded in, and the hidden
-        # biases of r and z too; the hidden projections are one product with only n's bias left.
-        # The n gate's rows are doubled (_tanh_of_double_).
+        # The GRU's input projections of a pose: gates r and z (torch.nn.GRU's order) one product,
+        # n another (an elementwise pass on a tensor of its own is faster than on a slice), the last
+        # GraphConv's weight and bias folded in, and the hidden biases of r and z too; the hidden
+        # projections likewise, with only n's bias left. The n gate's rows are doubled (_tanh_of_double_).
         gru, hidden = closim.gru, closim.config.hidden
         w_ih, b_ih, b_hh = gru.weight_ih_l0, gru.bias_ih_l0, gru.bias_hh_l0
         double = torch.ones(3 * hidden, 1, dtype=w_ih.dtype, device=w_ih.device)
         double[2 * hidden :] = 2.0
         folded = len(closim.gcn) > 1
-        self._w_in = (w_ih @ last.weight.t() if folded else w_ih) * double  # [3 hidden, hidden]
+        w_in = (w_ih @ last.weight.t() if folded else w_ih) * double  # [3 hidden, hidden]
         b_in = b_ih + w_ih @ last.bias if folded and last.bias is not None else b_ih.clone()
         b_in[: 2 * hidden] += b_hh[: 2 * hidden]
-        self._b_in = b_in * double[:, 0]
-        self._w_hh = gru.weight_hh_l0 * double  # [3 hidden, hidden]
-        self._b_hn = 2.0 * b_hh[2 * hidden :]
-        self._b_hh = torch.cat([torch.zeros_like(b_hh[: 2 * hidden]), self._b_hn])
+        b_in = b_in * double[:, 0]
+        w_hh = gru.weight_hh_l0 * double
+        rz, n = slice(0, 2 * hidden), slice(2 * hidden, 3 * hidden)
+        self._w_in = ((w_in[rz].contiguous(), b_in[rz].contiguous()), (w_in[n].contiguous(), b_in[n].contiguous()))
+        self._w_rz, self._w_n, self._b_hn = w_hh[rz].contiguous(), w_hh[n].contiguous(), 2.0 * b_hh[n]
         first, last = closim.mlp[0], closim.mlp[-1]  # Linear, ReLU, Linear (closim.py)
         self._mlp = (first.weight.contiguous(), first.bias, last.weight.contiguous(), last.bias)
         # Past the GCN every cloth Gaussian's GRU and MLP are its own: they run over blocks of rows.
@@ -210,11 +211,11 @@ class SequenceDriver:
 
     # ----- per pose -----------------------------------------------------------------------------------
 
-    def _gru_inputs(self, poses: list[int], frame: int) -> list[tuple[torch.Tensor, ...]]:
-        """The GRU's input projections of poses ``poses`` (the window of ``frame``; gates r, z, n, the
-        hidden biases of r and z added), each a ``[rows, 3·hidden]`` tensor per block of rows. Kept ones
-        are reused; the kept poses farthest from ``frame`` go first, so that frames asked for in order
-        compute each pose once."""
+    def _gru_inputs(self, poses: list[int], frame: int) -> list[tuple[tuple[torch.Tensor, torch.Tensor], ...]]:
+        """The GRU's input projections of poses ``poses`` (the window of ``frame``), per block of rows
+        ``([rows, 2·hidden]`` gates r and z with their hidden biases, ``[rows, hidden]`` gate n doubled).
+        Kept ones are reused; the kept poses farthest from ``frame`` go first, so that frames asked for in
+        order compute each pose once."""
         missing = [u for u in dict.fromkeys(poses) if u not in self._inputs]
         adjacency, layers = self._adjacency, self.avatar.closim.gcn
         for u in missing:  # one pose at a time: the products stay the size that runs fastest
@@ -224,23 +225,23 @@ class SequenceDriver:
                 z = adjacency @ torch.relu_(z) @ layer.weight + _bias(layer)
             if len(layers) > 1:
                 z = adjacency @ torch.relu_(z)  # the last layer's aggregation (its weight is folded)
-            self._inputs[u] = tuple(_linear(z[rows], self._w_in, self._b_in) for rows in self._blocks)
+            self._inputs[u] = tuple(tuple(_linear(z[rows], *w) for w in self._w_in) for rows in self._blocks)
         window = [self._inputs[u] for u in poses]
         for u in sorted(self._inputs, key=lambda u: abs(u - frame))[self.keep :]:
             del self._inputs[u]
         return window
 
-    def _gru_step(self, gi: torch.Tensor, h: torch.Tensor | None) -> torch.Tensor:
-        """One step of ``torch.nn.GRU`` from the input projections ``gi`` (:meth:`_gru_inputs`) and the
-        state ``h [Nc, hidden]`` (None: zero)."""
-        hidden = h.shape[1] if h is not None else gi.shape[1] // 3
+    def _gru_step(self, gi: tuple[torch.Tensor, torch.Tensor], h: torch.Tensor | None) -> torch.Tensor:
+        """One step of ``torch.nn.GRU`` from one block's input projections ``gi`` (:meth:`_gru_inputs`)
+        and its state ``h [rows, hidden]`` (None: zero)."""
+        gi_rz, gi_n = gi
+        hidden = gi_n.shape[1]
         if h is None:
-            rz = gi[:, : 2 * hidden].sigmoid()
-            n = _tanh_of_double_(torch.addcmul(gi[:, 2 * hidden :], rz[:, :hidden], self._b_hn))
+            rz = gi_rz.sigmoid()
+            n = _tanh_of_double_(torch.addcmul(gi_n, rz[:, :hidden], self._b_hn))
             return torch.addcmul(n, rz[:, hidden:], n, value=-1.0)  # (1 − z) n
-        gh = _linear(h, self._w_hh, self._b_hh)  # [Nc, 3 hidden]
-        rz = gh[:, : 2 * hidden].add_(gi[:, : 2 * hidden]).sigmoid_()
-        n = _tanh_of_double_(torch.addcmul(gi[:, 2 * hidden :], rz[:, :hidden], gh[:, 2 * hidden :]))
+        rz = _linear(h, self._w_rz, None).add_(gi_rz).sigmoid_()
+        n = _tanh_of_double_(torch.addcmul(gi_n, rz[:, :hidden], _linear(h, self._w_n, self._b_hn)))
         return torch.lerp(n, h, rz[:, hidden:])  # (1 − z) n + z h
 
     def _cloth_offsets(self, t: int) -> torch.Tensor:

@@ -154,7 +154,7 @@ def test_frames_in_order_compute_each_pose_once(template, anny_star, monkeypatch
     project = drive_frames._linear
 
     def counted(x, weight, *args):  # the input projections: one per pose
-        if weight is driver._w_in:
+        if weight is driver._w_in[0][0]:
             computed.append(1)
         return project(x, weight, *args)
 
