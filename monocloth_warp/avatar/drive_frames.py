@@ -64,7 +64,7 @@ def _linear(x: torch.Tensor, weight: torch.Tensor, bias: torch.Tensor | None, ac
 
     float32 on the CPU with 32 outputs or more goes through oneDNN's matrix product with the activation
     fused (``torch.ops.mkldnn._linear_pointwise``, what ``torch.compile`` lowers CPU linear layers to):
-    2–2.5× ``torch.addmm`` (MKL) on this project's AMD CPUs for ``[5,655, 128] × [128, 128]``, the
+    2–2.5× ``torch.addmm`` (MKL) on the project's AMD EPYC (Zen 5) CPU for ``[5,655, 128] × [128, 128]``, the
     shape of CloSim's products (docs/performance.md). Narrower products (the MLPs' last layers, 3 or 7
     outputs) and other devices take ``F.linear``, twice as fast there."""
     if x.device.type == "cpu" and x.dtype == torch.float32 and weight.shape[0] >= 32 and _ONEDNN:
@@ -119,6 +119,9 @@ class SequenceDriver:
             float32, 13 MB for 8,460 cloth Gaussians); default ``2Δ + 1``, what frames asked for in
             order need (a pose is in the windows of the frames ``Δ`` before it to ``Δ`` after it).
 
+    ``joints [T, J, 3]``: the posed joints of every frame (``body.joints``), from the same forward kinematics
+    as the bone transforms.
+
     Nothing here records gradients: it is for showing and rendering frames. The avatar's weights are
     read when the driver is made (a changed avatar needs a new driver: the viewer makes one per snapshot).
     """
@@ -142,7 +145,7 @@ class SequenceDriver:
         self.num_frames = poses.shape[0]
         self.use_closim = use_closim and bool(avatar.cloth.any())
         self.use_body_offsets = use_body_offsets and avatar.config.body_offsets
-        self._inputs: dict[int, tuple[torch.Tensor, ...]] = {}  # pose → the GRU's input projections, by block
+        self._inputs: dict[int, tuple] = {}  # pose → the GRU's input projections, by block (_gru_inputs)
         with torch.no_grad():
             self.features = avatar.canonical_features()
             self._six = joint_features(body, poses)  # [T, P, 6]

@@ -153,7 +153,7 @@ def posed_splats(
         covs = skinned_covariances(blended[0], canonical, scales)
     else:
         covs = torch.zeros((scales.shape[0], 6), dtype=torch.float32, device=scales.device)
-        for i, diagonal in enumerate((0, 3, 5)):  # (an index list would be an index_put, 20× slower)
+        for i, diagonal in enumerate((0, 3, 5)):  # (an index list would be an index_put, several times slower)
             covs[:, diagonal] = scales[:, i].square()
     if garment is not None and avatar.has_garment:
         rows = avatar.garment_index
