@@ -118,7 +118,7 @@ def pack_splats(means: torch.Tensor, covs: torch.Tensor, rgbs: torch.Tensor, opa
     buffer = torch.empty((n, 8), dtype=torch.int32, device=means.device)
     buffer.view(torch.float32)[:, 0:3] = means
     buffer[:, 3] = 0  # the reserved word
-    buffer.view(torch.float16)[:, 8:14] = covs.float()
+    buffer[:, 4:7] = covs.float().half().view(torch.int32)  # (one contiguous cast, then whole words)
     buffer[:, 7] = rgba_words(rgbs, opacities)
     return buffer
 
