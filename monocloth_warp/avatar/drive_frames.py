@@ -16,9 +16,15 @@ again for every frame although it depends on the avatar alone, or on one pose of
 * From a zero state the GRU's first step needs no hidden projection.
 
 What is left per frame is the GRU's two hidden projections, CloSim's MLP at the window's two ends and
-the skinning. CloSims that read the root's motion (``root_motion``, ``motion_basis``) see it relative
-to each window's centre frame, so their inputs differ from window to window: they run window by
-window, as :func:`~.drive.drive_frame` runs them (only the body offsets are shared).
+the skinning. The MLP's last layer is linear, so it runs once, on the lerp of its hidden layer at the
+two ends. On the CPU the dense products go through oneDNN with the activation fused (:func:`_linear`),
+and ``tanh`` is ``2σ(2x) − 1`` (:func:`_tanh_of_double_`): torch's own CPU ``tanh`` is several times
+slower than its sigmoid. The bone transforms and joints of every frame come from one forward
+kinematics of the sequence, without skinning the body's mesh.
+
+CloSims that read the root's motion (``root_motion``, ``motion_basis``) see it relative to each
+window's centre frame, so their inputs differ from window to window: they run window by window, as
+:func:`~.drive.drive_frame` runs them (only the body offsets are shared).
 """
 
 from __future__ import annotations
@@ -31,6 +37,7 @@ import torch
 from torch.nn import functional as F
 
 from monocloth_warp.avatar.closim import from_rest, interpolate_offsets, root_motion_features
+from monocloth_warp.body.kinematics import relative_bone_transforms
 
 from .drive import check_sequence, joint_features, window_indices, window_position
 from .model import GaussianAvatar
@@ -49,6 +56,32 @@ class FrameOffsets:
 
 def _bias(layer) -> torch.Tensor | float:
     return 0.0 if layer.bias is None else layer.bias
+
+
+def _linear(x: torch.Tensor, weight: torch.Tensor, bias: torch.Tensor | None, activation: str = "none") -> torch.Tensor:
+    """``activation(x @ weight.T + bias)`` for ``x [R, C]``, ``weight [O, C]``, ``bias [O]`` or None;
+    ``activation`` is ``"none"``, ``"relu"`` or ``"sigmoid"``.
+
+    float32 on the CPU with 32 outputs or more goes through oneDNN's matrix product with the activation
+    fused (``torch.ops.mkldnn._linear_pointwise``, what ``torch.compile`` lowers CPU linear layers to):
+    2–2.5× ``torch.addmm`` (MKL) on the project's AMD EPYC (Zen 5) CPU for ``[5,655, 128] × [128, 128]``, the
+    shape of CloSim's products (docs/performance.md). Narrower products (the MLPs' last layers, 3 or 7
+    outputs) and other devices take ``F.linear``, twice as fast there."""
+    if x.device.type == "cpu" and x.dtype == torch.float32 and weight.shape[0] >= 32 and _ONEDNN:
+        return torch.ops.mkldnn._linear_pointwise(x, weight, bias, activation, [], "")
+    y = F.linear(x, weight, bias)
+    return y if activation == "none" else getattr(torch, activation)(y)
+
+
+_ONEDNN = torch.backends.mkldnn.is_available() and hasattr(torch.ops.mkldnn, "_linear_pointwise")
+_BLOCK_ROWS = 3000  # the most cloth Gaussians one block of CloSim's GRU and MLP takes (SequenceDriver)
+
+
+def _tanh_of_double_(x: torch.Tensor) -> torch.Tensor:
+    """``tanh(x / 2)`` in place, as ``2σ(x) − 1``: within 2e-7 of torch's ``tanh`` in float32 and a
+    quarter of its time on the CPU. The GRU's n gate is computed doubled (its weights and biases times
+    2, which changes no bit of the products) so that no pass halves it."""
+    return x.sigmoid_().mul_(2.0).sub_(1.0)
 
 
 def _sparse(dense: torch.Tensor) -> torch.Tensor:
@@ -86,6 +119,9 @@ class SequenceDriver:
             float32, 13 MB for 8,460 cloth Gaussians); default ``2Δ + 1``, what frames asked for in
             order need (a pose is in the windows of the frames ``Δ`` before it to ``Δ`` after it).
 
+    ``joints [T, J, 3]``: the posed joints of every frame (``body.joints``), from the same forward kinematics
+    as the bone transforms.
+
     Nothing here records gradients: it is for showing and rendering frames. The avatar's weights are
     read when the driver is made (a changed avatar needs a new driver: the viewer makes one per snapshot).
     """
@@ -109,10 +145,14 @@ class SequenceDriver:
         self.num_frames = poses.shape[0]
         self.use_closim = use_closim and bool(avatar.cloth.any())
         self.use_body_offsets = use_body_offsets and avatar.config.body_offsets
-        self._inputs: dict[int, tuple[torch.Tensor, ...]] = {}  # pose → the GRU's input projections
+        self._inputs: dict[int, tuple] = {}  # pose → the GRU's input projections, by block (_gru_inputs)
         with torch.no_grad():
             self.features = avatar.canonical_features()
             self._six = joint_features(body, poses)  # [T, P, 6]
+            # body.forward's bone transforms (the default shape), without its posed mesh.
+            rot, self.joints = body.skeleton.forward_kinematics(poses, body.rest_joints, transl)  # [T, J, 3]
+            self._bone_transforms = relative_bone_transforms(rot, self.joints, body.canonical_rotations,
+                                                             body.canonical_joints)  # fmt: skip
             self._prepare_body()
             self.windowed = self.use_closim and avatar.closim.config.reads_root
             if self.use_closim and not self.windowed:
@@ -129,7 +169,11 @@ class SequenceDriver:
         self._body_base = F.linear(self.features[self._body_rows], first.weight[:, :width], first.bias)  # [Nb, 64]
         self._body_influence = _sparse(avatar.t_feature_influence[self._body_rows])  # [Nb, P]
         self._body_weight = first.weight[:, width:].reshape(first.out_features, -1, 6)  # [64, P, 6]
-        self._body_rest = avatar.body_mlp[1:]  # the MLP after its first layer
+        last = avatar.body_mlp[-1]  # Linear, ReLU, Linear (model.py)
+        self._body_last = (last.weight.contiguous(), last.bias)
+        # The hidden layer's memory, kept: a fresh [Nb, 64] a frame (12.6 MB for 49,193 Gaussians)
+        # is a fresh mapping from the allocator, whose page faults cost more than the product.
+        self._body_hidden = torch.empty_like(self._body_base)
 
     def _prepare_closim(self) -> None:
         avatar, closim = self.avatar, self.avatar.closim
@@ -142,54 +186,66 @@ class SequenceDriver:
         self._gcn_base = base + _bias(first)
         self._gcn_influence = _sparse(self._adjacency @ influence)  # [Nc, P]
         self._gcn_weight = first.weight[width:].reshape(influence.shape[1], 6, -1)  # [P, 6, hidden]
-        # The GRU's gates r, z, n (torch.nn.GRU's order) one tensor each: elementwise work on a third of
-        # a row is twice as slow as on a tensor of its own. The last GraphConv's weight and bias are
-        # folded into the input projections, and the hidden biases of r and z into theirs.
+        # The GRU's input projections of a pose: gates r and z (torch.nn.GRU's order) one product,
+        # n another (an elementwise pass on a tensor of its own is faster than on a slice), the last
+        # GraphConv's weight and bias folded in, and the hidden biases of r and z too; the hidden
+        # projections likewise, with only n's bias left. The n gate's rows are doubled (_tanh_of_double_).
         gru, hidden = closim.gru, closim.config.hidden
-        w_ih, w_hh = gru.weight_ih_l0.split(hidden), gru.weight_hh_l0.split(hidden)
-        b_ih, b_hh = gru.bias_ih_l0.split(hidden), gru.bias_hh_l0.split(hidden)
+        w_ih, b_ih, b_hh = gru.weight_ih_l0, gru.bias_ih_l0, gru.bias_hh_l0
+        double = torch.ones(3 * hidden, 1, dtype=w_ih.dtype, device=w_ih.device)
+        double[2 * hidden :] = 2.0
         folded = len(closim.gcn) > 1
-        self._w_in = [(last.weight @ w.t() if folded else w.t()).contiguous() for w in w_ih]
-        carried = folded and last.bias is not None
-        self._b_in = [b + last.bias @ w.t() if carried else b.clone() for w, b in zip(w_ih, b_ih, strict=True)]
-        self._b_in[0], self._b_in[1] = self._b_in[0] + b_hh[0], self._b_in[1] + b_hh[1]
-        self._w_hh = [w.t() for w in w_hh]
-        self._b_hn = b_hh[2]
+        w_in = (w_ih @ last.weight.t() if folded else w_ih) * double  # [3 hidden, hidden]
+        b_in = b_ih + w_ih @ last.bias if folded and last.bias is not None else b_ih.clone()
+        b_in[: 2 * hidden] += b_hh[: 2 * hidden]
+        b_in = b_in * double[:, 0]
+        w_hh = gru.weight_hh_l0 * double
+        rz, n = slice(0, 2 * hidden), slice(2 * hidden, 3 * hidden)
+        self._w_in = ((w_in[rz].contiguous(), b_in[rz].contiguous()), (w_in[n].contiguous(), b_in[n].contiguous()))
+        self._w_rz, self._w_n, self._b_hn = w_hh[rz].contiguous(), w_hh[n].contiguous(), 2.0 * b_hh[n]
+        first, last = closim.mlp[0], closim.mlp[-1]  # Linear, ReLU, Linear (closim.py)
+        self._mlp = (first.weight.contiguous(), first.bias, last.weight.contiguous(), last.bias)
+        # Past the GCN every cloth Gaussian's GRU and MLP are its own: they run over blocks of rows.
+        # For 8,402 cloth Gaussians three blocks take half the time of one on this project's CPUs
+        # (docs/performance.md); for 5,655, two take a little less.
+        count = -(-index.numel() // _BLOCK_ROWS)  # (a CloSim is driven only with a cloth set)
+        size = -(-index.numel() // count)
+        self._blocks = [slice(i, i + size) for i in range(0, index.numel(), size)]
 
     # ----- per pose -----------------------------------------------------------------------------------
 
-    def _gru_inputs(self, poses: list[int], frame: int) -> list[tuple[torch.Tensor, ...]]:
-        """The GRU's input projections of poses ``poses`` (the window of ``frame``), three ``[Nc, hidden]``
-        each (gates r, z, n; the hidden biases of r and z added). Kept ones are reused; the kept poses
-        farthest from ``frame`` go first, so that frames asked for in order compute each pose once."""
+    def _gru_inputs(self, poses: list[int], frame: int) -> list[tuple[tuple[torch.Tensor, torch.Tensor], ...]]:
+        """The GRU's input projections of poses ``poses`` (the window of ``frame``), per block of rows
+        ``([rows, 2·hidden]`` gates r and z with their hidden biases, ``[rows, hidden]`` gate n doubled).
+        Kept ones are reused; the kept poses farthest from ``frame`` go first, so that frames asked for in
+        order compute each pose once."""
         missing = [u for u in dict.fromkeys(poses) if u not in self._inputs]
         adjacency, layers = self._adjacency, self.avatar.closim.gcn
         for u in missing:  # one pose at a time: the products stay the size that runs fastest
             m = torch.einsum("pk,pko->po", from_rest(self._six[u]), self._gcn_weight)  # [P, hidden]
             z = torch.addmm(self._gcn_base, self._gcn_influence, m)
             for layer in layers[1:-1]:
-                z = adjacency @ torch.relu(z) @ layer.weight + _bias(layer)
+                z = adjacency @ torch.relu_(z) @ layer.weight + _bias(layer)
             if len(layers) > 1:
-                z = adjacency @ torch.relu(z)  # the last layer's aggregation (its weight is folded)
-            self._inputs[u] = tuple(torch.addmm(b, z, w) for w, b in zip(self._w_in, self._b_in, strict=True))
+                z = adjacency @ torch.relu_(z)  # the last layer's aggregation (its weight is folded)
+            self._inputs[u] = tuple(tuple(_linear(z[rows], *w) for w in self._w_in) for rows in self._blocks)
         window = [self._inputs[u] for u in poses]
         for u in sorted(self._inputs, key=lambda u: abs(u - frame))[self.keep :]:
             del self._inputs[u]
         return window
 
-    def _gru_step(self, gi: tuple[torch.Tensor, ...], h: torch.Tensor | None) -> torch.Tensor:
-        """One step of ``torch.nn.GRU`` from the input projections ``gi`` (:meth:`_gru_inputs`) and the
-        state ``h [Nc, hidden]`` (None: zero)."""
-        i_r, i_z, i_n = gi
+    def _gru_step(self, gi: tuple[torch.Tensor, torch.Tensor], h: torch.Tensor | None) -> torch.Tensor:
+        """One step of ``torch.nn.GRU`` from one block's input projections ``gi`` (:meth:`_gru_inputs`)
+        and its state ``h [rows, hidden]`` (None: zero)."""
+        gi_rz, gi_n = gi
+        hidden = gi_n.shape[1]
         if h is None:
-            r, z = torch.sigmoid(i_r), torch.sigmoid(i_z)
-            n = torch.addcmul(i_n, r, self._b_hn).tanh_()
-            return torch.addcmul(n, z, n, value=-1.0)  # (1 − z) n
-        w_r, w_z, w_n = self._w_hh
-        r = torch.addmm(i_r, h, w_r).sigmoid_()
-        z = torch.addmm(i_z, h, w_z).sigmoid_()
-        n = torch.addcmul(i_n, r, torch.addmm(self._b_hn, h, w_n)).tanh_()
-        return torch.lerp(n, h, z)  # (1 − z) n + z h
+            rz = gi_rz.sigmoid()
+            n = _tanh_of_double_(torch.addcmul(gi_n, rz[:, :hidden], self._b_hn))
+            return torch.addcmul(n, rz[:, hidden:], n, value=-1.0)  # (1 − z) n
+        rz = _linear(h, self._w_rz, None).add_(gi_rz).sigmoid_()
+        n = _tanh_of_double_(torch.addcmul(gi_n, rz[:, :hidden], _linear(h, self._w_n, self._b_hn)))
+        return torch.lerp(n, h, rz[:, hidden:])  # (1 − z) n + z h
 
     def _cloth_offsets(self, t: int) -> torch.Tensor:
         """``[Nc, 7]`` CloSim's offsets of frame ``t`` (its window from a zero state, at its α)."""
@@ -200,11 +256,16 @@ class SequenceDriver:
             root = root_motion_features(self.poses[window, 0], self.transl[window].to(self.poses.dtype), centre=1)
             offsets, _ = avatar.cloth_offsets(self._six[window], self.features, None, root)
             return interpolate_offsets(offsets, alpha)
-        first, middle, last = self._gru_inputs(window, t)
-        h1 = self._gru_step(first, None)
-        h3 = self._gru_step(last, self._gru_step(middle, h1))
-        mlp = avatar.closim.mlp
-        return interpolate_offsets(torch.stack([mlp(h1), mlp(h3)]), alpha)  # the window's first and last frames
+        w1, b1, w2, b2 = self._mlp
+        out = []
+        for first, middle, last in zip(*self._gru_inputs(window, t), strict=True):  # block by block
+            h1 = self._gru_step(first, None)
+            a = _linear(h1, w1, b1, "relu")
+            if alpha:  # the MLP's hidden layer at the window's two ends, lerped before its last (linear) layer
+                h3 = self._gru_step(last, self._gru_step(middle, h1))
+                a = torch.lerp(a, _linear(h3, w1, b1, "relu"), alpha)
+            out.append(_linear(a, w2, b2))
+        return torch.cat(out)
 
     def _body_offsets(self, t: int) -> torch.Tensor:
         """``[N, 3]`` the pose-dependent offsets of the non-cloth Gaussians in frame ``t``."""
@@ -212,8 +273,8 @@ class SequenceDriver:
         out = self.features.new_zeros((avatar.num_gaussians, 3))
         if self.use_body_offsets and self._body_rows.numel():
             m = torch.einsum("pk,opk->po", from_rest(self._six[t]), self._body_weight)  # [P, 64]
-            hidden = torch.addmm(self._body_base, self._body_influence, m)
-            out[self._body_rows] = self._body_rest(hidden)
+            hidden = torch.addmm(self._body_base, self._body_influence, m, out=self._body_hidden).relu_()
+            out.index_copy_(0, self._body_rows, _linear(hidden, *self._body_last))
         return out
 
     # ----- frames -------------------------------------------------------------------------------------
@@ -227,15 +288,14 @@ class SequenceDriver:
             raise ValueError(f"frames: expected indices in [0, {self.num_frames}), got {frames}")
         if not frames:
             return []
-        bone_transforms, _ = self.body.forward(self.poses[frames], transl=self.transl[frames], check_values=False)
         return [
             FrameOffsets(
                 t,
                 self._cloth_offsets(t) if self.use_closim else None,
                 self._body_offsets(t),
-                bone_transforms[i : i + 1],
+                self._bone_transforms[t : t + 1],
             )
-            for i, t in enumerate(frames)
+            for t in frames
         ]
 
     @torch.no_grad()

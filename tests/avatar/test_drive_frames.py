@@ -5,8 +5,9 @@ from __future__ import annotations
 
 import pytest
 import torch
+from torch.nn import functional as F
 
-from monocloth_warp.avatar import AvatarConfig, GaussianAvatar
+from monocloth_warp.avatar import AvatarConfig, GaussianAvatar, drive_frames
 from monocloth_warp.avatar.animate import truncate
 from monocloth_warp.avatar.closim import CloSimConfig
 from monocloth_warp.avatar.drive import drive_frame, window_indices, window_position
@@ -84,6 +85,16 @@ def test_frames_are_drive_frames_in_any_order(template, anny_star, motion, closi
         assert_same_gaussians(driver.gaussians(t), want[t].gaussians)
 
 
+def test_blocks_of_rows_are_one_block(template, anny_star, motion, monkeypatch):
+    avatar = small_avatar(template, CLOSIMS["paper"])
+    whole = SequenceDriver(avatar, anny_star, motion.poses, motion.transl, HALF_WIDTH).offsets(range(7))
+    monkeypatch.setattr(drive_frames, "_BLOCK_ROWS", 97)
+    driver = SequenceDriver(avatar, anny_star, motion.poses, motion.transl, HALF_WIDTH)
+    assert len(driver._blocks) == -(-int(avatar.cloth.sum()) // 97) > 2
+    for got, want in zip(driver.offsets(range(7)), whole, strict=True):
+        torch.testing.assert_close(got.cloth, want.cloth, rtol=1e-5, atol=1e-7)
+
+
 @pytest.mark.parametrize("half_width", [0, 1, 9])
 def test_isotropic_without_closim_or_body_offsets_and_any_window(template, anny_star, motion, half_width):
     avatar = small_avatar(template, CLOSIMS["paper"], isotropic=True, learn_opacity=False)
@@ -93,6 +104,27 @@ def test_isotropic_without_closim_or_body_offsets_and_any_window(template, anny_
             with torch.no_grad():
                 want = expected(avatar, anny_star, motion, t, half_width, **options).gaussians
             assert_same_gaussians(driver.gaussians(t), want)
+
+
+@pytest.mark.parametrize("dtype", [torch.float32, torch.float64])
+@pytest.mark.parametrize("activation", ["none", "relu", "sigmoid"])
+@pytest.mark.parametrize("outputs", [7, 384])  # F.linear, and oneDNN in float32 on the CPU
+def test_linear_is_a_linear_layer(activation, outputs, dtype):
+    g = torch.Generator().manual_seed(0)
+    x = torch.randn(300, 128, generator=g, dtype=dtype)
+    weight, bias = (
+        torch.randn(outputs, 128, generator=g, dtype=dtype) / 8,
+        torch.randn(outputs, generator=g, dtype=dtype),
+    )
+    want = F.linear(x, weight, bias)
+    want = want if activation == "none" else getattr(torch, activation)(want)
+    torch.testing.assert_close(drive_frames._linear(x, weight, bias, activation), want, rtol=1e-5, atol=1e-6)
+    torch.testing.assert_close(drive_frames._linear(x[:, :64], weight[:, :64], None), x[:, :64] @ weight[:, :64].T)
+
+
+def test_tanh_of_double_is_tanh_of_half():
+    x = torch.linspace(-30.0, 30.0, 100_001)
+    torch.testing.assert_close(drive_frames._tanh_of_double_(2.0 * x), torch.tanh(x), rtol=0, atol=2.5e-7)
 
 
 def test_the_adjacency_is_gcn_aggregates(template):
@@ -119,17 +151,17 @@ def test_frames_in_order_compute_each_pose_once(template, anny_star, monkeypatch
     avatar = small_avatar(template, CLOSIMS["paper"])
     motion = truncate(builtin_motion("walk", anny_star), 20)
     computed: list[int] = []
-    project = torch.addmm
+    project = drive_frames._linear
 
-    def counted(bias, z, weight, *args, **kwargs):  # the r-gate input projection: one per pose
-        if weight is driver._w_in[0]:
+    def counted(x, weight, *args):  # the input projections: one per pose
+        if weight is driver._w_in[0][0]:
             computed.append(1)
-        return project(bias, z, weight, *args, **kwargs)
+        return project(x, weight, *args)
 
     for order in (range(20), range(19, -1, -1)):
         driver = SequenceDriver(avatar, anny_star, motion.poses, motion.transl, 4)
         computed.clear()
-        monkeypatch.setattr(torch, "addmm", counted)
+        monkeypatch.setattr(drive_frames, "_linear", counted)
         driver.offsets(order)
         monkeypatch.undo()
         assert len(computed) == 20 and len(driver._inputs) == driver.keep == 9
