@@ -73,7 +73,21 @@ def _linear(x: torch.Tensor, weight: torch.Tensor, bias: torch.Tensor | None, ac
     return y if activation == "none" else getattr(torch, activation)(y)
 
 
-_ONEDNN = torch.backends.mkldnn.is_available() and hasattr(torch.ops.mkldnn, "_linear_pointwise")
+def _onednn_works() -> bool:
+    """Whether torch has the fused oneDNN product of :func:`_linear` and it computes what ``F.linear``
+    does: the op is private to torch, so a release may drop it or change its arguments; then every
+    product takes ``F.linear`` (slower, the same numbers to rounding)."""
+    if not (torch.backends.mkldnn.is_available() and hasattr(torch.ops.mkldnn, "_linear_pointwise")):
+        return False
+    try:
+        x, w, b = torch.linspace(-1, 1, 64).reshape(2, 32), torch.linspace(-1, 1, 1024).reshape(32, 32), torch.ones(32)
+        y = torch.ops.mkldnn._linear_pointwise(x, w, b, "relu", [], "")
+        return bool(torch.allclose(y, F.linear(x, w, b).relu(), atol=1e-5))
+    except (RuntimeError, TypeError):
+        return False
+
+
+_ONEDNN = _onednn_works()
 _BLOCK_ROWS = 3000  # the most cloth Gaussians one block of CloSim's GRU and MLP takes (SequenceDriver)
 
 

@@ -122,6 +122,17 @@ def test_linear_is_a_linear_layer(activation, outputs, dtype):
     torch.testing.assert_close(drive_frames._linear(x[:, :64], weight[:, :64], None), x[:, :64] @ weight[:, :64].T)
 
 
+def test_linear_falls_back_without_the_fused_op(monkeypatch):
+    """A torch without oneDNN's fused product (or one whose op changed) takes F.linear: same numbers."""
+    monkeypatch.setattr(drive_frames, "_ONEDNN", False)
+    g = torch.Generator().manual_seed(1)
+    x, weight, bias = torch.randn(50, 64, generator=g), torch.randn(96, 64, generator=g), torch.randn(96, generator=g)
+    torch.testing.assert_close(drive_frames._linear(x, weight, bias, "sigmoid"), F.linear(x, weight, bias).sigmoid())
+    assert drive_frames._onednn_works() == (
+        torch.backends.mkldnn.is_available() and hasattr(torch.ops.mkldnn, "_linear_pointwise")
+    )
+
+
 def test_tanh_of_double_is_tanh_of_half():
     x = torch.linspace(-30.0, 30.0, 100_001)
     torch.testing.assert_close(drive_frames._tanh_of_double_(2.0 * x), torch.tanh(x), rtol=0, atol=2.5e-7)
