@@ -20,9 +20,11 @@ decomposed 8,460). Measured in one run:
   to viser), and the updates per second the client received over the same seconds.
 
     python examples/benchmarks/bench_viewer.py [--avatar PATH | --like upsampled|paper] [--frames 30]
-        [--old-frames 4] [--seconds 5] [--threads 1] [--json PATH]
+        [--old-frames 4] [--seconds 5] [--threads 1] [--device cpu|cuda] [--posing-only] [--json PATH]
 
-Needs the viewer extra (pip install -e '.[viewer]'). Prints a table and writes JSON.
+Needs the viewer extra (pip install -e '.[viewer]'), except with ``--posing-only`` (the uncached posing
+alone, no server). On another device than the CPU it also poses the first frames on the CPU and
+prints the largest difference of the posed means. Prints a table and writes JSON.
 """
 
 from __future__ import annotations
@@ -59,7 +61,7 @@ LIKE = {  # the fresh avatar's config and the top of its cloth band (metres, the
 }
 
 
-def fresh_avatar(like: str = "upsampled"):
+def fresh_avatar(like: str = "upsampled", device: str = "cpu"):
     body = load_body_model("anny")
     torch.manual_seed(0)
     config, top = LIKE[like]
@@ -67,7 +69,25 @@ def fresh_avatar(like: str = "upsampled"):
     y = avatar.t_verts[:, 1]
     avatar.set_cloth((y < top) & (y > -0.7) & (avatar.t_parts == 0))
     info = {"window_seconds": 0.2, "closim": True, "pose_smoothing": 0.0, "body": {"model": "anny", "options": {}}}
+    if device != "cpu":
+        avatar, body = avatar.to(device), load_body_model("anny", device=device)
     return avatar.eval(), info, body
+
+
+def cpu_agreement(avatar, body, info, frames: int) -> float:
+    """On another device: the largest difference between its posed splat means and the CPU's over the
+    first ``frames`` frames (metres), the same avatar and motion posed on both."""
+    cpu_avatar, cpu_body = avatar.to("cpu"), load_body_model("anny")
+    posers = []
+    for a, b in ((avatar, body), (cpu_avatar, cpu_body)):
+        seq = motion_sequences(b, [MOTION])[MOTION]()
+        seq = Sequence(seq.name, seq.poses[:frames], seq.transl[:frames], seq.fps)
+        posers.append(FramePoser(a, b, seq, info["window_seconds"], info["closim"]))
+    worst = 0.0
+    for t in range(frames):
+        got, want = (p.gaussians(t).means.cpu() for p in posers)
+        worst = max(worst, float((got - want).abs().max()))
+    return worst
 
 
 def drain(url: str, stop: threading.Event, received: list[float]) -> None:
@@ -149,17 +169,28 @@ def main() -> int:
     parser.add_argument("--old-frames", type=int, default=4, help="frames posed the old way (slow)")
     parser.add_argument("--seconds", type=float, default=5.0, help="how long to step the timeline")
     parser.add_argument("--threads", type=int, default=1, help="torch threads")
+    parser.add_argument("--device", default="cpu", help="where the avatar is posed (cpu, cuda)")
+    parser.add_argument(
+        "--posing-only",
+        action="store_true",
+        help="time the posing alone (no viser server, no viewer extra)",
+    )
     parser.add_argument("--json", type=Path, default=Path("runs/bench_viewer.json"))
     args = parser.parse_args()
-    require_viser()
+    if not args.posing_only:
+        require_viser()
     torch.set_num_threads(args.threads)
     wp.config.log_level = wp.LOG_WARNING
     if args.avatar is not None:
-        avatar, info = load_avatar(args.avatar)
-        avatar, body = avatar.eval(), load_body_of(info)
+        avatar, info = load_avatar(args.avatar, device=args.device)
+        avatar, body = avatar.eval(), load_body_of(info, device=args.device)
     else:
-        avatar, info, body = fresh_avatar(args.like)
+        avatar, info, body = fresh_avatar(args.like, args.device)
     uncached = uncached_posing(avatar, body, info, args.frames, args.old_frames)
+    if args.device != "cpu":
+        uncached["max_mean_difference_to_cpu_m"] = cpu_agreement(avatar, body, info, min(args.frames, 8))
+    if args.posing_only:
+        return report(args, avatar, uncached)
     server = start_server("127.0.0.1", 0)
     start = time.perf_counter()
     viewer = AvatarViewer(server, avatar, body, info, motions=motion_sequences(body, [MOTION]), max_frames=args.frames)
@@ -185,30 +216,50 @@ def main() -> int:
     viewer.close()
     server.stop()
 
+    served = {
+        "cache_seconds": cache_seconds,
+        "timeline_updates_per_s": steps / elapsed,
+        "client_updates_per_s": len(arrived) / elapsed,
+    }
+    return report(args, avatar, uncached, served)
+
+
+def report(args, avatar, uncached: dict, served: dict | None = None) -> int:
+    """Print the table and write the JSON (``served``: the viewer's rates, None with ``--posing-only``)."""
     result = {
         "workload": {"gaussians": avatar.num_gaussians, "cloth": int(avatar.cloth.sum()), "motion": MOTION,
                      "frames": args.frames, "seconds": args.seconds,
                      "avatar": str(args.avatar or f"fresh, like {args.like}")},
-        "device": {"cpu": platform.processor() or platform.machine(), "threads": args.threads,
+        "device": {"device": args.device, "cpu": platform.processor() or platform.machine(), "threads": args.threads,
+                   "gpu": torch.cuda.get_device_name() if args.device.startswith("cuda") else None,
                    "torch": torch.__version__, "warp": wp.__version__, "load_average": os.getloadavg()},
         **uncached,
-        "cache_seconds": cache_seconds,
-        "timeline_updates_per_s": steps / elapsed,
-        "client_updates_per_s": len(arrived) / elapsed,
+        **(served or {}),
     }  # fmt: skip
-    print(f"{avatar.num_gaussians} Gaussians, {args.frames} frames of {MOTION}, {args.threads} torch thread(s)")
+    print(
+        f"{avatar.num_gaussians} Gaussians, {args.frames} frames of {MOTION}, {args.device}, {args.threads} thread(s)"
+    )
     u = uncached
     speed_up = u["new_frames_per_s"] / u["old_frames_per_s"]
-    print(
-        "| posing frames/s, old | new | speed-up | per CPU-second, old | new | new: median frame ms "
-        "| first frame s | viewer: all frames cached s | timeline updates/s | received by the client/s |"
+    head = (
+        "| posing frames/s, old | new | speed-up | per CPU-second, old | new | new: median frame ms | first frame s |"
     )
-    print("|---|---|---|---|---|---|---|---|---|---|")
-    print(
+    row = (
         f"| {u['old_frames_per_s']:.2f} | {u['new_frames_per_s']:.2f} | {speed_up:.1f}× "
         f"| {u['old_frames_per_cpu_s']:.2f} | {u['new_frames_per_cpu_s']:.2f} | {u['new_median_frame_ms']:.1f} "
-        f"| {u['new_first_frame_s']:.2f} | {cache_seconds:.1f} | {steps / elapsed:.1f} | {len(arrived) / elapsed:.1f} |"
+        f"| {u['new_first_frame_s']:.2f} |"
     )
+    if served is not None:
+        head += " viewer: all frames cached s | timeline updates/s | received by the client/s |"
+        row += (
+            f" {served['cache_seconds']:.1f} | {served['timeline_updates_per_s']:.1f} "
+            f"| {served['client_updates_per_s']:.1f} |"
+        )
+    print(head)
+    print("|" + "---|" * (head.count("|") - 1))
+    print(row)
+    if "max_mean_difference_to_cpu_m" in u:
+        print(f"largest difference of the posed means to the CPU's: {u['max_mean_difference_to_cpu_m']:.2e} m")
     args.json.parent.mkdir(parents=True, exist_ok=True)
     atomic_write_bytes(args.json, json.dumps(result, indent=2).encode())
     print(args.json)
