@@ -15,6 +15,7 @@ Conventions (every op in ``monocloth_warp.kernels`` follows them):
 from __future__ import annotations
 
 import contextlib
+import ctypes
 import functools
 import threading
 from collections.abc import Callable, Iterator, Sequence
@@ -35,12 +36,20 @@ def _init_warp() -> None:
     wp.init()
 
 
+#: Warp devices by torch device, for devices that name one device (a tensor's device always does).
+_DEVICES: dict[torch.device, wp.context.Device] = {}
+
+
 def warp_device(device: torch.device) -> wp.context.Device:
     """The Warp device that aliases a torch device (``cpu`` or ``cuda:i``)."""
+    cached = _DEVICES.get(device)
+    if cached is not None:
+        return cached
     _init_warp()
     if device.type == "cuda" and device.index is None:  # "cuda": torch's current CUDA device
-        device = torch.device("cuda", torch.cuda.current_device())
-    return wp.device_from_torch(device)
+        return wp.device_from_torch(torch.device("cuda", torch.cuda.current_device()))
+    cached = _DEVICES[device] = wp.device_from_torch(device)
+    return cached
 
 
 def warp_scalar(dtype: torch.dtype) -> type:
@@ -117,6 +126,156 @@ def launch(kernel: wp.Kernel, dim: int | Sequence[int], inputs: list, device: wp
         wp.launch(kernel, dim=dims, inputs=inputs, device=device, record_tape=False)
 
 
+class _Replay:
+    """One kernel's launch on one device, recorded by Warp once and replayed with new arguments.
+
+    ``wp.launch`` converts and checks every argument on every call, and ``wp.from_torch`` builds a
+    descriptor per array: together tens of µs for a kernel with a dozen arrays, more than the kernel
+    itself takes at training sizes on a GPU. A recorded launch (``wp.launch(..., record_cmd=True)``)
+    keeps the packed parameters, so a replay writes each tensor's data pointer (and each scalar's
+    value) into them in place. A slot whose tensor differs in shape or dtype from the last call's is
+    rebuilt by :func:`to_warp`, which checks it as every launch did before.
+
+    The recorded descriptors keep no reference to the tensors they last pointed at: between calls
+    they are stale pointers that nothing launches.
+    """
+
+    __slots__ = ("cmd", "dims", "keys", "slots", "tail")
+
+    def __init__(self, cmd: wp.Launch, dims: tuple[int, ...], tail: tuple[int, ...], slots: list) -> None:
+        self.cmd = cmd
+        self.dims = dims
+        self.tail = tail  # the block dimension a tiled launch appends to the grid
+        self.slots = slots  # per value: (kind, params index, Warp element dtype, argument index, adjoint)
+        self.keys: list = [None] * len(slots)  # per value: (shape, dtype) its descriptor was built for
+
+    def run(self, values: Sequence, dims: tuple[int, ...], stream: wp.Stream | None) -> None:
+        cmd, keys = self.cmd, self.keys
+        params = cmd.params
+        hold = []  # contiguous copies, alive until the launch is issued
+        for i, (value, (kind, index, dtype, arg, adjoint)) in enumerate(zip(values, self.slots, strict=True)):
+            if kind is _ARRAY:
+                if value is None:
+                    if keys[i] is not None:
+                        _overwrite(params[index], type(params[index])())  # a null array
+                        keys[i] = None
+                    continue
+                if not value.is_contiguous():
+                    value = value.contiguous()
+                    hold.append(value)
+                key = (value.shape, value.dtype)
+                if key == keys[i]:
+                    params[index].data = value.data_ptr()
+                else:
+                    _overwrite(params[index], to_warp(value, dtype))
+                    keys[i] = key
+            elif kind is _SCALAR:
+                params[index].value = value
+            else:  # a Warp vector or matrix value: Warp packs it
+                cmd.set_param_at_index(arg, value, adjoint=adjoint)
+        if dims != self.dims:
+            cmd.set_dim(dims + self.tail)
+            self.dims = dims
+        cmd.launch(stream)
+
+
+_ARRAY, _SCALAR, _VALUE = "array", "scalar", "value"
+
+#: Recorded launches by (kernel, Warp device alias, block dim, adjoint); None where Warp records none.
+_REPLAYS: dict[tuple, _Replay | None] = {}
+
+
+def _overwrite(target: ctypes.Structure, source: ctypes.Structure) -> None:
+    # in place: a recorded CUDA launch holds the address of each parameter
+    ctypes.memmove(ctypes.addressof(target), ctypes.addressof(source), ctypes.sizeof(target))
+
+
+def _warp_args(kernel: wp.Kernel, values: Sequence, adjoint: bool) -> list:
+    types = [a.type for a in kernel.adj.args] * (2 if adjoint else 1)
+    return [to_warp(v, t.dtype) if isinstance(v, torch.Tensor) else v for v, t in zip(values, types, strict=True)]
+
+
+def _launch_now(kernel, dims, args, n_inputs, adjoint, wp_device, block_dim, record):
+    options = dict(
+        inputs=args[:n_inputs],
+        adj_inputs=args[n_inputs:],
+        adjoint=adjoint,
+        device=wp_device,
+        record_tape=False,
+        record_cmd=record,
+    )
+    if block_dim is None:
+        return wp.launch(kernel, dim=dims, **options)
+    return wp.launch_tiled(kernel, dim=dims, block_dim=block_dim, **options)
+
+
+def _record(kernel, dims, values, n_inputs, adjoint, wp_device, block_dim) -> _Replay | None:
+    cmd = _launch_now(kernel, dims, _warp_args(kernel, values, adjoint), n_inputs, adjoint, wp_device, block_dim, True)
+    if not isinstance(cmd, wp.Launch):  # e.g. Warp's deterministic mode on CUDA
+        return None
+    num_args = len(kernel.adj.args)
+    slots = []
+    for i in range(len(values)):
+        arg, adjoint_arg = i % num_args, i >= num_args
+        t = kernel.adj.args[arg].type
+        param = cmd.params[1 + i]
+        if wp.types.is_array(t):
+            # from_torch's descriptors keep their tensors alive; the recorded ones must not
+            for attr in ("_ref", "_gradref"):
+                if hasattr(param, attr):
+                    setattr(param, attr, None)
+            slots.append((_ARRAY, 1 + i, t.dtype, arg, adjoint_arg))
+        elif isinstance(param, ctypes._SimpleCData):
+            slots.append((_SCALAR, 1 + i, None, arg, adjoint_arg))
+        else:
+            slots.append((_VALUE, 1 + i, None, arg, adjoint_arg))
+    replay = _Replay(cmd, dims, (cmd.block_dim,) if block_dim is not None else (), slots)
+    return replay
+
+
+def launch_tensors(
+    kernel: wp.Kernel,
+    dim: int | Sequence[int],
+    inputs: Sequence,
+    device: torch.device,
+    *,
+    block_dim: int | None = None,
+    adj_inputs: Sequence | None = None,
+) -> None:
+    """Launch ``kernel`` on torch tensors: :func:`launch` of :func:`to_warp` arguments, at a fraction of the cost.
+
+    Args:
+        kernel: a Warp kernel.
+        dim: the launch grid; nothing runs when it is empty.
+        inputs: one value per kernel parameter: a torch tensor for an array (aliased, made contiguous
+            first when it is not; the element type comes from the kernel's signature), None for a
+            null array, an int or float for a scalar, a Warp value for a vector or matrix.
+        device: the tensors' torch device; on CUDA the kernel runs on torch's current stream.
+        block_dim: launch as ``wp.launch_tiled`` with this block dimension (None: ``wp.launch``).
+        adj_inputs: launch the kernel's adjoint, with these (same kinds as ``inputs``) as the adjoints.
+
+    Each (kernel, device, block dim, adjoint) is recorded once and replayed (see :class:`_Replay`);
+    it needs no :func:`warp_scope` around it. Holds :data:`WARP_LOCK` while it writes and launches.
+    """
+    dims = (dim,) if isinstance(dim, int) else tuple(dim)
+    if 0 in dims:
+        return
+    wp_device = warp_device(device)
+    adjoint = adj_inputs is not None
+    values = [*inputs, *adj_inputs] if adjoint else inputs
+    key = (kernel, wp_device.alias, block_dim, adjoint)
+    with WARP_LOCK:
+        replay = _REPLAYS.get(key, False)
+        if replay is False:
+            replay = _REPLAYS[key] = _record(kernel, dims, values, len(inputs), adjoint, wp_device, block_dim)
+        if replay is not None:
+            replay.run(values, dims, _warp_stream(device) if wp_device.is_cuda else None)
+            return
+        with warp_scope(device):
+            args = _warp_args(kernel, values, adjoint)
+            _launch_now(kernel, dims, args, len(inputs), adjoint, wp_device, block_dim, False)
+
+
 def per_scalar(factory: Callable[[type], Any]) -> Callable[[torch.dtype], Any]:
     """Turn ``factory(wp_scalar) -> kernels`` into a cached ``get(torch_dtype) -> kernels``.
 
@@ -162,6 +321,7 @@ __all__ = [
     "fresh_empty",
     "fresh_zeros",
     "launch",
+    "launch_tensors",
     "per_scalar",
     "to_warp",
     "warp_device",

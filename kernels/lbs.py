@@ -16,7 +16,7 @@ The backward pass is written by hand so that no gradient is a contended scatter:
   entries in registers, issuing one atomic add per bone it saw instead of one per entry.
 """
 
-from typing import NamedTuple
+from typing import Any, NamedTuple
 
 import torch
 import warp as wp
@@ -24,18 +24,41 @@ from torch.autograd.function import once_differentiable
 
 from . import checks
 from ._index_plans import PLANS, checked_index_range, segment_plan
-from .bridge import fresh_empty, fresh_zeros, launch, per_scalar, to_warp, warp_scope
+from .bridge import fresh_empty, fresh_zeros, launch_tensors, per_scalar
 
 # Entries reduced by one thread in the bone-gradient kernel: long enough to cut atomics ~32×,
 # short enough to keep tens of thousands of threads in flight on a GPU.
 _BONE_CHUNK = 32
 
 
-class _SkinKernels(NamedTuple):
-    """The skinning kernels of one scalar type and the vector types they take."""
+@wp.func
+def linear_part(m: Any):
+    """The 3×3 linear part of an affine 4×4 transform."""
+    return wp.matrix(m[0, 0], m[0, 1], m[0, 2], m[1, 0], m[1, 1], m[1, 2], m[2, 0], m[2, 1], m[2, 2], shape=(3, 3))
 
-    vec3: type
-    mat33: type
+
+@wp.func
+def translation_part(m: Any):
+    """The translation of an affine 4×4 transform."""
+    return wp.vector(m[0, 3], m[1, 3], m[2, 3])
+
+
+@wp.func
+def affine(a: Any, t: Any):
+    """The 4×4 matrix with linear part ``a``, translation ``t`` and a zero bottom row."""
+    zero = t.dtype(0.0)
+    return wp.matrix(
+        a[0, 0], a[0, 1], a[0, 2], t[0],
+        a[1, 0], a[1, 1], a[1, 2], t[1],
+        a[2, 0], a[2, 1], a[2, 2], t[2],
+        zero, zero, zero, zero,
+        shape=(4, 4),
+    )  # fmt: skip
+
+
+class _SkinKernels(NamedTuple):
+    """The skinning kernels of one scalar type."""
+
     forward: wp.Kernel
     backward_points: wp.Kernel
     backward_weights: wp.Kernel
@@ -45,15 +68,15 @@ class _SkinKernels(NamedTuple):
 def _make_kernels(s: type) -> _SkinKernels:
     vec3 = wp.types.vector(3, s)
     mat33 = wp.types.matrix((3, 3), s)
+    mat44 = wp.types.matrix((4, 4), s)
     zero = s(0.0)
 
     @wp.kernel(enable_backward=False, module="unique")
     def forward(
         points: wp.array2d[vec3],  # [B or 1, N]
         points_batched: int,
-        lin: wp.array2d[mat33],  # [B, J]
-        trans: wp.array2d[vec3],  # [B, J]
-        indices: wp.array2d[wp.int32],  # [N, K] (unused when dense)
+        transforms: wp.array2d[mat44],  # [B, J]
+        indices: wp.array2d[wp.int32],  # [N, K] (null when dense)
         weights: wp.array2d[s],  # [N, K] or [N, J] when dense
         dense: int,
         posed: wp.array2d[vec3],  # [B, N]
@@ -68,8 +91,9 @@ def _make_kernels(s: type) -> _SkinKernels:
                 j = k
                 if dense == 0:
                     j = indices[n, k]
-                a += w * lin[b, j]
-                t += w * trans[b, j]
+                bone = transforms[b, j]
+                a += w * linear_part(bone)
+                t += w * translation_part(bone)
         posed[b, n] = a @ points[b * points_batched, n] + t
         blended[b, n] = a
 
@@ -95,8 +119,7 @@ def _make_kernels(s: type) -> _SkinKernels:
     def backward_weights(
         points: wp.array2d[vec3],
         points_batched: int,
-        lin: wp.array2d[mat33],
-        trans: wp.array2d[vec3],
+        transforms: wp.array2d[mat44],
         indices: wp.array2d[wp.int32],
         dense: int,
         v_posed: wp.array2d[vec3],  # [B, N]
@@ -109,8 +132,10 @@ def _make_kernels(s: type) -> _SkinKernels:
             j = indices[n, k]
         acc = zero
         for b in range(v_posed.shape[0]):
-            moved = lin[b, j] @ points[b * points_batched, n] + trans[b, j]
-            acc += wp.dot(v_posed[b, n], moved) + wp.ddot(v_blended[b, n], lin[b, j])
+            bone = transforms[b, j]
+            lin = linear_part(bone)
+            moved = lin @ points[b * points_batched, n] + translation_part(bone)
+            acc += wp.dot(v_posed[b, n], moved) + wp.ddot(v_blended[b, n], lin)
         v_weights[n, k] = acc
 
     @wp.kernel(enable_backward=False, module="unique")
@@ -120,12 +145,11 @@ def _make_kernels(s: type) -> _SkinKernels:
         indices: wp.array2d[wp.int32],
         weights: wp.array2d[s],
         dense: int,
-        order: wp.array[wp.int32],  # [N*K] entries sorted by bone (unused when dense)
+        order: wp.array[wp.int32],  # [N*K] entries sorted by bone (null when dense)
         chunk: int,
         v_posed: wp.array2d[vec3],
         v_blended: wp.array2d[mat33],
-        v_lin: wp.array2d[mat33],  # [B, J], accumulated
-        v_trans: wp.array2d[vec3],  # [B, J], accumulated
+        v_transforms: wp.array2d[mat44],  # [B, J], accumulated; the bottom rows stay zero
     ):
         b, c = wp.tid()
         num_points = weights.shape[0]
@@ -151,8 +175,7 @@ def _make_kernels(s: type) -> _SkinKernels:
                 j = indices[n, k]
             if j != current:
                 if current >= 0:
-                    wp.atomic_add(v_lin, b, current, acc_a)
-                    wp.atomic_add(v_trans, b, current, acc_t)
+                    wp.atomic_add(v_transforms, b, current, affine(acc_a, acc_t))
                 current = j
                 acc_a = mat33()
                 acc_t = vec3()
@@ -162,12 +185,9 @@ def _make_kernels(s: type) -> _SkinKernels:
                 acc_a += w * (wp.outer(g, points[b * points_batched, n]) + v_blended[b, n])
                 acc_t += w * g
         if current >= 0:
-            wp.atomic_add(v_lin, b, current, acc_a)
-            wp.atomic_add(v_trans, b, current, acc_t)
+            wp.atomic_add(v_transforms, b, current, affine(acc_a, acc_t))
 
     return _SkinKernels(
-        vec3=vec3,
-        mat33=mat33,
         forward=forward,
         backward_points=backward_points,
         backward_weights=backward_weights,
@@ -182,108 +202,63 @@ class _SkinPoints(torch.autograd.Function):
     """Autograd bridge; inputs are validated, contiguous-or-not tensors of one dtype and device."""
 
     @staticmethod
-    def forward(ctx, points, lin, trans, weights, indices):
-        # points [Bp, N, 3] (Bp = 1 or B), lin [B, J, 3, 3], trans [B, J, 3], weights [N, K],
-        # indices [N, K] int32 or None (dense).
-        # Contiguous once here, so the saved tensors need no copies in backward.
-        points, lin, trans, weights = (t.contiguous() for t in (points, lin, trans, weights))
+    def forward(ctx, points, transforms, weights, indices):
+        # points [N, 3] or [B, N, 3], transforms [B, J, 4, 4], weights [N, K], indices [N, K] int32
+        # or None (dense). Contiguous once here, so the saved tensors need no copies in backward.
+        points, transforms, weights = points.contiguous(), transforms.contiguous(), weights.contiguous()
         kern = _kernels(points.dtype)
-        batch, num_points = lin.shape[0], points.shape[1]
+        batch, num_points = transforms.shape[0], points.shape[-2]
+        opts = dict(dtype=points.dtype, device=points.device)
+        posed = torch.empty((batch, num_points, 3), **opts)
+        blended = torch.empty((batch, num_points, 3, 3), **opts)
+        pts = points if points.dim() == 3 else points.unsqueeze(0)
         dense = indices is None
-        dummy = torch.zeros((1, 1), dtype=torch.int32, device=points.device)
-        idx = dummy if dense else indices
-        posed = torch.empty((batch, num_points, 3), dtype=points.dtype, device=points.device)
-        blended = torch.empty((batch, num_points, 3, 3), dtype=points.dtype, device=points.device)
-        with warp_scope(points.device) as device:
-            launch(
-                kern.forward,
-                (batch, num_points),
-                [
-                    to_warp(points, kern.vec3),
-                    int(points.shape[0] == batch),
-                    to_warp(lin, kern.mat33),
-                    to_warp(trans, kern.vec3),
-                    to_warp(idx),
-                    to_warp(weights),
-                    int(dense),
-                    to_warp(posed, kern.vec3),
-                    to_warp(blended, kern.mat33),
-                ],
-                device,
-            )
-        ctx.save_for_backward(points, lin, trans, weights, idx, blended)
-        ctx.dense = dense
-        ctx.indices = indices
+        launch_tensors(
+            kern.forward,
+            (batch, num_points),
+            [pts, int(pts.shape[0] == batch), transforms, indices, weights, int(dense), posed, blended],
+            points.device,
+        )
+        ctx.save_for_backward(pts, transforms, weights, indices, blended)
+        ctx.points_shape = points.shape
         return posed, blended
 
     @staticmethod
     @once_differentiable
     def backward(ctx, v_posed, v_blended):
-        points, lin, trans, weights, idx, blended = ctx.saved_tensors
+        points, transforms, weights, indices, blended = ctx.saved_tensors
         kern = _kernels(points.dtype)
-        vec3, mat33 = kern.vec3, kern.mat33
-        batch, num_bones = lin.shape[:2]
+        device = points.device
+        batch, num_bones = transforms.shape[:2]
         num_points, per_point = weights.shape
         points_batched = int(points.shape[0] == batch)
+        dense = int(indices is None)
         v_posed = v_posed.contiguous()
         v_blended = v_blended.contiguous()
-        want_points, want_lin, want_trans, want_weights = ctx.needs_input_grad[:4]
-        v_points = v_lin = v_trans = v_weights = None
-        with warp_scope(points.device) as device:
-            v_posed_wp, v_blended_wp = to_warp(v_posed, vec3), to_warp(v_blended, mat33)
-            if want_points:
-                v_points = fresh_empty(points)
-                launch(
-                    kern.backward_points,
-                    num_points,
-                    [to_warp(blended, mat33), v_posed_wp, points_batched, to_warp(v_points, vec3)],
-                    device,
-                )
-            if want_weights:
-                v_weights = fresh_empty(weights)
-                launch(
-                    kern.backward_weights,
-                    (num_points, per_point),
-                    [
-                        to_warp(points, vec3),
-                        points_batched,
-                        to_warp(lin, mat33),
-                        to_warp(trans, vec3),
-                        to_warp(idx),
-                        int(ctx.dense),
-                        v_posed_wp,
-                        v_blended_wp,
-                        to_warp(v_weights),
-                    ],
-                    device,
-                )
-            if want_lin or want_trans:
-                v_lin = fresh_zeros(lin)
-                v_trans = fresh_zeros(trans)
-                if ctx.dense:
-                    order = idx.reshape(-1)  # unused by the dense path
-                else:
-                    order, _ = segment_plan(ctx.indices, num_bones)
-                chunks = -(-num_points * per_point // _BONE_CHUNK)
-                launch(
-                    kern.backward_bones,
-                    (batch, chunks),
-                    [
-                        to_warp(points, vec3),
-                        points_batched,
-                        to_warp(idx),
-                        to_warp(weights),
-                        int(ctx.dense),
-                        to_warp(order),
-                        _BONE_CHUNK,
-                        v_posed_wp,
-                        v_blended_wp,
-                        to_warp(v_lin, mat33),
-                        to_warp(v_trans, vec3),
-                    ],
-                    device,
-                )
-        return v_points, v_lin, v_trans, v_weights, None
+        want_points, want_transforms, want_weights = ctx.needs_input_grad[:3]
+        v_points = v_transforms = v_weights = None
+        if want_points:
+            v_points = fresh_empty(points)
+            launch_tensors(kern.backward_points, num_points, [blended, v_posed, points_batched, v_points], device)
+            v_points = v_points.view(ctx.points_shape)
+        if want_weights:
+            v_weights = fresh_empty(weights)
+            launch_tensors(
+                kern.backward_weights,
+                (num_points, per_point),
+                [points, points_batched, transforms, indices, dense, v_posed, v_blended, v_weights],
+                device,
+            )
+        if want_transforms:
+            v_transforms = fresh_zeros(transforms)
+            order = None if dense else segment_plan(indices, num_bones)[0]
+            launch_tensors(
+                kern.backward_bones,
+                (batch, -(-num_points * per_point // _BONE_CHUNK)),
+                [points, points_batched, indices, weights, dense, order, _BONE_CHUNK, v_posed, v_blended, v_transforms],
+                device,
+            )
+        return v_points, v_transforms, v_weights, None
 
 
 def skin_points(
@@ -338,10 +313,7 @@ def skin_points(
     indices32 = None
     if skin_indices is not None:
         indices32 = PLANS.get("int32", skin_indices, (), lambda: skin_indices.to(torch.int32).contiguous())
-    pts = points if points.dim() == 3 else points.unsqueeze(0)
-    lin = bone_transforms[..., :3, :3]
-    trans = bone_transforms[..., :3, 3]
-    return _SkinPoints.apply(pts, lin, trans, skin_weights, indices32)
+    return _SkinPoints.apply(points, bone_transforms, skin_weights, indices32)
 
 
 __all__ = ["skin_points"]
