@@ -146,18 +146,17 @@ class _Replay:
         self.cmd = cmd
         self.dims = dims
         self.tail = tail  # the block dimension a tiled launch appends to the grid
-        self.slots = slots  # per value: (kind, params index, Warp element dtype, argument index, adjoint)
+        self.slots = slots  # per value: (kind, recorded parameter, Warp element dtype, argument index, adjoint)
         self.keys: list = [None] * len(slots)  # per value: (shape, dtype) its descriptor was built for
 
     def run(self, values: Sequence, dims: tuple[int, ...], stream: wp.Stream | None) -> None:
-        cmd, keys = self.cmd, self.keys
-        params = cmd.params
+        keys = self.keys
         hold = []  # contiguous copies, alive until the launch is issued
-        for i, (value, (kind, index, dtype, arg, adjoint)) in enumerate(zip(values, self.slots, strict=True)):
+        for i, (value, (kind, param, dtype, arg, adjoint)) in enumerate(zip(values, self.slots, strict=True)):
             if kind is _ARRAY:
                 if value is None:
                     if keys[i] is not None:
-                        _overwrite(params[index], type(params[index])())  # a null array
+                        _overwrite(param, type(param)())  # a null array
                         keys[i] = None
                     continue
                 if not value.is_contiguous():
@@ -165,18 +164,18 @@ class _Replay:
                     hold.append(value)
                 key = (value.shape, value.dtype)
                 if key == keys[i]:
-                    params[index].data = value.data_ptr()
+                    param.data = value.data_ptr()
                 else:
-                    _overwrite(params[index], to_warp(value, dtype))
+                    _overwrite(param, to_warp(value, dtype))
                     keys[i] = key
             elif kind is _SCALAR:
-                params[index].value = value
-            else:  # a Warp vector or matrix value: Warp packs it
-                cmd.set_param_at_index(arg, value, adjoint=adjoint)
+                param.value = value
+            else:  # a Warp vector or matrix value: Warp packs it (and replaces the parameter)
+                self.cmd.set_param_at_index(arg, value, adjoint=adjoint)
         if dims != self.dims:
-            cmd.set_dim(dims + self.tail)
+            self.cmd.set_dim(dims + self.tail)
             self.dims = dims
-        cmd.launch(stream)
+        self.cmd.launch(stream)
 
 
 _ARRAY, _SCALAR, _VALUE = "array", "scalar", "value"
@@ -224,11 +223,11 @@ def _record(kernel, dims, values, n_inputs, adjoint, wp_device, block_dim) -> _R
             for attr in ("_ref", "_gradref"):
                 if hasattr(param, attr):
                     setattr(param, attr, None)
-            slots.append((_ARRAY, 1 + i, t.dtype, arg, adjoint_arg))
+            slots.append((_ARRAY, param, t.dtype, arg, adjoint_arg))
         elif isinstance(param, ctypes._SimpleCData):
-            slots.append((_SCALAR, 1 + i, None, arg, adjoint_arg))
+            slots.append((_SCALAR, param, None, arg, adjoint_arg))
         else:
-            slots.append((_VALUE, 1 + i, None, arg, adjoint_arg))
+            slots.append((_VALUE, None, None, arg, adjoint_arg))
     replay = _Replay(cmd, dims, (cmd.block_dim,) if block_dim is not None else (), slots)
     return replay
 

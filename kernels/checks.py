@@ -25,6 +25,10 @@ def _fmt_shape(shape: Sequence[int]) -> str:
     return "[" + ", ".join(str(int(s)) for s in shape) + "]"
 
 
+def _pattern(spec: Sequence[Dim]) -> str:
+    return "[" + ", ".join("*" if s is None else str(s) for s in spec) + "]"
+
+
 def _fmt_dtypes(dtypes: Sequence[torch.dtype]) -> str:
     return " or ".join(str(d).replace("torch.", "") for d in dtypes)
 
@@ -41,27 +45,30 @@ class Shapes:
         self._origin: dict[str, str] = dict.fromkeys(bound, "the call")
 
     def check(self, name: str, t: torch.Tensor, spec: Sequence[Dim]) -> None:
-        pattern = "[" + ", ".join("*" if s is None else str(s) for s in spec) + "]"
-        if t.dim() != len(spec):
+        shape = t.shape
+        if len(shape) != len(spec):
             raise ValueError(
-                f"{name}: expected a {len(spec)}-D tensor of shape {pattern}, got shape {_fmt_shape(t.shape)}"
+                f"{name}: expected a {len(spec)}-D tensor of shape {_pattern(spec)}, got shape {_fmt_shape(shape)}"
             )
-        for axis, (want, got) in enumerate(zip(spec, t.shape, strict=True)):
+        dims = self.dims
+        for axis, want in enumerate(spec):
             if want is None:
                 continue
+            got = shape[axis]
             if isinstance(want, int):
                 if got != want:
                     raise ValueError(
-                        f"{name}: expected shape {pattern}, got {_fmt_shape(t.shape)} (dimension {axis} must be {want})"
+                        f"{name}: expected shape {_pattern(spec)}, got {_fmt_shape(shape)} "
+                        f"(dimension {axis} must be {want})"
                     )
-            elif want in self.dims:
-                if got != self.dims[want]:
+            elif want in dims:
+                if got != dims[want]:
                     raise ValueError(
-                        f"{name}: expected shape {pattern} with {want}={self.dims[want]} "
-                        f"(from {self._origin[want]}), got {_fmt_shape(t.shape)}"
+                        f"{name}: expected shape {_pattern(spec)} with {want}={dims[want]} "
+                        f"(from {self._origin[want]}), got {_fmt_shape(shape)}"
                     )
             else:
-                self.dims[want] = int(got)
+                dims[want] = int(got)
                 self._origin[want] = name
 
     def __getitem__(self, dim: str) -> int:

@@ -11,11 +11,10 @@ are a node of the graph (call ``retain_grad()`` on them for densification statis
 """
 
 import torch
-import warp as wp
 from torch.autograd.function import once_differentiable
 
 from . import checks
-from .bridge import fresh_empty, launch, to_warp, warp_scope
+from .bridge import fresh_empty, launch_tensors
 from .splat_bin import Intersections, intersect_tiles, tile_grid
 from .splat_project import CONIC_A, CONIC_C, DEPTH, MEAN_X, MEAN_Y, OPACITY, RECORD
 from .splat_project import kernels as project_kernels
@@ -36,32 +35,13 @@ class _Project(torch.autograd.Function):
         radii = torch.empty((num_cams, num_gauss, 2), dtype=torch.int32, device=means.device)
         tile_counts = torch.empty((num_cams, num_gauss), dtype=torch.int32, device=means.device)
         records = torch.empty((num_cams, num_gauss, RECORD), **opts)
-        with warp_scope(means.device) as device:
-            launch(
-                kern.forward,
-                (num_cams, num_gauss),
-                [
-                    to_warp(means, kern.vec3),
-                    to_warp(quats, kern.vec4),
-                    to_warp(scales, kern.vec3),
-                    to_warp(opacities),
-                    to_warp(viewmats, kern.mat44),
-                    to_warp(ks, kern.mat33),
-                    width,
-                    height,
-                    near,
-                    far,
-                    tiles_x,
-                    tiles_y,
-                    to_warp(means2d, kern.vec2),
-                    to_warp(conics, kern.vec3),
-                    to_warp(depths),
-                    to_warp(radii, wp.vec2i),
-                    to_warp(tile_counts),
-                    to_warp(records, kern.record),
-                ],
-                device,
-            )
+        launch_tensors(
+            kern.forward,
+            (num_cams, num_gauss),
+            [means, quats, scales, opacities, viewmats, ks, width, height, near, far, tiles_x, tiles_y,
+             means2d, conics, depths, radii, tile_counts, records],
+            means.device,
+        )  # fmt: skip
         ctx.save_for_backward(means, quats, scales, viewmats, ks, radii, conics)
         ctx.size = (width, height)
         ctx.mark_non_differentiable(radii, tile_counts, records)
@@ -75,50 +55,20 @@ class _Project(torch.autograd.Function):
         v_means = fresh_empty(means)
         v_quats = fresh_empty(quats)
         v_scales = fresh_empty(scales)
-        with warp_scope(means.device) as device:
-            launch(
-                kern.backward,
-                means.shape[0],
-                [
-                    to_warp(means, kern.vec3),
-                    to_warp(quats, kern.vec4),
-                    to_warp(scales, kern.vec3),
-                    to_warp(viewmats, kern.mat44),
-                    to_warp(ks, kern.mat33),
-                    *ctx.size,
-                    to_warp(radii, wp.vec2i),
-                    to_warp(conics, kern.vec3),
-                    to_warp(v_means2d, kern.vec2),
-                    to_warp(v_conics, kern.vec3),
-                    to_warp(v_depths),
-                    to_warp(v_means, kern.vec3),
-                    to_warp(v_quats, kern.vec4),
-                    to_warp(v_scales, kern.vec3),
-                ],
-                device,
-            )
+        launch_tensors(
+            kern.backward,
+            means.shape[0],
+            [means, quats, scales, viewmats, ks, *ctx.size, radii, conics, v_means2d, v_conics, v_depths,
+             v_means, v_quats, v_scales],
+            means.device,
+        )  # fmt: skip
         return v_means, v_quats, v_scales, None, None, None, None, None, None, None
 
 
-def _launch_tiled(kernel, blocks: int, block_dim: int, inputs: list, device) -> None:
-    if blocks:
-        wp.launch_tiled(kernel, dim=(blocks,), inputs=inputs, block_dim=block_dim, device=device, record_tape=False)
-
-
-def _scene_inputs(kern, records, feats, bgs, flat_ids, tile_offsets, meta) -> list:
+def _scene_inputs(records, feats, bgs, flat_ids, tile_offsets, meta) -> list:
     """The leading arguments shared by the forward and backward rasterisation kernels."""
     width, height, tiles_x, tiles_y = meta[-4:]
-    return [
-        to_warp(records, kern.record),
-        to_warp(feats),
-        to_warp(bgs),
-        to_warp(flat_ids),
-        to_warp(tile_offsets),
-        width,
-        height,
-        tiles_x,
-        tiles_x * tiles_y,
-    ]
+    return [records, feats, bgs, flat_ids, tile_offsets, width, height, tiles_x, tiles_x * tiles_y]
 
 
 class _Rasterize(torch.autograd.Function):
@@ -144,21 +94,13 @@ class _Rasterize(torch.autograd.Function):
         last = torch.empty(pixels, dtype=torch.int32, device=means2d.device)
         ctx.meta = (num_cams, num_gauss, k, blocks_per_tile, width, height, isect.tiles_x, isect.tiles_y)
         scene = (records, feats, bgs, isect.flat_ids, isect.tile_offsets)
-        with warp_scope(means2d.device) as device:
-            _launch_tiled(
-                kern.forward,
-                num_cams * isect.tiles_x * isect.tiles_y * kern.forward_bands * blocks_per_tile,
-                kern.fwd_shape.block_dim(is_cuda),
-                [
-                    *_scene_inputs(kern, *scene, ctx.meta),
-                    to_warp(render),
-                    to_warp(alpha),
-                    to_warp(depth),
-                    to_warp(trans),
-                    to_warp(last),
-                ],
-                device,
-            )
+        launch_tensors(
+            kern.forward,
+            num_cams * isect.tiles_x * isect.tiles_y * kern.forward_bands * blocks_per_tile,
+            [*_scene_inputs(*scene, ctx.meta), render, alpha, depth, trans, last],
+            means2d.device,
+            block_dim=kern.fwd_shape.block_dim(is_cuda),
+        )
         ctx.save_for_backward(*scene, depth, trans, last)
         ctx.has_background = backgrounds is not None
         shape = (num_cams, height, width)
@@ -175,25 +117,24 @@ class _Rasterize(torch.autograd.Function):
         v_records = records.new_zeros((num_cams * num_gauss, GRAD_RECORD))
         v_feats = torch.zeros(feats.shape, dtype=feats.dtype, device=feats.device)
         v_bgs = torch.zeros(bgs.shape, dtype=bgs.dtype, device=bgs.device)
-        with warp_scope(records.device) as device:
-            _launch_tiled(
-                kern.backward,
-                num_cams * tiles_x * tiles_y * kern.backward_bands * blocks_per_tile,
-                kern.bwd_shape.block_dim(is_cuda),
-                [
-                    *_scene_inputs(kern, records, feats, bgs, flat_ids, tile_offsets, ctx.meta),
-                    to_warp(depth),
-                    to_warp(trans),
-                    to_warp(last),
-                    to_warp(v_render.reshape(pixels, -1)),  # autograd materialises missing cotangents as zeros
-                    to_warp(v_alpha.reshape(pixels)),
-                    to_warp(v_depth.reshape(pixels)),
-                    to_warp(v_records, kern.grad_record),
-                    to_warp(v_feats),
-                    to_warp(v_bgs),
-                ],
-                device,
-            )
+        launch_tensors(
+            kern.backward,
+            num_cams * tiles_x * tiles_y * kern.backward_bands * blocks_per_tile,
+            [
+                *_scene_inputs(records, feats, bgs, flat_ids, tile_offsets, ctx.meta),
+                depth,
+                trans,
+                last,
+                v_render.reshape(pixels, -1),  # autograd materialises missing cotangents as zeros
+                v_alpha.reshape(pixels),
+                v_depth.reshape(pixels),
+                v_records,
+                v_feats,
+                v_bgs,
+            ],
+            records.device,
+            block_dim=kern.bwd_shape.block_dim(is_cuda),
+        )
         v_records = v_records.reshape(num_cams, num_gauss, GRAD_RECORD)
         v_bg = v_bgs if ctx.has_background and ctx.needs_input_grad[5] else None
         return (

@@ -16,7 +16,7 @@ from typing import NamedTuple
 import torch
 import warp as wp
 
-from .bridge import launch, per_scalar, to_warp, warp_scope
+from .bridge import launch_tensors, per_scalar, warp_scope
 from .splat_project import TILE_SIZE
 
 
@@ -106,6 +106,11 @@ class Intersections:
     count: int
 
 
+def _array(t: torch.Tensor, dtype: type, device) -> wp.array:
+    # a Warp array aliasing a contiguous 1-D tensor (cheaper than wp.from_torch)
+    return wp.array(ptr=t.data_ptr(), dtype=dtype, shape=t.shape, device=device, copy=False)
+
+
 def tile_grid(width: int, height: int) -> tuple[int, int]:
     """Tiles across and down an image of ``width × height`` pixels."""
     return -(-width // TILE_SIZE), -(-height // TILE_SIZE)
@@ -137,24 +142,17 @@ def intersect_tiles(
     tile_offsets = torch.zeros(num_tiles + 1, dtype=torch.int32, device=device)
     if total:
         depth_bits = depths.detach().to(torch.float32).view(torch.int32)
+        kern = _emit_kernels(means2d.dtype)
+        launch_tensors(
+            kern.emit,
+            (num_cams, num_gauss),
+            [means2d, radii, ends.view(num_cams, num_gauss), depth_bits, tiles_x, tiles_y, keys, flat_ids],
+            device,
+        )
+        end_bit = 32 + max(int(num_tiles - 1).bit_length(), 1)
         with warp_scope(device) as wp_device:
-            kern = _emit_kernels(means2d.dtype)
-            launch(
-                kern.emit,
-                (num_cams, num_gauss),
-                [
-                    to_warp(means2d.detach(), kern.vec2),
-                    to_warp(radii, wp.vec2i),
-                    to_warp(ends.reshape(num_cams, num_gauss)),
-                    to_warp(depth_bits),
-                    tiles_x,
-                    tiles_y,
-                    to_warp(keys),
-                    to_warp(flat_ids),
-                ],
-                wp_device,
+            wp.utils.radix_sort_pairs(
+                _array(keys, wp.int64, wp_device), _array(flat_ids, wp.int32, wp_device), total, 0, end_bit
             )
-            end_bit = 32 + max(int(num_tiles - 1).bit_length(), 1)
-            wp.utils.radix_sort_pairs(wp.from_torch(keys), wp.from_torch(flat_ids), total, begin_bit=0, end_bit=end_bit)
-            launch(_tile_ranges, num_tiles + 1, [to_warp(keys), total, to_warp(tile_offsets)], wp_device)
+        launch_tensors(_tile_ranges, num_tiles + 1, [keys, total, tile_offsets], device)
     return Intersections(flat_ids[:total], tile_offsets, tiles_x, tiles_y, total)
