@@ -133,8 +133,9 @@ class _Replay:
     descriptor per array: together tens of µs for a kernel with a dozen arrays, more than the kernel
     itself takes at training sizes on a GPU. A recorded launch (``wp.launch(..., record_cmd=True)``)
     keeps the packed parameters, so a replay writes each tensor's data pointer (and each scalar's
-    value) into them in place. A slot whose tensor differs in shape or dtype from the last call's is
-    rebuilt by :func:`to_warp`, which checks it as every launch did before.
+    value) into them in place. A slot whose tensor differs in shape, dtype or (for a strided tensor)
+    strides from the last call's is rebuilt by ``wp.from_torch``, which checks it as every launch
+    did before.
 
     The recorded descriptors keep no reference to the tensors they last pointed at: between calls
     they are stale pointers that nothing launches.
@@ -147,11 +148,11 @@ class _Replay:
         self.dims = dims
         self.tail = tail  # the block dimension a tiled launch appends to the grid
         self.slots = slots  # per value: (kind, recorded parameter, Warp element dtype, argument index, adjoint)
-        self.keys: list = [None] * len(slots)  # per value: (shape, dtype) its descriptor was built for
+        self.keys: list = [None] * len(slots)  # per value: the layout its descriptor was built for
 
     def run(self, values: Sequence, dims: tuple[int, ...], stream: wp.Stream | None) -> None:
         keys = self.keys
-        hold = []  # contiguous copies, alive until the launch is issued
+        hold = []  # contiguous copies, alive until the launch has been issued
         for i, (value, (kind, param, dtype, arg, adjoint)) in enumerate(zip(values, self.slots, strict=True)):
             if kind is _ARRAY:
                 if value is None:
@@ -159,14 +160,18 @@ class _Replay:
                         _overwrite(param, type(param)())  # a null array
                         keys[i] = None
                     continue
-                if not value.is_contiguous():
+                if value.is_contiguous():
+                    key = (value.shape, value.dtype)
+                elif _strided_ok(value, dtype):
+                    key = (value.shape, value.stride(), value.dtype)
+                else:
                     value = value.contiguous()
                     hold.append(value)
-                key = (value.shape, value.dtype)
+                    key = (value.shape, value.dtype)
                 if key == keys[i]:
                     param.data = value.data_ptr()
                 else:
-                    _overwrite(param, to_warp(value, dtype))
+                    _overwrite(param, _descriptor(value, dtype))
                     keys[i] = key
             elif kind is _SCALAR:
                 param.value = value
@@ -182,6 +187,28 @@ _ARRAY, _SCALAR, _VALUE = "array", "scalar", "value"
 
 #: Recorded launches by (kernel, Warp device alias, block dim, adjoint); None where Warp records none.
 _REPLAYS: dict[tuple, _Replay | None] = {}
+
+
+def _strided_ok(t: torch.Tensor, dtype: type) -> bool:
+    """Whether Warp can index non-contiguous ``t`` as an array of ``dtype`` in place.
+
+    Any strides do for scalars; a vector or matrix element's own entries must be contiguous."""
+    inner = getattr(dtype, "_shape_", ())
+    if not inner:
+        return True
+    k = len(inner)
+    return (
+        t.dim() >= k
+        and tuple(t.shape[-k:]) == tuple(inner)
+        and t.stride(-1) == 1
+        and (k == 1 or t.stride(-2) == inner[-1])
+    )
+
+
+def _descriptor(t: torch.Tensor, dtype: type) -> Any:
+    if t.is_contiguous():
+        return to_warp(t, dtype)
+    return wp.from_torch(t, dtype=dtype, requires_grad=False, return_ctype=True)
 
 
 def _overwrite(target: ctypes.Structure, source: ctypes.Structure) -> None:
@@ -246,9 +273,10 @@ def launch_tensors(
     Args:
         kernel: a Warp kernel.
         dim: the launch grid; nothing runs when it is empty.
-        inputs: one value per kernel parameter: a torch tensor for an array (aliased, made contiguous
-            first when it is not; the element type comes from the kernel's signature), None for a
-            null array, an int or float for a scalar, a Warp value for a vector or matrix.
+        inputs: one value per kernel parameter: a torch tensor for an array (aliased, whatever its
+            strides, unless a vector or matrix element's own entries are not contiguous: then a
+            contiguous copy; the element type comes from the kernel's signature), None for a null
+            array, an int or float for a scalar, a Warp value for a vector or matrix.
         device: the tensors' torch device; on CUDA the kernel runs on torch's current stream.
         block_dim: launch as ``wp.launch_tiled`` with this block dimension (None: ``wp.launch``).
         adj_inputs: launch the kernel's adjoint, with these (same kinds as ``inputs``) as the adjoints.

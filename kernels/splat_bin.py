@@ -139,7 +139,8 @@ def intersect_tiles(
     # the radix sort uses the second half of both buffers as scratch
     keys = torch.empty(2 * max(total, 1), dtype=torch.int64, device=device)
     flat_ids = torch.empty(2 * max(total, 1), dtype=torch.int32, device=device)
-    tile_offsets = torch.zeros(num_tiles + 1, dtype=torch.int32, device=device)
+    # _tile_ranges writes every offset; with no intersection every tile's range is empty
+    tile_offsets = (torch.empty if total else torch.zeros)(num_tiles + 1, dtype=torch.int32, device=device)
     if total:
         depth_bits = depths.detach().to(torch.float32).view(torch.int32)
         kern = _emit_kernels(means2d.dtype)
