@@ -34,7 +34,7 @@ import torch
 import warp as wp
 from torch.autograd.function import once_differentiable
 
-from .bridge import fresh_zeros, launch, to_warp, warp_scope
+from .bridge import fresh_zeros, launch_tensors
 
 
 class Arr(NamedTuple):
@@ -61,19 +61,9 @@ class _Plan:
     outputs: tuple[Out, ...]
 
 
-def _arguments(plan: _Plan, tensors: Sequence[torch.Tensor | None]) -> list:
-    args = []
-    for entry in plan.layout:
-        if entry[0] == "t":
-            t = tensors[entry[1]]
-            args.append(None if t is None else to_warp(t, entry[2]))
-        else:
-            args.append(entry[1])
-    return args
-
-
-def _outputs(plan: _Plan, tensors: Sequence[torch.Tensor]) -> list:
-    return [to_warp(t, spec.wp_dtype) for t, spec in zip(tensors, plan.outputs, strict=True)]
+def _values(plan: _Plan, tensors: Sequence[torch.Tensor | None]) -> list:
+    """The kernel's input arguments: the tensors (or None) and plain values in the layout's order."""
+    return [tensors[entry[1]] if entry[0] == "t" else entry[1] for entry in plan.layout]
 
 
 class _Launch(torch.autograd.Function):
@@ -82,9 +72,7 @@ class _Launch(torch.autograd.Function):
         tensors = tuple(t.contiguous() for t in tensors)
         device = tensors[0].device
         outs = [torch.empty(o.shape, dtype=o.dtype, device=device) for o in plan.outputs]
-        with warp_scope(device) as wp_device:
-            args = _arguments(plan, tensors) + _outputs(plan, outs)
-            launch(plan.kernel, plan.dim, args, wp_device)
+        launch_tensors(plan.kernel, plan.dim, _values(plan, tensors) + outs, device)
         ctx.plan = plan
         ctx.save_for_backward(*tensors)
         return tuple(outs)
@@ -102,22 +90,17 @@ class _Launch(torch.autograd.Function):
         if all(g is None for g in grads) or any(d == 0 for d in plan.dim):
             return (None, *grads)
         cotangents = [
-            torch.zeros(o.shape, dtype=o.dtype, device=device) if v is None else v.contiguous()
+            torch.zeros(o.shape, dtype=o.dtype, device=device) if v is None else v
             for v, o in zip(v_outs, plan.outputs, strict=True)
         ]
         scratch = [torch.empty(o.shape, dtype=o.dtype, device=device) for o in plan.outputs]
-        with warp_scope(device) as wp_device:
-            inputs = _arguments(plan, tensors) + _outputs(plan, scratch)
-            adj_inputs = _arguments(plan, grads) + _outputs(plan, cotangents)
-            wp.launch(
-                plan.kernel,
-                dim=plan.dim,
-                inputs=inputs,
-                adj_inputs=adj_inputs,
-                adjoint=True,
-                device=wp_device,
-                record_tape=False,
-            )
+        launch_tensors(
+            plan.kernel,
+            plan.dim,
+            _values(plan, tensors) + scratch,
+            device,
+            adj_inputs=_values(plan, grads) + cotangents,
+        )
         return (None, *grads)
 
 
