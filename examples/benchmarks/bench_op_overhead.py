@@ -183,7 +183,18 @@ def workloads(device: torch.device, quick: bool) -> list[tuple[str, Callable, st
             )
         )
         rows.append(("gcn_aggregate V=54,946 D=64", lambda: graph(54_946, 64, device), "gcn_aggregate"))
+        if device.type == "cuda":  # issue 19's bandwidth size
+            million = ("skin_points V=1,000,000 K=4 B=1", lambda: skinning(1_000_000, 4, 1, device), "skin_points")
+            rows.insert(3, million)
     return rows
+
+
+def skin_bytes(name: str) -> int | None:
+    """The fewest bytes a float32 skinning forward moves: points, weights, indices in; posed, blended out."""
+    if not name.startswith("skin_points"):
+        return None
+    v, k, b = (int(part.split("=")[1].replace(",", "")) for part in name.split()[1:4])
+    return 4 * (3 * v + 2 * v * k + 12 * b * v)
 
 
 def implementations(op: str, trees: dict[str, ModuleType]) -> dict[str, Callable]:
@@ -213,6 +224,16 @@ def check_identical(name: str, workload: Callable, op: str, trees: dict[str, Mod
     same = all(torch.equal(a, b) for a, b in zip(*results, strict=True))
     print(f"  {name}: {'bit-identical' if same else 'DIFFERENT'} ({len(results[0])} tensors)")
     return same
+
+
+def copy_bandwidth(device: torch.device) -> float | None:
+    """The card's device-to-device copy rate in GB/s, bytes read and written (None on the CPU)."""
+    if device.type != "cuda":
+        return None
+    src = torch.empty(1 << 28, dtype=torch.uint8, device=device)
+    dst = torch.empty_like(src)
+    us = statistics.median(per_call_us(device, lambda: dst.copy_(src), 5) for _ in range(5))
+    return 2 * src.numel() / (us * 1e-6) / 1e9
 
 
 def main(argv=None) -> int:
@@ -258,15 +279,25 @@ def main(argv=None) -> int:
             runs = {k: make(v, backward) for k, v in impls.items()}
             if not numel and op == "skin_points" and device.type == "cpu" and "B=8" in name:
                 runs.pop("torch")  # seconds a call on the CPU
+            if "1,000,000" in name:
+                calls = 10
             times = compare(runs, device, rounds, calls)
             row = {"workload": name, "phase": phase, "us": times}
             if "old" in times:
                 row["new_over_old"] = times["new"] / times["old"]
             rows.append(row)
+            nbytes = skin_bytes(name)
+            if nbytes and phase == "forward" and device.type == "cuda":
+                row["new_GBps"] = nbytes / (times["new"] * 1e-6) / 1e9
             cells = "".join(f" {times[n]:10.1f}" if n in times else f" {'-':>10}" for n in names)
             ratio = f"   {row['new_over_old']:.2f}" if "new_over_old" in row else ""
-            print(f"{name:<40} {phase:<9}{cells}{ratio}", flush=True)
+            gbps = f"   {row['new_GBps']:.0f} GB/s" if "new_GBps" in row else ""
+            print(f"{name:<40} {phase:<9}{cells}{ratio}{gbps}", flush=True)
+    copy = copy_bandwidth(device)
+    if copy:
+        print(f"device-to-device copy: {copy:.0f} GB/s (read + write)")
     report = {
+        "copy_GBps": copy,
         "device": card,
         "date": str(date.today()),
         "torch": torch.__version__,
