@@ -63,7 +63,18 @@ def warp_scalar(dtype: torch.dtype) -> type:
 _STREAMS: dict[tuple[int, int], wp.Stream] = {}
 
 
+#: torch's current-stream handle of a device index, without building a torch Stream object (that
+#: costs several µs a launch); torch.cuda.current_stream where this build has no such call.
+_raw_stream = getattr(torch._C, "_cuda_getCurrentRawStream", None)
+
+
 def _warp_stream(device: torch.device) -> wp.Stream:
+    index = device.index if device.index is not None else torch.cuda.current_device()
+    if _raw_stream is not None:
+        key = (index, _raw_stream(index))
+        cached = _STREAMS.get(key)
+        if cached is not None:
+            return cached
     stream = torch.cuda.current_stream(device)
     key = (stream.device.index, stream.cuda_stream)
     cached = _STREAMS.get(key)

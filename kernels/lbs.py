@@ -16,7 +16,7 @@ The backward pass is written by hand so that no gradient is a contended scatter:
   entries in registers, issuing one atomic add per bone it saw instead of one per entry.
 """
 
-from typing import Any, NamedTuple
+from typing import NamedTuple
 
 import torch
 import warp as wp
@@ -24,41 +24,17 @@ from torch.autograd.function import once_differentiable
 
 from . import checks
 from ._index_plans import PLANS, checked_index_range, segment_plan
-from .bridge import fresh_empty, fresh_zeros, launch_tensors, per_scalar
+from .bridge import fresh_empty, launch_tensors, per_scalar
 
 # Entries reduced by one thread in the bone-gradient kernel: long enough to cut atomics ~32×,
 # short enough to keep tens of thousands of threads in flight on a GPU.
 _BONE_CHUNK = 32
 
 
-@wp.func
-def linear_part(m: Any):
-    """The 3×3 linear part of an affine 4×4 transform."""
-    return wp.matrix(m[0, 0], m[0, 1], m[0, 2], m[1, 0], m[1, 1], m[1, 2], m[2, 0], m[2, 1], m[2, 2], shape=(3, 3))
-
-
-@wp.func
-def translation_part(m: Any):
-    """The translation of an affine 4×4 transform."""
-    return wp.vector(m[0, 3], m[1, 3], m[2, 3])
-
-
-@wp.func
-def affine(a: Any, t: Any):
-    """The 4×4 matrix with linear part ``a``, translation ``t`` and a zero bottom row."""
-    zero = t.dtype(0.0)
-    return wp.matrix(
-        a[0, 0], a[0, 1], a[0, 2], t[0],
-        a[1, 0], a[1, 1], a[1, 2], t[1],
-        a[2, 0], a[2, 1], a[2, 2], t[2],
-        zero, zero, zero, zero,
-        shape=(4, 4),
-    )  # fmt: skip
-
-
 class _SkinKernels(NamedTuple):
     """The skinning kernels of one scalar type."""
 
+    split_transforms: wp.Kernel
     forward: wp.Kernel
     backward_points: wp.Kernel
     backward_weights: wp.Kernel
@@ -68,14 +44,40 @@ class _SkinKernels(NamedTuple):
 def _make_kernels(s: type) -> _SkinKernels:
     vec3 = wp.types.vector(3, s)
     mat33 = wp.types.matrix((3, 3), s)
-    mat44 = wp.types.matrix((4, 4), s)
     zero = s(0.0)
+
+    @wp.func
+    def add_affine(v_transforms: wp.array4d[s], b: int, j: int, a: mat33, t: vec3):
+        # the twelve entries of a 4×4 gradient one by one (the bottom row has none)
+        for r in range(3):
+            for c in range(3):
+                wp.atomic_add(v_transforms, b, j, r, c, a[r, c])
+            wp.atomic_add(v_transforms, b, j, r, 3, t[r])
+
+    # The kernels below read the bones as separate linear-part and translation arrays: reading the
+    # [B, J, 4, 4] transforms in place made the forward twice as slow on an H100 (110 µs against 50
+    # at 1M points), so one launch copies the two parts out first.
+    @wp.kernel(enable_backward=False, module="unique")
+    def split_transforms(
+        transforms: wp.array4d[s],  # [B, J, 4, 4], any strides
+        lin: wp.array2d[mat33],  # [B, J] out
+        trans: wp.array2d[vec3],  # [B, J] out
+    ):
+        b, j = wp.tid()
+        m = transforms
+        lin[b, j] = mat33(
+            m[b, j, 0, 0], m[b, j, 0, 1], m[b, j, 0, 2],
+            m[b, j, 1, 0], m[b, j, 1, 1], m[b, j, 1, 2],
+            m[b, j, 2, 0], m[b, j, 2, 1], m[b, j, 2, 2],
+        )  # fmt: skip
+        trans[b, j] = vec3(m[b, j, 0, 3], m[b, j, 1, 3], m[b, j, 2, 3])
 
     @wp.kernel(enable_backward=False, module="unique")
     def forward(
         points: wp.array2d[vec3],  # [B or 1, N]
         points_batched: int,
-        transforms: wp.array2d[mat44],  # [B, J]
+        lin: wp.array2d[mat33],  # [B, J]
+        trans: wp.array2d[vec3],  # [B, J]
         indices: wp.array2d[wp.int32],  # [N, K] (null when dense)
         weights: wp.array2d[s],  # [N, K] or [N, J] when dense
         dense: int,
@@ -91,9 +93,8 @@ def _make_kernels(s: type) -> _SkinKernels:
                 j = k
                 if dense == 0:
                     j = indices[n, k]
-                bone = transforms[b, j]
-                a += w * linear_part(bone)
-                t += w * translation_part(bone)
+                a += w * lin[b, j]
+                t += w * trans[b, j]
         posed[b, n] = a @ points[b * points_batched, n] + t
         blended[b, n] = a
 
@@ -119,7 +120,8 @@ def _make_kernels(s: type) -> _SkinKernels:
     def backward_weights(
         points: wp.array2d[vec3],
         points_batched: int,
-        transforms: wp.array2d[mat44],
+        lin: wp.array2d[mat33],
+        trans: wp.array2d[vec3],
         indices: wp.array2d[wp.int32],
         dense: int,
         v_posed: wp.array2d[vec3],  # [B, N]
@@ -132,10 +134,8 @@ def _make_kernels(s: type) -> _SkinKernels:
             j = indices[n, k]
         acc = zero
         for b in range(v_posed.shape[0]):
-            bone = transforms[b, j]
-            lin = linear_part(bone)
-            moved = lin @ points[b * points_batched, n] + translation_part(bone)
-            acc += wp.dot(v_posed[b, n], moved) + wp.ddot(v_blended[b, n], lin)
+            moved = lin[b, j] @ points[b * points_batched, n] + trans[b, j]
+            acc += wp.dot(v_posed[b, n], moved) + wp.ddot(v_blended[b, n], lin[b, j])
         v_weights[n, k] = acc
 
     @wp.kernel(enable_backward=False, module="unique")
@@ -149,7 +149,7 @@ def _make_kernels(s: type) -> _SkinKernels:
         chunk: int,
         v_posed: wp.array2d[vec3],
         v_blended: wp.array2d[mat33],
-        v_transforms: wp.array2d[mat44],  # [B, J], accumulated; the bottom rows stay zero
+        v_transforms: wp.array4d[s],  # [B, J, 4, 4], accumulated; the bottom rows stay zero
     ):
         b, c = wp.tid()
         num_points = weights.shape[0]
@@ -175,7 +175,7 @@ def _make_kernels(s: type) -> _SkinKernels:
                 j = indices[n, k]
             if j != current:
                 if current >= 0:
-                    wp.atomic_add(v_transforms, b, current, affine(acc_a, acc_t))
+                    add_affine(v_transforms, b, current, acc_a, acc_t)
                 current = j
                 acc_a = mat33()
                 acc_t = vec3()
@@ -185,9 +185,10 @@ def _make_kernels(s: type) -> _SkinKernels:
                 acc_a += w * (wp.outer(g, points[b * points_batched, n]) + v_blended[b, n])
                 acc_t += w * g
         if current >= 0:
-            wp.atomic_add(v_transforms, b, current, affine(acc_a, acc_t))
+            add_affine(v_transforms, b, current, acc_a, acc_t)
 
     return _SkinKernels(
+        split_transforms=split_transforms,
         forward=forward,
         backward_points=backward_points,
         backward_weights=backward_weights,
@@ -205,31 +206,35 @@ class _SkinPoints(torch.autograd.Function):
     def forward(ctx, points, transforms, weights, indices):
         # points [N, 3] or [B, N, 3], transforms [B, J, 4, 4], weights [N, K], indices [N, K] int32
         # or None (dense). Contiguous once here, so the saved tensors need no copies in backward.
-        points, transforms, weights = points.contiguous(), transforms.contiguous(), weights.contiguous()
+        points, weights = points.contiguous(), weights.contiguous()
         kern = _kernels(points.dtype)
-        batch, num_points = transforms.shape[0], points.shape[-2]
-        opts = dict(dtype=points.dtype, device=points.device)
+        device = points.device
+        (batch, num_bones), num_points = transforms.shape[:2], points.shape[-2]
+        opts = dict(dtype=points.dtype, device=device)
         posed = torch.empty((batch, num_points, 3), **opts)
         blended = torch.empty((batch, num_points, 3, 3), **opts)
+        lin = torch.empty((batch, num_bones, 3, 3), **opts)
+        trans = torch.empty((batch, num_bones, 3), **opts)
+        launch_tensors(kern.split_transforms, (batch, num_bones), [transforms, lin, trans], device)
         pts = points if points.dim() == 3 else points.unsqueeze(0)
         dense = indices is None
         launch_tensors(
             kern.forward,
             (batch, num_points),
-            [pts, int(pts.shape[0] == batch), transforms, indices, weights, int(dense), posed, blended],
-            points.device,
+            [pts, int(pts.shape[0] == batch), lin, trans, indices, weights, int(dense), posed, blended],
+            device,
         )
-        ctx.save_for_backward(pts, transforms, weights, indices, blended)
-        ctx.points_shape = points.shape
+        ctx.save_for_backward(pts, lin, trans, weights, indices, blended)
+        ctx.shapes = (points.shape, transforms.shape)
         return posed, blended
 
     @staticmethod
     @once_differentiable
     def backward(ctx, v_posed, v_blended):
-        points, transforms, weights, indices, blended = ctx.saved_tensors
+        points, lin, trans, weights, indices, blended = ctx.saved_tensors
         kern = _kernels(points.dtype)
         device = points.device
-        batch, num_bones = transforms.shape[:2]
+        batch, num_bones = lin.shape[:2]
         num_points, per_point = weights.shape
         points_batched = int(points.shape[0] == batch)
         dense = int(indices is None)
@@ -240,17 +245,17 @@ class _SkinPoints(torch.autograd.Function):
         if want_points:
             v_points = fresh_empty(points)
             launch_tensors(kern.backward_points, num_points, [blended, v_posed, points_batched, v_points], device)
-            v_points = v_points.view(ctx.points_shape)
+            v_points = v_points.view(ctx.shapes[0])
         if want_weights:
             v_weights = fresh_empty(weights)
             launch_tensors(
                 kern.backward_weights,
                 (num_points, per_point),
-                [points, points_batched, transforms, indices, dense, v_posed, v_blended, v_weights],
+                [points, points_batched, lin, trans, indices, dense, v_posed, v_blended, v_weights],
                 device,
             )
         if want_transforms:
-            v_transforms = fresh_zeros(transforms)
+            v_transforms = torch.zeros(ctx.shapes[1], dtype=points.dtype, device=device)
             order = None if dense else segment_plan(indices, num_bones)[0]
             launch_tensors(
                 kern.backward_bones,
