@@ -8,8 +8,14 @@ Conventions (every op in ``monocloth_warp.kernels`` follows them):
 * The device comes from the input tensors; nothing is hard-coded to ``cuda``.
 * On CUDA, kernels are launched on torch's *current* stream, so Warp work is ordered with the
   surrounding torch work without any host synchronisation.
-* Tensors are wrapped, never copied, except that non-contiguous inputs are made contiguous first.
+* Tensors are wrapped, never copied, except that non-contiguous inputs are made contiguous first
+  (by :func:`to_warp`; :func:`launch_tensors` wraps any strides Warp can index).
 * Kernels are generated per scalar type (float32, float64) from one Python definition.
+
+:func:`launch_tensors` replays a launch Warp recorded once per kernel and device: a few µs of host
+time a call instead of the tens that ``wp.launch`` of :func:`to_warp` arguments costs (both check
+and convert every argument on every call). Skinning, splatting and the autodiff bridge (the cloth
+energies) launch through it; the other ops still use :func:`launch`.
 """
 
 from __future__ import annotations
@@ -266,8 +272,7 @@ def _record(kernel, dims, values, n_inputs, adjoint, wp_device, block_dim) -> _R
             slots.append((_SCALAR, param, None, arg, adjoint_arg))
         else:
             slots.append((_VALUE, None, None, arg, adjoint_arg))
-    replay = _Replay(cmd, dims, (cmd.block_dim,) if block_dim is not None else (), slots)
-    return replay
+    return _Replay(cmd, dims, (cmd.block_dim,) if block_dim is not None else (), slots)
 
 
 def launch_tensors(
