@@ -11,7 +11,8 @@ the plain-torch reference beside them.
 
 ``--baseline TREE`` names another checkout (e.g. ``git worktree add /tmp/base main``): its
 ``kernels/`` package is loaded beside this one under another name, and the two run alternately,
-round after round, so that a noisy machine slows both alike. ``--check`` first compares the outputs
+round after round, so that a noisy machine slows both alike (the plain-torch reference is timed
+after them). ``--check`` first compares the outputs
 and gradients of both trees bit for bit. Times are per call, medians over rounds of many calls; on
 CUDA each round is timed with events after a synchronisation, so a time is the throughput of
 back-to-back calls (host and device overlapping, as in a training loop).
@@ -296,7 +297,12 @@ def main(argv=None) -> int:
                 runs.pop("torch")  # seconds a call on the CPU
             if "1,000,000" in name:
                 calls = 10
+            # the trees alternate; the torch reference runs apart (its large temporaries slow
+            # whatever runs next on the CPU)
+            reference_run = runs.pop("torch", None)
             times = compare(runs, device, rounds, calls)
+            if reference_run is not None:
+                times |= compare({"torch": reference_run}, device, rounds, calls)
             row = {"workload": name, "phase": phase, "us": times}
             if "old" in times:
                 row["new_over_old"] = times["new"] / times["old"]
