@@ -14,8 +14,8 @@ Conventions (every op in ``monocloth_warp.kernels`` follows them):
 
 :func:`launch_tensors` replays a launch Warp recorded once per kernel and device: a few µs of host
 time a call instead of the tens that ``wp.launch`` of :func:`to_warp` arguments costs (both check
-and convert every argument on every call). Skinning, splatting and the autodiff bridge (the cloth
-energies) launch through it; the other ops still use :func:`launch`.
+and convert every argument on every call). Skinning, splatting, spherical harmonics and the cloth
+energies launch through it; the graph ops, ray casting and the collision query still use :func:`launch`.
 """
 
 from __future__ import annotations

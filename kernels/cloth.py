@@ -35,7 +35,7 @@ from torch.autograd.function import once_differentiable
 
 from . import checks
 from ._autodiff import Arr, Out, launch_autodiff
-from .bridge import fresh_empty, launch, per_scalar, to_warp, warp_scope
+from .bridge import fresh_empty, launch_tensors, per_scalar
 from .cloth_rest import (
     bending_stencils,
     check_mesh,
@@ -282,20 +282,7 @@ def _apply_laplacian(x: torch.Tensor, csr: tuple) -> torch.Tensor:
     offsets, neighbours, weights, diag = csr
     kern = _kernels(x.dtype)
     out = fresh_empty(x)
-    with warp_scope(x.device) as device:
-        launch(
-            kern.laplacian,
-            x.shape[:2],
-            [
-                to_warp(x, kern.vec3),
-                to_warp(offsets),
-                to_warp(neighbours),
-                to_warp(weights),
-                to_warp(diag),
-                to_warp(out, kern.vec3),
-            ],
-            device,
-        )
+    launch_tensors(kern.laplacian, x.shape[:2], [x, offsets, neighbours, weights, diag, out], x.device)
     return out
 
 

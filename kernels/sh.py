@@ -17,7 +17,7 @@ import warp as wp
 from torch.autograd.function import once_differentiable
 
 from . import checks
-from .bridge import fresh_empty, fresh_zeros, launch, per_scalar, to_warp, warp_scope
+from .bridge import fresh_empty, fresh_zeros, launch_tensors, per_scalar
 
 C0 = 0.28209479177387814
 C1 = 0.4886025119029199
@@ -217,19 +217,9 @@ class _ShToColor(torch.autograd.Function):
     def forward(ctx, sh, means, viewmats, num_bases):
         kern = _kernels(sh.dtype)
         colors = torch.empty((viewmats.shape[0], sh.shape[0], sh.shape[2]), dtype=sh.dtype, device=sh.device)
-        with warp_scope(sh.device) as device:
-            launch(
-                kern.forward,
-                (viewmats.shape[0], sh.shape[0]),
-                [
-                    to_warp(sh),
-                    to_warp(means, kern.vec3),
-                    to_warp(viewmats, kern.mat44),
-                    num_bases,
-                    to_warp(colors),
-                ],
-                device,
-            )
+        launch_tensors(
+            kern.forward, (viewmats.shape[0], sh.shape[0]), [sh, means, viewmats, num_bases, colors], sh.device
+        )
         ctx.save_for_backward(sh, means, viewmats, colors)
         ctx.num_bases = num_bases
         return colors
@@ -241,22 +231,12 @@ class _ShToColor(torch.autograd.Function):
         kern = _kernels(sh.dtype)
         v_sh = fresh_zeros(sh)
         v_means = fresh_empty(means)
-        with warp_scope(sh.device) as device:
-            launch(
-                kern.backward,
-                sh.shape[0],
-                [
-                    to_warp(sh),
-                    to_warp(means, kern.vec3),
-                    to_warp(viewmats, kern.mat44),
-                    ctx.num_bases,
-                    to_warp(colors),
-                    to_warp(v_colors.contiguous()),
-                    to_warp(v_sh),
-                    to_warp(v_means, kern.vec3),
-                ],
-                device,
-            )
+        launch_tensors(
+            kern.backward,
+            sh.shape[0],
+            [sh, means, viewmats, ctx.num_bases, colors, v_colors, v_sh, v_means],
+            sh.device,
+        )
         return v_sh, v_means, None, None
 
 
