@@ -24,7 +24,7 @@ from torch.autograd.function import once_differentiable
 
 from . import checks
 from ._index_plans import PLANS, checked_index_range, segment_plan
-from .bridge import fresh_empty, fresh_zeros, launch, per_scalar, to_warp, warp_scope
+from .bridge import fresh_empty, launch_tensors, per_scalar
 
 # Entries reduced by one thread in the bone-gradient kernel: long enough to cut atomics ~32×,
 # short enough to keep tens of thousands of threads in flight on a GPU.
@@ -32,10 +32,9 @@ _BONE_CHUNK = 32
 
 
 class _SkinKernels(NamedTuple):
-    """The skinning kernels of one scalar type and the vector types they take."""
+    """The skinning kernels of one scalar type."""
 
-    vec3: type
-    mat33: type
+    split_transforms: wp.Kernel
     forward: wp.Kernel
     backward_points: wp.Kernel
     backward_weights: wp.Kernel
@@ -47,13 +46,39 @@ def _make_kernels(s: type) -> _SkinKernels:
     mat33 = wp.types.matrix((3, 3), s)
     zero = s(0.0)
 
+    @wp.func
+    def add_affine(v_transforms: wp.array4d[s], b: int, j: int, a: mat33, t: vec3):
+        # the twelve entries of a 4×4 gradient one by one (the bottom row has none)
+        for r in range(3):
+            for c in range(3):
+                wp.atomic_add(v_transforms, b, j, r, c, a[r, c])
+            wp.atomic_add(v_transforms, b, j, r, 3, t[r])
+
+    # The kernels below read the bones as separate linear-part and translation arrays: reading the
+    # [B, J, 4, 4] transforms in place made the forward twice as slow on an H100 (110 µs against 50
+    # at 1M points), so one launch copies the two parts out first.
+    @wp.kernel(enable_backward=False, module="unique")
+    def split_transforms(
+        transforms: wp.array4d[s],  # [B, J, 4, 4], any strides
+        lin: wp.array2d[mat33],  # [B, J] out
+        trans: wp.array2d[vec3],  # [B, J] out
+    ):
+        b, j = wp.tid()
+        m = transforms
+        lin[b, j] = mat33(
+            m[b, j, 0, 0], m[b, j, 0, 1], m[b, j, 0, 2],
+            m[b, j, 1, 0], m[b, j, 1, 1], m[b, j, 1, 2],
+            m[b, j, 2, 0], m[b, j, 2, 1], m[b, j, 2, 2],
+        )  # fmt: skip
+        trans[b, j] = vec3(m[b, j, 0, 3], m[b, j, 1, 3], m[b, j, 2, 3])
+
     @wp.kernel(enable_backward=False, module="unique")
     def forward(
         points: wp.array2d[vec3],  # [B or 1, N]
         points_batched: int,
         lin: wp.array2d[mat33],  # [B, J]
         trans: wp.array2d[vec3],  # [B, J]
-        indices: wp.array2d[wp.int32],  # [N, K] (unused when dense)
+        indices: wp.array2d[wp.int32],  # [N, K] (null when dense)
         weights: wp.array2d[s],  # [N, K] or [N, J] when dense
         dense: int,
         posed: wp.array2d[vec3],  # [B, N]
@@ -120,12 +145,11 @@ def _make_kernels(s: type) -> _SkinKernels:
         indices: wp.array2d[wp.int32],
         weights: wp.array2d[s],
         dense: int,
-        order: wp.array[wp.int32],  # [N*K] entries sorted by bone (unused when dense)
+        order: wp.array[wp.int32],  # [N*K] entries sorted by bone (null when dense)
         chunk: int,
         v_posed: wp.array2d[vec3],
         v_blended: wp.array2d[mat33],
-        v_lin: wp.array2d[mat33],  # [B, J], accumulated
-        v_trans: wp.array2d[vec3],  # [B, J], accumulated
+        v_transforms: wp.array4d[s],  # [B, J, 4, 4], accumulated; the bottom rows stay zero
     ):
         b, c = wp.tid()
         num_points = weights.shape[0]
@@ -151,8 +175,7 @@ def _make_kernels(s: type) -> _SkinKernels:
                 j = indices[n, k]
             if j != current:
                 if current >= 0:
-                    wp.atomic_add(v_lin, b, current, acc_a)
-                    wp.atomic_add(v_trans, b, current, acc_t)
+                    add_affine(v_transforms, b, current, acc_a, acc_t)
                 current = j
                 acc_a = mat33()
                 acc_t = vec3()
@@ -162,12 +185,10 @@ def _make_kernels(s: type) -> _SkinKernels:
                 acc_a += w * (wp.outer(g, points[b * points_batched, n]) + v_blended[b, n])
                 acc_t += w * g
         if current >= 0:
-            wp.atomic_add(v_lin, b, current, acc_a)
-            wp.atomic_add(v_trans, b, current, acc_t)
+            add_affine(v_transforms, b, current, acc_a, acc_t)
 
     return _SkinKernels(
-        vec3=vec3,
-        mat33=mat33,
+        split_transforms=split_transforms,
         forward=forward,
         backward_points=backward_points,
         backward_weights=backward_weights,
@@ -182,108 +203,67 @@ class _SkinPoints(torch.autograd.Function):
     """Autograd bridge; inputs are validated, contiguous-or-not tensors of one dtype and device."""
 
     @staticmethod
-    def forward(ctx, points, lin, trans, weights, indices):
-        # points [Bp, N, 3] (Bp = 1 or B), lin [B, J, 3, 3], trans [B, J, 3], weights [N, K],
-        # indices [N, K] int32 or None (dense).
-        # Contiguous once here, so the saved tensors need no copies in backward.
-        points, lin, trans, weights = (t.contiguous() for t in (points, lin, trans, weights))
+    def forward(ctx, points, transforms, weights, indices):
+        # points [N, 3] or [B, N, 3], transforms [B, J, 4, 4], weights [N, K], indices [N, K] int32
+        # or None (dense). Contiguous once here, so the saved tensors need no copies in backward.
+        points, weights = points.contiguous(), weights.contiguous()
         kern = _kernels(points.dtype)
-        batch, num_points = lin.shape[0], points.shape[1]
+        device = points.device
+        (batch, num_bones), num_points = transforms.shape[:2], points.shape[-2]
+        opts = dict(dtype=points.dtype, device=device)
+        posed = torch.empty((batch, num_points, 3), **opts)
+        blended = torch.empty((batch, num_points, 3, 3), **opts)
+        lin = torch.empty((batch, num_bones, 3, 3), **opts)
+        trans = torch.empty((batch, num_bones, 3), **opts)
+        launch_tensors(kern.split_transforms, (batch, num_bones), [transforms, lin, trans], device)
+        pts = points if points.dim() == 3 else points.unsqueeze(0)
         dense = indices is None
-        dummy = torch.zeros((1, 1), dtype=torch.int32, device=points.device)
-        idx = dummy if dense else indices
-        posed = torch.empty((batch, num_points, 3), dtype=points.dtype, device=points.device)
-        blended = torch.empty((batch, num_points, 3, 3), dtype=points.dtype, device=points.device)
-        with warp_scope(points.device) as device:
-            launch(
-                kern.forward,
-                (batch, num_points),
-                [
-                    to_warp(points, kern.vec3),
-                    int(points.shape[0] == batch),
-                    to_warp(lin, kern.mat33),
-                    to_warp(trans, kern.vec3),
-                    to_warp(idx),
-                    to_warp(weights),
-                    int(dense),
-                    to_warp(posed, kern.vec3),
-                    to_warp(blended, kern.mat33),
-                ],
-                device,
-            )
-        ctx.save_for_backward(points, lin, trans, weights, idx, blended)
-        ctx.dense = dense
-        ctx.indices = indices
+        launch_tensors(
+            kern.forward,
+            (batch, num_points),
+            [pts, int(pts.shape[0] == batch), lin, trans, indices, weights, int(dense), posed, blended],
+            device,
+        )
+        ctx.save_for_backward(pts, lin, trans, weights, indices, blended)
+        ctx.shapes = (points.shape, transforms.shape)
         return posed, blended
 
     @staticmethod
     @once_differentiable
     def backward(ctx, v_posed, v_blended):
-        points, lin, trans, weights, idx, blended = ctx.saved_tensors
+        points, lin, trans, weights, indices, blended = ctx.saved_tensors
         kern = _kernels(points.dtype)
-        vec3, mat33 = kern.vec3, kern.mat33
+        device = points.device
         batch, num_bones = lin.shape[:2]
         num_points, per_point = weights.shape
         points_batched = int(points.shape[0] == batch)
+        dense = int(indices is None)
         v_posed = v_posed.contiguous()
         v_blended = v_blended.contiguous()
-        want_points, want_lin, want_trans, want_weights = ctx.needs_input_grad[:4]
-        v_points = v_lin = v_trans = v_weights = None
-        with warp_scope(points.device) as device:
-            v_posed_wp, v_blended_wp = to_warp(v_posed, vec3), to_warp(v_blended, mat33)
-            if want_points:
-                v_points = fresh_empty(points)
-                launch(
-                    kern.backward_points,
-                    num_points,
-                    [to_warp(blended, mat33), v_posed_wp, points_batched, to_warp(v_points, vec3)],
-                    device,
-                )
-            if want_weights:
-                v_weights = fresh_empty(weights)
-                launch(
-                    kern.backward_weights,
-                    (num_points, per_point),
-                    [
-                        to_warp(points, vec3),
-                        points_batched,
-                        to_warp(lin, mat33),
-                        to_warp(trans, vec3),
-                        to_warp(idx),
-                        int(ctx.dense),
-                        v_posed_wp,
-                        v_blended_wp,
-                        to_warp(v_weights),
-                    ],
-                    device,
-                )
-            if want_lin or want_trans:
-                v_lin = fresh_zeros(lin)
-                v_trans = fresh_zeros(trans)
-                if ctx.dense:
-                    order = idx.reshape(-1)  # unused by the dense path
-                else:
-                    order, _ = segment_plan(ctx.indices, num_bones)
-                chunks = -(-num_points * per_point // _BONE_CHUNK)
-                launch(
-                    kern.backward_bones,
-                    (batch, chunks),
-                    [
-                        to_warp(points, vec3),
-                        points_batched,
-                        to_warp(idx),
-                        to_warp(weights),
-                        int(ctx.dense),
-                        to_warp(order),
-                        _BONE_CHUNK,
-                        v_posed_wp,
-                        v_blended_wp,
-                        to_warp(v_lin, mat33),
-                        to_warp(v_trans, vec3),
-                    ],
-                    device,
-                )
-        return v_points, v_lin, v_trans, v_weights, None
+        want_points, want_transforms, want_weights = ctx.needs_input_grad[:3]
+        v_points = v_transforms = v_weights = None
+        if want_points:
+            v_points = fresh_empty(points)
+            launch_tensors(kern.backward_points, num_points, [blended, v_posed, points_batched, v_points], device)
+            v_points = v_points.view(ctx.shapes[0])
+        if want_weights:
+            v_weights = fresh_empty(weights)
+            launch_tensors(
+                kern.backward_weights,
+                (num_points, per_point),
+                [points, points_batched, lin, trans, indices, dense, v_posed, v_blended, v_weights],
+                device,
+            )
+        if want_transforms:
+            v_transforms = torch.zeros(ctx.shapes[1], dtype=points.dtype, device=device)
+            order = None if dense else segment_plan(indices, num_bones)[0]
+            launch_tensors(
+                kern.backward_bones,
+                (batch, -(-num_points * per_point // _BONE_CHUNK)),
+                [points, points_batched, indices, weights, dense, order, _BONE_CHUNK, v_posed, v_blended, v_transforms],
+                device,
+            )
+        return v_points, v_transforms, v_weights, None
 
 
 def skin_points(
@@ -338,10 +318,7 @@ def skin_points(
     indices32 = None
     if skin_indices is not None:
         indices32 = PLANS.get("int32", skin_indices, (), lambda: skin_indices.to(torch.int32).contiguous())
-    pts = points if points.dim() == 3 else points.unsqueeze(0)
-    lin = bone_transforms[..., :3, :3]
-    trans = bone_transforms[..., :3, 3]
-    return _SkinPoints.apply(pts, lin, trans, skin_weights, indices32)
+    return _SkinPoints.apply(points, bone_transforms, skin_weights, indices32)
 
 
 __all__ = ["skin_points"]
