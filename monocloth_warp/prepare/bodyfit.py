@@ -106,6 +106,10 @@ class BodyFitConfig:
     landmarks: float = 1.0
     directions: float = 0.3
     silhouette: float = 1.0
+    edge_points: int = 0
+    loose_cover: float = 1.0
+    lr_end: float = 1.0
+    landmark_sigma: float = 0.05
     smooth: float = 20.0
     pose_prior: float = 1e-3
     shape_prior: float = 1e-2
@@ -114,6 +118,14 @@ class BodyFitConfig:
     def __post_init__(self) -> None:
         if self.root_iterations < 0 or self.iterations < 0 or self.vertices < 16 or self.mask_points < 16:
             raise ValueError("BodyFitConfig: iterations must be >= 0, vertices and mask_points >= 16")
+        if self.edge_points < 0:
+            raise ValueError(f"BodyFitConfig: edge_points must be >= 0, got {self.edge_points}")
+        if not 0.0 <= self.loose_cover <= 1.0:
+            raise ValueError(f"BodyFitConfig: loose_cover must be in [0, 1], got {self.loose_cover}")
+        if not 0.0 < self.lr_end <= 1.0:
+            raise ValueError(f"BodyFitConfig: lr_end must be in (0, 1], got {self.lr_end}")
+        if self.landmark_sigma <= 0:
+            raise ValueError(f"BodyFitConfig: landmark_sigma must be > 0, got {self.landmark_sigma}")
 
 
 @dataclass(frozen=True)
@@ -133,7 +145,8 @@ def _landmark_index(name: str) -> int:
 class _Problem:
     """The tensors of one fit: targets from landmarks, masks and cameras; the body's subset."""
 
-    def __init__(self, body, landmarks: Landmarks, masks: np.ndarray, K: np.ndarray, viewmats: np.ndarray, cfg):
+    def __init__(self, body, landmarks: Landmarks, masks: np.ndarray, K: np.ndarray, viewmats: np.ndarray, cfg,
+                 garment: str = "separates"):  # fmt: skip
         self.body, self.cfg = body, cfg
         n, h, w = masks.shape
         self.n, self.h, self.w = n, h, w
@@ -170,7 +183,17 @@ class _Problem:
             ys, xs = np.nonzero(m)
             pick = rng.choice(len(xs), cfg.mask_points, replace=len(xs) < cfg.mask_points)
             samples.append(np.stack([xs[pick] + 0.5, ys[pick] + 0.5], 1))
+        if cfg.edge_points:
+            edges = [_edge_samples(m, cfg.edge_points) for m in masks]
+            samples = [np.concatenate([a, b]) for a, b in zip(samples, edges, strict=True)]
         self.mask_points = torch.as_tensor(np.stack(samples), dtype=torch.float32)
+        # Under a dress or a skirt the legs need not fill the mask: points nearest a leg vertex count less.
+        from .cloth import LEG, vertex_regions
+
+        regions = vertex_regions(tpl.skin_indices.numpy(), tpl.skin_weights.numpy(), body.joint_names)
+        loose = garment in ("dress", "skirt") and cfg.loose_cover < 1.0
+        weight = np.where((regions[self.subset.numpy()] == LEG) & loose, cfg.loose_cover, 1.0)
+        self.cover_weight = torch.as_tensor(weight, dtype=torch.float32)
 
     def _face_vertices(self, verts: np.ndarray) -> list[tuple[int, int]]:
         """(landmark, vertex) pairs: the nose tip (frontmost head vertex) and the ears (outermost ones)."""
@@ -219,6 +242,15 @@ class _Problem:
         return pos, verts[:, : len(self.subset)], verts[:, len(self.subset) :]
 
 
+def _edge_samples(mask: np.ndarray, count: int) -> np.ndarray:
+    """``[count, 2]`` pixel positions spread evenly along the outer contours of ``mask [H, W]``."""
+    import cv2
+
+    contours, _ = cv2.findContours(mask.astype(np.uint8), cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_NONE)
+    points = np.concatenate([c[:, 0] for c in contours]).astype(np.float32) + 0.5
+    return points[np.linspace(0, len(points), count, endpoint=False).astype(int)]
+
+
 def _geman_mcclure(sq: torch.Tensor, sigma: float) -> torch.Tensor:
     return sq / (sq + sigma**2)
 
@@ -262,7 +294,7 @@ def _initial_root(problem: _Problem) -> tuple[torch.Tensor, torch.Tensor]:
 
 
 def fit_body(body, landmarks: Landmarks, masks: np.ndarray, K: np.ndarray, viewmats: np.ndarray,
-             config: BodyFitConfig | None = None, log=None) -> BodyFit:  # fmt: skip
+             config: BodyFitConfig | None = None, log=None, garment: str = "separates") -> BodyFit:  # fmt: skip
     """Fit the phenotype and the poses of every frame (module docstring).
 
     Args:
@@ -270,10 +302,11 @@ def fit_body(body, landmarks: Landmarks, masks: np.ndarray, K: np.ndarray, viewm
         landmarks: MediaPipe landmarks of the N frames. masks: ``[N, H, W]`` bool person masks.
         K: ``[N, 3, 3]``; viewmats: ``[N, 4, 4]`` world → camera.
         log: ``callable(str)`` for progress, or None.
+        garment: ``"separates"``, ``"dress"`` or ``"skirt"`` (prepare's ``--garment``).
     """
     cfg = config or BodyFitConfig()
     torch.manual_seed(cfg.seed)
-    problem = _Problem(body, landmarks, masks, K, viewmats, cfg)
+    problem = _Problem(body, landmarks, masks, K, viewmats, cfg, garment)
     root0, transl0 = _initial_root(problem)
     root = root0.clone().requires_grad_()
     transl = transl0.clone().requires_grad_()
@@ -285,6 +318,10 @@ def fit_body(body, landmarks: Landmarks, masks: np.ndarray, K: np.ndarray, viewm
         optim = torch.optim.Adam(params, lr=cfg.lr)
         for step in range(steps):
             progress = step / max(steps - 1, 1) if stage else 0.0
+            if stage:  # cosine decay from lr to lr · lr_end
+                scale = cfg.lr_end + (1.0 - cfg.lr_end) * 0.5 * (1.0 + np.cos(np.pi * progress))
+                for group in optim.param_groups:
+                    group["lr"] = cfg.lr * scale
             optim.zero_grad()
             terms = _objective(problem, root, joints, transl, shape_logit, progress, full=stage == 1)
             total = sum(terms.values())
@@ -322,7 +359,7 @@ def _objective(
     px, _ = problem.project(model)
     sq = ((px - problem.points[:, lm_ids]) / problem.scale).pow(2).sum(-1)
     vis = problem.vis[:, lm_ids]
-    terms["landmarks"] = cfg.landmarks * (vis * _geman_mcclure(sq, 0.05)).sum() / vis.sum().clamp_min(1)
+    terms["landmarks"] = cfg.landmarks * (vis * _geman_mcclure(sq, cfg.landmark_sigma)).sum() / vis.sum().clamp_min(1)
     # 3D directions.
     lm_pos = {lm: j for lm, j in problem.joint_pairs}
     a = [_landmark_index(x) for x, _ in BONES]
@@ -344,7 +381,8 @@ def _objective(
             nearest = torch.cdist(problem.mask_points, vpx, compute_mode="use_mm_for_euclid_dist").argmin(dim=-1)
         closest = torch.gather(vpx, 1, nearest[..., None].expand(-1, -1, 2))
         cover = (problem.mask_points - closest).norm(dim=-1) / problem.scale
-        terms["silhouette"] = cfg.silhouette * (inside.mean() + cover.mean())
+        weight = problem.cover_weight[nearest]
+        terms["silhouette"] = cfg.silhouette * (inside.mean() + (weight * cover).sum() / weight.sum())
         # Temporal smoothness on joints (metres) and joint parameters.
         if problem.n > 2:
             acc = pos[2:] - 2 * pos[1:-1] + pos[:-2]
