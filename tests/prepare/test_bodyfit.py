@@ -7,7 +7,7 @@ import pytest
 import torch
 
 from monocloth_warp.errors import UserError
-from monocloth_warp.prepare.bodyfit import JOINT_LANDMARKS, BodyFitConfig, fit_body, load_poses
+from monocloth_warp.prepare.bodyfit import JOINT_LANDMARKS, BodyFitConfig, _edge_samples, fit_body, load_poses
 from monocloth_warp.prepare.detect import LANDMARK_NAMES, Landmarks
 
 
@@ -56,3 +56,32 @@ def test_load_poses_accepts_rotvecs_and_checks_shapes(tmp_path):
     np.savez(tmp_path / "q.npz", transl=np.ones((2, 3)))
     with pytest.raises(UserError, match="expected pose"):
         load_poses(tmp_path / "q.npz", 2, 104)
+
+
+@pytest.mark.parametrize(
+    ("field", "value", "message"),
+    [
+        ("iterations", -1, "iterations must be >= 0"),
+        ("vertices", 8, "vertices and mask_points >= 16"),
+        ("edge_points", -1, "edge_points must be >= 0"),
+        ("loose_cover", 1.5, r"loose_cover must be in \[0, 1\]"),
+        ("lr_end", 0.0, r"lr_end must be in \(0, 1\]"),
+        ("landmark_sigma", 0.0, "landmark_sigma must be > 0"),
+        ("landmark_offset", -0.01, "landmark_offset must be >= 0"),
+    ],
+)
+def test_config_rejects_bad_values(field, value, message):
+    with pytest.raises(ValueError, match=message):
+        BodyFitConfig(**{field: value})
+
+
+def test_edge_samples_lie_on_the_outline():
+    yy, xx = np.mgrid[:64, :64] + 0.5
+    disc = (xx - 32) ** 2 + (yy - 30) ** 2 < 20**2
+    points = _edge_samples(disc, 50)
+    assert points.shape == (50, 2)
+    radius = np.hypot(points[:, 0] - 32, points[:, 1] - 30)
+    assert np.abs(radius - 20).max() < 1.5, radius
+    # Spread around the whole outline, not bunched on one side.
+    angles = np.sort(np.arctan2(points[:, 1] - 30, points[:, 0] - 32))
+    assert np.diff(np.concatenate([angles, angles[:1] + 2 * np.pi])).max() < 0.5
