@@ -109,7 +109,6 @@ class BodyFitConfig:
     edge_points: int = 0
     loose_cover: float = 1.0
     lr_end: float = 1.0
-    landmark_offset: float = 0.0
     landmark_sigma: float = 0.05
     smooth: float = 20.0
     pose_prior: float = 1e-3
@@ -125,8 +124,6 @@ class BodyFitConfig:
             raise ValueError(f"BodyFitConfig: loose_cover must be in [0, 1], got {self.loose_cover}")
         if not 0.0 < self.lr_end <= 1.0:
             raise ValueError(f"BodyFitConfig: lr_end must be in (0, 1], got {self.lr_end}")
-        if self.landmark_offset < 0:
-            raise ValueError(f"BodyFitConfig: landmark_offset must be >= 0 (metres), got {self.landmark_offset}")
         if self.landmark_sigma <= 0:
             raise ValueError(f"BodyFitConfig: landmark_sigma must be > 0, got {self.landmark_sigma}")
 
@@ -230,8 +227,7 @@ class _Problem:
         return pose
 
     def posed(self, pose: torch.Tensor, shape: torch.Tensor, transl: torch.Tensor):
-        """``(joint rotations [N, J, 3, 3], joint positions [N, J, 3], subset vertices [N, M, 3], face vertices
-        [N, 3, 3])``."""
+        """``(joint positions [N, J, 3], subset vertices [N, M, 3], face vertices [N, 3, 3])``."""
         from monocloth_warp.kernels.lbs import skin_points
 
         body = self.body
@@ -243,7 +239,7 @@ class _Problem:
         verts, _ = skin_points(
             canonical_verts[0, ids], transforms, self.skin_weights[ids], self.skin_indices[ids], check_values=False
         )
-        return rot, pos, verts[:, : len(self.subset)], verts[:, len(self.subset) :]
+        return pos, verts[:, : len(self.subset)], verts[:, len(self.subset) :]
 
 
 def _edge_samples(mask: np.ndarray, count: int) -> np.ndarray:
@@ -316,11 +312,8 @@ def fit_body(body, landmarks: Landmarks, masks: np.ndarray, K: np.ndarray, viewm
     transl = transl0.clone().requires_grad_()
     joints = torch.zeros(problem.n, len(BODY_JOINTS), 3, requires_grad=True)
     shape_logit = torch.zeros(1, len(body.shape_names), requires_grad=True)
-    # Where each joint landmark sits on its bone, shared by all frames (MediaPipe's points are not Anny's joints).
-    offset = torch.zeros(len(problem.joint_pairs), 3, requires_grad=True)
     losses: dict[str, float] = {}
-    full_params = [root, transl, joints, shape_logit] + ([offset] if cfg.landmark_offset > 0 else [])
-    stages = ((cfg.root_iterations, [root, transl]), (cfg.iterations, full_params))
+    stages = ((cfg.root_iterations, [root, transl]), (cfg.iterations, [root, transl, joints, shape_logit]))
     for stage, (steps, params) in enumerate(stages):
         optim = torch.optim.Adam(params, lr=cfg.lr)
         for step in range(steps):
@@ -330,7 +323,7 @@ def fit_body(body, landmarks: Landmarks, masks: np.ndarray, K: np.ndarray, viewm
                 for group in optim.param_groups:
                     group["lr"] = cfg.lr * scale
             optim.zero_grad()
-            terms = _objective(problem, root, joints, transl, shape_logit, offset, progress, full=stage == 1)
+            terms = _objective(problem, root, joints, transl, shape_logit, progress, full=stage == 1)
             total = sum(terms.values())
             total.backward()
             optim.step()
@@ -347,20 +340,16 @@ def fit_body(body, landmarks: Landmarks, masks: np.ndarray, K: np.ndarray, viewm
 
 
 def _objective(
-    problem: _Problem, root, joints, transl, shape_logit, offset, progress: float, full: bool
+    problem: _Problem, root, joints, transl, shape_logit, progress: float, full: bool
 ) -> dict[str, torch.Tensor]:
     cfg = problem.cfg
     shape = torch.sigmoid(shape_logit)
     pose = problem.pose_of(root, joints)
-    rot, pos, verts, face = problem.posed(pose, shape, transl)
+    pos, verts, face = problem.posed(pose, shape, transl)
     terms: dict[str, torch.Tensor] = {}
     # 2D landmarks (joints, and the face once the body is being posed).
     lm_ids = [lm for lm, _ in problem.joint_pairs]
-    bones = [j for _, j in problem.joint_pairs]
-    model = pos[:, bones]
-    if cfg.landmark_offset > 0:
-        bound = cfg.landmark_offset
-        model = model + (rot[:, bones] @ (bound * torch.tanh(offset / bound))[..., None])[..., 0]
+    model = pos[:, [j for _, j in problem.joint_pairs]]
     if full:
         lm_ids = lm_ids + [lm for lm, _ in problem.face_pairs]
         model = torch.cat([model, face], dim=1)

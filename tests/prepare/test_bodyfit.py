@@ -67,7 +67,6 @@ def test_load_poses_accepts_rotvecs_and_checks_shapes(tmp_path):
         ("loose_cover", 1.5, r"loose_cover must be in \[0, 1\]"),
         ("lr_end", 0.0, r"lr_end must be in \(0, 1\]"),
         ("landmark_sigma", 0.0, "landmark_sigma must be > 0"),
-        ("landmark_offset", -0.01, "landmark_offset must be >= 0"),
     ],
 )
 def test_config_rejects_bad_values(field, value, message):
