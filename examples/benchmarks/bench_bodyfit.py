@@ -2,9 +2,9 @@
 
 Each SUBJECT is a synthetic subject folder (`monocloth synth --preset NAME`); `--prepared DIR` holds
 what `bench_prepare.py --keep DIR` made from its video (DIR/<subject folder name>). The fit reads
-only what prepare saved from the video — `prepare/landmarks.npz`, `masks/`, `cameras.npz` and the
-garment in subject.json — and runs `fit_body` with the default `BodyFitConfig` or the fields given
-by `--set NAME=VALUE`. Reported per subject:
+only what prepare saved from the video — `prepare/landmarks.npz`, `masks/` and `cameras.npz` —
+and runs `fit_body` with the default `BodyFitConfig` or the fields given by `--set NAME=VALUE`.
+Reported per subject:
 
 * **2D vertex displacement** (px, at the prepared resolution): every Anny vertex of the fitted body
   projected with prepare's cameras against the same vertex of the true body (the subject's
@@ -82,7 +82,7 @@ def evaluate(subject: Path, prepared: Path, body, config) -> dict:
     cams = np.load(prepared / "cameras.npz")
     garment = prep["metadata"].get("garment", {}).get("name", "separates")
     start = time.perf_counter()
-    fit = fit_body(body, landmarks, masks, cams["K"], cams["viewmats"], config, garment=garment)
+    fit = fit_body(body, landmarks, masks, cams["K"], cams["viewmats"], config)
     seconds = time.perf_counter() - start
     # 2D displacement of every vertex.
     true_cams, poses = np.load(subject / "cameras.npz"), np.load(subject / "poses.npz")

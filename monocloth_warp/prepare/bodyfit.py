@@ -17,10 +17,14 @@ The objective (weights in :class:`BodyFitConfig`):
   image terms have the last word;
 * **silhouette**: projected body vertices (a fixed subset) must fall inside the mask — the
   distance transform of the mask's outside, sampled bilinearly at each projected vertex — and the
-  mask must be covered — the distance from points sampled in the mask to the nearest projected
-  vertex (a one-sided Chamfer). This needs no rasteriser: the body's surface is dense enough that
-  its projected vertices stand for its silhouette, and the distance transform gives gradients
-  from every pixel away, where a soft rasteriser's edges give them only within its blur;
+  mask must be covered — the distance from points sampled in the mask and spread along its
+  outline to the nearest projected vertex (a one-sided Chamfer; the outline's points pull the
+  body out to the mask's edge, where the inside's are covered anyway). This needs no rasteriser:
+  the body's surface is dense enough that its projected vertices stand for its silhouette, and
+  the distance transform gives gradients from every pixel away, where a soft rasteriser's edges
+  give them only within its blur. Its weight is ten times the landmarks': MediaPipe's points sit
+  a few pixels off Anny's joints, the same way in every frame (shoulders above them), and the
+  silhouette is what places the body on the image (docs/benchmarks/prepare.md, 2026-12-25);
 * **temporal smoothness**: second differences of joint positions and of rotations over time;
 * **priors**: small axis-angle magnitudes and a phenotype near the average.
 
@@ -105,10 +109,8 @@ class BodyFitConfig:
     mask_points: int = 160
     landmarks: float = 1.0
     directions: float = 0.3
-    silhouette: float = 1.0
-    edge_points: int = 0
-    loose_cover: float = 1.0
-    lr_end: float = 1.0
+    silhouette: float = 10.0
+    edge_points: int = 160
     landmark_sigma: float = 0.05
     smooth: float = 20.0
     pose_prior: float = 1e-3
@@ -120,10 +122,6 @@ class BodyFitConfig:
             raise ValueError("BodyFitConfig: iterations must be >= 0, vertices and mask_points >= 16")
         if self.edge_points < 0:
             raise ValueError(f"BodyFitConfig: edge_points must be >= 0, got {self.edge_points}")
-        if not 0.0 <= self.loose_cover <= 1.0:
-            raise ValueError(f"BodyFitConfig: loose_cover must be in [0, 1], got {self.loose_cover}")
-        if not 0.0 < self.lr_end <= 1.0:
-            raise ValueError(f"BodyFitConfig: lr_end must be in (0, 1], got {self.lr_end}")
         if self.landmark_sigma <= 0:
             raise ValueError(f"BodyFitConfig: landmark_sigma must be > 0, got {self.landmark_sigma}")
 
@@ -145,8 +143,7 @@ def _landmark_index(name: str) -> int:
 class _Problem:
     """The tensors of one fit: targets from landmarks, masks and cameras; the body's subset."""
 
-    def __init__(self, body, landmarks: Landmarks, masks: np.ndarray, K: np.ndarray, viewmats: np.ndarray, cfg,
-                 garment: str = "separates"):  # fmt: skip
+    def __init__(self, body, landmarks: Landmarks, masks: np.ndarray, K: np.ndarray, viewmats: np.ndarray, cfg):
         self.body, self.cfg = body, cfg
         n, h, w = masks.shape
         self.n, self.h, self.w = n, h, w
@@ -173,7 +170,7 @@ class _Problem:
         self.face_pairs = self._face_vertices(verts)
         self.skin_indices = tpl.skin_indices
         self.skin_weights = tpl.skin_weights
-        # Silhouette targets: outside distance transform and points inside each mask.
+        # Silhouette targets: outside distance transform, points inside each mask and on its outline.
         import cv2
 
         outside = np.stack([cv2.distanceTransform((~m).astype(np.uint8), cv2.DIST_L2, 5) for m in masks])
@@ -187,13 +184,6 @@ class _Problem:
             edges = [_edge_samples(m, cfg.edge_points) for m in masks]
             samples = [np.concatenate([a, b]) for a, b in zip(samples, edges, strict=True)]
         self.mask_points = torch.as_tensor(np.stack(samples), dtype=torch.float32)
-        # Under a dress or a skirt the legs need not fill the mask: points nearest a leg vertex count less.
-        from .cloth import LEG, vertex_regions
-
-        regions = vertex_regions(tpl.skin_indices.numpy(), tpl.skin_weights.numpy(), body.joint_names)
-        loose = garment in ("dress", "skirt") and cfg.loose_cover < 1.0
-        weight = np.where((regions[self.subset.numpy()] == LEG) & loose, cfg.loose_cover, 1.0)
-        self.cover_weight = torch.as_tensor(weight, dtype=torch.float32)
 
     def _face_vertices(self, verts: np.ndarray) -> list[tuple[int, int]]:
         """(landmark, vertex) pairs: the nose tip (frontmost head vertex) and the ears (outermost ones)."""
@@ -294,7 +284,7 @@ def _initial_root(problem: _Problem) -> tuple[torch.Tensor, torch.Tensor]:
 
 
 def fit_body(body, landmarks: Landmarks, masks: np.ndarray, K: np.ndarray, viewmats: np.ndarray,
-             config: BodyFitConfig | None = None, log=None, garment: str = "separates") -> BodyFit:  # fmt: skip
+             config: BodyFitConfig | None = None, log=None) -> BodyFit:  # fmt: skip
     """Fit the phenotype and the poses of every frame (module docstring).
 
     Args:
@@ -302,11 +292,10 @@ def fit_body(body, landmarks: Landmarks, masks: np.ndarray, K: np.ndarray, viewm
         landmarks: MediaPipe landmarks of the N frames. masks: ``[N, H, W]`` bool person masks.
         K: ``[N, 3, 3]``; viewmats: ``[N, 4, 4]`` world → camera.
         log: ``callable(str)`` for progress, or None.
-        garment: ``"separates"``, ``"dress"`` or ``"skirt"`` (prepare's ``--garment``).
     """
     cfg = config or BodyFitConfig()
     torch.manual_seed(cfg.seed)
-    problem = _Problem(body, landmarks, masks, K, viewmats, cfg, garment)
+    problem = _Problem(body, landmarks, masks, K, viewmats, cfg)
     root0, transl0 = _initial_root(problem)
     root = root0.clone().requires_grad_()
     transl = transl0.clone().requires_grad_()
@@ -318,10 +307,6 @@ def fit_body(body, landmarks: Landmarks, masks: np.ndarray, K: np.ndarray, viewm
         optim = torch.optim.Adam(params, lr=cfg.lr)
         for step in range(steps):
             progress = step / max(steps - 1, 1) if stage else 0.0
-            if stage:  # cosine decay from lr to lr · lr_end
-                scale = cfg.lr_end + (1.0 - cfg.lr_end) * 0.5 * (1.0 + np.cos(np.pi * progress))
-                for group in optim.param_groups:
-                    group["lr"] = cfg.lr * scale
             optim.zero_grad()
             terms = _objective(problem, root, joints, transl, shape_logit, progress, full=stage == 1)
             total = sum(terms.values())
@@ -381,8 +366,7 @@ def _objective(
             nearest = torch.cdist(problem.mask_points, vpx, compute_mode="use_mm_for_euclid_dist").argmin(dim=-1)
         closest = torch.gather(vpx, 1, nearest[..., None].expand(-1, -1, 2))
         cover = (problem.mask_points - closest).norm(dim=-1) / problem.scale
-        weight = problem.cover_weight[nearest]
-        terms["silhouette"] = cfg.silhouette * (inside.mean() + (weight * cover).sum() / weight.sum())
+        terms["silhouette"] = cfg.silhouette * (inside.mean() + cover.mean())
         # Temporal smoothness on joints (metres) and joint parameters.
         if problem.n > 2:
             acc = pos[2:] - 2 * pos[1:-1] + pos[:-2]

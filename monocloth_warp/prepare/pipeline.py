@@ -124,7 +124,7 @@ def prepare_subject(
         losses: dict[str, float] = {}
         done("body", "user file")
     else:
-        fit = fit_body(body, landmarks, masks, cams.K, cams.viewmats, opt.body_fit, log=say, garment=opt.garment)
+        fit = fit_body(body, landmarks, masks, cams.K, cams.viewmats, opt.body_fit, log=say)
         pose, transl, phenotype, losses = fit.pose, fit.transl, fit.phenotype, fit.losses
         done("body", "fitted to landmarks and silhouettes")
 

@@ -64,8 +64,6 @@ def test_load_poses_accepts_rotvecs_and_checks_shapes(tmp_path):
         ("iterations", -1, "iterations must be >= 0"),
         ("vertices", 8, "vertices and mask_points >= 16"),
         ("edge_points", -1, "edge_points must be >= 0"),
-        ("loose_cover", 1.5, r"loose_cover must be in \[0, 1\]"),
-        ("lr_end", 0.0, r"lr_end must be in \(0, 1\]"),
         ("landmark_sigma", 0.0, "landmark_sigma must be > 0"),
     ],
 )
