@@ -100,7 +100,12 @@ BONES = (
 
 @dataclass(frozen=True)
 class BodyFitConfig:
-    """Iterations and weights of the body fit (module docstring)."""
+    """Iterations and weights of the body fit (module docstring).
+
+    ``vertices``: the body's vertices projected for the silhouette; ``mask_points`` drawn inside each
+    mask and ``edge_points`` spread along its outline, for the cover term; ``landmark_sigma``: the
+    width of the landmarks' Geman–McClure robustifier, a fraction of the image's larger side.
+    """
 
     root_iterations: int = 40
     iterations: int = 220
@@ -120,6 +125,11 @@ class BodyFitConfig:
     def __post_init__(self) -> None:
         if self.root_iterations < 0 or self.iterations < 0 or self.vertices < 16 or self.mask_points < 16:
             raise ValueError("BodyFitConfig: iterations must be >= 0, vertices and mask_points >= 16")
+        if self.lr <= 0:
+            raise ValueError(f"BodyFitConfig: lr must be > 0, got {self.lr}")
+        for name in ("landmarks", "directions", "silhouette", "smooth", "pose_prior", "shape_prior"):
+            if getattr(self, name) < 0:
+                raise ValueError(f"BodyFitConfig: the weight {name} must be >= 0, got {getattr(self, name)}")
         if self.edge_points < 0:
             raise ValueError(f"BodyFitConfig: edge_points must be >= 0, got {self.edge_points}")
         if self.landmark_sigma <= 0:

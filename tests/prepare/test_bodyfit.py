@@ -64,6 +64,8 @@ def test_load_poses_accepts_rotvecs_and_checks_shapes(tmp_path):
         ("iterations", -1, "iterations must be >= 0"),
         ("vertices", 8, "vertices and mask_points >= 16"),
         ("edge_points", -1, "edge_points must be >= 0"),
+        ("lr", 0.0, "lr must be > 0"),
+        ("silhouette", -1.0, "the weight silhouette must be >= 0"),
         ("landmark_sigma", 0.0, "landmark_sigma must be > 0"),
     ],
 )
