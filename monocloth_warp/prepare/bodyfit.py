@@ -17,10 +17,14 @@ The objective (weights in :class:`BodyFitConfig`):
   image terms have the last word;
 * **silhouette**: projected body vertices (a fixed subset) must fall inside the mask — the
   distance transform of the mask's outside, sampled bilinearly at each projected vertex — and the
-  mask must be covered — the distance from points sampled in the mask to the nearest projected
-  vertex (a one-sided Chamfer). This needs no rasteriser: the body's surface is dense enough that
-  its projected vertices stand for its silhouette, and the distance transform gives gradients
-  from every pixel away, where a soft rasteriser's edges give them only within its blur;
+  mask must be covered — the distance from points sampled in the mask and spread along its
+  outline to the nearest projected vertex (a one-sided Chamfer; the outline's points pull the
+  body out to the mask's edge, where the inside's are covered anyway). This needs no rasteriser:
+  the body's surface is dense enough that its projected vertices stand for its silhouette, and
+  the distance transform gives gradients from every pixel away, where a soft rasteriser's edges
+  give them only within its blur. Its weight is ten times the landmarks': MediaPipe's points sit
+  a few pixels off Anny's joints, the same way in every frame (shoulders above them), and the
+  silhouette is what places the body on the image (docs/benchmarks/prepare.md, 2026-12-25);
 * **temporal smoothness**: second differences of joint positions and of rotations over time;
 * **priors**: small axis-angle magnitudes and a phenotype near the average.
 
@@ -96,7 +100,12 @@ BONES = (
 
 @dataclass(frozen=True)
 class BodyFitConfig:
-    """Iterations and weights of the body fit (module docstring)."""
+    """Iterations and weights of the body fit (module docstring).
+
+    ``vertices``: the body's vertices projected for the silhouette; ``mask_points`` drawn inside each
+    mask and ``edge_points`` spread along its outline, for the cover term; ``landmark_sigma``: the
+    width of the landmarks' Geman–McClure robustifier, a fraction of the image's larger side.
+    """
 
     root_iterations: int = 40
     iterations: int = 220
@@ -105,7 +114,9 @@ class BodyFitConfig:
     mask_points: int = 160
     landmarks: float = 1.0
     directions: float = 0.3
-    silhouette: float = 1.0
+    silhouette: float = 10.0
+    edge_points: int = 160
+    landmark_sigma: float = 0.05
     smooth: float = 20.0
     pose_prior: float = 1e-3
     shape_prior: float = 1e-2
@@ -114,6 +125,15 @@ class BodyFitConfig:
     def __post_init__(self) -> None:
         if self.root_iterations < 0 or self.iterations < 0 or self.vertices < 16 or self.mask_points < 16:
             raise ValueError("BodyFitConfig: iterations must be >= 0, vertices and mask_points >= 16")
+        if self.lr <= 0:
+            raise ValueError(f"BodyFitConfig: lr must be > 0, got {self.lr}")
+        for name in ("landmarks", "directions", "silhouette", "smooth", "pose_prior", "shape_prior"):
+            if getattr(self, name) < 0:
+                raise ValueError(f"BodyFitConfig: the weight {name} must be >= 0, got {getattr(self, name)}")
+        if self.edge_points < 0:
+            raise ValueError(f"BodyFitConfig: edge_points must be >= 0, got {self.edge_points}")
+        if self.landmark_sigma <= 0:
+            raise ValueError(f"BodyFitConfig: landmark_sigma must be > 0, got {self.landmark_sigma}")
 
 
 @dataclass(frozen=True)
@@ -160,7 +180,7 @@ class _Problem:
         self.face_pairs = self._face_vertices(verts)
         self.skin_indices = tpl.skin_indices
         self.skin_weights = tpl.skin_weights
-        # Silhouette targets: outside distance transform and points inside each mask.
+        # Silhouette targets: outside distance transform, points inside each mask and on its outline.
         import cv2
 
         outside = np.stack([cv2.distanceTransform((~m).astype(np.uint8), cv2.DIST_L2, 5) for m in masks])
@@ -170,6 +190,9 @@ class _Problem:
             ys, xs = np.nonzero(m)
             pick = rng.choice(len(xs), cfg.mask_points, replace=len(xs) < cfg.mask_points)
             samples.append(np.stack([xs[pick] + 0.5, ys[pick] + 0.5], 1))
+        if cfg.edge_points:
+            edges = [_edge_samples(m, cfg.edge_points) for m in masks]
+            samples = [np.concatenate([a, b]) for a, b in zip(samples, edges, strict=True)]
         self.mask_points = torch.as_tensor(np.stack(samples), dtype=torch.float32)
 
     def _face_vertices(self, verts: np.ndarray) -> list[tuple[int, int]]:
@@ -217,6 +240,15 @@ class _Problem:
             canonical_verts[0, ids], transforms, self.skin_weights[ids], self.skin_indices[ids], check_values=False
         )
         return pos, verts[:, : len(self.subset)], verts[:, len(self.subset) :]
+
+
+def _edge_samples(mask: np.ndarray, count: int) -> np.ndarray:
+    """``[count, 2]`` pixel positions spread evenly along the outer contours of ``mask [H, W]``."""
+    import cv2
+
+    contours, _ = cv2.findContours(mask.astype(np.uint8), cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_NONE)
+    points = np.concatenate([c[:, 0] for c in contours]).astype(np.float32) + 0.5
+    return points[np.linspace(0, len(points), count, endpoint=False).astype(int)]
 
 
 def _geman_mcclure(sq: torch.Tensor, sigma: float) -> torch.Tensor:
@@ -322,7 +354,7 @@ def _objective(
     px, _ = problem.project(model)
     sq = ((px - problem.points[:, lm_ids]) / problem.scale).pow(2).sum(-1)
     vis = problem.vis[:, lm_ids]
-    terms["landmarks"] = cfg.landmarks * (vis * _geman_mcclure(sq, 0.05)).sum() / vis.sum().clamp_min(1)
+    terms["landmarks"] = cfg.landmarks * (vis * _geman_mcclure(sq, cfg.landmark_sigma)).sum() / vis.sum().clamp_min(1)
     # 3D directions.
     lm_pos = {lm: j for lm, j in problem.joint_pairs}
     a = [_landmark_index(x) for x, _ in BONES]
