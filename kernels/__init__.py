@@ -7,7 +7,7 @@ its arguments up front, and has a pure-torch twin of the same name in
 Families:
     lbs    — :func:`skin_points` (linear blend skinning of points and their local frames)
     graph  — :func:`gather_rows`, :func:`scatter_add_rows`, :func:`gcn_aggregate`,
-             :func:`edges_from_faces`, :class:`GraphConv`
+             :func:`edges_from_faces`, :func:`normalised_adjacency`, :class:`GraphConv`
     splat  — :func:`rasterize_gaussians` (tile-based 3D Gaussian splatting)
     sh     — :func:`sh_to_color` (view-dependent colours from spherical harmonics)
     cloth  — :func:`stretch_energy`, :func:`dihedral_bending_energy`, :func:`cotangent_bending_energy`,
@@ -26,7 +26,7 @@ This package imports nothing from the rest of monocloth_warp.
 from .cloth import cotangent_bending_energy, dihedral_bending_energy, inertia_energy, stretch_energy
 from .cloth_collision import body_collision_energy, body_signed_distance
 from .cloth_rest import bending_stencils, lumped_masses
-from .graph import GraphConv, edges_from_faces, gather_rows, gcn_aggregate, scatter_add_rows
+from .graph import GraphConv, edges_from_faces, gather_rows, gcn_aggregate, normalised_adjacency, scatter_add_rows
 from .lbs import skin_points
 from .sh import sh_to_color
 from .splat import rasterize_gaussians
@@ -45,6 +45,7 @@ __all__ = [
     "gcn_aggregate",
     "inertia_energy",
     "lumped_masses",
+    "normalised_adjacency",
     "rasterize_gaussians",
     "ray_visibility",
     "scatter_add_rows",

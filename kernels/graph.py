@@ -10,11 +10,16 @@ tensor (``segment_plan``, built on the device once per index tensor and cached):
   (node, feature) walks the node's half-edges in CSR order. The matrix is symmetric, so the
   feature gradient is the same kernel on the cotangent; edge-coefficient gradients are per-edge dot
   products. The normalisation itself (degrees, coefficients) is a few length-E torch ops.
+  Unweighted, on the CPU, it is instead one torch sparse CSR product with that matrix
+  (:func:`normalised_adjacency`, built once per edges tensor): Warp's CPU kernels run on one thread,
+  torch's sparse product on all of torch's, and it is several times faster than the row kernel even
+  on one.
 
 Feature tensors are ``[N, *]``: trailing dimensions are flattened into one feature axis.
 """
 
 import math
+import warnings
 from typing import NamedTuple
 
 import torch
@@ -170,15 +175,17 @@ def _segment_sum(src: torch.Tensor, order: torch.Tensor, offsets: torch.Tensor, 
     return out
 
 
-#: Thread layout of the normalised spmm: None picks per device (CUDA: one thread per row and feature,
-#: coalesced over features; CPU: one thread per row), "rows" or "features" forces one (the tests run
-#: both layouts on every device).
+#: How ``gcn_aggregate`` multiplies: None picks per device (CUDA: the Warp kernel with one thread per
+#: row and feature, coalesced over features; CPU: the CSR product of :func:`normalised_adjacency`
+#: without edge weights, else the Warp kernel with one thread per row); "rows" or "features" forces
+#: that Warp layout, "csr" the CSR product wherever there are no edge weights (the tests run every
+#: choice on every device).
 SPMM_LAYOUT: str | None = None
 
 
 def _spmm(x, self_coef, edge_coef, edges32, order, offsets) -> torch.Tensor:
     out = fresh_empty(x)
-    rows = SPMM_LAYOUT == "rows" or (SPMM_LAYOUT is None and x.device.type == "cpu")
+    rows = SPMM_LAYOUT == "rows" or (SPMM_LAYOUT in (None, "csr") and x.device.type == "cpu")
     with warp_scope(x.device) as device:
         kern = _kernels(x.dtype)
         launch(
@@ -258,6 +265,20 @@ class _SymSpmm(torch.autograd.Function):
         return v_x, v_self, v_edge, None, None, None
 
 
+class _SymCsrProduct(torch.autograd.Function):
+    """``Â x`` with a constant symmetric sparse CSR ``Â``: the cotangent's product is the same one."""
+
+    @staticmethod
+    def forward(ctx, x, adjacency):
+        ctx.adjacency = adjacency
+        return adjacency @ x
+
+    @staticmethod
+    @once_differentiable
+    def backward(ctx, v_out):
+        return ctx.adjacency @ v_out.contiguous(), None
+
+
 def _rows(name: str, x: torch.Tensor) -> torch.Tensor:
     checks.tensor(name, x, checks.FLOATS)
     if x.dim() == 0:
@@ -327,6 +348,44 @@ def _half_edge_plan(edges: torch.Tensor, num_nodes: int):
     return PLANS.get("half_edges", edges, (num_nodes,), build)
 
 
+def normalised_adjacency(edges: torch.Tensor, num_nodes: int, dtype: torch.dtype = torch.float32) -> torch.Tensor:
+    """:func:`gcn_aggregate`'s matrix ``Â = D^-1/2 (A + I) D^-1/2`` with unit edge weights, as a sparse CSR
+    tensor ``[N, N]`` (columns sorted in each row): ``Â @ x`` is ``gcn_aggregate(x, edges)``.
+
+    Args:
+        edges: ``[E, 2]`` int32/int64 undirected edges in ``[0, num_nodes)``, no self-loops (as for
+            :func:`gcn_aggregate`; duplicate rows add up). Built once per edges tensor and cached (an
+            in-place change to ``edges`` builds it again); treat the result as read-only.
+        num_nodes: ``N``.
+        dtype: float32/float64, the values' dtype.
+
+    Returns:
+        ``[N, N]`` sparse CSR, on the device of ``edges``; constant (no gradient).
+    """
+    checks.tensor("edges", edges, checks.INTS)
+    checks.Shapes().check("edges", edges, ("E", 2))
+    if not isinstance(num_nodes, int) or isinstance(num_nodes, bool) or num_nodes < 0:
+        raise ValueError(f"num_nodes: expected a non-negative int, got {num_nodes!r}")
+    if dtype not in checks.FLOATS:
+        raise TypeError(f"dtype: expected one of {checks.FLOATS}, got {dtype}")
+    _, src, dst, _, _ = _half_edge_plan(edges, num_nodes)
+
+    def build() -> torch.Tensor:
+        ones = torch.ones(edges.shape[0], dtype=dtype, device=edges.device)
+        degree = torch.ones(num_nodes, dtype=dtype, device=edges.device).index_add(0, src, ones).index_add(0, dst, ones)
+        inv_sqrt = degree.rsqrt()
+        coef = inv_sqrt[src] * inv_sqrt[dst]
+        diagonal = torch.arange(num_nodes, device=edges.device)
+        index = torch.stack([torch.cat([src, dst, diagonal]), torch.cat([dst, src, diagonal])])
+        values = torch.cat([coef, coef, 1.0 / degree])
+        coo = torch.sparse_coo_tensor(index, values, (num_nodes, num_nodes), check_invariants=True).coalesce()
+        with warnings.catch_warnings():  # torch calls its CSR layout beta; products with it are not
+            warnings.filterwarnings("ignore", "Sparse CSR tensor support is in beta", UserWarning)
+            return coo.to_sparse_csr()
+
+    return PLANS.get("normalised_adjacency", edges, (num_nodes, dtype), build)
+
+
 def gcn_aggregate(
     x: torch.Tensor,
     edges: torch.Tensor,
@@ -366,6 +425,10 @@ def gcn_aggregate(
             raise ValueError("edge_weight: expected non-negative weights (they enter D^-1/2)")
 
     edges32, src, dst, order, offsets = _half_edge_plan(edges, num_nodes)
+    csr = SPMM_LAYOUT == "csr" or (SPMM_LAYOUT is None and x.device.type == "cpu")
+    if edge_weight is None and csr:
+        adjacency = normalised_adjacency(edges, num_nodes, x.dtype)
+        return _SymCsrProduct.apply(rows.contiguous(), adjacency).reshape(x.shape)
     weight = edge_weight if edge_weight is not None else torch.ones(edges.shape[0], dtype=x.dtype, device=x.device)
     degree = torch.ones(num_nodes, dtype=x.dtype, device=x.device)
     degree = degree.index_add(0, src, weight).index_add(0, dst, weight)
@@ -451,4 +514,11 @@ class GraphConv(torch.nn.Module):
         return y.transpose(0, 1) if batched else y
 
 
-__all__ = ["GraphConv", "edges_from_faces", "gather_rows", "gcn_aggregate", "scatter_add_rows"]
+__all__ = [
+    "GraphConv",
+    "edges_from_faces",
+    "gather_rows",
+    "gcn_aggregate",
+    "normalised_adjacency",
+    "scatter_add_rows",
+]

@@ -1,11 +1,20 @@
-"""Mesh-graph ops: Warp kernels against the pure-torch reference, gradients, edge cases, bad inputs."""
+"""Mesh-graph ops: Warp kernels and the CSR product against the pure-torch reference, gradients, edge cases,
+bad inputs."""
 
 from __future__ import annotations
 
 import pytest
 import torch
 
-from monocloth_warp.kernels import GraphConv, edges_from_faces, gather_rows, gcn_aggregate, reference, scatter_add_rows
+from monocloth_warp.kernels import (
+    GraphConv,
+    edges_from_faces,
+    gather_rows,
+    gcn_aggregate,
+    normalised_adjacency,
+    reference,
+    scatter_add_rows,
+)
 
 
 def tol(dtype):
@@ -58,9 +67,10 @@ def test_scatter_add_rows(feature_shape, dtype, device, gen):
     )
 
 
-@pytest.fixture(params=["rows", "features"])
+@pytest.fixture(params=["rows", "features", "csr"])
 def spmm_layout(request, monkeypatch):
-    """Both thread layouts of the spmm on every device (each device uses one of them by default)."""
+    """Both thread layouts of the Warp spmm and the CSR product on every device (each device uses one of
+    them by default; with edge weights "csr" falls back to the device's Warp layout)."""
     from monocloth_warp.kernels import graph
 
     monkeypatch.setattr(graph, "SPMM_LAYOUT", request.param)
@@ -101,6 +111,58 @@ def test_gcn_aggregate_equals_dense_normalised_adjacency(device, gen):
     d = adjacency.sum(1).rsqrt()
     x = randn(gen, (7, 3), torch.float64, device)
     torch.testing.assert_close(gcn_aggregate(x, edges, w), (d[:, None] * adjacency * d[None]) @ x)
+
+
+def dense_normalised_adjacency(edges, num_nodes):
+    adjacency = torch.eye(num_nodes, dtype=torch.float64)
+    for i, j in edges.tolist():
+        adjacency[i, j] += 1.0
+        adjacency[j, i] += 1.0
+    d = adjacency.sum(1).rsqrt()
+    return d[:, None] * adjacency * d[None]
+
+
+@pytest.mark.parametrize("dtype_", [torch.float32, torch.float64])
+def test_normalised_adjacency_is_the_dense_matrix_and_cached(dtype_, device, gen):
+    edges = random_edges(gen, 9, 14, device)  # duplicates add up; node 9 stays isolated
+    adjacency = normalised_adjacency(edges, 10, dtype_)
+    assert adjacency.layout == torch.sparse_csr and adjacency.dtype == dtype_ and adjacency.device == edges.device
+    torch.testing.assert_close(adjacency.to_dense().cpu().double(), dense_normalised_adjacency(edges.cpu(), 10),
+                               **tol(dtype_))  # fmt: skip
+    assert normalised_adjacency(edges, 10, dtype_) is adjacency  # built once per edges tensor
+    edges[0] = edges[1]  # an in-place change builds it again
+    torch.testing.assert_close(normalised_adjacency(edges, 10, dtype_).to_dense().cpu().double(),
+                               dense_normalised_adjacency(edges.cpu(), 10), **tol(dtype_))  # fmt: skip
+    empty = normalised_adjacency(torch.zeros((0, 2), dtype=torch.int64, device=device), 3, dtype_)
+    torch.testing.assert_close(empty.to_dense(), torch.eye(3, dtype=dtype_, device=device))
+    with pytest.raises(ValueError, match="edges: expected no self-loops"):
+        normalised_adjacency(torch.tensor([[1, 1]], device=device), 3)
+    with pytest.raises(TypeError, match="dtype: expected one of"):
+        normalised_adjacency(edges, 10, torch.float16)
+
+
+def test_csr_product_matches_the_warp_kernel_and_float64(device, gen, monkeypatch):
+    """The CSR product (the CPU's default without edge weights) against both Warp layouts and the float64
+    reference: values and the gradient of random cotangents."""
+    from monocloth_warp.kernels import graph
+
+    edges = random_edges(gen, 40, 90, device)
+    x64 = randn(gen, (42, 3, 5), torch.float64, device)
+    v64 = randn(gen, (42, 3, 5), torch.float64, device)
+    expected = reference.gcn_aggregate(x64, edges)
+    (expected_grad,) = torch.autograd.grad(reference.gcn_aggregate(x64.requires_grad_(), edges), x64, v64)
+    results = {}
+    for layout in ("csr", "rows", "features"):
+        monkeypatch.setattr(graph, "SPMM_LAYOUT", layout)
+        for dtype in (torch.float32, torch.float64):
+            x = x64.detach().to(dtype).requires_grad_()
+            out = gcn_aggregate(x, edges)
+            (grad,) = torch.autograd.grad(out, x, v64.to(dtype))
+            torch.testing.assert_close(out.double(), expected, **tol(dtype))
+            torch.testing.assert_close(grad.double(), expected_grad, **tol(dtype))
+            results[layout, dtype] = out.detach(), grad
+    for layout in ("rows", "features"):
+        torch.testing.assert_close(results["csr", torch.float32], results[layout, torch.float32], rtol=1e-6, atol=1e-6)
 
 
 def test_gcn_aggregate_duplicate_edges_add_up(device):
