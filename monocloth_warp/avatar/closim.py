@@ -42,7 +42,7 @@ import torch
 from torch import nn
 
 from monocloth_warp.body.kinematics import rotation_6d
-from monocloth_warp.kernels import GraphConv
+from monocloth_warp.kernels import GraphConv, gcn_aggregate
 
 CANONICAL_FEATURES = 96
 POSE_FEATURES = 126  # 21 joints × 6D rotation
@@ -125,7 +125,8 @@ def root_motion_features(root_rotation: torch.Tensor, transl: torch.Tensor, cent
 class CloSim(nn.Module):
     """GCN → GRU → MLP over the cloth Gaussians of one garment graph.
 
-    Shapes: ``feat_cano [N, 96]``, ``feat_pose [T, N, 126]``, ``edges [E, 2]`` (indices into the N cloth
+    Shapes: ``feat_cano [N, 96]``, the pose ``[T, 21, 6]`` and each joint's influence ``[N, 21]`` (the pose
+    features are ``influence ⊗ pose``, :func:`pose_features`), ``edges [E, 2]`` (indices into the N cloth
     Gaussians), with ``root_motion`` also ``root [T, 9]`` → offsets ``[T, N, 7]`` and the final hidden
     state ``[N, hidden]``.
     """
@@ -156,21 +157,41 @@ class CloSim(nn.Module):
     def forward(
         self,
         feat_cano: torch.Tensor,
-        feat_pose: torch.Tensor,
+        pose: torch.Tensor,
+        influence: torch.Tensor,
         edges: torch.Tensor,
         hidden: torch.Tensor | None = None,
         root: torch.Tensor | None = None,
-        joints: torch.Tensor | None = None,
     ) -> tuple[torch.Tensor, torch.Tensor]:
-        """``root [T, 9]`` when :attr:`CloSimConfig.reads_root`; ``joints [T, 126]`` (the joints' 6D
-        rotations minus the identity's) with the motion term."""
-        num_frames, num_nodes = feat_pose.shape[:2]
-        if feat_cano.shape != (num_nodes, CANONICAL_FEATURES):
-            raise ValueError(
-                f"feat_cano: expected shape [{num_nodes}, {CANONICAL_FEATURES}], got {list(feat_cano.shape)}"
-            )
-        if feat_pose.dim() != 3 or feat_pose.shape[2] != POSE_FEATURES:
-            raise ValueError(f"feat_pose: expected shape [T, N, {POSE_FEATURES}], got {list(feat_pose.shape)}")
+        """Offsets ``[T, N, 7]`` and the final hidden state ``[N, hidden]``.
+
+        Args:
+            feat_cano: ``[N, 96]`` canonical features of the cloth Gaussians.
+            pose: ``[T, P, 6]`` the pose-feature joints' 6D rotations minus the identity's
+                (:func:`from_rest`; P = 21), one row per window frame. The GCN's pose input is
+                ``influence ⊗ pose`` (:func:`pose_features`); the motion term hears ``pose`` itself.
+            influence: ``[N, P]`` each joint's influence on each Gaussian.
+            edges: ``[E, 2]`` the cloth graph (indices into the N Gaussians).
+            hidden: ``[N, hidden]`` the GRU's state from the previous window, or None (zero).
+            root: ``[T, 9]`` the root's motion (:func:`root_motion_features`), when
+                :attr:`CloSimConfig.reads_root`.
+
+        The first graph convolution is linear in its input ``[feat_cano ‖ influence ⊗ pose_t (‖ root_t)]``,
+        so it is computed as ``Â F W_c + (Â influence) M_t (+ (Â 1) root_t W_r)`` with
+        ``M_t [P, hidden]`` the pose contracted with ``W_p``: the canonical part once per window, not per
+        frame, and the pose part from ``N × P`` numbers instead of ``N × 126``. The last graph
+        convolution's weight is folded into the GRU's input projections, and a GRU step from a zero
+        state needs no hidden projection: the same math as ``GraphConv`` layers on the concatenated
+        input followed by ``torch.nn.GRU`` (``tests/avatar/test_closim.py`` compares the two).
+        """
+        num_frames, num_joints = pose.shape[:2]
+        num_nodes = feat_cano.shape[0]
+        if feat_cano.dim() != 2 or feat_cano.shape[1] != CANONICAL_FEATURES:
+            raise ValueError(f"feat_cano: expected shape [N, {CANONICAL_FEATURES}], got {list(feat_cano.shape)}")
+        if pose.dim() != 3 or pose.shape[1] * pose.shape[2] != POSE_FEATURES or pose.shape[2] != 6:
+            raise ValueError(f"pose: expected shape [T, {POSE_FEATURES // 6}, 6], got {list(pose.shape)}")
+        if influence.shape != (num_nodes, num_joints):
+            raise ValueError(f"influence: expected shape [{num_nodes}, {num_joints}], got {list(influence.shape)}")
         config = self.config
         if config.reads_root and (root is None or root.shape != (num_frames, ROOT_FEATURES)):
             got = None if root is None else list(root.shape)
@@ -178,26 +199,63 @@ class CloSim(nn.Module):
                              f"motion_basis), got {got}")  # fmt: skip
         if not config.reads_root and root is not None:
             raise ValueError("root: this CloSim reads no root motion (root_motion off, no motion_basis); expected None")
-        if config.motion_basis and (joints is None or joints.shape != (num_frames, POSE_FEATURES)):
-            got = None if joints is None else list(joints.shape)
-            raise ValueError(f"joints: expected [{num_frames}, {POSE_FEATURES}] for the motion term, got {got}")
         if num_nodes == 0:
-            empty = feat_pose.new_zeros((num_frames, 0, OFFSET_CHANNELS))
-            return empty, feat_pose.new_zeros((0, self.config.hidden))
-        parts = [feat_cano.expand(num_frames, -1, -1), feat_pose]
-        if config.root_motion:
-            parts.append(root[:, None].expand(-1, num_nodes, -1))
-        z = torch.cat(parts, dim=-1)  # [T, N, 222 (+ 9)]
-        for i, layer in enumerate(self.gcn):
-            z = layer(z, edges, check_values=False)
-            if i < len(self.gcn) - 1:
-                z = torch.relu(z)
-        h0 = None if hidden is None else hidden[None]
-        out, h_last = self.gru(z.transpose(0, 1), h0)  # [N, T, hidden]
+            empty = feat_cano.new_zeros((num_frames, 0, OFFSET_CHANNELS))
+            return empty, feat_cano.new_zeros((0, self.config.hidden))
+        z = self._first_layer(feat_cano, pose, influence, edges, root)  # [N, T, hidden] before its ReLU
+        for layer in self.gcn[1:-1]:
+            z = layer(torch.relu(z).transpose(0, 1), edges, check_values=False).transpose(0, 1)
+        out, h_last = self._gru(self._gru_inputs(z, edges), hidden)  # [N, T, hidden], [N, hidden]
         offsets = self.mlp(out).transpose(0, 1)  # [T, N, 7]
         if config.motion_basis:
+            joints = pose.reshape(num_frames, POSE_FEATURES)
             offsets = torch.cat([offsets[..., :3] + self.motion(feat_cano, edges, root, joints), offsets[..., 3:]], -1)
-        return offsets, h_last[0]
+        return offsets, h_last
+
+    def _first_layer(self, feat_cano, pose, influence, edges, root) -> torch.Tensor:
+        """The first graph convolution of every window frame, ``[N, T, hidden]`` (before its ReLU)."""
+        first, (num_frames, num_joints) = self.gcn[0], pose.shape[:2]
+        rest = first.in_features - CANONICAL_FEATURES - POSE_FEATURES  # the root's inputs, or none
+        w_cano, w_pose, w_root = first.weight.split([CANONICAL_FEATURES, POSE_FEATURES, rest])
+
+        def aggregate(x: torch.Tensor) -> torch.Tensor:
+            return gcn_aggregate(x, edges, check_values=False)
+
+        base = aggregate(feat_cano) @ w_cano  # [N, hidden]
+        per_joint = torch.einsum("tpk,pko->pto", pose, w_pose.reshape(num_joints, 6, -1))  # [P, T, hidden]
+        z = (aggregate(influence) @ per_joint.reshape(num_joints, -1)).reshape(feat_cano.shape[0], num_frames, -1)
+        z = z + base[:, None]
+        if self.config.root_motion:
+            spread = aggregate(feat_cano.new_ones((feat_cano.shape[0], 1)))  # Â 1, [N, 1]
+            z = z + spread[:, :, None] * (root @ w_root)
+        return z if first.bias is None else z + first.bias
+
+    def _gru_inputs(self, z: torch.Tensor, edges: torch.Tensor) -> torch.Tensor:
+        """The GRU's input projections ``[N, T, 3·hidden]`` of the first layer's output ``z [N, T, hidden]``,
+        the last graph convolution (if it is not the first) folded in: ``Â relu(z) (W W_ih⊤) + b W_ih⊤ + b_ih``."""
+        w_ih, b_ih = self.gru.weight_ih_l0, self.gru.bias_ih_l0
+        if len(self.gcn) == 1:
+            return torch.addmm(b_ih, z.reshape(-1, z.shape[-1]), w_ih.t()).reshape(*z.shape[:2], -1)
+        last = self.gcn[-1]
+        weight = last.weight @ w_ih.t()  # [hidden, 3·hidden]
+        bias = b_ih if last.bias is None else torch.addmv(b_ih, w_ih, last.bias)
+        a = gcn_aggregate(torch.relu(z), edges, check_values=False)
+        return torch.addmm(bias, a.reshape(-1, a.shape[-1]), weight).reshape(*a.shape[:2], -1)
+
+    def _gru(self, inputs: torch.Tensor, hidden: torch.Tensor | None) -> tuple[torch.Tensor, torch.Tensor]:
+        """``torch.nn.GRU`` (batch first, one layer) over ``inputs [N, T, 3·hidden]``, its input projections;
+        ``hidden [N, hidden]`` or None (zero) → outputs ``[N, T, hidden]`` and the last state."""
+        width, w_hh, b_hh = self.config.hidden, self.gru.weight_hh_l0.t(), self.gru.bias_hh_l0
+        h, outputs = hidden, []
+        for t in range(inputs.shape[1]):
+            i_r, i_z, i_n = inputs[:, t].split(width, dim=-1)
+            h_r, h_z, h_n = (b_hh if h is None else torch.addmm(b_hh, h, w_hh)).split(width, dim=-1)
+            r = torch.sigmoid(i_r + h_r)
+            z = torch.sigmoid(i_z + h_z)
+            n = torch.tanh(i_n + r * h_n)
+            h = n - z * n if h is None else n + z * (h - n)  # (1 − z) n + z h
+            outputs.append(h)
+        return torch.stack(outputs, dim=1), h
 
     def motion(self, feat_cano: torch.Tensor, edges: torch.Tensor, root: torch.Tensor, joints: torch.Tensor):
         """The factorised motion term ``[T, N, 3]`` (module docstring)."""

@@ -15,7 +15,7 @@ from dataclasses import dataclass, field
 import torch
 from torch import nn
 
-from monocloth_warp.avatar.closim import CloSim, CloSimConfig, from_rest, pose_features, split_offsets
+from monocloth_warp.avatar.closim import CloSim, CloSimConfig, from_rest, split_offsets
 from monocloth_warp.kernels import edges_from_faces
 
 from .cloth_binding import reference_neighbours
@@ -342,16 +342,21 @@ class GaussianAvatar(nn.Module):
         ``[T, Nc, 7]`` and the hidden state."""
         features = self.canonical_features() if features is None else features
         index = self.cloth_index
-        feat_pose = pose_features(joint_6d, self.t_feature_influence[index])
-        joints = from_rest(joint_6d).reshape(joint_6d.shape[0], -1) if self.closim.config.motion_basis else None
-        return self.closim(features[index], feat_pose, self.cloth_edges, hidden, root, joints)
+        influence = self.t_feature_influence[index]
+        return self.closim(features[index], from_rest(joint_6d), influence, self.cloth_edges, hidden, root)
 
     def body_offsets(self, joint_6d: torch.Tensor, features: torch.Tensor) -> torch.Tensor:
         """Pose-dependent offsets of the non-cloth Gaussians for one frame ``[P, 6]`` → ``[N, 3]``."""
         if not self.config.body_offsets:
             return features.new_zeros((self.num_gaussians, 3))
-        feat_pose = pose_features(joint_6d[None], self.t_feature_influence)[0]
-        delta = self.body_mlp(torch.cat([features, feat_pose], dim=1))
+        # The first layer on [features ‖ influence ⊗ pose] (pose_features) is features W_f⊤ + influence M:
+        # the pose's 126 inputs per Gaussian are contracted with their weights once ([P, 64]), not per Gaussian.
+        first, width = self.body_mlp[0], features.shape[1]
+        influence = self.t_feature_influence
+        weight = first.weight[:, width:].reshape(first.out_features, influence.shape[1], 6)
+        per_joint = torch.einsum("pk,opk->po", from_rest(joint_6d), weight)  # [P, 64]
+        hidden = torch.addmm(nn.functional.linear(features, first.weight[:, :width], first.bias), influence, per_joint)
+        delta = self.body_mlp[1:](hidden)
         return delta * (~self.cloth)[:, None]
 
     def canonical_frame(self, cloth_offsets: torch.Tensor | None, body_offsets: torch.Tensor | None):

@@ -1,4 +1,5 @@
-"""CloSim: shapes, its zero-offset start, locality of pose features, gradients, the sampling strategy."""
+"""CloSim: shapes, its zero-offset start, locality of pose features, gradients, the sampling strategy, and its
+split first layer and fused GRU against the formulation they replace (float64)."""
 
 from __future__ import annotations
 
@@ -9,6 +10,7 @@ from monocloth_warp.avatar.closim import (
     ROOT_FEATURES,
     CloSim,
     CloSimConfig,
+    from_rest,
     interpolate_offsets,
     pose_features,
     root_motion_features,
@@ -40,20 +42,34 @@ def test_pose_features_are_zero_at_rest_and_local(gen):
     torch.testing.assert_close(feat[:, 1, 4], 0.5 * (joints[:, 4] - rest[:, 4]))
 
 
+def random_pose(gen, frames: int, dtype=torch.float32) -> torch.Tensor:
+    """``[T, 21, 6]`` random joint rotations as CloSim reads them (minus the identity's)."""
+    return from_rest(rotation_6d(random_rotations(gen, frames, 21))).to(dtype)
+
+
+def random_influence(gen, n: int, dtype=torch.float32) -> torch.Tensor:
+    """``[n, 21]`` influences as the template's: one or two joints per Gaussian, rows summing to ≤ 1."""
+    influence = torch.zeros(n, 21, dtype=dtype)
+    rows = torch.arange(n)
+    influence[rows, torch.randint(21, (n,), generator=gen)] = torch.rand(n, generator=gen, dtype=dtype) * 0.6
+    influence[rows, torch.randint(21, (n,), generator=gen)] += torch.rand(n, generator=gen, dtype=dtype) * 0.4
+    return influence
+
+
 def test_forward_shapes_small_start_and_gradients(gen):
     torch.manual_seed(0)
     model = CloSim(CloSimConfig(hidden=16, mlp_hidden=16))
     n = 12
     feat_cano = torch.randn(n, 96, generator=gen, requires_grad=True)
-    feat_pose = torch.randn(3, n, 126, generator=gen)
-    offsets, hidden = model(feat_cano, feat_pose, ring_graph(n))
+    pose, influence = random_pose(gen, 3).requires_grad_(), random_influence(gen, n)
+    offsets, hidden = model(feat_cano, pose, influence, ring_graph(n))
     assert offsets.shape == (3, n, 7) and hidden.shape == (n, 16)
     assert offsets.abs().max() < 0.05  # the last layer starts scaled down: offsets grow from ~0
     offsets.square().sum().backward()
-    assert feat_cano.grad.abs().sum() > 0
+    assert feat_cano.grad.abs().sum() > 0 and pose.grad.abs().sum() > 0
     assert all(p.grad is not None and torch.isfinite(p.grad).all() for p in model.parameters())
     # The recurrent state carries across windows: a different h0 changes the output.
-    again, _ = model(feat_cano, feat_pose, ring_graph(n), hidden=hidden)
+    again, _ = model(feat_cano, pose, influence, ring_graph(n), hidden=hidden)
     assert not torch.allclose(again, offsets)
 
 
@@ -62,11 +78,12 @@ def test_graph_propagates_information(gen):
     model = CloSim(CloSimConfig(hidden=16, mlp_hidden=16, init_scale=1.0))
     n = 10
     feat_cano = torch.randn(n, 96, generator=gen)
-    feat_pose = torch.zeros(1, n, 126)
-    base, _ = model(feat_cano, feat_pose, ring_graph(n))
-    poked = feat_pose.clone()
-    poked[0, 0] = 1.0
-    out, _ = model(feat_cano, poked, ring_graph(n))
+    pose = random_pose(gen, 1)
+    influence = torch.zeros(n, 21)
+    base, _ = model(feat_cano, pose, influence, ring_graph(n))
+    poked = influence.clone()
+    poked[0, 3] = 1.0  # only Gaussian 0 hears the pose
+    out, _ = model(feat_cano, pose, poked, ring_graph(n))
     changed = (out - base).abs().sum(dim=(0, 2)) > 1e-7
     # Two graph convolutions reach two hops on the ring, no further.
     assert changed[[9, 0, 1, 8, 2]].all() and not changed[4:7].any()
@@ -74,12 +91,82 @@ def test_graph_propagates_information(gen):
 
 def test_empty_cloth_and_bad_shapes(gen):
     model = CloSim(CloSimConfig(hidden=8, mlp_hidden=8))
-    out, hidden = model(torch.zeros(0, 96), torch.zeros(3, 0, 126), torch.zeros(0, 2, dtype=torch.int64))
+    out, hidden = model(
+        torch.zeros(0, 96), torch.zeros(3, 21, 6), torch.zeros(0, 21), torch.zeros(0, 2, dtype=torch.int64)
+    )
     assert out.shape == (3, 0, 7) and hidden.shape == (0, 8)
-    with pytest.raises(ValueError, match=r"feat_cano: expected shape \[4, 96\]"):
-        model(torch.zeros(4, 95), torch.zeros(3, 4, 126), ring_graph(4))
-    with pytest.raises(ValueError, match=r"feat_pose: expected shape \[T, N, 126\]"):
-        model(torch.zeros(4, 96), torch.zeros(3, 4, 120), ring_graph(4))
+    with pytest.raises(ValueError, match=r"feat_cano: expected shape \[N, 96\]"):
+        model(torch.zeros(4, 95), torch.zeros(3, 21, 6), torch.zeros(4, 21), ring_graph(4))
+    with pytest.raises(ValueError, match=r"pose: expected shape \[T, 21, 6\]"):
+        model(torch.zeros(4, 96), torch.zeros(3, 20, 6), torch.zeros(4, 20), ring_graph(4))
+    with pytest.raises(ValueError, match=r"influence: expected shape \[4, 21\]"):
+        model(torch.zeros(4, 96), torch.zeros(3, 21, 6), torch.zeros(5, 21), ring_graph(4))
+
+
+def closim_as_written(model, feat_cano, pose, influence, edges, hidden=None, root=None):
+    """CloSim's forward as the paper writes it and this project first did: the GraphConv layers on the
+    concatenated input ``[feat_cano ‖ influence ⊗ pose (‖ root)]`` of each frame, then ``torch.nn.GRU``."""
+    frames, n = pose.shape[0], feat_cano.shape[0]
+    feat_pose = (influence[None, :, :, None] * pose[:, None]).reshape(frames, n, -1)  # pose_features
+    parts = [feat_cano.expand(frames, -1, -1), feat_pose]
+    if model.config.root_motion:
+        parts.append(root[:, None].expand(-1, n, -1))
+    z = torch.cat(parts, dim=-1)
+    for i, layer in enumerate(model.gcn):
+        z = layer(z, edges)
+        if i < len(model.gcn) - 1:
+            z = torch.relu(z)
+    out, h_last = model.gru(z.transpose(0, 1), None if hidden is None else hidden[None])
+    offsets = model.mlp(out).transpose(0, 1)
+    if model.config.motion_basis:
+        motion = model.motion(feat_cano, edges, root, pose.reshape(frames, -1))
+        offsets = torch.cat([offsets[..., :3] + motion, offsets[..., 3:]], -1)
+    return offsets, h_last[0]
+
+
+@pytest.mark.parametrize(
+    "config",
+    [
+        dict(),
+        dict(gcn_layers=1),
+        dict(gcn_layers=3),
+        dict(root_motion=True),
+        dict(motion_basis=3, motion_hidden=8),
+        dict(root_motion=True, motion_basis=2, motion_hidden=8, gcn_layers=3),
+    ],
+    ids=["paper", "one-layer", "three-layers", "root-motion", "motion-basis", "everything"],
+)
+@pytest.mark.parametrize("carried", [False, True], ids=["zero-state", "carried-state"])
+def test_split_first_layer_and_fused_gru_are_the_formulation_they_replace(config, carried, gen):
+    """Offsets, the last state and every gradient (parameters, features, pose, root, state) agree with
+    :func:`closim_as_written` in float64; random biases, so that none of the folds hides behind a zero."""
+    torch.manual_seed(0)
+    model = CloSim(CloSimConfig(hidden=12, mlp_hidden=10, init_scale=1.0, **config)).double()
+    with torch.no_grad():
+        for p in model.parameters():
+            p.add_(0.3 * torch.randn(p.shape, generator=gen, dtype=p.dtype))
+    n, frames = 15, 3
+    edges = torch.cat([ring_graph(n), torch.tensor([[0, 7], [3, 11]])])
+    inputs = {
+        "feat_cano": torch.randn(n, 96, generator=gen, dtype=torch.float64),
+        "pose": random_pose(gen, frames, torch.float64),
+        "hidden": torch.randn(n, 12, generator=gen, dtype=torch.float64) if carried else None,
+        "root": torch.randn(frames, ROOT_FEATURES, generator=gen, dtype=torch.float64)
+        if model.config.reads_root else None,
+    }  # fmt: skip
+    leaves = [t.requires_grad_() for t in inputs.values() if t is not None] + list(model.parameters())
+    influence = random_influence(gen, n, torch.float64)
+    cotangents = (torch.randn(frames, n, 7, generator=gen, dtype=torch.float64),
+                  torch.randn(n, 12, generator=gen, dtype=torch.float64))  # fmt: skip
+    results = []
+    for forward in (model, lambda *a, **k: closim_as_written(model, *a, **k)):
+        p = inputs
+        outputs = forward(p["feat_cano"], p["pose"], influence, edges, hidden=p["hidden"], root=p["root"])
+        grads = torch.autograd.grad(outputs, leaves, cotangents)
+        results.append((outputs, grads))
+    (ours, our_grads), (theirs, their_grads) = results
+    for a, b in zip([*ours, *our_grads], [*theirs, *their_grads], strict=True):
+        torch.testing.assert_close(a, b, rtol=1e-12, atol=1e-12)
 
 
 def test_sampling_strategy_interpolates_the_window_ends(gen):
@@ -130,20 +217,20 @@ def test_closim_with_root_motion_hears_the_root(gen):
     model = CloSim(config)
     assert model.gcn[0].in_features == 96 + 126 + ROOT_FEATURES
     n = 10
-    feat_cano, feat_pose = torch.randn(n, 96, generator=gen), torch.randn(3, n, 126, generator=gen)
+    feat_cano, pose, influence = torch.randn(n, 96, generator=gen), random_pose(gen, 3), random_influence(gen, n)
     still = torch.zeros(3, ROOT_FEATURES)
     turning = still.clone()
     turning[0, :6], turning[2, :6] = -0.2, 0.2
     turning.requires_grad_(True)
-    a, _ = model(feat_cano, feat_pose, ring_graph(n), root=still)
-    b, _ = model(feat_cano, feat_pose, ring_graph(n), root=turning)
+    a, _ = model(feat_cano, pose, influence, ring_graph(n), root=still)
+    b, _ = model(feat_cano, pose, influence, ring_graph(n), root=turning)
     assert a.shape == b.shape == (3, n, 7) and not torch.allclose(a, b)
     b.square().sum().backward()
     assert turning.grad is not None and turning.grad.abs().sum() > 0
     with pytest.raises(ValueError, match=r"root: expected the root's motion \[3, 9\]"):
-        model(feat_cano, feat_pose, ring_graph(n))
+        model(feat_cano, pose, influence, ring_graph(n))
     with pytest.raises(ValueError, match="reads no root motion"):
-        CloSim(CloSimConfig(hidden=16, mlp_hidden=16))(feat_cano, feat_pose, ring_graph(n), root=still)
+        CloSim(CloSimConfig(hidden=16, mlp_hidden=16))(feat_cano, pose, influence, ring_graph(n), root=still)
 
 
 def test_motion_basis_starts_at_zero_and_learns_a_swing(gen):
@@ -154,6 +241,7 @@ def test_motion_basis_starts_at_zero_and_learns_a_swing(gen):
     feat_cano = 0.3 * torch.randn(n, 96, generator=gen)
     turn = 0.3 * torch.randn(frames, 3, 9, generator=gen)  # the root's motion in each window
     response = 0.05 * torch.randn(n, 3, generator=gen)  # how each Gaussian swings with the turn
+    rest, nowhere = torch.zeros(3, 21, 6), torch.zeros(n, 21)  # the joints at rest
 
     def target(root):
         return root[:, None, :1] * response[None]  # [3, n, 3]
@@ -162,23 +250,22 @@ def test_motion_basis_starts_at_zero_and_learns_a_swing(gen):
         torch.manual_seed(0)
         model = CloSim(config)
         optimizer = torch.optim.Adam(model.parameters(), lr=3e-3)
-        zeros = torch.zeros(3, n, 126)
         for step in range(300):
             root = turn[step % frames]
-            out, _ = model(feat_cano, zeros, edges, root=root, joints=torch.zeros(3, 126))
+            out, _ = model(feat_cano, rest, nowhere, edges, root=root)
             loss = (out[..., :3] - target(root)).square().mean()
             optimizer.zero_grad()
             loss.backward()
             optimizer.step()
         with torch.no_grad():
-            err = sum(float((model(feat_cano, zeros, edges, root=r, joints=torch.zeros(3, 126))[0][..., :3]
+            err = sum(float((model(feat_cano, rest, nowhere, edges, root=r)[0][..., :3]
                              - target(r)).square().sum()) for r in turn)  # fmt: skip
         return 1.0 - err / sum(float(target(r).square().sum()) for r in turn)
 
     small = dict(hidden=32, mlp_hidden=32, motion_hidden=16)
     fresh = CloSim(CloSimConfig(**small, motion_basis=4))
-    out, _ = fresh(feat_cano, torch.zeros(3, n, 126), edges, root=turn[0], joints=torch.zeros(3, 126))
-    plain, _ = fresh(feat_cano, torch.zeros(3, n, 126), edges, root=turn[1], joints=torch.zeros(3, 126))
+    out, _ = fresh(feat_cano, rest, nowhere, edges, root=turn[0])
+    plain, _ = fresh(feat_cano, rest, nowhere, edges, root=turn[1])
     torch.testing.assert_close(out, plain)  # the term is zero at the start: the root's motion changes nothing
     assert fit(CloSimConfig(**small, motion_basis=4)) > 0.6
 
@@ -186,10 +273,8 @@ def test_motion_basis_starts_at_zero_and_learns_a_swing(gen):
 def test_motion_basis_inputs_and_config():
     model = CloSim(CloSimConfig(hidden=8, mlp_hidden=8, motion_basis=2, motion_hidden=4))
     assert model.config.reads_root and not model.config.root_motion
-    cano, pose, edges = torch.zeros(5, 96), torch.zeros(3, 5, 126), ring_graph(5)
+    cano, pose, influence, edges = torch.zeros(5, 96), torch.zeros(3, 21, 6), torch.zeros(5, 21), ring_graph(5)
     with pytest.raises(ValueError, match=r"root: expected the root's motion \[3, 9\]"):
-        model(cano, pose, edges, joints=torch.zeros(3, 126))
-    with pytest.raises(ValueError, match=r"joints: expected \[3, 126\]"):
-        model(cano, pose, edges, root=torch.zeros(3, 9))
+        model(cano, pose, influence, edges)
     with pytest.raises(ValueError, match="motion_basis ≥ 0"):
         CloSimConfig(motion_basis=-1)
