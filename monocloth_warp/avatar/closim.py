@@ -202,19 +202,26 @@ class CloSim(nn.Module):
         if num_nodes == 0:
             empty = feat_cano.new_zeros((num_frames, 0, OFFSET_CHANNELS))
             return empty, feat_cano.new_zeros((0, self.config.hidden))
-        z = self._first_layer(feat_cano, pose, influence, edges, root)  # [N, T, hidden] before its ReLU
+        z = self.first_layer(feat_cano, pose, influence, edges, root)  # T × [N, hidden], before the ReLU
         for layer in self.gcn[1:-1]:
-            z = layer(torch.relu(z).transpose(0, 1), edges, check_values=False).transpose(0, 1)
-        out, h_last = self._gru(self._gru_inputs(z, edges), hidden)  # [N, T, hidden], [N, hidden]
-        offsets = self.mlp(out).transpose(0, 1)  # [T, N, 7]
+            z = [layer(torch.relu(x), edges, check_values=False) for x in z]
+        if len(self.gcn) > 1:  # the last layer's aggregation; its weight is folded into the GRU's inputs
+            z = [gcn_aggregate(torch.relu(x), edges, check_values=False) for x in z]
+        weights, biases = self.gru_input_weights()
+        h, offsets = hidden, []
+        for x in z:
+            h = self.gru_step(tuple(torch.addmm(b, x, w) for w, b in zip(weights, biases, strict=True)), h)
+            offsets.append(self.mlp(h))
+        offsets = torch.stack(offsets)  # [T, N, 7]
         if config.motion_basis:
             joints = pose.reshape(num_frames, POSE_FEATURES)
             offsets = torch.cat([offsets[..., :3] + self.motion(feat_cano, edges, root, joints), offsets[..., 3:]], -1)
-        return offsets, h_last
+        return offsets, h
 
-    def _first_layer(self, feat_cano, pose, influence, edges, root) -> torch.Tensor:
-        """The first graph convolution of every window frame, ``[N, T, hidden]`` (before its ReLU)."""
-        first, (num_frames, num_joints) = self.gcn[0], pose.shape[:2]
+    def first_layer(self, feat_cano, pose, influence, edges, root=None) -> list[torch.Tensor]:
+        """The first graph convolution of each window frame, ``T × [N, hidden]`` before its ReLU
+        (:meth:`forward`'s arguments): ``Â F W_c + b + (Â influence) M_t (+ (Â 1) root_t W_r)``."""
+        first, num_joints = self.gcn[0], pose.shape[1]
         rest = first.in_features - CANONICAL_FEATURES - POSE_FEATURES  # the root's inputs, or none
         w_cano, w_pose, w_root = first.weight.split([CANONICAL_FEATURES, POSE_FEATURES, rest])
 
@@ -222,40 +229,47 @@ class CloSim(nn.Module):
             return gcn_aggregate(x, edges, check_values=False)
 
         base = aggregate(feat_cano) @ w_cano  # [N, hidden]
-        per_joint = torch.einsum("tpk,pko->pto", pose, w_pose.reshape(num_joints, 6, -1))  # [P, T, hidden]
-        z = (aggregate(influence) @ per_joint.reshape(num_joints, -1)).reshape(feat_cano.shape[0], num_frames, -1)
-        z = z + base[:, None]
-        if self.config.root_motion:
-            spread = aggregate(feat_cano.new_ones((feat_cano.shape[0], 1)))  # Â 1, [N, 1]
-            z = z + spread[:, :, None] * (root @ w_root)
-        return z if first.bias is None else z + first.bias
+        if first.bias is not None:
+            base = base + first.bias
+        per_joint = torch.einsum("tpk,pko->tpo", pose, w_pose.reshape(num_joints, 6, -1))  # [T, P, hidden]
+        spread = aggregate(influence)  # [N, P]
+        if not self.config.root_motion:
+            return [torch.addmm(base, spread, m) for m in per_joint.unbind(0)]
+        ones = aggregate(feat_cano.new_ones((feat_cano.shape[0], 1)))  # Â 1, [N, 1]
+        turns = (root @ w_root).unbind(0)  # T × [hidden]
+        frames = zip(turns, per_joint.unbind(0), strict=True)
+        return [torch.addmm(torch.addcmul(base, ones, r), spread, m) for r, m in frames]
 
-    def _gru_inputs(self, z: torch.Tensor, edges: torch.Tensor) -> torch.Tensor:
-        """The GRU's input projections ``[N, T, 3·hidden]`` of the first layer's output ``z [N, T, hidden]``,
-        the last graph convolution (if it is not the first) folded in: ``Â relu(z) (W W_ih⊤) + b W_ih⊤ + b_ih``."""
-        w_ih, b_ih = self.gru.weight_ih_l0, self.gru.bias_ih_l0
+    def gru_input_weights(self) -> tuple[tuple[torch.Tensor, ...], tuple[torch.Tensor, ...]]:
+        """The GRU's input projections per gate (r, z, n: ``torch.nn.GRU``'s order) of the last graph
+        convolution's aggregation, that layer's weight and bias folded in (of the first layer's output
+        when there is one layer): weights ``3 × [hidden, hidden]`` and biases ``3 × [hidden]``, the
+        hidden biases of r and z added to theirs (they are added to the same sum in every step)."""
+        gru, width = self.gru, self.config.hidden
+        w_ih, b_ih, b_hh = gru.weight_ih_l0.split(width), gru.bias_ih_l0.split(width), gru.bias_hh_l0.split(width)
         if len(self.gcn) == 1:
-            return torch.addmm(b_ih, z.reshape(-1, z.shape[-1]), w_ih.t()).reshape(*z.shape[:2], -1)
-        last = self.gcn[-1]
-        weight = last.weight @ w_ih.t()  # [hidden, 3·hidden]
-        bias = b_ih if last.bias is None else torch.addmv(b_ih, w_ih, last.bias)
-        a = gcn_aggregate(torch.relu(z), edges, check_values=False)
-        return torch.addmm(bias, a.reshape(-1, a.shape[-1]), weight).reshape(*a.shape[:2], -1)
+            weights, biases = [w.t() for w in w_ih], list(b_ih)
+        else:
+            last = self.gcn[-1]
+            weights = [last.weight @ w.t() for w in w_ih]
+            biases = [b if last.bias is None else torch.addmv(b, w, last.bias) for w, b in zip(w_ih, b_ih, strict=True)]
+        return tuple(weights), (biases[0] + b_hh[0], biases[1] + b_hh[1], biases[2])
 
-    def _gru(self, inputs: torch.Tensor, hidden: torch.Tensor | None) -> tuple[torch.Tensor, torch.Tensor]:
-        """``torch.nn.GRU`` (batch first, one layer) over ``inputs [N, T, 3·hidden]``, its input projections;
-        ``hidden [N, hidden]`` or None (zero) → outputs ``[N, T, hidden]`` and the last state."""
-        width, w_hh, b_hh = self.config.hidden, self.gru.weight_hh_l0.t(), self.gru.bias_hh_l0
-        h, outputs = hidden, []
-        for t in range(inputs.shape[1]):
-            i_r, i_z, i_n = inputs[:, t].split(width, dim=-1)
-            h_r, h_z, h_n = (b_hh if h is None else torch.addmm(b_hh, h, w_hh)).split(width, dim=-1)
-            r = torch.sigmoid(i_r + h_r)
-            z = torch.sigmoid(i_z + h_z)
-            n = torch.tanh(i_n + r * h_n)
-            h = n - z * n if h is None else n + z * (h - n)  # (1 − z) n + z h
-            outputs.append(h)
-        return torch.stack(outputs, dim=1), h
+    def gru_step(self, inputs: tuple[torch.Tensor, ...], h: torch.Tensor | None) -> torch.Tensor:
+        """One step of ``torch.nn.GRU`` from the input projections ``inputs`` (gates r, z, n, each
+        ``[N, hidden]``, the hidden biases of r and z added: :meth:`gru_input_weights`) and the state
+        ``h [N, hidden]``, None for zero (no hidden projection then)."""
+        i_r, i_z, i_n = inputs
+        b_hn = self.gru.bias_hh_l0[2 * self.config.hidden :]
+        if h is None:
+            r, z = torch.sigmoid(i_r), torch.sigmoid(i_z)
+            n = torch.tanh(torch.addcmul(i_n, r, b_hn))
+            return n - z * n  # (1 − z) n
+        w_r, w_z, w_n = self.gru.weight_hh_l0.split(self.config.hidden)
+        r = torch.sigmoid(torch.addmm(i_r, h, w_r.t()))
+        z = torch.sigmoid(torch.addmm(i_z, h, w_z.t()))
+        n = torch.tanh(torch.addcmul(i_n, r, torch.addmm(b_hn, h, w_n.t())))
+        return n + z * (h - n)  # (1 − z) n + z h
 
     def motion(self, feat_cano: torch.Tensor, edges: torch.Tensor, root: torch.Tensor, joints: torch.Tensor):
         """The factorised motion term ``[T, N, 3]`` (module docstring)."""
@@ -264,6 +278,37 @@ class CloSim(nn.Module):
         b = torch.relu(self.basis[0](feat_cano, edges, check_values=False))
         b = self.basis[1](b, edges, check_values=False).reshape(feat_cano.shape[0], self.config.motion_basis, 3)
         return torch.einsum("tk,nkc->tnc", code, b)
+
+
+def forward_as_written(
+    closim: CloSim,
+    feat_cano: torch.Tensor,
+    pose: torch.Tensor,
+    influence: torch.Tensor,
+    edges: torch.Tensor,
+    hidden: torch.Tensor | None = None,
+    root: torch.Tensor | None = None,
+) -> tuple[torch.Tensor, torch.Tensor]:
+    """:meth:`CloSim.forward` as the paper writes it (and this project first computed it): the ``GraphConv``
+    layers on each frame's concatenated input ``[feat_cano ‖ influence ⊗ pose (‖ root)]``
+    (:func:`pose_features`), then ``torch.nn.GRU``. The same math in more work; the reference of the
+    tests and of ``examples/benchmarks/bench_closim.py``. Same arguments, unchecked."""
+    frames, n = pose.shape[0], feat_cano.shape[0]
+    feat_pose = (influence[None, :, :, None] * pose[:, None]).reshape(frames, n, -1)  # pose_features' product
+    parts = [feat_cano.expand(frames, -1, -1), feat_pose]
+    if closim.config.root_motion:
+        parts.append(root[:, None].expand(-1, n, -1))
+    z = torch.cat(parts, dim=-1)  # [T, N, 222 (+ 9)]
+    for i, layer in enumerate(closim.gcn):
+        z = layer(z, edges, check_values=False)
+        if i < len(closim.gcn) - 1:
+            z = torch.relu(z)
+    out, h_last = closim.gru(z.transpose(0, 1), None if hidden is None else hidden[None])
+    offsets = closim.mlp(out).transpose(0, 1)
+    if closim.config.motion_basis:
+        motion = closim.motion(feat_cano, edges, root, pose.reshape(frames, POSE_FEATURES))
+        offsets = torch.cat([offsets[..., :3] + motion, offsets[..., 3:]], -1)
+    return offsets, h_last[0]
 
 
 def interpolate_offsets(offsets: torch.Tensor, alpha: torch.Tensor | float) -> torch.Tensor:

@@ -10,6 +10,7 @@ from monocloth_warp.avatar.closim import (
     ROOT_FEATURES,
     CloSim,
     CloSimConfig,
+    forward_as_written,
     from_rest,
     interpolate_offsets,
     pose_features,
@@ -103,27 +104,6 @@ def test_empty_cloth_and_bad_shapes(gen):
         model(torch.zeros(4, 96), torch.zeros(3, 21, 6), torch.zeros(5, 21), ring_graph(4))
 
 
-def closim_as_written(model, feat_cano, pose, influence, edges, hidden=None, root=None):
-    """CloSim's forward as the paper writes it and this project first did: the GraphConv layers on the
-    concatenated input ``[feat_cano ‖ influence ⊗ pose (‖ root)]`` of each frame, then ``torch.nn.GRU``."""
-    frames, n = pose.shape[0], feat_cano.shape[0]
-    feat_pose = (influence[None, :, :, None] * pose[:, None]).reshape(frames, n, -1)  # pose_features
-    parts = [feat_cano.expand(frames, -1, -1), feat_pose]
-    if model.config.root_motion:
-        parts.append(root[:, None].expand(-1, n, -1))
-    z = torch.cat(parts, dim=-1)
-    for i, layer in enumerate(model.gcn):
-        z = layer(z, edges)
-        if i < len(model.gcn) - 1:
-            z = torch.relu(z)
-    out, h_last = model.gru(z.transpose(0, 1), None if hidden is None else hidden[None])
-    offsets = model.mlp(out).transpose(0, 1)
-    if model.config.motion_basis:
-        motion = model.motion(feat_cano, edges, root, pose.reshape(frames, -1))
-        offsets = torch.cat([offsets[..., :3] + motion, offsets[..., 3:]], -1)
-    return offsets, h_last[0]
-
-
 @pytest.mark.parametrize(
     "config",
     [
@@ -139,7 +119,7 @@ def closim_as_written(model, feat_cano, pose, influence, edges, hidden=None, roo
 @pytest.mark.parametrize("carried", [False, True], ids=["zero-state", "carried-state"])
 def test_split_first_layer_and_fused_gru_are_the_formulation_they_replace(config, carried, gen):
     """Offsets, the last state and every gradient (parameters, features, pose, root, state) agree with
-    :func:`closim_as_written` in float64; random biases, so that none of the folds hides behind a zero."""
+    :func:`forward_as_written` in float64; random biases, so that none of the folds hides behind a zero."""
     torch.manual_seed(0)
     model = CloSim(CloSimConfig(hidden=12, mlp_hidden=10, init_scale=1.0, **config)).double()
     with torch.no_grad():
@@ -159,7 +139,7 @@ def test_split_first_layer_and_fused_gru_are_the_formulation_they_replace(config
     cotangents = (torch.randn(frames, n, 7, generator=gen, dtype=torch.float64),
                   torch.randn(n, 12, generator=gen, dtype=torch.float64))  # fmt: skip
     results = []
-    for forward in (model, lambda *a, **k: closim_as_written(model, *a, **k)):
+    for forward in (model, lambda *a, **k: forward_as_written(model, *a, **k)):
         p = inputs
         outputs = forward(p["feat_cano"], p["pose"], influence, edges, hidden=p["hidden"], root=p["root"])
         grads = torch.autograd.grad(outputs, leaves, cotangents)
