@@ -18,6 +18,13 @@ Device work is synchronised at each boundary on CUDA, so the split is exact but 
 fit. The command line and the table go to stdout, ``--json`` writes the numbers::
 
     python examples/benchmarks/profile_step.py --downscale 1 --steps 30 --threads 2
+
+``--baseline TREE`` times another checkout's code (a folder with the project's ``monocloth_warp/``,
+``kernels/`` and ``training/``, e.g. ``git worktree add --detach ../base main``) against this one's in the
+same run: ``--repeats`` fresh processes of each, alternating, each the profile above with the same
+arguments; the table gives each stage's median over the processes and the ratio baseline / this::
+
+    python examples/benchmarks/profile_step.py --baseline ../base --repeats 3
 """
 
 from __future__ import annotations
@@ -26,6 +33,8 @@ import argparse
 import contextlib
 import json
 import platform
+import statistics
+import subprocess
 import sys
 import tempfile
 import time
@@ -34,6 +43,27 @@ from pathlib import Path
 import torch
 
 STAGES = ("features", "drive", "render", "physics", "losses", "backward", "optimizer")
+
+# Runs a script with the project's packages imported from another tree: the editable install's finder
+# maps each package to a folder (setuptools' package-dir), so the baseline's folders replace ours there.
+_WITH_TREE = """
+import os, runpy, sys
+tree, script = os.path.abspath(sys.argv[1]), sys.argv[2]
+folders = {"monocloth_warp": "monocloth_warp", "monocloth_warp.kernels": "kernels",
+           "monocloth_warp.training": "training"}
+sys.path = [p for p in sys.path if p and os.path.abspath(p) != os.getcwd()]
+maps = [getattr(sys.modules.get(getattr(f, "__module__", "")), "MAPPING", None) for f in sys.meta_path]
+mapping = next((m for m in maps if isinstance(m, dict) and "monocloth_warp" in m), None)
+if mapping is None:
+    raise SystemExit("--baseline: expected the project installed in editable mode (pip install -e .)")
+mapping.update({name: os.path.join(tree, folder) for name, folder in folders.items()})
+import monocloth_warp, monocloth_warp.kernels, monocloth_warp.training
+for module in (monocloth_warp, monocloth_warp.kernels, monocloth_warp.training):
+    if not os.path.abspath(module.__file__).startswith(tree + os.sep):
+        raise SystemExit(f"--baseline: {module.__name__} came from {module.__file__}, not from {tree}")
+sys.argv = [script, *sys.argv[3:]]
+runpy.run_path(script, run_name="__main__")
+"""
 
 
 class Clock:
@@ -104,7 +134,13 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--warmup", type=int, default=5, help="steps before each timed phase")
     p.add_argument("--steps", type=int, default=20, help="timed steps per phase")
     p.add_argument("--json", type=Path)
+    p.add_argument(
+        "--baseline", type=Path, metavar="TREE", help="another checkout whose code is timed beside this one's"
+    )
+    p.add_argument("--repeats", type=int, default=3, help="with --baseline: processes of each, alternating")
     args = p.parse_args(argv)
+    if args.baseline:
+        return side_by_side(args, sys.argv[1:] if argv is None else argv)
     if args.threads:
         torch.set_num_threads(args.threads)
 
@@ -154,6 +190,53 @@ def main(argv: list[str] | None = None) -> int:
         record = {"static": static, "dynamic": dynamic, "gaussians": gaussians, "device": args.device,
                   "threads": torch.get_num_threads(), "argv": sys.argv, **versions()}  # fmt: skip
         args.json.write_text(json.dumps(record, indent=1))
+    return 0
+
+
+def side_by_side(args, argv: list[str]) -> int:
+    """``--baseline``: this profile in fresh processes of the baseline's code and of this one's, alternating."""
+    if not (args.baseline / "monocloth_warp").is_dir():
+        raise SystemExit(f"--baseline: expected a checkout of the project, {args.baseline} has no monocloth_warp/")
+    rest, skip = [], False
+    for i, a in enumerate(argv):  # the same arguments, less the ones that drive the comparison
+        if skip:
+            skip = False
+        elif a in ("--baseline", "--repeats", "--json"):
+            skip = True
+        elif not a.startswith(("--baseline=", "--repeats=", "--json=")):
+            rest.append(argv[i])
+    script = str(Path(__file__).resolve())
+    commands = {
+        "baseline": [sys.executable, "-c", _WITH_TREE, str(args.baseline.resolve()), script, *rest],
+        "this": [sys.executable, script, *rest],
+    }
+    runs: dict[str, list[dict]] = {"baseline": [], "this": []}
+    with tempfile.TemporaryDirectory() as folder:
+        for repeat in range(args.repeats):
+            for name in ("baseline", "this") if repeat % 2 == 0 else ("this", "baseline"):
+                out = Path(folder) / f"{name}-{repeat}.json"
+                done = subprocess.run([*commands[name], "--json", str(out)], capture_output=True, text=True)
+                if done.returncode:
+                    raise SystemExit(f"--baseline: the {name} run failed:\n{done.stderr[-3000:]}")
+                runs[name].append(json.loads(out.read_text()))
+    median = {name: {phase: {key: statistics.median(r[phase][key] for r in records) for key in (*STAGES, "step")}
+                     for phase in ("static", "dynamic")} for name, records in runs.items()}  # fmt: skip
+    first = runs["this"][0]
+    print(" ".join(["python", *sys.argv]))
+    print(f"\n{platform.processor() or platform.machine()}, torch {torch.__version__}, {first['threads']} threads, "
+          f"{first['device']}; {first['gaussians']} Gaussians; baseline {args.baseline}; medians of {args.repeats} "
+          f"processes each, alternating\n")  # fmt: skip
+    print("| stage | static, baseline ms | this ms | × | dynamic, baseline ms | this ms | × |")
+    print("|---|---|---|---|---|---|---|")
+    for key in (*STAGES, "step"):
+        cells = []
+        for phase in ("static", "dynamic"):
+            old, new = median["baseline"][phase][key], median["this"][phase][key]
+            cells += [f"{old:.1f}", f"{new:.1f}", f"{old / new:.2f}" if new > 0.05 else ""]
+        print(f"| {key} | " + " | ".join(cells) + " |")
+    if args.json:
+        args.json.write_text(json.dumps({"median": median, "runs": runs, "baseline": str(args.baseline),
+                                         "argv": sys.argv}, indent=1))  # fmt: skip
     return 0
 
 
