@@ -15,7 +15,8 @@ the stages called inside it):
 * ``optimizer``: Adam's step, the schedule and the bookkeeping (``finish_step``).
 
 Device work is synchronised at each boundary on CUDA, so the split is exact but a little slower than a
-fit. The command line and the table go to stdout, ``--json`` writes the numbers::
+fit (``--cpu-time``: the process's CPU time instead, steadier on a shared machine). The command line and the
+table go to stdout, ``--json`` writes the numbers::
 
     python examples/benchmarks/profile_step.py --downscale 1 --steps 30 --threads 2
 
@@ -67,17 +68,19 @@ runpy.run_path(script, run_name="__main__")
 
 
 class Clock:
-    """Exclusive wall time per stage: entering a stage pauses the one it is called from."""
+    """Exclusive wall time (or the process's CPU time) per stage: entering a stage pauses the one it is
+    called from."""
 
-    def __init__(self, device: torch.device) -> None:
+    def __init__(self, device: torch.device, cpu_time: bool = False) -> None:
         self.cuda = device.type == "cuda"
+        self.read = time.process_time if cpu_time else time.perf_counter
         self.totals = dict.fromkeys(STAGES, 0.0)
         self.stack: list[tuple[str, float]] = []
 
     def _now(self) -> float:
         if self.cuda:
             torch.cuda.synchronize()
-        return time.perf_counter()
+        return self.read()
 
     @contextlib.contextmanager
     def stage(self, name: str):
@@ -134,9 +137,10 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--warmup", type=int, default=5, help="steps before each timed phase")
     p.add_argument("--steps", type=int, default=20, help="timed steps per phase")
     p.add_argument("--json", type=Path)
-    p.add_argument(
-        "--baseline", type=Path, metavar="TREE", help="another checkout whose code is timed beside this one's"
-    )
+    p.add_argument("--cpu-time", action="store_true",
+                   help="the process's CPU time instead of wall time (all its threads: with one torch thread, "
+                        "the work done whatever else runs on a shared machine)")  # fmt: skip
+    p.add_argument("--baseline", type=Path, metavar="TREE", help="another checkout, its code timed beside this one's")
     p.add_argument("--repeats", type=int, default=3, help="with --baseline: processes of each, alternating")
     args = p.parse_args(argv)
     if args.baseline:
@@ -160,7 +164,7 @@ def main(argv: list[str] | None = None) -> int:
     subject = load_subject(path, downscale=config.data.downscale)
     body, options = body_for_subject(subject)
     device = torch.device(args.device)
-    clock = Clock(device)
+    clock = Clock(device, args.cpu_time)
     with tempfile.TemporaryDirectory() as run_dir:
         trainer = trainer_module.Trainer(config, subject, body, options, Path(run_dir), log=lambda s: None)
         trainer.open_run()
@@ -225,7 +229,7 @@ def side_by_side(args, argv: list[str]) -> int:
     print(" ".join(["python", *sys.argv]))
     print(f"\n{platform.processor() or platform.machine()}, torch {torch.__version__}, {first['threads']} threads, "
           f"{first['device']}; {first['gaussians']} Gaussians; baseline {args.baseline}; medians of {args.repeats} "
-          f"processes each, alternating\n")  # fmt: skip
+          f"processes each, alternating; {'CPU' if args.cpu_time else 'wall'} time\n")  # fmt: skip
     print("| stage | static, baseline ms | this ms | × | dynamic, baseline ms | this ms | × |")
     print("|---|---|---|---|---|---|---|")
     for key in (*STAGES, "step"):
