@@ -196,7 +196,11 @@ class GaussianAvatar(nn.Module):
     def cloth_logits(self, features: torch.Tensor | None = None) -> torch.Tensor:
         """``[N]`` logits of the cloth classifier on canonical features and position."""
         features = self.canonical_features() if features is None else features
-        return self.classifier(torch.cat([features, _positional_encoding(self.t_verts)], dim=1))[:, 0]
+        # The first layer on [features ‖ positional encoding], as two products: the encoding's half takes no
+        # gradient, and the concatenation (and its backward's slice of the input gradient) is not made.
+        first, width = self.classifier[0], features.shape[1]
+        encoded = nn.functional.linear(_positional_encoding(self.t_verts), first.weight[:, width:], first.bias)
+        return self.classifier[1:](torch.addmm(encoded, features, first.weight[:, :width].t()))[:, 0]
 
     def scales(self) -> torch.Tensor:
         return self.log_scale.exp().expand(-1, 3)

@@ -189,3 +189,51 @@ def test_drive_frame_feeds_the_roots_motion_to_closim(anny_star, template):
         a = drive_frame(avatar, anny_star, pose, pose[1:2], still[1:2], 0.5)
         b = drive_frame(avatar, anny_star, pose, pose[1:2], still[1:2], 0.5, window_transl=torch.randn(3, 3))
     torch.testing.assert_close(a.offsets, b.offsets)
+
+
+def test_split_first_layers_are_the_concatenated_formulation(template):
+    """The body offsets' and the classifier's first layers (computed as a sum of two products) and CloSim
+    on the avatar's cloth graph against the concatenated inputs they replace: float64, every gradient."""
+    from monocloth_warp.avatar.closim import forward_as_written, from_rest, pose_features
+    from monocloth_warp.avatar.model import _positional_encoding
+    from monocloth_warp.body.kinematics import rotation_6d
+
+    torch.manual_seed(0)
+    avatar = GaussianAvatar(template, SMALL).double()
+    with torch.no_grad():  # random weights, biases included: no fold may hide behind a zero
+        for p in avatar.parameters():
+            p.add_(0.2 * torch.randn_like(p))
+    avatar.set_cloth((avatar.t_verts[:, 1] > 0.0) & (avatar.t_verts[:, 1] < 0.3))
+    q, _ = torch.linalg.qr(torch.randn(3, 21, 3, 3, dtype=torch.float64))
+    joints = rotation_6d(q * torch.linalg.det(q)[..., None, None].sign()).requires_grad_()
+    features = avatar.canonical_features()
+    index = avatar.cloth_index
+
+    def as_concatenated():
+        feat_pose = pose_features(joints[1:2], avatar.t_feature_influence)[0]
+        body = avatar.body_mlp(torch.cat([features, feat_pose], dim=1)) * (~avatar.cloth)[:, None]
+        logits = avatar.classifier(torch.cat([features, _positional_encoding(avatar.t_verts)], dim=1))[:, 0]
+        influence = avatar.t_feature_influence[index]
+        offsets, _ = forward_as_written(
+            avatar.closim, features[index], from_rest(joints), influence, avatar.cloth_edges
+        )
+        return body, logits, offsets
+
+    def as_computed():
+        offsets, _ = avatar.cloth_offsets(joints, features)
+        return avatar.body_offsets(joints[1], features), avatar.cloth_logits(features), offsets
+
+    leaves = [joints, *avatar.parameters()]
+    results = []
+    for forward in (as_concatenated, as_computed):
+        outputs = forward()
+        gen = torch.Generator().manual_seed(1)
+        cotangents = [torch.randn(o.shape, generator=gen, dtype=o.dtype) for o in outputs]
+        grads = torch.autograd.grad(outputs, leaves, cotangents, allow_unused=True, retain_graph=True)
+        results.append((outputs, grads))
+    (theirs, their_grads), (ours, our_grads) = results
+    for a, b in zip([*ours, *our_grads], [*theirs, *their_grads], strict=True):
+        if b is None:
+            assert a is None or not a.any()
+        else:
+            torch.testing.assert_close(a, b, rtol=1e-12, atol=1e-12)
