@@ -9,8 +9,11 @@ features to its own planes, which then start at zero).
 
 from __future__ import annotations
 
+import warnings
+
 import torch
 from torch import nn
+from torch.autograd.function import once_differentiable
 from torch.nn import functional as F
 
 
@@ -31,14 +34,27 @@ class Triplane(nn.Module):
         self.register_buffer("bounds_min", bounds_min.detach().float().clone())
         self.register_buffer("bounds_max", bounds_max.detach().float().clone())
         self.planes = nn.Parameter(0.1 * torch.randn(3, channels, resolution, resolution))
+        self._matrix: tuple | None = None  # (points, their key, bilinear_matrix, its transpose): forward()
 
     @property
     def out_features(self) -> int:
         return 3 * self.planes.shape[1]
 
     def forward(self, points: torch.Tensor) -> torch.Tensor:
-        """``points [N, 3]`` canonical positions → ``[N, 3·C]`` features (same dtype as the planes)."""
-        return sample_planes(self.planes, points, self.bounds_min, self.bounds_max)
+        """``points [N, 3]`` canonical positions → ``[N, 3·C]`` features (same dtype as the planes).
+
+        :func:`sample_planes`' bilinear samples are a fixed linear map of the planes for fixed points (the
+        template's vertices, every step of a fit): on the CPU that map is kept as a sparse matrix
+        (:func:`bilinear_matrix`, rebuilt when the points or the box change) and applied as one product,
+        whose backward is the product with its transpose, instead of ``grid_sample`` and its backward."""
+        if points.device.type != "cpu" or points.requires_grad:
+            return sample_planes(self.planes, points, self.bounds_min, self.bounds_max)
+        key = (id(points), points._version, self.bounds_min._version, self.bounds_max._version, self.planes.dtype)
+        if self._matrix is None or self._matrix[0] is not points or self._matrix[1] != key:
+            matrix = bilinear_matrix(points, self.bounds_min, self.bounds_max, self.planes.shape[-1], self.planes.dtype)
+            self._matrix = (points, key, matrix, _csr(matrix.t()))
+        _, _, matrix, transposed = self._matrix
+        return _PlaneProduct.apply(self.planes, matrix, transposed)
 
 
 def sample_planes(planes: torch.Tensor, points: torch.Tensor, lo: torch.Tensor, hi: torch.Tensor) -> torch.Tensor:
@@ -50,6 +66,56 @@ def sample_planes(planes: torch.Tensor, points: torch.Tensor, lo: torch.Tensor, 
     coords = torch.stack([unit[:, [0, 1]], unit[:, [0, 2]], unit[:, [1, 2]]])  # [3, N, 2]
     sampled = F.grid_sample(planes, coords[:, :, None], mode="bilinear", align_corners=True)
     return sampled[..., 0].permute(2, 0, 1).reshape(points.shape[0], -1)  # [N, 3C]
+
+
+def bilinear_matrix(points: torch.Tensor, lo: torch.Tensor, hi: torch.Tensor, resolution: int, dtype: torch.dtype):
+    """:func:`sample_planes` as a matrix: sparse CSR ``[3·N, 3·R²]`` (block-diagonal, plane by plane; 4
+    entries a row) with ``sample_planes(planes, points, lo, hi)[n, p·C + c] = (M @ X)[p·N + n, c]`` for
+    ``X = planes.reshape(3, C, R²).transpose(1, 2).reshape(3·R², C)``: ``grid_sample``'s bilinear weights
+    (``align_corners=True``, the points clamped to the box) of ``points [N, 3]``, in ``dtype``."""
+    num = points.shape[0]
+    unit = ((points - lo) / (hi - lo) * 2.0 - 1.0).clamp(-1.0, 1.0).to(dtype)
+    coords = torch.stack([unit[:, [0, 1]], unit[:, [0, 2]], unit[:, [1, 2]]])  # [3, N, 2] (width, height)
+    pixel = (coords + 1.0) / 2.0 * (resolution - 1)
+    low = pixel.floor().clamp(max=resolution - 1)
+    frac = pixel - low  # 0 at the far border, where the upper corner (clamped to it) then weighs nothing
+    low = low.long()
+    high = (low + 1).clamp(max=resolution - 1)
+    (x0, y0), (x1, y1) = low.unbind(-1), high.unbind(-1)
+    fx, fy = frac.unbind(-1)
+    plane = torch.arange(3, device=points.device)[:, None] * resolution * resolution
+    columns = torch.stack([y0 * resolution + x0, y0 * resolution + x1, y1 * resolution + x0, y1 * resolution + x1], -1)
+    weights = torch.stack([(1 - fx) * (1 - fy), fx * (1 - fy), (1 - fx) * fy, fx * fy], -1)  # [3, N, 4]
+    rows = torch.arange(3 * num, device=points.device)
+    index = torch.stack([rows[:, None].expand(-1, 4).reshape(-1), (columns + plane[..., None]).reshape(-1)])
+    size = (3 * num, 3 * resolution * resolution)
+    return _csr(torch.sparse_coo_tensor(index, weights.reshape(-1), size, check_invariants=True).coalesce())
+
+
+def _csr(matrix: torch.Tensor) -> torch.Tensor:
+    with warnings.catch_warnings():  # torch calls its CSR layout beta; products with it are not
+        warnings.filterwarnings("ignore", "Sparse CSR tensor support is in beta", UserWarning)
+        return matrix.to_sparse_csr()
+
+
+class _PlaneProduct(torch.autograd.Function):
+    """``planes [3, C, R, R]`` → ``[N, 3·C]`` through a :func:`bilinear_matrix` and its transpose."""
+
+    @staticmethod
+    def forward(ctx, planes, matrix, transposed):
+        ctx.transposed, ctx.shape = transposed, planes.shape
+        _, channels, rows, cols = planes.shape
+        x = planes.reshape(3, channels, rows * cols).transpose(1, 2).reshape(3 * rows * cols, channels)
+        out = matrix @ x  # [3·N, C]
+        return out.reshape(3, -1, channels).transpose(0, 1).reshape(-1, 3 * channels)
+
+    @staticmethod
+    @once_differentiable
+    def backward(ctx, v_out):
+        _, channels, rows, cols = ctx.shape
+        v = v_out.reshape(-1, 3, channels).transpose(0, 1).reshape(-1, channels)  # [3·N, C]
+        v_x = ctx.transposed @ v  # [3·R², C]
+        return v_x.reshape(3, rows * cols, channels).transpose(1, 2).reshape(ctx.shape), None, None
 
 
 class LatentDecoder(nn.Module):

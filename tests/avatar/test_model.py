@@ -237,3 +237,23 @@ def test_split_first_layers_are_the_concatenated_formulation(template):
             assert a is None or not a.any()
         else:
             torch.testing.assert_close(a, b, rtol=1e-12, atol=1e-12)
+
+
+def test_triplane_product_is_grid_sample():
+    """The CPU triplane's sparse product against ``grid_sample`` (:func:`sample_planes`), float64: values and
+    the planes' gradient, points inside, on the border and outside the box (clamped)."""
+    from monocloth_warp.avatar.triplane import Triplane, sample_planes
+
+    torch.manual_seed(0)
+    plane = Triplane(torch.tensor([-1.0, -0.5, 0.0]), torch.tensor([1.0, 1.5, 0.5]), channels=4, resolution=9).double()
+    points = torch.cat([torch.rand(50, 3) * 2.4 - 1.2, torch.tensor([[1.0, 1.5, 0.5], [-1.0, -0.5, 0.0]])]).double()
+    cotangent = torch.randn(points.shape[0], 12, dtype=torch.float64)
+    ours = plane(points)
+    theirs = sample_planes(plane.planes, points, plane.bounds_min, plane.bounds_max)
+    torch.testing.assert_close(ours, theirs, rtol=1e-12, atol=1e-12)
+    (g_ours,) = torch.autograd.grad(ours, plane.planes, cotangent)
+    (g_theirs,) = torch.autograd.grad(theirs, plane.planes, cotangent)
+    torch.testing.assert_close(g_ours, g_theirs, rtol=1e-12, atol=1e-12)
+    assert plane(points) is not ours and plane._matrix[0] is points  # the matrix is kept for the same points
+    moved = points + 0.01
+    torch.testing.assert_close(plane(moved), sample_planes(plane.planes, moved, plane.bounds_min, plane.bounds_max))
