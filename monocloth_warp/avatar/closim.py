@@ -42,7 +42,7 @@ import torch
 from torch import nn
 
 from monocloth_warp.body.kinematics import rotation_6d
-from monocloth_warp.kernels import GraphConv
+from monocloth_warp.kernels import GraphConv, gcn_aggregate
 
 CANONICAL_FEATURES = 96
 POSE_FEATURES = 126  # 21 joints × 6D rotation
@@ -125,7 +125,8 @@ def root_motion_features(root_rotation: torch.Tensor, transl: torch.Tensor, cent
 class CloSim(nn.Module):
     """GCN → GRU → MLP over the cloth Gaussians of one garment graph.
 
-    Shapes: ``feat_cano [N, 96]``, ``feat_pose [T, N, 126]``, ``edges [E, 2]`` (indices into the N cloth
+    Shapes: ``feat_cano [N, 96]``, the pose ``[T, 21, 6]`` and each joint's influence ``[N, 21]`` (the pose
+    features are ``influence ⊗ pose``, :func:`pose_features`), ``edges [E, 2]`` (indices into the N cloth
     Gaussians), with ``root_motion`` also ``root [T, 9]`` → offsets ``[T, N, 7]`` and the final hidden
     state ``[N, hidden]``.
     """
@@ -156,21 +157,41 @@ class CloSim(nn.Module):
     def forward(
         self,
         feat_cano: torch.Tensor,
-        feat_pose: torch.Tensor,
+        pose: torch.Tensor,
+        influence: torch.Tensor,
         edges: torch.Tensor,
         hidden: torch.Tensor | None = None,
         root: torch.Tensor | None = None,
-        joints: torch.Tensor | None = None,
     ) -> tuple[torch.Tensor, torch.Tensor]:
-        """``root [T, 9]`` when :attr:`CloSimConfig.reads_root`; ``joints [T, 126]`` (the joints' 6D
-        rotations minus the identity's) with the motion term."""
-        num_frames, num_nodes = feat_pose.shape[:2]
-        if feat_cano.shape != (num_nodes, CANONICAL_FEATURES):
-            raise ValueError(
-                f"feat_cano: expected shape [{num_nodes}, {CANONICAL_FEATURES}], got {list(feat_cano.shape)}"
-            )
-        if feat_pose.dim() != 3 or feat_pose.shape[2] != POSE_FEATURES:
-            raise ValueError(f"feat_pose: expected shape [T, N, {POSE_FEATURES}], got {list(feat_pose.shape)}")
+        """Offsets ``[T, N, 7]`` and the final hidden state ``[N, hidden]``.
+
+        Args:
+            feat_cano: ``[N, 96]`` canonical features of the cloth Gaussians.
+            pose: ``[T, P, 6]`` the pose-feature joints' 6D rotations minus the identity's
+                (:func:`from_rest`; P = 21), one row per window frame. The GCN's pose input is
+                ``influence ⊗ pose`` (:func:`pose_features`); the motion term hears ``pose`` itself.
+            influence: ``[N, P]`` each joint's influence on each Gaussian.
+            edges: ``[E, 2]`` the cloth graph (indices into the N Gaussians).
+            hidden: ``[N, hidden]`` the GRU's state from the previous window, or None (zero).
+            root: ``[T, 9]`` the root's motion (:func:`root_motion_features`), when
+                :attr:`CloSimConfig.reads_root`.
+
+        The first graph convolution is linear in its input ``[feat_cano ‖ influence ⊗ pose_t (‖ root_t)]``,
+        so it is computed as ``Â F W_c + (Â influence) M_t (+ (Â 1) root_t W_r)`` with
+        ``M_t [P, hidden]`` the pose contracted with ``W_p``: the canonical part once per window, not per
+        frame, and the pose part from ``N × P`` numbers instead of ``N × 126``. The last graph
+        convolution's weight is folded into the GRU's input projections, and a GRU step from a zero
+        state needs no hidden projection: the same math as ``GraphConv`` layers on the concatenated
+        input followed by ``torch.nn.GRU`` (``tests/avatar/test_closim.py`` compares the two).
+        """
+        num_frames, num_joints = pose.shape[:2]
+        num_nodes = feat_cano.shape[0]
+        if feat_cano.dim() != 2 or feat_cano.shape[1] != CANONICAL_FEATURES:
+            raise ValueError(f"feat_cano: expected shape [N, {CANONICAL_FEATURES}], got {list(feat_cano.shape)}")
+        if pose.dim() != 3 or pose.shape[1] * pose.shape[2] != POSE_FEATURES or pose.shape[2] != 6:
+            raise ValueError(f"pose: expected shape [T, {POSE_FEATURES // 6}, 6], got {list(pose.shape)}")
+        if influence.shape != (num_nodes, num_joints):
+            raise ValueError(f"influence: expected shape [{num_nodes}, {num_joints}], got {list(influence.shape)}")
         config = self.config
         if config.reads_root and (root is None or root.shape != (num_frames, ROOT_FEATURES)):
             got = None if root is None else list(root.shape)
@@ -178,26 +199,77 @@ class CloSim(nn.Module):
                              f"motion_basis), got {got}")  # fmt: skip
         if not config.reads_root and root is not None:
             raise ValueError("root: this CloSim reads no root motion (root_motion off, no motion_basis); expected None")
-        if config.motion_basis and (joints is None or joints.shape != (num_frames, POSE_FEATURES)):
-            got = None if joints is None else list(joints.shape)
-            raise ValueError(f"joints: expected [{num_frames}, {POSE_FEATURES}] for the motion term, got {got}")
         if num_nodes == 0:
-            empty = feat_pose.new_zeros((num_frames, 0, OFFSET_CHANNELS))
-            return empty, feat_pose.new_zeros((0, self.config.hidden))
-        parts = [feat_cano.expand(num_frames, -1, -1), feat_pose]
-        if config.root_motion:
-            parts.append(root[:, None].expand(-1, num_nodes, -1))
-        z = torch.cat(parts, dim=-1)  # [T, N, 222 (+ 9)]
-        for i, layer in enumerate(self.gcn):
-            z = layer(z, edges, check_values=False)
-            if i < len(self.gcn) - 1:
-                z = torch.relu(z)
-        h0 = None if hidden is None else hidden[None]
-        out, h_last = self.gru(z.transpose(0, 1), h0)  # [N, T, hidden]
-        offsets = self.mlp(out).transpose(0, 1)  # [T, N, 7]
+            empty = feat_cano.new_zeros((num_frames, 0, OFFSET_CHANNELS))
+            return empty, feat_cano.new_zeros((0, self.config.hidden))
+        z = self.first_layer(feat_cano, pose, influence, edges, root)  # T × [N, hidden], before the ReLU
+        for layer in self.gcn[1:-1]:
+            z = [layer(torch.relu(x), edges, check_values=False) for x in z]
+        if len(self.gcn) > 1:  # the last layer's aggregation; its weight is folded into the GRU's inputs
+            z = [gcn_aggregate(torch.relu(x), edges, check_values=False) for x in z]
+        weights, biases = self.gru_input_weights()
+        h, offsets = hidden, []
+        for x in z:
+            h = self.gru_step(tuple(torch.addmm(b, x, w) for w, b in zip(weights, biases, strict=True)), h)
+            offsets.append(self.mlp(h))
+        offsets = torch.stack(offsets)  # [T, N, 7]
         if config.motion_basis:
+            joints = pose.reshape(num_frames, POSE_FEATURES)
             offsets = torch.cat([offsets[..., :3] + self.motion(feat_cano, edges, root, joints), offsets[..., 3:]], -1)
-        return offsets, h_last[0]
+        return offsets, h
+
+    def first_layer(self, feat_cano, pose, influence, edges, root=None) -> list[torch.Tensor]:
+        """The first graph convolution of each window frame, ``T × [N, hidden]`` before its ReLU
+        (:meth:`forward`'s arguments): ``Â F W_c + b + (Â influence) M_t (+ (Â 1) root_t W_r)``."""
+        first, num_joints = self.gcn[0], pose.shape[1]
+        rest = first.in_features - CANONICAL_FEATURES - POSE_FEATURES  # the root's inputs, or none
+        w_cano, w_pose, w_root = first.weight.split([CANONICAL_FEATURES, POSE_FEATURES, rest])
+
+        def aggregate(x: torch.Tensor) -> torch.Tensor:
+            return gcn_aggregate(x, edges, check_values=False)
+
+        base = aggregate(feat_cano) @ w_cano  # [N, hidden]
+        if first.bias is not None:
+            base = base + first.bias
+        per_joint = torch.einsum("tpk,pko->tpo", pose, w_pose.reshape(num_joints, 6, -1))  # [T, P, hidden]
+        spread = aggregate(influence)  # [N, P]
+        if not self.config.root_motion:
+            return [torch.addmm(base, spread, m) for m in per_joint.unbind(0)]
+        ones = aggregate(feat_cano.new_ones((feat_cano.shape[0], 1)))  # Â 1, [N, 1]
+        turns = (root @ w_root).unbind(0)  # T × [hidden]
+        frames = zip(turns, per_joint.unbind(0), strict=True)
+        return [torch.addmm(torch.addcmul(base, ones, r), spread, m) for r, m in frames]
+
+    def gru_input_weights(self) -> tuple[tuple[torch.Tensor, ...], tuple[torch.Tensor, ...]]:
+        """The GRU's input projections per gate (r, z, n: ``torch.nn.GRU``'s order) of the last graph
+        convolution's aggregation, that layer's weight and bias folded in (of the first layer's output
+        when there is one layer): weights ``3 × [hidden, hidden]`` and biases ``3 × [hidden]``, the
+        hidden biases of r and z added to theirs (they are added to the same sum in every step)."""
+        gru, width = self.gru, self.config.hidden
+        w_ih, b_ih, b_hh = gru.weight_ih_l0.split(width), gru.bias_ih_l0.split(width), gru.bias_hh_l0.split(width)
+        if len(self.gcn) == 1:
+            weights, biases = [w.t() for w in w_ih], list(b_ih)
+        else:
+            last = self.gcn[-1]
+            weights = [last.weight @ w.t() for w in w_ih]
+            biases = [b if last.bias is None else torch.addmv(b, w, last.bias) for w, b in zip(w_ih, b_ih, strict=True)]
+        return tuple(weights), (biases[0] + b_hh[0], biases[1] + b_hh[1], biases[2])
+
+    def gru_step(self, inputs: tuple[torch.Tensor, ...], h: torch.Tensor | None) -> torch.Tensor:
+        """One step of ``torch.nn.GRU`` from the input projections ``inputs`` (gates r, z, n, each
+        ``[N, hidden]``, the hidden biases of r and z added: :meth:`gru_input_weights`) and the state
+        ``h [N, hidden]``, None for zero (no hidden projection then)."""
+        i_r, i_z, i_n = inputs
+        b_hn = self.gru.bias_hh_l0[2 * self.config.hidden :]
+        if h is None:
+            r, z = torch.sigmoid(i_r), torch.sigmoid(i_z)
+            n = torch.tanh(torch.addcmul(i_n, r, b_hn))
+            return n - z * n  # (1 − z) n
+        w_r, w_z, w_n = self.gru.weight_hh_l0.split(self.config.hidden)
+        r = torch.sigmoid(torch.addmm(i_r, h, w_r.t()))
+        z = torch.sigmoid(torch.addmm(i_z, h, w_z.t()))
+        n = torch.tanh(torch.addcmul(i_n, r, torch.addmm(b_hn, h, w_n.t())))
+        return n + z * (h - n)  # (1 − z) n + z h
 
     def motion(self, feat_cano: torch.Tensor, edges: torch.Tensor, root: torch.Tensor, joints: torch.Tensor):
         """The factorised motion term ``[T, N, 3]`` (module docstring)."""
@@ -206,6 +278,37 @@ class CloSim(nn.Module):
         b = torch.relu(self.basis[0](feat_cano, edges, check_values=False))
         b = self.basis[1](b, edges, check_values=False).reshape(feat_cano.shape[0], self.config.motion_basis, 3)
         return torch.einsum("tk,nkc->tnc", code, b)
+
+
+def forward_as_written(
+    closim: CloSim,
+    feat_cano: torch.Tensor,
+    pose: torch.Tensor,
+    influence: torch.Tensor,
+    edges: torch.Tensor,
+    hidden: torch.Tensor | None = None,
+    root: torch.Tensor | None = None,
+) -> tuple[torch.Tensor, torch.Tensor]:
+    """:meth:`CloSim.forward` as the paper writes it (and this project first computed it): the ``GraphConv``
+    layers on each frame's concatenated input ``[feat_cano ‖ influence ⊗ pose (‖ root)]``
+    (:func:`pose_features`), then ``torch.nn.GRU``. The same math in more work; the reference of the
+    tests and of ``examples/benchmarks/bench_closim.py``. Same arguments, unchecked."""
+    frames, n = pose.shape[0], feat_cano.shape[0]
+    feat_pose = (influence[None, :, :, None] * pose[:, None]).reshape(frames, n, -1)  # pose_features' product
+    parts = [feat_cano.expand(frames, -1, -1), feat_pose]
+    if closim.config.root_motion:
+        parts.append(root[:, None].expand(-1, n, -1))
+    z = torch.cat(parts, dim=-1)  # [T, N, 222 (+ 9)]
+    for i, layer in enumerate(closim.gcn):
+        z = layer(z, edges, check_values=False)
+        if i < len(closim.gcn) - 1:
+            z = torch.relu(z)
+    out, h_last = closim.gru(z.transpose(0, 1), None if hidden is None else hidden[None])
+    offsets = closim.mlp(out).transpose(0, 1)
+    if closim.config.motion_basis:
+        motion = closim.motion(feat_cano, edges, root, pose.reshape(frames, POSE_FEATURES))
+        offsets = torch.cat([offsets[..., :3] + motion, offsets[..., 3:]], -1)
+    return offsets, h_last[0]
 
 
 def interpolate_offsets(offsets: torch.Tensor, alpha: torch.Tensor | float) -> torch.Tensor:
