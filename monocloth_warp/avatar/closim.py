@@ -182,7 +182,10 @@ class CloSim(nn.Module):
         frame, and the pose part from ``N × P`` numbers instead of ``N × 126``. The last graph
         convolution's weight is folded into the GRU's input projections, and a GRU step from a zero
         state needs no hidden projection: the same math as ``GraphConv`` layers on the concatenated
-        input followed by ``torch.nn.GRU`` (``tests/avatar/test_closim.py`` compares the two).
+        input followed by ``torch.nn.GRU`` (``tests/avatar/test_closim.py`` compares the two). That
+        is the CPU's path; on other devices, whose steps are bound by launches rather than arithmetic,
+        the concatenated formulation runs (:func:`forward_as_written`: fewer, larger launches than the
+        per-frame, per-gate products of the split one).
         """
         num_frames, num_joints = pose.shape[:2]
         num_nodes = feat_cano.shape[0]
@@ -202,6 +205,8 @@ class CloSim(nn.Module):
         if num_nodes == 0:
             empty = feat_cano.new_zeros((num_frames, 0, OFFSET_CHANNELS))
             return empty, feat_cano.new_zeros((0, self.config.hidden))
+        if feat_cano.device.type != "cpu":
+            return forward_as_written(self, feat_cano, pose, influence, edges, hidden, root)
         z = self.first_layer(feat_cano, pose, influence, edges, root)  # T × [N, hidden], before the ReLU
         for layer in self.gcn[1:-1]:
             z = [layer(torch.relu(x), edges, check_values=False) for x in z]

@@ -38,6 +38,7 @@ from torch.nn import functional as F
 
 from monocloth_warp.avatar.closim import from_rest, interpolate_offsets, root_motion_features
 from monocloth_warp.body.kinematics import relative_bone_transforms
+from monocloth_warp.kernels import normalised_adjacency
 
 from .drive import check_sequence, joint_features, window_indices, window_position
 from .model import GaussianAvatar
@@ -104,21 +105,6 @@ def _sparse(dense: torch.Tensor) -> torch.Tensor:
     with warnings.catch_warnings():  # torch calls its CSR layout beta; matrix products with it are not
         warnings.filterwarnings("ignore", "Sparse CSR tensor support is in beta", UserWarning)
         return dense.to_sparse_csr()
-
-
-def _normalised_adjacency(edges: torch.Tensor, num_nodes: int, like: torch.Tensor) -> torch.Tensor:
-    """:func:`~monocloth_warp.kernels.gcn_aggregate`'s ``Â = D^-1/2 (A + I) D^-1/2`` as a sparse CSR
-    matrix ``[N, N]`` (dtype and device of ``like``): one product with it is a fifth of the kernel's time
-    on the CPU, and the matrix is the avatar's (``tests/avatar/test_drive_frames.py`` compares the two)."""
-    src, dst = edges[:, 0].long(), edges[:, 1].long()
-    ones = like.new_ones(edges.shape[0])
-    degree = like.new_ones(num_nodes).index_add(0, src, ones).index_add(0, dst, ones)
-    inv_sqrt = degree.rsqrt()
-    coef = inv_sqrt[src] * inv_sqrt[dst]
-    diagonal = torch.arange(num_nodes, device=edges.device)
-    index = torch.stack([torch.cat([src, dst, diagonal]), torch.cat([dst, src, diagonal])])
-    values = torch.cat([coef, coef, 1.0 / degree])
-    return _sparse(torch.sparse_coo_tensor(index, values, (num_nodes, num_nodes), check_invariants=True).coalesce())
 
 
 class SequenceDriver:
@@ -194,7 +180,7 @@ class SequenceDriver:
         index, edges = avatar.cloth_index, avatar.cloth_edges
         first, last, width = closim.gcn[0], closim.gcn[-1], self.features.shape[1]
         influence = avatar.t_feature_influence[index]  # [Nc, P]
-        self._adjacency = _normalised_adjacency(edges, index.numel(), self.features)
+        self._adjacency = normalised_adjacency(edges, index.numel(), self.features.dtype)  # constant, cached
         # The first layer (any GraphConv is Â X W + b, whichever order it multiplies in) split in two.
         base = self._adjacency @ (self.features[index] @ first.weight[:width])
         self._gcn_base = base + _bias(first)

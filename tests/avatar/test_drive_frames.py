@@ -11,9 +11,8 @@ from monocloth_warp.avatar import AvatarConfig, GaussianAvatar, drive_frames
 from monocloth_warp.avatar.animate import truncate
 from monocloth_warp.avatar.closim import CloSimConfig
 from monocloth_warp.avatar.drive import drive_frame, window_indices, window_position
-from monocloth_warp.avatar.drive_frames import SequenceDriver, _normalised_adjacency
+from monocloth_warp.avatar.drive_frames import SequenceDriver
 from monocloth_warp.body import builtin_motion
-from monocloth_warp.kernels import gcn_aggregate
 
 HALF_WIDTH = 2
 
@@ -136,14 +135,6 @@ def test_linear_falls_back_without_the_fused_op(monkeypatch):
 def test_tanh_of_double_is_tanh_of_half():
     x = torch.linspace(-30.0, 30.0, 100_001)
     torch.testing.assert_close(drive_frames._tanh_of_double_(2.0 * x), torch.tanh(x), rtol=0, atol=2.5e-7)
-
-
-def test_the_adjacency_is_gcn_aggregates(template):
-    avatar = small_avatar(template, CLOSIMS["paper"])
-    edges, n = avatar.cloth_edges, int(avatar.cloth.sum())
-    x = torch.randn(n, 5, generator=torch.Generator().manual_seed(0))
-    got = _normalised_adjacency(edges, n, x) @ x
-    torch.testing.assert_close(got, gcn_aggregate(x, edges), rtol=1e-5, atol=1e-6)
 
 
 def test_shapes_and_frames_are_checked(template, anny_star, motion):
