@@ -263,7 +263,8 @@ def test_motion_basis_inputs_and_config():
 @pytest.mark.skipif(not torch.cuda.is_available(), reason="needs CUDA")
 def test_forward_on_cuda_equals_the_cpu(gen):
     """On CUDA CloSim runs the concatenated formulation (fewer launches): the same offsets, state and
-    gradients as the CPU's split one, to float32 rounding."""
+    gradients as the CPU's split one, to float32 rounding (cuDNN's GRU without TF32, which rounds its
+    products to 10 bits by default)."""
     torch.manual_seed(0)
     model = CloSim(CloSimConfig(hidden=16, mlp_hidden=16, root_motion=True))
     n = 40
@@ -273,10 +274,11 @@ def test_forward_on_cuda_equals_the_cpu(gen):
     for device in ("cpu", "cuda"):
         m = model.to(device)
         m.zero_grad()
-        f = feat.to(device).requires_grad_()
-        offsets, h = m(f, pose.to(device), influence.to(device), ring_graph(n).to(device), hidden.to(device),
-                       root.to(device))  # fmt: skip
-        (offsets.square().sum() + h.sum()).backward()
+        f = feat.to(device).clone().requires_grad_()  # a leaf on each device
+        with torch.backends.cudnn.flags(enabled=True, allow_tf32=False):
+            offsets, h = m(f, pose.to(device), influence.to(device), ring_graph(n).to(device), hidden.to(device),
+                           root.to(device))  # fmt: skip
+            (offsets.square().sum() + h.sum()).backward()
         results.append([t.detach().cpu() for t in (offsets, h, f.grad, m.gru.weight_hh_l0.grad)])
     for got, want in zip(results[1], results[0], strict=True):
         torch.testing.assert_close(got, want, rtol=1e-4, atol=1e-5)
