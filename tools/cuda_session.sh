@@ -2,13 +2,14 @@
 # CUDA evidence on a borrowed GPU machine that has PyTorch but not warp-lang (the project's `device`
 # tool). One call carries at most 64 MiB, and carried folders do not survive to the next call, so the
 # wheels come in two ignored folders, each copied to a staging folder outside the tree on arrival:
-#   .gpu1/  warp.so.xz.00, warp-clang.so.xz, warp_slim.tar.xz (warp's wheel without its two libraries)
-#   .gpu2/  warp.so.xz.01; trimesh, libigl, roma, smplx, pytorch-msssim, plyfile, imageio (the
-#           machine's image has the rest: scikit-image, pillow, tqdm, rich, jaxtyping, ninja, opencv,
-#           scipy, ...); the two entries of the project's body-model cache
+#   .gpu1/  warp.so.xz.00, warp-clang.so.xz; the two entries of the project's body-model cache
 #           (~/.cache/monocloth_warp/body/anny-*.npz) that the default subject's body and its
 #           appearance use, so that the synthetic subject and the fit run without Anny (whose own
 #           cache is 790 MB)
+#   .gpu2/  warp.so.xz.01, warp_slim.tar.xz (warp's wheel without its two libraries); trimesh, libigl,
+#           roma, smplx, pytorch-msssim, plyfile, imageio (the machine's image has the rest:
+#           scikit-image, pillow, tqdm, rich, jaxtyping, ninja, opencv, scipy, ...)
+#           (each folder with the tracked tree, ~3.6 MB in 2026-12, must stay under 64 MiB: 63 and 60 MB)
 #   .gpu3/  gsplat (the splatting benchmark); the cache entries of Anny's default and a heavy phenotype (bench_use)
 #   .gpu5/  a pretraining corpus (without its evaluation meshes and novel views) and as many of its
 #           body-model entries as fit (`pack_prior`), for `prior_study`
@@ -56,14 +57,14 @@ pack() {  # run locally: build .gpu1, .gpu2 and .gpu3 for the device machine (Py
     split -n 2 -d "$dl/warp.so.xz" .gpu1/warp.so.xz. && mv .gpu1/warp.so.xz.01 .gpu2/
     xz -T2 -9 -c "$dl/warp/warp/bin/warp-clang.so" > .gpu1/warp-clang.so.xz
     rm "$dl/warp/warp/bin/warp.so" "$dl/warp/warp/bin/warp-clang.so"
-    tar cJf .gpu1/warp_slim.tar.xz -C "$dl/warp" .
+    tar cJf .gpu2/warp_slim.tar.xz -C "$dl/warp" .
     for name in trimesh libigl roma smplx pytorch-msssim plyfile imageio; do
         "$py" -m pip download -q --no-deps $plat -d .gpu2 "$name==$(version $name)" || return 1
     done
     # Body-model cache entries, by the loads that read them (each is built here if missing): the
-    # default subject's body and appearance for the fit (.gpu2); Anny's default phenotype, the
+    # default subject's body and appearance for the fit (.gpu1); Anny's default phenotype, the
     # benchmark's heavy one for bench_use (.gpu3).
-    "$py" - .gpu2 .gpu3 <<'PY' || return 1
+    "$py" - .gpu1 .gpu3 <<'PY' || return 1
 import shutil, sys
 sys.path.insert(0, "examples/benchmarks")
 from bench_animate import HEAVY
@@ -85,6 +86,12 @@ stage(sys.argv[2], lambda: load_body_model("anny"), lambda: load_body_model("ann
 PY
     "$py" -m pip download -q --no-deps --only-binary=:all: -d .gpu3 "gsplat==${GSPLAT_VERSION:-1.5.3}" || return 1
     du -sh .gpu1 .gpu2 .gpu3
+    local tree limit=$((64 * 1024 * 1024))
+    tree=$(git ls-files -z | xargs -0 du -cb 2>/dev/null | tail -1 | cut -f1)
+    for folder in .gpu1 .gpu2 .gpu3; do  # a call carries the tracked tree with the folder
+        local total=$(( $(du -sb "$folder" | cut -f1) + tree ))
+        [ "$total" -lt "$limit" ] || echo "warning: $folder with the tree is $total bytes, over a call's 64 MiB"
+    done
 }
 
 setup() {
