@@ -36,6 +36,13 @@ class Triplane(nn.Module):
         self.planes = nn.Parameter(0.1 * torch.randn(3, channels, resolution, resolution))
         self._matrix: tuple | None = None  # (points, their key, bilinear_matrix, its transpose): forward()
 
+    def __getstate__(self) -> dict:
+        """Copies and pickles leave the sampling matrix behind (it is rebuilt on the next call; torch
+        can neither deep-copy nor pickle a sparse CSR tensor's storage)."""
+        state = super().__getstate__()
+        state["_matrix"] = None
+        return state
+
     @property
     def out_features(self) -> int:
         return 3 * self.planes.shape[1]

@@ -257,3 +257,23 @@ def test_triplane_product_is_grid_sample():
     assert plane(points) is not ours and plane._matrix[0] is points  # the matrix is kept for the same points
     moved = points + 0.01
     torch.testing.assert_close(plane(moved), sample_planes(plane.planes, moved, plane.bounds_min, plane.bounds_max))
+
+
+def test_a_triplane_with_its_matrix_copies_and_pickles(tmp_path):
+    """The CPU triplane's cached sparse matrix is left out of copies and pickles (torch cannot copy a CSR
+    tensor's storage): the copy samples the same features, building its own matrix."""
+    import copy
+    import pickle
+
+    from monocloth_warp.avatar.triplane import Triplane
+
+    torch.manual_seed(0)
+    plane = Triplane(torch.tensor([-1.0, -1.0, -1.0]), torch.tensor([1.0, 1.0, 1.0]), channels=2, resolution=5)
+    points = torch.rand(20, 3) * 2 - 1
+    want = plane(points)
+    assert plane._matrix is not None
+    for clone in (copy.deepcopy(plane), pickle.loads(pickle.dumps(plane))):
+        assert clone._matrix is None
+        torch.testing.assert_close(clone(points), want, rtol=0, atol=0)
+    torch.save(plane, tmp_path / "plane.pt")
+    assert plane._matrix is not None  # the original keeps its matrix
