@@ -37,7 +37,6 @@ import torch
 from torch.nn import functional as F
 
 from monocloth_warp.avatar.closim import from_rest, interpolate_offsets, root_motion_features
-from monocloth_warp.body.kinematics import relative_bone_transforms
 from monocloth_warp.kernels import normalised_adjacency
 
 from .drive import check_sequence, joint_features, window_indices, window_position
@@ -149,10 +148,8 @@ class SequenceDriver:
         with torch.no_grad():
             self.features = avatar.canonical_features()
             self._six = joint_features(body, poses)  # [T, P, 6]
-            # body.forward's bone transforms (the default shape), without its posed mesh.
-            rot, self.joints = body.skeleton.forward_kinematics(poses, body.rest_joints, transl)  # [T, J, 3]
-            self._bone_transforms = relative_bone_transforms(rot, self.joints, body.canonical_rotations,
-                                                             body.canonical_joints)  # fmt: skip
+            # body.forward's bone transforms, without its posed mesh; the joints [T, J, 3] with them.
+            self._bone_transforms, self.joints = body.posed_bones(poses, transl=transl, check_values=False)
             self._prepare_body()
             self.windowed = self.use_closim and avatar.closim.config.reads_root
             if self.use_closim and not self.windowed:

@@ -258,13 +258,26 @@ class BodyModel:
         """
         pose, shape, transl = self._check(pose, shape, transl, check_values)
         rest_joints, canonical_joints, canonical_verts = self._shaped(shape, upsampled)
-        rot, pos = self.skeleton.forward_kinematics(pose, rest_joints, transl)
-        bone_transforms = relative_bone_transforms(rot, pos, self.canonical_rotations, canonical_joints)
+        bone_transforms, _ = self._bones(pose, rest_joints, canonical_joints, transl)
         tpl = self.upsampled if upsampled else self.template
         verts, _ = skin_points(canonical_verts, bone_transforms, tpl.skin_weights, tpl.skin_indices, check_values=False)
         return BodyOutput(bone_transforms, verts)
 
     __call__ = forward
+
+    def posed_bones(
+        self,
+        pose: torch.Tensor,
+        shape: torch.Tensor | None = None,
+        transl: torch.Tensor | None = None,
+        *,
+        check_values: bool = True,
+    ) -> tuple[torch.Tensor, torch.Tensor]:
+        """:meth:`forward`'s ``bone_transforms [B, J, 4, 4]`` (canonical → posed) and the posed joints
+        ``[B, J, 3]``, without posing the mesh (arguments as :meth:`forward`'s)."""
+        pose, shape, transl = self._check(pose, shape, transl, check_values)
+        rest_joints, canonical_joints, _ = self._shaped(shape, False)
+        return self._bones(pose, rest_joints, canonical_joints, transl)
 
     def joints(
         self, pose: torch.Tensor, shape: torch.Tensor | None = None, transl: torch.Tensor | None = None
@@ -303,6 +316,11 @@ class BodyModel:
         return rotation_6d(relative).reshape(pose.shape[0], -1)
 
     # ------------------------------------------------------------------ internals
+    def _bones(self, pose, rest_joints, canonical_joints, transl) -> tuple[torch.Tensor, torch.Tensor]:
+        """``(bone_transforms, joints)`` of checked ``pose`` for a shape's rest and canonical joints."""
+        rot, pos = self.skeleton.forward_kinematics(pose, rest_joints, transl)
+        return relative_bone_transforms(rot, pos, self.canonical_rotations, canonical_joints), pos
+
     def _rest_joints_of(self, shape: torch.Tensor | None) -> torch.Tensor:
         if shape is None:
             return self.rest_joints

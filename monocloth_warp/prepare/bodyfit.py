@@ -41,7 +41,6 @@ import roma
 import torch
 import torch.nn.functional as F
 
-from monocloth_warp.body.kinematics import relative_bone_transforms
 from monocloth_warp.body.rig import BODY_JOINTS
 from monocloth_warp.errors import UserError
 
@@ -232,8 +231,7 @@ class _Problem:
 
         body = self.body
         rest_joints, canonical_joints, canonical_verts = body._shaped(shape, False)
-        rot, pos = body.skeleton.forward_kinematics(pose, rest_joints, transl)
-        transforms = relative_bone_transforms(rot, pos, body.canonical_rotations, canonical_joints)
+        transforms, pos = body._bones(pose, rest_joints, canonical_joints, transl)
         face_ids = torch.tensor([v for _, v in self.face_pairs])
         ids = torch.cat([self.subset, face_ids])
         verts, _ = skin_points(

@@ -192,6 +192,15 @@ def test_shape_paths_agree(anny_star):
     assert float(np.ptp(taller[0, :, 1].numpy())) > float(np.ptp(shorter[0, :, 1].numpy())) + 0.1
 
 
+def test_posed_bones_are_forwards_without_the_mesh(anny_star):
+    """posed_bones gives forward's bone transforms and the posed joints, for the default shape and another."""
+    pose, transl = _random_pose(anny_star, batch=2, scale=0.2, seed=8)
+    for shape in (None, anny_star.shape_from_named({"height": 0.8})):
+        transforms, joints = anny_star.posed_bones(pose, shape, transl)
+        assert torch.equal(transforms, anny_star.forward(pose, shape, transl).bone_transforms)
+        assert torch.equal(joints, anny_star.joints(pose, shape, transl))
+
+
 def test_gradients_flow(anny_star):
     pose, transl = _random_pose(anny_star, batch=1, scale=0.2, seed=7)
     rotvec = roma.rotmat_to_rotvec(pose).requires_grad_()
