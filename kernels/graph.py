@@ -348,6 +348,14 @@ def _half_edge_plan(edges: torch.Tensor, num_nodes: int):
     return PLANS.get("half_edges", edges, (num_nodes,), build)
 
 
+def sparse_csr(matrix: torch.Tensor) -> torch.Tensor:
+    """``matrix`` (dense or sparse COO) as a sparse CSR tensor, without torch's warning that its CSR
+    layout is beta (products with it are not)."""
+    with warnings.catch_warnings():
+        warnings.filterwarnings("ignore", "Sparse CSR tensor support is in beta", UserWarning)
+        return matrix.to_sparse_csr()
+
+
 def normalised_adjacency(edges: torch.Tensor, num_nodes: int, dtype: torch.dtype = torch.float32) -> torch.Tensor:
     """:func:`gcn_aggregate`'s matrix ``Â = D^-1/2 (A + I) D^-1/2`` with unit edge weights, as a sparse CSR
     tensor ``[N, N]`` (columns sorted in each row): ``Â @ x`` is ``gcn_aggregate(x, edges)``.
@@ -378,10 +386,8 @@ def normalised_adjacency(edges: torch.Tensor, num_nodes: int, dtype: torch.dtype
         diagonal = torch.arange(num_nodes, device=edges.device)
         index = torch.stack([torch.cat([src, dst, diagonal]), torch.cat([dst, src, diagonal])])
         values = torch.cat([coef, coef, 1.0 / degree])
-        coo = torch.sparse_coo_tensor(index, values, (num_nodes, num_nodes), check_invariants=True).coalesce()
-        with warnings.catch_warnings():  # torch calls its CSR layout beta; products with it are not
-            warnings.filterwarnings("ignore", "Sparse CSR tensor support is in beta", UserWarning)
-            return coo.to_sparse_csr()
+        coo = torch.sparse_coo_tensor(index, values, (num_nodes, num_nodes), check_invariants=True)
+        return sparse_csr(coo.coalesce())
 
     return PLANS.get("normalised_adjacency", edges, (num_nodes, dtype), build)
 

@@ -29,7 +29,6 @@ window's centre frame, so their inputs differ from window to window: they run wi
 
 from __future__ import annotations
 
-import warnings
 from collections.abc import Sequence
 from dataclasses import dataclass
 
@@ -37,7 +36,7 @@ import torch
 from torch.nn import functional as F
 
 from monocloth_warp.avatar.closim import from_rest, interpolate_offsets, root_motion_features
-from monocloth_warp.kernels import normalised_adjacency
+from monocloth_warp.kernels.graph import normalised_adjacency, sparse_csr
 
 from .drive import check_sequence, joint_features, window_indices, window_position
 from .model import GaussianAvatar
@@ -98,14 +97,6 @@ def _tanh_of_double_(x: torch.Tensor) -> torch.Tensor:
     return x.sigmoid_().mul_(2.0).sub_(1.0)
 
 
-def _sparse(dense: torch.Tensor) -> torch.Tensor:
-    """``dense [R, C]`` as a CSR matrix: a Gaussian hears one or two of the 21 pose joints, and a
-    product with the CSR form of its influence is twice as fast."""
-    with warnings.catch_warnings():  # torch calls its CSR layout beta; matrix products with it are not
-        warnings.filterwarnings("ignore", "Sparse CSR tensor support is in beta", UserWarning)
-        return dense.to_sparse_csr()
-
-
 class SequenceDriver:
     """The avatar driven at any frames of one pose sequence (module docstring).
 
@@ -164,7 +155,8 @@ class SequenceDriver:
             return
         first = avatar.body_mlp[0]
         self._body_base = F.linear(self.features[self._body_rows], first.weight[:, :width], first.bias)  # [Nb, 64]
-        self._body_influence = _sparse(avatar.t_feature_influence[self._body_rows])  # [Nb, P]
+        # a Gaussian hears one or two of the 21 joints: a product with the CSR form is twice as fast
+        self._body_influence = sparse_csr(avatar.t_feature_influence[self._body_rows])  # [Nb, P]
         self._body_weight = first.weight[:, width:].reshape(first.out_features, -1, 6)  # [64, P, 6]
         last = avatar.body_mlp[-1]  # Linear, ReLU, Linear (model.py)
         self._body_last = (last.weight.contiguous(), last.bias)
@@ -181,7 +173,7 @@ class SequenceDriver:
         # The first layer (any GraphConv is Â X W + b, whichever order it multiplies in) split in two.
         base = self._adjacency @ (self.features[index] @ first.weight[:width])
         self._gcn_base = base + _bias(first)
-        self._gcn_influence = _sparse(self._adjacency @ influence)  # [Nc, P]
+        self._gcn_influence = sparse_csr(self._adjacency @ influence)  # [Nc, P] (as the body's influence)
         self._gcn_weight = first.weight[width:].reshape(influence.shape[1], 6, -1)  # [P, 6, hidden]
         # The GRU's input projections of a pose: gates r and z (torch.nn.GRU's order) one product,
         # n another (an elementwise pass on a tensor of its own is faster than on a slice), the last

@@ -9,12 +9,12 @@ features to its own planes, which then start at zero).
 
 from __future__ import annotations
 
-import warnings
-
 import torch
 from torch import nn
 from torch.autograd.function import once_differentiable
 from torch.nn import functional as F
+
+from monocloth_warp.kernels.graph import sparse_csr
 
 
 class Triplane(nn.Module):
@@ -34,7 +34,7 @@ class Triplane(nn.Module):
         self.register_buffer("bounds_min", bounds_min.detach().float().clone())
         self.register_buffer("bounds_max", bounds_max.detach().float().clone())
         self.planes = nn.Parameter(0.1 * torch.randn(3, channels, resolution, resolution))
-        self._matrix: tuple | None = None  # (points, their key, bilinear_matrix, its transpose): forward()
+        self._matrix: tuple | None = None  # (points, their versions, bilinear_matrix, its transpose): forward()
 
     def __getstate__(self) -> dict:
         """Copies and pickles leave the sampling matrix behind (it is rebuilt on the next call; torch
@@ -56,10 +56,10 @@ class Triplane(nn.Module):
         whose backward is the product with its transpose, instead of ``grid_sample`` and its backward."""
         if points.device.type != "cpu" or points.requires_grad:
             return sample_planes(self.planes, points, self.bounds_min, self.bounds_max)
-        key = (id(points), points._version, self.bounds_min._version, self.bounds_max._version, self.planes.dtype)
+        key = (points._version, self.bounds_min._version, self.bounds_max._version, self.planes.dtype)
         if self._matrix is None or self._matrix[0] is not points or self._matrix[1] != key:
             matrix = bilinear_matrix(points, self.bounds_min, self.bounds_max, self.planes.shape[-1], self.planes.dtype)
-            self._matrix = (points, key, matrix, _csr(matrix.t()))
+            self._matrix = (points, key, matrix, sparse_csr(matrix.t()))
         _, _, matrix, transposed = self._matrix
         return _PlaneProduct.apply(self.planes, matrix, transposed)
 
@@ -96,13 +96,7 @@ def bilinear_matrix(points: torch.Tensor, lo: torch.Tensor, hi: torch.Tensor, re
     rows = torch.arange(3 * num, device=points.device)
     index = torch.stack([rows[:, None].expand(-1, 4).reshape(-1), (columns + plane[..., None]).reshape(-1)])
     size = (3 * num, 3 * resolution * resolution)
-    return _csr(torch.sparse_coo_tensor(index, weights.reshape(-1), size, check_invariants=True).coalesce())
-
-
-def _csr(matrix: torch.Tensor) -> torch.Tensor:
-    with warnings.catch_warnings():  # torch calls its CSR layout beta; products with it are not
-        warnings.filterwarnings("ignore", "Sparse CSR tensor support is in beta", UserWarning)
-        return matrix.to_sparse_csr()
+    return sparse_csr(torch.sparse_coo_tensor(index, weights.reshape(-1), size, check_invariants=True).coalesce())
 
 
 class _PlaneProduct(torch.autograd.Function):
