@@ -23,7 +23,7 @@ import warp as wp
 
 from monocloth_warp.avatar.render import PosedGaussians
 from monocloth_warp.avatar.template import PARTS
-from monocloth_warp.kernels.bridge import launch, to_warp, warp_scope
+from monocloth_warp.kernels.bridge import launch_tensors
 
 # The parts the viewer toggles, each a set of Gaussians: the template's parts outside the cloth set
 # (both hands as one), and the cloth set.
@@ -97,9 +97,8 @@ def skinned_covariances(blended: torch.Tensor, canonical: torch.Tensor, scales: 
             f"{list(canonical.shape)} and {list(scales.shape)}"
         )
     out = torch.empty((n, 6), dtype=torch.float32, device=blended.device)
-    with warp_scope(blended.device) as device:
-        args = [to_warp(blended.float(), wp.mat33), to_warp(canonical.float(), wp.mat33)]
-        launch(_skinned_covariances, n, [*args, to_warp(scales.float(), wp.vec3), to_warp(out)], device)
+    inputs = [blended.float(), canonical.float(), scales.float(), out]
+    launch_tensors(_skinned_covariances, n, inputs, blended.device)
     return out
 
 
