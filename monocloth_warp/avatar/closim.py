@@ -93,8 +93,12 @@ def pose_features(joint_6d: torch.Tensor, influence: torch.Tensor) -> torch.Tens
             :meth:`monocloth_warp.body.BodyModel.pose_feature` returns them (reshaped).
         influence: ``[N, P]`` non-negative influence of each joint on each Gaussian (rows sum to ≤ 1).
     """
-    six = from_rest(joint_6d)
-    return (influence[None, :, :, None] * six[:, None]).reshape(six.shape[0], influence.shape[0], -1)
+    return _weighted_pose(from_rest(joint_6d), influence)
+
+
+def _weighted_pose(pose: torch.Tensor, influence: torch.Tensor) -> torch.Tensor:
+    """``influence ⊗ pose``: ``pose [T, P, 6]`` (minus the identity's), ``influence [N, P]`` → ``[T, N, 6·P]``."""
+    return (influence[None, :, :, None] * pose[:, None]).reshape(pose.shape[0], influence.shape[0], -1)
 
 
 def root_motion_features(root_rotation: torch.Tensor, transl: torch.Tensor, centre: int) -> torch.Tensor:
@@ -299,7 +303,7 @@ def forward_as_written(
     (:func:`pose_features`), then ``torch.nn.GRU``. The same math in more work; the reference of the
     tests and of ``examples/benchmarks/bench_closim.py``. Same arguments, unchecked."""
     frames, n = pose.shape[0], feat_cano.shape[0]
-    feat_pose = (influence[None, :, :, None] * pose[:, None]).reshape(frames, n, -1)  # pose_features' product
+    feat_pose = _weighted_pose(pose, influence)  # pose_features
     parts = [feat_cano.expand(frames, -1, -1), feat_pose]
     if closim.config.root_motion:
         parts.append(root[:, None].expand(-1, n, -1))
