@@ -28,6 +28,7 @@ import os
 import sys
 import time
 from pathlib import Path
+from types import SimpleNamespace
 
 import imageio.v3 as iio
 import numpy as np
@@ -54,20 +55,18 @@ def parse_config(items: list[str]):
 
 
 def project(verts: np.ndarray, K: np.ndarray, viewmats: np.ndarray) -> np.ndarray:
-    """``[N, V, 2]`` pixels of world points ``verts [N, V, 3]``."""
-    c = np.einsum("nij,nvj->nvi", viewmats[:, :3, :3], verts) + viewmats[:, None, :3, 3]
-    uv = c[..., :2] / np.maximum(c[..., 2:], 1e-3)
-    return np.einsum("nij,nvj->nvi", K[:, :2, :2], uv) + K[:, None, :2, 2]
+    """``[N, V, 2]`` pixels of world points ``verts [N, V, 3]``, as prepare projects its body."""
+    from monocloth_warp.prepare.pipeline import _project
+
+    return _project(verts, SimpleNamespace(K=K, viewmats=viewmats))[0]
 
 
 def posed_verts(body, pose: np.ndarray, transl: np.ndarray, phenotype) -> np.ndarray:
+    """``[N, V, 3]`` the body's vertices posed in every frame (prepare's own posing)."""
+    from monocloth_warp.prepare.pipeline import _posed_body
+
     shape = torch.as_tensor(np.asarray(phenotype), dtype=torch.float32)[None]
-    with torch.no_grad():
-        return np.concatenate([
-            body(torch.as_tensor(pose[i : i + 16], dtype=torch.float32), shape,
-                 torch.as_tensor(transl[i : i + 16], dtype=torch.float32), check_values=False).verts.numpy()
-            for i in range(0, len(pose), 16)
-        ])  # fmt: skip
+    return _posed_body(body, np.asarray(pose, np.float32), np.asarray(transl, np.float32), shape)
 
 
 def evaluate(subject: Path, prepared: Path, body, config) -> dict:
