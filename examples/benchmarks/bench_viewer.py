@@ -30,6 +30,7 @@ prints the largest difference of the posed means. Prints a table and writes JSON
 from __future__ import annotations
 
 import argparse
+import copy
 import json
 import os
 import platform
@@ -77,7 +78,7 @@ def fresh_avatar(like: str = "upsampled", device: str = "cpu"):
 def cpu_agreement(avatar, body, info, frames: int) -> float:
     """On another device: the largest difference between its posed splat means and the CPU's over the
     first ``frames`` frames (metres), the same avatar and motion posed on both."""
-    cpu_avatar, cpu_body = avatar.to("cpu"), load_body_model("anny")
+    cpu_avatar, cpu_body = copy.deepcopy(avatar).to("cpu"), load_body_model("anny")  # Module.to moves in place
     posers = []
     for a, b in ((avatar, body), (cpu_avatar, cpu_body)):
         seq = motion_sequences(b, [MOTION])[MOTION]()
