@@ -28,7 +28,7 @@ from torch.autograd.function import once_differentiable
 
 from . import checks
 from ._index_plans import PLANS, checked_index_range, segment_plan
-from .bridge import fresh_empty, launch, per_scalar, to_warp, warp_scope
+from .bridge import fresh_empty, launch_tensors, per_scalar
 
 
 @wp.func
@@ -158,20 +158,13 @@ _kernels = per_scalar(_make_kernels)
 
 def _gather(x: torch.Tensor, index32: torch.Tensor) -> torch.Tensor:
     out = torch.empty((index32.shape[0], x.shape[1]), dtype=x.dtype, device=x.device)
-    with warp_scope(x.device) as device:
-        launch(_kernels(x.dtype).gather, out.shape, [to_warp(x), to_warp(index32), to_warp(out)], device)
+    launch_tensors(_kernels(x.dtype).gather, out.shape, [x, index32, out], x.device)
     return out
 
 
 def _segment_sum(src: torch.Tensor, order: torch.Tensor, offsets: torch.Tensor, num_nodes: int) -> torch.Tensor:
     out = torch.empty((num_nodes, src.shape[1]), dtype=src.dtype, device=src.device)
-    with warp_scope(src.device) as device:
-        launch(
-            _kernels(src.dtype).segment_sum,
-            out.shape,
-            [to_warp(src), to_warp(order), to_warp(offsets), to_warp(out)],
-            device,
-        )
+    launch_tensors(_kernels(src.dtype).segment_sum, out.shape, [src, order, offsets, out], src.device)
     return out
 
 
@@ -186,22 +179,13 @@ SPMM_LAYOUT: str | None = None
 def _spmm(x, self_coef, edge_coef, edges32, order, offsets) -> torch.Tensor:
     out = fresh_empty(x)
     rows = SPMM_LAYOUT == "rows" or (SPMM_LAYOUT in (None, "csr") and x.device.type == "cpu")
-    with warp_scope(x.device) as device:
-        kern = _kernels(x.dtype)
-        launch(
-            kern.sym_spmm_rows if rows else kern.sym_spmm,
-            x.shape[:1] if rows else x.shape,
-            [
-                to_warp(x),
-                to_warp(self_coef),
-                to_warp(edge_coef),
-                to_warp(edges32),
-                to_warp(order),
-                to_warp(offsets),
-                to_warp(out),
-            ],
-            device,
-        )
+    kern = _kernels(x.dtype)
+    launch_tensors(
+        kern.sym_spmm_rows if rows else kern.sym_spmm,
+        x.shape[:1] if rows else x.shape,
+        [x, self_coef, edge_coef, edges32, order, offsets, out],
+        x.device,
+    )
     return out
 
 
@@ -250,18 +234,12 @@ class _SymSpmm(torch.autograd.Function):
         kern = _kernels(x.dtype)
         if want_x:
             v_x = _spmm(v_out, self_coef, edge_coef, edges32, order, offsets)
-        with warp_scope(x.device) as device:
-            if want_self:
-                v_self = fresh_empty(self_coef)
-                launch(kern.row_dots, x.shape[0], [to_warp(x), to_warp(v_out), to_warp(v_self)], device)
-            if want_edge:
-                v_edge = fresh_empty(edge_coef)
-                launch(
-                    kern.edge_dots,
-                    edge_coef.shape[0],
-                    [to_warp(x), to_warp(v_out), to_warp(edges32), to_warp(v_edge)],
-                    device,
-                )
+        if want_self:
+            v_self = fresh_empty(self_coef)
+            launch_tensors(kern.row_dots, x.shape[0], [x, v_out, v_self], x.device)
+        if want_edge:
+            v_edge = fresh_empty(edge_coef)
+            launch_tensors(kern.edge_dots, edge_coef.shape[0], [x, v_out, edges32, v_edge], x.device)
         return v_x, v_self, v_edge, None, None, None
 
 
