@@ -9,7 +9,8 @@ tensor (``segment_plan``, built on the device once per index tensor and cached):
 * ``gcn_aggregate`` multiplies by the symmetric matrix ``D^-1/2 (A + I) D^-1/2``; one thread per
   (node, feature) walks the node's half-edges in CSR order. The matrix is symmetric, so the
   feature gradient is the same kernel on the cotangent; edge-coefficient gradients are per-edge dot
-  products. The normalisation itself (degrees, coefficients) is a few length-E torch ops.
+  products. The normalisation itself (degrees, coefficients) is a few length-E torch ops, run once
+  per edges tensor when there are no edge weights (the coefficients are then constants).
   Unweighted, on the CPU, it is instead one torch sparse CSR product with that matrix
   (:func:`normalised_adjacency`, built once per edges tensor): Warp's CPU kernels run on one thread,
   torch's sparse product on all of torch's, and it is several times faster than the row kernel even
@@ -326,6 +327,25 @@ def _half_edge_plan(edges: torch.Tensor, num_nodes: int):
     return PLANS.get("half_edges", edges, (num_nodes,), build)
 
 
+def _coefficients(weight: torch.Tensor, src: torch.Tensor, dst: torch.Tensor, num_nodes: int):
+    """``Â``'s diagonal ``1 / D`` ``[N]`` and its edge entries ``w_ij (D_i D_j)^-1/2`` ``[E]`` for edge
+    weights ``[E]`` between nodes ``src`` and ``dst`` (int64 ``[E]``); differentiable w.r.t. ``weight``."""
+    degree = torch.ones(num_nodes, dtype=weight.dtype, device=weight.device)
+    degree = degree.index_add(0, src, weight).index_add(0, dst, weight)
+    inv_sqrt = degree.rsqrt()
+    return 1.0 / degree, weight * inv_sqrt[src] * inv_sqrt[dst]
+
+
+def _unit_coefficients(edges: torch.Tensor, num_nodes: int, dtype: torch.dtype, src, dst):
+    """:func:`_coefficients` of unit weights, built once per edges tensor and dtype: constants (no
+    gradient), so an unweighted aggregation costs one launch a direction and no torch ops around it."""
+
+    def build():
+        return _coefficients(torch.ones(edges.shape[0], dtype=dtype, device=edges.device), src, dst, num_nodes)
+
+    return PLANS.get("unit_coefficients", edges, (num_nodes, dtype), build)
+
+
 def sparse_csr(matrix: torch.Tensor) -> torch.Tensor:
     """``matrix`` (dense or sparse COO) as a sparse CSR tensor, without torch's warning that its CSR
     layout is beta (products with it are not)."""
@@ -357,13 +377,10 @@ def normalised_adjacency(edges: torch.Tensor, num_nodes: int, dtype: torch.dtype
     _, src, dst, _, _ = _half_edge_plan(edges, num_nodes)
 
     def build() -> torch.Tensor:
-        ones = torch.ones(edges.shape[0], dtype=dtype, device=edges.device)
-        degree = torch.ones(num_nodes, dtype=dtype, device=edges.device).index_add(0, src, ones).index_add(0, dst, ones)
-        inv_sqrt = degree.rsqrt()
-        coef = inv_sqrt[src] * inv_sqrt[dst]
+        self_coef, coef = _unit_coefficients(edges, num_nodes, dtype, src, dst)
         diagonal = torch.arange(num_nodes, device=edges.device)
         index = torch.stack([torch.cat([src, dst, diagonal]), torch.cat([dst, src, diagonal])])
-        values = torch.cat([coef, coef, 1.0 / degree])
+        values = torch.cat([coef, coef, self_coef])
         coo = torch.sparse_coo_tensor(index, values, (num_nodes, num_nodes), check_invariants=True)
         return sparse_csr(coo.coalesce())
 
@@ -413,12 +430,11 @@ def gcn_aggregate(
     if edge_weight is None and csr:
         adjacency = normalised_adjacency(edges, num_nodes, x.dtype)
         return _SymCsrProduct.apply(rows.contiguous(), adjacency).reshape(x.shape)
-    weight = edge_weight if edge_weight is not None else torch.ones(edges.shape[0], dtype=x.dtype, device=x.device)
-    degree = torch.ones(num_nodes, dtype=x.dtype, device=x.device)
-    degree = degree.index_add(0, src, weight).index_add(0, dst, weight)
-    inv_sqrt = degree.rsqrt()
-    edge_coef = weight * inv_sqrt[src] * inv_sqrt[dst]
-    out = _SymSpmm.apply(rows, 1.0 / degree, edge_coef, edges32, order, offsets)
+    if edge_weight is None:
+        self_coef, edge_coef = _unit_coefficients(edges, num_nodes, x.dtype, src, dst)
+    else:
+        self_coef, edge_coef = _coefficients(edge_weight, src, dst, num_nodes)
+    out = _SymSpmm.apply(rows, self_coef, edge_coef, edges32, order, offsets)
     return out.reshape(x.shape)
 
 

@@ -101,6 +101,14 @@ def test_gcn_aggregate(weighted, dtype, device, gen, spmm_layout):
     grads_match(ours, theirs, tuple(inputs), randn(gen, out.shape, dtype, device), dtype)
 
 
+def test_unweighted_coefficients_follow_in_place_changes_of_edges(device, gen, spmm_layout):
+    edges = random_edges(gen, 9, 14, device)
+    x = randn(gen, (10, 4), torch.float64, device)
+    torch.testing.assert_close(gcn_aggregate(x, edges), reference.gcn_aggregate(x, edges), **tol(torch.float64))
+    edges[0] = edges[1]  # the coefficients are cached per edges tensor: an in-place change builds them again
+    torch.testing.assert_close(gcn_aggregate(x, edges), reference.gcn_aggregate(x, edges), **tol(torch.float64))
+
+
 def test_gcn_aggregate_equals_dense_normalised_adjacency(device, gen):
     edges = random_edges(gen, 7, 9, device)
     w = torch.rand(edges.shape[0], generator=gen, dtype=torch.float64).to(device)
