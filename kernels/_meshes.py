@@ -8,6 +8,7 @@ device, batch and vertex count, and rebuilds its BVHs when the vertices change.
 
 from __future__ import annotations
 
+import ctypes
 import weakref
 
 import torch
@@ -43,7 +44,7 @@ class CachedMeshes:
         self._key: tuple[int, int] | None = None
 
     def _build(self, device: torch.device) -> None:
-        with warp_scope(device) as wp_device:
+        with warp_scope(device):
             indices = wp.from_torch(self.indices, dtype=wp.int32)
             self.meshes = [
                 wp.Mesh(
@@ -51,7 +52,9 @@ class CachedMeshes:
                 )
                 for b in range(self.points.shape[0])
             ]
-            self.ids = wp.array([m.id for m in self.meshes], dtype=wp.uint64, device=wp_device)
+        # the uint64 ids' bits as int64, the torch type Warp reads as uint64 (launch_tensors takes tensors)
+        ids = [ctypes.c_int64(m.id).value for m in self.meshes]
+        self.ids = torch.tensor(ids, dtype=torch.int64).to(device)
 
     def update(self, verts: torch.Tensor, source: torch.Tensor) -> None:
         """Rebuild over ``verts [B, V, 3]``, a view of the caller's ``source`` tensor.

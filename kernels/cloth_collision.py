@@ -25,7 +25,7 @@ from . import checks
 from ._autodiff import Arr, Out, launch_autodiff
 from ._index_plans import checked_index_range
 from ._meshes import cached_meshes
-from .bridge import launch, per_scalar, to_warp, warp_scope
+from .bridge import launch_tensors, per_scalar
 from .cloth_rest import check_positive
 
 # Queries look this far for the closest face, so that points deep inside the body still find it.
@@ -189,21 +189,12 @@ def _collide(positions, body_verts, body_faces, margin, stiffness, check_values)
     meshes = cached_meshes(body_faces, body, body_verts, winding_number=True)
     face = torch.empty((batch, num_verts), dtype=torch.int32, device=x.device)
     sign = torch.empty((batch, num_verts), dtype=x.dtype, device=x.device)
-    xc = x.detach().contiguous()
-    with warp_scope(x.device) as device:
-        launch(
-            kern.query,
-            (batch, num_verts),
-            [
-                to_warp(xc, vec3),
-                meshes.ids,
-                int(body.shape[0] > 1),
-                _MAX_DIST,
-                to_warp(face),
-                to_warp(sign),
-            ],
-            device,
-        )
+    launch_tensors(
+        kern.query,
+        (batch, num_verts),
+        [x.detach(), meshes.ids, int(body.shape[0] > 1), _MAX_DIST, face, sign],
+        x.device,
+    )
     dist, energy = launch_autodiff(
         kern.distance,
         (batch, num_verts),

@@ -25,7 +25,7 @@ import warp as wp
 from . import checks
 from ._index_plans import checked_index_range
 from ._meshes import cached_meshes
-from .bridge import launch, to_warp, warp_scope
+from .bridge import launch_tensors
 
 
 @wp.kernel(enable_backward=False)
@@ -125,19 +125,12 @@ def ray_visibility(
     if shapes["N"]:
         meshes = cached_meshes(faces, verts.unsqueeze(0), verts, winding_number=False)
         rays = torch.nn.functional.normalize(directions.detach(), dim=1).to(torch.float32)
-        with warp_scope(origins.device) as device:
-            launch(
-                _visibility,
-                shapes["N"],
-                [
-                    meshes.meshes[0].id,
-                    to_warp(origins.detach().to(torch.float32), wp.vec3),
-                    to_warp(rays, wp.vec3),
-                    min(float(max_distance), 1.0e30),
-                    to_warp(escaped),
-                ],
-                device,
-            )
+        launch_tensors(
+            _visibility,
+            shapes["N"],
+            [meshes.meshes[0].id, origins.detach().to(torch.float32), rays, min(float(max_distance), 1.0e30), escaped],
+            origins.device,
+        )
     return escaped.to(origins.dtype) / shapes["K"]
 
 
