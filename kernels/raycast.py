@@ -21,7 +21,7 @@ import numpy as np
 import torch
 import warp as wp
 
-from .bridge import launch, to_warp, warp_scope
+from .bridge import launch_tensors, warp_scope
 
 _GAMMA = 2.2
 _INV_GAMMA = wp.constant(1.0 / _GAMMA)
@@ -317,14 +317,8 @@ def _shading_normals(verts: torch.Tensor, faces: torch.Tensor) -> torch.Tensor:
     points = verts.to(torch.float32).contiguous()
     flat = faces.to(device=points.device, dtype=torch.int32).reshape(-1).contiguous()
     normals = torch.zeros_like(points)
-    with warp_scope(points.device) as wd:
-        launch(
-            _accumulate_normals,
-            flat.numel() // 3,
-            [to_warp(points, wp.vec3), to_warp(flat), to_warp(normals, wp.vec3)],
-            wd,
-        )
-        launch(_normalize, points.shape[0], [to_warp(normals, wp.vec3)], wd)
+    launch_tensors(_accumulate_normals, flat.numel() // 3, [points, flat, normals], points.device)
+    launch_tensors(_normalize, points.shape[0], [normals], points.device)
     return normals
 
 
@@ -472,49 +466,48 @@ class RayCaster:
         mesh = torch.empty(height, width, dtype=torch.int32, device=dev)
         face = torch.empty(height, width, dtype=torch.int32, device=dev)
         bg = _srgb_to_linear(torch.tensor(shading.background, dtype=torch.float32)).tolist()
-        with warp_scope(dev) as wd:
-            wp.launch(
-                _render,
-                dim=(height, width),
-                inputs=[
-                    self._mesh.id,
-                    to_warp(self._faces32),
-                    to_warp(self._normals, wp.vec3),
-                    to_warp(self._colors, wp.vec3),
-                    to_warp(self._uvs, wp.vec2),
-                    to_warp(self._uv_faces),
-                    to_warp(self._face_mesh),
-                    to_warp(self._ints["labels"]),
-                    to_warp(self._ints["first_face"]),
-                    to_warp(self._ints["tex_offset"]),
-                    to_warp(self._ints["tex_w"]),
-                    to_warp(self._ints["tex_h"]),
-                    to_warp(self._texels, wp.vec3),
-                    to_warp(self._ints["label_offset"]),
-                    to_warp(self._ints["label_w"]),
-                    to_warp(self._ints["label_h"]),
-                    to_warp(self._label_texels),
-                    wp.mat33(*rot.reshape(-1).tolist()),
-                    wp.vec3(*centre.tolist()),
-                    wp.vec4(float(K[0, 0]), float(K[1, 1]), float(K[0, 2]), float(K[1, 2])),
-                    float(K[0, 1]),
-                    wp.vec3(*light.tolist()),
-                    float(shading.light),
-                    float(shading.ambient),
-                    wp.vec3(*bg),
-                    int(shading.shadow_samples),
-                    float(np.radians(shading.light_radius_deg)),
-                    int(shading.supersample),
-                    int(shading.seed),
-                    to_warp(rgb, wp.vec3),
-                    to_warp(depth),
-                    to_warp(normals, wp.vec3),
-                    to_warp(labels),
-                    to_warp(mesh),
-                    to_warp(face),
-                ],
-                device=wd,
-            )
+        launch_tensors(
+            _render,
+            (height, width),
+            [
+                self._mesh.id,
+                self._faces32,
+                self._normals,
+                self._colors,
+                self._uvs,
+                self._uv_faces,
+                self._face_mesh,
+                self._ints["labels"],
+                self._ints["first_face"],
+                self._ints["tex_offset"],
+                self._ints["tex_w"],
+                self._ints["tex_h"],
+                self._texels,
+                self._ints["label_offset"],
+                self._ints["label_w"],
+                self._ints["label_h"],
+                self._label_texels,
+                wp.mat33(*rot.reshape(-1).tolist()),
+                wp.vec3(*centre.tolist()),
+                wp.vec4(float(K[0, 0]), float(K[1, 1]), float(K[0, 2]), float(K[1, 2])),
+                float(K[0, 1]),
+                wp.vec3(*light.tolist()),
+                float(shading.light),
+                float(shading.ambient),
+                wp.vec3(*bg),
+                int(shading.shadow_samples),
+                float(np.radians(shading.light_radius_deg)),
+                int(shading.supersample),
+                int(shading.seed),
+                rgb,
+                depth,
+                normals,
+                labels,
+                mesh,
+                face,
+            ],
+            dev,
+        )
         return RayCastOutput(
             rgb=rgb,
             mask=mesh >= 0,

@@ -13,7 +13,7 @@ import numpy as np
 import torch
 import warp as wp
 
-from .bridge import launch, to_warp, warp_scope
+from .bridge import launch_tensors
 
 
 @wp.kernel(enable_backward=False)
@@ -78,12 +78,5 @@ def uv_positions(
     w, h = size
     pos = torch.zeros(h, w, 3)
     cover = torch.zeros(h, w, dtype=torch.int32)
-    with warp_scope(torch.device("cpu")) as wd:
-        launch(
-            _bake,
-            faces.shape[0],
-            [to_warp(verts, wp.vec3), to_warp(faces), to_warp(uvs, wp.vec2), to_warp(uv_faces), to_warp(pos, wp.vec3),
-             to_warp(cover)],
-            wd,
-        )  # fmt: skip
+    launch_tensors(_bake, faces.shape[0], [verts, faces, uvs, uv_faces, pos, cover], torch.device("cpu"))
     return pos.numpy(), cover.numpy().astype(bool)

@@ -12,7 +12,7 @@ import warp as wp
 from scipy.spatial import cKDTree
 
 from monocloth_warp.kernels import checks
-from monocloth_warp.kernels.bridge import launch, to_warp, warp_scope
+from monocloth_warp.kernels.bridge import launch_tensors, warp_scope
 
 ArrayLike = torch.Tensor | np.ndarray | Sequence[Sequence[float]]
 
@@ -94,7 +94,7 @@ def points_inside(points: torch.Tensor, verts: torch.Tensor, faces: torch.Tensor
         mesh = wp.Mesh(
             points=wp.from_torch(verts32, dtype=wp.vec3), indices=wp.from_torch(faces32), support_winding_number=True
         )
-        launch(_inside, shapes["N"], [mesh.id, to_warp(points32, wp.vec3), to_warp(inside)], device)
+        launch_tensors(_inside, shapes["N"], [mesh.id, points32, inside], points.device)
         if device.is_cuda:
             # The mesh (its BVH) is freed on return; let the queries finish first. An evaluation metric,
             # not a training hot path, so the wait costs nothing that matters.
