@@ -14,8 +14,8 @@ Conventions (every op in ``monocloth_warp.kernels`` follows them):
 
 :func:`launch_tensors` replays a launch Warp recorded once per kernel and device: a few µs of host
 time a call instead of the tens that ``wp.launch`` of :func:`to_warp` arguments costs (both check
-and convert every argument on every call). Skinning, splatting, spherical harmonics and the cloth
-energies launch through it; the graph ops, ray casting and the collision query still use :func:`launch`.
+and convert every argument on every call). Every op launches through it: skinning, splatting,
+spherical harmonics, the graph ops, the cloth energies and collision query, ray casting and visibility.
 """
 
 from __future__ import annotations
@@ -132,15 +132,6 @@ def fresh_empty(like: torch.Tensor) -> torch.Tensor:
 def fresh_zeros(like: torch.Tensor) -> torch.Tensor:
     """A zero-filled contiguous tensor of ``like``'s shape, dtype and device (see :func:`fresh_empty`)."""
     return torch.zeros(like.shape, dtype=like.dtype, device=like.device)
-
-
-def launch(kernel: wp.Kernel, dim: int | Sequence[int], inputs: list, device: wp.context.Device) -> None:
-    """Launch ``kernel`` unless the launch grid is empty (Warp rejects zero-sized grids on some paths)."""
-    dims = (dim,) if isinstance(dim, int) else tuple(dim)
-    if any(d == 0 for d in dims):
-        return
-    with WARP_LOCK:
-        wp.launch(kernel, dim=dims, inputs=inputs, device=device, record_tape=False)
 
 
 class _Replay:
@@ -284,15 +275,16 @@ def launch_tensors(
     block_dim: int | None = None,
     adj_inputs: Sequence | None = None,
 ) -> None:
-    """Launch ``kernel`` on torch tensors: :func:`launch` of :func:`to_warp` arguments, at a fraction of the cost.
+    """Launch ``kernel`` on torch tensors: ``wp.launch`` of :func:`to_warp` arguments, at a fraction of the cost.
 
     Args:
         kernel: a Warp kernel.
         dim: the launch grid; nothing runs when it is empty.
         inputs: one value per kernel parameter: a torch tensor for an array (aliased, whatever its
             strides, unless a vector or matrix element's own entries are not contiguous: then a
-            contiguous copy; the element type comes from the kernel's signature), None for a null
-            array, an int or float for a scalar, a Warp value for a vector or matrix.
+            contiguous copy; the element type comes from the kernel's signature; an int64 tensor
+            for a uint64 array, such as ``wp.Mesh`` ids), None for a null array, an int or float for
+            a scalar (a ``wp.Mesh`` id included), a Warp value for a vector or matrix.
         device: the tensors' torch device; on CUDA the kernel runs on torch's current stream.
         block_dim: launch as ``wp.launch_tiled`` with this block dimension (None: ``wp.launch``).
         adj_inputs: launch the kernel's adjoint, with these (same kinds as ``inputs``) as the adjoints.
@@ -363,7 +355,6 @@ __all__ = [
     "IndexPlanCache",
     "fresh_empty",
     "fresh_zeros",
-    "launch",
     "launch_tensors",
     "per_scalar",
     "to_warp",

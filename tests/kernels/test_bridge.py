@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import ctypes
 import gc
 import weakref
 
@@ -66,3 +67,23 @@ def test_the_recorded_launch_keeps_no_tensor_alive(device, gen):
     del rows, weights, out
     gc.collect()
     assert all(r() is None for r in refs)
+
+
+@wp.kernel(enable_backward=False, module="unique")
+def _offset_ids(
+    base: wp.uint64,
+    ids: wp.array[wp.uint64],  # [N]
+    out: wp.array[wp.uint64],  # [N]
+):
+    i = wp.tid()
+    out[i] = ids[i] + base
+
+
+def test_uint64_scalars_are_ints_and_uint64_arrays_int64_tensors(device):
+    """How ``wp.Mesh`` ids travel (a scalar id, or a tensor of ids): every bit, the top one included."""
+    top = 1 << 63
+    for base, ids in [(3, [top + 5, 7]), (top + 1, [1, top - 1]), (0, [top + 9])]:
+        signed = torch.tensor([ctypes.c_int64(i).value for i in ids], device=device)
+        out = torch.empty_like(signed)
+        launch_tensors(_offset_ids, signed.shape[0], [base, signed, out], device)
+        assert [ctypes.c_uint64(v).value for v in out.tolist()] == [(i + base) % (1 << 64) for i in ids]
