@@ -3,8 +3,10 @@
 At tiny sizes (16 points or Gaussians) an op's kernels do next to nothing, so its time is its host
 cost: argument checks, tensor allocations, array wrapping, kernel launches and the autograd
 plumbing. That cost is the same Python on the CPU and on CUDA, where it bounds the small and
-medium workloads. Each workload also runs at a realistic size, and the skinning and graph rows time
-the plain-torch reference beside them.
+medium workloads. Each workload also runs at a realistic size, and the plain-torch reference
+(``monocloth_warp.kernels.reference``) is timed beside them where it fits in memory. The collision
+and visibility rows query a torus whose vertices stay put, so they time the query, not the BVH
+build (rebuilt whenever the body moves: once a training step).
 
     python examples/benchmarks/bench_op_overhead.py [--device cpu|cuda] [--baseline TREE] [--quick]
         [--check] [--out bench_op_overhead.json]
@@ -116,24 +118,57 @@ def skinning(num_points: int, per_point: int, batch: int, device: torch.device) 
     return make, leaves
 
 
-def graph(num_nodes: int, width: int, device: torch.device) -> Callable:
-    gen = torch.Generator().manual_seed(0)
+def torus(num_nodes: int) -> tuple[torch.Tensor, torch.Tensor]:
+    """A closed triangulated torus of about ``num_nodes`` vertices: faces ``[F, 3]`` int64 (F = 2V) and
+    vertices ``[V, 3]`` float32 (radii 0.3 and 0.1 m, outward-oriented)."""
     rows = max(2, int(round((num_nodes / 2) ** 0.5)))
     cols = max(3, num_nodes // rows)
     grid = torch.arange(rows * cols).reshape(rows, cols)
     right, down = grid.roll(-1, 1), grid.roll(-1, 0)
     faces = torch.cat([torch.stack([grid, down, right], -1), torch.stack([right, down, down.roll(-1, 1)], -1)])
-    faces = faces.reshape(-1, 3).to(device)
-    x = torch.randn((rows * cols, width), generator=gen).to(device).requires_grad_()
-    v_out = torch.randn((rows * cols, width), generator=gen).to(device)
-    edges = {}
+    u = torch.arange(rows).repeat_interleave(cols) * (2 * torch.pi / rows)
+    v = torch.arange(cols).repeat(rows) * (2 * torch.pi / cols)
+    ring = 0.3 + 0.1 * v.cos()
+    verts = torch.stack([ring * u.cos(), ring * u.sin(), 0.1 * v.sin()], -1)
+    return faces.reshape(-1, 3), verts
 
-    def make(ops, backward: bool) -> Callable[[], object]:
-        if ops not in edges:
-            edges[ops] = current.edges_from_faces(faces)
+
+def graph(num_nodes: int, width: int, device: torch.device, weighted: bool = False) -> Callable:
+    gen = torch.Generator().manual_seed(0)
+    faces, verts = torus(num_nodes)
+    edges = current.edges_from_faces(faces.to(device))
+    x = torch.randn((verts.shape[0], width), generator=gen).to(device).requires_grad_()
+    v_out = torch.randn(x.shape, generator=gen).to(device)
+    weight = torch.rand(edges.shape[0], generator=gen).to(device).requires_grad_() if weighted else None
+    copies = {}  # an edges tensor per implementation: nothing cached by one is found by another
+
+    def make(gcn_aggregate, backward: bool) -> Callable[[], object]:
+        mine = copies.setdefault(gcn_aggregate, edges.clone())
 
         def run():
-            out = ops.gcn_aggregate(x, edges[ops], check_values=False)
+            out = gcn_aggregate(x, mine, weight, check_values=False)
+            if backward:
+                out.backward(v_out)
+            return out
+
+        return run
+
+    return make, [x] if weight is None else [x, weight]
+
+
+def rows_op(num_nodes: int, width: int, device: torch.device, scatter: bool) -> Callable:
+    """gather_rows of ``x [V, D]`` at 6V indices (as many as a mesh's half-edges), or scatter_add_rows back."""
+    gen = torch.Generator().manual_seed(0)
+    index = torch.randint(0, num_nodes, (6 * num_nodes,), generator=gen).to(device)
+    x = torch.randn((6 * num_nodes if scatter else num_nodes, width), generator=gen).to(device).requires_grad_()
+    v_out = torch.randn((num_nodes if scatter else 6 * num_nodes, width), generator=gen).to(device)
+    copies = {}
+
+    def make(op, backward: bool) -> Callable[[], object]:
+        mine = copies.setdefault(op, index.clone())
+
+        def run():
+            out = op(x, mine, num_nodes) if scatter else op(x, mine)
             if backward:
                 out.backward(v_out)
             return out
@@ -141,6 +176,44 @@ def graph(num_nodes: int, width: int, device: torch.device) -> Callable:
         return run
 
     return make, [x]
+
+
+def collision(num_points: int, body_nodes: int, device: torch.device) -> Callable:
+    gen = torch.Generator().manual_seed(0)
+    faces, verts = torus(body_nodes)
+    faces, body = faces.to(device), verts.clone().to(device).requires_grad_()
+    points = (verts[torch.randint(0, verts.shape[0], (num_points,), generator=gen)] * 1.05).to(device)
+    points = (points + 0.01 * torch.randn((num_points, 3), generator=gen).to(device)).requires_grad_()
+    v_out = torch.randn((num_points,), generator=gen).to(device)
+
+    def make(body_signed_distance, backward: bool) -> Callable[[], object]:
+        def run():
+            out = body_signed_distance(points, body, faces, check_values=False)
+            if backward:
+                out.backward(v_out)
+            return out
+
+        return run
+
+    return make, [points, body]
+
+
+def visibility(num_points: int, body_nodes: int, device: torch.device) -> Callable:
+    gen = torch.Generator().manual_seed(0)
+    faces, verts = torus(body_nodes)
+    faces, verts = faces.to(device), verts.to(device)
+    origins = (0.5 * torch.randn((num_points, 3), generator=gen)).to(device)
+    directions = current.cone_directions(torch.tensor([0.3, 0.4, 1.0]), 4.0, 4).to(device)
+
+    def make(ray_visibility, backward: bool) -> Callable[[], object]:
+        del backward  # a step function: no gradient
+
+        def run():
+            return ray_visibility(origins, directions, verts, faces, check_values=False)
+
+        return run
+
+    return make, []
 
 
 def splatting(num_gaussians: int, size: int, device: torch.device) -> Callable:
@@ -171,6 +244,11 @@ def workloads(device: torch.device, quick: bool) -> list[tuple[str, Callable, st
         ("skin_points V=13,718 K=4 B=1", lambda: skinning(13_718, 4, 1, device), "skin_points"),
         ("rasterize_gaussians N=16 32×32", lambda: splatting(16, 32, device), "rasterize_gaussians"),
         ("gcn_aggregate V=16 D=64", lambda: graph(16, 64, device), "gcn_aggregate"),
+        ("gcn_aggregate V=16 D=64 weighted", lambda: graph(16, 64, device, True), "gcn_aggregate"),
+        ("gather_rows V=16 D=64 M=96", lambda: rows_op(16, 64, device, False), "gather_rows"),
+        ("scatter_add_rows V=16 D=64 M=96", lambda: rows_op(16, 64, device, True), "scatter_add_rows"),
+        ("body_signed_distance V=16 Fb=400", lambda: collision(16, 200, device), "body_signed_distance"),
+        ("ray_visibility N=16 K=4 F=400", lambda: visibility(16, 200, device), "ray_visibility"),
     ]
     if big:
         rows.insert(2, ("skin_points V=55,000 K=8 B=8", lambda: skinning(55_000, 8, 8, device), "skin_points"))
@@ -183,7 +261,22 @@ def workloads(device: torch.device, quick: bool) -> list[tuple[str, Callable, st
                 "rasterize_gaussians",
             )
         )
-        rows.append(("gcn_aggregate V=54,946 D=64", lambda: graph(54_946, 64, device), "gcn_aggregate"))
+        rows += [
+            ("gcn_aggregate V=54,946 D=64", lambda: graph(54_946, 64, device), "gcn_aggregate"),
+            ("gcn_aggregate V=54,946 D=64 weighted", lambda: graph(54_946, 64, device, True), "gcn_aggregate"),
+            ("gather_rows V=54,946 D=64 M=329,676", lambda: rows_op(54_946, 64, device, False), "gather_rows"),
+            (
+                "scatter_add_rows V=54,946 D=64 M=329,676",
+                lambda: rows_op(54_946, 64, device, True),
+                "scatter_add_rows",
+            ),
+            (
+                "body_signed_distance V=13,718 Fb=27,390",
+                lambda: collision(13_718, 13_718, device),
+                "body_signed_distance",
+            ),
+            ("ray_visibility N=13,718 K=4 F=27,390", lambda: visibility(13_718, 13_718, device), "ray_visibility"),
+        ]
         if device.type == "cuda":  # issue 19's bandwidth size
             million = ("skin_points V=1,000,000 K=4 B=1", lambda: skinning(1_000_000, 4, 1, device), "skin_points")
             rows.insert(3, million)
@@ -198,13 +291,15 @@ def skin_bytes(name: str) -> int | None:
     return 4 * (3 * v + 2 * v * k + 12 * b * v)
 
 
+#: Workloads whose plain-torch reference is dense (every point against every triangle): timed only
+#: at the tiny size, as is the skinning reference at B=8 on the CPU (seconds a call).
+DENSE_REFERENCE = ("body_signed_distance", "ray_visibility")
+
+
 def implementations(op: str, trees: dict[str, ModuleType]) -> dict[str, Callable]:
     impls = {name: getattr(tree, op) for name, tree in trees.items()}
-    if op == "skin_points":
-        impls["torch"] = reference.skin_points
-    elif op == "gcn_aggregate":
-        impls = {name: tree for name, tree in trees.items()}  # the graph workload takes the module
-        impls["torch"] = reference
+    if op != "rasterize_gaussians":
+        impls["torch"] = getattr(reference, op)
     return impls
 
 
@@ -285,16 +380,18 @@ def main(argv=None) -> int:
     print("(µs per call, medians over rounds; '-' where the workload has no torch reference timed)")
     rows = []
     for name, workload, op in workloads(device, args.quick):
-        make, _ = workload()
+        make, leaves = workload()
         impls = implementations(op, trees)
-        for phase, backward in (("forward", False), ("fwd+bwd", True)):
+        for phase, backward in (("forward", False), ("fwd+bwd", True))[: 2 if leaves else 1]:
             numel = 1 if "=16 " in name else 0
             calls = 200 if numel and device.type == "cpu" else (500 if numel else 20)
             if device.type == "cpu" and not numel:
                 calls = 3
             runs = {k: make(v, backward) for k, v in impls.items()}
-            if not numel and op == "skin_points" and device.type == "cpu" and "B=8" in name:
-                runs.pop("torch")  # seconds a call on the CPU
+            if not numel and (
+                op in DENSE_REFERENCE or (op == "skin_points" and device.type == "cpu" and "B=8" in name)
+            ):
+                runs.pop("torch")
             if "1,000,000" in name:
                 calls = 10
             # the trees alternate; the torch reference runs apart (its large temporaries slow
