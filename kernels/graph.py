@@ -333,7 +333,10 @@ def _coefficients(weight: torch.Tensor, src: torch.Tensor, dst: torch.Tensor, nu
     degree = torch.ones(num_nodes, dtype=weight.dtype, device=weight.device)
     degree = degree.index_add(0, src, weight).index_add(0, dst, weight)
     inv_sqrt = degree.rsqrt()
-    return 1.0 / degree, weight * inv_sqrt[src] * inv_sqrt[dst]
+    # The edge product before 1 / D: the autograd engine runs the later-made node first, so this order
+    # fixes the order in which the weights' and degrees' gradient terms are summed (bit for bit).
+    edge_coef = weight * inv_sqrt[src] * inv_sqrt[dst]
+    return 1.0 / degree, edge_coef
 
 
 def _unit_coefficients(edges: torch.Tensor, num_nodes: int, dtype: torch.dtype, src, dst):
