@@ -104,7 +104,10 @@ class DataConfig:
 
 @dataclass(frozen=True)
 class ModelConfig:
-    upsampled: bool = True  # one Gaussian per vertex of the upsampled template (else the base mesh)
+    # One Gaussian per vertex of the upsampled template (else the base mesh), or "auto": the upsampled
+    # template where the video's cloth labels leave the gap between the thighs open (clothing that
+    # follows the body), the base mesh under a skirt or dress (monocloth_warp.avatar.cloth_skinning).
+    upsampled: bool | str = True
     avatar: AvatarConfig = field(default_factory=AvatarConfig)
     # How the cloth Gaussians are skinned once the cloth set is fixed: "body" (the body's weights),
     # "hips" (leg bones handed to the pelvis: skirts, dresses) or "auto" (hips when the video's cloth
@@ -115,6 +118,10 @@ class ModelConfig:
     garment: GarmentConfig = field(default_factory=GarmentConfig)
 
     def __post_init__(self) -> None:
+        _require(
+            isinstance(self.upsampled, bool) or self.upsampled == "auto",
+            f"model.upsampled: expected true, false or 'auto', got {self.upsampled!r}",
+        )
         _require(
             self.cloth_skinning in CLOTH_SKINNING,
             f"model.cloth_skinning: expected one of {CLOTH_SKINNING}, got {self.cloth_skinning!r}",

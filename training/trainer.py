@@ -28,7 +28,7 @@ from tqdm.auto import tqdm
 
 from monocloth_warp.avatar import GaussianAvatar, render, template_from_body
 from monocloth_warp.avatar.closim import interpolate_offsets
-from monocloth_warp.avatar.cloth_skinning import hip_skinning, leg_bones, resolve_cloth_skinning
+from monocloth_warp.avatar.cloth_skinning import hip_skinning, leg_bones, resolve_cloth_skinning, resolve_upsampled
 from monocloth_warp.avatar.drive import drive_frame, window_half_width, window_indices, window_position
 from monocloth_warp.avatar.garment import (
     SearchMotion,
@@ -154,11 +154,17 @@ class Trainer:
                 f"geometry priors: the subject has no normals; normals{'' if kept_depth else ' and skin depth'} "
                 f"of {count} training frames from the posed body and the inflated silhouettes"
             )
-        template = template_from_body(body, upsampled=config.model.upsampled)
-        self.avatar = GaussianAvatar(template, config.model.avatar).to(self.device)
         self.leg_gap = None  # what the video shows between the legs, read when a choice is "auto"
-        if "auto" in (config.model.cloth_skinning, config.model.garment.layer):
+        if "auto" in (config.model.upsampled, config.model.cloth_skinning, config.model.garment.layer):
             self.leg_gap = video_leg_gap(self.data, self.body)
+        self.upsampled = resolve_upsampled(config.model.upsampled, self.leg_gap)
+        if config.model.upsampled == "auto":
+            self.log(
+                f"template: {'upsampled' if self.upsampled else 'base'} (model.upsampled auto: the cloth labels "
+                f"{'span' if self.leg_gap.loose else 'leave open'} the gap between the thighs)"
+            )
+        template = template_from_body(body, upsampled=self.upsampled)
+        self.avatar = GaussianAvatar(template, config.model.avatar).to(self.device)
         self.cloth_skinning = resolve_cloth_skinning(config.model.cloth_skinning, self.leg_gap)
         self.cloth_layer = resolve_cloth_layer(config.model.garment.layer, self.leg_gap)
         self.densifier = None

@@ -170,6 +170,21 @@ def resolve_cloth_skinning(choice: str, evidence: LegGapEvidence | None = None) 
     return "hips" if evidence.loose else "body"
 
 
+def resolve_upsampled(choice: bool | str, evidence: LegGapEvidence | None = None) -> bool:
+    """Whether a fit uses the upsampled template for a ``ModelConfig.upsampled`` choice (``True``,
+    ``False`` or ``"auto"``). ``"auto"`` needs the video's :class:`LegGapEvidence`: the upsampled template
+    where the clothing follows the body (trousers, shorts, bare legs: a print that rides the body,
+    which more Gaussians resolve), the base mesh under a skirt or dress (a print that slides over the
+    body, which more Gaussians only draw sharply in the wrong place; docs/fidelity.md)."""
+    if isinstance(choice, bool):
+        return choice
+    if choice != "auto":
+        raise ValueError(f"model.upsampled: expected true, false or 'auto', got {choice!r}")
+    if evidence is None:
+        raise ValueError("model.upsampled 'auto': needs the video's leg-gap evidence (leg_gap_evidence)")
+    return not evidence.loose
+
+
 __all__ = [
     "CLOTH_SKINNING",
     "LegGapEvidence",
@@ -177,4 +192,5 @@ __all__ = [
     "leg_bones",
     "leg_gap_evidence",
     "resolve_cloth_skinning",
+    "resolve_upsampled",
 ]

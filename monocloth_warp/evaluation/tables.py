@@ -88,7 +88,7 @@ def fit_settings(run: Path) -> dict[str, Any]:
         "steps": config["optim"]["steps"],
         "decomposition at": config["optim"]["decomposition_steps"],
         "downscale": config["data"]["downscale"],
-        "template": "upsampled" if config["model"]["upsampled"] else "base",
+        "template": {True: "upsampled", False: "base"}.get(config["model"]["upsampled"], config["model"]["upsampled"]),
         "device": config["device"],
     }
 

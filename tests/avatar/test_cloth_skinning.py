@@ -12,6 +12,7 @@ from monocloth_warp.avatar.cloth_skinning import (
     leg_bones,
     leg_gap_evidence,
     resolve_cloth_skinning,
+    resolve_upsampled,
 )
 from monocloth_warp.cli.fit import CLOTH_SKINNING as CLI_CHOICES
 from monocloth_warp.data.cameras import look_at
@@ -56,6 +57,18 @@ def test_resolve_cloth_skinning():
         resolve_cloth_skinning("auto")
     assert "90% of 40 points" in loose.describe() and "skirt or dress" in loose.describe()
     assert "follows the legs" in tight.describe() and "too few" in unseen.describe()
+
+
+def test_resolve_upsampled():
+    loose, tight, unseen = LegGapEvidence(40, 36, 9), LegGapEvidence(40, 2, 9), LegGapEvidence(5, 5, 1)
+    assert resolve_upsampled("auto", tight) is True  # clothing that follows the body: the dense template
+    assert resolve_upsampled("auto", loose) is False  # a skirt or dress: the base mesh
+    assert resolve_upsampled("auto", unseen) is True  # too few points to tell: as the legs' skinning
+    assert resolve_upsampled(True, loose) is True and resolve_upsampled(False) is False
+    with pytest.raises(ValueError, match=r"model\.upsampled: expected true, false or 'auto'"):
+        resolve_upsampled("yes", tight)
+    with pytest.raises(ValueError, match="leg-gap evidence"):
+        resolve_upsampled("auto")
 
 
 def _star_frames(body, eyes):

@@ -290,6 +290,27 @@ def test_cloth_skinning_auto_reads_the_video_not_the_record(tiny_subject, anny_s
         tiny_config(**{"model.cloth_skinning": "legs"})
 
 
+def test_upsampled_auto_picks_the_template_from_the_video(tiny_subject, anny_star, tmp_path):
+    def trainer(subject, name):
+        config = tiny_config(**{"model.upsampled": "auto"})
+        return Trainer(config, subject, anny_star, {}, tmp_path / name, log=lambda s: None)
+
+    # The tiny subject's legs stand bare (background between them): the upsampled template.
+    plain = trainer(tiny_subject, "a")
+    assert plain.upsampled is True and plain.avatar.num_gaussians == anny_star.upsampled.num_verts
+    # Cloth labels over the gap between the legs (a skirt's): the base mesh.
+    frames = tiny_subject.frames
+    cloth = tiny_subject.label_map[tiny_subject.cloth_classes[0]]
+    skirted = dataclasses.replace(
+        tiny_subject, frames=dataclasses.replace(frames, labels=torch.full_like(frames.labels, cloth))
+    )
+    t = trainer(skirted, "b")
+    assert t.upsampled is False and t.avatar.num_gaussians == anny_star.template.num_verts
+    assert tiny_config().model.upsampled is False and trainer(skirted, "c").leg_gap == t.leg_gap
+    with pytest.raises(ValueError, match=r"model\.upsampled: expected true, false or 'auto'"):
+        tiny_config(**{"model.upsampled": "dense"})
+
+
 def test_a_subject_without_normals_gets_geometry_priors_on_its_training_frames(tiny_subject, anny_star, tmp_path):
     bare = dataclasses.replace(
         tiny_subject,
