@@ -313,7 +313,10 @@ class AblationConfig:
 # docs/benchmarks/quality.md):
 # * data.pose_smoothing "auto": σ from the stored poses' own jitter, so estimated poses are
 #   low-passed (noisy-poses +0.76 dB on the person at σ = 0.05 s) and exact ones are left alone.
-# * model.upsampled off: one Gaussian per base-mesh vertex, the CPU's budget; shading "lambert": a base
+# * model.upsampled "auto": the upsampled template (4× the Gaussians) for clothing that follows the body
+#   (on the person +0.64 dB on `tight`, +0.27 on another t-shirt and trousers, 2.5-3× the fit's time), one
+#   Gaussian per base-mesh vertex under a skirt or dress, where more Gaussians are no gain (−1.36, +0.05,
+#   +0.28, −0.23 on four loose-garment subjects; docs/fidelity.md); shading "lambert": a base
 #   colour times a learned light on the posed normal (+0.6 dB held-out on the default subject, better
 #   SSIM, novel views and flicker, about 5 % more time per step).
 # * loss: no stretch or bending terms (their rest shape is the body template's skin-tight surface, so
@@ -329,7 +332,7 @@ def _default_data() -> DataConfig:
 
 
 def _default_model() -> ModelConfig:
-    return ModelConfig(upsampled=False, avatar=AvatarConfig(shading=ShadingConfig(model="lambert")))
+    return ModelConfig(upsampled="auto", avatar=AvatarConfig(shading=ShadingConfig(model="lambert")))
 
 
 def _default_loss() -> LossConfig:
