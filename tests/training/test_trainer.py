@@ -153,10 +153,11 @@ def test_config_json_and_overrides():
 
 
 def test_the_bare_config_is_the_default_preset_and_a_file_fills_gaps_with_class_defaults():
-    from monocloth_warp.training.config import DataConfig, FitConfig, LossConfig, OptimConfig
+    from monocloth_warp.training.config import DataConfig, FitConfig, LossConfig, ModelConfig, OptimConfig
 
     assert FitConfig() == preset("default")
     assert FitConfig().optim.steps == 400 and FitConfig().loss.stretch == 0.0
+    assert FitConfig().model.upsampled == "auto" and ModelConfig().upsampled is True  # the paper's: upsampled
     for name in ("fast", "default", "paper"):
         assert from_json(to_json(preset(name))) == preset(name)
     # What a config file leaves out is what it meant when it was written: the classes' defaults (a
