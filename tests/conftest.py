@@ -36,7 +36,8 @@ DTYPES = [torch.float32, torch.float64]
 
 @pytest.fixture(params=DEVICES)
 def device(request) -> torch.device:
-    return torch.device(request.param)
+    # With its index: a tensor's device is cuda:0, and torch.device("cuda") does not compare equal to it.
+    return torch.device("cuda", torch.cuda.current_device()) if request.param == "cuda" else torch.device("cpu")
 
 
 @pytest.fixture(params=DTYPES, ids=["f32", "f64"])
