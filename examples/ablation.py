@@ -61,6 +61,12 @@ VARIANTS = {
     ),
     "selection": ("with model selection", ["--set", "optim.validation_frames=6"]),
     "no_pose_smoothing": ("w/o pose smoothing (the stored poses as they are)", ["--set", "data.pose_smoothing=0"]),
+    # the same fit as full on a dress or skirt (the template auto picks the base mesh there): run it on
+    # a subject whose clothing follows the body
+    "base_template": (
+        "w/o the upsampled template for clothing that follows the body",
+        ["--set", "model.upsampled=false"],
+    ),
     "prior": ("with Stage-1 pretraining (--prior, fine-tuned)", []),  # + --prior DIR (run_variant)
 }
 COLUMNS = [

@@ -85,6 +85,7 @@ def test_every_variant_resolves_to_a_valid_config_that_differs_from_full(ablatio
         ),
         "selection": lambda c: c.optim.validation_frames == 6,
         "no_pose_smoothing": lambda c: c.data.pose_smoothing == 0 and full.data.pose_smoothing == "auto",
+        "base_template": lambda c: c.model.upsampled is False and full.model.upsampled == "auto",
     }
     assert set(changed) == set(ablation.VARIANTS) - {"full", "prior"}  # prior: a folder, tests/pretrain
     for name, check in changed.items():
