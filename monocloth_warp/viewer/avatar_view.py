@@ -16,6 +16,7 @@ from __future__ import annotations
 import threading
 import time
 from collections.abc import Callable
+from dataclasses import dataclass
 
 import numpy as np
 import torch
@@ -33,6 +34,18 @@ SPLATS, RASTERISER = "viser splats", "monocloth rasteriser"
 COLOUR, CLOTH_PROB = "colour", "cloth probability"
 MAX_FRUSTUMS = 60
 BACK_OFF = 0.8  # metres behind the first training camera that a browser starts
+
+
+@dataclass(frozen=True)
+class _Timeline:
+    """What a render of frame ``t`` reads of the viewer, taken together: a job queued for later renders
+    the timeline it was asked for, not one that another avatar or motion has put there since."""
+
+    generation: int
+    poser: FramePoser
+    sequence: Sequence
+    cloth_prob: np.ndarray
+    groups: dict[str, np.ndarray]
 
 
 class AvatarViewer:
@@ -110,11 +123,12 @@ class AvatarViewer:
 
     def set_avatar(self, avatar: GaussianAvatar, info: dict) -> None:
         """Show another avatar (a live fit's newer snapshot, a transfer's result) on the same timeline."""
-        with self.lock:
+        style = self._style(avatar)
+        with self.lock:  # the avatar, its style and its poser change together (see _Timeline)
             self.avatar, self.info = avatar, info
+            self.cloth_prob, self.groups, self.prob_words = style
             self._generation += 1
             self.poser = self._poser()
-        self._restyle()
         self.cache.reset(self.poser, self.sequence.num_frames)
         self.cache.focus(self.frame)
         self.cache.start()
@@ -137,15 +151,21 @@ class AvatarViewer:
             self.gui_video.visible = sequence.views is not None
 
     def _restyle(self) -> None:
-        """What depends on the avatar but not the frame: the groups' cloth-probability colour words."""
+        self.cloth_prob, self.groups, self.prob_words = self._style(self.avatar)
+
+    def _style(self, avatar: GaussianAvatar) -> tuple[np.ndarray, dict[str, np.ndarray], dict[str, np.ndarray]]:
+        """What depends on the avatar but not the frame: its cloth probabilities, the parts' groups and
+        their cloth-probability colour words."""
         with self.lock, torch.no_grad():
-            groups = part_groups(self.avatar.t_parts, self.avatar.cloth)
-            prob = torch.sigmoid(self.avatar.cloth_logits()).float().cpu().numpy()
-            opacity = self.avatar.opacities().float().cpu().numpy()
-        self.cloth_prob = prob
-        self.groups = groups
+            groups = part_groups(avatar.t_parts, avatar.cloth)
+            prob = torch.sigmoid(avatar.cloth_logits()).float().cpu().numpy()
+            opacity = avatar.opacities().float().cpu().numpy()
         words = rgba_words(torch.from_numpy(cloth_colormap(prob)), torch.from_numpy(opacity)).numpy().view(np.uint32)
-        self.prob_words = {name: words[index] for name, index in groups.items()}
+        return prob, groups, {name: words[index] for name, index in groups.items()}
+
+    def _timeline(self) -> _Timeline:
+        with self.lock:
+            return _Timeline(self._generation, self.poser, self.sequence, self.cloth_prob, self.groups)
 
     @property
     def frame(self) -> int:
@@ -303,23 +323,27 @@ class AvatarViewer:
 
     # ----- our rasteriser ---------------------------------------------------------------------------
 
-    def posed(self, t: int):
-        """Frame ``t``'s posed Gaussians with the GUI's parts and colouring (the last one kept)."""
-        key = (self._generation, t)
-        if self._posed_cache is None or self._posed_cache[0] != key:
-            gaussians = self.poser.gaussians(t)
-            self._posed_cache = (key, gaussians)
-        gaussians = self._posed_cache[1]
+    def posed(self, t: int, timeline: _Timeline | None = None):
+        """Frame ``t``'s posed Gaussians with the GUI's parts and colouring (the last one kept), of the
+        viewer's timeline now or of ``timeline``."""
+        timeline = self._timeline() if timeline is None else timeline
+        key = (timeline.generation, t)
+        cached = self._posed_cache
+        if cached is None or cached[0] != key:
+            cached = self._posed_cache = (key, timeline.poser.gaussians(t))
+        gaussians = cached[1]
         if self.gui_colour.value == CLOTH_PROB:
-            colors = torch.from_numpy(cloth_colormap(self.cloth_prob)).to(gaussians.colors)
+            colors = torch.from_numpy(cloth_colormap(timeline.cloth_prob)).to(gaussians.colors)
             gaussians = type(gaussians)(**{**gaussians.__dict__, "colors": colors})
-        keep = [self.groups[name] for name in GROUPS if self.gui_groups[name].value]
+        keep = [timeline.groups[name] for name in GROUPS if self.gui_groups[name].value]
         index = torch.from_numpy(np.concatenate(keep) if keep else np.zeros(0, dtype=np.int64))
         return gaussians.subset(index.to(gaussians.means.device))
 
-    def rasterise(self, t: int, viewmat: np.ndarray, K: np.ndarray, width: int, height: int) -> np.ndarray:
-        """Our render of frame ``t`` from one camera, ``uint8 [H, W, 3]`` on white."""
-        gaussians = self.posed(t)
+    def rasterise(
+        self, t: int, viewmat: np.ndarray, K: np.ndarray, width: int, height: int, timeline: _Timeline | None = None
+    ) -> np.ndarray:
+        """Our render of frame ``t`` from one camera, ``uint8 [H, W, 3]`` on white (of ``timeline``, if given)."""
+        gaussians = self.posed(t, timeline)
         device = gaussians.means.device
         vm = torch.as_tensor(viewmat, dtype=torch.float32, device=device)[None]
         Ks = torch.as_tensor(K, dtype=torch.float32, device=device)[None]
@@ -332,30 +356,36 @@ class AvatarViewer:
         """Re-render what shows our rasteriser: each client's background, the video panel."""
         if self._shown is None:
             return
-        t = self._shown[1]
+        t, timeline = self._shown[1], self._timeline()  # the jobs run later, on the renders' thread
         for client in self.server.get_clients().values():
             if self.gui_renderer.value == RASTERISER:
-                self.renders.submit(("client", client.client_id), lambda c=client: self._render_client(c, t))
+                self.renders.submit(("client", client.client_id), lambda c=client: self._render_client(c, t, timeline))
             else:
                 client.scene.set_background_image(None)
-        if self.gui_video is not None and self.sequence.views is not None:
-            self.renders.submit("video", lambda: self._render_video(t))
+        if self.gui_video is not None and timeline.sequence.views is not None:
+            self.renders.submit("video", lambda: self._render_video(t, timeline))
 
-    def _render_client(self, client, t: int) -> None:
+    def _render_client(self, client, t: int, timeline: _Timeline) -> None:
+        if timeline.generation != self._generation:
+            return  # asked for a timeline that another avatar or motion has replaced: a newer job follows
         camera = client.camera
         height = int(self.gui_raster_height.value)
         width = max(1, round(height * camera.aspect))
         viewmat = viewmat_of_pose(camera.wxyz, camera.position)
-        image = self.rasterise(t, viewmat, intrinsics(camera.fov, width, height), width, height)
+        image = self.rasterise(t, viewmat, intrinsics(camera.fov, width, height), width, height, timeline)
         if self.gui_renderer.value == RASTERISER:
             client.scene.set_background_image(image, format="jpeg")
 
-    def _render_video(self, t: int) -> None:
-        view = int(self.sequence.views[t])
+    def _render_video(self, t: int, timeline: _Timeline) -> None:
+        if timeline.generation != self._generation:
+            return
+        view = int(timeline.sequence.views[t])
         views = self.subject.frames
         if view < 0:
             return
-        ours = self.rasterise(t, views.viewmats[view].numpy(), views.Ks[view].numpy(), views.width, views.height)
+        ours = self.rasterise(
+            t, views.viewmats[view].numpy(), views.Ks[view].numpy(), views.width, views.height, timeline
+        )
         self.gui_video.image = np.concatenate([views.images[view].numpy(), ours], axis=1)
 
     def _on_connect(self, client) -> None:

@@ -3,6 +3,7 @@ and a websocket client receives the avatar's splats, one node per part, every Ga
 
 from __future__ import annotations
 
+import threading
 import urllib.request
 
 import numpy as np
@@ -97,6 +98,27 @@ def test_a_builtin_motion_on_the_timeline(viewer):
     finally:
         viewer.gui_motion.value = SUBJECT_FRAMES
     assert viewer.cache.wait(0, timeout=120) is not None and viewer.gui_video.visible
+
+
+def test_a_render_queued_before_the_timeline_changes_is_dropped(viewer):
+    """A render job runs later on the renders' thread: one asked for on the subject's frames must not
+    read the next motion's frames (whose sequence has no video views) once that motion is on screen."""
+    assert viewer.cache.wait(0, timeout=120) is not None and viewer.sequence.views is not None
+    viewer.show(0)
+    errors = len(viewer.errors)
+    go = threading.Event()
+    viewer.renders.submit("hold", lambda: go.wait(60))  # the renders' thread is busy with this
+    viewer._refresh_images()  # queues the video panel's render of the subject's frame
+    viewer.gui_motion.value = "builtin:walk"
+    try:
+        assert viewer.sequence.views is None
+        go.set()
+        assert viewer.renders.idle(timeout=120)
+        assert viewer.errors[errors:] == []
+    finally:
+        go.set()
+        viewer.gui_motion.value = SUBJECT_FRAMES
+    assert viewer.cache.wait(0, timeout=120) is not None
 
 
 def test_clothing_transfer_preview(viewer, tiny_avatar_path):
