@@ -159,10 +159,8 @@ class Trainer:
             self.leg_gap = video_leg_gap(self.data, self.body)
         self.upsampled = resolve_upsampled(config.model.upsampled, self.leg_gap)
         if config.model.upsampled == "auto":
-            self.log(
-                f"template: {'upsampled' if self.upsampled else 'base'} (model.upsampled auto: the cloth labels "
-                f"{'span' if self.leg_gap.loose else 'leave open'} the gap between the thighs)"
-            )
+            kind = "upsampled" if self.upsampled else "base"
+            self.log(f"template: {kind} (model.upsampled auto: {self.leg_gap.describe()})")
         template = template_from_body(body, upsampled=self.upsampled)
         self.avatar = GaussianAvatar(template, config.model.avatar).to(self.device)
         self.cloth_skinning = resolve_cloth_skinning(config.model.cloth_skinning, self.leg_gap)

@@ -92,6 +92,18 @@ def compare(impls: dict[str, Callable[[], object]], device, rounds: int, calls: 
 # ---- workloads: each returns {"forward": fn(ops), "forward+backward": fn(ops)} builders ----
 
 
+def timed_call(call: Callable[[], object], backward: bool, *cotangents: torch.Tensor) -> Callable[[], object]:
+    """What one timed call runs: ``call()``, and for the forward+backward phase its backward with ``cotangents``."""
+
+    def run():
+        out = call()
+        if backward:
+            torch.autograd.backward(out, cotangents)
+        return out
+
+    return run
+
+
 def skinning(num_points: int, per_point: int, batch: int, device: torch.device) -> Callable:
     gen = torch.Generator().manual_seed(0)
     num_bones = 104
@@ -107,13 +119,7 @@ def skinning(num_points: int, per_point: int, batch: int, device: torch.device) 
     v_blended = torch.randn((batch, num_points, 3, 3), generator=gen).to(device)
 
     def make(skin_points, backward: bool) -> Callable[[], object]:
-        def run():
-            out = skin_points(*leaves, indices, check_values=False)
-            if backward:
-                torch.autograd.backward(out, (v_posed, v_blended))
-            return out
-
-        return run
+        return timed_call(lambda: skin_points(*leaves, indices, check_values=False), backward, v_posed, v_blended)
 
     return make, leaves
 
@@ -144,14 +150,7 @@ def graph(num_nodes: int, width: int, device: torch.device, weighted: bool = Fal
 
     def make(gcn_aggregate, backward: bool) -> Callable[[], object]:
         mine = copies.setdefault(gcn_aggregate, edges.clone())
-
-        def run():
-            out = gcn_aggregate(x, mine, weight, check_values=False)
-            if backward:
-                out.backward(v_out)
-            return out
-
-        return run
+        return timed_call(lambda: gcn_aggregate(x, mine, weight, check_values=False), backward, v_out)
 
     return make, [x] if weight is None else [x, weight]
 
@@ -166,14 +165,7 @@ def rows_op(num_nodes: int, width: int, device: torch.device, scatter: bool) -> 
 
     def make(op, backward: bool) -> Callable[[], object]:
         mine = copies.setdefault(op, index.clone())
-
-        def run():
-            out = op(x, mine, num_nodes) if scatter else op(x, mine)
-            if backward:
-                out.backward(v_out)
-            return out
-
-        return run
+        return timed_call(lambda: op(x, mine, num_nodes) if scatter else op(x, mine), backward, v_out)
 
     return make, [x]
 
@@ -187,13 +179,7 @@ def collision(num_points: int, body_nodes: int, device: torch.device) -> Callabl
     v_out = torch.randn((num_points,), generator=gen).to(device)
 
     def make(body_signed_distance, backward: bool) -> Callable[[], object]:
-        def run():
-            out = body_signed_distance(points, body, faces, check_values=False)
-            if backward:
-                out.backward(v_out)
-            return out
-
-        return run
+        return timed_call(lambda: body_signed_distance(points, body, faces, check_values=False), backward, v_out)
 
     return make, [points, body]
 
