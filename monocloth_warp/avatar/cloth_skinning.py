@@ -175,7 +175,7 @@ def resolve_upsampled(choice: bool | str, evidence: LegGapEvidence | None = None
     ``False`` or ``"auto"``). ``"auto"`` needs the video's :class:`LegGapEvidence`: the upsampled template
     where the clothing follows the body (trousers, shorts, bare legs: a print that rides the body,
     which more Gaussians resolve), the base mesh under a skirt or dress (a print that slides over the
-    body, which more Gaussians only draw sharply in the wrong place; docs/fidelity.md)."""
+    body, where more Gaussians were no gain across the subjects measured; docs/fidelity.md)."""
     if isinstance(choice, bool):
         return choice
     if choice != "auto":

@@ -93,7 +93,7 @@ class AvatarViewer:
         self.gui_frame.max = max(1, self.sequence.num_frames - 1)
         self.poser = self._poser()
         self.cache = FrameCache(self.poser, self.sequence.num_frames, self._on_ready, self._report)
-        self._restyle()
+        self.cloth_prob, self.groups, self.prob_words = self._style(avatar)
         self._add_cameras()
         self.cache.start()
         self.show(0)
@@ -149,9 +149,6 @@ class AvatarViewer:
         self.gui_frame.value = frame
         if self.gui_video is not None:
             self.gui_video.visible = sequence.views is not None
-
-    def _restyle(self) -> None:
-        self.cloth_prob, self.groups, self.prob_words = self._style(self.avatar)
 
     def _style(self, avatar: GaussianAvatar) -> tuple[np.ndarray, dict[str, np.ndarray], dict[str, np.ndarray]]:
         """What depends on the avatar but not the frame: its cloth probabilities, the parts' groups and
