@@ -269,6 +269,13 @@ class OptimConfig:
     # knot_spacing): 1 learns one correction per frame; s > 1 learns corrections every s frames,
     # interpolated between, so that each is informed by every frame around it.
     pose_knots: int = 1
+    # Steps at which the training frames' poses are fitted to their images with the avatar frozen
+    # (monocloth_warp.evaluation.protocol.fit_frame_poses, the held-out frames' test-time fit), from
+    # the current corrections, `pose_refit_steps` Adam steps per frame; the result becomes the
+    # frames' corrections and the fit goes on from there. Empty: off. A step at the decomposition
+    # runs before the cloth set is fixed, on the static avatar.
+    pose_refit: tuple[int, ...] = ()
+    pose_refit_steps: int = 100
     densify: DensifyConfig = field(default_factory=DensifyConfig)
     # Parameter groups (PARAMETER_GROUPS) that take no gradient and stay as they start: a fit from a
     # pretrained prior with its shared networks frozen (monocloth fit --prior --freeze-prior).
@@ -276,6 +283,21 @@ class OptimConfig:
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "frozen", tuple(self.frozen))
+        object.__setattr__(self, "pose_refit", tuple(self.pose_refit))
+        for step in self.pose_refit:
+            _require(
+                isinstance(step, int) and not isinstance(step, bool) and 0 < step < self.steps,
+                f"optim.pose_refit: expected steps between 1 and optim.steps - 1 = {self.steps - 1}, got {step!r}",
+            )
+        _require(
+            len(set(self.pose_refit)) == len(self.pose_refit),
+            f"optim.pose_refit: expected each step once, got {list(self.pose_refit)}",
+        )
+        _require(
+            not self.pose_refit or self.pose_knots == 1,
+            f"optim.pose_refit: fits one correction per frame; set optim.pose_knots=1 (got {self.pose_knots})",
+        )
+        _count("optim.pose_refit_steps", self.pose_refit_steps, 1)
         unknown = sorted(set(self.frozen) - set(PARAMETER_GROUPS))
         _require(not unknown, f"optim.frozen: unknown groups {unknown}; expected some of {list(PARAMETER_GROUPS)}")
         _count("optim.steps", self.steps, 1)

@@ -23,6 +23,7 @@ import time
 from collections.abc import Callable
 from pathlib import Path
 
+import roma
 import torch
 from tqdm.auto import tqdm
 
@@ -40,13 +41,13 @@ from monocloth_warp.avatar.garment import (
 from monocloth_warp.avatar.io import avatar_file, save_avatar
 from monocloth_warp.avatar.physics import GarmentPhysics, collision_penalty
 from monocloth_warp.avatar.shading import LIGHT_FRAMES, estimate_light
-from monocloth_warp.body.refine import PoseCorrections
+from monocloth_warp.body.refine import PoseCorrections, PoseFitConfig
 from monocloth_warp.data import Subject
 from monocloth_warp.data.files import atomic_write_bytes
 from monocloth_warp.data.flow import video_flow
 from monocloth_warp.data.poses import body_poses
 from monocloth_warp.errors import UserError
-from monocloth_warp.evaluation.protocol import evaluation_poses, validation_psnr
+from monocloth_warp.evaluation.protocol import EvalConfig, evaluation_poses, fit_frame_poses, validation_psnr
 from monocloth_warp.kernels import body_signed_distance, skin_points
 from monocloth_warp.metrics import load_lpips, psnr, rgb_loss, silhouette_loss
 
@@ -174,6 +175,8 @@ class Trainer:
                 )
             self.densifier = Densifier(config.optim.densify, self.avatar.num_gaussians, config.optim.steps, self.device)
         self.track: torch.Tensor | None = None  # [F, Vg, 3] the garment simulated over every frame
+        if config.optim.pose_refit and config.ablation.no_pose_refinement:
+            raise UserError("optim.pose_refit: refits the pose corrections, which --no-pose-refinement turns off")
         self.corrections = PoseCorrections.for_body(
             self.body, self.data.pose, self.data.transl, knot_spacing=config.optim.pose_knots
         )
@@ -749,9 +752,46 @@ class Trainer:
     def step_loss(self) -> tuple[torch.Tensor, dict[str, torch.Tensor]]:
         """The first half of one training step (as :meth:`fit` and a pretraining run it): the cloth set is
         fixed when the decomposition ends, then the objective of one sampled frame (:meth:`losses`)."""
+        if self.step in self.config.optim.pose_refit:
+            self.refit_poses()
         if self.step == self.config.optim.decomposition_steps and not bool(self.avatar.cloth.any()):
             self.decompose()
         return self.losses()
+
+    def refit_poses(self) -> None:
+        """Fit every training frame's pose to its image with the avatar frozen (``optim.pose_refit``) and
+        make the result the frames' corrections; their Adam moments start again.
+
+        The fit's corrections are learned a few steps at a time while the Gaussians move under them,
+        so estimated poses that are centimetres off are hardly corrected (docs/benchmarks/prepare.md);
+        this is block-coordinate descent instead: the poses alone, to convergence, against the avatar
+        as it is, then the avatar again. The held-out frames are never read; held-back frames keep
+        their stored poses.
+        """
+        frames = self.data.train.tolist()
+        corrections = self.corrections
+        with torch.no_grad():
+            pose, transl = corrections()
+        config = EvalConfig(
+            closim=self.decomposed and not self.config.ablation.no_closim,
+            pose_fit=PoseFitConfig(steps=self.config.optim.pose_refit_steps),
+        )
+        fitted, fitted_transl, _ = fit_frame_poses(
+            self.avatar, self.body, self.subject, frames, pose, transl, window=self.window, config=config,
+            body_offsets=self.decomposed, track=self.track, what=f"training (step {self.step})", log=self.log,
+        )  # fmt: skip
+        index = torch.tensor(frames, device=self.device)
+        joints = corrections.joint_indices
+        with torch.no_grad():
+            base = corrections.base_pose[index][:, joints]
+            relative = fitted[:, joints] @ base.transpose(-1, -2)
+            corrections.rotations[index] = roma.rotmat_to_rotvec(relative).to(corrections.rotations.dtype)
+            if corrections.translations.requires_grad:
+                corrections.translations[index] = fitted_transl - corrections.base_transl[index]
+        for p in corrections.parameters():
+            self.optimizer.state.pop(p, None)
+        if self.track is not None:
+            self.simulate()
 
     def finish_step(self, values: dict[str, torch.Tensor]) -> None:
         """The second half, once the gradients are in: the optimiser's and the schedule's step, the step

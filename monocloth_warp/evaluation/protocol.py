@@ -194,6 +194,39 @@ def validation_psnr(
     return _mean([ev.heldout(frame, driven)[3]["psnr_masked"] for frame, driven in ev.driven(frames, pose, transl)])
 
 
+def fit_frame_poses(
+    avatar: GaussianAvatar,
+    body,
+    subject: Subject,
+    frames: list[int],
+    pose: torch.Tensor,
+    transl: torch.Tensor,
+    *,
+    window: int,
+    config: EvalConfig = EvalConfig(),
+    body_offsets: bool = True,
+    track: torch.Tensor | None = None,
+    what: str = "training",
+    log: Callable[[str], None] = print,
+) -> tuple[torch.Tensor, torch.Tensor, dict]:
+    """Fit the poses of the subject's ``frames`` to their images with the avatar frozen, as the held-out
+    frames' are with ``fit_test_poses`` (the same loss, :attr:`EvalConfig.pose_fit`'s steps and rates):
+    the avatar driven as :func:`evaluate` drives it (``config.closim``; ``body_offsets`` False leaves
+    the pose-dependent body offsets out, as a fit does before its hand-over), rendered on white and
+    compared with the white-composited image, both masked.
+
+    ``pose [F, J, 3, 3]``, ``transl [F, 3]`` hold every frame: where the fit starts, and the pose
+    window's other frames (constants). ``track [F, Vg, 3]``: the simulated garment of an avatar with
+    one. Returns the fitted ``pose [B, J, 3, 3]``, ``transl [B, 3]`` of ``frames`` in the order given,
+    and a summary (``frames``, ``steps``, ``seconds``, ``loss_first``, ``loss_last``). A fit's
+    ``optim.pose_refit`` calls it on its training frames.
+    """
+    if not frames:
+        raise ValueError("frames: expected at least one frame to fit")
+    ev = _Evaluator(avatar, body, subject, config, window, log, lpips=False, body_offsets=body_offsets)
+    return ev.fit_frame_poses(list(frames), pose, transl, what, track)
+
+
 def _num(value: float | torch.Tensor | None) -> float | None:
     """A JSON number: finite floats as they are, anything else (NaN, missing) as null."""
     if value is None:
@@ -224,9 +257,18 @@ class _Evaluator:
     """The avatar, body and subject of one evaluation, and the passes over its frames."""
 
     def __init__(
-        self, avatar: GaussianAvatar, body, subject: Subject, config: EvalConfig, half_width: int, log, lpips=True
+        self,
+        avatar: GaussianAvatar,
+        body,
+        subject: Subject,
+        config: EvalConfig,
+        half_width: int,
+        log,
+        lpips=True,
+        body_offsets: bool = True,
     ):
         self.avatar, self.subject, self.config, self.half_width, self.log = avatar, subject, config, half_width, log
+        self.body_offsets = body_offsets  # False: a fit's static phase, before its body offsets learn
         self.device = avatar.offset.device
         self.body = body.to(self.device)
         self.body_faces = self.body.template.faces
@@ -269,7 +311,7 @@ class _Evaluator:
         alpha = window_position(self.window(frame), frame)
         return drive_frame(
             self.avatar, self.body, window_pose, pose, transl, alpha, use_closim=self.config.closim,
-            features=self.features, garment=garment, window_transl=window_transl,
+            use_body_offsets=self.body_offsets, features=self.features, garment=garment, window_transl=window_transl,
         )  # fmt: skip
 
     def ground_truth(self, views: Views, index: list[int]) -> tuple[torch.Tensor, torch.Tensor]:
@@ -385,43 +427,54 @@ class _Evaluator:
 
     def fit_test_poses(self, pose: torch.Tensor, transl: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, dict]:
         """Fit the held-out frames' poses (everything else frozen); returns the updated tables and a summary."""
+        fitted, fitted_transl, summary = self.fit_frame_poses(self.test, pose, transl, "held-out")
+        index = torch.tensor(self.test, device=pose.device)
+        return pose.index_copy(0, index, fitted), transl.index_copy(0, index, fitted_transl), summary
+
+    def fit_frame_poses(
+        self, frames: list[int], pose: torch.Tensor, transl: torch.Tensor, what: str, track: torch.Tensor | None = None
+    ) -> tuple[torch.Tensor, torch.Tensor, dict]:
+        """Fit the poses of ``frames`` to their images with the avatar frozen, each frame against its own
+        image; ``pose [F, J, 3, 3]`` and ``transl [F, 3]`` of every frame are where the fit starts and the
+        window's other frames. Returns the frames' fitted ``pose [B, J, 3, 3]``, ``transl [B, 3]`` (in the
+        order given) and a summary; ``what`` names the frames in the log line; ``track [F, Vg, 3]`` the
+        simulated garment of an avatar with one (None: its rest shape, skinned)."""
         cfg = self.config
         fresh = PoseCorrections.for_body(self.body, pose, transl)
-        gt, masks = self.ground_truth(self.subject.frames, self.test)
-        row = {f: i for i, f in enumerate(self.test)}
+        gt, masks = self.ground_truth(self.subject.frames, frames)
+        row = {f: i for i, f in enumerate(frames)}
         views = self.subject.frames
 
         def loss_fn(p: torch.Tensor, t: torch.Tensor, index: torch.Tensor) -> torch.Tensor:
-            frames = index.tolist()
-            slot = {f: b for b, f in enumerate(frames)}
+            chunk = index.tolist()
+            slot = {f: b for b, f in enumerate(chunk)}
             total = p.new_zeros(())
-            for b, f in enumerate(frames):
+            for b, f in enumerate(chunk):
                 # The window's other frames at their current values, as constants: each frame's pose is
                 # fitted to its own image only.
                 around = self.window(f)
                 window = [p[b] if i == f else p[slot[i]].detach() if i in slot else pose[i] for i in around]
                 moved = [t[b] if i == f else t[slot[i]].detach() if i in slot else transl[i] for i in around]
-                driven = self.drive(f, torch.stack(window), torch.stack(moved), p[b : b + 1], t[b : b + 1])
+                garment = None if track is None else track[f]
+                driven = self.drive(f, torch.stack(window), torch.stack(moved), p[b : b + 1], t[b : b + 1], garment)
                 out = self.render(driven, views, [f])
                 target, mask = gt[row[f] : row[f] + 1], masks[row[f] : row[f] + 1, ..., None].float()
                 pred = on_background(out.rgb, mask[..., 0]) if cfg.mask_prediction else out.rgb
                 l1, dssim = rgb_loss(pred, target, cfg.fit_ssim)
                 sil = silhouette_loss(out.alpha, mask)
                 total = total + cfg.fit_l1 * l1 + cfg.fit_ssim * dssim + cfg.fit_silhouette * sil
-            return total / len(frames)
+            return total / len(chunk)
 
         start = time.perf_counter()
         with _frozen(self.avatar):
-            fitted = fit_poses(fresh, loss_fn, torch.tensor(self.test), cfg.pose_fit)
+            fitted = fit_poses(fresh, loss_fn, torch.tensor(frames), cfg.pose_fit)
         seconds = time.perf_counter() - start
-        with torch.no_grad():
-            new_pose, new_transl = fresh()
         first, last = float(fitted.losses[:, 0].mean()), float(fitted.losses[:, -1].mean())
-        self.log(f"test-time pose fitting of {len(self.test)} held-out frame(s), {cfg.pose_fit.steps} steps: "
+        self.log(f"pose fitting of {len(frames)} {what} frame(s), {cfg.pose_fit.steps} steps: "
                  f"loss {first:.4f} → {last:.4f} ({seconds:.1f} s)")  # fmt: skip
-        summary = {"frames": len(self.test), "steps": cfg.pose_fit.steps, "seconds": seconds,
+        summary = {"frames": len(frames), "steps": cfg.pose_fit.steps, "seconds": seconds,
                    "loss_first": _num(first), "loss_last": _num(last)}  # fmt: skip
-        return new_pose.detach(), new_transl.detach(), summary
+        return fitted.pose.detach(), fitted.transl.detach(), summary
 
 
 class _PairFlicker:

@@ -628,3 +628,99 @@ def test_checkpoints_from_before_the_collision_reference_keep_theirs():
     del doc["loss"]["collision_reference"]
     assert _parsed(json.dumps(doc)).loss.collision_reference == "body"
     assert from_json(json.dumps(doc)).loss.collision_reference == "canonical"  # a user's --config: the default
+
+
+def _turned(subject, frames, angle=0.2, shift=0.04):
+    """``subject`` with the stored root of ``frames`` turned by ``angle`` rad about the vertical and
+    moved ``shift`` m sideways: estimates that are off, as a monocular video's are."""
+    import roma
+
+    pose, transl = subject.poses["pose"].clone(), subject.poses["transl"].clone()
+    turn = roma.rotvec_to_rotmat(torch.tensor([0.0, angle, 0.0])).to(pose)
+    pose[frames, 0] = turn @ pose[frames, 0]
+    transl[frames, 0] += shift
+    return dataclasses.replace(subject, poses={**subject.poses, "pose": pose, "transl": transl})
+
+
+def test_pose_refit_fits_the_training_poses_to_their_images_and_resumes_exactly(tiny_subject, anny_star, tmp_path):
+    from monocloth_warp.evaluation.protocol import EvalConfig, fit_frame_poses
+    from monocloth_warp.metrics import on_background, psnr
+
+    off = [2, 5]
+    subject = _turned(tiny_subject, off)
+    config = tiny_config(**{"optim.steps": 24, "optim.decomposition_steps": 8, "optim.checkpoint_every": 6,
+                            "optim.pose_refit": [8, 18], "optim.pose_refit_steps": 20,
+                            "optim.validation_frames": 1})  # fmt: skip
+    lines = []
+    trainer = Trainer(config, subject, anny_star, {}, tmp_path / "a", log=lines.append)
+    refits = []
+    real = trainer.refit_poses
+
+    def watched():
+        with torch.no_grad():
+            before = trainer.corrections()
+        real()
+        refits.append((trainer.step, before, trainer.corrections.rotations.detach().clone()))
+
+    trainer.refit_poses = watched
+    trainer.fit()
+    fits = [line for line in lines if line.startswith("pose fitting of 7 training (step")]
+    assert [step for step, _, _ in refits] == [8, 18] and len(fits) == 2
+    for line in fits:  # "loss A → B": every refit lowers its loss
+        first, last = (float(x) for x in line.split("loss ")[1].split(" (")[0].split(" → "))
+        assert last < 0.95 * first, line
+    held = trainer.selection.frames.tolist()
+    assert held and torch.count_nonzero(trainer.corrections.rotations[held]) == 0, "held-back frames stay as stored"
+    train = trainer.data.train.tolist()
+    assert torch.count_nonzero(refits[0][2][train]) > 0
+
+    # The corrections are what the test-time fit gives from the same start, composed onto the estimates.
+    fresh = Trainer(with_overrides(config, {"optim.pose_refit": [], "optim.steps": 12}), subject, anny_star, {},
+                    tmp_path / "c", log=lambda s: None)  # fmt: skip
+    fresh.fit()
+    start_pose, start_transl = (t.detach() for t in fresh.corrections())
+    eval_config = EvalConfig(pose_fit=dataclasses.replace(EvalConfig().pose_fit, steps=20))
+    want, want_transl, _ = fit_frame_poses(fresh.avatar, anny_star, subject, train, start_pose, start_transl,
+                                           window=fresh.window, config=eval_config, log=lambda s: None)  # fmt: skip
+    fresh.refit_poses()
+    with torch.no_grad():
+        got, got_transl = fresh.corrections(train)
+    torch.testing.assert_close(got, want, atol=2e-6, rtol=0)
+    torch.testing.assert_close(got_transl, want_transl, atol=1e-7, rtol=0)
+
+    # The refit poses draw the off frames closer to their images than the estimates did.
+    def person_psnr(trainer, pose, transl, frame):
+        with torch.no_grad():
+            driven = drive_frame(trainer.avatar, trainer.body, pose[None].expand(3, -1, -1, -1), pose[None],
+                                 transl[None], 0.5, use_closim=False)  # fmt: skip
+            data = trainer.data
+            out = render(driven.gaussians, data.viewmats[frame : frame + 1], data.Ks[frame : frame + 1],
+                         data.width, data.height, torch.ones(3))  # fmt: skip
+            mask = data.masks[frame : frame + 1, ..., 0] > 0.5
+            target = on_background(data.images[frame : frame + 1], mask)
+            return float(psnr(on_background(out.rgb, mask), target, mask).mean())
+
+    for frame in off:
+        stored = person_psnr(fresh, fresh.data.pose[frame], fresh.data.transl[frame], frame)
+        refit = person_psnr(fresh, got[train.index(frame)], got_transl[train.index(frame)], frame)
+        assert refit > stored + 0.5, (frame, stored, refit)
+
+    # a crash after the step-12 checkpoint resumes through the second refit bit for bit
+    resumed = crash_and_resume(config, subject, anny_star, tmp_path / "b")
+    torch.testing.assert_close(resumed.corrections.rotations, trainer.corrections.rotations, rtol=0, atol=0)
+    for (k, a), (_, b) in zip(trainer.avatar.state_dict().items(), resumed.avatar.state_dict().items(), strict=True):
+        torch.testing.assert_close(a, b, rtol=0, atol=0, msg=lambda m, k=k: f"{k}: {m}")
+
+
+def test_pose_refit_bad_settings(tiny_subject, anny_star, tmp_path):
+    for bad, match in (([0], "steps between 1 and"), ([10], "steps between 1 and"), ([3, 3], "each step once"),
+                       (["4"], "steps between 1 and")):  # fmt: skip
+        with pytest.raises(ValueError, match=rf"optim\.pose_refit: expected {match}"):
+            tiny_config(**{"optim.pose_refit": bad})
+    with pytest.raises(ValueError, match=r"optim\.pose_refit: fits one correction per frame"):
+        tiny_config(**{"optim.pose_refit": [4], "optim.pose_knots": 3})
+    with pytest.raises(ValueError, match=r"optim\.pose_refit_steps"):
+        tiny_config(**{"optim.pose_refit_steps": 0})
+    config = tiny_config(**{"optim.pose_refit": [4], "ablation.no_pose_refinement": True})
+    with pytest.raises(UserError, match="--no-pose-refinement"):
+        Trainer(config, tiny_subject, anny_star, {}, tmp_path, log=lambda s: None)
