@@ -777,8 +777,9 @@ class Trainer:
             pose_fit=PoseFitConfig(steps=self.config.optim.pose_refit_steps),
         )
         fitted, fitted_transl, _ = fit_frame_poses(
-            self.avatar, self.body, self.subject, frames, pose, transl, window=self.window, config=config,
-            body_offsets=self.decomposed, track=self.track, what=f"training (step {self.step})", log=self.log,
+            self.avatar, self.body, self.subject, frames, pose, transl, config=config, body_offsets=self.decomposed,
+            window=0 if self.config.ablation.no_temporal else self.window,  # as the evaluation drives it
+            track=self.track, what=f"training (step {self.step})", log=self.log,
         )  # fmt: skip
         index = torch.tensor(frames, device=self.device)
         joints = corrections.joint_indices
