@@ -85,6 +85,31 @@ JOINT_LANDMARKS: dict[str, str] = {
         ("foot_index", "foot"),
     )
 }
+# Where MediaPipe's 2D landmark sits relative to the joint it names, in metres in the canonical
+# (star-pose) frame of the joint's drive bone (x toward the body's left, y up, z forward), carried by
+# the bone's rotation: for the body's left side as given, the right side mirrored (x negated).
+# Learned once, by least squares of the reprojection error against the true bodies of three synthetic
+# subjects that are not the benchmark's (two t-shirts and trousers, a dress; other bodies, skin tones,
+# cameras and motions; docs/benchmarks/prepare.md, 2026-12-25, b): shoulders and ankles sit 2–3 cm
+# above the joints, hips below and in front, toes in front.
+LANDMARK_OFFSETS: dict[str, tuple[float, float, float]] = {
+    "shoulder": (-0.013, 0.023, 0.002),
+    "elbow": (-0.022, 0.014, 0.012),
+    "wrist": (-0.004, -0.006, 0.017),
+    "hip": (-0.011, -0.016, 0.026),
+    "knee": (-0.008, 0.014, -0.007),
+    "ankle": (-0.008, 0.028, 0.005),
+    "foot_index": (-0.022, -0.002, 0.035),
+}
+
+
+def landmark_offset(name: str) -> tuple[float, float, float]:
+    """:data:`LANDMARK_OFFSETS` of a landmark of :data:`JOINT_LANDMARKS` (``left_elbow``, …), mirrored on the right."""
+    side, part = name.split("_", 1)
+    x, y, z = LANDMARK_OFFSETS[part]
+    return (x, y, z) if side == "left" else (-x, y, z)
+
+
 # Limbs compared as 3D directions: (from, to) landmark names, the same pairs on the body.
 BONES = (
     *(
@@ -103,7 +128,9 @@ class BodyFitConfig:
 
     ``vertices``: the body's vertices projected for the silhouette; ``mask_points`` drawn inside each
     mask and ``edge_points`` spread along its outline, for the cover term; ``landmark_sigma``: the
-    width of the landmarks' Geman–McClure robustifier, a fraction of the image's larger side.
+    width of the landmarks' Geman–McClure robustifier, a fraction of the image's larger side;
+    ``landmark_offsets``: compare each landmark with its joint moved by :data:`LANDMARK_OFFSETS`
+    (False: with the joint itself).
     """
 
     root_iterations: int = 40
@@ -116,6 +143,7 @@ class BodyFitConfig:
     silhouette: float = 10.0
     edge_points: int = 160
     landmark_sigma: float = 0.05
+    landmark_offsets: bool = True
     smooth: float = 20.0
     pose_prior: float = 1e-3
     shape_prior: float = 1e-2
@@ -168,6 +196,8 @@ class _Problem:
         self.points = torch.as_tensor(landmarks.points, dtype=torch.float32)
         self.vis = vis
         self.joint_pairs = [(_landmark_index(lm), body.data.bone(j, "drive")) for lm, j in JOINT_LANDMARKS.items()]
+        offsets = [landmark_offset(lm) if cfg.landmark_offsets else (0.0, 0.0, 0.0) for lm in JOINT_LANDMARKS]
+        self.offsets = torch.tensor(offsets, dtype=torch.float32)  # [K, 3], canonical frame of each bone
         world_cam = torch.as_tensor(landmarks.world, dtype=torch.float32)
         self.world = world_cam @ self.R  # camera-frame directions → world (Rᵀ x, row vectors)
         self.found = torch.as_tensor(landmarks.found)
@@ -226,7 +256,8 @@ class _Problem:
         return pose
 
     def posed(self, pose: torch.Tensor, shape: torch.Tensor, transl: torch.Tensor):
-        """``(joint positions [N, J, 3], subset vertices [N, M, 3], face vertices [N, 3, 3])``."""
+        """``(joint positions [N, J, 3], subset vertices [N, M, 3], face vertices [N, 3, 3], the joint
+        pairs' landmark positions [N, K, 3])``."""
         from monocloth_warp.kernels.lbs import skin_points
 
         body = self.body
@@ -237,7 +268,9 @@ class _Problem:
         verts, _ = skin_points(
             canonical_verts[0, ids], transforms, self.skin_weights[ids], self.skin_indices[ids], check_values=False
         )
-        return pos, verts[:, : len(self.subset)], verts[:, len(self.subset) :]
+        bones = [j for _, j in self.joint_pairs]
+        marks = pos[:, bones] + torch.einsum("nkij,kj->nki", transforms[:, bones, :3, :3], self.offsets)
+        return pos, verts[:, : len(self.subset)], verts[:, len(self.subset) :], marks
 
 
 def _edge_samples(mask: np.ndarray, count: int) -> np.ndarray:
@@ -338,11 +371,10 @@ def _objective(
     cfg = problem.cfg
     shape = torch.sigmoid(shape_logit)
     pose = problem.pose_of(root, joints)
-    pos, verts, face = problem.posed(pose, shape, transl)
+    pos, verts, face, model = problem.posed(pose, shape, transl)
     terms: dict[str, torch.Tensor] = {}
     # 2D landmarks (joints, and the face once the body is being posed).
     lm_ids = [lm for lm, _ in problem.joint_pairs]
-    model = pos[:, [j for _, j in problem.joint_pairs]]
     if full:
         lm_ids = lm_ids + [lm for lm, _ in problem.face_pairs]
         model = torch.cat([model, face], dim=1)

@@ -2,12 +2,22 @@
 
 from __future__ import annotations
 
+from dataclasses import replace
+
 import numpy as np
 import pytest
 import torch
 
 from monocloth_warp.errors import UserError
-from monocloth_warp.prepare.bodyfit import JOINT_LANDMARKS, BodyFitConfig, _edge_samples, fit_body, load_poses
+from monocloth_warp.prepare.bodyfit import (
+    JOINT_LANDMARKS,
+    LANDMARK_OFFSETS,
+    BodyFitConfig,
+    _edge_samples,
+    fit_body,
+    landmark_offset,
+    load_poses,
+)
 from monocloth_warp.prepare.detect import LANDMARK_NAMES, Landmarks
 
 
@@ -15,37 +25,58 @@ def _camera_points(viewmats, points):
     return np.einsum("nij,nkj->nki", viewmats[:, :3, :3], points) + viewmats[:, None, :3, 3]
 
 
-def test_fit_recovers_joints_from_exact_landmarks(tiny_subject, anny_star):
+@pytest.mark.parametrize("offsets", [True, False])
+def test_fit_recovers_joints_from_exact_landmarks(offsets, tiny_subject, anny_star):
+    """Landmarks where the fit's model puts them: at the joints moved by LANDMARK_OFFSETS (as MediaPipe's
+    sit), or at the joints themselves with the offsets off."""
     body = anny_star
     n = 4
     views = tiny_subject.frames
     pose, transl = tiny_subject.poses["pose"][:n].float(), tiny_subject.poses["transl"][:n].float()
     with torch.no_grad():
-        joints = body.joints(pose, None, transl).numpy()
+        transforms, joints = body.posed_bones(pose, None, transl)
     K, viewmats = views.Ks[:n].double().numpy(), views.viewmats[:n].double().numpy()
-    cam = _camera_points(viewmats, joints)
+    cam = _camera_points(viewmats, joints.numpy())
     points = np.zeros((n, 33, 2), np.float32)
     world = np.zeros((n, 33, 3), np.float32)
     visibility = np.zeros((n, 33), np.float32)
     for lm, joint in JOINT_LANDMARKS.items():
         k, j = LANDMARK_NAMES.index(lm), body.data.bone(joint, "drive")
-        points[:, k] = (cam[:, j, :2] / cam[:, j, 2:]) * K[:, [0, 1], [0, 1]] + K[:, :2, 2]
-        world[:, k] = cam[:, j]
+        mark = joints[:, j] + (transforms[:, j, :3, :3] @ torch.tensor(landmark_offset(lm)) if offsets else 0.0)
+        at = _camera_points(viewmats, mark[:, None].numpy())[:, 0]
+        points[:, k] = (at[:, :2] / at[:, 2:]) * K[:, [0, 1], [0, 1]] + K[:, :2, 2]
+        world[:, k] = at
         visibility[:, k] = 1.0
     hips = 0.5 * (world[:, LANDMARK_NAMES.index("left_hip")] + world[:, LANDMARK_NAMES.index("right_hip")])
     world -= hips[:, None]
     landmarks = Landmarks(points, visibility, world, np.ones(n, bool))
     masks = views.masks[:n].numpy().astype(bool)
-    fit = fit_body(body, landmarks, masks, K, viewmats, BodyFitConfig(root_iterations=30, iterations=120))
+    config = BodyFitConfig(root_iterations=30, iterations=120, landmark_offsets=offsets)
+    ids = [body.data.bone(j, "drive") for j in JOINT_LANDMARKS.values()]
+
+    def joint_error(fit):
+        with torch.no_grad():
+            mine = body.joints(torch.as_tensor(fit.pose), torch.as_tensor(fit.phenotype, dtype=torch.float32)[None],
+                               torch.as_tensor(fit.transl)).numpy()  # fmt: skip
+        return np.linalg.norm(_camera_points(viewmats, mine)[:, ids] - cam[:, ids], axis=-1)
+
+    fit = fit_body(body, landmarks, masks, K, viewmats, config)
     assert fit.pose.shape == (n, body.num_joints, 3, 3) and fit.transl.shape == (n, 3)
     assert ((fit.phenotype >= 0) & (fit.phenotype <= 1)).all()
-    with torch.no_grad():
-        mine = body.joints(torch.as_tensor(fit.pose), torch.as_tensor(fit.phenotype, dtype=torch.float32)[None],
-                           torch.as_tensor(fit.transl)).numpy()  # fmt: skip
-    ids = [body.data.bone(j, "drive") for j in JOINT_LANDMARKS.values()]
-    error = np.linalg.norm(_camera_points(viewmats, mine)[:, ids] - cam[:, ids], axis=-1)
+    error = joint_error(fit)
     # Without alignment: the fit places the body itself (depth from the torso's length).
     assert np.median(error) < 0.06, np.median(error)
+    if offsets:  # the same landmarks read as the joints themselves place the joints worse
+        plain = joint_error(fit_body(body, landmarks, masks, K, viewmats, replace(config, landmark_offsets=False)))
+        assert np.median(error) < np.median(plain)
+
+
+def test_landmark_offsets_are_mirrored_on_the_right():
+    for lm in JOINT_LANDMARKS:
+        side, part = lm.split("_", 1)
+        x, y, z = LANDMARK_OFFSETS[part]
+        assert landmark_offset(lm) == ((x, y, z) if side == "left" else (-x, y, z))
+    assert max(abs(v) for o in LANDMARK_OFFSETS.values() for v in o) < 0.05, "a few centimetres, not more"
 
 
 def test_load_poses_accepts_rotvecs_and_checks_shapes(tmp_path):
