@@ -9,8 +9,9 @@ per-joint limit (:data:`JOINT_LIMITS`, radians; the knee's twist and sideways be
 
 The objective (weights in :class:`BodyFitConfig`):
 
-* **2D landmarks**: Geman–McClure reprojection error of the body's joints (and nose/ear vertices)
-  against MediaPipe's 2D landmarks, weighted by their visibility;
+* **2D landmarks**: Geman–McClure reprojection error of the body's joints, each moved by its
+  landmark's calibrated offset (:data:`LANDMARK_OFFSETS`), and nose/ear vertices against
+  MediaPipe's 2D landmarks, weighted by their visibility;
 * **3D bone directions**: ``1 − cos`` between the body's limb directions and those of MediaPipe's
   world landmarks (turned into the world by the camera). Monocular 2D leaves each limb's depth
   ambiguous; these directions settle it. Their weight decays over the iterations so that the
