@@ -252,7 +252,7 @@ study() {
     # CUDA) from the body-model cache entries staged from .gpu6 (pack_prior). Resumable per fit.
     # The device tool brings back only a few files per call: the fits' files go to $OUT/study.tar
     # (metrics, the last log row, the comparison image and the console output of each), and the table
-    # to $OUT/study.txt.
+    # to $OUT/study.txt. FIT_CMD replaces `python3 -P -m monocloth_warp.cli` (e.g. `python3 -P probe.py`).
     body_cache
     local keep=/tmp/mcw_study
     mkdir -p "$keep"
@@ -270,7 +270,8 @@ study() {
         [ -n "$overrides" ] && for o in ${overrides//,/ }; do sets+=(--set "$o"); done
         [ -f "/tmp/s_$name/metrics.json" ] && return 0
         [ -d "/tmp/s_$name/checkpoints" ] && resume=--resume
-        timeout --signal=INT "${FIT_LIMIT:-86400}" python3 -P -m monocloth_warp.cli fit "/tmp/mcw_subjects/$preset" \
+        # shellcheck disable=SC2086  # FIT_CMD: another entry point taking the CLI's arguments (a probe script)
+        timeout --signal=INT "${FIT_LIMIT:-86400}" ${FIT_CMD:-python3 -P -m monocloth_warp.cli} fit "/tmp/mcw_subjects/$preset" \
             --device cuda $args --set optim.checkpoint_every=250 "${sets[@]}" --out "/tmp/s_$name" $resume -q \
             > "$keep/$name.txt" 2>&1
         cp "/tmp/s_$name/metrics.json" "$keep/$name.json" 2>/dev/null
