@@ -35,6 +35,7 @@ The GRU's hidden state is returned, so animation can carry it across consecutive
 
 from __future__ import annotations
 
+import functools
 import itertools
 from dataclasses import dataclass
 
@@ -48,6 +49,24 @@ CANONICAL_FEATURES = 96
 POSE_FEATURES = 126  # 21 joints × 6D rotation
 ROOT_FEATURES = 9  # the root's rotation (6D) and displacement (3) relative to the window's centre frame
 OFFSET_CHANNELS = 7  # Δx (3), Δc (3), Δs (1)
+MATMUL_PRECISIONS = ("float32", "bfloat16", "auto")
+
+
+@functools.cache
+def native_bfloat16() -> bool:
+    """Whether this CPU multiplies bfloat16 matrices in hardware (AVX-512 BF16 or AMX tiles)."""
+    return bool(torch.cpu._is_avx512_bf16_supported() or torch.cpu._is_amx_tile_supported())
+
+
+def dense(x: torch.Tensor, weight: torch.Tensor, bias: torch.Tensor | None = None, low: bool = False) -> torch.Tensor:
+    """``x @ weight (+ bias)`` in ``x``'s dtype; with ``low``, the product from bfloat16 operands (summed in
+    float32 by oneDNN, rounded to bfloat16: about 3 significant digits), widened back before the bias is
+    added. Its backward's products take bfloat16 operands too; the gradients reach ``x``, ``weight`` and
+    ``bias`` in their own dtype."""
+    if not low:
+        return torch.mm(x, weight) if bias is None else torch.addmm(bias, x, weight)
+    out = torch.mm(x.bfloat16(), weight.bfloat16()).to(x.dtype)
+    return out if bias is None else out + bias
 
 
 @dataclass(frozen=True)
@@ -66,6 +85,12 @@ class CloSimConfig:
     # that predate the option). motion_hidden: its window GRU's width.
     motion_basis: int = 0
     motion_hidden: int = 64
+    # The operands of the GRU's and the MLP's dense products on the CPU (:func:`dense`): ``float32``, or
+    # ``bfloat16`` (oneDNN's native bfloat16 products, ~4× faster where the CPU has AVX-512 BF16 or AMX;
+    # emulated, and slower, where it has neither), or ``auto``: bfloat16 where the CPU has it natively
+    # (:func:`native_bfloat16`). Other devices compute in float32 whatever this says. Avatar files that
+    # predate the option load as float32.
+    matmul: str = "float32"
 
     def __post_init__(self) -> None:
         if self.motion_basis < 0 or self.motion_hidden < 1:
@@ -73,6 +98,12 @@ class CloSimConfig:
                 f"closim: expected motion_basis ≥ 0 and motion_hidden ≥ 1, got {self.motion_basis} and "
                 f"{self.motion_hidden}"
             )
+        if self.matmul not in MATMUL_PRECISIONS:
+            raise ValueError(f"closim.matmul: expected one of {MATMUL_PRECISIONS}, got {self.matmul!r}")
+
+    def low_precision(self) -> bool:
+        """Whether the CPU forward takes bfloat16 operands (``matmul``, resolved on this machine)."""
+        return self.matmul == "bfloat16" or (self.matmul == "auto" and native_bfloat16())
 
     @property
     def reads_root(self) -> bool:
@@ -189,7 +220,9 @@ class CloSim(nn.Module):
         input followed by ``torch.nn.GRU`` (``tests/avatar/test_closim.py`` compares the two). That
         is the CPU's path; on other devices, whose steps are bound by launches rather than arithmetic,
         the concatenated formulation runs (:func:`forward_as_written`: fewer, larger launches than the
-        per-frame, per-gate products of the split one).
+        per-frame, per-gate products of the split one). On the CPU the GRU's and the MLP's products take
+        bfloat16 operands when :meth:`CloSimConfig.low_precision` says so (the graph aggregations and
+        everything between the products stay in the inputs' dtype).
         """
         num_frames, num_joints = pose.shape[:2]
         num_nodes = feat_cano.shape[0]
@@ -217,10 +250,12 @@ class CloSim(nn.Module):
         if len(self.gcn) > 1:  # the last layer's aggregation; its weight is folded into the GRU's inputs
             z = [gcn_aggregate(torch.relu(x), edges, check_values=False) for x in z]
         weights, biases = self.gru_input_weights()
-        h, offsets = hidden, []
+        low = config.low_precision()
+        (first, _, last), h, offsets = self.mlp, hidden, []
         for x in z:
-            h = self.gru_step(tuple(torch.addmm(b, x, w) for w, b in zip(weights, biases, strict=True)), h)
-            offsets.append(self.mlp(h))
+            h = self.gru_step(tuple(dense(x, w, b, low) for w, b in zip(weights, biases, strict=True)), h, low)
+            hidden_mlp = torch.relu(dense(h, first.weight.t(), first.bias, low))
+            offsets.append(dense(hidden_mlp, last.weight.t(), last.bias, low))  # self.mlp(h)
         offsets = torch.stack(offsets)  # [T, N, 7]
         if config.motion_basis:
             joints = pose.reshape(num_frames, POSE_FEATURES)
@@ -264,10 +299,11 @@ class CloSim(nn.Module):
             biases = [b if last.bias is None else torch.addmv(b, w, last.bias) for w, b in zip(w_ih, b_ih, strict=True)]
         return tuple(weights), (biases[0] + b_hh[0], biases[1] + b_hh[1], biases[2])
 
-    def gru_step(self, inputs: tuple[torch.Tensor, ...], h: torch.Tensor | None) -> torch.Tensor:
+    def gru_step(self, inputs: tuple[torch.Tensor, ...], h: torch.Tensor | None, low: bool = False) -> torch.Tensor:
         """One step of ``torch.nn.GRU`` from the input projections ``inputs`` (gates r, z, n, each
         ``[N, hidden]``, the hidden biases of r and z added: :meth:`gru_input_weights`) and the state
-        ``h [N, hidden]``, None for zero (no hidden projection then)."""
+        ``h [N, hidden]``, None for zero (no hidden projection then); ``low``: the hidden projections'
+        products from bfloat16 operands (:func:`dense`)."""
         i_r, i_z, i_n = inputs
         b_hn = self.gru.bias_hh_l0[2 * self.config.hidden :]
         if h is None:
@@ -275,9 +311,9 @@ class CloSim(nn.Module):
             n = torch.tanh(torch.addcmul(i_n, r, b_hn))
             return n - z * n  # (1 − z) n
         w_r, w_z, w_n = self.gru.weight_hh_l0.split(self.config.hidden)
-        r = torch.sigmoid(torch.addmm(i_r, h, w_r.t()))
-        z = torch.sigmoid(torch.addmm(i_z, h, w_z.t()))
-        n = torch.tanh(torch.addcmul(i_n, r, torch.addmm(b_hn, h, w_n.t())))
+        r = torch.sigmoid(dense(h, w_r.t(), i_r, low))
+        z = torch.sigmoid(dense(h, w_z.t(), i_z, low))
+        n = torch.tanh(torch.addcmul(i_n, r, dense(h, w_n.t(), b_hn, low)))
         return n + z * (h - n)  # (1 − z) n + z h
 
     def motion(self, feat_cano: torch.Tensor, edges: torch.Tensor, root: torch.Tensor, joints: torch.Tensor):

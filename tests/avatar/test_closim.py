@@ -10,6 +10,7 @@ from monocloth_warp.avatar.closim import (
     ROOT_FEATURES,
     CloSim,
     CloSimConfig,
+    dense,
     forward_as_written,
     from_rest,
     interpolate_offsets,
@@ -17,6 +18,7 @@ from monocloth_warp.avatar.closim import (
     root_motion_features,
     split_offsets,
 )
+from monocloth_warp.avatar import closim as closim_module
 from monocloth_warp.body.kinematics import rotation_6d
 
 
@@ -147,6 +149,63 @@ def test_split_first_layer_and_fused_gru_are_the_formulation_they_replace(config
     (ours, our_grads), (theirs, their_grads) = results
     for a, b in zip([*ours, *our_grads], [*theirs, *their_grads], strict=True):
         torch.testing.assert_close(a, b, rtol=1e-12, atol=1e-12)
+
+
+def test_dense_products_from_bfloat16_operands(gen):
+    """``dense`` with ``low``: the product of the operands rounded to bfloat16, summed in float32 and
+    rounded to bfloat16 once (to its 8 bits), widened back, the bias added in the inputs' dtype;
+    gradients in the leaves' dtype, from bfloat16 products too; without ``low`` exactly ``addmm``."""
+    x = torch.randn(300, 40, generator=gen, dtype=torch.float64, requires_grad=True)
+    w = torch.randn(40, 24, generator=gen, dtype=torch.float64, requires_grad=True)
+    b = torch.randn(24, generator=gen, dtype=torch.float64, requires_grad=True)
+    assert torch.equal(dense(x, w, b), torch.addmm(b, x, w)) and torch.equal(dense(x, w), x @ w)
+    low = dense(x, w, b, low=True)
+    assert low.dtype == torch.float64
+    with torch.no_grad():
+        exact = x.bfloat16().double() @ w.bfloat16().double()  # the operands' rounding, the sum exact
+        # one rounding of the sum to bfloat16 (relative 2^-8), plus float32 summation
+        torch.testing.assert_close(low - b, exact, rtol=2.0**-8, atol=1e-5)
+        assert not torch.equal(low, torch.addmm(b, x, w))
+    cot = torch.randn(300, 24, generator=gen, dtype=torch.float64)
+    got = torch.autograd.grad(low, (x, w, b), cot)
+    want = torch.autograd.grad(torch.addmm(b, x, w), (x, w, b), cot)
+    for g, h in zip(got, want, strict=True):
+        assert g.dtype == torch.float64
+        assert float((g - h).norm() / h.norm()) < 2e-2  # bfloat16's three digits
+    torch.testing.assert_close(got[2], want[2])  # the bias's gradient sees no product
+
+
+def test_closim_with_bfloat16_products_follows_the_float32_one(gen, monkeypatch):
+    """``matmul = "bfloat16"`` on the CPU: offsets, state and gradients within bfloat16's precision of
+    the float32 forward (a few parts in a thousand), not equal to it; ``auto`` is bfloat16 exactly where
+    the CPU has it natively; a bad value is refused by name."""
+    torch.manual_seed(0)
+    model = CloSim(CloSimConfig(init_scale=1.0))
+    n = 200
+    edges = ring_graph(n)
+    feat = torch.randn(n, 96, generator=gen) * 0.5
+    pose, influence = random_pose(gen, 3), random_influence(gen, n)
+    hidden = torch.randn(n, 128, generator=gen) * 0.5
+    cot = torch.randn(3, n, 7, generator=gen)
+    outputs = {}
+    for matmul in ("float32", "bfloat16"):
+        model.config = CloSimConfig(init_scale=1.0, matmul=matmul)
+        offsets, h = model(feat, pose, influence, edges, hidden=hidden)
+        grads = torch.autograd.grad((offsets * cot).sum() + h.sum(), list(model.parameters()))
+        outputs[matmul] = (offsets.detach(), h.detach(), grads)
+    (o32, h32, g32), (o16, h16, g16) = outputs["float32"], outputs["bfloat16"]
+    assert o16.dtype == h16.dtype == torch.float32
+    assert not torch.equal(o16, o32)
+    assert float((o16 - o32).abs().max() / o32.abs().max()) < 2e-2
+    assert float((h16 - h32).abs().max()) < 2e-2
+    for a, b in zip(g16, g32, strict=True):
+        assert float((a - b).norm() / b.norm().clamp_min(1e-12)) < 5e-2
+    for native in (True, False):
+        monkeypatch.setattr(closim_module, "native_bfloat16", lambda native=native: native)
+        assert CloSimConfig(matmul="auto").low_precision() is native
+        assert CloSimConfig(matmul="bfloat16").low_precision() and not CloSimConfig().low_precision()
+    with pytest.raises(ValueError, match="closim.matmul: expected one of"):
+        CloSimConfig(matmul="half")
 
 
 def test_sampling_strategy_interpolates_the_window_ends(gen):
