@@ -6,6 +6,7 @@ from __future__ import annotations
 import pytest
 import torch
 
+from monocloth_warp.avatar import closim as closim_module
 from monocloth_warp.avatar.closim import (
     ROOT_FEATURES,
     CloSim,
@@ -18,7 +19,6 @@ from monocloth_warp.avatar.closim import (
     root_motion_features,
     split_offsets,
 )
-from monocloth_warp.avatar import closim as closim_module
 from monocloth_warp.body.kinematics import rotation_6d
 
 
@@ -204,7 +204,7 @@ def test_closim_with_bfloat16_products_follows_the_float32_one(gen, monkeypatch)
         monkeypatch.setattr(closim_module, "native_bfloat16", lambda native=native: native)
         assert CloSimConfig(matmul="auto").low_precision() is native
         assert CloSimConfig(matmul="bfloat16").low_precision() and not CloSimConfig().low_precision()
-    with pytest.raises(ValueError, match="closim.matmul: expected one of"):
+    with pytest.raises(ValueError, match=r"closim\.matmul: expected one of"):
         CloSimConfig(matmul="half")
 
 
