@@ -28,7 +28,7 @@ import torch
 from tqdm.auto import tqdm
 
 from monocloth_warp.avatar import GaussianAvatar, render, template_from_body
-from monocloth_warp.avatar.closim import interpolate_offsets
+from monocloth_warp.avatar.closim import interpolate_offsets, native_bfloat16
 from monocloth_warp.avatar.cloth_skinning import hip_skinning, leg_bones, resolve_cloth_skinning, resolve_upsampled
 from monocloth_warp.avatar.drive import drive_frame, window_half_width, window_indices, window_position
 from monocloth_warp.avatar.garment import (
@@ -164,6 +164,11 @@ class Trainer:
             self.log(f"template: {kind} (model.upsampled auto: {self.leg_gap.describe()})")
         template = template_from_body(body, upsampled=self.upsampled)
         self.avatar = GaussianAvatar(template, config.model.avatar).to(self.device)
+        if config.model.avatar.closim.matmul != "float32" and self.device.type == "cpu":
+            low = config.model.avatar.closim.low_precision()
+            self.log(f"CloSim's products: {'bfloat16' if low else 'float32'} operands "
+                     f"(closim.matmul {config.model.avatar.closim.matmul}; native bfloat16 on this CPU: "
+                     f"{'yes' if native_bfloat16() else 'no'})")  # fmt: skip
         self.cloth_skinning = resolve_cloth_skinning(config.model.cloth_skinning, self.leg_gap)
         self.cloth_layer = resolve_cloth_layer(config.model.garment.layer, self.leg_gap)
         self.densifier = None

@@ -3,9 +3,11 @@
 "as written" is :func:`~monocloth_warp.avatar.closim.forward_as_written` (the GraphConv layers on each frame's
 concatenated ``[feat_cano ‖ influence ⊗ pose]``, then ``torch.nn.GRU``) with the graph aggregation of the
 Warp kernel (``SPMM_LAYOUT="rows"`` on the CPU, ``"features"`` on CUDA): what a training step ran before the
-split. "now" is :class:`~monocloth_warp.avatar.closim.CloSim` as the fit calls it. Both get the same
-weights, inputs and cotangents (gradients for the parameters, the canonical features and the pose); the
-calls alternate, and the table gives median milliseconds and the largest differences between the two::
+split. "now" is :class:`~monocloth_warp.avatar.closim.CloSim` as the fit calls it, and "now, bfloat16" the
+same with ``closim.matmul = "bfloat16"`` (its GRU's and MLP's products from bfloat16 operands; on the CPU
+only). All get the same weights, inputs and cotangents (gradients for the parameters, the canonical
+features and the pose); the calls alternate, and the table gives median milliseconds and each one's
+largest differences from "as written"::
 
     python examples/benchmarks/bench_closim.py [--nodes 3052] [--threads 1] [--repeats 15] [--json out.json]
 
@@ -16,6 +18,7 @@ and the paper's CloSim sizes.
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import platform
 import statistics
@@ -77,6 +80,14 @@ def main(argv: list[str] | None = None) -> int:
         offsets, _ = model(feat_cano, pose, influence, edges, root=root)
         return offsets, torch.autograd.grad(offsets, leaves, cotangent)
 
+    def now_bfloat16():
+        config = model.config
+        model.config = dataclasses.replace(config, matmul="bfloat16")
+        try:
+            return now()
+        finally:
+            model.config = config
+
     def timed(fn):
         if device.type == "cuda":
             torch.cuda.synchronize()
@@ -86,17 +97,22 @@ def main(argv: list[str] | None = None) -> int:
             torch.cuda.synchronize()
         return 1e3 * (time.perf_counter() - start)
 
-    times: dict[str, list[float]] = {"as written": [], "now": []}
+    variants = [("as written", as_written), ("now", now)]
+    if device.type == "cpu":
+        variants.append(("now, bfloat16", now_bfloat16))
+    times: dict[str, list[float]] = {name: [] for name, _ in variants}
     for i in range(args.repeats + 2):  # two warm-up rounds
-        order = [("as written", as_written), ("now", now)]
-        for name, fn in order if i % 2 else order[::-1]:
+        for name, fn in variants if i % 2 else variants[::-1]:
             ms = timed(fn)
             if i >= 2:
                 times[name].append(ms)
-    (old, old_grads), (new, new_grads) = as_written(), now()
-    out_diff = float((old - new).detach().abs().max())
-    pairs = zip(old_grads, new_grads, strict=True)
-    grad_diff = max(float((a - b).abs().max() / b.abs().max().clamp_min(1e-30)) for a, b in pairs)
+    old, old_grads = as_written()
+    diffs = {}
+    for name, fn in variants[1:]:
+        new, new_grads = fn()
+        pairs = zip(old_grads, new_grads, strict=True)
+        diffs[name] = (float((old - new).detach().abs().max() / old.detach().abs().max()),
+                       max(float((a - b).abs().max() / b.abs().max().clamp_min(1e-30)) for a, b in pairs))  # fmt: skip
     medians = {k: statistics.median(v) for k, v in times.items()}
     print(" ".join(["python", *sys.argv]))
     print(f"\n{platform.processor() or platform.machine()}, torch {torch.__version__}, {torch.get_num_threads()} "
@@ -106,11 +122,13 @@ def main(argv: list[str] | None = None) -> int:
     print("|---|---|---|")
     for name, ms in medians.items():
         print(f"| {name} | {ms:.1f} | {medians['as written'] / ms:.2f}× |")
-    print(f"\nlargest difference: offsets {out_diff:.2e}, gradients {grad_diff:.2e} of each one's largest entry")
+    for name, (out_diff, grad_diff) in diffs.items():
+        print(f"\n{name}: largest difference from as written, offsets {out_diff:.2e}, gradients {grad_diff:.2e} "
+              "of each one's largest entry")  # fmt: skip
     if args.json:
         record = {"medians_ms": medians, "times_ms": times, "nodes": n, "edges": edges.shape[0],
                   "frames": args.frames, "threads": torch.get_num_threads(), "device": args.device,
-                  "offsets_max_diff": out_diff, "grads_max_rel_diff": grad_diff, "argv": sys.argv}  # fmt: skip
+                  "max_rel_diffs": diffs, "argv": sys.argv}  # fmt: skip
         args.json.write_text(json.dumps(record, indent=1))
     return 0
 
