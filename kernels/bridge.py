@@ -23,8 +23,10 @@ from __future__ import annotations
 import contextlib
 import ctypes
 import functools
+import os
 import threading
 from collections.abc import Callable, Iterator, Sequence
+from concurrent.futures import ThreadPoolExecutor
 from typing import Any
 
 import torch
@@ -159,6 +161,13 @@ class _Replay:
         self.keys: list = [None] * len(slots)  # per value: the layout its descriptor was built for
 
     def run(self, values: Sequence, dims: tuple[int, ...], stream: wp.Stream | None) -> None:
+        hold = self.bind(values, dims)
+        self.cmd.launch(stream)
+        del hold  # the contiguous copies had to outlive the launch's issue
+
+    def bind(self, values: Sequence, dims: tuple[int, ...]) -> list:
+        """Point the recorded parameters at ``values`` and the grid at ``dims``; returns the contiguous
+        copies made on the way, which must stay alive until the launch has been issued."""
         keys = self.keys
         hold = []  # contiguous copies, alive until the launch has been issued
         for i, (value, (kind, param, dtype, arg, adjoint)) in enumerate(zip(values, self.slots, strict=True)):
@@ -188,7 +197,7 @@ class _Replay:
         if dims != self.dims:
             self.cmd.set_dim(dims + self.tail)
             self.dims = dims
-        self.cmd.launch(stream)
+        return hold
 
 
 _ARRAY, _SCALAR, _VALUE = "array", "scalar", "value"
@@ -311,6 +320,114 @@ def launch_tensors(
             _launch_now(kernel, dims, args, len(inputs), adjoint, wp_device, block_dim, False)
 
 
+#: Environment variable that sets :func:`cpu_threads`' starting value (a positive integer).
+CPU_THREADS_ENV = "MONOCLOTH_CPU_THREADS"
+
+_cpu_threads: int | None = None  # None: not chosen yet (the environment or the machine decides)
+_pool: tuple[int, int, ThreadPoolExecutor] | None = None  # (pid, workers, pool)
+_POOL_LOCK = threading.Lock()
+
+
+def _usable_cores() -> int:
+    try:
+        return len(os.sched_getaffinity(0))
+    except AttributeError:  # not on Linux
+        return os.cpu_count() or 1
+
+
+def cpu_threads() -> int:
+    """How many threads the CPU ops may split one pass over (see :func:`launch_split`).
+
+    Warp runs a CPU launch on the calling thread, and releases the GIL while it runs; the ops whose
+    launches dominate a training step (the splatting rasteriser's forward and backward) cut them into
+    this many parts, launched at once from a small pool of threads. The starting value is
+    ``$MONOCLOTH_CPU_THREADS`` when set, else the cores this process may use, at most 2. Independent
+    of torch's thread count (``torch.set_num_threads``): the pool's threads sleep between launches,
+    they do not spin-wait as OpenMP's do.
+    """
+    global _cpu_threads
+    if _cpu_threads is None:
+        env = os.environ.get(CPU_THREADS_ENV, "").strip()
+        if env:
+            if not env.isdigit() or int(env) < 1:
+                raise ValueError(f"${CPU_THREADS_ENV}: expected a positive integer, got {env!r}")
+            _cpu_threads = int(env)
+        else:
+            _cpu_threads = min(_usable_cores(), 2)
+    return _cpu_threads
+
+
+def set_cpu_threads(n: int) -> None:
+    """Set :func:`cpu_threads` for this process (1: every CPU launch on the calling thread).
+
+    Process-wide, like ``torch.set_num_threads``: the threads are the machine's, not a model's."""
+    global _cpu_threads
+    if isinstance(n, bool) or not isinstance(n, int) or n < 1:
+        raise ValueError(f"n: expected a positive int, got {n!r}")
+    _cpu_threads = n
+
+
+def _worker_pool(workers: int) -> ThreadPoolExecutor:
+    """The process's pool of at least ``workers`` threads, made on first use (again after a fork)."""
+    global _pool
+    with _POOL_LOCK:
+        pid = os.getpid()
+        if _pool is None or _pool[0] != pid or _pool[1] < workers:
+            if _pool is not None and _pool[0] == pid:
+                _pool[2].shutdown(wait=False)
+            # a forked child inherits the parent's pool object but none of its threads: make its own
+            _pool = (pid, workers, ThreadPoolExecutor(max_workers=workers, thread_name_prefix="warp-cpu"))
+        return _pool[2]
+
+
+def launch_split(
+    parts: Sequence[tuple[wp.Kernel, int | Sequence[int], Sequence]],
+    device: torch.device,
+    *,
+    block_dim: int | None = None,
+) -> None:
+    """Launch the parts of one CPU pass at once, each ``(kernel, dim, inputs)`` from its own thread.
+
+    As :func:`launch_tensors` (same ``dim`` and ``inputs``), for a pass cut into parts that write
+    disjoint memory, or each into its own buffers: the calling thread runs the first part while the
+    pool of :func:`cpu_threads` − 1 threads runs the others (Warp releases the GIL in a CPU launch),
+    and the call returns when all are done. Parts with an empty grid are skipped.
+
+    Each part needs a kernel of its own **Warp module** (a kernel made once per part, under its own
+    name): on the CPU a module's tile storage is reached through one process-wide pointer, so two
+    launches of one module's tiled kernel at once would share their scratch. Holds
+    :data:`WARP_LOCK` for the whole call (the workers launch on its behalf).
+    """
+    if device.type != "cpu":
+        raise ValueError(f"device: launch_split runs CPU launches, got {device}")
+    wp_device = warp_device(device)
+    with WARP_LOCK:
+        ready = []
+        for kernel, dim, inputs in parts:
+            dims = (dim,) if isinstance(dim, int) else tuple(dim)
+            if 0 in dims:
+                continue
+            key = (kernel, wp_device.alias, block_dim, False)
+            replay = _REPLAYS.get(key, False)
+            if replay is False:
+                replay = _REPLAYS[key] = _record(kernel, dims, inputs, len(inputs), False, wp_device, block_dim)
+            if replay is None:  # Warp records no CPU launch this way: one after the other instead
+                launch_tensors(kernel, dims, inputs, device, block_dim=block_dim)
+                continue
+            ready.append((replay, replay.bind(inputs, dims)))
+        if not ready:
+            return
+        pool = _worker_pool(len(parts) - 1) if len(ready) > 1 else None
+        futures = [pool.submit(replay.cmd.launch, None) for replay, _ in ready[1:]] if pool else []
+        try:
+            ready[0][0].cmd.launch(None)
+        finally:
+            for f in futures:  # every part is done before the buffers may be reused, even after an error
+                f.exception()
+        for f in futures:
+            f.result()
+
+
 def per_scalar(factory: Callable[[type], Any]) -> Callable[[torch.dtype], Any]:
     """Turn ``factory(wp_scalar) -> kernels`` into a cached ``get(torch_dtype) -> kernels``.
 
@@ -351,12 +468,16 @@ class IndexPlanCache:
 
 
 __all__ = [
+    "CPU_THREADS_ENV",
     "WARP_LOCK",
     "IndexPlanCache",
+    "cpu_threads",
     "fresh_empty",
     "fresh_zeros",
+    "launch_split",
     "launch_tensors",
     "per_scalar",
+    "set_cpu_threads",
     "to_warp",
     "warp_device",
     "warp_scalar",

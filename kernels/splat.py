@@ -14,7 +14,7 @@ import torch
 from torch.autograd.function import once_differentiable
 
 from . import checks
-from .bridge import fresh_empty, launch_tensors
+from .bridge import cpu_threads, fresh_empty, launch_split, launch_tensors
 from .splat_bin import Intersections, intersect_tiles, tile_grid
 from .splat_project import CONIC_A, CONIC_C, DEPTH, MEAN_X, MEAN_Y, OPACITY, RECORD
 from .splat_project import kernels as project_kernels
@@ -65,10 +65,40 @@ class _Project(torch.autograd.Function):
         return v_means, v_quats, v_scales, None, None, None, None, None, None, None
 
 
+#: A CPU pass is split over threads only from this many tile–Gaussian intersections: below it the
+#: pass takes well under a millisecond, and handing a part to another thread (and, backward, summing
+#: its gradient buffers) would cost a sizeable share of that.
+SPLIT_MIN_INTERSECTIONS = 4096
+
+
 def _scene_inputs(records, feats, bgs, flat_ids, tile_offsets, meta) -> list:
     """The leading arguments shared by the forward and backward rasterisation kernels."""
     width, height, tiles_x, tiles_y = meta[-4:]
     return [records, feats, bgs, flat_ids, tile_offsets, width, height, tiles_x, tiles_x * tiles_y]
+
+
+def _cpu_parts(device: torch.device, blocks: int, intersections: int) -> int:
+    """Into how many parts a rasterisation pass of ``blocks`` blocks is cut: 1 on CUDA (one launch)."""
+    if device.type != "cpu" or intersections < SPLIT_MIN_INTERSECTIONS:
+        return 1
+    return max(1, min(cpu_threads(), blocks))
+
+
+def _launch_blocks(pass_of, blocks: int, lead: list, tail_of, parts: int, device: torch.device, block_dim: int):
+    """Launch a rasterisation pass of ``blocks`` blocks: ``pass_of(replica)`` its kernel, ``lead`` the
+    arguments before the block range, ``tail_of(part)`` those after it.
+
+    In one launch, or (``parts`` > 1, CPU) in ``parts`` launches at once, part ``p`` the blocks
+    ``p, p + parts, …``: interleaved, so that every part gets tiles from all over the image (the busy
+    ones are where the subject is). A block writes only its own pixels, so the parts' writes are disjoint."""
+    if parts == 1:
+        launch_tensors(pass_of(0), blocks, [*lead, 0, 1, *tail_of(0)], device, block_dim=block_dim)
+        return
+    launch_split(
+        [(pass_of(p), -(-(blocks - p) // parts), [*lead, p, parts, *tail_of(p)]) for p in range(parts)],
+        device,
+        block_dim=block_dim,
+    )
 
 
 class _Rasterize(torch.autograd.Function):
@@ -94,12 +124,16 @@ class _Rasterize(torch.autograd.Function):
         last = torch.empty(pixels, dtype=torch.int32, device=means2d.device)
         ctx.meta = (num_cams, num_gauss, k, blocks_per_tile, width, height, isect.tiles_x, isect.tiles_y)
         scene = (records, feats, bgs, isect.flat_ids, isect.tile_offsets)
-        launch_tensors(
-            kern.forward,
-            num_cams * isect.tiles_x * isect.tiles_y * kern.forward_bands * blocks_per_tile,
-            [*_scene_inputs(*scene, ctx.meta), render, alpha, depth, trans, last],
+        blocks = num_cams * isect.tiles_x * isect.tiles_y * kern.forward_bands * blocks_per_tile
+        ctx.parts = _cpu_parts(means2d.device, blocks, isect.count)
+        _launch_blocks(
+            lambda replica: raster_kernels(means2d.dtype, k, is_cuda, replica).forward,
+            blocks,
+            _scene_inputs(*scene, ctx.meta),
+            lambda part: [render, alpha, depth, trans, last],
+            ctx.parts,
             means2d.device,
-            block_dim=kern.fwd_shape.block_dim(is_cuda),
+            kern.fwd_shape.block_dim(is_cuda),
         )
         ctx.save_for_backward(*scene, depth, trans, last)
         ctx.has_background = backgrounds is not None
@@ -114,27 +148,37 @@ class _Rasterize(torch.autograd.Function):
         is_cuda = records.device.type == "cuda"
         kern = raster_kernels(records.dtype, k, is_cuda)
         pixels = num_cams * height * width
-        v_records = records.new_zeros((num_cams * num_gauss, GRAD_RECORD))
-        v_feats = torch.zeros(feats.shape, dtype=feats.dtype, device=feats.device)
-        v_bgs = torch.zeros(bgs.shape, dtype=bgs.dtype, device=bgs.device)
-        launch_tensors(
-            kern.backward,
-            num_cams * tiles_x * tiles_y * kern.backward_bands * blocks_per_tile,
-            [
-                *_scene_inputs(records, feats, bgs, flat_ids, tile_offsets, ctx.meta),
-                depth,
-                trans,
-                last,
-                v_render.reshape(pixels, -1),  # autograd materialises missing cotangents as zeros
-                v_alpha.reshape(pixels),
-                v_depth.reshape(pixels),
-                v_records,
-                v_feats,
-                v_bgs,
-            ],
+        blocks = num_cams * tiles_x * tiles_y * kern.backward_bands * blocks_per_tile
+        parts = min(ctx.parts, blocks)
+        # The kernel adds each block's sums into the gradients with (on the CPU, plain) adds: each part
+        # of a split pass gets buffers of its own, summed afterwards.
+        sums = [
+            (
+                records.new_zeros((num_cams * num_gauss, GRAD_RECORD)),
+                torch.zeros(feats.shape, dtype=feats.dtype, device=feats.device),
+                torch.zeros(bgs.shape, dtype=bgs.dtype, device=bgs.device),
+            )
+            for _ in range(parts)
+        ]
+        cotangents = [
+            v_render.reshape(pixels, -1),  # autograd materialises missing cotangents as zeros
+            v_alpha.reshape(pixels),
+            v_depth.reshape(pixels),
+        ]
+        _launch_blocks(
+            lambda replica: raster_kernels(records.dtype, k, is_cuda, replica).backward,
+            blocks,
+            _scene_inputs(records, feats, bgs, flat_ids, tile_offsets, ctx.meta),
+            lambda part: [depth, trans, last, *cotangents, *sums[part]],
+            parts,
             records.device,
-            block_dim=kern.bwd_shape.block_dim(is_cuda),
+            kern.bwd_shape.block_dim(is_cuda),
         )
+        v_records, v_feats, v_bgs = sums[0]
+        for other in sums[1:]:
+            v_records += other[0]
+            v_feats += other[1]
+            v_bgs += other[2]
         v_records = v_records.reshape(num_cams, num_gauss, GRAD_RECORD)
         v_bg = v_bgs if ctx.has_background and ctx.needs_input_grad[5] else None
         return (

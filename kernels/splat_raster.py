@@ -365,7 +365,7 @@ def _channel_funcs(s: type, k: int) -> _ChannelFuncs:
 
 
 @functools.cache
-def _forward_kernel(s: type, k: int, fwd: LaunchShape) -> wp.Kernel:
+def _forward_kernel(s: type, k: int, fwd: LaunchShape, replica: int) -> wp.Kernel:
     # The launch shape's loop order, rows and batch are compile-time constants of the kernel.
     ch = _channel_funcs(s, k)
     vec_k, load_k, store_pixel = ch.vec_k, ch.load_k, ch.store_pixel
@@ -378,7 +378,12 @@ def _forward_kernel(s: type, k: int, fwd: LaunchShape) -> wp.Kernel:
     f_rows, f_batch, f_pixels, f_bands = fwd.rows, fwd.batch, TILE_SIZE * fwd.rows, TILE_SIZE // fwd.rows
     f_native = fwd.native_sums
 
-    @wp.kernel(enable_backward=False, module="unique", module_options={"fast_math": fwd.fast_math})
+    @wp.kernel(
+        enable_backward=False,
+        module="unique",
+        module_options={"fast_math": fwd.fast_math},
+        name=f"rasterize_forward_part{replica}" if replica else None,
+    )
     def rasterize_forward(
         records: wp.array[record],  # [C·N]
         features: wp.array2d[s],  # [N, D]
@@ -389,13 +394,16 @@ def _forward_kernel(s: type, k: int, fwd: LaunchShape) -> wp.Kernel:
         height: int,
         tiles_x: int,
         tiles_per_cam: int,
+        first_block: int,  # this launch runs blocks first_block, first_block + block_step, …
+        block_step: int,
         out_render: wp.array2d[s],  # [C·H·W, D] out
         out_alpha: wp.array[s],  # [C·H·W] out, 1 − T
         out_depth: wp.array[s],  # [C·H·W] out, Σ w z / max(alpha, ε)
         out_trans: wp.array[s],  # [C·H·W] out, T
         out_last: wp.array[wp.int32],  # [C·H·W] out, index of the last contributor
     ):
-        block, lane = wp.tid()
+        launched, lane = wp.tid()
+        block = first_block + launched * block_step
         threads = wp.block_dim()
         chunks = (features.shape[1] + k - 1) // k
         num_gauss = features.shape[0]
@@ -531,7 +539,7 @@ def _forward_kernel(s: type, k: int, fwd: LaunchShape) -> wp.Kernel:
 
 
 @functools.cache
-def _backward_kernel(s: type, k: int, bwd: LaunchShape) -> wp.Kernel:
+def _backward_kernel(s: type, k: int, bwd: LaunchShape, replica: int) -> wp.Kernel:
     # The launch shape's loop order, rows and batch are compile-time constants of the kernel.
     ch = _channel_funcs(s, k)
     vec_k, load_k, add_k = ch.vec_k, ch.load_k, ch.add_k
@@ -547,7 +555,12 @@ def _backward_kernel(s: type, k: int, bwd: LaunchShape) -> wp.Kernel:
     b_rows, b_batch, b_pixels, b_bands = bwd.rows, bwd.batch, TILE_SIZE * bwd.rows, TILE_SIZE // bwd.rows
     b_native = bwd.native_sums
 
-    @wp.kernel(enable_backward=False, module="unique", module_options={"fast_math": bwd.fast_math})
+    @wp.kernel(
+        enable_backward=False,
+        module="unique",
+        module_options={"fast_math": bwd.fast_math},
+        name=f"rasterize_backward_part{replica}" if replica else None,
+    )
     def rasterize_backward(
         records: wp.array[record],  # [C·N]
         features: wp.array2d[s],  # [N, D]
@@ -558,6 +571,8 @@ def _backward_kernel(s: type, k: int, bwd: LaunchShape) -> wp.Kernel:
         height: int,
         tiles_x: int,
         tiles_per_cam: int,
+        first_block: int,  # this launch runs blocks first_block, first_block + block_step, …
+        block_step: int,
         out_depth: wp.array[s],  # [C·H·W] depth from the forward pass
         out_trans: wp.array[s],  # [C·H·W] T from the forward pass
         out_last: wp.array[wp.int32],  # [C·H·W] last contributor from the forward pass
@@ -568,7 +583,8 @@ def _backward_kernel(s: type, k: int, bwd: LaunchShape) -> wp.Kernel:
         v_features: wp.array2d[s],  # [N, D] out, accumulated
         v_backgrounds: wp.array2d[s],  # [C, D] out, accumulated
     ):
-        block, lane = wp.tid()
+        launched, lane = wp.tid()
+        block = first_block + launched * block_step
         threads = wp.block_dim()
         chunks = (features.shape[1] + k - 1) // k
         num_gauss = features.shape[0]
@@ -763,12 +779,12 @@ class RasterKernels(NamedTuple):
 
 
 @functools.cache
-def _make_kernels(s: type, k: int, fwd: LaunchShape, bwd: LaunchShape) -> RasterKernels:
+def _make_kernels(s: type, k: int, fwd: LaunchShape, bwd: LaunchShape, replica: int) -> RasterKernels:
     return RasterKernels(
         record=wp.types.vector(RECORD, s),
         grad_record=wp.types.vector(GRAD_RECORD, s),
-        forward=_forward_kernel(s, k, fwd),
-        backward=_backward_kernel(s, k, bwd),
+        forward=_forward_kernel(s, k, fwd, replica),
+        backward=_backward_kernel(s, k, bwd, replica),
         forward_bands=TILE_SIZE // fwd.rows,
         backward_bands=TILE_SIZE // bwd.rows,
         fwd_shape=fwd,
@@ -776,12 +792,15 @@ def _make_kernels(s: type, k: int, fwd: LaunchShape, bwd: LaunchShape) -> Raster
     )
 
 
-def kernels(dtype, k: int, is_cuda: bool) -> RasterKernels:
-    """The forward/backward rasterisation kernels for a torch dtype, channel width and device kind."""
+def kernels(dtype, k: int, is_cuda: bool, replica: int = 0) -> RasterKernels:
+    """The forward/backward rasterisation kernels for a torch dtype, channel width and device kind.
+
+    ``replica`` > 0: the same kernels compiled again as Warp modules of their own, for the parts of
+    a CPU pass that run at once (see ``bridge.launch_split``); the CUDA path uses replica 0 only."""
     fwd, bwd = (FORWARD_CUDA, BACKWARD_CUDA) if is_cuda else (FORWARD_CPU, BACKWARD_CPU)
     for name, shape in (("forward", fwd), ("backward", bwd)):
         if shape.native_sums and shape.gaussian_major:
             raise ValueError(f"the {name} launch shape {shape}: native_sums needs the pixel-major order")
     if bwd.native_sums and bwd.block_dim(True) % 32:
         raise ValueError(f"the backward's native warp sums need rows × 16 to be a multiple of 32, got {bwd}")
-    return _make_kernels(warp_scalar(dtype), k, fwd, bwd)
+    return _make_kernels(warp_scalar(dtype), k, fwd, bwd, replica)
