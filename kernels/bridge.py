@@ -23,6 +23,7 @@ from __future__ import annotations
 import contextlib
 import ctypes
 import functools
+import itertools
 import os
 import threading
 from collections.abc import Callable, Iterator, Sequence
@@ -393,10 +394,12 @@ def launch_split(
     pool of :func:`cpu_threads` − 1 threads runs the others (Warp releases the GIL in a CPU launch),
     and the call returns when all are done. Parts with an empty grid are skipped.
 
-    Each part needs a kernel of its own **Warp module** (a kernel made once per part, under its own
-    name): on the CPU a module's tile storage is reached through one process-wide pointer, so two
-    launches of one module's tiled kernel at once would share their scratch. Holds
-    :data:`WARP_LOCK` for the whole call (the workers launch on its behalf).
+    Each part needs a kernel of its own **Warp module** (the kernel made once per part, under a name of
+    its own): on the CPU a module's tile storage is reached through one static pointer of the module,
+    which every launch of any of its kernels sets on entry and restores on exit, so two launches of one
+    module at once would share one tiled kernel's scratch, and may write through a pointer the other
+    thread left behind even without tiles. Holds :data:`WARP_LOCK` for the whole call (the workers
+    launch on its behalf).
     """
     if device.type != "cpu":
         raise ValueError(f"device: launch_split runs CPU launches, got {device}")
@@ -426,6 +429,52 @@ def launch_split(
                 f.exception()
         for f in futures:
             f.result()
+
+
+def cpu_parts(device: torch.device, work: int, min_work: int) -> int:
+    """Into how many parts to cut a pass of ``work`` units that may be split at least ``min_work`` a part.
+
+    1 on CUDA (one launch covers the device) and for small passes, where handing a part to another
+    thread would cost a sizeable share of what it saves; else up to :func:`cpu_threads`."""
+    if device.type != "cpu":
+        return 1
+    return max(1, min(cpu_threads(), work // max(min_work, 1)))
+
+
+def launch_over_rows(
+    kernel_of: Callable[[int], wp.Kernel],
+    dim: int | Sequence[int],
+    inputs_of: Callable[[int, int], Sequence],
+    device: torch.device,
+    *,
+    min_rows: int,
+) -> None:
+    """:func:`launch_tensors` of a kernel whose grid's last dimension indexes independent rows (points,
+    rays), cut on the CPU into :func:`cpu_parts` ranges of rows launched at once (:func:`launch_split`).
+
+    Args:
+        kernel_of: ``kernel_of(part)`` the kernel of a part: part 0 the kernel itself, each other part
+            the same kernel made again in a Warp module of its own (see :func:`launch_split`).
+        dim: the launch grid; its last entry is the number of rows.
+        inputs_of: ``inputs_of(lo, hi)`` the kernel's inputs for rows ``lo`` to ``hi`` − 1: the per-row
+            tensors sliced there (views: strided outputs are written in place), the rest as they are.
+        device: the tensors' device; on CUDA one launch, ``kernel_of(0)`` with ``inputs_of(0, rows)``.
+        min_rows: the fewest rows worth a part of their own.
+    """
+    dims = (dim,) if isinstance(dim, int) else tuple(dim)
+    rows = dims[-1]
+    parts = cpu_parts(device, rows, min_rows)
+    if parts == 1:
+        launch_tensors(kernel_of(0), dims, inputs_of(0, rows), device)
+        return
+    bounds = [rows * p // parts for p in range(parts + 1)]
+    launch_split(
+        [
+            (kernel_of(p), (*dims[:-1], hi - lo), inputs_of(lo, hi))
+            for p, (lo, hi) in enumerate(itertools.pairwise(bounds))
+        ],
+        device,
+    )
 
 
 def per_scalar(factory: Callable[[type], Any]) -> Callable[[torch.dtype], Any]:
@@ -471,9 +520,11 @@ __all__ = [
     "CPU_THREADS_ENV",
     "WARP_LOCK",
     "IndexPlanCache",
+    "cpu_parts",
     "cpu_threads",
     "fresh_empty",
     "fresh_zeros",
+    "launch_over_rows",
     "launch_split",
     "launch_tensors",
     "per_scalar",

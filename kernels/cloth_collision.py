@@ -16,6 +16,7 @@ back unchanged.
 Faces must be oriented outward (counter-clockwise seen from outside), as body models are.
 """
 
+import functools
 from typing import Any, NamedTuple
 
 import torch
@@ -25,11 +26,13 @@ from . import checks
 from ._autodiff import Arr, Out, launch_autodiff
 from ._index_plans import checked_index_range
 from ._meshes import cached_meshes
-from .bridge import launch_tensors, per_scalar
+from .bridge import launch_over_rows, per_scalar, warp_scalar
 from .cloth_rest import check_positive
 
 # Queries look this far for the closest face, so that points deep inside the body still find it.
 _MAX_DIST = 1.0e6
+# A CPU query is split over threads from this many points a part (a query costs several µs a point).
+_SPLIT_MIN_POINTS = 128
 
 
 @wp.func
@@ -75,22 +78,13 @@ def closest_point_barycentric(a: Any, b: Any, c: Any, p: Any):
     return wp.vector(one - v - w, v, w)
 
 
-class _CollisionKernels(NamedTuple):
-    """The closest-face query and signed-distance kernels of one scalar type."""
-
-    vec3: type
-    query: wp.Kernel
-    distance: wp.Kernel
-
-
-def _make_kernels(s: type) -> _CollisionKernels:
+@functools.cache
+def _query_kernel(s: type, replica: int) -> wp.Kernel:
+    """The closest-face query of one scalar type; ``replica`` > 0: made again in a Warp module of its
+    own, for a part of a split CPU launch (``bridge.launch_over_rows``)."""
     vec3 = wp.types.vector(3, s)
-    zero = s(0.0)
-    half = s(0.5)
-    # Below this squared distance (relative to the face's squared size) the normal gives the direction.
-    eps = s(1e-8) if s == wp.float32 else s(1e-16)
 
-    @wp.kernel(enable_backward=False, module="unique")
+    @wp.kernel(enable_backward=False, module="unique", name=f"collision_query_part{replica}" if replica else None)
     def query(
         x: wp.array2d[vec3],  # [B, V]
         mesh_ids: wp.array[wp.uint64],  # [Bm]
@@ -107,6 +101,24 @@ def _make_kernels(s: type) -> _CollisionKernels:
         else:
             face[b, v] = -1
             sign[b, v] = s(1.0)
+
+    return query
+
+
+class _CollisionKernels(NamedTuple):
+    """The closest-face query and signed-distance kernels of one scalar type."""
+
+    vec3: type
+    query: wp.Kernel
+    distance: wp.Kernel
+
+
+def _make_kernels(s: type) -> _CollisionKernels:
+    vec3 = wp.types.vector(3, s)
+    zero = s(0.0)
+    half = s(0.5)
+    # Below this squared distance (relative to the face's squared size) the normal gives the direction.
+    eps = s(1e-8) if s == wp.float32 else s(1e-16)
 
     @wp.kernel(module="unique")
     def distance(
@@ -146,7 +158,7 @@ def _make_kernels(s: type) -> _CollisionKernels:
         dist_out[b, v] = d
         energy_out[b, v] = energy
 
-    return _CollisionKernels(vec3=vec3, query=query, distance=distance)
+    return _CollisionKernels(vec3=vec3, query=_query_kernel(s, 0), distance=distance)
 
 
 _kernels = per_scalar(_make_kernels)
@@ -189,11 +201,13 @@ def _collide(positions, body_verts, body_faces, margin, stiffness, check_values)
     meshes = cached_meshes(body_faces, body, body_verts, winding_number=True)
     face = torch.empty((batch, num_verts), dtype=torch.int32, device=x.device)
     sign = torch.empty((batch, num_verts), dtype=x.dtype, device=x.device)
-    launch_tensors(
-        kern.query,
+    points, batched = x.detach(), int(body.shape[0] > 1)
+    launch_over_rows(
+        lambda part: _query_kernel(warp_scalar(x.dtype), part),
         (batch, num_verts),
-        [x.detach(), meshes.ids, int(body.shape[0] > 1), _MAX_DIST, face, sign],
+        lambda lo, hi: [points[:, lo:hi], meshes.ids, batched, _MAX_DIST, face[:, lo:hi], sign[:, lo:hi]],
         x.device,
+        min_rows=_SPLIT_MIN_POINTS,
     )
     dist, energy = launch_autodiff(
         kern.distance,

@@ -14,7 +14,7 @@ import torch
 from torch.autograd.function import once_differentiable
 
 from . import checks
-from .bridge import cpu_threads, fresh_empty, launch_split, launch_tensors
+from .bridge import cpu_parts, fresh_empty, launch_split, launch_tensors
 from .splat_bin import Intersections, intersect_tiles, tile_grid
 from .splat_project import CONIC_A, CONIC_C, DEPTH, MEAN_X, MEAN_Y, OPACITY, RECORD
 from .splat_project import kernels as project_kernels
@@ -65,23 +65,16 @@ class _Project(torch.autograd.Function):
         return v_means, v_quats, v_scales, None, None, None, None, None, None, None
 
 
-#: A CPU pass is split over threads only from this many tile–Gaussian intersections: below it the
-#: pass takes well under a millisecond, and handing a part to another thread (and, backward, summing
-#: its gradient buffers) would cost a sizeable share of that.
-SPLIT_MIN_INTERSECTIONS = 4096
+#: A CPU pass is split over threads (``bridge.cpu_parts``) only with this many tile–Gaussian
+#: intersections a part: with fewer the pass takes well under a millisecond, and handing a part to
+#: another thread (and, backward, summing its gradient buffers) would cost a sizeable share of that.
+SPLIT_MIN_INTERSECTIONS = 2048
 
 
 def _scene_inputs(records, feats, bgs, flat_ids, tile_offsets, meta) -> list:
     """The leading arguments shared by the forward and backward rasterisation kernels."""
     width, height, tiles_x, tiles_y = meta[-4:]
     return [records, feats, bgs, flat_ids, tile_offsets, width, height, tiles_x, tiles_x * tiles_y]
-
-
-def _cpu_parts(device: torch.device, blocks: int, intersections: int) -> int:
-    """Into how many parts a rasterisation pass of ``blocks`` blocks is cut: 1 on CUDA (one launch)."""
-    if device.type != "cpu" or intersections < SPLIT_MIN_INTERSECTIONS:
-        return 1
-    return max(1, min(cpu_threads(), blocks))
 
 
 def _launch_blocks(pass_of, blocks: int, lead: list, tail_of, parts: int, device: torch.device, block_dim: int):
@@ -125,7 +118,7 @@ class _Rasterize(torch.autograd.Function):
         ctx.meta = (num_cams, num_gauss, k, blocks_per_tile, width, height, isect.tiles_x, isect.tiles_y)
         scene = (records, feats, bgs, isect.flat_ids, isect.tile_offsets)
         blocks = num_cams * isect.tiles_x * isect.tiles_y * kern.forward_bands * blocks_per_tile
-        ctx.parts = _cpu_parts(means2d.device, blocks, isect.count)
+        ctx.parts = min(cpu_parts(means2d.device, isect.count, SPLIT_MIN_INTERSECTIONS), blocks)
         _launch_blocks(
             lambda replica: raster_kernels(means2d.dtype, k, is_cuda, replica).forward,
             blocks,

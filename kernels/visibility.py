@@ -17,6 +17,7 @@ fractions of the same float32 test.
 
 from __future__ import annotations
 
+import functools
 import math
 
 import torch
@@ -25,23 +26,33 @@ import warp as wp
 from . import checks
 from ._index_plans import checked_index_range
 from ._meshes import cached_meshes
-from .bridge import launch_tensors
+from .bridge import launch_over_rows
+
+# A CPU launch is split over threads from this many points a part (each casts K rays).
+_SPLIT_MIN_POINTS = 128
 
 
-@wp.kernel(enable_backward=False)
-def _visibility(
-    mesh: wp.uint64,
-    origins: wp.array[wp.vec3],  # [N]
-    directions: wp.array[wp.vec3],  # [K], unit
-    max_distance: float,
-    escaped: wp.array[wp.int32],  # [N] rays that hit nothing
-):
-    n = wp.tid()
-    count = int(0)
-    for k in range(directions.shape[0]):
-        if not wp.mesh_query_ray_anyhit(mesh, origins[n], directions[k], max_distance):
-            count += 1
-    escaped[n] = count
+@functools.cache
+def _visibility_kernel(replica: int) -> wp.Kernel:
+    """The ray-casting kernel; ``replica`` > 0: made again in a Warp module of its own, for a part of
+    a split CPU launch (``bridge.launch_over_rows``)."""
+
+    @wp.kernel(enable_backward=False, module="unique", name=f"visibility_part{replica}" if replica else None)
+    def _visibility(
+        mesh: wp.uint64,
+        origins: wp.array[wp.vec3],  # [N]
+        directions: wp.array[wp.vec3],  # [K], unit
+        max_distance: float,
+        escaped: wp.array[wp.int32],  # [N] rays that hit nothing
+    ):
+        n = wp.tid()
+        count = int(0)
+        for k in range(directions.shape[0]):
+            if not wp.mesh_query_ray_anyhit(mesh, origins[n], directions[k], max_distance):
+                count += 1
+        escaped[n] = count
+
+    return _visibility
 
 
 def cone_directions(direction: torch.Tensor, half_angle_deg: float, count: int) -> torch.Tensor:
@@ -125,11 +136,13 @@ def ray_visibility(
     if shapes["N"]:
         meshes = cached_meshes(faces, verts.unsqueeze(0), verts, winding_number=False)
         rays = torch.nn.functional.normalize(directions.detach(), dim=1).to(torch.float32)
-        launch_tensors(
-            _visibility,
+        points, mesh, reach = origins.detach().to(torch.float32), meshes.meshes[0].id, min(float(max_distance), 1.0e30)
+        launch_over_rows(
+            _visibility_kernel,
             shapes["N"],
-            [meshes.meshes[0].id, origins.detach().to(torch.float32), rays, min(float(max_distance), 1.0e30), escaped],
+            lambda lo, hi: [mesh, points[lo:hi], rays, reach, escaped[lo:hi]],
             origins.device,
+            min_rows=_SPLIT_MIN_POINTS,
         )
     return escaped.to(origins.dtype) / shapes["K"]
 
