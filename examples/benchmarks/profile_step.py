@@ -20,6 +20,10 @@ table go to stdout, ``--json`` writes the numbers::
 
     python examples/benchmarks/profile_step.py --downscale 1 --steps 30 --threads 2
 
+``--threads`` is torch's thread count; the Warp passes the kernels split over threads on the CPU
+(splatting, collision query, ray casting) use ``--warp-threads`` (default: the library's, up to 2 cores).
+The CPU time of ``--cpu-time`` counts every thread's, so it cannot show what a second thread gains.
+
 ``--baseline TREE`` times another checkout's code (a folder with the project's ``monocloth_warp/``,
 ``kernels/`` and ``training/``, e.g. ``git worktree add --detach ../base main``) against this one's in the
 same run: ``--repeats`` fresh processes of each, alternating, each the profile above with the same
@@ -33,6 +37,7 @@ from __future__ import annotations
 import argparse
 import contextlib
 import json
+import os
 import platform
 import statistics
 import subprocess
@@ -126,6 +131,13 @@ def profile(trainer, steps: int, clock: Clock) -> dict[str, float]:
     return out
 
 
+def warp_threads() -> int:
+    """The threads the Warp CPU passes are split over in the code imported (1 in a tree without the split)."""
+    from monocloth_warp.kernels import bridge
+
+    return bridge.cpu_threads() if hasattr(bridge, "cpu_threads") else 1
+
+
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     p.add_argument("subject", nargs="?", help="a subject folder (default: the embedded default subject)")
@@ -134,6 +146,9 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--device", default="cpu")
     p.add_argument("--downscale", type=int, default=1)
     p.add_argument("--threads", type=int, help="torch threads (default: torch's own)")
+    p.add_argument("--warp-threads", type=int, metavar="N",
+                   help="threads the Warp CPU passes are split over (kernels.bridge.set_cpu_threads; default: "
+                        "$MONOCLOTH_CPU_THREADS, else up to 2 cores; a tree without the split ignores it)")  # fmt: skip
     p.add_argument("--warmup", type=int, default=5, help="steps before each timed phase")
     p.add_argument("--steps", type=int, default=20, help="timed steps per phase")
     p.add_argument("--json", type=Path)
@@ -147,6 +162,8 @@ def main(argv: list[str] | None = None) -> int:
         return side_by_side(args, sys.argv[1:] if argv is None else argv)
     if args.threads:
         torch.set_num_threads(args.threads)
+    if args.warp_threads:  # through the environment: a baseline tree without the setting runs as before
+        os.environ["MONOCLOTH_CPU_THREADS"] = str(args.warp_threads)
 
     import monocloth_warp.training.trainer as trainer_module
     from monocloth_warp.avatar.model import GaussianAvatar
@@ -180,8 +197,8 @@ def main(argv: list[str] | None = None) -> int:
         gaussians = trainer.avatar.num_gaussians
     print(" ".join(["python", *sys.argv]))
     print(f"\n{platform.processor() or platform.machine()}, torch {torch.__version__}, "
-          f"{torch.get_num_threads()} torch threads, {args.device}; {subject.frames.width}×{subject.frames.height}, "
-          f"{gaussians} Gaussians, preset {args.preset}\n")  # fmt: skip
+          f"{torch.get_num_threads()} torch threads, {warp_threads()} Warp CPU threads, {args.device}; "
+          f"{subject.frames.width}×{subject.frames.height}, {gaussians} Gaussians, preset {args.preset}\n")  # fmt: skip
     print("| stage | static phase, ms/step | share | dynamic phase, ms/step | share |")
     print("|---|---|---|---|---|")
 
@@ -192,7 +209,8 @@ def main(argv: list[str] | None = None) -> int:
         print(f"| {key} | {static[key]:.1f} | {share(static, key)} | {dynamic[key]:.1f} | {share(dynamic, key)} |")
     if args.json:
         record = {"static": static, "dynamic": dynamic, "gaussians": gaussians, "device": args.device,
-                  "threads": torch.get_num_threads(), "argv": sys.argv, **versions()}  # fmt: skip
+                  "threads": torch.get_num_threads(), "warp_threads": warp_threads(), "argv": sys.argv,
+                  **versions()}  # fmt: skip
         args.json.write_text(json.dumps(record, indent=1))
     return 0
 
@@ -227,7 +245,9 @@ def side_by_side(args, argv: list[str]) -> int:
                      for phase in ("static", "dynamic")} for name, records in runs.items()}  # fmt: skip
     first = runs["this"][0]
     print(" ".join(["python", *sys.argv]))
-    print(f"\n{platform.processor() or platform.machine()}, torch {torch.__version__}, {first['threads']} threads, "
+    split = (runs["baseline"][0].get("warp_threads", 1), first.get("warp_threads", 1))
+    print(f"\n{platform.processor() or platform.machine()}, torch {torch.__version__}, {first['threads']} torch "
+          f"threads, Warp CPU threads {split[0]} (baseline) and {split[1]}, "
           f"{first['device']}; {first['gaussians']} Gaussians; baseline {args.baseline}; medians of {args.repeats} "
           f"processes each, alternating; {'CPU' if args.cpu_time else 'wall'} time\n")  # fmt: skip
     print("| stage | static, baseline ms | this ms | × | dynamic, baseline ms | this ms | × |")

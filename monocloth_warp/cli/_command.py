@@ -91,6 +91,21 @@ def checked_device(name: str, option: str = "--device"):
     return device
 
 
+def set_threads(threads: int | None) -> None:
+    """``--threads``: N torch threads and N for the Warp CPU passes split over threads
+    (``kernels.bridge.set_cpu_threads``); None: one torch thread, the Warp passes at their default
+    (``kernels.bridge.cpu_threads``: ``$MONOCLOTH_CPU_THREADS``, else up to 2 cores)."""
+    if threads is not None and threads < 1:
+        raise UserError(f"--threads: expected a positive number of threads, got {threads}")
+    import torch
+
+    from monocloth_warp.kernels.bridge import set_cpu_threads
+
+    torch.set_num_threads(threads or 1)
+    if threads is not None:
+        set_cpu_threads(threads)
+
+
 def writable_output(path, option: str = "--out", *, room_mb: float = 0.0) -> None:
     """Refuse, before any work, an output ``path`` whose nearest existing folder cannot be written
     (a read-only file system, another user's folder), that is a file where a folder is meant, or whose

@@ -26,7 +26,16 @@ from pathlib import Path
 from monocloth_warp.errors import UserError
 
 from ._camera import add_camera_arguments, camera_options, check_camera_options
-from ._command import Command, checked_device, log_to_stderr, main, quiet_warp, user_input, writable_output
+from ._command import (
+    Command,
+    checked_device,
+    log_to_stderr,
+    main,
+    quiet_warp,
+    set_threads,
+    user_input,
+    writable_output,
+)
 
 PRESETS = ("fast", "default", "paper")  # training.config.PRESETS, spelled out to keep --help light
 # monocloth_warp.avatar.cloth_skinning.CLOTH_SKINNING, spelled out: --help must not import torch (a test
@@ -102,10 +111,11 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument(
         "--threads",
         type=int,
-        default=1,
+        default=None,
         metavar="N",
-        help="torch CPU threads (default 1: Warp's CPU kernels are single-threaded and the torch ops of a "
-        "step are small, so more threads mostly add spin-waiting, badly so on a busy machine)",
+        help="CPU threads, torch's and the Warp passes' split over threads (splatting, collision, shadows). "
+        "Default: torch 1 (the torch ops of a step are small, so more threads mostly add spin-waiting, badly "
+        "so on a busy machine) and the Warp passes on up to 2 cores ($MONOCLOTH_CPU_THREADS if set)",
     )
     p.add_argument("-q", "--quiet", action="store_true", help="no progress on stderr")
 
@@ -173,7 +183,6 @@ def run(args: argparse.Namespace) -> int:
     data = config.data
     check_camera_options({"fov_deg": data.fov_deg, "focal_px": data.focal_px}, args.subject, data.format)
     quiet_warp()
-    import torch
 
     from monocloth_warp.evaluation.protocol import EvalConfig
 
@@ -184,9 +193,7 @@ def run(args: argparse.Namespace) -> int:
         prior = load_prior(args.prior)
         config = prior_config(config, prior, freeze=args.freeze_prior)
     checked_device(config.device, "--device" if args.device is not None else "device (of the configuration)")
-    if args.threads < 1:
-        raise UserError(f"--threads: expected a positive number of threads, got {args.threads}")
-    torch.set_num_threads(args.threads)
+    set_threads(args.threads)
     name = args.subject.name if args.subject is not None else "default"
     out = args.out or Path("runs") / f"{name}-{args.preset}"
     writable_output(out, room_mb=300)  # two checkpoints, the avatar, the figures

@@ -28,7 +28,7 @@ from pathlib import Path
 
 from monocloth_warp.errors import UserError
 
-from ._command import Command, checked_device, log_to_stderr, quiet_warp, user_input, writable_output
+from ._command import Command, checked_device, log_to_stderr, quiet_warp, set_threads, user_input, writable_output
 from .fit import PRESETS
 
 
@@ -43,7 +43,13 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--format", default=None, help="the subjects' layout (default: auto, per subject)")
     p.add_argument("--resume", action="store_true", help="continue from the newest checkpoint in --out")
     p.add_argument("--device", default=None, help="cpu (default) or cuda (under torchrun: cuda:LOCAL_RANK)")
-    p.add_argument("--threads", type=int, default=1, metavar="N", help="torch CPU threads per process (default 1)")
+    p.add_argument(
+        "--threads",
+        type=int,
+        default=1,
+        metavar="N",
+        help="CPU threads per process, torch's and the Warp passes' (default 1)",
+    )
     p.add_argument("-q", "--quiet", action="store_true", help="no progress on stderr")
 
 
@@ -89,16 +95,13 @@ def run(args: argparse.Namespace) -> int:
     import dataclasses
 
     config = resolve(args)
-    if args.threads < 1:
-        raise UserError(f"--threads: expected a positive number of threads, got {args.threads}")
-    writable_output(args.out)
     quiet_warp()
-    import torch
+    set_threads(args.threads)
+    writable_output(args.out)
     import torch.distributed as dist
 
     from monocloth_warp.training.pretrain import Pretrainer, find_subjects
 
-    torch.set_num_threads(args.threads)
     subjects = find_subjects(args.corpus)
     config = dataclasses.replace(config, device=_start_group(config.device))
     try:
