@@ -16,6 +16,10 @@ Conventions (every op in ``monocloth_warp.kernels`` follows them):
 time a call instead of the tens that ``wp.launch`` of :func:`to_warp` arguments costs (both check
 and convert every argument on every call). Every op launches through it: skinning, splatting,
 spherical harmonics, the graph ops, the cloth energies and collision query, ray casting and visibility.
+
+On the CPU, where Warp runs a launch on the calling thread, :func:`launch_split` runs the parts of one
+pass at once from a small pool of :func:`cpu_threads` threads (:func:`launch_over_rows` for kernels
+over independent points); the splatting passes, the collision query and the visibility rays use it.
 """
 
 from __future__ import annotations
@@ -340,8 +344,9 @@ def cpu_threads() -> int:
     """How many threads the CPU ops may split one pass over (see :func:`launch_split`).
 
     Warp runs a CPU launch on the calling thread, and releases the GIL while it runs; the ops whose
-    launches dominate a training step (the splatting rasteriser's forward and backward) cut them into
-    this many parts, launched at once from a small pool of threads. The starting value is
+    launches dominate a CPU training step (the splatting rasteriser's forward and backward, the body
+    collision's closest-face query, shadow ray casting) cut them into this many parts, launched at once
+    from a small pool of threads. The starting value is
     ``$MONOCLOTH_CPU_THREADS`` when set, else the cores this process may use, at most 2. Independent
     of torch's thread count (``torch.set_num_threads``): the pool's threads sleep between launches,
     they do not spin-wait as OpenMP's do.
@@ -403,6 +408,8 @@ def launch_split(
     """
     if device.type != "cpu":
         raise ValueError(f"device: launch_split runs CPU launches, got {device}")
+    if len({id(kernel) for kernel, _, _ in parts}) != len(parts):
+        raise ValueError("parts: expected a kernel of its own for each part (its recorded launch is the part's)")
     wp_device = warp_device(device)
     with WARP_LOCK:
         ready = []

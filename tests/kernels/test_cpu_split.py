@@ -17,6 +17,7 @@ from test_splat import assert_close_grads, random_cotangents, run
 import monocloth_warp.kernels as K
 from monocloth_warp.kernels import bridge, rasterize_gaussians, splat
 from monocloth_warp.kernels.reference.splat import random_scene
+from monocloth_warp.kernels.splat_raster import kernels as raster_kernels
 
 
 class Threads:
@@ -135,9 +136,12 @@ def test_small_passes_are_not_split(monkeypatch, gen):
     assert not calls
 
 
-def test_launch_split_refuses_cuda_tensors():
+def test_launch_split_refuses_cuda_tensors_and_shared_kernels():
     with pytest.raises(ValueError, match="launch_split runs CPU launches"):
         bridge.launch_split([], torch.device("cuda", 0))
+    kernel = raster_kernels(torch.float32, 4, False).forward
+    with pytest.raises(ValueError, match="a kernel of its own for each part"):
+        bridge.launch_split([(kernel, 1, []), (kernel, 1, [])], torch.device("cpu"))
 
 
 def test_cpu_threads_setting(monkeypatch):
