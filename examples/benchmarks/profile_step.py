@@ -35,6 +35,7 @@ arguments; the table gives each stage's median over the processes and the ratio 
 from __future__ import annotations
 
 import argparse
+import collections
 import contextlib
 import json
 import os
@@ -131,6 +132,45 @@ def profile(trainer, steps: int, clock: Clock) -> dict[str, float]:
     return out
 
 
+class LaunchClock:
+    """Wall time of the Warp work per kernel (``--launches``): every ``launch_tensors`` and ``launch_split``
+    call of the project's modules (a split launch under its first part's kernel) and every BVH build."""
+
+    def __init__(self) -> None:
+        self.totals: dict[str, float] = collections.defaultdict(float)
+        self.calls: collections.Counter = collections.Counter()
+        from monocloth_warp.kernels import _meshes, bridge
+
+        timed = {}
+        for name in ("launch_tensors", "launch_split"):
+            original = getattr(bridge, name, None)
+            if original is not None:
+                kernel_of = (lambda parts: parts[0][0]) if name == "launch_split" else (lambda kernel: kernel)
+                prefix = "split: " if name == "launch_split" else ""
+                timed[id(original)] = self._wrap(original, lambda first, k=kernel_of, p=prefix: p + k(first).key)
+        for module in list(sys.modules.values()):  # the modules that imported them by name too
+            if getattr(module, "__name__", "").startswith("monocloth_warp"):
+                for attr, value in list(vars(module).items()):
+                    if id(value) in timed:
+                        setattr(module, attr, timed[id(value)])
+        _meshes.CachedMeshes._build = self._wrap(_meshes.CachedMeshes._build, lambda first: "BVH build (wp.Mesh)")
+
+    def _wrap(self, original, label):
+        def timed(first, *args, **kwargs):
+            start = time.perf_counter()
+            try:
+                return original(first, *args, **kwargs)
+            finally:
+                self.totals[label(first)] += time.perf_counter() - start
+                self.calls[label(first)] += 1
+
+        return timed
+
+    def reset(self) -> None:
+        self.totals.clear()
+        self.calls.clear()
+
+
 def warp_threads() -> int:
     """The threads the Warp CPU passes are split over in the code imported (1 in a tree without the split)."""
     from monocloth_warp.kernels import bridge
@@ -155,10 +195,14 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--cpu-time", action="store_true",
                    help="the process's CPU time instead of wall time (all its threads: with one torch thread, "
                         "the work done whatever else runs on a shared machine)")  # fmt: skip
+    p.add_argument("--launches", action="store_true",
+                   help="also the Warp work's wall time per kernel, dynamic phase (not with --baseline)")  # fmt: skip
     p.add_argument("--baseline", type=Path, metavar="TREE", help="another checkout, its code timed beside this one's")
     p.add_argument("--repeats", type=int, default=3, help="with --baseline: processes of each, alternating")
     args = p.parse_args(argv)
     if args.baseline:
+        if args.launches:
+            p.error("--launches: not with --baseline (run each tree on its own)")
         return side_by_side(args, sys.argv[1:] if argv is None else argv)
     if args.threads:
         torch.set_num_threads(args.threads)
@@ -182,6 +226,7 @@ def main(argv: list[str] | None = None) -> int:
     body, options = body_for_subject(subject)
     device = torch.device(args.device)
     clock = Clock(device, args.cpu_time)
+    launches = LaunchClock() if args.launches else None
     with tempfile.TemporaryDirectory() as run_dir:
         trainer = trainer_module.Trainer(config, subject, body, options, Path(run_dir), log=lambda s: None)
         trainer.open_run()
@@ -193,6 +238,8 @@ def main(argv: list[str] | None = None) -> int:
         static = profile(trainer, args.steps, clock)
         trainer.step = config.optim.decomposition_steps  # the hand-over comes with the next step
         profile(trainer, args.warmup, clock)
+        if launches is not None:
+            launches.reset()
         dynamic = profile(trainer, args.steps, clock)
         gaussians = trainer.avatar.num_gaussians
     print(" ".join(["python", *sys.argv]))
@@ -207,10 +254,18 @@ def main(argv: list[str] | None = None) -> int:
 
     for key in (*STAGES, "step"):
         print(f"| {key} | {static[key]:.1f} | {share(static, key)} | {dynamic[key]:.1f} | {share(dynamic, key)} |")
+    if launches is not None:
+        print("\n| Warp work of the dynamic phase | ms/step | calls/step |")
+        print("|---|---|---|")
+        for label, total in sorted(launches.totals.items(), key=lambda kv: -kv[1]):
+            if 1e3 * total / args.steps >= 0.1:
+                print(f"| {label} | {1e3 * total / args.steps:.1f} | {launches.calls[label] / args.steps:.1f} |")
     if args.json:
         record = {"static": static, "dynamic": dynamic, "gaussians": gaussians, "device": args.device,
                   "threads": torch.get_num_threads(), "warp_threads": warp_threads(), "argv": sys.argv,
                   **versions()}  # fmt: skip
+        if launches is not None:
+            record["launches_ms"] = {k: 1e3 * v / args.steps for k, v in launches.totals.items()}
         args.json.write_text(json.dumps(record, indent=1))
     return 0
 
