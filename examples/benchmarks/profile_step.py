@@ -195,14 +195,18 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--cpu-time", action="store_true",
                    help="the process's CPU time instead of wall time (all its threads: with one torch thread, "
                         "the work done whatever else runs on a shared machine)")  # fmt: skip
+    p.add_argument("--alternate", metavar="N,M",
+                   help="instead of the table: each phase's steps alternate between N and M Warp CPU threads, one "
+                        "step each, in one process (what a shared machine's load does falls on both alike); "
+                        "prints the median step of each")  # fmt: skip
     p.add_argument("--launches", action="store_true",
                    help="also the Warp work's wall time per kernel, dynamic phase (not with --baseline)")  # fmt: skip
     p.add_argument("--baseline", type=Path, metavar="TREE", help="another checkout, its code timed beside this one's")
     p.add_argument("--repeats", type=int, default=3, help="with --baseline: processes of each, alternating")
     args = p.parse_args(argv)
     if args.baseline:
-        if args.launches:
-            p.error("--launches: not with --baseline (run each tree on its own)")
+        if args.launches or args.alternate:
+            p.error("--launches, --alternate: not with --baseline (run each tree on its own)")
         return side_by_side(args, sys.argv[1:] if argv is None else argv)
     if args.threads:
         torch.set_num_threads(args.threads)
@@ -234,6 +238,8 @@ def main(argv: list[str] | None = None) -> int:
         clock.wrap(trainer_module, "drive_frame", "drive")
         clock.wrap(trainer_module, "render", "render")
         clock.wrap(trainer, "physics", "physics")
+        if args.alternate:
+            return alternate(trainer, config, args, clock)
         profile(trainer, args.warmup, clock)
         static = profile(trainer, args.steps, clock)
         trainer.step = config.optim.decomposition_steps  # the hand-over comes with the next step
@@ -267,6 +273,34 @@ def main(argv: list[str] | None = None) -> int:
         if launches is not None:
             record["launches_ms"] = {k: 1e3 * v / args.steps for k, v in launches.totals.items()}
         args.json.write_text(json.dumps(record, indent=1))
+    return 0
+
+
+def alternate(trainer, config, args, clock: Clock) -> int:
+    """``--alternate N,M``: per phase, ``--steps`` steps alternating N and M Warp CPU threads; median step time."""
+    from monocloth_warp.kernels import bridge
+
+    counts = [int(c) for c in args.alternate.split(",")]
+    print(" ".join(["python", *sys.argv]))
+    print(f"\n{platform.processor() or platform.machine()}, torch {torch.__version__}, {torch.get_num_threads()} "
+          f"torch threads, {args.device}; medians of {args.steps} steps each, the counts in turn\n")  # fmt: skip
+    print("| phase | " + " | ".join(f"{n} Warp threads, ms" for n in counts) + " | × |")
+    print("|---|" + "---|" * (len(counts) + 1))
+    record = {}
+    for phase in ("static", "dynamic"):
+        if phase == "dynamic":
+            trainer.step = config.optim.decomposition_steps  # the hand-over comes with the next step
+        profile(trainer, args.warmup, clock)
+        times: dict[int, list[float]] = {n: [] for n in counts}
+        for i in range(args.steps * len(counts)):
+            n = counts[i % len(counts)]
+            bridge.set_cpu_threads(n)
+            times[n].append(profile(trainer, 1, clock)["step"])
+        medians = [statistics.median(times[n]) for n in counts]
+        record[phase] = dict(zip(map(str, counts), medians, strict=True))
+        print(f"| {phase} | " + " | ".join(f"{m:.1f}" for m in medians) + f" | {medians[0] / medians[-1]:.2f} |")
+    if args.json:
+        args.json.write_text(json.dumps({"median_ms": record, "argv": sys.argv}, indent=1))
     return 0
 
 
