@@ -66,8 +66,8 @@ class _Project(torch.autograd.Function):
 
 
 #: A CPU pass is split over threads (``bridge.cpu_parts``) only with this many tile–Gaussian
-#: intersections a part: with fewer the pass takes well under a millisecond, and handing a part to
-#: another thread (and, backward, summing its gradient buffers) would cost a sizeable share of that.
+#: intersections a part (a part then takes about a millisecond): below it the split's fixed costs, a
+#: hand-over to the pool and, backward, a part's own gradient buffers and their sum, start to show.
 SPLIT_MIN_INTERSECTIONS = 2048
 
 
