@@ -139,6 +139,7 @@ class LaunchClock:
     def __init__(self) -> None:
         self.totals: dict[str, float] = collections.defaultdict(float)
         self.calls: collections.Counter = collections.Counter()
+        self.undo: list[tuple[object, str, object]] = []  # (owner, attribute, original), for close()
         from monocloth_warp.kernels import _meshes, bridge
 
         timed = {}
@@ -152,8 +153,16 @@ class LaunchClock:
             if getattr(module, "__name__", "").startswith("monocloth_warp"):
                 for attr, value in list(vars(module).items()):
                     if id(value) in timed:
+                        self.undo.append((module, attr, value))
                         setattr(module, attr, timed[id(value)])
+        self.undo.append((_meshes.CachedMeshes, "_build", _meshes.CachedMeshes._build))
         _meshes.CachedMeshes._build = self._wrap(_meshes.CachedMeshes._build, lambda first: "BVH build (wp.Mesh)")
+
+    def close(self) -> None:
+        """Put the wrapped functions back."""
+        for owner, attribute, original in reversed(self.undo):
+            setattr(owner, attribute, original)
+        self.undo.clear()
 
     def _wrap(self, original, label):
         def timed(first, *args, **kwargs):
@@ -231,7 +240,9 @@ def main(argv: list[str] | None = None) -> int:
     device = torch.device(args.device)
     clock = Clock(device, args.cpu_time)
     launches = LaunchClock() if args.launches else None
-    with tempfile.TemporaryDirectory() as run_dir:
+    with tempfile.TemporaryDirectory() as run_dir, contextlib.ExitStack() as undo:
+        if launches is not None:
+            undo.callback(launches.close)
         trainer = trainer_module.Trainer(config, subject, body, options, Path(run_dir), log=lambda s: None)
         trainer.open_run()
         clock.wrap(GaussianAvatar, "canonical_features", "features")

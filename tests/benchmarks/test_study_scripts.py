@@ -49,3 +49,23 @@ def test_step_profile_splits_both_phases(load_example, tiny_subject, anny_star, 
         assert times["step"] > 0 and times["render"] > 0 and times["backward"] > 0
         assert sum(times[k] for k in script.STAGES) == pytest.approx(times["step"], rel=0.05)
     assert record["dynamic"]["physics"] > 0 and record["static"]["physics"] == 0
+
+
+def test_step_profile_times_launches_and_alternates_warp_threads(
+    load_example, tiny_subject, anny_star, tmp_path, capsys
+):
+    from monocloth_warp.kernels import bridge
+
+    script = load_example("benchmarks/profile_step.py")
+    launch, before = bridge.launch_tensors, bridge.cpu_threads()
+    base = [str(tiny_subject.root), "--preset", "fast", "--warmup", "1", "--steps", "2"]
+    out = tmp_path / "launches.json"
+    assert script.main([*base, "--launches", "--json", str(out)]) == 0
+    assert "| Warp work of the dynamic phase |" in capsys.readouterr().out
+    assert json.loads(out.read_text())["launches_ms"]
+    assert bridge.launch_tensors is launch  # the timing wrappers are taken off again
+    out = tmp_path / "alternate.json"
+    assert script.main([*base, "--alternate", "1,2", "--json", str(out)]) == 0
+    medians = json.loads(out.read_text())["median_ms"]
+    assert set(medians) == {"static", "dynamic"} and all(set(m) == {"1", "2"} for m in medians.values())
+    bridge.set_cpu_threads(before)
