@@ -106,10 +106,9 @@ def _query_kernel(s: type, replica: int) -> wp.Kernel:
 
 
 class _CollisionKernels(NamedTuple):
-    """The closest-face query and signed-distance kernels of one scalar type."""
+    """The signed-distance kernel of one scalar type (the closest-face query: :func:`_query_kernel`)."""
 
     vec3: type
-    query: wp.Kernel
     distance: wp.Kernel
 
 
@@ -158,7 +157,7 @@ def _make_kernels(s: type) -> _CollisionKernels:
         dist_out[b, v] = d
         energy_out[b, v] = energy
 
-    return _CollisionKernels(vec3=vec3, query=_query_kernel(s, 0), distance=distance)
+    return _CollisionKernels(vec3=vec3, distance=distance)
 
 
 _kernels = per_scalar(_make_kernels)
