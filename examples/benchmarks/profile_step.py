@@ -20,6 +20,10 @@ table go to stdout, ``--json`` writes the numbers::
 
     python examples/benchmarks/profile_step.py --downscale 1 --steps 30 --threads 2
 
+``--threads`` is torch's thread count; the Warp passes the kernels split over threads on the CPU
+(splatting, collision query, ray casting) use ``--warp-threads`` (default: the library's, up to 2 cores).
+The CPU time of ``--cpu-time`` counts every thread's, so it cannot show what a second thread gains.
+
 ``--baseline TREE`` times another checkout's code (a folder with the project's ``monocloth_warp/``,
 ``kernels/`` and ``training/``, e.g. ``git worktree add --detach ../base main``) against this one's in the
 same run: ``--repeats`` fresh processes of each, alternating, each the profile above with the same
@@ -31,8 +35,10 @@ arguments; the table gives each stage's median over the processes and the ratio 
 from __future__ import annotations
 
 import argparse
+import collections
 import contextlib
 import json
+import os
 import platform
 import statistics
 import subprocess
@@ -126,6 +132,61 @@ def profile(trainer, steps: int, clock: Clock) -> dict[str, float]:
     return out
 
 
+class LaunchClock:
+    """Wall time of the Warp work per kernel (``--launches``): every ``launch_tensors`` and ``launch_split``
+    call of the project's modules (a split launch under its first part's kernel) and every BVH build."""
+
+    def __init__(self) -> None:
+        self.totals: dict[str, float] = collections.defaultdict(float)
+        self.calls: collections.Counter = collections.Counter()
+        self.undo: list[tuple[object, str, object]] = []  # (owner, attribute, original), for close()
+        from monocloth_warp.kernels import _meshes, bridge
+
+        timed = {}
+        for name in ("launch_tensors", "launch_split"):
+            original = getattr(bridge, name, None)
+            if original is not None:
+                kernel_of = (lambda parts: parts[0][0]) if name == "launch_split" else (lambda kernel: kernel)
+                prefix = "split: " if name == "launch_split" else ""
+                timed[id(original)] = self._wrap(original, lambda first, k=kernel_of, p=prefix: p + k(first).key)
+        for module in list(sys.modules.values()):  # the modules that imported them by name too
+            if getattr(module, "__name__", "").startswith("monocloth_warp"):
+                for attr, value in list(vars(module).items()):
+                    if id(value) in timed:
+                        self.undo.append((module, attr, value))
+                        setattr(module, attr, timed[id(value)])
+        self.undo.append((_meshes.CachedMeshes, "_build", _meshes.CachedMeshes._build))
+        _meshes.CachedMeshes._build = self._wrap(_meshes.CachedMeshes._build, lambda first: "BVH build (wp.Mesh)")
+
+    def close(self) -> None:
+        """Put the wrapped functions back."""
+        for owner, attribute, original in reversed(self.undo):
+            setattr(owner, attribute, original)
+        self.undo.clear()
+
+    def _wrap(self, original, label):
+        def timed(first, *args, **kwargs):
+            start = time.perf_counter()
+            try:
+                return original(first, *args, **kwargs)
+            finally:
+                self.totals[label(first)] += time.perf_counter() - start
+                self.calls[label(first)] += 1
+
+        return timed
+
+    def reset(self) -> None:
+        self.totals.clear()
+        self.calls.clear()
+
+
+def warp_threads() -> int:
+    """The threads the Warp CPU passes are split over in the code imported (1 in a tree without the split)."""
+    from monocloth_warp.kernels import bridge
+
+    return bridge.cpu_threads() if hasattr(bridge, "cpu_threads") else 1
+
+
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     p.add_argument("subject", nargs="?", help="a subject folder (default: the embedded default subject)")
@@ -134,19 +195,32 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--device", default="cpu")
     p.add_argument("--downscale", type=int, default=1)
     p.add_argument("--threads", type=int, help="torch threads (default: torch's own)")
+    p.add_argument("--warp-threads", type=int, metavar="N",
+                   help="threads the Warp CPU passes are split over (kernels.bridge.set_cpu_threads; default: "
+                        "$MONOCLOTH_CPU_THREADS, else up to 2 cores; a tree without the split ignores it)")  # fmt: skip
     p.add_argument("--warmup", type=int, default=5, help="steps before each timed phase")
     p.add_argument("--steps", type=int, default=20, help="timed steps per phase")
     p.add_argument("--json", type=Path)
     p.add_argument("--cpu-time", action="store_true",
                    help="the process's CPU time instead of wall time (all its threads: with one torch thread, "
                         "the work done whatever else runs on a shared machine)")  # fmt: skip
+    p.add_argument("--alternate", metavar="N,M",
+                   help="instead of the table: each phase's steps alternate between N and M Warp CPU threads, one "
+                        "step each, in one process (what a shared machine's load does falls on both alike); "
+                        "prints the median step of each")  # fmt: skip
+    p.add_argument("--launches", action="store_true",
+                   help="also the Warp work's wall time per kernel, dynamic phase (not with --baseline)")  # fmt: skip
     p.add_argument("--baseline", type=Path, metavar="TREE", help="another checkout, its code timed beside this one's")
     p.add_argument("--repeats", type=int, default=3, help="with --baseline: processes of each, alternating")
     args = p.parse_args(argv)
     if args.baseline:
+        if args.launches or args.alternate:
+            p.error("--launches, --alternate: not with --baseline (run each tree on its own)")
         return side_by_side(args, sys.argv[1:] if argv is None else argv)
     if args.threads:
         torch.set_num_threads(args.threads)
+    if args.warp_threads:  # through the environment: a baseline tree without the setting runs as before
+        os.environ["MONOCLOTH_CPU_THREADS"] = str(args.warp_threads)
 
     import monocloth_warp.training.trainer as trainer_module
     from monocloth_warp.avatar.model import GaussianAvatar
@@ -165,23 +239,30 @@ def main(argv: list[str] | None = None) -> int:
     body, options = body_for_subject(subject)
     device = torch.device(args.device)
     clock = Clock(device, args.cpu_time)
-    with tempfile.TemporaryDirectory() as run_dir:
+    launches = LaunchClock() if args.launches else None
+    with tempfile.TemporaryDirectory() as run_dir, contextlib.ExitStack() as undo:
+        if launches is not None:
+            undo.callback(launches.close)
         trainer = trainer_module.Trainer(config, subject, body, options, Path(run_dir), log=lambda s: None)
         trainer.open_run()
         clock.wrap(GaussianAvatar, "canonical_features", "features")
         clock.wrap(trainer_module, "drive_frame", "drive")
         clock.wrap(trainer_module, "render", "render")
         clock.wrap(trainer, "physics", "physics")
+        if args.alternate:
+            return alternate(trainer, config, args, clock)
         profile(trainer, args.warmup, clock)
         static = profile(trainer, args.steps, clock)
         trainer.step = config.optim.decomposition_steps  # the hand-over comes with the next step
         profile(trainer, args.warmup, clock)
+        if launches is not None:
+            launches.reset()
         dynamic = profile(trainer, args.steps, clock)
         gaussians = trainer.avatar.num_gaussians
     print(" ".join(["python", *sys.argv]))
     print(f"\n{platform.processor() or platform.machine()}, torch {torch.__version__}, "
-          f"{torch.get_num_threads()} torch threads, {args.device}; {subject.frames.width}×{subject.frames.height}, "
-          f"{gaussians} Gaussians, preset {args.preset}\n")  # fmt: skip
+          f"{torch.get_num_threads()} torch threads, {warp_threads()} Warp CPU threads, {args.device}; "
+          f"{subject.frames.width}×{subject.frames.height}, {gaussians} Gaussians, preset {args.preset}\n")  # fmt: skip
     print("| stage | static phase, ms/step | share | dynamic phase, ms/step | share |")
     print("|---|---|---|---|---|")
 
@@ -190,10 +271,47 @@ def main(argv: list[str] | None = None) -> int:
 
     for key in (*STAGES, "step"):
         print(f"| {key} | {static[key]:.1f} | {share(static, key)} | {dynamic[key]:.1f} | {share(dynamic, key)} |")
+    if launches is not None:
+        print("\n| Warp work of the dynamic phase | ms/step | calls/step |")
+        print("|---|---|---|")
+        for label, total in sorted(launches.totals.items(), key=lambda kv: -kv[1]):
+            if 1e3 * total / args.steps >= 0.1:
+                print(f"| {label} | {1e3 * total / args.steps:.1f} | {launches.calls[label] / args.steps:.1f} |")
     if args.json:
         record = {"static": static, "dynamic": dynamic, "gaussians": gaussians, "device": args.device,
-                  "threads": torch.get_num_threads(), "argv": sys.argv, **versions()}  # fmt: skip
+                  "threads": torch.get_num_threads(), "warp_threads": warp_threads(), "argv": sys.argv,
+                  **versions()}  # fmt: skip
+        if launches is not None:
+            record["launches_ms"] = {k: 1e3 * v / args.steps for k, v in launches.totals.items()}
         args.json.write_text(json.dumps(record, indent=1))
+    return 0
+
+
+def alternate(trainer, config, args, clock: Clock) -> int:
+    """``--alternate N,M``: per phase, ``--steps`` steps alternating N and M Warp CPU threads; median step time."""
+    from monocloth_warp.kernels import bridge
+
+    counts = [int(c) for c in args.alternate.split(",")]
+    print(" ".join(["python", *sys.argv]))
+    print(f"\n{platform.processor() or platform.machine()}, torch {torch.__version__}, {torch.get_num_threads()} "
+          f"torch threads, {args.device}; medians of {args.steps} steps each, the counts in turn\n")  # fmt: skip
+    print("| phase | " + " | ".join(f"{n} Warp threads, ms" for n in counts) + " | × |")
+    print("|---|" + "---|" * (len(counts) + 1))
+    record = {}
+    for phase in ("static", "dynamic"):
+        if phase == "dynamic":
+            trainer.step = config.optim.decomposition_steps  # the hand-over comes with the next step
+        profile(trainer, args.warmup, clock)
+        times: dict[int, list[float]] = {n: [] for n in counts}
+        for i in range(args.steps * len(counts)):
+            n = counts[i % len(counts)]
+            bridge.set_cpu_threads(n)
+            times[n].append(profile(trainer, 1, clock)["step"])
+        medians = [statistics.median(times[n]) for n in counts]
+        record[phase] = dict(zip(map(str, counts), medians, strict=True))
+        print(f"| {phase} | " + " | ".join(f"{m:.1f}" for m in medians) + f" | {medians[0] / medians[-1]:.2f} |")
+    if args.json:
+        args.json.write_text(json.dumps({"median_ms": record, "argv": sys.argv}, indent=1))
     return 0
 
 
@@ -227,7 +345,9 @@ def side_by_side(args, argv: list[str]) -> int:
                      for phase in ("static", "dynamic")} for name, records in runs.items()}  # fmt: skip
     first = runs["this"][0]
     print(" ".join(["python", *sys.argv]))
-    print(f"\n{platform.processor() or platform.machine()}, torch {torch.__version__}, {first['threads']} threads, "
+    split = (runs["baseline"][0].get("warp_threads", 1), first.get("warp_threads", 1))
+    print(f"\n{platform.processor() or platform.machine()}, torch {torch.__version__}, {first['threads']} torch "
+          f"threads, Warp CPU threads {split[0]} (baseline) and {split[1]}, "
           f"{first['device']}; {first['gaussians']} Gaussians; baseline {args.baseline}; medians of {args.repeats} "
           f"processes each, alternating; {'CPU' if args.cpu_time else 'wall'} time\n")  # fmt: skip
     print("| stage | static, baseline ms | this ms | × | dynamic, baseline ms | this ms | × |")
