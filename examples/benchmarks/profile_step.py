@@ -37,6 +37,8 @@ from __future__ import annotations
 import argparse
 import collections
 import contextlib
+import dataclasses
+import functools
 import json
 import os
 import platform
@@ -208,14 +210,17 @@ def main(argv: list[str] | None = None) -> int:
                    help="instead of the table: each phase's steps alternate between N and M Warp CPU threads, one "
                         "step each, in one process (what a shared machine's load does falls on both alike); "
                         "prints the median step of each")  # fmt: skip
+    p.add_argument("--alternate-matmul", action="store_true",
+                   help="instead of the table: each phase's steps alternate CloSim's products between float32 and "
+                        "bfloat16 operands (closim.matmul), one step each, in one process")  # fmt: skip
     p.add_argument("--launches", action="store_true",
                    help="also the Warp work's wall time per kernel, dynamic phase (not with --baseline)")  # fmt: skip
     p.add_argument("--baseline", type=Path, metavar="TREE", help="another checkout, its code timed beside this one's")
     p.add_argument("--repeats", type=int, default=3, help="with --baseline: processes of each, alternating")
     args = p.parse_args(argv)
     if args.baseline:
-        if args.launches or args.alternate:
-            p.error("--launches, --alternate: not with --baseline (run each tree on its own)")
+        if args.launches or args.alternate or args.alternate_matmul:
+            p.error("--launches, --alternate, --alternate-matmul: not with --baseline (run each tree on its own)")
         return side_by_side(args, sys.argv[1:] if argv is None else argv)
     if args.threads:
         torch.set_num_threads(args.threads)
@@ -249,7 +254,7 @@ def main(argv: list[str] | None = None) -> int:
         clock.wrap(trainer_module, "drive_frame", "drive")
         clock.wrap(trainer_module, "render", "render")
         clock.wrap(trainer, "physics", "physics")
-        if args.alternate:
+        if args.alternate or args.alternate_matmul:
             return alternate(trainer, config, args, clock)
         profile(trainer, args.warmup, clock)
         static = profile(trainer, args.steps, clock)
@@ -288,27 +293,38 @@ def main(argv: list[str] | None = None) -> int:
 
 
 def alternate(trainer, config, args, clock: Clock) -> int:
-    """``--alternate N,M``: per phase, ``--steps`` steps alternating N and M Warp CPU threads; median step time."""
+    """``--alternate N,M`` (N and M Warp CPU threads) or ``--alternate-matmul`` (CloSim's products from
+    float32, then bfloat16 operands): per phase, ``--steps`` steps of each setting in turn, one step at a
+    time; median step time."""
     from monocloth_warp.kernels import bridge
 
-    counts = [int(c) for c in args.alternate.split(",")]
+    def matmul(value: str):
+        closim = trainer.avatar.closim
+        return lambda: setattr(closim, "config", dataclasses.replace(closim.config, matmul=value))
+
+    if args.alternate_matmul:
+        settings = {f"CloSim {m}": matmul(m) for m in ("float32", "bfloat16")}
+    else:
+        settings = {f"{n} Warp threads": functools.partial(bridge.set_cpu_threads, int(n))
+                    for n in args.alternate.split(",")}  # fmt: skip
+    labels = list(settings)
     print(" ".join(["python", *sys.argv]))
     print(f"\n{platform.processor() or platform.machine()}, torch {torch.__version__}, {torch.get_num_threads()} "
-          f"torch threads, {args.device}; medians of {args.steps} steps each, the counts in turn\n")  # fmt: skip
-    print("| phase | " + " | ".join(f"{n} Warp threads, ms" for n in counts) + " | × |")
-    print("|---|" + "---|" * (len(counts) + 1))
+          f"torch threads, {args.device}; medians of {args.steps} steps each, the settings in turn\n")  # fmt: skip
+    print("| phase | " + " | ".join(f"{label}, ms" for label in labels) + " | × |")
+    print("|---|" + "---|" * (len(labels) + 1))
     record = {}
     for phase in ("static", "dynamic"):
         if phase == "dynamic":
             trainer.step = config.optim.decomposition_steps  # the hand-over comes with the next step
         profile(trainer, args.warmup, clock)
-        times: dict[int, list[float]] = {n: [] for n in counts}
-        for i in range(args.steps * len(counts)):
-            n = counts[i % len(counts)]
-            bridge.set_cpu_threads(n)
-            times[n].append(profile(trainer, 1, clock)["step"])
-        medians = [statistics.median(times[n]) for n in counts]
-        record[phase] = dict(zip(map(str, counts), medians, strict=True))
+        times: dict[str, list[float]] = {label: [] for label in labels}
+        for i in range(args.steps * len(labels)):
+            label = labels[i % len(labels)]
+            settings[label]()
+            times[label].append(profile(trainer, 1, clock)["step"])
+        medians = [statistics.median(times[label]) for label in labels]
+        record[phase] = dict(zip(labels, medians, strict=True))
         print(f"| {phase} | " + " | ".join(f"{m:.1f}" for m in medians) + f" | {medians[0] / medians[-1]:.2f} |")
     if args.json:
         args.json.write_text(json.dumps({"median_ms": record, "argv": sys.argv}, indent=1))
