@@ -302,16 +302,16 @@ def alternate(trainer, config, args, clock: Clock) -> int:
         closim = trainer.avatar.closim
         return lambda: setattr(closim, "config", dataclasses.replace(closim.config, matmul=value))
 
-    if args.alternate_matmul:
-        settings = {f"CloSim {m}": matmul(m) for m in ("float32", "bfloat16")}
+    if args.alternate_matmul:  # the record's keys, the table's headers, the settings
+        settings = {m: (f"CloSim {m}", matmul(m)) for m in ("float32", "bfloat16")}
     else:
-        settings = {f"{n} Warp threads": functools.partial(bridge.set_cpu_threads, int(n))
+        settings = {n: (f"{n} Warp threads", functools.partial(bridge.set_cpu_threads, int(n)))
                     for n in args.alternate.split(",")}  # fmt: skip
     labels = list(settings)
     print(" ".join(["python", *sys.argv]))
     print(f"\n{platform.processor() or platform.machine()}, torch {torch.__version__}, {torch.get_num_threads()} "
           f"torch threads, {args.device}; medians of {args.steps} steps each, the settings in turn\n")  # fmt: skip
-    print("| phase | " + " | ".join(f"{label}, ms" for label in labels) + " | × |")
+    print("| phase | " + " | ".join(f"{settings[label][0]}, ms" for label in labels) + " | × |")
     print("|---|" + "---|" * (len(labels) + 1))
     record = {}
     for phase in ("static", "dynamic"):
@@ -321,7 +321,7 @@ def alternate(trainer, config, args, clock: Clock) -> int:
         times: dict[str, list[float]] = {label: [] for label in labels}
         for i in range(args.steps * len(labels)):
             label = labels[i % len(labels)]
-            settings[label]()
+            settings[label][1]()
             times[label].append(profile(trainer, 1, clock)["step"])
         medians = [statistics.median(times[label]) for label in labels]
         record[phase] = dict(zip(labels, medians, strict=True))

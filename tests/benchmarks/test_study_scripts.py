@@ -51,7 +51,7 @@ def test_step_profile_splits_both_phases(load_example, tiny_subject, anny_star, 
     assert record["dynamic"]["physics"] > 0 and record["static"]["physics"] == 0
 
 
-def test_step_profile_times_launches_and_alternates_warp_threads(
+def test_step_profile_times_launches_and_alternates_settings(
     load_example, tiny_subject, anny_star, tmp_path, capsys
 ):
     from monocloth_warp.kernels import bridge
@@ -69,3 +69,8 @@ def test_step_profile_times_launches_and_alternates_warp_threads(
     medians = json.loads(out.read_text())["median_ms"]
     assert set(medians) == {"static", "dynamic"} and all(set(m) == {"1", "2"} for m in medians.values())
     bridge.set_cpu_threads(before)
+    out = tmp_path / "matmul.json"
+    assert script.main([*base, "--alternate-matmul", "--json", str(out)]) == 0
+    assert "| CloSim float32, ms | CloSim bfloat16, ms |" in capsys.readouterr().out
+    medians = json.loads(out.read_text())["median_ms"]
+    assert all(set(m) == {"float32", "bfloat16"} for m in medians.values())
