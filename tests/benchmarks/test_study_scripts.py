@@ -51,9 +51,7 @@ def test_step_profile_splits_both_phases(load_example, tiny_subject, anny_star, 
     assert record["dynamic"]["physics"] > 0 and record["static"]["physics"] == 0
 
 
-def test_step_profile_times_launches_and_alternates_settings(
-    load_example, tiny_subject, anny_star, tmp_path, capsys
-):
+def test_step_profile_times_launches_and_alternates_settings(load_example, tiny_subject, anny_star, tmp_path, capsys):
     from monocloth_warp.kernels import bridge
 
     script = load_example("benchmarks/profile_step.py")
