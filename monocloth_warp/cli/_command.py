@@ -99,7 +99,11 @@ def set_threads(threads: int | None) -> None:
         raise UserError(f"--threads: expected a positive number of threads, got {threads}")
     import torch
 
-    from monocloth_warp.kernels.bridge import set_cpu_threads
+    from monocloth_warp.kernels.bridge import CPU_THREADS_ENV, set_cpu_threads
+
+    env = os.environ.get(CPU_THREADS_ENV, "").strip()
+    if threads is None and env and (not env.isdigit() or int(env) < 1):
+        raise UserError(f"${CPU_THREADS_ENV}: expected a positive number of threads for Warp's CPU passes, got {env!r}")
 
     torch.set_num_threads(threads or 1)
     if threads is not None:

@@ -182,3 +182,18 @@ def test_a_bad_option_is_one_line_too(args, message, capsys):
     err = capsys.readouterr().err
     assert info.value.code == 2 and err.count("\n") == 1 and err.startswith(message), err
     assert "--help)" in err
+
+
+@pytest.mark.parametrize("value", ["abc", "0", "-2"])
+def test_a_bad_thread_count_in_the_environment_is_a_user_error(value, files, capsys, monkeypatch):
+    """``$MONOCLOTH_CPU_THREADS`` (Warp's CPU passes) is read as ``--threads`` is: one line naming it."""
+    monkeypatch.setenv("MONOCLOTH_CPU_THREADS", value)
+    out = files / "out"
+    assert main(["fit", "--no-eval", "-q", "--out", str(out)]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "Traceback" not in err, err
+    assert (
+        f"monocloth fit: error: $MONOCLOTH_CPU_THREADS: expected a positive number of threads for Warp's CPU "
+        f"passes, got {value!r}" in err
+    ), err
+    assert not out.exists()
