@@ -340,6 +340,17 @@ def _usable_cores() -> int:
         return os.cpu_count() or 1
 
 
+def env_cpu_threads() -> int | None:
+    """``$MONOCLOTH_CPU_THREADS`` as a count (None when unset or blank); ValueError when it is not a
+    positive integer."""
+    env = os.environ.get(CPU_THREADS_ENV, "").strip()
+    if not env:
+        return None
+    if not env.isdigit() or int(env) < 1:
+        raise ValueError(f"${CPU_THREADS_ENV}: expected a positive integer, got {env!r}")
+    return int(env)
+
+
 def cpu_threads() -> int:
     """How many threads the CPU ops may split one pass over (see :func:`launch_split`).
 
@@ -353,13 +364,8 @@ def cpu_threads() -> int:
     """
     global _cpu_threads
     if _cpu_threads is None:
-        env = os.environ.get(CPU_THREADS_ENV, "").strip()
-        if env:
-            if not env.isdigit() or int(env) < 1:
-                raise ValueError(f"${CPU_THREADS_ENV}: expected a positive integer, got {env!r}")
-            _cpu_threads = int(env)
-        else:
-            _cpu_threads = min(_usable_cores(), 2)
+        env = env_cpu_threads()
+        _cpu_threads = min(_usable_cores(), 2) if env is None else env
     return _cpu_threads
 
 
@@ -529,6 +535,7 @@ __all__ = [
     "IndexPlanCache",
     "cpu_parts",
     "cpu_threads",
+    "env_cpu_threads",
     "fresh_empty",
     "fresh_zeros",
     "launch_over_rows",

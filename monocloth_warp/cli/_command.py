@@ -99,11 +99,16 @@ def set_threads(threads: int | None) -> None:
         raise UserError(f"--threads: expected a positive number of threads, got {threads}")
     import torch
 
-    from monocloth_warp.kernels.bridge import CPU_THREADS_ENV, set_cpu_threads
+    from monocloth_warp.kernels.bridge import CPU_THREADS_ENV, env_cpu_threads, set_cpu_threads
 
-    env = os.environ.get(CPU_THREADS_ENV, "").strip()
-    if threads is None and env and (not env.isdigit() or int(env) < 1):
-        raise UserError(f"${CPU_THREADS_ENV}: expected a positive number of threads for Warp's CPU passes, got {env!r}")
+    if threads is None:
+        try:
+            env_cpu_threads()
+        except ValueError:
+            env = os.environ[CPU_THREADS_ENV].strip()
+            raise UserError(
+                f"${CPU_THREADS_ENV}: expected a positive number of threads for Warp's CPU passes, got {env!r}"
+            ) from None
 
     torch.set_num_threads(threads or 1)
     if threads is not None:
