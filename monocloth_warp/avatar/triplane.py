@@ -33,7 +33,11 @@ class Triplane(nn.Module):
             raise ValueError(f"bounds: expected bounds_max > bounds_min, got {bounds_min} and {bounds_max}")
         self.register_buffer("bounds_min", bounds_min.detach().float().clone())
         self.register_buffer("bounds_max", bounds_max.detach().float().clone())
-        self.planes = nn.Parameter(0.1 * torch.randn(3, channels, resolution, resolution))
+        # Stored channel-last ([3, R, R, C] in memory, seen as [3, C, R, R]): a plane's texels are then rows
+        # of C features, the layout of the CPU path's sparse product (forward), so neither that product
+        # nor its gradient copies the planes into another order. Any layout gives the same numbers.
+        planes = 0.1 * torch.randn(3, channels, resolution, resolution)
+        self.planes = nn.Parameter(planes.permute(0, 2, 3, 1).contiguous().permute(0, 3, 1, 2))
         self._matrix: tuple | None = None  # (points, their versions, bilinear_matrix, its transpose): forward()
 
     def __getstate__(self) -> dict:
@@ -76,10 +80,11 @@ def sample_planes(planes: torch.Tensor, points: torch.Tensor, lo: torch.Tensor, 
 
 
 def bilinear_matrix(points: torch.Tensor, lo: torch.Tensor, hi: torch.Tensor, resolution: int, dtype: torch.dtype):
-    """:func:`sample_planes` as a matrix: sparse CSR ``[3·N, 3·R²]`` (block-diagonal, plane by plane; 4
-    entries a row) with ``sample_planes(planes, points, lo, hi)[n, p·C + c] = (M @ X)[p·N + n, c]`` for
-    ``X = planes.reshape(3, C, R²).transpose(1, 2).reshape(3·R², C)``: ``grid_sample``'s bilinear weights
-    (``align_corners=True``, the points clamped to the box) of ``points [N, 3]``, in ``dtype``."""
+    """:func:`sample_planes` as a matrix: sparse CSR ``[3·N, 3·R²]`` (4 entries a row; row ``3·n + p`` samples
+    plane ``p`` at point ``n``) with ``sample_planes(planes, points, lo, hi)[n, p·C + c] = (M @ X)[3·n + p, c]``
+    for ``X = planes.permute(0, 2, 3, 1).reshape(3·R², C)``, so ``(M @ X).reshape(N, 3·C)`` is the features:
+    ``grid_sample``'s bilinear weights (``align_corners=True``, the points clamped to the box) of
+    ``points [N, 3]``, in ``dtype``."""
     num = points.shape[0]
     unit = ((points - lo) / (hi - lo) * 2.0 - 1.0).clamp(-1.0, 1.0).to(dtype)
     coords = torch.stack([unit[:, [0, 1]], unit[:, [0, 2]], unit[:, [1, 2]]])  # [3, N, 2] (width, height)
@@ -93,30 +98,29 @@ def bilinear_matrix(points: torch.Tensor, lo: torch.Tensor, hi: torch.Tensor, re
     plane = torch.arange(3, device=points.device)[:, None] * resolution * resolution
     columns = torch.stack([y0 * resolution + x0, y0 * resolution + x1, y1 * resolution + x0, y1 * resolution + x1], -1)
     weights = torch.stack([(1 - fx) * (1 - fy), fx * (1 - fy), (1 - fx) * fy, fx * fy], -1)  # [3, N, 4]
-    rows = torch.arange(3 * num, device=points.device)
-    index = torch.stack([rows[:, None].expand(-1, 4).reshape(-1), (columns + plane[..., None]).reshape(-1)])
+    rows = 3 * torch.arange(num, device=points.device) + torch.arange(3, device=points.device)[:, None]  # [3, N]
+    index = torch.stack([rows[..., None].expand(-1, -1, 4).reshape(-1), (columns + plane[..., None]).reshape(-1)])
     size = (3 * num, 3 * resolution * resolution)
     return sparse_csr(torch.sparse_coo_tensor(index, weights.reshape(-1), size, check_invariants=True).coalesce())
 
 
 class _PlaneProduct(torch.autograd.Function):
-    """``planes [3, C, R, R]`` → ``[N, 3·C]`` through a :func:`bilinear_matrix` and its transpose."""
+    """``planes [3, C, R, R]`` → ``[N, 3·C]`` through a :func:`bilinear_matrix` and its transpose (the planes'
+    texels as rows: no copy for the channel-last planes a :class:`Triplane` keeps; the gradient in that layout)."""
 
     @staticmethod
     def forward(ctx, planes, matrix, transposed):
         ctx.transposed, ctx.shape = transposed, planes.shape
         _, channels, rows, cols = planes.shape
-        x = planes.reshape(3, channels, rows * cols).transpose(1, 2).reshape(3 * rows * cols, channels)
-        out = matrix @ x  # [3·N, C]
-        return out.reshape(3, -1, channels).transpose(0, 1).reshape(-1, 3 * channels)
+        x = planes.permute(0, 2, 3, 1).reshape(3 * rows * cols, channels)
+        return (matrix @ x).reshape(-1, 3 * channels)  # [3·N, C] → [N, 3·C]
 
     @staticmethod
     @once_differentiable
     def backward(ctx, v_out):
         _, channels, rows, cols = ctx.shape
-        v = v_out.reshape(-1, 3, channels).transpose(0, 1).reshape(-1, channels)  # [3·N, C]
-        v_x = ctx.transposed @ v  # [3·R², C]
-        return v_x.reshape(3, rows * cols, channels).transpose(1, 2).reshape(ctx.shape), None, None
+        v_x = ctx.transposed @ v_out.reshape(-1, channels)  # [3·R², C]
+        return v_x.reshape(3, rows, cols, channels).permute(0, 3, 1, 2), None, None
 
 
 class LatentDecoder(nn.Module):

@@ -94,7 +94,37 @@ def ssim(pred: torch.Tensor, target: torch.Tensor) -> torch.Tensor:
         raise ValueError(
             f"pred: SSIM needs images of at least {SSIM_WINDOW}×{SSIM_WINDOW} pixels, got {list(pred.shape[-2:])}"
         )
-    return _ssim(pred, target, data_range=1.0, size_average=False)
+    if pred.device.type != "cpu":  # finding the box would read the device back: the convolutions are cheap there
+        return _ssim(pred, target, data_range=1.0, size_average=False)
+    pred, target, share = _differing_windows(pred, target)
+    value = _ssim(pred, target, data_range=1.0, size_average=False)
+    return value if share == 1.0 else 1.0 - share * (1.0 - value)
+
+
+def _differing_windows(pred: torch.Tensor, target: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, float]:
+    """The crop of ``pred, target [B, 3, H, W]`` that holds every SSIM window with a pixel where they
+    differ, and the share of all windows it holds.
+
+    A window over identical pixels scores exactly 1, in floating point too (its two means, variances
+    and the covariance are the same numbers), and its gradient is 0 (1 is SSIM's maximum), so the mean
+    over the whole image is ``1 − share · (1 − mean over the crop)``, value and gradient: a fit's
+    frame differs from its target only where the person and the splats are (a third of the image or
+    less), and the Gaussian filters cost their pixel count.
+    """
+    height, width = pred.shape[-2:]
+    differs = (pred != target).any(1).any(0)  # [H, W]; NaN differs
+    rows, cols = differs.any(1).nonzero()[:, 0], differs.any(0).nonzero()[:, 0]
+    if rows.numel() == 0:  # identical: any one window scores 1
+        r0 = r1 = c0 = c1 = 0
+    else:
+        r0, r1, c0, c1 = int(rows[0]), int(rows[-1]), int(cols[0]), int(cols[-1])
+    reach = SSIM_WINDOW - 1  # windows start up to this many pixels before a differing pixel
+    top, bottom = max(0, min(r0 - reach, height - SSIM_WINDOW)), min(height, max(r1 + SSIM_WINDOW, SSIM_WINDOW))
+    left, right = max(0, min(c0 - reach, width - SSIM_WINDOW)), min(width, max(c1 + SSIM_WINDOW, SSIM_WINDOW))
+    share = ((bottom - top - reach) * (right - left - reach)) / ((height - reach) * (width - reach))
+    if share == 1.0:
+        return pred, target, share
+    return pred[..., top:bottom, left:right], target[..., top:bottom, left:right], share
 
 
 def rgb_loss(pred: torch.Tensor, target: torch.Tensor, ssim_weight: float) -> tuple[torch.Tensor, torch.Tensor]:

@@ -5,6 +5,7 @@ from __future__ import annotations
 import math
 
 import pytest
+import pytorch_msssim
 import torch
 from skimage.metrics import peak_signal_noise_ratio, structural_similarity
 
@@ -65,6 +66,46 @@ def test_ssim_is_differentiable(gen):
     pred.requires_grad_(True)
     (1 - ssim(pred, target)).sum().backward()
     assert pred.grad is not None and torch.isfinite(pred.grad).all() and pred.grad.abs().sum() > 0
+
+
+@pytest.mark.parametrize(
+    "boxes",
+    [
+        [(20, 30, 14, 25)],  # rows, cols [start, stop) of the one image's differing patch
+        [(0, 1, 0, 1)],  # one corner pixel
+        [(47, 48, 38, 40)],  # the opposite corner
+        [(5, 9, 0, 40), (30, 44, 31, 33)],  # two images, two patches: their union box
+        [(3, 45, 2, 38)],  # almost everything: no crop
+        [],  # identical images
+    ],
+)
+def test_ssim_over_the_differing_crop_is_the_whole_images(boxes):
+    # On the CPU ssim() filters only the crop that holds every window touching a differing pixel; value and
+    # gradient must be those of the whole images (float64: to rounding).
+    gen = torch.Generator().manual_seed(3)
+    target = torch.rand(max(1, len(boxes)), 3, 48, 40, generator=gen, dtype=torch.float64)
+    pred = target.clone()
+    for b, (r0, r1, c0, c1) in enumerate(boxes):
+        pred[b, :, r0:r1, c0:c1] = torch.rand(3, r1 - r0, c1 - c0, generator=gen, dtype=torch.float64)
+    cotangent = torch.rand(pred.shape[0], generator=gen, dtype=torch.float64)
+    grads = []
+    for fn in (ssim, lambda p, t: pytorch_msssim.ssim(p, t, data_range=1.0, size_average=False)):
+        x = pred.clone().requires_grad_(True)
+        value = fn(x, target)
+        (value * cotangent).sum().backward()
+        grads.append((value.detach(), x.grad))
+    (ours, ours_grad), (whole, whole_grad) = grads
+    torch.testing.assert_close(ours, whole, rtol=0, atol=1e-12)
+    torch.testing.assert_close(ours_grad, whole_grad, rtol=0, atol=1e-12)
+    if not boxes:
+        assert (ours == 1).all() and ours_grad.abs().max() < 1e-12
+
+
+def test_ssim_crop_keeps_nan():
+    pred, target = torch.rand(1, 3, 32, 32), torch.rand(1, 3, 32, 32)
+    pred = target.clone()
+    pred[0, 1, 30, 2] = float("nan")
+    assert torch.isnan(ssim(pred, target)).all()
 
 
 def test_silhouette_iou_by_hand(device):
