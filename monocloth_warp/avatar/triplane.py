@@ -33,11 +33,12 @@ class Triplane(nn.Module):
             raise ValueError(f"bounds: expected bounds_max > bounds_min, got {bounds_min} and {bounds_max}")
         self.register_buffer("bounds_min", bounds_min.detach().float().clone())
         self.register_buffer("bounds_max", bounds_max.detach().float().clone())
-        # Stored channel-last ([3, R, R, C] in memory, seen as [3, C, R, R]): a plane's texels are then rows
-        # of C features, the layout of the CPU path's sparse product (forward), so neither that product
-        # nor its gradient copies the planes into another order. Any layout gives the same numbers.
+        # The learned tensor is the planes channel-last, ``texels [3, R, R, C]`` (:attr:`planes` is its
+        # ``[3, C, R, R]`` view, the state dict's and the avatar file's): a plane's texels are rows of C
+        # features, the layout of the CPU path's sparse product, so neither that product nor its gradient
+        # copies the planes into another order, and the optimizer steps a contiguous tensor.
         planes = 0.1 * torch.randn(3, channels, resolution, resolution)
-        self.planes = nn.Parameter(planes.permute(0, 2, 3, 1).contiguous().permute(0, 3, 1, 2))
+        self.texels = nn.Parameter(planes.permute(0, 2, 3, 1).contiguous())
         self._matrix: tuple | None = None  # (points, their versions, bilinear_matrix, its transpose): forward()
 
     def __getstate__(self) -> dict:
@@ -48,8 +49,24 @@ class Triplane(nn.Module):
         return state
 
     @property
+    def planes(self) -> torch.Tensor:
+        """``[3, C, R, R]``: the xy, xz and yz planes (a view of :attr:`texels`; writes go through)."""
+        return self.texels.permute(0, 3, 1, 2)
+
+    def _save_to_state_dict(self, destination, prefix, keep_vars) -> None:
+        super()._save_to_state_dict(destination, prefix, keep_vars)
+        destination[prefix + "planes"] = destination.pop(prefix + "texels").permute(0, 3, 1, 2)
+
+    def _load_from_state_dict(self, state_dict, prefix, *args, **kwargs) -> None:
+        key = prefix + "planes"
+        if key in state_dict:  # the file's [3, C, R, R] as the texels it views
+            planes = state_dict.pop(key)
+            state_dict[prefix + "texels"] = planes.permute(0, 2, 3, 1) if planes.dim() == 4 else planes
+        super()._load_from_state_dict(state_dict, prefix, *args, **kwargs)
+
+    @property
     def out_features(self) -> int:
-        return 3 * self.planes.shape[1]
+        return 3 * self.texels.shape[-1]
 
     def forward(self, points: torch.Tensor) -> torch.Tensor:
         """``points [N, 3]`` canonical positions → ``[N, 3·C]`` features (same dtype as the planes).
@@ -60,12 +77,12 @@ class Triplane(nn.Module):
         whose backward is the product with its transpose, instead of ``grid_sample`` and its backward."""
         if points.device.type != "cpu" or points.requires_grad:
             return sample_planes(self.planes, points, self.bounds_min, self.bounds_max)
-        key = (points._version, self.bounds_min._version, self.bounds_max._version, self.planes.dtype)
+        key = (points._version, self.bounds_min._version, self.bounds_max._version, self.texels.dtype)
         if self._matrix is None or self._matrix[0] is not points or self._matrix[1] != key:
-            matrix = bilinear_matrix(points, self.bounds_min, self.bounds_max, self.planes.shape[-1], self.planes.dtype)
+            matrix = bilinear_matrix(points, self.bounds_min, self.bounds_max, self.texels.shape[1], self.texels.dtype)
             self._matrix = (points, key, matrix, sparse_csr(matrix.t()))
         _, _, matrix, transposed = self._matrix
-        return _PlaneProduct.apply(self.planes, matrix, transposed)
+        return _PlaneProduct.apply(self.texels, matrix, transposed)
 
 
 def sample_planes(planes: torch.Tensor, points: torch.Tensor, lo: torch.Tensor, hi: torch.Tensor) -> torch.Tensor:
@@ -105,22 +122,20 @@ def bilinear_matrix(points: torch.Tensor, lo: torch.Tensor, hi: torch.Tensor, re
 
 
 class _PlaneProduct(torch.autograd.Function):
-    """``planes [3, C, R, R]`` → ``[N, 3·C]`` through a :func:`bilinear_matrix` and its transpose (the planes'
-    texels as rows: no copy for the channel-last planes a :class:`Triplane` keeps; the gradient in that layout)."""
+    """``texels [3, R, R, C]`` (the planes channel-last) → ``[N, 3·C]`` through a :func:`bilinear_matrix` and
+    its transpose; each texel is a row of the product's operand (no copy of contiguous texels)."""
 
     @staticmethod
-    def forward(ctx, planes, matrix, transposed):
-        ctx.transposed, ctx.shape = transposed, planes.shape
-        _, channels, rows, cols = planes.shape
-        x = planes.permute(0, 2, 3, 1).reshape(3 * rows * cols, channels)
-        return (matrix @ x).reshape(-1, 3 * channels)  # [3·N, C] → [N, 3·C]
+    def forward(ctx, texels, matrix, transposed):
+        ctx.transposed, ctx.shape = transposed, texels.shape
+        channels = texels.shape[-1]
+        return (matrix @ texels.reshape(-1, channels)).reshape(-1, 3 * channels)  # [3·N, C] → [N, 3·C]
 
     @staticmethod
     @once_differentiable
     def backward(ctx, v_out):
-        _, channels, rows, cols = ctx.shape
-        v_x = ctx.transposed @ v_out.reshape(-1, channels)  # [3·R², C]
-        return v_x.reshape(3, rows, cols, channels).permute(0, 3, 1, 2), None, None
+        v_x = ctx.transposed @ v_out.reshape(-1, ctx.shape[-1])  # [3·R², C]
+        return v_x.reshape(ctx.shape), None, None
 
 
 class LatentDecoder(nn.Module):

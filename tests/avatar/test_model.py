@@ -251,12 +251,31 @@ def test_triplane_product_is_grid_sample():
     ours = plane(points)
     theirs = sample_planes(plane.planes, points, plane.bounds_min, plane.bounds_max)
     torch.testing.assert_close(ours, theirs, rtol=1e-12, atol=1e-12)
-    (g_ours,) = torch.autograd.grad(ours, plane.planes, cotangent)
-    (g_theirs,) = torch.autograd.grad(theirs, plane.planes, cotangent)
+    (g_ours,) = torch.autograd.grad(ours, plane.texels, cotangent)
+    (g_theirs,) = torch.autograd.grad(theirs, plane.texels, cotangent)
     torch.testing.assert_close(g_ours, g_theirs, rtol=1e-12, atol=1e-12)
     assert plane(points) is not ours and plane._matrix[0] is points  # the matrix is kept for the same points
     moved = points + 0.01
     torch.testing.assert_close(plane(moved), sample_planes(plane.planes, moved, plane.bounds_min, plane.bounds_max))
+
+
+def test_triplane_state_dict_keeps_the_file_layout():
+    """The planes are learned channel-last (``texels [3, R, R, C]``) but saved and loaded as the avatar file's
+    ``planes [3, C, R, R]``: a state dict of contiguous planes (files written before) loads to the same features."""
+    from monocloth_warp.avatar.triplane import Triplane
+
+    torch.manual_seed(1)
+    box = (torch.tensor([-1.0, -0.5, 0.0]), torch.tensor([1.0, 1.5, 0.5]))
+    plane = Triplane(*box, channels=4, resolution=9)
+    state = plane.state_dict()
+    assert set(state) == {"planes", "bounds_min", "bounds_max"} and state["planes"].shape == (3, 4, 9, 9)
+    assert plane.texels.is_contiguous() and plane.texels.shape == (3, 9, 9, 4)
+    old = {**state, "planes": state["planes"].contiguous()}  # as a file of the earlier layout holds it
+    other = Triplane(*box, channels=4, resolution=9)
+    other.load_state_dict(old)
+    points = torch.rand(20, 3)
+    torch.testing.assert_close(other(points), plane(points), rtol=0, atol=0)
+    assert other.texels.is_contiguous()
 
 
 def test_a_triplane_with_its_matrix_copies_and_pickles(tmp_path):
