@@ -898,6 +898,7 @@ class Trainer:
             "garment_track": None if self.track is None else self.track.cpu(),
             "selection": self.selection.state(),
             "densify": None if self.densifier is None else self.densifier.state(),
+            "triplane_moments": "texels",  # the triplane's Adam moments are [3, R, R, C] (load_state)
         }
 
     def load_state(self, state: dict) -> None:
@@ -919,6 +920,11 @@ class Trainer:
         self.track = None if track is None else track.to(self.device)
         self.corrections.load_state_dict(state["corrections"])
         self.optimizer.load_state_dict(state["optimizer"])
+        if state.get("triplane_moments") != "texels":  # written while the learned tensor was the planes [3, C, R, R]
+            moments = self.optimizer.state.get(self.avatar.triplane.texels, {})
+            for key, value in moments.items():
+                if torch.is_tensor(value) and value.dim() == 4:
+                    moments[key] = value.permute(0, 2, 3, 1).contiguous()
         self.scheduler.load_state_dict(state["scheduler"])
         set_rng_state(state["rng"], self.generator)
         self.step, self.history, self.fit_seconds = state["step"], state["history"], state["fit_seconds"]

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import copy
 import dataclasses
 import json
 import math
@@ -78,6 +79,30 @@ def test_resume_continues_exactly(tiny_subject, anny_star, tmp_path):
     logged = [json.loads(line) for line in (tmp_path / "b" / "log.jsonl").read_text().splitlines()]
     assert [row["step"] for row in logged] == list(range(1, 11))
     assert [row["total"] for row in logged] == [row["total"] for row in straight.history]
+
+
+def test_a_checkpoint_of_the_planes_layout_resumes_with_its_triplane_moments(tiny_subject, anny_star, tmp_path):
+    # Checkpoints written while the triplane's learned tensor was planes [3, C, R, R] (no "triplane_moments"
+    # entry) hold its Adam moments in that order; they resume as the texels' [3, R, R, C].
+    trainer = Trainer(tiny_config(), tiny_subject, anny_star, {}, tmp_path / "a", log=lambda s: None)
+    trainer.fit()
+    state = trainer.state()
+    texels = trainer.avatar.triplane.texels
+    want = {k: v.clone() for k, v in trainer.optimizer.state[texels].items() if v.dim() == 4}
+    assert want and all(v.abs().sum() > 0 for v in want.values())
+    old = {"step": trainer.step, **state, "optimizer": copy.deepcopy(state["optimizer"])}
+    del old["triplane_moments"]
+    index = next(
+        i for i, p in enumerate(p for group in trainer.optimizer.param_groups for p in group["params"]) if p is texels
+    )
+    for key in want:
+        old["optimizer"]["state"][index][key] = want[key].permute(0, 3, 1, 2).contiguous()
+    resumed = Trainer(tiny_config(), tiny_subject, anny_star, {}, tmp_path / "b", log=lambda s: None)
+    resumed.load_state(old)
+    moments = resumed.optimizer.state[resumed.avatar.triplane.texels]
+    for key, value in want.items():
+        torch.testing.assert_close(moments[key], value, rtol=0, atol=0)
+        assert moments[key].is_contiguous()
 
 
 def test_knotted_pose_corrections_train_and_resume(tiny_subject, anny_star, tmp_path):
