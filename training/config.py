@@ -342,7 +342,8 @@ class AblationConfig:
 #   colour times a learned light on the posed normal (+0.6 dB held-out on the default subject, better
 #   SSIM, novel views and flicker, about 5 % more time per step); CloSim's products from bfloat16
 #   operands on a CPU that has them natively (closim.matmul "auto": its forward + backward 1.8× faster,
-#   the suite's held-out PSNR on the person −0.10 … +0.12 dB, inside rounding; docs/performance.md).
+#   the suite's held-out PSNR on the person −0.10 … +0.12 dB, inside rounding; docs/performance.md), and
+#   the cloth classifier's and body MLP's products of the canonical features likewise (matmul "auto").
 # * loss: no stretch or bending terms (their rest shape is the body template's skin-tight surface, so
 #   for a loose garment they penalise exactly the deformation CloSim has to produce; collision and
 #   inertia stay); λ_N = 10 (the paper's 5) and the offset L2 at 0.1, so that in a short schedule
@@ -358,7 +359,7 @@ def _default_data() -> DataConfig:
 def _default_model() -> ModelConfig:
     return ModelConfig(
         upsampled="auto",
-        avatar=AvatarConfig(shading=ShadingConfig(model="lambert"), closim=CloSimConfig(matmul="auto")),
+        avatar=AvatarConfig(shading=ShadingConfig(model="lambert"), closim=CloSimConfig(matmul="auto"), matmul="auto"),
     )
 
 

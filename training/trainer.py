@@ -164,11 +164,13 @@ class Trainer:
             self.log(f"template: {kind} (model.upsampled auto: {self.leg_gap.describe()})")
         template = template_from_body(body, upsampled=self.upsampled)
         self.avatar = GaussianAvatar(template, config.model.avatar).to(self.device)
-        if config.model.avatar.closim.matmul != "float32" and self.device.type == "cpu":
-            low = config.model.avatar.closim.low_precision()
-            self.log(f"CloSim's products: {'bfloat16' if low else 'float32'} operands "
-                     f"(closim.matmul {config.model.avatar.closim.matmul}; native bfloat16 on this CPU: "
-                     f"{'yes' if native_bfloat16() else 'no'})")  # fmt: skip
+        avatar_config = config.model.avatar
+        if self.device.type == "cpu" and {avatar_config.closim.matmul, avatar_config.matmul} != {"float32"}:
+            kind = {True: "bfloat16", False: "float32"}
+            self.log(f"products on the CPU: CloSim's {kind[avatar_config.closim.low_precision()]} operands "
+                     f"(closim.matmul {avatar_config.closim.matmul}), the classifier's and body MLP's "
+                     f"{kind[avatar_config.low_precision()]} (matmul {avatar_config.matmul}); native bfloat16 on "
+                     f"this CPU: {'yes' if native_bfloat16() else 'no'}")  # fmt: skip
         self.cloth_skinning = resolve_cloth_skinning(config.model.cloth_skinning, self.leg_gap)
         self.cloth_layer = resolve_cloth_layer(config.model.garment.layer, self.leg_gap)
         self.densifier = None

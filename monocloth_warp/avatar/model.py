@@ -15,7 +15,15 @@ from dataclasses import dataclass, field
 import torch
 from torch import nn
 
-from monocloth_warp.avatar.closim import CloSim, CloSimConfig, from_rest, split_offsets
+from monocloth_warp.avatar.closim import (
+    MATMUL_PRECISIONS,
+    CloSim,
+    CloSimConfig,
+    dense,
+    from_rest,
+    native_bfloat16,
+    split_offsets,
+)
 from monocloth_warp.kernels import edges_from_faces
 
 from .cloth_binding import reference_neighbours
@@ -46,8 +54,15 @@ class AvatarConfig:
     # to the avatar's own planes, which then start at zero (monocloth_warp.training.pretrain).
     latent_dim: int = 0
     latent_resolution: int = 8
+    # The operands of the cloth classifier's and the body-offset MLP's products of the canonical features
+    # on the CPU (``[N, 96] × [96, 64]`` over every Gaussian, and their backward): as ``closim.matmul``
+    # (:func:`~monocloth_warp.avatar.closim.dense`): ``float32``, ``bfloat16`` or ``auto`` (bfloat16 where the
+    # CPU has it natively). Other devices compute in float32. Avatar files that predate it load as float32.
+    matmul: str = "float32"
 
     def __post_init__(self) -> None:
+        if self.matmul not in MATMUL_PRECISIONS:
+            raise ValueError(f"model.avatar.matmul: expected one of {MATMUL_PRECISIONS}, got {self.matmul!r}")
         for name in ("triplane_channels", "triplane_resolution"):
             value = getattr(self, name)
             if not (isinstance(value, int) and not isinstance(value, bool) and value >= 1):
@@ -62,6 +77,11 @@ class AvatarConfig:
             raise ValueError(f"model.avatar.latent_dim: expected an integer ≥ 0, got {self.latent_dim!r}")
         if not (isinstance(self.latent_resolution, int) and self.latent_resolution >= 2):
             raise ValueError(f"model.avatar.latent_resolution: expected an integer ≥ 2, got {self.latent_resolution!r}")
+
+    def low_precision(self) -> bool:
+        """Whether the classifier's and body MLP's feature products take bfloat16 operands on the CPU
+        (``matmul``, resolved on this machine)."""
+        return self.matmul == "bfloat16" or (self.matmul == "auto" and native_bfloat16())
 
 
 def _positional_encoding(x: torch.Tensor, bands: int = 4) -> torch.Tensor:
@@ -200,7 +220,13 @@ class GaussianAvatar(nn.Module):
         # gradient, and the concatenation (and its backward's slice of the input gradient) is not made.
         first, width = self.classifier[0], features.shape[1]
         encoded = nn.functional.linear(_positional_encoding(self.t_verts), first.weight[:, width:], first.bias)
-        return self.classifier[1:](torch.addmm(encoded, features, first.weight[:, :width].t()))[:, 0]
+        return self.classifier[1:](self._feature_product(features, first.weight[:, :width], encoded))[:, 0]
+
+    def _feature_product(self, features: torch.Tensor, weight: torch.Tensor, bias: torch.Tensor):
+        """``features [N, F] @ weight [O, F]ᵀ + bias`` (``[O]`` or ``[N, O]``), from bfloat16 operands on the CPU when
+        :meth:`AvatarConfig.low_precision` says so."""
+        low = features.device.type == "cpu" and self.config.low_precision()
+        return dense(features, weight.t(), bias, low)
 
     def scales(self) -> torch.Tensor:
         return self.log_scale.exp().expand(-1, 3)
@@ -359,7 +385,7 @@ class GaussianAvatar(nn.Module):
         influence = self.t_feature_influence
         weight = first.weight[:, width:].reshape(first.out_features, influence.shape[1], 6)
         per_joint = torch.einsum("pk,opk->po", from_rest(joint_6d), weight)  # [P, 64]
-        hidden = torch.addmm(nn.functional.linear(features, first.weight[:, :width], first.bias), influence, per_joint)
+        hidden = torch.addmm(self._feature_product(features, first.weight[:, :width], first.bias), influence, per_joint)
         delta = self.body_mlp[1:](hidden)
         return delta * (~self.cloth)[:, None]
 

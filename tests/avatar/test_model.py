@@ -296,3 +296,40 @@ def test_a_triplane_with_its_matrix_copies_and_pickles(tmp_path):
         torch.testing.assert_close(clone(points), want, rtol=0, atol=0)
     torch.save(plane, tmp_path / "plane.pt")
     assert plane._matrix is not None  # the original keeps its matrix
+
+
+def test_feature_products_in_bfloat16_follow_the_float32_ones(template, monkeypatch):
+    """``model.avatar.matmul = "bfloat16"`` on the CPU: the cloth classifier's logits and the body offsets (and
+    their gradients) within bfloat16's precision of float32's, not equal to them; float32 is exactly today's
+    ``addmm`` of the unsplit layer; ``auto`` follows the CPU; a bad value is refused by name."""
+    import monocloth_warp.avatar.model as model_module
+
+    torch.manual_seed(0)
+    avatar = GaussianAvatar(template, AvatarConfig())
+    with torch.no_grad():
+        avatar.body_mlp[-1].weight.normal_(0.0, 0.5)  # offsets of a trained size (they start near zero)
+    joint_6d = torch.randn(21, 6) * 0.3
+    results = {}
+    for matmul in ("float32", "bfloat16"):
+        avatar.config = AvatarConfig(matmul=matmul)
+        features = avatar.canonical_features()
+        logits, offsets = avatar.cloth_logits(features), avatar.body_offsets(joint_6d, features)
+        params = [avatar.classifier[0].weight, avatar.body_mlp[0].weight, avatar.triplane.texels]
+        grads = torch.autograd.grad(logits.square().sum() + offsets.square().sum(), params)
+        results[matmul] = (logits.detach(), offsets.detach(), grads)
+    (l32, o32, g32), (l16, o16, g16) = results["float32"], results["bfloat16"]
+    features = avatar.canonical_features().detach()
+    first = avatar.classifier[0]
+    width = features.shape[1]
+    encoded = torch.nn.functional.linear(model_module._positional_encoding(avatar.t_verts), first.weight[:, width:])
+    unsplit = avatar.classifier[1:](features @ first.weight[:, :width].t() + encoded + first.bias)[:, 0]
+    torch.testing.assert_close(l32, unsplit.detach(), rtol=1e-5, atol=1e-5)
+    for a, b in ((l16, l32), (o16, o32), *zip(g16, g32, strict=True)):
+        rel = float((a - b).norm() / b.norm())
+        assert 0 < rel < 2e-2  # bfloat16's three digits, and not the float32 path
+    for native in (True, False):
+        monkeypatch.setattr(model_module, "native_bfloat16", lambda native=native: native)
+        assert AvatarConfig(matmul="auto").low_precision() is native
+    assert AvatarConfig(matmul="bfloat16").low_precision() and not AvatarConfig().low_precision()
+    with pytest.raises(ValueError, match=r"model\.avatar\.matmul: expected one of"):
+        AvatarConfig(matmul="half")
