@@ -5,7 +5,8 @@ its arguments up front, and has a pure-torch twin of the same name in
 ``monocloth_warp.kernels.reference``.
 
 Families:
-    lbs    — :func:`skin_points` (linear blend skinning of points and their local frames)
+    lbs    — :func:`skin_points` (linear blend skinning of points and their local frames),
+             :func:`posed_frames` (the rotations nearest blended frames, and Gaussian orientations posed by them)
     graph  — :func:`gather_rows`, :func:`scatter_add_rows`, :func:`gcn_aggregate`,
              :func:`edges_from_faces`, :func:`normalised_adjacency`, :class:`GraphConv`
     splat  — :func:`rasterize_gaussians` (tile-based 3D Gaussian splatting)
@@ -27,7 +28,7 @@ from .cloth import cotangent_bending_energy, dihedral_bending_energy, inertia_en
 from .cloth_collision import body_collision_energy, body_signed_distance
 from .cloth_rest import bending_stencils, lumped_masses
 from .graph import GraphConv, edges_from_faces, gather_rows, gcn_aggregate, normalised_adjacency, scatter_add_rows
-from .lbs import skin_points
+from .lbs import posed_frames, skin_points
 from .sh import sh_to_color
 from .splat import rasterize_gaussians
 from .visibility import cone_directions, ray_visibility
@@ -46,6 +47,7 @@ __all__ = [
     "inertia_energy",
     "lumped_masses",
     "normalised_adjacency",
+    "posed_frames",
     "rasterize_gaussians",
     "ray_visibility",
     "scatter_add_rows",

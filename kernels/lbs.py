@@ -1,4 +1,5 @@
-"""Linear blend skinning: Warp kernels, their torch autograd bridge and the public op ``skin_points``.
+"""Linear blend skinning: Warp kernels, their torch autograd bridges and the public ops ``skin_points``
+and ``posed_frames``.
 
 Math (per batch element ``b`` and point ``n``, over the point's bone influences ``k``)::
 
@@ -14,8 +15,21 @@ The backward pass is written by hand so that no gradient is a contended scatter:
 * bone transforms: every (point, influence) entry adds to one of only J bones, so the entries are
   sorted by bone once (cached per index tensor) and each thread reduces a short run of consecutive
   entries in registers, issuing one atomic add per bone it saw instead of one per entry.
+
+``posed_frames`` turns the blended linear parts into what rotates Gaussians (per ``b``, ``n``)::
+
+    R[b, n]     = special Gram–Schmidt of the first two columns of blended[b, n]   (3×3 rotation)
+    quat[b, n]  = q(R[b, n]) ⊗ quats[n] / |quats[n]|                               (wxyz, unit)
+
+with ``q(R)`` the unit quaternion of ``R`` by Markley's variant of Shepperd's method, the branch
+chosen as ``roma.rotmat_to_unitquat`` chooses it, so that the result has roma's sign too. One
+thread per Gaussian each way (on the CPU, ranges of Gaussians launched at once from
+``bridge.launch_over_rows``); the backward, written by hand, starts from the forward's rotations and
+sums a shared quaternion's gradient over the batch in registers, so it has no atomics either.
 """
 
+import functools
+from collections.abc import Callable
 from typing import NamedTuple
 
 import torch
@@ -24,11 +38,14 @@ from torch.autograd.function import once_differentiable
 
 from . import checks
 from ._index_plans import PLANS, checked_index_range, segment_plan
-from .bridge import fresh_empty, launch_tensors, per_scalar
+from .bridge import fresh_empty, launch_over_rows, launch_tensors, per_scalar, warp_scalar
 
 # Entries reduced by one thread in the bone-gradient kernel: long enough to cut atomics ~32×,
 # short enough to keep tens of thousands of threads in flight on a GPU.
 _BONE_CHUNK = 32
+
+# Gaussians a part of a split CPU launch of posed_frames takes at least (about 20 µs of work a part).
+_FRAMES_SPLIT_MIN_ROWS = 1024
 
 
 class _SkinKernels(NamedTuple):
@@ -321,4 +338,287 @@ def skin_points(
     return _SkinPoints.apply(points, bone_transforms, skin_weights, indices32)
 
 
-__all__ = ["skin_points"]
+class _FrameKernels(NamedTuple):
+    """The kernels of ``posed_frames`` of one scalar type."""
+
+    forward: wp.Kernel
+    backward: wp.Kernel
+
+
+@functools.cache
+def _frame_kernels(s: type, replica: int) -> _FrameKernels:
+    """``posed_frames``' kernels of scalar type ``s``; ``replica`` > 0: made again in Warp modules of
+    their own, for a part of a split CPU launch (``bridge.launch_over_rows``)."""
+    vec3 = wp.types.vector(3, s)
+    vec4 = wp.types.vector(4, s)
+    mat33 = wp.types.matrix((3, 3), s)
+    zero = s(0.0)
+    one = s(1.0)
+    # torch.nn.functional.normalize's default floor on the norm of an input quaternion
+    quat_floor = s(1.0e-12)
+    part = f"_part{replica}" if replica else ""
+
+    @wp.func
+    def columns(m: mat33):
+        return vec3(m[0, 0], m[1, 0], m[2, 0]), vec3(m[0, 1], m[1, 1], m[2, 1]), vec3(m[0, 2], m[1, 2], m[2, 2])
+
+    @wp.func
+    def quat_branch(x: vec3, y: vec3, z: vec3) -> int:
+        # roma.rotmat_to_unitquat's choice, for the rotation with columns x, y, z: the largest of
+        # the four 4·q_i², the first of ties (its argmax), each summed in its order
+        best = one + x[0] - y[1] - z[2]
+        branch = int(0)
+        d = one + y[1] - z[2] - x[0]
+        if d > best:
+            best = d
+            branch = 1
+        d = one + z[2] - x[0] - y[1]
+        if d > best:
+            best = d
+            branch = 2
+        d = one + x[0] + y[1] + z[2]
+        if d > best:
+            branch = 3
+        return branch
+
+    @wp.func
+    def quat_candidate(x: vec3, y: vec3, z: vec3, branch: int) -> vec4:
+        # 4·q_i·q (xyzw), i = branch, of the rotation with columns x, y, z (Markley 2008, eq. 8)
+        if branch == 0:
+            return vec4(one + x[0] - y[1] - z[2], x[1] + y[0], x[2] + z[0], y[2] - z[1])
+        if branch == 1:
+            return vec4(y[0] + x[1], one + y[1] - z[2] - x[0], y[2] + z[1], z[0] - x[2])
+        if branch == 2:
+            return vec4(z[0] + x[2], z[1] + y[2], one + z[2] - x[0] - y[1], x[1] - y[0])
+        return vec4(y[2] - z[1], z[0] - x[2], x[1] - y[0], one + x[0] + y[1] + z[2])
+
+    @wp.func
+    def candidate_adjoint(v_c: vec4, branch: int):
+        # the adjoint of quat_candidate: the cotangents of the columns x, y, z
+        if branch == 0:
+            return vec3(v_c[0], v_c[1], v_c[2]), vec3(v_c[1], -v_c[0], v_c[3]), vec3(v_c[2], -v_c[3], -v_c[0])
+        if branch == 1:
+            return vec3(-v_c[1], v_c[0], -v_c[3]), vec3(v_c[0], v_c[1], v_c[2]), vec3(v_c[3], v_c[2], -v_c[1])
+        if branch == 2:
+            return vec3(-v_c[2], v_c[3], v_c[0]), vec3(-v_c[3], -v_c[2], v_c[1]), vec3(v_c[0], v_c[1], v_c[2])
+        return vec3(v_c[3], v_c[2], -v_c[1]), vec3(-v_c[2], v_c[3], v_c[0]), vec3(v_c[1], -v_c[0], v_c[3])
+
+    @wp.kernel(enable_backward=False, module="unique", name=f"posed_frames_forward{part}")
+    def forward(
+        blended: wp.array2d[mat33],  # [B, N]
+        quats: wp.array2d[vec4],  # [B or 1, N] wxyz
+        quats_batched: int,
+        quats_out: wp.array2d[vec4],  # [B, N] wxyz
+        rotations: wp.array2d[mat33],  # [B, N]
+    ):
+        b, n = wp.tid()
+        # roma.special_gramschmidt (epsilon 0: colinear or zero columns give NaN, as there)
+        c0, c1, _c2 = columns(blended[b, n])
+        x = c0 / wp.length(c0)
+        u = c1 - wp.dot(x, c1) * x
+        y = u / wp.length(u)
+        z = wp.cross(x, y)
+        rotations[b, n] = mat33(
+            x[0], y[0], z[0],
+            x[1], y[1], z[1],
+            x[2], y[2], z[2],
+        )  # fmt: skip
+        c = quat_candidate(x, y, z, quat_branch(x, y, z))
+        p = c / wp.length(c)  # xyzw
+        q = quats[b * quats_batched, n]
+        q = q / wp.max(wp.length(q), quat_floor)  # wxyz
+        pv = vec3(p[0], p[1], p[2])
+        qv = vec3(q[1], q[2], q[3])
+        v = p[3] * qv + q[0] * pv + wp.cross(pv, qv)
+        quats_out[b, n] = vec4(p[3] * q[0] - wp.dot(pv, qv), v[0], v[1], v[2])
+
+    # The backward reads the forward's rotations rather than redoing the Gram–Schmidt's divisions: the
+    # same floats, so the same branch. The two norms are recomputed as the forward had them (y·c1
+    # for |u| would save a square root but lose precision when the columns are nearly parallel).
+    @wp.kernel(enable_backward=False, module="unique", name=f"posed_frames_backward{part}")
+    def backward(
+        blended: wp.array2d[mat33],  # [B, N]
+        quats: wp.array2d[vec4],  # [B or 1, N] wxyz
+        quats_batched: int,
+        rotations: wp.array2d[mat33],  # [B, N], the forward's
+        v_quats_out: wp.array2d[vec4],  # [B, N] (null: no cotangent)
+        v_rotations: wp.array2d[mat33],  # [B, N] (null: no cotangent)
+        v_blended: wp.array2d[mat33],  # [B, N] out (null: not wanted)
+        v_quats: wp.array2d[vec4],  # [B or 1, N] out (null: not wanted)
+    ):
+        n = wp.tid()
+        has_v_quats = v_quats_out.shape[0] > 0
+        want_blended = v_blended.shape[0] > 0
+        want_quats = v_quats.shape[0] > 0
+        acc_q = vec4()
+        for b in range(rotations.shape[0]):
+            x, y, z = columns(rotations[b, n])
+            v_x = vec3()
+            v_y = vec3()
+            v_z = vec3()
+            q_in = quats[b * quats_batched, n]
+            r = wp.max(wp.length(q_in), quat_floor)
+            q = q_in / r
+            v_q = vec4()
+            if has_v_quats:
+                branch = quat_branch(x, y, z)
+                c = quat_candidate(x, y, z, branch)
+                inv_c = one / wp.length(c)
+                p = c * inv_c
+                g = v_quats_out[b, n]
+                gv = vec3(g[1], g[2], g[3])
+                pv = vec3(p[0], p[1], p[2])
+                qv = vec3(q[1], q[2], q[3])
+                # out = p ⊗ q is bilinear; each factor's cotangent is g multiplied by the other's conjugate
+                v_pv = q[0] * gv - g[0] * qv + wp.cross(qv, gv)
+                v_p = vec4(v_pv[0], v_pv[1], v_pv[2], g[0] * q[0] + wp.dot(gv, qv))
+                v_qv = p[3] * gv - g[0] * pv + wp.cross(gv, pv)
+                v_q = vec4(g[0] * p[3] + wp.dot(gv, pv), v_qv[0], v_qv[1], v_qv[2])
+                v_x, v_y, v_z = candidate_adjoint((v_p - wp.dot(p, v_p) * p) * inv_c, branch)
+            if want_blended:
+                if v_rotations.shape[0] > 0:
+                    g_x, g_y, g_z = columns(v_rotations[b, n])
+                    v_x += g_x
+                    v_y += g_y
+                    v_z += g_z
+                c0, c1, _c2 = columns(blended[b, n])
+                # z = x × y; y = u / |u| with u = c1 − (x·c1) x; x = c0 / |c0|
+                v_x += wp.cross(y, v_z)
+                v_y += wp.cross(v_z, x)
+                xc1 = wp.dot(x, c1)
+                v_u = (v_y - wp.dot(y, v_y) * y) / wp.length(c1 - xc1 * x)
+                xu = wp.dot(x, v_u)
+                v_c1 = v_u - xu * x
+                v_x -= xu * c1 + xc1 * v_u
+                v_c0 = (v_x - wp.dot(x, v_x) * x) / wp.length(c0)
+                v_blended[b, n] = mat33(
+                    v_c0[0], v_c1[0], zero,
+                    v_c0[1], v_c1[1], zero,
+                    v_c0[2], v_c1[2], zero,
+                )  # fmt: skip
+            if want_quats:
+                # torch's normalize: no gradient through the norm where the floor holds
+                if r > quat_floor:
+                    v_q -= wp.dot(q, v_q) * q
+                v_q = v_q / r
+                if quats_batched != 0:
+                    v_quats[b, n] = v_q
+                else:
+                    acc_q += v_q
+        if want_quats and quats_batched == 0:
+            v_quats[0, n] = acc_q
+
+    return _FrameKernels(forward=forward, backward=backward)
+
+
+def _frame_kernel_of(dtype: torch.dtype, which: str) -> Callable[[int], wp.Kernel]:
+    return lambda part: getattr(_frame_kernels(warp_scalar(dtype), part), which)
+
+
+def _rows(t: torch.Tensor | None, lo: int, hi: int) -> torch.Tensor | None:
+    """Gaussians ``lo`` to ``hi`` − 1 of a ``[B, N, ...]`` tensor (a view), for a part of a split launch."""
+    return None if t is None else t[:, lo:hi]
+
+
+class _PosedFrames(torch.autograd.Function):
+    """Autograd bridge; inputs are validated tensors of one dtype and device, quats ``[B or 1, N, 4]``."""
+
+    @staticmethod
+    def forward(ctx, blended, quats):
+        device = blended.device
+        batch, num_points = blended.shape[:2]
+        opts = dict(dtype=blended.dtype, device=device)
+        quats_out = torch.empty((batch, num_points, 4), **opts)
+        rotations = torch.empty((batch, num_points, 3, 3), **opts)
+        quats_batched = int(quats.shape[0] == batch)
+        launch_over_rows(
+            _frame_kernel_of(blended.dtype, "forward"),
+            (batch, num_points),
+            lambda lo, hi: [
+                _rows(blended, lo, hi),
+                _rows(quats, lo, hi),
+                quats_batched,
+                _rows(quats_out, lo, hi),
+                _rows(rotations, lo, hi),
+            ],
+            device,
+            min_rows=_FRAMES_SPLIT_MIN_ROWS,
+        )
+        ctx.save_for_backward(blended, quats, rotations)
+        ctx.set_materialize_grads(False)  # an unused output (often the rotations) gets no zero cotangent
+        return quats_out, rotations
+
+    @staticmethod
+    @once_differentiable
+    def backward(ctx, v_quats_out, v_rotations):
+        blended, quats, rotations = ctx.saved_tensors
+        want_blended = ctx.needs_input_grad[0] and (v_quats_out is not None or v_rotations is not None)
+        want_quats = ctx.needs_input_grad[1] and v_quats_out is not None  # the rotations do not read them
+        if not (want_blended or want_quats):
+            return None, None
+        v_blended = fresh_empty(blended) if want_blended else None
+        v_quats = fresh_empty(quats) if want_quats else None
+        quats_batched = int(quats.shape[0] == blended.shape[0])
+
+        launch_over_rows(
+            _frame_kernel_of(blended.dtype, "backward"),
+            blended.shape[1],
+            lambda lo, hi: [
+                _rows(blended, lo, hi),
+                _rows(quats, lo, hi),
+                quats_batched,
+                _rows(rotations, lo, hi),
+                _rows(v_quats_out, lo, hi),
+                _rows(v_rotations, lo, hi),
+                _rows(v_blended, lo, hi),
+                _rows(v_quats, lo, hi),
+            ],
+            blended.device,
+            min_rows=_FRAMES_SPLIT_MIN_ROWS,
+        )
+        return v_blended, v_quats
+
+
+def posed_frames(
+    blended: torch.Tensor, quats: torch.Tensor, *, check_values: bool = True
+) -> tuple[torch.Tensor, torch.Tensor]:
+    """Pose Gaussian orientations by the rotations nearest blended skinning frames (differentiable,
+    float32 or float64, CPU or CUDA).
+
+    The fused form of ``rotate_quats(posed_rotations(blended), quats)`` of
+    ``monocloth_warp.avatar.posing``, with the same rotations and quaternions (signs included).
+
+    Args:
+        blended: ``[B, N, 3, 3]`` blended linear parts, e.g. :func:`skin_points`' second result. Only
+            the first two columns are read: the rotation is their special Gram–Schmidt
+            orthonormalisation (``roma.special_gramschmidt``; exact for rigid frames). Colinear or zero
+            columns give NaN.
+        quats: ``[N, 4]`` shared by the batch, or ``[B, N, 4]``: wxyz orientations, any non-zero
+            norm (each is normalised first, as ``torch.nn.functional.normalize`` does).
+        check_values: check that both inputs are finite; this reads them back (a device sync).
+            Pass False in hot loops.
+
+    Returns:
+        ``quats [B, N, 4]`` wxyz unit quaternions ``q(R) ⊗ quats / |quats|``, where ``q(R)`` is
+        ``roma.rotmat_to_unitquat``'s quaternion of the rotation (its sign choice included), and the
+        rotations ``R [B, N, 3, 3]`` (columns: the unit first column, the unit part of the second
+        orthogonal to it, their cross product). Same dtype and device as ``blended``; gradients flow
+        to both inputs (the third column of ``blended`` gets zero).
+    """
+    checks.tensor("blended", blended, checks.FLOATS)
+    checks.tensor("quats", quats, checks.FLOATS)
+    checks.same_dtype("blended", blended, quats=quats)
+    checks.same_device("blended", blended, quats=quats)
+    shapes = checks.Shapes()
+    shapes.check("blended", blended, ("B", "N", 3, 3))
+    if quats.dim() == 2:
+        shapes.check("quats", quats, ("N", 4))
+    else:
+        shapes.check("quats", quats, ("B", "N", 4))
+    if check_values:
+        checks.finite("blended", blended)
+        checks.finite("quats", quats)
+    return _PosedFrames.apply(blended, quats if quats.dim() == 3 else quats.unsqueeze(0))
+
+
+__all__ = ["posed_frames", "skin_points"]

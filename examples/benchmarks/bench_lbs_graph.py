@@ -1,5 +1,9 @@
 """Benchmark the skinning and mesh-graph ops: Warp kernels against the pure-torch reference, side by side.
 
+Skinning is ``skin_points`` and ``posed_frames`` (the rotations nearest the blends and the Gaussians'
+orientations turned by them; its reference is the roma chain of ``avatar.posing.posed_rotations`` and
+``rotate_quats``).
+
 For each workload both implementations run forward and forward+backward (random cotangents, gradients
 for every differentiable input) in the same process, interleaved, and the table reports the median
 times and the ratio reference/warp (> 1: Warp is faster). On CUDA it also reports the bandwidth the
@@ -27,7 +31,7 @@ import torch
 import warp as wp
 
 from monocloth_warp.data.files import atomic_write_bytes
-from monocloth_warp.kernels import edges_from_faces, gcn_aggregate, reference, skin_points
+from monocloth_warp.kernels import edges_from_faces, gcn_aggregate, posed_frames, reference, skin_points
 
 F32 = 4
 
@@ -109,6 +113,36 @@ def bench_skinning(device, gen, quick) -> list[dict]:
                     (skin_points, reference.skin_points),
                 )
                 rows.append(row)
+    return rows
+
+
+def bench_frames(device, gen, quick) -> list[dict]:
+    rows = []
+    for num_points in (13_718, 55_000):
+        for batch in (1, 8):
+            noise = torch.randn((batch, num_points, 3, 3), generator=gen)
+            blended = (torch.eye(3) + 0.05 * noise).to(device).requires_grad_()
+            quats = torch.randn((num_points, 4), generator=gen).to(device).requires_grad_()
+            v_quats = torch.randn((batch, num_points, 4), device=device)
+            v_rotations = torch.randn((batch, num_points, 3, 3), device=device)
+
+            def run(fn, backward, blended=blended, quats=quats, v_quats=v_quats, v_rotations=v_rotations):
+                out, rotations = fn(blended, quats, check_values=False)
+                if backward:
+                    torch.autograd.backward((out, rotations), (v_quats, v_rotations))
+
+            # Fewest bytes of one forward: blends and quaternions in; quaternions and rotations out.
+            fwd_bytes = F32 * (batch * num_points * (9 + 4 + 9) + num_points * 4)
+            rows.append(
+                measure(
+                    f"posed_frames N={num_points} B={batch}",
+                    device,
+                    run,
+                    quick,
+                    fwd_bytes,
+                    (posed_frames, reference.posed_frames),
+                )
+            )
     return rows
 
 
@@ -194,7 +228,11 @@ def main(argv=None) -> int:
         f"{'ratio':>8} {'GB/s':>8}"
     )
     print("(times in ms, medians; ratio = torch/warp, > 1 means Warp is faster)")
-    rows = bench_skinning(device, gen, args.quick) + bench_graph(device, gen, args.quick)
+    rows = (
+        bench_skinning(device, gen, args.quick)
+        + bench_frames(device, gen, args.quick)
+        + bench_graph(device, gen, args.quick)
+    )
     copy = copy_bandwidth(device)
     if copy:
         print(f"device-to-device copy: {copy:.0f} GB/s (read + write)")

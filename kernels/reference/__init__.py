@@ -14,7 +14,7 @@ from .cloth import (
     stretch_energy,
 )
 from .graph import edges_from_faces, gather_rows, gcn_aggregate, scatter_add_rows
-from .lbs import skin_points
+from .lbs import posed_frames, skin_points
 from .sh import sh_to_color
 from .splat import rasterize_gaussians
 from .visibility import ray_visibility
@@ -30,6 +30,7 @@ __all__ = [
     "gcn_aggregate",
     "inertia_energy",
     "lumped_masses",
+    "posed_frames",
     "rasterize_gaussians",
     "ray_visibility",
     "scatter_add_rows",

@@ -3,8 +3,11 @@
 Means go through :func:`monocloth_warp.kernels.skin_points`. Orientations are rotated by the rotation
 closest to the blended linear part of the skinning (Gram–Schmidt on its first two columns, which is
 exact for rigid bones and well defined for blends of nearly rigid ones); scales are left as they
-are, since the blend's stretch is a skinning artefact, not a property of the surface. Quaternions are
-wxyz (the project's convention); roma, used for the algebra, is xyzw.
+are, since the blend's stretch is a skinning artefact, not a property of the surface.
+:func:`pose_gaussians` finds the rotations and turns the quaternions in one fused op,
+:func:`monocloth_warp.kernels.posed_frames`; :func:`posed_rotations` and :func:`rotate_quats` are the
+same math in torch, for callers with rotations of their own. Quaternions are wxyz (the project's
+convention); roma, used for the algebra, is xyzw.
 """
 
 from __future__ import annotations
@@ -12,7 +15,7 @@ from __future__ import annotations
 import roma
 import torch
 
-from monocloth_warp.kernels import skin_points
+from monocloth_warp.kernels import posed_frames, skin_points
 
 
 def posed_rotations(blended: torch.Tensor) -> torch.Tensor:
@@ -45,8 +48,9 @@ def pose_gaussians(
         (to carry normals and other directions).
     """
     posed, blended = skin_points(means, bone_transforms, skin_weights, skin_indices, check_values=False)
-    rotations = posed_rotations(blended)
-    return posed, rotate_quats(rotations, quats.expand(posed.shape[0], -1, -1)), rotations
+    # rotate_quats(posed_rotations(blended), quats) in one fused op (the same values and signs)
+    posed_quats, rotations = posed_frames(blended, quats, check_values=False)
+    return posed, posed_quats, rotations
 
 
 def vertex_normals(verts: torch.Tensor, faces: torch.Tensor) -> torch.Tensor:

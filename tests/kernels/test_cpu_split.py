@@ -3,8 +3,9 @@
 The rasteriser's forward pass is cut into parts over disjoint blocks, so the image must be the same to
 the last bit; the backward's parts sum into buffers of their own, added afterwards, so the gradients
 agree up to the order of the sums (odd numbers of tiles, a single tile, several cameras, two chunks of
-channels, two and three parts, both scalar types). The collision query and the ray casting are cut
-into ranges of points, each written by one part: the same numbers to the last bit, batched and not.
+channels, two and three parts, both scalar types). The collision query, the ray casting and
+posed_frames are cut into ranges of points, each written by one part: the same numbers to the last
+bit, batched and not.
 Also the threshold below which a pass is not split, and the thread-count setting."""
 
 from __future__ import annotations
@@ -119,6 +120,25 @@ def test_split_ray_visibility_matches_one_thread(threads, gen, parts):
     assert torch.equal(results[1], results[0])
     assert 0 < results[0].mean() < 1
     assert threads.splits == [parts]
+
+
+@pytest.mark.parametrize("parts", [2, 3])
+def test_split_posed_frames_matches_one_thread(threads, dtype, gen, parts):
+    blended = torch.eye(3, dtype=torch.float64) + 0.3 * torch.randn((2, 3100, 3, 3), generator=gen, dtype=torch.float64)
+    shared = torch.randn((3100, 4), generator=gen, dtype=torch.float64)
+    v_out = torch.randn((2, 3100, 4), generator=gen, dtype=torch.float64).to(dtype)
+    v_rotations = torch.randn((2, 3100, 3, 3), generator=gen, dtype=torch.float64).to(dtype)
+    results = []
+    for n in (1, parts):
+        threads(n)
+        for quats in (shared, shared.expand(2, -1, -1).contiguous()):  # shared by the batch, then one per element
+            leaves = [t.to(dtype).requires_grad_() for t in (blended, quats)]
+            out, rotations = K.posed_frames(*leaves)
+            results.append((out, rotations, *torch.autograd.grad((out, rotations), leaves, (v_out, v_rotations))))
+    for got, want in zip(results[2:], results[:2], strict=True):
+        for g, w in zip(got, want, strict=True):
+            assert torch.equal(g, w)
+    assert threads.splits == [parts] * 4  # forward and backward, twice
 
 
 def test_small_passes_are_not_split(monkeypatch, gen):
