@@ -44,7 +44,7 @@ from .bridge import fresh_empty, launch_over_rows, launch_tensors, per_scalar, w
 # short enough to keep tens of thousands of threads in flight on a GPU.
 _BONE_CHUNK = 32
 
-# Gaussians a part of a split CPU launch of posed_frames takes at least (about 20 µs of work a part).
+# Gaussians a part of a split CPU launch of posed_frames takes at least (some 30 µs of work forward).
 _FRAMES_SPLIT_MIN_ROWS = 1024
 
 
@@ -585,8 +585,9 @@ def posed_frames(
     """Pose Gaussian orientations by the rotations nearest blended skinning frames (differentiable,
     float32 or float64, CPU or CUDA).
 
-    The fused form of ``rotate_quats(posed_rotations(blended), quats)`` of
-    ``monocloth_warp.avatar.posing``, with the same rotations and quaternions (signs included).
+    One pass for what takes roma and torch about two hundred small ops: ``R =
+    roma.special_gramschmidt(blended[..., :2])``, then ``roma.rotmat_to_unitquat(R)`` times the
+    normalised quaternions, with the same results to rounding (the quaternions' signs included).
 
     Args:
         blended: ``[B, N, 3, 3]`` blended linear parts, e.g. :func:`skin_points`' second result. Only
