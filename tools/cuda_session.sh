@@ -26,6 +26,10 @@
 #   5. carry .gpu5:  PRIOR_ARGS="..." bash tools/cuda_session.sh stage .gpu5 prior_study
 #   6. carry .gpu7:  STUDY="prep:prep-tight:" bash tools/cuda_session.sh stage .gpu7 prepared study
 #      (after 4, whose .gpu6 makes the ground-truth subjects; `pack_prepared` builds .gpu7 here)
+#   7. a suite A/B against another tree: BASELINE=REV bash tools/cuda_session.sh pack_baseline (here), then
+#      carry .gpu6 and .gpu8: STUDY="base-default:default: new-default:default: ..." stage .gpu6 stage .gpu8
+#      baseline study (entries named base-* run the baseline's package; FIT_ARGS="--device cpu --threads 1"
+#      fits on the machine's CPU cores instead)
 #   (fit_gpu again resumes a fit cut at 600 s; bench_small: the LBS/graph and cloth benchmarks;
 #   bench_variants: bench_splat --plain). The tool brings back a few files per call: many-file
 #   results come back as one tarball.
@@ -270,8 +274,11 @@ study() {
         [ -n "$overrides" ] && for o in ${overrides//,/ }; do sets+=(--set "$o"); done
         [ -f "/tmp/s_$name/metrics.json" ] && return 0
         [ -d "/tmp/s_$name/checkpoints" ] && resume=--resume
+        local cmd=${FIT_CMD:-python3 -P -m monocloth_warp.cli}
+        # an entry named base-*: the baseline tree's package (the `baseline` step), e.g. for a suite A/B
+        [ "${name#base-}" != "$name" ] && cmd="env PYTHONPATH=/tmp/mcw_pkg_base:$SITE python3 -P -m monocloth_warp.cli"
         # shellcheck disable=SC2086  # FIT_CMD: another entry point taking the CLI's arguments (a probe script)
-        timeout --signal=INT "${FIT_LIMIT:-86400}" ${FIT_CMD:-python3 -P -m monocloth_warp.cli} fit "/tmp/mcw_subjects/$preset" \
+        timeout --signal=INT "${FIT_LIMIT:-86400}" $cmd fit "/tmp/mcw_subjects/$preset" \
             --device cuda $args --set optim.checkpoint_every=250 "${sets[@]}" --out "/tmp/s_$name" $resume -q \
             > "$keep/$name.txt" 2>&1
         cp "/tmp/s_$name/metrics.json" "$keep/$name.json" 2>/dev/null
@@ -299,6 +306,19 @@ for path in sorted(pathlib.Path(sys.argv[1]).glob("*.json")):
     print(f"{path.stem:28s} held-out {pair('heldout')}  fitted poses {pair('heldout_fitted_poses')}  novel "
           f"{pair('novel_view')}  train person {train:.2f}  fit {m['fit_seconds']:.0f} s")
 PY
+}
+
+pack_baseline() {  # run locally: .gpu8/baseline.tar.gz, the tree at BASELINE (a git revision), for `baseline`
+    mkdir -p .gpu8 && git archive "${BASELINE:?BASELINE=REVISION}" | gzip -9 > .gpu8/baseline.tar.gz && ls -l .gpu8
+}
+
+baseline() {  # the staged baseline tree mapped as a package at /tmp/mcw_pkg_base (study's base-* entries)
+    rm -rf /tmp/mcw_base /tmp/mcw_pkg_base && mkdir -p /tmp/mcw_base /tmp/mcw_pkg_base/monocloth_warp
+    tar xzf "$STAGE/baseline.tar.gz" -C /tmp/mcw_base || return 1
+    for entry in /tmp/mcw_base/monocloth_warp/*; do ln -s "$entry" /tmp/mcw_pkg_base/monocloth_warp/; done
+    ln -s /tmp/mcw_base/kernels /tmp/mcw_pkg_base/monocloth_warp/kernels
+    ln -s /tmp/mcw_base/training /tmp/mcw_pkg_base/monocloth_warp/training
+    PYTHONPATH=/tmp/mcw_pkg_base:$SITE python3 -P -c "import monocloth_warp.training.trainer as t; print('baseline', t.__file__)"
 }
 
 pack_prior() {  # run locally: .gpu5 (a corpus without its evaluation meshes and novel views) and .gpu6
