@@ -7,7 +7,8 @@ as the occluder::
 
 One ray per (point, direction) through the mesh's ``wp.Mesh`` BVH (``wp.mesh_query_ray_anyhit``,
 Warp's watertight ray–triangle test: a ray through a shared edge or vertex hits). The BVH is cached
-per faces tensor and rebuilt when the vertices change (:func:`._meshes.cached_meshes`). Several
+per faces tensor and refit when the vertices change (:func:`._meshes.cached_meshes`; an any-hit answer does not
+depend on the tree's topology, so a refit gives what a fresh build would). Several
 directions spread over a cone (:func:`cone_directions`) give a directional light a soft edge.
 
 Not differentiable (a step function of the geometry), so the kernel has no adjoint; the result
@@ -134,7 +135,8 @@ def ray_visibility(
         return torch.ones(shapes["N"], dtype=origins.dtype, device=origins.device)
     escaped = torch.empty(shapes["N"], dtype=torch.int32, device=origins.device)
     if shapes["N"]:
-        meshes = cached_meshes(faces, verts.unsqueeze(0), verts, winding_number=False)
+        # any hit: the answer does not depend on the tree's topology, so a refit serves (_meshes.CachedMeshes)
+        meshes = cached_meshes(faces, verts.unsqueeze(0), verts, winding_number=False, refit=True)
         rays = torch.nn.functional.normalize(directions.detach(), dim=1).to(torch.float32)
         points, mesh, reach = origins.detach().to(torch.float32), meshes.meshes[0].id, min(float(max_distance), 1.0e30)
         launch_over_rows(

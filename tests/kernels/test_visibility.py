@@ -109,6 +109,31 @@ def test_cache_follows_moved_and_changed_vertices(device):
     assert K.ray_visibility(origin, up, verts, faces).item() == 1.0
 
 
+def test_a_refit_tree_answers_as_a_fresh_one_while_the_mesh_deforms(device, gen):
+    # The BVH is built at the first positions and refit after (the same wp.Mesh objects); the answers of
+    # every later, far-moved pose equal the brute-force reference and a tree built fresh for that pose.
+    from monocloth_warp.kernels._meshes import cached_meshes
+
+    verts, faces = _sphere()
+    verts, faces = verts.to(device, torch.float32), faces.to(device)
+    origins = (1.6 * torch.randn(400, 3, generator=gen, dtype=torch.float64)).to(device, torch.float32)
+    rays = K.cone_directions(torch.tensor([0.3, 1.0, 0.2]), 8.0, 4).to(device)
+    meshes = None
+    for step in range(5):
+        wave = 0.6 * step * torch.sin(3.0 * verts[:, 1:2] + step)
+        posed = verts * torch.tensor([1.0 + 0.5 * step, 1.0, 1.0 / (1 + step)], device=device) + wave
+        got = K.ray_visibility(origins, rays, posed, faces)
+        cache = cached_meshes(faces, posed.unsqueeze(0), posed, winding_number=False, refit=True)
+        if meshes is None:
+            meshes = [m.id for m in cache.meshes]
+        assert [m.id for m in cache.meshes] == meshes  # refit in place, not rebuilt
+        want = R.ray_visibility(origins.double().cpu(), rays.double().cpu(), posed.double().cpu(), faces.cpu())
+        torch.testing.assert_close(got.cpu().double(), want, rtol=0, atol=1e-7)
+        fresh = K.ray_visibility(origins, rays, posed.clone(), faces.clone())  # another faces tensor: a new tree
+        assert torch.equal(got, fresh)
+        assert 0.05 < float(want.mean()) < 0.95
+
+
 def test_cone_directions():
     d = torch.tensor([0.2, 0.3, 1.0], dtype=torch.float64)
     rays = K.cone_directions(d, 5.0, 12)
