@@ -60,6 +60,15 @@ def native_bfloat16() -> bool:
     return any(bool(probe()) for probe in probes if probe is not None)
 
 
+def matmul_precision(name: str, matmul: str) -> bool:
+    """Whether a ``matmul`` setting (one of :data:`MATMUL_PRECISIONS`; ``name`` is its field, for the
+    error) means bfloat16 operands on this machine's CPU: ``bfloat16``, or ``auto`` where the CPU has them
+    natively (:func:`native_bfloat16`)."""
+    if matmul not in MATMUL_PRECISIONS:
+        raise ValueError(f"{name}: expected one of {MATMUL_PRECISIONS}, got {matmul!r}")
+    return matmul == "bfloat16" or (matmul == "auto" and native_bfloat16())
+
+
 def dense(x: torch.Tensor, weight: torch.Tensor, bias: torch.Tensor | None = None, low: bool = False) -> torch.Tensor:
     """``x @ weight (+ bias)`` in ``x``'s dtype; with ``low``, the product from bfloat16 operands (summed in
     float32 by oneDNN, rounded to bfloat16: about 3 significant digits), widened back before the bias is
@@ -100,12 +109,11 @@ class CloSimConfig:
                 f"closim: expected motion_basis ≥ 0 and motion_hidden ≥ 1, got {self.motion_basis} and "
                 f"{self.motion_hidden}"
             )
-        if self.matmul not in MATMUL_PRECISIONS:
-            raise ValueError(f"closim.matmul: expected one of {MATMUL_PRECISIONS}, got {self.matmul!r}")
+        matmul_precision("closim.matmul", self.matmul)  # a bad value raises, naming the field
 
     def low_precision(self) -> bool:
         """Whether the CPU forward takes bfloat16 operands (``matmul``, resolved on this machine)."""
-        return self.matmul == "bfloat16" or (self.matmul == "auto" and native_bfloat16())
+        return matmul_precision("closim.matmul", self.matmul)
 
     @property
     def reads_root(self) -> bool:

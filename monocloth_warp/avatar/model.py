@@ -15,15 +15,7 @@ from dataclasses import dataclass, field
 import torch
 from torch import nn
 
-from monocloth_warp.avatar.closim import (
-    MATMUL_PRECISIONS,
-    CloSim,
-    CloSimConfig,
-    dense,
-    from_rest,
-    native_bfloat16,
-    split_offsets,
-)
+from monocloth_warp.avatar.closim import CloSim, CloSimConfig, dense, from_rest, matmul_precision, split_offsets
 from monocloth_warp.kernels import edges_from_faces
 
 from .cloth_binding import reference_neighbours
@@ -61,8 +53,7 @@ class AvatarConfig:
     matmul: str = "float32"
 
     def __post_init__(self) -> None:
-        if self.matmul not in MATMUL_PRECISIONS:
-            raise ValueError(f"model.avatar.matmul: expected one of {MATMUL_PRECISIONS}, got {self.matmul!r}")
+        matmul_precision("model.avatar.matmul", self.matmul)  # a bad value raises, naming the field
         for name in ("triplane_channels", "triplane_resolution"):
             value = getattr(self, name)
             if not (isinstance(value, int) and not isinstance(value, bool) and value >= 1):
@@ -81,7 +72,7 @@ class AvatarConfig:
     def low_precision(self) -> bool:
         """Whether the classifier's and body MLP's feature products take bfloat16 operands on the CPU
         (``matmul``, resolved on this machine)."""
-        return self.matmul == "bfloat16" or (self.matmul == "auto" and native_bfloat16())
+        return matmul_precision("model.avatar.matmul", self.matmul)
 
 
 def _positional_encoding(x: torch.Tensor, bands: int = 4) -> torch.Tensor:

@@ -327,8 +327,10 @@ def test_feature_products_in_bfloat16_follow_the_float32_ones(template, monkeypa
     for a, b in ((l16, l32), (o16, o32), *zip(g16, g32, strict=True)):
         rel = float((a - b).norm() / b.norm())
         assert 0 < rel < 2e-2  # bfloat16's three digits, and not the float32 path
+    import monocloth_warp.avatar.closim as closim_module
+
     for native in (True, False):
-        monkeypatch.setattr(model_module, "native_bfloat16", lambda native=native: native)
+        monkeypatch.setattr(closim_module, "native_bfloat16", lambda native=native: native)
         assert AvatarConfig(matmul="auto").low_precision() is native
     assert AvatarConfig(matmul="bfloat16").low_precision() and not AvatarConfig().low_precision()
     with pytest.raises(ValueError, match=r"model\.avatar\.matmul: expected one of"):
